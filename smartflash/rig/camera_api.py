@@ -1,0 +1,83 @@
+"""What the capture cycle needs from a camera, and the errors a camera may raise.
+
+Implemented by the python-gphoto2 adapter (`smartflash.rig.camera`) on the Pi and by the
+simulated cameras of `smartflash.sim`. The cycle calls `capture()` while exactly one LED is on
+(the exposure happens inside it and is over when it returns), turns the LED off, then calls
+`download()` and, when configured, `delete()`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+
+@dataclass(frozen=True)
+class CapturedFile:
+    """An image on the camera: its folder and name there (as libgphoto2 reports them)."""
+
+    folder: str
+    name: str
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    """Settings the capture cycle asks for; `None` leaves the camera's own value."""
+
+    capture_target: str | None = None   # "sdram" (memory) or "card"
+    image_format: str | None = None     # "jpeg", "raw" or "raw+jpeg"
+    shutter_speed: str | None = None    # as the camera spells it, e.g. "1/60"
+    iso: str | None = None              # e.g. "100"
+    aperture: str | None = None         # e.g. "8"
+
+
+class CameraError(RuntimeError):
+    """A camera failure with a message a user can act on."""
+
+
+class CameraNotFoundError(CameraError):
+    """No camera on USB (libgphoto2 -105 model not found, -52 USB device not found)."""
+
+
+class CameraClaimedError(CameraError):
+    """Another program holds the camera (libgphoto2 -53: could not claim the USB device)."""
+
+
+class CameraBusyError(CameraError):
+    """The camera is busy (libgphoto2 -110), e.g. still writing or focusing."""
+
+
+class CameraDisconnectedError(CameraError):
+    """The camera went away mid-session (libgphoto2 -7 I/O error, -52 after open)."""
+
+
+class CameraTimeoutError(CameraError):
+    """The camera did not answer in time (libgphoto2 -10, or our own capture deadline)."""
+
+
+class CameraStorageFullError(CameraError):
+    """The card or the camera's store is full."""
+
+
+class Camera(Protocol):
+    """A camera kept open for the whole session (re-opening per frame costs seconds)."""
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def configure(self, settings: CameraSettings) -> list[str]:
+        """Apply what the camera offers; return one warning per setting it lacks."""
+        ...
+
+    def capture(self) -> CapturedFile:
+        """Expose one frame; returns once the exposure is over and the file exists."""
+        ...
+
+    def download(self, captured: CapturedFile) -> bytes: ...
+
+    def delete(self, captured: CapturedFile) -> None: ...
+
+    def summary(self) -> dict[str, Any]:
+        """Model, serial, lens, settings: recorded in each session manifest."""
+        ...
