@@ -1,0 +1,271 @@
+"""The one TOML configuration: shipped defaults, user overrides, validation on load.
+
+Precedence: an explicit `--config PATH`, else `SMARTFLASH_CONFIG`, else
+`/etc/smartflash/config.toml` when it exists; whatever file is chosen overrides the shipped
+defaults key by key. Every problem is reported as one `ConfigError` naming the file, the key and
+the fix, because a mistyped pin on a device with no screen but a 128x64 OLED is hard to debug.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+SYSTEM_CONFIG = Path("/etc/smartflash/config.toml")
+ENV_VAR = "SMARTFLASH_CONFIG"
+I2C_PINS = (2, 3)   # BCM 2/3 are SDA/SCL with fixed pull-ups: the OLED's bus.
+BCM_MAX = 27
+
+
+class ConfigError(ValueError):
+    """A configuration file is unreadable or holds a bad value (the message says the fix)."""
+
+
+@dataclass(frozen=True)
+class LedConfig:
+    pins: tuple[int, ...]
+    active_high: bool
+    settle_s: float
+    max_on_s: float
+    max_simultaneous: int
+
+
+@dataclass(frozen=True)
+class ButtonConfig:
+    shutter_pin: int
+    mode_pin: int
+    hold_s: float
+    bounce_s: float
+
+
+@dataclass(frozen=True)
+class OledConfig:
+    driver: str
+    i2c_port: int
+    i2c_address: int
+    rotate: int
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    capture_target: str
+    image_format: str
+    shutter_speed: str
+    iso: str
+    aperture: str
+    delete_after_download: bool
+    capture_timeout_s: float
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    ring_radius_mm: float
+    ring_offset_mm: float
+    working_distance_mm: float
+
+
+@dataclass(frozen=True)
+class StorageConfig:
+    data_root: str
+
+    @property
+    def root(self) -> Path:
+        """`data_root` with `~` expanded."""
+        return Path(self.data_root).expanduser()
+
+
+@dataclass(frozen=True)
+class SolveConfig:
+    method: str
+    preview_scale: int
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    delete_after_export: bool
+
+
+@dataclass(frozen=True)
+class Config:
+    leds: LedConfig
+    buttons: ButtonConfig
+    oled: OledConfig
+    camera: CameraConfig
+    rig: RigConfig
+    storage: StorageConfig
+    solve: SolveConfig
+    export: ExportConfig
+    source: str = "<defaults>"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values, as recorded in session manifests."""
+        out: dict[str, Any] = {}
+        for section in fields(self):
+            if section.name == "source":
+                continue
+            value = getattr(self, section.name)
+            out[section.name] = {f.name: _plain(getattr(value, f.name)) for f in fields(value)}
+        return out
+
+
+def _plain(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+# (minimum, maximum) for numbers, allowed values for strings; checked after the type.
+_RANGES: dict[str, tuple[float, float]] = {
+    "leds.settle_s": (0.0, 5.0), "leds.max_on_s": (0.1, 30.0), "leds.max_simultaneous": (1, 8),
+    "buttons.shutter_pin": (0, BCM_MAX), "buttons.mode_pin": (0, BCM_MAX),
+    "buttons.hold_s": (0.3, 10.0), "buttons.bounce_s": (0.0, 1.0),
+    "oled.i2c_port": (0, 10), "oled.i2c_address": (0x03, 0x77), "oled.rotate": (0, 3),
+    "camera.capture_timeout_s": (0.5, 3600.0),
+    "rig.ring_radius_mm": (1.0, 500.0), "rig.ring_offset_mm": (-200.0, 500.0),
+    "rig.working_distance_mm": (20.0, 5000.0),
+}
+_CHOICES: dict[str, tuple[Any, ...]] = {
+    "oled.driver": ("ssd1306", "sh1106"),
+    "camera.capture_target": ("sdram", "card"),
+    "camera.image_format": ("jpeg", "raw", "raw+jpeg"),
+    "solve.method": ("ls", "robust"),
+    "solve.preview_scale": (1, 2, 4, 8),
+}
+
+
+def _default_text() -> str:
+    return resources.files("smartflash.core").joinpath("default_config.toml").read_text("utf-8")
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: cannot read config file ({err})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML ({err})") from None
+
+
+def _merge(defaults: dict[str, Any], user: dict[str, Any], source: str) -> dict[str, Any]:
+    merged = {name: dict(table) for name, table in defaults.items()}
+    for name, table in user.items():
+        if name not in defaults:
+            known = ", ".join(sorted(defaults))
+            raise ConfigError(f"{source}: unknown section [{name}]; known sections: {known}")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{source}: '{name}' must be a table ([{name}])")
+        for key, value in table.items():
+            if key not in defaults[name]:
+                known = ", ".join(sorted(defaults[name]))
+                raise ConfigError(f"{source}: unknown key {name}.{key}; "
+                                  f"keys of [{name}] are: {known}")
+            merged[name][key] = value
+    return merged
+
+
+def _coerce(value: Any, hint: Any, key: str, source: str) -> Any:
+    """Check `value` against the dataclass type `hint`; ints are accepted for floats."""
+    def wrong(expected: str) -> ConfigError:
+        return ConfigError(f"{source}: {key} must be {expected}, got {value!r}")
+
+    if get_origin(hint) is tuple:
+        (item,) = {a for a in get_args(hint) if a is not Ellipsis}
+        if not isinstance(value, list):
+            raise wrong("a list")
+        return tuple(_coerce(v, item, key, source) for v in value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise wrong("true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise wrong("a whole number")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise wrong("a number")
+        return float(value)
+    if not isinstance(value, str):
+        raise wrong("a string in quotes")
+    return value
+
+
+def _check_value(key: str, value: Any, source: str) -> None:
+    if key in _RANGES:
+        low, high = _RANGES[key]
+        items = value if isinstance(value, tuple) else (value,)
+        for item in items:
+            if not low <= item <= high:
+                raise ConfigError(f"{source}: {key} = {value!r} is out of range; "
+                                  f"use a value from {low} to {high}")
+    if key in _CHOICES and value not in _CHOICES[key]:
+        options = ", ".join(repr(c) for c in _CHOICES[key])
+        raise ConfigError(f"{source}: {key} = {value!r} is not allowed; use one of {options}")
+
+
+def _check_pins(config: Config, source: str) -> None:
+    """No pin used twice, none on the I2C bus, every LED pin a real BCM number."""
+    used: dict[int, str] = {}
+    named = [(f"leds.pins[{i}]", pin) for i, pin in enumerate(config.leds.pins)]
+    named += [("buttons.shutter_pin", config.buttons.shutter_pin),
+              ("buttons.mode_pin", config.buttons.mode_pin)]
+    if not config.leds.pins:
+        raise ConfigError(f"{source}: leds.pins is empty; list the BCM pin of each LED")
+    for key, pin in named:
+        if not 0 <= pin <= BCM_MAX:
+            raise ConfigError(f"{source}: {key} = {pin} is not a BCM GPIO (0-{BCM_MAX})")
+        if pin in I2C_PINS:
+            raise ConfigError(f"{source}: {key} = {pin} clashes with I2C (BCM 2/3 drive the "
+                              "OLED); move it to a free pin such as BCM 24, 25 or 26")
+        if pin in used:
+            raise ConfigError(f"{source}: {key} = {pin} is already used by {used[pin]}; "
+                              "give every LED and button its own pin")
+        used[pin] = key
+
+
+def _build(merged: dict[str, Any], source: str) -> Config:
+    sections = {}
+    section_types = get_type_hints(Config)
+    for section in fields(Config):
+        if section.name == "source":
+            continue
+        cls = section_types[section.name]
+        hints = get_type_hints(cls)
+        values = {}
+        for name, hint in hints.items():
+            key = f"{section.name}.{name}"
+            value = _coerce(merged[section.name][name], hint, key, source)
+            _check_value(key, value, source)
+            values[name] = value
+        sections[section.name] = cls(**values)
+    config = Config(**sections, source=source)
+    _check_pins(config, source)
+    return config
+
+
+def config_path(explicit: str | os.PathLike[str] | None = None) -> Path | None:
+    """The file that overrides the defaults, by precedence; None means defaults only."""
+    if explicit:
+        return Path(explicit)
+    if os.environ.get(ENV_VAR):
+        return Path(os.environ[ENV_VAR])
+    return SYSTEM_CONFIG if SYSTEM_CONFIG.is_file() else None
+
+
+def load_config(path: str | os.PathLike[str] | None = None) -> Config:
+    """Load and validate the configuration (see module docstring for precedence)."""
+    defaults = tomllib.loads(_default_text())
+    chosen = config_path(path)
+    if chosen is None:
+        return _build(defaults, "<defaults>")
+    source = str(chosen)
+    return _build(_merge(defaults, _read_toml(chosen), source), source)
+
+
+def default_config_text() -> str:
+    """The documented default file, for `smartflash config --defaults` and the docs."""
+    return _default_text()

@@ -1,0 +1,173 @@
+"""The session store: one folder per capture, a `session.json` manifest, atomic writes.
+
+Layout of a session folder (DESIGN.md; the solve command and the stick export read it):
+
+    <data_root>/sessions/<YYYYMMDD-HHMMSS>[-NN]/
+        ambient.jpg            all LEDs off
+        0.jpg ... 7.jpg        one image per LED, named by ring index
+        session.json           manifest: config, camera, per-image LED, timings, sha256, status
+
+Folder and file names are FAT32/exFAT-safe ASCII (no `:`). A session folder is created with an
+exclusive `mkdir` and an image is never written over an existing file, so nothing captured is
+ever lost or overwritten; the manifest is rewritten atomically after every image, so a crash
+leaves an `incomplete` session whose checksums still verify.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from smartflash import __version__
+from smartflash.core.atomic import atomic_write_json, sha256_bytes, sha256_file
+
+MANIFEST = "session.json"
+FORMAT_VERSION = 1
+STATUS_COMPLETE = "complete"
+STATUS_INCOMPLETE = "incomplete"
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+class SessionError(RuntimeError):
+    """A session folder or manifest is missing, malformed or does not verify."""
+
+
+def is_fat_safe(name: str) -> bool:
+    """True for a plain ASCII name that FAT32 and exFAT accept unchanged."""
+    return bool(_SAFE_NAME.match(name)) and len(name) <= 255
+
+
+@dataclass
+class Session:
+    """An open session folder and its manifest (kept in memory, saved after each change)."""
+
+    path: Path
+    manifest: dict[str, Any]
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    @property
+    def complete(self) -> bool:
+        return self.manifest.get("status") == STATUS_COMPLETE
+
+    def save(self) -> None:
+        """Write the manifest atomically (temp file, fsync, rename)."""
+        self.manifest["updated"] = _now_iso()
+        atomic_write_json(self.path / MANIFEST, self.manifest)
+
+    def add_image(self, file_name: str, data: bytes, led: int | None,
+                  timings: dict[str, float] | None = None) -> dict[str, Any]:
+        """Store one image (never over an existing file) and record it in the manifest."""
+        if not is_fat_safe(file_name) or file_name == MANIFEST:
+            raise SessionError(f"{self.path}: refusing unsafe image name {file_name!r}")
+        target = self.path / file_name
+        # O_EXCL: an existing file is an error, never overwritten.
+        fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                handle.write(data)
+                handle.flush()
+                os.fsync(handle.fileno())
+        except BaseException:
+            target.unlink(missing_ok=True)
+            raise
+        record = {"file": file_name, "led": led, "bytes": len(data),
+                  "sha256": sha256_bytes(data), "timings": dict(timings or {})}
+        self.manifest["images"].append(record)
+        self.save()
+        return record
+
+    def mark_complete(self) -> None:
+        self.manifest["status"] = STATUS_COMPLETE
+        self.manifest["error"] = None
+        self.save()
+
+    def mark_incomplete(self, error: str) -> None:
+        self.manifest["status"] = STATUS_INCOMPLETE
+        self.manifest["error"] = error
+        self.save()
+
+
+def _now_iso() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def _folder_stem(when: float) -> str:
+    return time.strftime("%Y%m%d-%H%M%S", time.localtime(when))
+
+
+class SessionStore:
+    """All sessions under one root folder."""
+
+    def __init__(self, root: str | os.PathLike[str], kind: str = "sessions") -> None:
+        self.root = Path(root).expanduser()
+        self.folder = self.root / kind
+
+    def create(self, kind: str = "capture", info: dict[str, Any] | None = None) -> Session:
+        """Make a new, never-used session folder named by local time (`-NN` on a clash)."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        stem = _folder_stem(time.time())
+        for attempt in range(100):
+            name = stem if attempt == 0 else f"{stem}-{attempt:02d}"
+            path = self.folder / name
+            try:
+                path.mkdir()
+            except FileExistsError:
+                continue
+            manifest: dict[str, Any] = {
+                "format_version": FORMAT_VERSION, "software": f"smartflash {__version__}",
+                "session": name, "kind": kind, "created": _now_iso(),
+                "status": STATUS_INCOMPLETE, "error": None, "images": [], "exports": []}
+            manifest.update(info or {})
+            session = Session(path, manifest)
+            session.save()
+            return session
+        raise SessionError(f"{self.folder}: 100 sessions in the same second; clock broken?")
+
+    def sessions(self) -> list[Path]:
+        """Session folders (those holding a manifest), oldest first."""
+        if not self.folder.is_dir():
+            return []
+        return sorted(p for p in self.folder.iterdir()
+                      if p.is_dir() and not p.is_symlink() and (p / MANIFEST).is_file())
+
+
+def read_manifest(session_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """Parse a session's manifest, with an error naming the file on failure."""
+    path = Path(session_dir) / MANIFEST
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SessionError(f"{path}: no session manifest") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise SessionError(f"{path}: unreadable manifest ({err})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("images"), list):
+        raise SessionError(f"{path}: manifest lacks an 'images' list")
+    return data
+
+
+def open_session(session_dir: str | os.PathLike[str]) -> Session:
+    """Re-open an existing session (to record results or exports in its manifest)."""
+    return Session(Path(session_dir), read_manifest(session_dir))
+
+
+def verify_session(session_dir: str | os.PathLike[str]) -> list[str]:
+    """Problems found checking every image against the manifest; empty means intact."""
+    folder = Path(session_dir)
+    manifest = read_manifest(folder)
+    problems = []
+    for record in manifest["images"]:
+        path = folder / record["file"]
+        if not path.is_file():
+            problems.append(f"{path}: missing")
+        elif sha256_file(path) != record["sha256"]:
+            problems.append(f"{path}: sha256 does not match the manifest")
+    return problems
