@@ -1,0 +1,242 @@
+"""A camera (the `Camera` protocol of smartflash.rig.camera_api) that photographs the twin.
+
+capture() really exposes: for `exposure_s` of wall time it samples which LEDs are on (the
+`led_levels` callable, wired to gpiozero mock pins in the simulation) and weights each LED by
+the fraction of the exposure it was on, so a capture cycle that switches its LED off too early
+gets a dark frame, exactly as the real shutter would. The frame is then rendered, passed
+through the sensor model (noise, saturation) and encoded as the camera's JPEG or as a 16-bit
+linear PNG standing in for RAW.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from fractions import Fraction
+from typing import Any
+
+import numpy as np
+
+from smartflash.rig.camera_api import CameraError, CameraSettings, CapturedFile
+from smartflash.sim.camera_model import CameraModel, Sensor, encode_image, file_extension
+from smartflash.sim.library import make_scene
+from smartflash.sim.render import Renderer
+from smartflash.sim.scenes import Scene
+from smartflash.sim.simrig import DEFAULT_WORKING_DISTANCE_MM, SimRig
+
+log = logging.getLogger(__name__)
+
+FOLDER = "/store_00020001/DCIM/100CANON"
+REFERENCE_APERTURE = 8.0
+REFERENCE_ISO = 100.0
+WEIGHT_STEPS = 50          # LED on-fractions are rounded to 1/50 of the exposure
+DEFAULT_CACHE_BYTES = 512 * 2 ** 20
+
+
+def parse_shutter_speed(text: str) -> float:
+    """Seconds of a shutter speed as cameras spell it: "1/60", "0.5", "2", "2\"" ."""
+    try:
+        value = float(Fraction(text.strip().rstrip('"')))
+    except (ValueError, ZeroDivisionError):
+        raise ValueError(f"shutter speed {text!r} is not like '1/60' or '2'") from None
+    if value <= 0:
+        raise ValueError(f"shutter speed {text!r} must be positive")
+    return value
+
+
+class SimulatedCamera:
+    """Renders `scene` lit by the LEDs of `rig` that `led_levels()` reports on (ring order)."""
+
+    def __init__(self, scene: Scene, rig: SimRig, led_levels: Callable[[], Sequence[float]],
+                 camera_model: CameraModel | None = None, *, sensor: Sensor | None = None,
+                 image_format: str = "jpeg", exposure_s: float = 0.02, latency_s: float = 0.0,
+                 ambient: float = 0.02, light_model: str = "near", seed: int = 0,
+                 color: bool = True, jpeg_quality: int = 95, sample_interval_s: float = 0.001,
+                 cache_bytes: int = DEFAULT_CACHE_BYTES) -> None:
+        file_extension(image_format)  # validates
+        if exposure_s <= 0 or latency_s < 0:
+            raise ValueError(f"need exposure_s > 0 and latency_s >= 0, got {exposure_s}, "
+                             f"{latency_s}")
+        self.scene, self.rig, self.led_levels = scene, rig, led_levels
+        self.model = camera_model or CameraModel.canon_1200d().scaled(648, 432)
+        self.sensor = sensor or Sensor()
+        self.renderer = Renderer(scene, rig, self.model, ambient, light_model)
+        self.image_format, self.exposure_s, self.latency_s = image_format, exposure_s, latency_s
+        self.color, self.jpeg_quality = color, jpeg_quality
+        self.sample_interval_s = sample_interval_s
+        self.shutter_s = self.sensor.reference_exposure_s
+        self.iso, self.aperture, self.capture_target = REFERENCE_ISO, REFERENCE_APERTURE, "sdram"
+        self.last_weights: np.ndarray | None = None
+        self._rng = np.random.default_rng(seed)
+        self._cache: OrderedDict[tuple[float, ...], np.ndarray] = OrderedDict()
+        self._cache_bytes = cache_bytes
+        self._files: dict[str, bytes] = {}
+        self._counter = 0
+        self._open = False
+        self._lock = threading.Lock()
+
+    # -- Camera protocol -------------------------------------------------------------------
+    def open(self) -> None:
+        self._open = True
+
+    def close(self) -> None:
+        self._open = False
+
+    def configure(self, settings: CameraSettings) -> list[str]:
+        warnings: list[str] = []
+        if settings.capture_target is not None:
+            if settings.capture_target in ("sdram", "card"):
+                self.capture_target = settings.capture_target
+            else:
+                warnings.append(f"capture target {settings.capture_target!r} unknown; "
+                                f"keeping {self.capture_target!r}")
+        if settings.image_format is not None:
+            fmt = settings.image_format
+            if fmt == "jpeg":
+                self.image_format = "jpeg"
+            elif fmt == "raw":
+                self.image_format = "linear"
+            else:
+                warnings.append(f"image format {fmt!r} not simulated; keeping "
+                                f"{self.image_format!r} (use 'jpeg' or 'raw')")
+        if settings.shutter_speed:
+            try:
+                self.shutter_s = parse_shutter_speed(settings.shutter_speed)
+            except ValueError as err:
+                warnings.append(str(err))
+        if settings.iso:
+            try:
+                self.iso = float(settings.iso)
+            except ValueError:
+                warnings.append(f"ISO {settings.iso!r} is not a number; keeping {self.iso:g}")
+        if settings.aperture:
+            try:
+                self.aperture = float(settings.aperture)
+            except ValueError:
+                warnings.append(f"aperture {settings.aperture!r} is not a number; keeping "
+                                f"{self.aperture:g}")
+        for w in warnings:
+            log.warning("simulated camera: %s", w)
+        return warnings
+
+    def capture(self) -> CapturedFile:
+        data = self.expose()
+        with self._lock:
+            self._counter += 1
+            ext = "JPG" if self.image_format == "jpeg" else "PNG"
+            name = f"IMG_{self._counter:04d}.{ext}"
+            self._files[name] = data
+        return CapturedFile(FOLDER, name)
+
+    def download(self, captured: CapturedFile) -> bytes:
+        self._require_open()
+        try:
+            return self._files[captured.name]
+        except KeyError:
+            raise CameraError(f"simulated camera has no file {captured.folder}/"
+                              f"{captured.name}") from None
+
+    def delete(self, captured: CapturedFile) -> None:
+        self._require_open()
+        if self._files.pop(captured.name, None) is None:
+            raise CameraError(f"simulated camera has no file {captured.folder}/{captured.name}")
+
+    def summary(self) -> dict[str, Any]:
+        return {"model": "Smart Flash simulated camera (Canon EOS 1200D model)",
+                "serial": "SIM-0001", "lens": "simulated pinhole",
+                "size": [self.model.width, self.model.height],
+                "scene": self.scene.name, "image_format": self.image_format,
+                "shutter_speed_s": self.shutter_s, "iso": self.iso, "aperture": self.aperture,
+                "capture_target": self.capture_target}
+
+    # -- exposure --------------------------------------------------------------------------
+    def expose(self) -> bytes:
+        """Expose one frame in real time and return its encoded bytes (not stored)."""
+        self._require_open()
+        if self.latency_s:
+            time.sleep(self.latency_s)
+        weights = self._integrate_levels()
+        self.last_weights = weights
+        return self.encode(self.render_linear(weights))
+
+    def _integrate_levels(self) -> np.ndarray:
+        """Fraction of the exposure each LED was on (sample-and-hold integration)."""
+        start = last = time.monotonic()
+        end = start + self.exposure_s
+        on = np.zeros(self.rig.count)
+        levels = self._levels()
+        while True:
+            now = time.monotonic()
+            on += levels * (min(now, end) - last)
+            last = now
+            if now >= end:
+                break
+            time.sleep(min(self.sample_interval_s, end - now))
+            levels = self._levels()
+        return np.round(on / self.exposure_s * WEIGHT_STEPS) / WEIGHT_STEPS
+
+    def _levels(self) -> np.ndarray:
+        levels = np.clip(np.asarray(self.led_levels(), dtype=float), 0.0, 1.0)
+        if levels.shape != (self.rig.count,):
+            raise CameraError(f"led_levels() gave {levels.shape[0] if levels.ndim else 0} "
+                              f"levels for a ring of {self.rig.count} LEDs")
+        return levels
+
+    def render_linear(self, weights: Sequence[float]) -> np.ndarray:
+        """Noise-free linear scene image for LED `weights`, cached per distinct weights."""
+        key = tuple(float(w) for w in weights)
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+        image = self.renderer.render(key)
+        with self._lock:
+            self._cache[key] = image
+            while (sum(v.nbytes for v in self._cache.values()) > self._cache_bytes
+                   and len(self._cache) > 1):
+                self._cache.popitem(last=False)
+        return image
+
+    def encode(self, linear: np.ndarray) -> bytes:
+        """Sensor (noise, exposure, ISO, aperture, saturation) then the configured encoder."""
+        if self.color and linear.ndim == 2:
+            linear = np.repeat(linear[..., None], 3, axis=2)
+        relative = (REFERENCE_APERTURE / self.aperture) ** 2
+        with self._lock:
+            signal = self.sensor.expose(linear * np.float32(relative), self.shutter_s,
+                                        self.iso / REFERENCE_ISO, self._rng)
+        return encode_image(signal, self.image_format, self.jpeg_quality)
+
+    def _require_open(self) -> None:
+        if not self._open:
+            raise CameraError("simulated camera is not open (call open() first)")
+
+
+def build_simulated_camera(config: Any, led_levels: Callable[[], Sequence[float]], *,
+                           scene: str | Scene = "sphere", size: tuple[int, int] = (648, 432),
+                           image_format: str | None = None, seed: int = 0,
+                           rig: SimRig | None = None, **camera_kwargs: Any) -> SimulatedCamera:
+    """The twin's camera for a loaded config (or None for the shipped defaults).
+
+    The ring comes from `config.rig` and `config.leds.pins` (count), the scene sits at
+    `config.rig.working_distance_mm`; the image format comes from
+    `config.camera.image_format` unless given ("raw" is written as 16-bit linear PNG).
+    `camera_kwargs` go to `SimulatedCamera` (exposure_s, latency_s, ambient, ...).
+    """
+    if rig is None:
+        if config is None:
+            rig = SimRig.ring(seed=seed)
+        else:
+            rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed)
+    if image_format is None:
+        configured = getattr(getattr(config, "camera", None), "image_format", "jpeg")
+        image_format = "linear" if configured == "raw" else "jpeg"
+    model = CameraModel.canon_1200d().scaled(*size)
+    distance = float(getattr(getattr(config, "rig", None), "working_distance_mm",
+                             DEFAULT_WORKING_DISTANCE_MM))
+    scene_obj = make_scene(scene, distance_mm=distance) if isinstance(scene, str) else scene
+    return SimulatedCamera(scene_obj, rig, led_levels, model, image_format=image_format,
+                           seed=seed, **camera_kwargs)

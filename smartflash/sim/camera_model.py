@@ -1,0 +1,212 @@
+"""Simulated camera: pinhole optics with radial distortion, a noisy sensor and the image encoders.
+
+Geometry follows OpenCV's model (Bradski & Kaehler, "Learning OpenCV", ch. 11; OpenCV
+`calib3d` docs): a point (X, Y, Z) in the camera frame (x right, y down, z forward, mm) maps to
+x = X/Z, y = Y/Z, then x_d = x (1 + k1 r^2 + k2 r^4) with r^2 = x^2 + y^2, then
+u = fx x_d + cx, v = fy y_d + cy, pixel centres at integer coordinates.
+
+The sensor turns linear scene values into a linear signal as a CMOS sensor does (EMVA 1288
+model): electrons = value * full well * exposure / reference exposure, Poisson shot noise
+(normal approximation, exact for the counts met here), Gaussian read noise, analog gain, clip at
+full scale. Output is a float in [0, 1] (1 = saturation), written either as 16-bit linear PNG
+(standing in for RAW) or through the sRGB curve (IEC 61966-2-1) as an 8-bit JPEG, which is what
+the camera's own JPEG engine approximately does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+CANON_1200D_SIZE = (5184, 3456)
+CANON_1200D_PIXEL_MM = 0.0043
+DEFAULT_LENS_MM = 35.0
+IMAGE_FORMATS = ("jpeg", "linear")
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Pinhole intrinsics (pixels) with OpenCV radial distortion k1, k2."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    k1: float = 0.0
+    k2: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.width <= 0 or self.height <= 0:
+            raise ValueError(f"camera size must be positive, got {self.width}x{self.height}")
+        if self.fx <= 0 or self.fy <= 0:
+            raise ValueError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+
+    @classmethod
+    def canon_1200d(cls, lens_mm: float = DEFAULT_LENS_MM, k1: float = 0.0,
+                    k2: float = 0.0) -> CameraModel:
+        """Canon EOS 1200D (5184x3456, 4.3 um pixels) behind a lens of `lens_mm` focal length."""
+        w, h = CANON_1200D_SIZE
+        f = lens_mm / CANON_1200D_PIXEL_MM
+        return cls(w, h, f, f, (w - 1) / 2.0, (h - 1) / 2.0, k1, k2)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return (self.width, self.height)
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def dist(self) -> np.ndarray:
+        """Distortion coefficients in OpenCV order (k1, k2, p1, p2, k3)."""
+        return np.array([self.k1, self.k2, 0.0, 0.0, 0.0])
+
+    def scaled(self, width: int, height: int) -> CameraModel:
+        """The same camera binned to `width` x `height` (same field of view, same distortion).
+
+        Pixel centres move as (c + 0.5) * s - 0.5, so the image corners stay at the corners.
+        """
+        sx, sy = width / self.width, height / self.height
+        return replace(self, width=int(width), height=int(height), fx=self.fx * sx,
+                       fy=self.fy * sy, cx=(self.cx + 0.5) * sx - 0.5,
+                       cy=(self.cy + 0.5) * sy - 0.5)
+
+    def distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Apply radial distortion to normalised image coordinates."""
+        r2 = x * x + y * y
+        factor = 1.0 + r2 * (self.k1 + self.k2 * r2)
+        return x * factor, y * factor
+
+    def undistort(self, xd: np.ndarray, yd: np.ndarray,
+                  iterations: int = 20) -> tuple[np.ndarray, np.ndarray]:
+        """Invert `distort` by fixed-point iteration (converges for the mild k1, k2 of lenses)."""
+        if self.k1 == 0.0 and self.k2 == 0.0:
+            return xd, yd
+        x, y = xd, yd
+        for _ in range(iterations):
+            r2 = x * x + y * y
+            factor = 1.0 + r2 * (self.k1 + self.k2 * r2)
+            x, y = xd / factor, yd / factor
+        return x, y
+
+    def project(self, points_mm: np.ndarray) -> np.ndarray:
+        """Project (..., 3) camera-frame points to (..., 2) pixel coordinates (u, v)."""
+        p = np.asarray(points_mm, dtype=float)
+        if p.shape[-1] != 3:
+            raise ValueError(f"points must have shape (..., 3), got {p.shape}")
+        if np.any(p[..., 2] <= 0):
+            raise ValueError("cannot project points at or behind the camera (z <= 0)")
+        xd, yd = self.distort(p[..., 0] / p[..., 2], p[..., 1] / p[..., 2])
+        return np.stack([self.fx * xd + self.cx, self.fy * yd + self.cy], axis=-1)
+
+    def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Unit viewing rays (..., 3) in the camera frame through pixel coordinates (u, v)."""
+        xd = (np.asarray(u, dtype=float) - self.cx) / self.fx
+        yd = (np.asarray(v, dtype=float) - self.cy) / self.fy
+        x, y = self.undistort(xd, yd)
+        d = np.stack([x, y, np.ones_like(x)], axis=-1)
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    def pixel_rays(self, rows: slice | None = None) -> np.ndarray:
+        """Rays (h, W, 3) through the pixel centres of the image rows `rows` (default: all)."""
+        rows = rows or slice(0, self.height)
+        v, u = np.mgrid[rows, 0:self.width]
+        return self.rays(u.astype(float), v.astype(float))
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Linear CMOS sensor (EMVA 1288): full well, read noise, analog gain, exposure scaling.
+
+    A scene value of 1.0 fills the full well at `reference_exposure_s` and gain 1 (ISO 100).
+    Defaults are of the order of an APS-C sensor of the 1200D's generation.
+    """
+
+    full_well_e: float = 25000.0
+    read_noise_e: float = 3.0
+    reference_exposure_s: float = 1.0 / 60.0
+
+    def expose(self, value: np.ndarray, exposure_s: float | None = None, gain: float = 1.0,
+               rng: np.random.Generator | None = None) -> np.ndarray:
+        """Linear signal in [0, 1] (float32) of an exposure of linear scene values `value`.
+
+        With `rng=None` the result is noise-free (the mean signal), still clipped.
+        """
+        exposure_s = self.reference_exposure_s if exposure_s is None else exposure_s
+        if exposure_s <= 0 or gain <= 0:
+            raise ValueError(f"exposure and gain must be positive, got {exposure_s}, {gain}")
+        scale = self.full_well_e * exposure_s / self.reference_exposure_s
+        electrons = np.maximum(np.asarray(value, dtype=np.float32), 0.0) * np.float32(scale)
+        if rng is not None:
+            sigma = np.sqrt(electrons + np.float32(self.read_noise_e ** 2))
+            electrons = electrons + sigma * rng.standard_normal(electrons.shape, dtype=np.float32)
+        signal = electrons * np.float32(gain / self.full_well_e)
+        return np.clip(signal, 0.0, 1.0).astype(np.float32, copy=False)
+
+
+def srgb_encode(linear: np.ndarray) -> np.ndarray:
+    """IEC 61966-2-1 sRGB transfer function, linear [0, 1] -> encoded [0, 1]."""
+    x = np.clip(np.asarray(linear, dtype=np.float32), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def srgb_decode(encoded: np.ndarray) -> np.ndarray:
+    """Inverse sRGB transfer function, encoded [0, 1] -> linear [0, 1]."""
+    x = np.clip(np.asarray(encoded, dtype=np.float32), 0.0, 1.0)
+    return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
+
+
+def _to_bgr(image: np.ndarray) -> np.ndarray:
+    return image[..., ::-1] if image.ndim == 3 else image
+
+
+def encode_jpeg(linear: np.ndarray, quality: int = 95) -> bytes:
+    """sRGB-encode a linear [0, 1] image (H x W grey or H x W x 3 RGB) and JPEG it."""
+    data = np.round(srgb_encode(linear) * 255.0).astype(np.uint8)
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(_to_bgr(data)),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("OpenCV failed to encode a JPEG")
+    return buf.tobytes()
+
+
+def encode_png16(linear: np.ndarray) -> bytes:
+    """Write a linear [0, 1] image as a 16-bit PNG holding linear values (stands in for RAW)."""
+    data = np.round(np.clip(linear, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(_to_bgr(data)),
+                           [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise RuntimeError("OpenCV failed to encode a PNG")
+    return buf.tobytes()
+
+
+def encode_image(linear: np.ndarray, image_format: str, quality: int = 95) -> bytes:
+    """Encode as "jpeg" (sRGB 8-bit) or "linear" (16-bit linear PNG)."""
+    if image_format == "jpeg":
+        return encode_jpeg(linear, quality)
+    if image_format == "linear":
+        return encode_png16(linear)
+    raise ValueError(f"image format must be one of {IMAGE_FORMATS}, got {image_format!r}")
+
+
+def file_extension(image_format: str) -> str:
+    """File name extension for an image format of `encode_image`."""
+    if image_format not in IMAGE_FORMATS:
+        raise ValueError(f"image format must be one of {IMAGE_FORMATS}, got {image_format!r}")
+    return "jpg" if image_format == "jpeg" else "png"
+
+
+def decode_image(data: bytes) -> np.ndarray:
+    """Decode bytes of `encode_image` back to a linear float32 image (RGB order)."""
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ValueError("bytes are not a decodable image")
+    image = _to_bgr(image)
+    if image.dtype == np.uint16:
+        return (image.astype(np.float32) / 65535.0).astype(np.float32)
+    return srgb_decode(image.astype(np.float32) / 255.0).astype(np.float32)

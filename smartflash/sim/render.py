@@ -1,0 +1,196 @@
+"""Forward radiometric model of the rig: what each pixel sees when given LEDs are on.
+
+Written from first principles, independently of any solver. A near point light of radiant
+intensity I * gain * cos^mu(angle off its axis) at distance r produces the irradiance
+E = I * gain * cos^mu / r^2 on a surface patch facing it (inverse-square law) and
+E * cos(theta) on a patch whose normal makes the angle theta with the direction to the light
+(Lambert's cosine law); a Lambertian surface of albedo rho returns rho * E * cos(theta) (scene
+values are in units of full scale, the 1/pi of radiance folded into I), and a Blinn-Phong lobe
+adds ks * (n.h)^s * E * cos(theta). A light blocked by the geometry (a cast shadow, tested by
+marching from the surface point toward the light) contributes nothing. Ambient light adds
+ambient * rho everywhere on the object.
+
+Light contributions add linearly, so the image of any LED drive pattern is the weighted sum of
+one image per LED: the renderer keeps those per-LED images for sizes up to a few megapixels and
+otherwise renders in row bands (full 18 MP frames stay well below 2 GB).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from smartflash.core.frames import cv_to_photometric
+from smartflash.sim.camera_model import CameraModel
+from smartflash.sim.scenes import Hit, Scene
+from smartflash.sim.simrig import SimRig
+
+LIGHT_MODELS = ("near", "distant")
+BASIS_MAX_PIXELS = 4_000_000
+DEFAULT_BAND_ROWS = 256
+DISTANT_RANGE_MM = 1e5
+
+
+@dataclass
+class GroundTruth:
+    """Exact per-pixel truth: mask (H, W), points (H, W, 3) mm camera frame, normal (H, W, 3)
+    photometric frame, depth (H, W) mm (z, 0 outside), albedo (H, W) or (H, W, 3)."""
+
+    mask: np.ndarray
+    points: np.ndarray
+    normal: np.ndarray
+    depth: np.ndarray
+    albedo: np.ndarray
+
+
+def trace(scene: Scene, camera: CameraModel, rows: slice | None = None) -> Hit:
+    """Cast one ray per pixel centre of `rows` and return the flat hit record."""
+    rays = camera.pixel_rays(rows).reshape(-1, 3)
+    return scene.intersect(rays)
+
+
+def ground_truth(scene: Scene, camera: CameraModel) -> GroundTruth:
+    """Ground truth of `scene` seen by `camera` (exact, from the geometry itself)."""
+    h, w = camera.height, camera.width
+    hit = trace(scene, camera)
+    albedo_shape = (h, w, 3) if hit.albedo.ndim == 2 else (h, w)
+    normal = cv_to_photometric(hit.normals).reshape(h, w, 3)
+    return GroundTruth(mask=hit.mask.reshape(h, w), points=hit.points.reshape(h, w, 3),
+                       normal=normal.astype(np.float32),
+                       depth=hit.points[:, 2].reshape(h, w).astype(np.float32),
+                       albedo=hit.albedo.reshape(albedo_shape).astype(np.float32))
+
+
+def light_vectors(points: np.ndarray, rig: SimRig, mask: np.ndarray | None = None,
+                  light_model: str = "near", centre_mm: np.ndarray | None = None) -> np.ndarray:
+    """Unit light vectors (N, ..., 3), photometric frame, from `points` toward each LED.
+
+    For "distant" lights every point gets the direction from `centre_mm` to the LED.
+    """
+    pts = np.asarray(points, dtype=float)
+    if light_model == "distant":
+        if centre_mm is None:
+            raise ValueError("distant lights need the scene centre")
+        pts = np.broadcast_to(np.asarray(centre_mm, dtype=float), pts.shape)
+    v = rig.positions_mm.reshape((-1,) + (1,) * (pts.ndim - 1) + (3,)) - pts[None]
+    out = cv_to_photometric(v / np.linalg.norm(v, axis=-1, keepdims=True))
+    if mask is not None:
+        out = out * mask[None, ..., None]
+    return out.astype(np.float32)
+
+
+def scene_light_directions(scene: Scene, rig: SimRig) -> np.ndarray:
+    """(N, 3) photometric-frame directions from the scene centre to each LED (lights.txt)."""
+    return light_vectors(scene.centre_mm[None], rig)[:, 0].astype(float)
+
+
+def shade(scene: Scene, rig: SimRig, hit: Hit, led: int, light_model: str = "near") -> np.ndarray:
+    """Linear value (n,) or (n, 3) at each hit of LED `led` at drive level 1 (see module doc)."""
+    if light_model not in LIGHT_MODELS:
+        raise ValueError(f"light model must be one of {LIGHT_MODELS}, got {light_model!r}")
+    out = np.zeros(hit.albedo.shape, dtype=np.float32)
+    m = hit.mask
+    if not np.any(m):
+        return out
+    p, n = hit.points[m], hit.normals[m]
+    led_pos = rig.positions_mm[led]
+    if light_model == "near":
+        v = led_pos - p
+        r2 = np.einsum("ij,ij->i", v, v)
+        ldir = v / np.sqrt(r2)[:, None]
+        e = rig.intensity * rig.gains[led] * rig.emission(led, -ldir) / r2
+        targets = np.broadcast_to(led_pos, p.shape)
+    else:
+        v = led_pos - scene.centre_mm
+        r2 = float(v @ v)
+        ldir = np.broadcast_to(v / np.sqrt(r2), p.shape)
+        e = np.full(len(p), rig.intensity * rig.gains[led] * rig.emission(led, -ldir[:1])[0] / r2)
+        targets = p + ldir * DISTANT_RANGE_MM
+    cos = np.clip(np.einsum("ij,ij->i", n, ldir), 0.0, None)
+    lit = cos > 0
+    visible = np.zeros(len(p), bool)
+    visible[lit] = ~scene.occluded(p[lit], targets[lit])
+    irradiance = e * cos * visible
+    albedo = hit.albedo[m]
+    value = albedo * (irradiance[:, None] if albedo.ndim == 2 else irradiance)
+    if scene.specular is not None:
+        view = -p / np.linalg.norm(p, axis=1, keepdims=True)
+        half = ldir + view
+        half /= np.linalg.norm(half, axis=1, keepdims=True)
+        lobe = scene.specular.ks * np.power(
+            np.clip(np.einsum("ij,ij->i", n, half), 0.0, None), scene.specular.shininess)
+        spec = lobe * irradiance
+        value = value + (spec[:, None] if albedo.ndim == 2 else spec)
+    out[m] = value
+    return out
+
+
+class Renderer:
+    """Renders `scene` under `rig` through `camera` for any vector of LED drive weights."""
+
+    def __init__(self, scene: Scene, rig: SimRig, camera: CameraModel, ambient: float = 0.0,
+                 light_model: str = "near", band_rows: int = DEFAULT_BAND_ROWS,
+                 basis_max_pixels: int = BASIS_MAX_PIXELS) -> None:
+        if light_model not in LIGHT_MODELS:
+            raise ValueError(f"light model must be one of {LIGHT_MODELS}, got {light_model!r}")
+        if ambient < 0:
+            raise ValueError(f"ambient must be >= 0, got {ambient}")
+        self.scene, self.rig, self.camera = scene, rig, camera
+        self.ambient, self.light_model, self.band_rows = ambient, light_model, band_rows
+        self._use_basis = camera.width * camera.height <= basis_max_pixels
+        self._hit: Hit | None = None
+        self._basis: dict[int, np.ndarray] = {}
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        hw = (self.camera.height, self.camera.width)
+        return hw + (3,) if self.scene.channels == 3 else hw
+
+    def _full_hit(self) -> Hit:
+        if self._hit is None:
+            self._hit = trace(self.scene, self.camera)
+        return self._hit
+
+    def led_image(self, led: int) -> np.ndarray:
+        """Image of LED `led` alone at drive level 1, no ambient (cached)."""
+        if led not in self._basis:
+            self._basis[led] = shade(self.scene, self.rig, self._full_hit(), led,
+                                     self.light_model).reshape(self.shape)
+        return self._basis[led]
+
+    def _check(self, weights: Sequence[float]) -> np.ndarray:
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (self.rig.count,) or np.any(w < 0) or not np.all(np.isfinite(w)):
+            raise ValueError(f"need {self.rig.count} non-negative LED weights, got {weights!r}")
+        return w
+
+    def render(self, weights: Sequence[float]) -> np.ndarray:
+        """Noise-free linear image (float32, H x W or H x W x 3) for the LED drive `weights`."""
+        w = self._check(weights)
+        if not self._use_basis:
+            return self._render_bands(w)
+        hit = self._full_hit()
+        out = (self.ambient * hit.albedo).astype(np.float32).reshape(self.shape)
+        for led in np.flatnonzero(w):
+            out += np.float32(w[led]) * self.led_image(int(led))
+        return out
+
+    def _render_bands(self, w: np.ndarray) -> np.ndarray:
+        out = np.empty(self.shape, dtype=np.float32)
+        for top in range(0, self.camera.height, self.band_rows):
+            rows = slice(top, min(top + self.band_rows, self.camera.height))
+            hit = trace(self.scene, self.camera, rows)
+            band = (self.ambient * hit.albedo).astype(np.float32)
+            for led in np.flatnonzero(w):
+                band += np.float32(w[led]) * shade(self.scene, self.rig, hit, int(led),
+                                                   self.light_model)
+            out[rows] = band.reshape((rows.stop - rows.start,) + self.shape[1:])
+        return out
+
+
+def render_scene(scene: Scene, rig: SimRig, camera: CameraModel, led_weights: Sequence[float],
+                 ambient: float = 0.0, light_model: str = "near") -> np.ndarray:
+    """One noise-free linear render (see `Renderer` to render many weightings of one scene)."""
+    return Renderer(scene, rig, camera, ambient, light_model).render(led_weights)

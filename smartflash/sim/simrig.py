@@ -1,0 +1,100 @@
+"""The simulated LED ring: near point lights with per-LED gain and cos^mu emission.
+
+Ring order and placement follow the shipped config ([leds] and [rig]): LED 0 at 12 o'clock,
+clockwise as seen from the subject (so counter-clockwise in the camera's own view), on a ring of
+`ring_radius_mm` around the optical axis, `ring_offset_mm` in front of the optical centre
+(camera frame, +z). Each LED emits I * gain * cos^mu(angle to its axis) per unit solid angle
+(the usual model of an LED's radiation pattern; mu = 1 is a Lambertian emitter), aimed at the
+working distance on the optical axis.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from smartflash.core.rigfile import Led, Rig, save_rig
+from smartflash.sim.camera_model import CameraModel
+
+DEFAULT_RADIUS_MM = 45.0
+DEFAULT_OFFSET_MM = 45.0
+DEFAULT_WORKING_DISTANCE_MM = 300.0
+# Radiant intensity in "scene value x mm^2": a Lambertian patch of albedo 1 facing an LED on
+# axis at the working distance reads 0.8 of full scale at the reference exposure.
+DEFAULT_INTENSITY = 0.8 * (DEFAULT_WORKING_DISTANCE_MM - DEFAULT_OFFSET_MM) ** 2
+
+
+@dataclass(frozen=True)
+class SimRig:
+    """LED positions (N, 3) mm and unit axes (N, 3) in the camera frame, gains, mu, intensity."""
+
+    positions_mm: np.ndarray
+    axes: np.ndarray
+    gains: np.ndarray
+    mu: float = 1.0
+    intensity: float = DEFAULT_INTENSITY
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.positions_mm)
+        if np.shape(self.positions_mm) != (n, 3) or np.shape(self.axes) != (n, 3):
+            raise ValueError("positions_mm and axes must both be (N, 3)")
+        if np.shape(self.gains) != (n,):
+            raise ValueError(f"gains must have one entry per LED ({n})")
+
+    @property
+    def count(self) -> int:
+        return len(self.positions_mm)
+
+    @classmethod
+    def ring(cls, count: int = 8, radius_mm: float = DEFAULT_RADIUS_MM,
+             offset_mm: float = DEFAULT_OFFSET_MM,
+             working_distance_mm: float = DEFAULT_WORKING_DISTANCE_MM,
+             gain_spread: float = 0.1, mu: float = 1.0, intensity: float = DEFAULT_INTENSITY,
+             seed: int = 0) -> SimRig:
+        """A ring of `count` LEDs; gains drawn uniformly in 1 +- `gain_spread` from `seed`."""
+        if count < 1 or radius_mm < 0:
+            raise ValueError(f"need count >= 1 and radius >= 0, got {count}, {radius_mm}")
+        phi = np.arange(count) * (2.0 * np.pi / count)
+        pos = np.stack([-radius_mm * np.sin(phi), -radius_mm * np.cos(phi),
+                        np.full(count, float(offset_mm))], axis=1)
+        target = np.array([0.0, 0.0, float(working_distance_mm)])
+        axes = target - pos
+        axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+        rng = np.random.default_rng(seed)
+        gains = 1.0 + gain_spread * rng.uniform(-1.0, 1.0, count)
+        return cls(pos, axes, gains, float(mu), float(intensity))
+
+    @classmethod
+    def from_config(cls, rig_config: Any, count: int = 8, **kwargs: Any) -> SimRig:
+        """A ring from the [rig] config section (an object or mapping with ring_radius_mm,
+        ring_offset_mm, working_distance_mm); `count` is normally len(config.leds.pins)."""
+        get = (rig_config.get if isinstance(rig_config, Mapping)
+               else lambda key, default: getattr(rig_config, key, default))
+        return cls.ring(count=count,
+                        radius_mm=float(get("ring_radius_mm", DEFAULT_RADIUS_MM)),
+                        offset_mm=float(get("ring_offset_mm", DEFAULT_OFFSET_MM)),
+                        working_distance_mm=float(get("working_distance_mm",
+                                                      DEFAULT_WORKING_DISTANCE_MM)),
+                        **kwargs)
+
+    def emission(self, led: int, directions: np.ndarray) -> np.ndarray:
+        """cos^mu anisotropy of LED `led` toward unit directions (..., 3) leaving the LED."""
+        c = np.clip(directions @ self.axes[led], 0.0, None)
+        return c if self.mu == 1.0 else np.power(c, self.mu)
+
+    def to_rig(self, camera: CameraModel, **extra: Any) -> Rig:
+        """The rig-file record (true intrinsics and LEDs) of DESIGN.md; `extra` adds top-level
+        keys (e.g. a board or mirror pose)."""
+        leds = [Led(position_mm=p.copy(), gain=float(g), axis=a.copy(), mu=self.mu)
+                for p, a, g in zip(self.positions_mm, self.axes, self.gains, strict=True)]
+        meta = {"simulated": {"intensity": self.intensity, **self.extra}, **extra}
+        return Rig(K=camera.K, dist=camera.dist, leds=leds, extra=meta)
+
+    def save(self, path: str | Path, camera: CameraModel, **extra: Any) -> Path:
+        """Write rig.json (true values) atomically."""
+        return save_rig(path, self.to_rig(camera, **extra))
