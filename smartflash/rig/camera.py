@@ -1,0 +1,498 @@
+"""The real camera: a python-gphoto2 adapter keeping one camera session open.
+
+Opening a camera over PTP costs seconds (the prototype re-opened it per frame: 15 s for four
+LEDs), so one session stays open across captures and `reconnect()` re-opens it after a
+disconnect or the camera's sleep. gphoto2 is imported inside `open()`: libgphoto2 picks its
+port drivers when the module is first imported, and the simulation points it at the bundled
+virtual camera (`VCAMERADIR`) before that happens.
+
+Error codes are libgphoto2's (gphoto2-result.h, gphoto2-port-result.h); the PTP event code
+0x400A "StoreFull" is from PIMA 15740 (PTP) section 12.5.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from types import ModuleType, TracebackType
+from typing import Any, Literal, TypeVar
+
+from smartflash.rig.camera_api import (
+    CameraBusyError,
+    CameraClaimedError,
+    CameraDisconnectedError,
+    CameraError,
+    CameraNotFoundError,
+    CameraSettings,
+    CameraStorageFullError,
+    CameraTimeoutError,
+    CapturedFile,
+)
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+# libgphoto2 result codes (gphoto2-result.h, gphoto2-port-result.h)
+GP_ERROR = -1
+GP_ERROR_BAD_PARAMETERS = -2
+GP_ERROR_NO_MEMORY = -3
+GP_ERROR_UNKNOWN_PORT = -5
+GP_ERROR_NOT_SUPPORTED = -6
+GP_ERROR_IO = -7
+GP_ERROR_TIMEOUT = -10
+GP_ERROR_IO_READ = -34
+GP_ERROR_IO_WRITE = -35
+GP_ERROR_IO_USB_FIND = -52
+GP_ERROR_IO_USB_CLAIM = -53
+GP_ERROR_MODEL_NOT_FOUND = -105
+GP_ERROR_FILE_NOT_FOUND = -108
+GP_ERROR_CAMERA_BUSY = -110
+GP_ERROR_NO_SPACE = -115
+
+_NOT_FOUND_AT_OPEN = {GP_ERROR_MODEL_NOT_FOUND, GP_ERROR_IO_USB_FIND, GP_ERROR_UNKNOWN_PORT,
+                      GP_ERROR_FILE_NOT_FOUND}
+_DISCONNECTED = {GP_ERROR_IO, GP_ERROR_IO_USB_FIND, GP_ERROR_IO_READ, GP_ERROR_IO_WRITE}
+_STORE_FULL_EVENT = re.compile(r"PTP Event 400a\b", re.IGNORECASE)
+
+MSG_NOT_FOUND = "no camera found: check the USB cable and that the camera is on"
+MSG_CLAIMED = (
+    "could not claim the camera's USB device: another program holds it, usually the desktop's "
+    "photo importer gvfs-gphoto2-volume-monitor or another gphoto2. Fix: "
+    "'systemctl --user mask --now gvfs-gphoto2-volume-monitor.service' (for all users: "
+    "'sudo systemctl --global mask gvfs-gphoto2-volume-monitor.service'), or close the other "
+    "program; then switch the camera off and on"
+)
+MSG_STORE_FULL = (
+    "the camera's store is full: free space on the card, or capture to the camera's memory "
+    "(capture_target = \"sdram\") and delete each image after download"
+)
+
+
+def camera_error(code: int, detail: str, operation: str, *, opened: bool) -> CameraError:
+    """The typed error, with a message a user can act on, for libgphoto2 result `code`.
+
+    `opened` tells a camera that is missing at open (not found) from one that went away
+    mid-session (disconnected): libgphoto2 reports both as -52.
+    """
+    cause = f" (libgphoto2 {code}: {detail})"
+    if not opened and code in _NOT_FOUND_AT_OPEN:
+        return CameraNotFoundError(MSG_NOT_FOUND + cause)
+    if code == GP_ERROR_IO_USB_CLAIM:
+        return CameraClaimedError(MSG_CLAIMED + cause)
+    if code == GP_ERROR_CAMERA_BUSY:
+        return CameraBusyError(
+            f"camera busy during {operation} (still writing, focusing or showing a menu): "
+            "use manual focus, leave the menus and try again" + cause)
+    if opened and code in _DISCONNECTED:
+        return CameraDisconnectedError(
+            f"camera disconnected during {operation}: check the USB cable and that the camera "
+            "has not switched itself off (auto power off)" + cause)
+    if code == GP_ERROR_TIMEOUT:
+        return CameraTimeoutError(
+            f"camera did not answer in time during {operation}: check the cable, "
+            "then switch the camera off and on" + cause)
+    if code == GP_ERROR_NO_SPACE or (operation == "capture" and code == GP_ERROR_NO_MEMORY):
+        # ptp2 answers a StoreFull event during capture with GP_ERROR_NO_MEMORY.
+        return CameraStorageFullError(MSG_STORE_FULL + cause)
+    return CameraError(f"camera error during {operation}" + cause)
+
+
+def parse_seconds(text: str) -> float | None:
+    """An exposure time in seconds from a camera's spelling ("1/60", "0.0100s", '30"', "2.5").
+
+    None for what is not a time ("bulb", "auto").
+    """
+    value = text.strip().lower().rstrip('s"').strip()
+    try:
+        if "/" in value:
+            numerator, denominator = value.split("/", 1)
+            return float(numerator) / float(denominator)
+        return float(value)
+    except (ValueError, ZeroDivisionError):
+        return None
+
+
+def _number(text: str) -> float | None:
+    """The first number in `text` ("f/5.6" -> 5.6, "ISO 100" -> 100)."""
+    match = re.search(r"\d+(?:\.\d+)?", text)
+    return float(match.group()) if match else None
+
+
+def _exact(value: str, choices: Sequence[str]) -> str | None:
+    wanted = value.strip().lower()
+    return next((c for c in choices if c.strip().lower() == wanted), None)
+
+
+def _match_numeric(value: str, choices: Sequence[str], parse: Callable[[str], float | None],
+                   rel_tol: float) -> str | None:
+    """The choice whose parsed value equals the wanted one within `rel_tol` (1/3 stops differ
+    by about 26 %, so a few percent never picks a neighbour)."""
+    if found := _exact(value, choices):
+        return found
+    wanted = parse(value)
+    if wanted is None or wanted <= 0:
+        return None
+    for choice in choices:
+        got = parse(choice)
+        if got is not None and abs(got - wanted) <= rel_tol * wanted:
+            return choice
+    return None
+
+
+def match_shutter_speed(value: str, choices: Sequence[str]) -> str | None:
+    """The camera's spelling of exposure time `value` ("1/100" matches "0.0100s")."""
+    return _match_numeric(value, choices, parse_seconds, 0.05)
+
+
+def match_aperture(value: str, choices: Sequence[str]) -> str | None:
+    """The camera's spelling of f-number `value` ("8" matches "f/8" and "8.0")."""
+    return _match_numeric(value, choices, _number, 0.01)
+
+
+def match_iso(value: str, choices: Sequence[str]) -> str | None:
+    """The camera's spelling of ISO `value` ("100" matches "ISO 100"; "auto" matches "Auto")."""
+    return _match_numeric(value, choices, _number, 0.0)
+
+
+_TARGET_WORDS = {"sdram": ("internal ram", "sdram", "ram"), "card": ("memory card", "card")}
+
+
+def match_capture_target(value: str, choices: Sequence[str]) -> str | None:
+    """The camera's spelling of "sdram" (camera memory) or "card"."""
+    if found := _exact(value, choices):
+        return found
+    for word in _TARGET_WORDS.get(value.strip().lower(), ()):
+        found = next((c for c in choices if word in c.lower()), None)
+        if found:
+            return found
+    return None
+
+
+def _format_kind(choice: str) -> tuple[bool, bool]:
+    """(has raw, has jpeg) for an image-format choice of Canon, Nikon or Sony spelling."""
+    text = choice.lower()
+    has_raw = any(word in text for word in ("raw", "nef", "cr2", "cr3", "arw"))
+    has_jpeg = any(word in text for word in ("jpeg", "jpg", "fine", "normal", "basic",
+                                             "standard"))
+    return has_raw, has_jpeg
+
+
+def match_image_format(value: str, choices: Sequence[str]) -> str | None:
+    """The best choice for "jpeg", "raw" or "raw+jpeg": full-size raw, large fine JPEG."""
+    if found := _exact(value, choices):
+        return found
+    wanted = {"jpeg": (False, True), "raw": (True, False), "raw+jpeg": (True, True)}.get(
+        value.strip().lower().replace(" ", ""))
+    if wanted is None:
+        return None
+    fitting = [c for c in choices if _format_kind(c) == wanted]
+
+    def rank(choice: str) -> tuple[int, int, int]:
+        text = choice.lower()
+        reduced_raw = bool(re.search(r"\b[ms]raw|raw ?[ms]\b", text))
+        return (int(reduced_raw), -int("large" in text or "fine" in text), len(text))
+
+    return min(fitting, key=rank) if fitting else None
+
+
+@dataclass(frozen=True)
+class _Setting:
+    field: str                      # CameraSettings attribute
+    label: str                      # for messages
+    names: tuple[str, ...]          # widget names, first found wins
+    match: Callable[[str, Sequence[str]], str | None]
+
+
+_SETTINGS = (
+    _Setting("capture_target", "capture target", ("capturetarget",), match_capture_target),
+    _Setting("image_format", "image format", ("imageformat", "imagequality"),
+             match_image_format),
+    _Setting("shutter_speed", "shutter speed", ("shutterspeed", "shutterspeed2"),
+             match_shutter_speed),
+    _Setting("iso", "ISO", ("iso", "isospeed"), match_iso),
+    _Setting("aperture", "aperture", ("aperture", "f-number", "fnumber"), match_aperture),
+)
+
+
+class GPhotoCamera:
+    """One camera on USB through python-gphoto2 (the `Camera` protocol of `camera_api`).
+
+    capture_mode "trigger" fires the shutter and waits for the camera's FILE_ADDED event
+    under a deadline of twice the exposure plus `margin_s` (long-exposure noise reduction
+    doubles the time); "capture" uses libgphoto2's blocking capture, whose timeouts are the
+    driver's. A camera that cannot trigger falls back to "capture".
+    """
+
+    def __init__(self, port: str | None = None, *,
+                 capture_mode: Literal["trigger", "capture"] = "trigger",
+                 margin_s: float = 10.0, unknown_exposure_s: float = 30.0,
+                 busy_retries: int = 4, busy_backoff_s: float = 0.2) -> None:
+        if capture_mode not in ("trigger", "capture"):
+            raise ValueError(f"capture_mode must be 'trigger' or 'capture', not {capture_mode!r}")
+        self.port = port
+        self.capture_mode = capture_mode
+        self.margin_s = margin_s
+        self.unknown_exposure_s = unknown_exposure_s
+        self.busy_retries = busy_retries
+        self.busy_backoff_s = busy_backoff_s
+        self._lock = threading.RLock()
+        self._gp: ModuleType | None = None
+        self._camera: Any = None
+        self._settings: CameraSettings | None = None
+        self._exposure_s: float | None = None
+        self._trigger = capture_mode == "trigger"
+
+    # -- session -------------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Open the camera session (a no-op when it is open)."""
+        with self._lock:
+            if self._camera is not None:
+                return
+            import gphoto2 as gp  # late: VCAMERADIR must be set before the first import
+
+            self._gp = gp
+            camera = gp.Camera()
+            try:
+                if self.port is not None:
+                    ports = gp.PortInfoList()
+                    ports.load()
+                    camera.set_port_info(ports[ports.lookup_path(self.port)])
+                camera.init()
+            except gp.GPhoto2Error as err:
+                raise camera_error(err.code, err.string, "open", opened=False) from err
+            self._camera = camera
+            self._trigger = self.capture_mode == "trigger"
+            self._exposure_s = self._read_exposure(self._call("open", camera.get_config))
+            log.info("camera open: %s", self._abilities_model())
+
+    def close(self) -> None:
+        """End the session; errors from a camera that is already gone are only logged."""
+        with self._lock:
+            camera, self._camera = self._camera, None
+            if camera is None:
+                return
+            try:
+                camera.exit()
+            except self._gp.GPhoto2Error as err:  # type: ignore[union-attr]
+                log.debug("camera exit failed (camera gone?): %s", err)
+
+    def reconnect(self) -> list[str]:
+        """Close and re-open (after a disconnect or sleep); re-applies the last settings.
+
+        Returns the warnings of re-applying them.
+        """
+        with self._lock:
+            self.close()
+            self.open()
+            return self.configure(self._settings) if self._settings is not None else []
+
+    def __enter__(self) -> GPhotoCamera:
+        self.open()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._camera is not None
+
+    # -- settings ------------------------------------------------------------------------
+
+    def configure(self, settings: CameraSettings) -> list[str]:
+        """Apply what the camera offers; one warning (also logged) per setting it cannot take."""
+        with self._lock:
+            camera = self._require_open()
+            config = self._call("configure", camera.get_config)
+            warnings = []
+            for setting in _SETTINGS:
+                value = getattr(settings, setting.field)
+                if value is None:
+                    continue
+                warning = self._apply(config, setting, str(value))
+                if warning:
+                    log.warning("%s", warning)
+                    warnings.append(warning)
+            self._settings = settings
+            self._exposure_s = self._read_exposure(config)
+            return warnings
+
+    def _apply(self, config: Any, setting: _Setting, value: str) -> str | None:
+        gp = self._gp
+        assert gp is not None
+        found = self._find_widget(config, setting.names)
+        if found is None:
+            return (f"camera has no {setting.label} setting ({' / '.join(setting.names)}): "
+                    f"{value!r} not applied, the camera keeps its own")
+        name, widget = found
+        current = widget.get_value()
+        if widget.get_readonly():
+            return f"camera's {setting.label} is read-only: keeps {current!r}, not {value!r}"
+        if widget.get_type() in (gp.GP_WIDGET_RADIO, gp.GP_WIDGET_MENU):
+            choices = [str(c) for c in widget.get_choices()]
+            choice = setting.match(value, choices)
+            if choice is None:
+                return (f"{setting.label} {value!r} is not among the camera's choices "
+                        f"({', '.join(choices)}): keeps {current!r}")
+        else:
+            choice = value
+        if choice == current:
+            return None
+        widget.set_value(choice)
+        try:
+            self._call("configure", self._camera.set_single_config, name, widget)
+        except CameraError as err:
+            cause = err.__cause__
+            if getattr(cause, "code", None) in (GP_ERROR_NOT_SUPPORTED, GP_ERROR_BAD_PARAMETERS):
+                return f"camera refused {setting.label} {choice!r}: keeps {current!r} ({cause})"
+            raise
+        log.info("camera %s: %s", setting.label, choice)
+        return None
+
+    def _find_widget(self, config: Any, names: Sequence[str]) -> tuple[str, Any] | None:
+        gp = self._gp
+        assert gp is not None
+        for name in names:
+            try:
+                return name, config.get_child_by_name(name)
+            except gp.GPhoto2Error:
+                continue
+        return None
+
+    def _current(self, config: Any, names: Sequence[str]) -> str | None:
+        found = self._find_widget(config, names)
+        return None if found is None else str(found[1].get_value())
+
+    def _read_exposure(self, config: Any) -> float | None:
+        shutter = next(s for s in _SETTINGS if s.field == "shutter_speed")
+        current = self._current(config, shutter.names)
+        return None if current is None else parse_seconds(current)
+
+    # -- capture -------------------------------------------------------------------------
+
+    def capture_deadline_s(self) -> float:
+        """Seconds a capture may take: twice the exposure (noise reduction) plus the margin."""
+        exposure = self._exposure_s if self._exposure_s is not None else self.unknown_exposure_s
+        return 2.0 * exposure + self.margin_s
+
+    def capture(self) -> CapturedFile:
+        """Expose one frame; returns once the exposure is over and the file is on the camera."""
+        with self._lock:
+            camera = self._require_open()
+            gp = self._gp
+            assert gp is not None
+            if self._trigger:
+                self._drain_events()
+                try:
+                    self._call("capture", camera.trigger_capture)
+                except CameraError as err:
+                    if getattr(err.__cause__, "code", None) != GP_ERROR_NOT_SUPPORTED:
+                        raise
+                    log.info("camera cannot trigger: using blocking capture")
+                    self._trigger = False
+                else:
+                    return self._wait_for_file(time.monotonic() + self.capture_deadline_s())
+            path = self._call("capture", camera.capture, gp.GP_CAPTURE_IMAGE)
+            return CapturedFile(folder=path.folder, name=path.name)
+
+    def _wait_for_file(self, deadline: float) -> CapturedFile:
+        gp = self._gp
+        assert gp is not None
+        while (remaining := deadline - time.monotonic()) > 0:
+            timeout_ms = max(1, int(min(remaining, 0.5) * 1000))
+            event, data = self._call("capture", self._camera.wait_for_event, timeout_ms)
+            if event == gp.GP_EVENT_FILE_ADDED:
+                return CapturedFile(folder=data.folder, name=data.name)
+            if event == gp.GP_EVENT_UNKNOWN and _STORE_FULL_EVENT.search(str(data)):
+                raise CameraStorageFullError(MSG_STORE_FULL + f" (camera event: {data})")
+        raise CameraTimeoutError(
+            f"no image from the camera within {self.capture_deadline_s():.1f} s of the trigger "
+            f"(twice the exposure plus {self.margin_s:.1f} s): check the camera's focus mode "
+            "(use manual focus) and that it is not showing a menu")
+
+    def _drain_events(self) -> None:
+        """Consume queued events so a stale FILE_ADDED is not taken for this capture's file."""
+        gp = self._gp
+        assert gp is not None
+        for _ in range(100):
+            event, data = self._call("capture", self._camera.wait_for_event, 1)
+            if event == gp.GP_EVENT_TIMEOUT:
+                return
+            if event == gp.GP_EVENT_FILE_ADDED:
+                log.warning("late image %s/%s left on the camera", data.folder, data.name)
+
+    def download(self, captured: CapturedFile) -> bytes:
+        """The file's bytes, as the camera stores them."""
+        with self._lock:
+            camera = self._require_open()
+            gp = self._gp
+            assert gp is not None
+            camera_file = self._call("download", camera.file_get, captured.folder,
+                                     captured.name, gp.GP_FILE_TYPE_NORMAL)
+            return bytes(memoryview(camera_file.get_data_and_size()))
+
+    def delete(self, captured: CapturedFile) -> None:
+        """Delete the file from the camera; one already gone (camera memory) is not an error."""
+        with self._lock:
+            camera = self._require_open()
+            try:
+                self._call("delete", camera.file_delete, captured.folder, captured.name)
+            except CameraError as err:
+                if getattr(err.__cause__, "code", None) != GP_ERROR_FILE_NOT_FOUND:
+                    raise
+                log.debug("%s/%s already gone from the camera", captured.folder, captured.name)
+
+    # -- description ---------------------------------------------------------------------
+
+    def summary(self) -> dict[str, Any]:
+        """Model, serial, lens, manufacturer and current settings, for the session manifest."""
+        with self._lock:
+            camera = self._require_open()
+            gp = self._gp
+            assert gp is not None
+            config = self._call("summary", camera.get_config)
+            return {
+                "manufacturer": self._current(config, ("manufacturer",)),
+                "model": self._current(config, ("cameramodel", "model"))
+                or self._abilities_model(),
+                "driver_model": self._abilities_model(),
+                "serial": self._current(config, ("serialnumber", "eosserialnumber")),
+                "lens": self._current(config, ("lensname", "lens")),
+                "firmware": self._current(config, ("deviceversion",)),
+                "port": camera.get_port_info().get_path(),
+                "libgphoto2": gp.gp_library_version(gp.GP_VERSION_SHORT)[0],
+                "settings": {s.field: self._current(config, s.names) for s in _SETTINGS},
+            }
+
+    def _abilities_model(self) -> str:
+        return str(self._require_open().get_abilities().model)
+
+    # -- plumbing ------------------------------------------------------------------------
+
+    def _require_open(self) -> Any:
+        if self._camera is None:
+            raise CameraError("camera is not open: call open() first")
+        return self._camera
+
+    def _call(self, operation: str, function: Callable[..., T], *args: Any) -> T:
+        """Call libgphoto2, retrying "busy" with exponential backoff, mapping its errors."""
+        gp = self._gp
+        assert gp is not None
+        attempt = 0
+        while True:
+            try:
+                return function(*args)
+            except gp.GPhoto2Error as err:
+                if err.code != GP_ERROR_CAMERA_BUSY or attempt >= self.busy_retries:
+                    raise camera_error(err.code, err.string, operation, opened=True) from err
+                delay = self.busy_backoff_s * 2**attempt
+                log.debug("camera busy during %s, retrying in %.2f s", operation, delay)
+                time.sleep(delay)
+                attempt += 1
