@@ -29,6 +29,7 @@ def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO],
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
+            os.fchmod(handle.fileno(), 0o644)  # mkstemp's 0600 would hide files from readers
             writer(handle)
             handle.flush()
             os.fsync(handle.fileno())

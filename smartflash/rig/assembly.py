@@ -10,6 +10,7 @@ from __future__ import annotations
 from gpiozero.pins import Factory
 
 from smartflash.core.config import Config
+from smartflash.rig.camera import GPhotoCamera
 from smartflash.rig.camera_api import CameraSettings
 from smartflash.rig.capture import CycleSettings
 from smartflash.rig.leds import LedRing
@@ -34,3 +35,8 @@ def camera_settings(config: Config) -> CameraSettings:
 def cycle_settings(config: Config) -> CycleSettings:
     return CycleSettings(settle_s=config.leds.settle_s,
                          delete_after_download=config.camera.delete_after_download)
+
+
+def build_camera(config: Config) -> GPhotoCamera:
+    """The USB camera through python-gphoto2 (not opened yet)."""
+    return GPhotoCamera(margin_s=config.camera.capture_timeout_s)

@@ -1,0 +1,89 @@
+"""`smartflash capture`: one capture cycle (ambient + one frame per LED) into a new session."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from gpiozero.pins import Factory
+
+from smartflash.core.config import ConfigError, load_config
+from smartflash.core.session import SessionStore
+from smartflash.rig import safety
+from smartflash.rig.assembly import build_camera, build_ring, camera_settings, cycle_settings
+from smartflash.rig.camera_api import Camera, CameraError
+from smartflash.rig.capture import CaptureError, run_capture_cycle
+from smartflash.rig.leds import LedRing
+
+log = logging.getLogger("smartflash.capture")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "capture", help="run one capture cycle into a new session folder",
+        description="Capture an ambient frame and one frame per LED into a new session folder "
+                    "under DATA_ROOT/sessions (or --out) and print that folder.")
+    parser.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
+    parser.add_argument("--out", metavar="DIR", help="data root to write under "
+                        "(default: storage.data_root of the config)")
+    parser.add_argument("--simulate", action="store_true",
+                        help="use mock GPIO pins and the simulated camera instead of hardware")
+    parser.add_argument("--scene", default="sphere",
+                        help="with --simulate: the scene in front of the camera")
+    parser.add_argument("--size", default="648x432", metavar="WxH",
+                        help="with --simulate: the simulated sensor size")
+    parser.set_defaults(func=run)
+
+
+def _simulated_devices(config, scene: str, size: str) -> tuple[Factory, Camera]:
+    """MockFactory pins and the twin's camera, which sees whichever LED pins are high."""
+    from gpiozero.pins.mock import MockFactory
+
+    from smartflash.sim.camera import build_simulated_camera
+
+    width, height = (int(v) for v in size.lower().split("x"))
+    factory = MockFactory()
+    pins = list(config.leds.pins)
+    on_level = 1 if config.leds.active_high else 0
+
+    def led_levels() -> list[float]:
+        return [float(factory.pin(pin).state == on_level) for pin in pins]
+
+    camera = build_simulated_camera(config, led_levels, scene=scene, size=(width, height))
+    return factory, camera
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = load_config(args.config)
+    except ConfigError as err:
+        log.error("%s", err)
+        return 2
+    if args.simulate:
+        factory, camera = _simulated_devices(config, args.scene, args.size)
+    else:
+        factory, camera = None, build_camera(config)
+    root = Path(args.out) if args.out else config.storage.root
+    ring: LedRing | None = None
+    try:
+        ring = build_ring(config, factory)
+        safety.install(ring)
+        camera.open()
+        for warning in camera.configure(camera_settings(config)):
+            log.warning("camera: %s", warning)
+        session = SessionStore(root).create(info={"config": config.to_dict(),
+                                                  "camera": camera.summary()})
+        ring.arm()
+        run_capture_cycle(ring, camera, session, cycle_settings(config),
+                          progress=lambda k, n, label: log.info("frame %d/%d: %s", k + 1, n,
+                                                                label) if k < n else None)
+    except (CameraError, CaptureError) as err:
+        log.error("%s", err)
+        return 1
+    finally:
+        if ring is not None:
+            ring.close()
+        camera.close()
+    print(session.path)
+    return 0
