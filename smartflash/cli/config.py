@@ -1,0 +1,31 @@
+"""`smartflash config`: print the documented defaults, or check a configuration file."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from smartflash.core.config import ConfigError, default_config_text, load_config
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "config", help="print the default configuration or check a file",
+        description="Without options, print the shipped default configuration (every key "
+                    "commented). With --check, validate the file that would be used.")
+    parser.add_argument("--check", nargs="?", const="", metavar="PATH",
+                        help="validate PATH (default: the file the appliance would read)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.check is None:
+        sys.stdout.write(default_config_text())
+        return 0
+    try:
+        config = load_config(args.check or None)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"{config.source}: OK")
+    return 0
