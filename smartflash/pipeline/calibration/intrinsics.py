@@ -1,0 +1,191 @@
+"""Camera intrinsics from ChArUco board views (Zhang 2000 via cv2.calibrateCamera).
+
+Views with too few corners are skipped, views whose reprojection error stands out are rejected
+and the calibration is redone; too few views or corners that leave parts of the frame empty are
+refused with a message saying what to shoot next. The result carries the camera/lens/focal
+metadata, because a change of focus or zoom invalidates it.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from PIL import Image
+
+from smartflash.core.atomic import atomic_write_json
+from smartflash.pipeline.calibration.board import BoardSpec
+from smartflash.pipeline.calibration.detect import BoardDetection, BoardDetector
+from smartflash.pipeline.calibration.errors import CalibrationError
+from smartflash.pipeline.calibration.images import read_grey8
+
+INTRINSICS_VERSION = 1
+MIN_CORNERS = 12
+COVERAGE_GRID = (4, 3)
+# k1, k2 only: the model of a DSLR prime; tangential terms trade off against the principal point.
+DEFAULT_FLAGS = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
+
+
+@dataclass
+class ViewResult:
+    """One board view used (or rejected) by the calibration."""
+
+    path: str
+    corners: int
+    rms_px: float | None = None
+    rvec: list[float] | None = None
+    tvec: list[float] | None = None
+    rejected: str | None = None
+
+
+@dataclass
+class Intrinsics:
+    """K, distortion (OpenCV order), image size, fit quality and camera metadata."""
+
+    K: np.ndarray
+    dist: np.ndarray
+    image_size: tuple[int, int]
+    rms_px: float = 0.0
+    views: list[ViewResult] = field(default_factory=list)
+    camera: dict[str, Any] = field(default_factory=dict)
+    date: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        return {"version": INTRINSICS_VERSION, "kind": "intrinsics",
+                "K": np.asarray(self.K, float).tolist(),
+                "dist": np.asarray(self.dist, float).ravel().tolist(),
+                "image_size": list(self.image_size), "rms_px": self.rms_px,
+                "camera": self.camera, "date": self.date,
+                "views": [vars(v) for v in self.views]}
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        return atomic_write_json(path, self.to_json())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Intrinsics:
+        """Read an intrinsics file, or any rig/calibration file with K and dist."""
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+            K = np.asarray(data["K"], float)
+            dist = np.asarray(data.get("dist", [0.0] * 5), float).ravel()
+        except FileNotFoundError:
+            raise CalibrationError(f"{path}: intrinsics file not found") from None
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise CalibrationError(f"{path}: not an intrinsics file ({err})") from None
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or not np.all(np.isfinite(dist)):
+            raise CalibrationError(f"{path}: K must be 3x3 and K/dist finite")
+        size = data.get("image_size") or [0, 0]
+        return cls(K=K, dist=dist, image_size=(int(size[0]), int(size[1])),
+                   rms_px=float(data.get("rms_px", 0.0)), camera=dict(data.get("camera", {})),
+                   date=str(data.get("date", "")))
+
+
+def camera_metadata(path: Path) -> dict[str, Any]:
+    """Camera model, lens and focal length from EXIF where the file has them."""
+    try:
+        exif = Image.open(path).getexif()
+    except OSError:
+        return {}
+    sub = exif.get_ifd(0x8769)
+    meta: dict[str, Any] = {}
+    for key, tag, source in (("make", 0x010F, exif), ("model", 0x0110, exif),
+                             ("lens", 0xA434, sub), ("focal_length_mm", 0x920A, sub)):
+        if tag in source:
+            value = source[tag]
+            meta[key] = float(value) if key == "focal_length_mm" else str(value).strip("\0 ")
+    return meta
+
+
+def _coverage_gaps(detections: Sequence[BoardDetection], size: tuple[int, int]) -> list[str]:
+    """Names of the coverage-grid cells of the frame that no corner falls in."""
+    cols, rows = COVERAGE_GRID
+    hit = np.zeros((rows, cols), bool)
+    for det in detections:
+        cx = np.clip((det.image_points[:, 0] / size[0] * cols).astype(int), 0, cols - 1)
+        cy = np.clip((det.image_points[:, 1] / size[1] * rows).astype(int), 0, rows - 1)
+        hit[cy, cx] = True
+    names_y = ["top", "middle", "bottom"] if rows == 3 else [f"row {r}" for r in range(rows)]
+    return [f"{names_y[r]} {'left' if c < cols / 2 else 'right'} (cell {c},{r})"
+            for r in range(rows) for c in range(cols) if not hit[r, c]]
+
+
+def _tilt_deg(rvec: np.ndarray) -> float:
+    R, _ = cv2.Rodrigues(rvec)
+    return float(np.degrees(np.arccos(np.clip(abs(R[2, 2]), 0.0, 1.0))))
+
+
+def calibrate_intrinsics(image_paths: Sequence[str | os.PathLike[str]], board: BoardSpec, *,
+                         min_views: int = 6, flags: int = DEFAULT_FLAGS,
+                         outlier_factor: float = 3.0, camera: dict[str, Any] | None = None
+                         ) -> Intrinsics:
+    """Calibrate from board views; raises CalibrationError saying which views or shots are missing.
+
+    A view is rejected when its rms exceeds `outlier_factor` x the median view rms (and 0.5 px);
+    the calibration is then repeated without it.
+    """
+    detector = BoardDetector(board)
+    views: list[ViewResult] = []
+    used: list[tuple[Path, BoardDetection]] = []
+    size: tuple[int, int] | None = None
+    for raw in image_paths:
+        path = Path(raw)
+        det = detector.detect(read_grey8(path))
+        if size is None:
+            size = det.image_size
+        elif det.image_size != size:
+            raise CalibrationError(f"{path}: image size {det.image_size} differs from the "
+                                   f"first view's {size}")
+        if len(det) < MIN_CORNERS:
+            views.append(ViewResult(str(path), len(det), rejected=f"only {len(det)} corners"))
+            continue
+        used.append((path, det))
+    if size is None:
+        raise CalibrationError("intrinsics: no images given")
+    if len(used) < min_views:
+        missing = [v.path for v in views]
+        raise CalibrationError(
+            f"intrinsics: {len(used)} usable board views, need {min_views}; "
+            + (f"no board found in: {', '.join(missing)}; " if missing else "")
+            + "shoot more views of the whole board, tilted 20-45 degrees in different directions")
+    gaps = _coverage_gaps([d for _, d in used], size)
+    if len(gaps) > 2:
+        raise CalibrationError("intrinsics: poor coverage, no corners in the " + "; ".join(gaps)
+                               + "; shoot views with the board in those parts of the frame")
+    rejected: dict[Path, str] = {}
+    while True:
+        active = [(p, d) for p, d in used if p not in rejected]
+        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
+            [d.object_points.astype(np.float32) for _, d in active],
+            [d.image_points.astype(np.float32) for _, d in active], size, None, None, flags=flags)
+        per_view = []
+        for (_, d), rvec, tvec in zip(active, rvecs, tvecs, strict=True):
+            proj, _ = cv2.projectPoints(d.object_points, rvec, tvec, K, dist)
+            per_view.append(float(np.sqrt(np.mean(np.sum(
+                (proj.reshape(-1, 2) - d.image_points) ** 2, axis=1)))))
+        limit = max(outlier_factor * float(np.median(per_view)), 0.5)
+        worst = int(np.argmax(per_view))
+        if per_view[worst] <= limit or len(active) <= min_views:
+            break
+        rejected[active[worst][0]] = f"rms {per_view[worst]:.3f} px > {limit:.3f} px"
+    tilts = [_tilt_deg(r) for r in rvecs]
+    if max(tilts) < 10.0:
+        raise CalibrationError(f"intrinsics: all views are nearly frontal (max tilt "
+                               f"{max(tilts):.1f} deg); shoot views tilted 20-45 degrees")
+    for path, det in used:
+        if path in rejected:
+            views.append(ViewResult(str(path), len(det), rejected=rejected[path]))
+    for (path, det), rvec, tvec, err in zip(active, rvecs, tvecs, per_view, strict=True):
+        views.append(ViewResult(str(path), len(det), rms_px=err,
+                                rvec=[float(v) for v in rvec.ravel()],
+                                tvec=[float(v) for v in tvec.ravel()]))
+    meta = camera_metadata(used[0][0])
+    meta.update(camera or {})
+    return Intrinsics(K=K, dist=dist.ravel(), image_size=size, rms_px=float(rms), views=views,
+                      camera=meta, date=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"))

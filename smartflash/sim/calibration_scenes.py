@@ -1,0 +1,516 @@
+"""Calibration scenes of the twin: a ChArUco board on a planar mirror, board views, a chrome ball.
+
+Every pixel is ray cast (several sub-pixel samples, then a small Gaussian lens blur): the
+viewing ray is intersected with the board plane; on the paper it samples OpenCV's own board
+image (cv2.aruco.CharucoBoard.generateImage) under the room light; inside the window it is
+reflected by the mirror (Snell refraction through the front surface of a second-surface
+mirror, reflection at its back, refraction out; Hecht, "Optics", ch. 4) and then sees whatever
+the reflected ray meets: the lit LED (a disc of finite radius facing along its axis, radiance
+falling as cos^(mu-1) off-axis for a cos^mu intensity pattern), the ring's PLA housing (glowing
+near the lit LED), the camera body, a ceiling lamp, or the dim room. Nothing here uses the
+calibration solver's equations; the pose generator only checks that spots land in the window.
+
+Board frame: origin at the outer top-left corner of the printed grid, x along columns, y along
+rows, z into the board; X_camera = R @ X_board + t (mm). The mirror's front surface is the
+board plane; a second-surface mirror reflects at z = thickness.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from smartflash.core.atomic import atomic_write_bytes
+from smartflash.sim.camera_model import CameraModel, Sensor, encode_image, file_extension
+from smartflash.sim.simrig import SimRig
+
+DEFAULT_SIZE = (640, 426)
+BAND_ROWS = 48
+
+
+@dataclass(frozen=True)
+class PrintedBoard:
+    """The physical board: OpenCV ChArUco layout with a centred unprinted window."""
+
+    squares_x: int = 13
+    squares_y: int = 9
+    square_mm: float = 20.0
+    marker_mm: float = 15.0
+    dictionary: str = "DICT_5X5_100"
+    legacy_pattern: bool = False
+    window_squares_x: int = 5
+    window_squares_y: int = 5
+
+    @property
+    def size_mm(self) -> tuple[float, float]:
+        return self.squares_x * self.square_mm, self.squares_y * self.square_mm
+
+    @property
+    def window_mm(self) -> tuple[float, float, float, float]:
+        """(x0, y0, x1, y1) of the window in board mm."""
+        c0 = (self.squares_x - self.window_squares_x) // 2
+        r0 = (self.squares_y - self.window_squares_y) // 2
+        s = self.square_mm
+        return (c0 * s, r0 * s, (c0 + self.window_squares_x) * s,
+                (r0 + self.window_squares_y) * s)
+
+    @property
+    def window_centre_mm(self) -> np.ndarray:
+        x0, y0, x1, y1 = self.window_mm
+        return np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+
+    def in_window(self, b: np.ndarray, inset_mm: float = 0.0) -> np.ndarray:
+        x0, y0, x1, y1 = self.window_mm
+        return ((b[..., 0] > x0 + inset_mm) & (b[..., 0] < x1 - inset_mm)
+                & (b[..., 1] > y0 + inset_mm) & (b[..., 1] < y1 - inset_mm))
+
+    def texture(self, px_per_mm: float) -> np.ndarray:
+        """The print as float32 in [0, 1] (1 = paper), window blank, pixel (i, j) covering
+        board mm [j, j+1) / px_per_mm x [i, i+1) / px_per_mm."""
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        board = cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_mm,
+                                       self.marker_mm, dictionary)
+        board.setLegacyPattern(self.legacy_pattern)
+        w_mm, h_mm = self.size_mm
+        image = board.generateImage((int(round(w_mm * px_per_mm)), int(round(h_mm * px_per_mm))),
+                                    marginSize=0, borderBits=1)
+        x0, y0, x1, y1 = (int(round(v * px_per_mm)) for v in self.window_mm)
+        image[y0:y1, x0:x1] = 255
+        return image.astype(np.float32) / 255.0
+
+    def inner_corners_mm(self) -> np.ndarray:
+        """Board-frame chessboard corners (N, 3) away from the window (what a detector can use)."""
+        s = self.square_mm
+        x0, y0, x1, y1 = self.window_mm
+        pts = [(c * s, r * s, 0.0) for r in range(1, self.squares_y)
+               for c in range(1, self.squares_x)
+               if not (x0 - s < c * s < x1 + s and y0 - s < r * s < y1 + s)]
+        return np.array(pts)
+
+
+@dataclass(frozen=True)
+class Mirror:
+    """Planar mirror under the window: first-surface (thickness 0) or second-surface."""
+
+    thickness_mm: float = 0.0
+    index: float = 1.49
+    reflectance: float = 0.9
+
+
+@dataclass(frozen=True)
+class BoardPose:
+    """Board-to-camera rigid motion: X_camera = R @ X_board + t (mm)."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Board z axis (into the board, away from the camera) in the camera frame."""
+        return self.R[:, 2]
+
+    def to_json(self) -> dict[str, Any]:
+        rvec, _ = cv2.Rodrigues(self.R)
+        return {"R": self.R.tolist(), "t_mm": self.t.tolist(),
+                "rvec": rvec.ravel().tolist(), "normal": self.normal.tolist()}
+
+
+@dataclass(frozen=True)
+class Lamp:
+    """A ceiling lamp (a bright ball) somewhere behind the camera, seen in the mirror."""
+
+    position_mm: np.ndarray
+    radius_mm: float = 40.0
+    value: float = 0.5
+
+
+@dataclass(frozen=True)
+class Look:
+    """Radiometry of the calibration set-up, in scene values (1 = full scale at the reference
+    exposure of the Sensor)."""
+
+    ambient: float = 0.6          # room light on the paper (a white patch reads albedo * this)
+    paper: float = 0.85
+    ink: float = 0.05
+    table: float = 0.3
+    room: float = 0.06            # the room seen in the mirror
+    housing: float = 0.04         # the unlit ring housing and the LEDs' dark lenses
+    body: float = 0.01            # camera body and lens front
+    body_radius_mm: float = 32.0
+    housing_width_mm: float = 14.0
+    led_radius_mm: float = 2.5
+    led_value: float = 0.75       # the lit LED seen on its axis (calibration drive level)
+    glow: float = 0.0             # PLA glow next to the lit LED, fraction of led_value
+    glow_sigma_mm: float = 7.0
+    flicker: float = 0.0          # per-frame relative spread of the room light (mains flicker)
+    supersample: int = 3
+    blur_px: float = 0.5
+
+
+def _normalise(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _disc_hit(origins: np.ndarray, dirs: np.ndarray, centre: np.ndarray, normal: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Ray/plane intersection: (distance along ray, hit points); distance <= 0 means a miss."""
+    denom = dirs @ normal
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = ((centre - origins) @ normal) / denom
+    s = np.where(np.isfinite(s), s, -1.0)
+    return s, origins + s[:, None] * dirs
+
+
+def _bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of `image` at pixel coordinates (x, y), edges clamped."""
+    h, w = image.shape
+    x = np.clip(x, 0.0, w - 1.001)
+    y = np.clip(y, 0.0, h - 1.001)
+    x0, y0 = x.astype(np.intp), y.astype(np.intp)
+    fx, fy = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
+    top = image[y0, x0] * (1 - fx) + image[y0, x0 + 1] * fx
+    bottom = image[y0 + 1, x0] * (1 - fx) + image[y0 + 1, x0 + 1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+@lru_cache(maxsize=2)
+def _subpixel_rays(camera: CameraModel, supersample: int) -> np.ndarray:
+    """Unit rays (H, s, W, s, 3) float32 through s x s sub-pixel samples of every pixel."""
+    offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
+    v = (np.arange(camera.height)[:, None] + offsets[None, :]).ravel()
+    u = (np.arange(camera.width)[:, None] + offsets[None, :]).ravel()
+    rays = np.empty((len(v), len(u), 3), np.float32)
+    for top in range(0, len(v), BAND_ROWS):
+        vv, uu = np.meshgrid(v[top:top + BAND_ROWS], u, indexing="ij")
+        rays[top:top + BAND_ROWS] = camera.rays(uu, vv)
+    return rays.reshape(camera.height, supersample, camera.width, supersample, 3)
+
+
+class CalibrationScene:
+    """The board (optionally on a mirror) at one pose in front of the rig.
+
+    The geometry (where every sub-pixel ray lands, what the mirror sends it to) is traced once;
+    each frame then only re-shades the rays leaving the mirror for the LED that is lit.
+    """
+
+    def __init__(self, camera: CameraModel, board: PrintedBoard, pose: BoardPose, rig: SimRig,
+                 mirror: Mirror | None = None, lamp: Lamp | None = None,
+                 look: Look | None = None) -> None:
+        self.camera, self.board, self.pose, self.rig = camera, board, pose, rig
+        self.mirror, self.lamp, self.look = mirror, lamp, look or Look()
+        mm_per_px = float(np.linalg.norm(pose.t)) / camera.fx
+        ppm = float(np.clip(1.5 * self.look.supersample / mm_per_px, 4.0, 24.0))
+        self._ppm = max(1, round(ppm * board.square_mm)) / board.square_mm
+        self._texture = board.texture(self._ppm)
+        self._ring_z = float(np.mean(rig.positions_mm[:, 2]))
+        radii = np.linalg.norm(rig.positions_mm[:, :2], axis=1)
+        self._ring_r = (float(radii.min()), float(radii.max()))
+        self._traced: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _trace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(room-lit values of all sub-pixel rays, indices of the rays leaving the mirror,
+        their origins, their directions)."""
+        if self._traced is None:
+            rays = _subpixel_rays(self.camera, self.look.supersample).reshape(-1, 3)
+            base = np.empty(len(rays), np.float32)
+            index, origins, dirs = [], [], []
+            chunk = 1 << 18
+            for start in range(0, len(rays), chunk):
+                part = rays[start:start + chunk].astype(float)
+                values, sel, o, d = self._shade_room(part)
+                base[start:start + chunk] = values
+                index.append(sel + start)
+                origins.append(o)
+                dirs.append(d)
+            self._traced = (base, np.concatenate(index), np.concatenate(origins),
+                            np.concatenate(dirs))
+        return self._traced
+
+    def render(self, led: int | None = None, room_scale: float = 1.0) -> np.ndarray:
+        """Noise-free scene values (float32, H x W) with LED `led` lit (None: all off);
+        `room_scale` scales the room light (flicker between frames)."""
+        if led is not None and not 0 <= led < self.rig.count:
+            raise ValueError(f"LED index {led} outside 0..{self.rig.count - 1}")
+        base, index, origins, dirs = self._trace()
+        values = base * np.float32(room_scale)
+        if led is not None and len(index):
+            reflectance = self.mirror.reflectance if self.mirror is not None else 0.0
+            lit = self._led_light(origins, dirs, led, values[index] / reflectance)
+            values[index] = reflectance * lit
+        cam, s = self.camera, self.look.supersample
+        out = values.reshape(cam.height, s, cam.width, s).mean(axis=(1, 3))
+        if self.look.blur_px > 0:
+            out = cv2.GaussianBlur(out, (0, 0), self.look.blur_px, borderType=cv2.BORDER_REFLECT)
+        return out.astype(np.float32)
+
+    def _shade_room(self, rays: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        look, R, t = self.look, self.pose.R, self.pose.t
+        n = R[:, 2]
+        values = np.full(len(rays), look.table * look.ambient, np.float32)
+        lam, hits = _disc_hit(np.zeros_like(rays), rays, t, n)
+        b = (hits - t) @ R
+        w_mm, h_mm = self.board.size_mm
+        on_board = (lam > 0) & (b[:, 0] >= 0) & (b[:, 0] < w_mm) & (b[:, 1] >= 0) & (b[:, 1] < h_mm)
+        window = on_board & self.board.in_window(b) if self.mirror is not None else on_board & False
+        paper = on_board & ~window
+        if paper.any():
+            tex = _bilinear(self._texture, b[paper, 0] * self._ppm - 0.5,
+                            b[paper, 1] * self._ppm - 0.5)
+            values[paper] = (look.ink + (look.paper - look.ink) * tex) * look.ambient
+        sel = np.flatnonzero(window)
+        origins, dirs = np.zeros((0, 3)), np.zeros((0, 3))
+        if len(sel):
+            keep, origins, dirs = self._mirror(rays[sel], hits[sel])
+            values[sel] = 0.0
+            sel, origins, dirs = sel[keep], origins[keep], dirs[keep]
+            values[sel] = self.mirror.reflectance * self._environment(origins, dirs)
+        return values, sel, origins, dirs
+
+    def _mirror(self, rays: np.ndarray, front: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For camera rays hitting the mirror's front surface: which leave it through the window
+        (not under the paper), where they leave, and their reflected direction."""
+        mirror, n, R, t = self.mirror, self.pose.R[:, 2], self.pose.R, self.pose.t
+        assert mirror is not None
+        cos_i = rays @ n
+        reflected = rays - 2.0 * cos_i[:, None] * n
+        if mirror.thickness_mm == 0:
+            return np.ones(len(rays), bool), front, reflected
+        eta = 1.0 / mirror.index
+        cos_t = np.sqrt(1.0 - eta ** 2 * (1.0 - cos_i ** 2))
+        inside = eta * rays + (cos_t - eta * cos_i)[:, None] * n     # refracted, unit length
+        depth = mirror.thickness_mm / (inside @ n)
+        lateral = inside - (inside @ n)[:, None] * n
+        exit_points = front + 2.0 * depth[:, None] * lateral
+        return self.board.in_window((exit_points - t) @ R), exit_points, reflected
+
+    def _ring_hits(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which rays hit the ring housing (an annulus in the LEDs' plane), and where."""
+        s, ring = _disc_hit(origins, dirs, np.array([0.0, 0.0, self._ring_z]),
+                            np.array([0.0, 0.0, 1.0]))
+        radius = np.hypot(ring[:, 0], ring[:, 1])
+        half = self.look.housing_width_mm / 2
+        return (s > 0) & (radius > self._ring_r[0] - half) & (radius < self._ring_r[1] + half), ring
+
+    def _environment(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """What reflected rays see with all LEDs off: room, lamp, camera body, ring housing."""
+        look = self.look
+        values = np.full(len(dirs), look.room, np.float32)
+        if self.lamp is not None:
+            to_lamp = self.lamp.position_mm - origins
+            along = np.einsum("ij,ij->i", to_lamp, dirs)
+            miss2 = np.einsum("ij,ij->i", to_lamp, to_lamp) - along ** 2
+            values[(along > 0) & (miss2 < self.lamp.radius_mm ** 2)] = self.lamp.value
+        s, body = _disc_hit(origins, dirs, np.zeros(3), np.array([0.0, 0.0, 1.0]))
+        values[(s > 0) & (np.hypot(body[:, 0], body[:, 1]) < look.body_radius_mm)] = look.body
+        values[self._ring_hits(origins, dirs)[0]] = look.housing
+        return values
+
+    def _led_light(self, origins: np.ndarray, dirs: np.ndarray, led: int,
+                   unlit: np.ndarray) -> np.ndarray:
+        """Values seen along reflected rays with LED `led` lit, given the unlit values."""
+        look, rig = self.look, self.rig
+        values = unlit.copy()
+        gain, centre, axis = float(rig.gains[led]), rig.positions_mm[led], rig.axes[led]
+        if look.glow > 0:
+            housing, ring = self._ring_hits(origins, dirs)
+            d2 = np.sum((ring[housing] - centre) ** 2, axis=1)
+            values[housing] += (look.glow * look.led_value * gain
+                                * np.exp(-d2 / (2 * look.glow_sigma_mm ** 2))).astype(np.float32)
+        s, disc = _disc_hit(origins, dirs, centre, axis)
+        lit = (s > 0) & (np.sum((disc - centre) ** 2, axis=1) < look.led_radius_mm ** 2)
+        cos_e = np.clip(-(dirs[lit] @ axis), 0.0, 1.0)
+        values[lit] = look.led_value * gain * cos_e ** (rig.mu - 1.0)
+        return values
+
+
+def mirrored_led_pixels(camera: CameraModel, rig: SimRig, pose: BoardPose) -> np.ndarray:
+    """Where each LED's image in a first-surface mirror projects (pose checks, tests)."""
+    n, t = pose.normal, pose.t
+    mirrored = rig.positions_mm - 2.0 * ((rig.positions_mm - t) @ n)[:, None] * n
+    return camera.project(mirrored)
+
+
+def _pose_facing(axis_z: np.ndarray, roll: float, anchor_board: np.ndarray,
+                 anchor_cam: np.ndarray) -> BoardPose:
+    z = _normalise(axis_z)
+    x = _normalise(np.array([1.0, 0.0, 0.0]) - z[0] * z)
+    y = np.cross(z, x)
+    c, s = np.cos(roll), np.sin(roll)
+    x, y = c * x + s * y, -s * x + c * y
+    R = np.stack([x, y, z], axis=1)
+    return BoardPose(R, anchor_cam - R @ anchor_board)
+
+
+def _in_image(camera: CameraModel, px: np.ndarray, margin: float) -> np.ndarray:
+    return ((px[..., 0] > margin) & (px[..., 0] < camera.width - 1 - margin)
+            & (px[..., 1] > margin) & (px[..., 1] < camera.height - 1 - margin))
+
+
+def _visible_fraction(camera: CameraModel, board: PrintedBoard, pose: BoardPose) -> float:
+    pts = board.inner_corners_mm() @ pose.R.T + pose.t
+    return float(np.mean(_in_image(camera, camera.project(pts), 4.0)))
+
+
+def mirror_poses(camera: CameraModel, rig: SimRig, board: PrintedBoard, count: int, seed: int = 0,
+                 distance_mm: tuple[float, float] = (380.0, 520.0),
+                 tilt_deg: tuple[float, float] = (5.0, 15.0)) -> list[BoardPose]:
+    """`count` mirror poses tilted within `tilt_deg` in varied directions, every LED's
+    reflection at least 8 mm inside the window and in the image."""
+    rng = np.random.default_rng(seed)
+    poses: list[BoardPose] = []
+    for k in range(count):
+        for _attempt in range(500):
+            phi = 2 * np.pi * (k + rng.uniform(-0.3, 0.3)) / max(count, 1)
+            alpha = np.radians(rng.uniform(*tilt_deg))
+            away = np.array([np.sin(alpha) * np.cos(phi), np.sin(alpha) * np.sin(phi),
+                             np.cos(alpha)])
+            foot = rng.uniform(*distance_mm) * away
+            pose = _pose_facing(away, rng.uniform(-0.4, 0.4), board.window_centre_mm, foot)
+            offset = pose.R @ np.array([*rng.uniform(-8.0, 8.0, 2), 0.0])
+            pose = BoardPose(pose.R, pose.t + offset)
+            if _mirror_pose_ok(camera, rig, board, pose):
+                poses.append(pose)
+                break
+        else:
+            raise ValueError(f"no mirror pose {k} found with every LED spot in the window; "
+                             "the window is too small for the ring or the view too narrow")
+    return poses
+
+
+def _mirror_pose_ok(camera: CameraModel, rig: SimRig, board: PrintedBoard,
+                    pose: BoardPose) -> bool:
+    n, t = pose.normal, pose.t
+    mirrored = rig.positions_mm - 2.0 * ((rig.positions_mm - t) @ n)[:, None] * n
+    on_plane = mirrored * ((t @ n) / (mirrored @ n))[:, None]
+    b = (on_plane - t) @ pose.R
+    corners = np.array([[x, y, 0.0] for x in board.window_mm[::2] for y in board.window_mm[1::2]])
+    window_px = camera.project(corners @ pose.R.T + t)
+    return bool(np.all(board.in_window(b, 8.0))
+                and np.all(_in_image(camera, camera.project(mirrored), 10.0))
+                and np.all(_in_image(camera, window_px, 2.0))
+                and _visible_fraction(camera, board, pose) > 0.5)
+
+
+def view_poses(camera: CameraModel, board: PrintedBoard, count: int, seed: int = 0,
+               distance_mm: tuple[float, float] = (450.0, 700.0),
+               tilt_deg: tuple[float, float] = (15.0, 40.0)) -> list[BoardPose]:
+    """Board views for intrinsics: tilted `tilt_deg` in varied directions, centres spread over
+    the frame, at least 60 % of the usable corners in the image."""
+    rng = np.random.default_rng(seed)
+    centre = np.array([*np.array(board.size_mm) / 2, 0.0])
+    poses: list[BoardPose] = []
+    for k in range(count):
+        for _attempt in range(500):
+            target = rng.uniform([0.2, 0.2], [0.8, 0.8]) * camera.size
+            ray = camera.rays(np.array(target[0]), np.array(target[1]))
+            phi = 2 * np.pi * (k + rng.uniform(-0.3, 0.3)) / max(count, 1)
+            alpha = np.radians(rng.uniform(*tilt_deg))
+            tilt = np.array([np.sin(alpha) * np.cos(phi), np.sin(alpha) * np.sin(phi),
+                             np.cos(alpha)])
+            pose = _pose_facing(tilt, rng.uniform(-0.5, 0.5), centre,
+                                rng.uniform(*distance_mm) * ray)
+            if _visible_fraction(camera, board, pose) > 0.6:
+                poses.append(pose)
+                break
+        else:
+            raise ValueError(f"no board view {k} found with most of the board in the image")
+    return poses
+
+
+@dataclass
+class SessionSpec:
+    """Everything `render_mirror_session` draws from (defaults: the twin's rig and camera)."""
+
+    camera: CameraModel
+    rig: SimRig
+    board: PrintedBoard = field(default_factory=PrintedBoard)
+    mirror: Mirror = field(default_factory=Mirror)
+    look: Look = field(default_factory=Look)
+    sensor: Sensor = field(default_factory=Sensor)
+    lamp: bool = False
+    noise: bool = True
+
+
+def _lamp_for(camera: CameraModel, spec: SessionSpec, pose: BoardPose) -> Lamp:
+    """A lamp whose reflection falls in a window corner, away from the LED spots."""
+    x0, y0, x1, y1 = spec.board.window_mm
+    corner = np.array([x0 + 0.22 * (x1 - x0), y0 + 0.2 * (y1 - y0), 0.0])
+    point = pose.R @ corner + pose.t
+    d = _normalise(point)
+    r = d - 2.0 * (d @ pose.normal) * pose.normal
+    return Lamp(position_mm=point + 1500.0 * r)
+
+
+def _write(path: Path, linear: np.ndarray, image_format: str) -> None:
+    atomic_write_bytes(path, encode_image(linear, image_format))
+
+
+def render_mirror_session(out_dir: str | os.PathLike[str], poses: int = 6,
+                          size: tuple[int, int] = DEFAULT_SIZE, image_format: str = "jpeg",
+                          seed: int = 0, views: int = 12, spec: SessionSpec | None = None,
+                          lamp: bool | None = None, glow: float | None = None,
+                          mirror_thickness_mm: float | None = None) -> Path:
+    """Write a full calibration session: DIR/views/view-NN.*, DIR/pose-K/{ambient,0..N-1}.*
+    and DIR/rig.json (true K, dist, LEDs, board and mirror poses).
+
+    Defaults: the 1200D with a 35 mm lens scaled to `size`, mild barrel distortion, the twin's
+    default LED ring, a first-surface mirror; `lamp`, `glow` and `mirror_thickness_mm` switch
+    on the distractors and a second-surface mirror.
+    """
+    out = Path(out_dir)
+    ext = file_extension(image_format)
+    if spec is None:
+        camera = CameraModel.canon_1200d(k1=-0.05, k2=0.05).scaled(*size)
+        spec = SessionSpec(camera=camera, rig=SimRig.ring(seed=seed))
+    if lamp is not None:
+        spec = replace(spec, lamp=lamp)
+    if glow is not None:
+        spec = replace(spec, look=replace(spec.look, glow=glow, flicker=0.03 if glow else 0.0))
+    if mirror_thickness_mm is not None:
+        spec = replace(spec, mirror=replace(spec.mirror, thickness_mm=mirror_thickness_mm))
+    camera, rng = spec.camera, np.random.default_rng(seed + 1)
+    noise_rng = rng if spec.noise else None
+    view_list = view_poses(camera, spec.board, views, seed) if views else []
+    for k, pose in enumerate(view_list):
+        image = CalibrationScene(camera, spec.board, pose, spec.rig, spec.mirror,
+                                 look=spec.look).render()
+        _write(out / "views" / f"view-{k:02d}.{ext}",
+               spec.sensor.expose(image, rng=noise_rng), image_format)
+    mirror_list = mirror_poses(camera, spec.rig, spec.board, poses, seed)
+    records = []
+    for k, pose in enumerate(mirror_list):
+        lamp_obj = _lamp_for(camera, spec, pose) if spec.lamp else None
+        scene = CalibrationScene(camera, spec.board, pose, spec.rig, spec.mirror, lamp_obj,
+                                 spec.look)
+        folder = out / f"pose-{k}"
+        for led in [None, *range(spec.rig.count)]:
+            scale = 1.0 + spec.look.flicker * rng.uniform(-1.0, 1.0)
+            image = spec.sensor.expose(scene.render(led, scale), rng=noise_rng)
+            _write(folder / f"{'ambient' if led is None else led}.{ext}", image, image_format)
+        records.append({"folder": folder.name, "board_to_camera": pose.to_json(),
+                        "spots_px_first_surface": mirrored_led_pixels(camera, spec.rig,
+                                                                      pose).tolist(),
+                        "lamp_mm": None if lamp_obj is None else lamp_obj.position_mm.tolist()})
+    spec.rig.save(out / "rig.json", camera, board=asdict(spec.board),
+                  mirror=asdict(spec.mirror), image_size=list(camera.size),
+                  mirror_poses=records,
+                  views=[{"file": f"views/view-{k:02d}.{ext}", "board_to_camera": p.to_json()}
+                         for k, p in enumerate(view_list)])
+    return out
+
+
+def board_views(camera: CameraModel, poses: Sequence[BoardPose], board: PrintedBoard | None = None,
+                look: Look | None = None) -> list[np.ndarray]:
+    """Noise-free renders of the board alone (no mirror) at `poses`."""
+    rig = SimRig.ring()
+    return [CalibrationScene(camera, board or PrintedBoard(), p, rig, look=look).render()
+            for p in poses]
