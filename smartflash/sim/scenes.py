@@ -1,27 +1,61 @@
 """Scene geometry with exact ground truth: what each camera ray hits, and what blocks a light.
 
-All positions are in the OpenCV camera frame (mm, camera at the origin). A scene answers two
-questions for the renderer: `intersect(rays)` (first hit of rays leaving the optical centre:
-point, unit normal, albedo) and `occluded(points, target)` (does the segment from each surface
-point to a light position hit the scene: a cast shadow). Closed-form ray/quadric intersection
-(Glassner, "An Introduction to Ray Tracing", ch. 2) for the analytic shapes here; height fields
-live in `smartflash.sim.heightfield`.
+Every scene is an object defined in its own frame (X right, Y up, Z toward the camera at the
+default pose, origin at the object's centre) and placed in the OpenCV camera frame (mm, camera
+at the origin) by a `Pose`. A scene answers two questions for the renderer:
+`intersect(rays)`, the first hit of rays leaving the optical centre (point, unit normal,
+albedo), and `occluded(points, target)`, whether the segment from each surface point to a light
+position meets the object (a cast shadow). The analytic shapes here use closed-form ray/quadric
+intersection (Glassner, "An Introduction to Ray Tracing", ch. 2); height fields live in
+`smartflash.sim.heightfield`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
 SHADOW_EPS_MM = 1e-3
+# Object frame -> camera frame at the default pose: Y up becomes -y, Z toward the camera -z.
+_FACING_CAMERA = np.diag([1.0, -1.0, -1.0])
+
+
+def rotation_xyz(rx_deg: float, ry_deg: float, rz_deg: float) -> np.ndarray:
+    """R = Rz Ry Rx for angles (degrees) about the object's X, Y, Z axes."""
+    ax, ay, az = np.radians([rx_deg, ry_deg, rz_deg])
+    cx, sx, cy, sy, cz, sz = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), np.cos(az), np.sin(az)
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Object -> camera transform: p_cam = R p_obj + t (R orthonormal, t in mm)."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+    @classmethod
+    def facing(cls, distance_mm: float, rotation_deg: tuple[float, float, float] = (0, 0, 0),
+               offset_mm: tuple[float, float, float] = (0, 0, 0)) -> Pose:
+        """Object centre on the optical axis at `distance_mm` (+ `offset_mm`, camera frame),
+        its Z axis toward the camera, then turned by `rotation_deg` about its own axes."""
+        R = _FACING_CAMERA @ rotation_xyz(*rotation_deg)
+        return cls(R, np.array([0.0, 0.0, float(distance_mm)]) + np.asarray(offset_mm, float))
+
+    def to_json(self) -> dict[str, list]:
+        return {"R": self.R.tolist(), "t_mm": self.t.tolist()}
 
 
 @dataclass
 class Hit:
-    """First hits of n rays: mask (n,), points (n, 3), unit normals (n, 3), albedo (n,) or
-    (n, 3). Entries where mask is False are zero."""
+    """First hits of n rays: mask (n,), points (n, 3), unit normals (n, 3) in the camera
+    frame, albedo (n,) or (n, 3). Entries where mask is False are zero."""
 
     mask: np.ndarray
     points: np.ndarray
@@ -38,68 +72,162 @@ class Specular:
 
 
 class Scene(Protocol):
+    """What the renderer needs of a scene (implemented by `PosedScene`)."""
+
     name: str
     channels: int                 # 1 (grey albedo) or 3 (RGB albedo)
     specular: Specular | None
 
     @property
-    def centre_mm(self) -> np.ndarray:
-        """A point at the middle of the object (camera frame), for lights.txt."""
-        ...
+    def centre_mm(self) -> np.ndarray: ...
 
     def intersect(self, rays: np.ndarray) -> Hit: ...
 
     def occluded(self, points: np.ndarray, target: np.ndarray) -> np.ndarray: ...
 
 
-def empty_hit(n: int, channels: int) -> Hit:
-    albedo = np.zeros((n, 3) if channels == 3 else n, dtype=float)
-    return Hit(np.zeros(n, bool), np.zeros((n, 3)), np.zeros((n, 3)), albedo)
+@dataclass
+class LocalHit:
+    """Hits in the object frame: ray parameter s (nan: miss), normals (n, 3), albedo."""
+
+    s: np.ndarray
+    normals: np.ndarray
+    albedo: np.ndarray
 
 
-def ray_sphere(origins: np.ndarray, dirs: np.ndarray, centre: np.ndarray,
+@dataclass
+class PosedScene:
+    """Base of all scenes: pose handling, transforms, the `Scene` interface of the renderer.
+
+    Subclasses implement `_intersect_local(origin, dirs)` and `_occluded_local(points, target)`
+    in the object frame.
+    """
+
+    pose: Pose
+    name: str = "scene"
+    channels: int = 1
+    specular: Specular | None = None
+    truth: dict = field(default_factory=dict)   # extra facts written next to rig.json
+
+    @property
+    def centre_mm(self) -> np.ndarray:
+        return self.pose.t
+
+    def to_local(self, points: np.ndarray) -> np.ndarray:
+        return (points - self.pose.t) @ self.pose.R
+
+    def intersect(self, rays: np.ndarray) -> Hit:
+        origin = self.to_local(np.zeros(3))
+        dirs = rays @ self.pose.R
+        local = self._intersect_local(origin, dirs)
+        mask = np.isfinite(local.s) & (local.s > 0)
+        n = len(rays)
+        albedo = np.zeros((n, 3) if self.channels == 3 else n)
+        hit = Hit(mask, np.zeros((n, 3)), np.zeros((n, 3)), albedo)
+        hit.points[mask] = rays[mask] * local.s[mask, None]
+        normals = local.normals[mask] @ self.pose.R.T
+        hit.normals[mask] = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+        hit.albedo[mask] = local.albedo[mask]
+        return hit
+
+    def occluded(self, points: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """(n,) True where the segment from each camera-frame point to its target (3,) or
+        (n, 3) meets the object."""
+        if len(points) == 0:
+            return np.zeros(0, bool)
+        targets = np.broadcast_to(target, points.shape)
+        return self._occluded_local(self.to_local(points), self.to_local(targets))
+
+    def _intersect_local(self, origin: np.ndarray, dirs: np.ndarray) -> LocalHit:
+        raise NotImplementedError
+
+    def _occluded_local(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+
+def ray_sphere(origins: np.ndarray, dirs: np.ndarray,
                radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Smallest and largest roots t of |o + t d - c| = r for unnormalised d (nan: no hit)."""
-    oc = origins - centre
+    """Roots t0 <= t1 of |o + t d| = r (sphere at the origin), d not normalised; nan: miss."""
     a = np.einsum("...i,...i->...", dirs, dirs)
-    b = np.einsum("...i,...i->...", dirs, oc)
-    c = np.einsum("...i,...i->...", oc, oc) - radius * radius
+    b = np.einsum("...i,...i->...", dirs, origins)
+    c = np.einsum("...i,...i->...", origins, origins) - radius * radius
     disc = b * b - a * c
     with np.errstate(invalid="ignore"):
         root = np.sqrt(np.where(disc >= 0, disc, np.nan))
     return (-b - root) / a, (-b + root) / a
 
 
+def _chord_blocks(t0: np.ndarray, t1: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """A segment (parameter 0..1, length `seg`) is blocked by a convex solid whose chord is
+    [t0, t1] when the chord lies inside (eps, 1) with non-zero length: for a point on the
+    surface that is the self-shadowed side."""
+    eps = SHADOW_EPS_MM / np.maximum(seg, 1e-12)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(t0) & (t1 > eps) & (t0 < 1.0) & (t1 - t0 > eps)
+
+
 @dataclass
-class SphereScene:
-    """A matte (optionally glossy) sphere of uniform albedo."""
+class SphereScene(PosedScene):
+    """A sphere of uniform albedo (optionally with a specular lobe)."""
 
-    centre: np.ndarray
-    radius_mm: float
+    radius_mm: float = 40.0
     albedo: float = 0.8
-    specular: Specular | None = None
-    name: str = "sphere"
-    channels: int = 1
 
-    @property
-    def centre_mm(self) -> np.ndarray:
-        return np.asarray(self.centre, dtype=float)
+    def _intersect_local(self, origin: np.ndarray, dirs: np.ndarray) -> LocalHit:
+        t0, _ = ray_sphere(np.broadcast_to(origin, dirs.shape), dirs, self.radius_mm)
+        pts = origin + dirs * np.nan_to_num(t0)[:, None]
+        return LocalHit(t0, pts / self.radius_mm, np.full(len(dirs), self.albedo))
 
-    def intersect(self, rays: np.ndarray) -> Hit:
-        t0, _ = ray_sphere(np.zeros(3), rays, self.centre_mm, self.radius_mm)
-        mask = np.isfinite(t0) & (t0 > 0)
-        hit = empty_hit(len(rays), self.channels)
-        hit.mask = mask
-        hit.points[mask] = rays[mask] * t0[mask, None]
-        hit.normals[mask] = (hit.points[mask] - self.centre_mm) / self.radius_mm
-        hit.albedo[mask] = self.albedo
-        return hit
+    def _occluded_local(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        t0, t1 = ray_sphere(points, targets - points, self.radius_mm)
+        return _chord_blocks(t0, t1, np.linalg.norm(targets - points, axis=1))
 
-    def occluded(self, points: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """Blocked where the segment's chord through the sphere lies inside (eps, 1): for a
-        point on the sphere that is the self-shadowed side (the convex body casts no other)."""
-        t0, t1 = ray_sphere(points, target - points, self.centre_mm, self.radius_mm)
-        seg = np.linalg.norm(target - points, axis=-1)
-        eps = SHADOW_EPS_MM / np.maximum(seg, 1e-12)
-        with np.errstate(invalid="ignore"):
-            return np.isfinite(t0) & (t1 > eps) & (t0 < 1.0) & (t1 - t0 > eps)
+
+Texture = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class CylinderScene(PosedScene):
+    """An upright solid cylinder (axis = object Y) whose side carries a printed label.
+
+    `label(u, v)` gives RGB albedo at u = arc angle (rad, 0 facing the camera, positive to
+    the right) and v = height (mm, up), for points on the side.
+    """
+
+    radius_mm: float = 35.0
+    height_mm: float = 100.0
+    label: Texture | None = None
+    base_albedo: tuple[float, float, float] = (0.6, 0.6, 0.6)
+
+    def _roots(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        o2, d2 = o[..., [0, 2]], d[..., [0, 2]]
+        a = np.einsum("...i,...i->...", d2, d2)
+        b = np.einsum("...i,...i->...", d2, o2)
+        c = np.einsum("...i,...i->...", o2, o2) - self.radius_mm ** 2
+        disc = b * b - a * c
+        with np.errstate(invalid="ignore", divide="ignore"):
+            root = np.sqrt(np.where((disc >= 0) & (a > 0), disc, np.nan))
+            return (-b - root) / a, (-b + root) / a
+
+    def _intersect_local(self, origin: np.ndarray, dirs: np.ndarray) -> LocalHit:
+        o = np.broadcast_to(origin, dirs.shape)
+        t0, _ = self._roots(o, dirs)
+        pts = o + dirs * np.nan_to_num(t0)[:, None]
+        inside = np.abs(pts[:, 1]) <= self.height_mm / 2
+        s = np.where(inside, t0, np.nan)
+        normals = pts * np.array([1.0, 0.0, 1.0]) / self.radius_mm
+        albedo = np.broadcast_to(np.asarray(self.base_albedo, float), (len(dirs), 3)).copy()
+        if self.label is not None:
+            u = np.arctan2(pts[:, 0], pts[:, 2])
+            albedo = self.label(u, pts[:, 1]).astype(float)
+        return LocalHit(s, normals, albedo)
+
+    def _occluded_local(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        d = targets - points
+        t0, t1 = self._roots(points, d)
+        blocked = _chord_blocks(t0, t1, np.linalg.norm(d, axis=1))
+        # The chord must pass within the cylinder's height somewhere on the segment.
+        a, b = np.clip(np.nan_to_num(t0), 0, 1), np.clip(np.nan_to_num(t1), 0, 1)
+        ya, yb = points[:, 1] + a * d[:, 1], points[:, 1] + b * d[:, 1]
+        half = self.height_mm / 2
+        return blocked & (np.minimum(ya, yb) <= half) & (np.maximum(ya, yb) >= -half)

@@ -1,0 +1,134 @@
+"""`smartflash simulate`: render the digital twin to folders, for people and for evaluation.
+
+`render` writes the folder layout the solve command reads (DESIGN.md "The solve command"):
+one image per LED named by ring index, `ambient.*`, the exact ground truth (`gt_normal.npy`,
+`gt_depth.npy`, `gt_albedo.npy`, `mask.png`), `lights.txt` and `rig.json`. `gallery` writes a
+few renders of every scene and a contact sheet to look at.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from smartflash.sim.library import SCENES
+
+# Calibration scenes come from smartflash.sim.calibration_scenes (imported when asked for).
+CALIBRATION_SCENES = {"mirror": "render_mirror_session"}
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size {text!r} is not WxH, e.g. 648x432") from None
+    if w < 8 or h < 8:
+        raise argparse.ArgumentTypeError(f"size {text!r} is too small (at least 8x8)")
+    return w, h
+
+
+def _pose(text: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in (3, 6):
+        raise argparse.ArgumentTypeError(
+            f"pose {text!r} is not RX,RY,RZ[,DX,DY,DZ] (degrees about the object's axes, "
+            f"then a shift in mm in the camera frame)")
+    rot = (values[0], values[1], values[2])
+    off = (values[3], values[4], values[5]) if len(values) == 6 else (0.0, 0.0, 0.0)
+    return rot, off
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    scenes = "\n".join(f"  {name:20s} {text}" for name, (_, text) in SCENES.items())
+    scenes += "\n  mirror               ChArUco board on a mirror (calibration session; --poses)"
+    parser = subparsers.add_parser(
+        "simulate", help="render the digital twin of the rig",
+        description="Render scenes of the digital twin (camera, LED ring, objects).",
+        formatter_class=argparse.RawDescriptionHelpFormatter, epilog="scenes:\n" + scenes)
+    sub = parser.add_subparsers(dest="simulate_command", metavar="ACTION", required=True)
+
+    render = sub.add_parser(
+        "render", help="render one scene: one image per LED, ambient, ground truth, rig.json",
+        formatter_class=argparse.RawDescriptionHelpFormatter, epilog="scenes:\n" + scenes)
+    render.add_argument("--scene", required=True, choices=[*SCENES, *CALIBRATION_SCENES],
+                        metavar="NAME", help="scene to render (listed below)")
+    render.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    render.add_argument("--size", type=_size, default=(648, 432), metavar="WxH",
+                        help="image size (the 1200D's 5184x3456 binned; default 648x432)")
+    render.add_argument("--pose", type=_pose, metavar="RX,RY,RZ[,DX,DY,DZ]",
+                        help="turn the object (degrees) and shift it (mm)")
+    render.add_argument("--distance", type=float, metavar="MM",
+                        help="distance of the object's centre (default: 300)")
+    render.add_argument("--format", dest="image_format", choices=["jpeg", "linear"],
+                        default="jpeg", help="8-bit sRGB JPEG or 16-bit linear PNG")
+    render.add_argument("--poses", type=int, default=6, metavar="K",
+                        help="mirror scene: number of mirror poses (default 6)")
+    render.add_argument("--seed", type=int, default=0, help="noise and LED-gain seed")
+    render.add_argument("--ambient", type=float, default=0.02,
+                        help="ambient light level (fraction of full scale at albedo 1)")
+    render.add_argument("--no-noise", action="store_true", help="write noise-free images")
+    render.add_argument("--distant", action="store_true",
+                        help="distant lights (direction and irradiance at the scene centre)")
+    render.set_defaults(func=run_render)
+
+    gallery = sub.add_parser("gallery", help="example renders of every scene + contact sheet")
+    gallery.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    gallery.add_argument("--size", type=_size, default=(324, 216), metavar="WxH",
+                         help="size of each render (default 324x216)")
+    gallery.set_defaults(func=run_gallery)
+
+
+def _render_calibration(args: argparse.Namespace) -> Path:
+    try:
+        from smartflash.sim import calibration_scenes
+    except ImportError as err:
+        raise RuntimeError(f"calibration scenes are not available ({err})") from None
+    name = CALIBRATION_SCENES[args.scene]
+    render = getattr(calibration_scenes, name, None)
+    if render is None:
+        raise RuntimeError(f"smartflash.sim.calibration_scenes has no {name}()")
+    if args.poses < 1:
+        raise ValueError(f"--poses must be at least 1, got {args.poses}")
+    return render(args.out, poses=args.poses, size=args.size, image_format=args.image_format,
+                  seed=args.seed)
+
+
+def run_render(args: argparse.Namespace) -> int:
+    from smartflash.sim.session import render_session
+
+    try:
+        if args.scene in CALIBRATION_SCENES:
+            out = _render_calibration(args)
+        else:
+            kwargs = {}
+            if args.pose is not None:
+                kwargs["rotation_deg"], kwargs["offset_mm"] = args.pose
+            if args.distance is not None:
+                kwargs["distance_mm"] = args.distance
+            out = render_session(args.out, args.scene, size=args.size,
+                                 image_format=args.image_format, seed=args.seed,
+                                 ambient=args.ambient, noise=not args.no_noise,
+                                 light_model="distant" if args.distant else "near",
+                                 scene_kwargs=kwargs)
+    except (ValueError, RuntimeError, OSError) as err:
+        print(f"smartflash simulate render: {err}", file=sys.stderr)
+        return 1
+    print(os.fspath(out))
+    return 0
+
+
+def run_gallery(args: argparse.Namespace) -> int:
+    from smartflash.sim.gallery import write_gallery
+
+    try:
+        sheet = write_gallery(args.out, size=args.size)
+    except (ValueError, OSError) as err:
+        print(f"smartflash simulate gallery: {err}", file=sys.stderr)
+        return 1
+    print(os.fspath(sheet))
+    return 0

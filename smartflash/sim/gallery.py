@@ -1,0 +1,90 @@
+"""Example renders of every scene, for a person to look at: one strip per scene (four LEDs,
+the ground-truth normal map as (n + 1) / 2, the mask) and a labelled contact sheet."""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from smartflash.core.atomic import atomic_write_bytes
+from smartflash.sim.camera_model import CameraModel, decode_image, srgb_encode
+from smartflash.sim.library import SCENES, make_scene
+from smartflash.sim.render import Renderer, ground_truth
+from smartflash.sim.simrig import SimRig
+
+log = logging.getLogger(__name__)
+
+GALLERY_LEDS = (0, 2, 4, 6)
+LABEL_PX = 22
+
+
+def _rgb8(linear: np.ndarray) -> np.ndarray:
+    if linear.ndim == 2:
+        linear = np.repeat(linear[..., None], 3, axis=2)
+    return np.round(srgb_encode(linear) * 255).astype(np.uint8)
+
+
+def scene_strip(name: str, camera: CameraModel, rig: SimRig, ambient: float = 0.02) -> np.ndarray:
+    """RGB uint8 strip: the scene under LEDs 0, 2, 4, 6, then its normal map and mask."""
+    scene = make_scene(name)
+    renderer = Renderer(scene, rig, camera, ambient=ambient)
+    tiles = [_rgb8(renderer.render(np.eye(rig.count)[i % rig.count])) for i in GALLERY_LEDS]
+    gt = ground_truth(scene, camera)
+    normal = np.where(gt.mask[..., None], (gt.normal + 1) / 2, 0)
+    tiles.append(np.round(normal * 255).astype(np.uint8))
+    tiles.append(np.repeat(gt.mask[..., None].astype(np.uint8) * 255, 3, axis=2))
+    return np.concatenate(tiles, axis=1)
+
+
+def _mirror_strip(camera: CameraModel) -> np.ndarray | None:
+    """Ambient and LED frames of one mirror pose from the calibration scenes, if present."""
+    try:
+        from smartflash.sim.calibration_scenes import render_mirror_session
+    except ImportError as err:
+        log.warning("gallery: no mirror scene (%s)", err)
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        render_mirror_session(tmp, poses=1, size=camera.size, image_format="jpeg", seed=0)
+        pose = Path(tmp) / "pose-0"
+        names = ["ambient", *(str(i) for i in GALLERY_LEDS)]
+        tiles = [_rgb8(decode_image((pose / f"{n}.jpg").read_bytes())) for n in names]
+    blank = np.zeros_like(tiles[0])
+    return np.concatenate(tiles + [blank], axis=1)
+
+
+def _label(strip: np.ndarray, text: str) -> np.ndarray:
+    bar = np.full((LABEL_PX, strip.shape[1], 3), 32, np.uint8)
+    cv2.putText(bar, text, (6, LABEL_PX - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (235, 235, 235), 1,
+                cv2.LINE_AA)
+    return np.concatenate([bar, strip], axis=0)
+
+
+def _png(rgb: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
+        raise RuntimeError("OpenCV failed to encode a PNG")
+    return buf.tobytes()
+
+
+def write_gallery(out_dir: str | os.PathLike[str], size: tuple[int, int] = (324, 216),
+                  include_mirror: bool = True) -> Path:
+    """Write OUT/<scene>.png for every scene and OUT/gallery.png (all strips); returns the
+    contact sheet's path."""
+    out = Path(out_dir)
+    camera = CameraModel.canon_1200d().scaled(*size)
+    rig = SimRig.ring()
+    strips = []
+    for name, (_, text) in SCENES.items():
+        strip = scene_strip(name, camera, rig)
+        atomic_write_bytes(out / f"{name}.png", _png(strip))
+        strips.append(_label(strip, f"{name}: {text}  |  LEDs 0 2 4 6, normal, mask"))
+    mirror = _mirror_strip(camera) if include_mirror else None
+    if mirror is not None:
+        atomic_write_bytes(out / "mirror.png", _png(mirror))
+        strips.append(_label(mirror, "mirror: ChArUco board on a mirror | ambient, LEDs 0 2 4 6"))
+    return atomic_write_bytes(out / "gallery.png", _png(np.concatenate(strips, axis=0)))

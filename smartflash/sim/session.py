@@ -1,0 +1,79 @@
+"""Write a rendered scene as a folder the solve command reads, with its exact ground truth.
+
+Layout (issue 3, DESIGN.md "The solve command"): `0.jpg` ... `{N-1}.jpg` (or `.png`, 16-bit
+linear), `ambient.*` (all LEDs off), `gt_normal.npy` (float32 H x W x 3, photometric frame,
+zeros outside the mask), `gt_depth.npy` (float32 mm, 0 outside), `gt_albedo.npy` (float32
+H x W or H x W x 3), `gt_points.npy` (float32 H x W x 3 surface points, camera frame, mm: with
+rig.json's LED positions they give the exact light vector at every pixel), `mask.png`,
+`lights.txt` (one line per LED image: direction from the scene centre to the LED, photometric
+frame) and `rig.json` (true K, dist, LEDs, plus the scene and its pose).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from smartflash.core.atomic import atomic_write_bytes
+from smartflash.sim.camera_model import CameraModel, Sensor, encode_image, file_extension
+from smartflash.sim.library import make_scene
+from smartflash.sim.render import Renderer, ground_truth, scene_light_directions
+from smartflash.sim.scenes import PosedScene
+from smartflash.sim.simrig import SimRig
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    return buf.getvalue()
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise RuntimeError("OpenCV failed to encode a PNG")
+    return buf.tobytes()
+
+
+def render_session(out_dir: str | os.PathLike[str], scene: str | PosedScene = "sphere", *,
+                   size: tuple[int, int] = (648, 432), image_format: str = "jpeg",
+                   seed: int = 0, ambient: float = 0.02, noise: bool = True,
+                   light_model: str = "near", rig: SimRig | None = None,
+                   camera: CameraModel | None = None, sensor: Sensor | None = None,
+                   scene_kwargs: dict[str, Any] | None = None) -> Path:
+    """Render `scene` (a name of `smartflash.sim.library.SCENES` or a scene object) lit by
+    each LED in turn and write the folder described in the module docstring; returns it."""
+    ext = file_extension(image_format)
+    obj = make_scene(scene, **(scene_kwargs or {})) if isinstance(scene, str) else scene
+    rig = rig or SimRig.ring(seed=seed)
+    camera = camera or CameraModel.canon_1200d().scaled(*size)
+    sensor = sensor or Sensor()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    renderer = Renderer(obj, rig, camera, ambient=ambient, light_model=light_model)
+    rng = np.random.default_rng(seed) if noise else None
+    frames = [("ambient", np.zeros(rig.count))] + [(str(i), np.eye(rig.count)[i])
+                                                    for i in range(rig.count)]
+    for name, weights in frames:
+        signal = sensor.expose(renderer.render(weights), rng=rng)
+        atomic_write_bytes(out / f"{name}.{ext}", encode_image(signal, image_format))
+    gt = ground_truth(obj, camera)
+    atomic_write_bytes(out / "gt_normal.npy", _npy_bytes(gt.normal))
+    atomic_write_bytes(out / "gt_depth.npy", _npy_bytes(gt.depth))
+    atomic_write_bytes(out / "gt_albedo.npy", _npy_bytes(gt.albedo))
+    atomic_write_bytes(out / "gt_points.npy", _npy_bytes(gt.points.astype(np.float32)))
+    atomic_write_bytes(out / "mask.png", _png_bytes(gt.mask.astype(np.uint8) * 255))
+    lights = scene_light_directions(obj, rig) + 0.0   # + 0.0 turns -0.0 into 0.0
+    atomic_write_bytes(out / "lights.txt", "".join(
+        f"{x:.9f} {y:.9f} {z:.9f}\n" for x, y, z in lights).encode("ascii"))
+    scene_record = {"name": obj.name, "object_to_camera": obj.pose.to_json(),
+                    "centre_mm": obj.centre_mm.tolist(), **obj.truth}
+    rig.save(out / "rig.json", camera, scene=scene_record, image_size=list(camera.size),
+             light_model=light_model, ambient=ambient, image_format=image_format,
+             noise=noise, seed=seed)
+    return out
