@@ -1,0 +1,441 @@
+"""LED positions from K >= 2 mirror poses (or directions only from one), and the result file.
+
+Each pose folder holds `ambient.*` and one frame per LED named by index. Per pose: the board
+pose (IPPE + LM) from the ambient frame; per LED the spot in (LED - ambient) inside the mirror
+window, validated (compact, of the expected size, absent from the other LEDs' frames, near the
+mirrored first estimate when the choice is not clear); the camera ray through the spot is
+reflected by the mirror (second-surface traced exactly). Every LED is the least-squares
+intersection of its reflected rays, then all LEDs and board poses are refined together,
+minimising the corner reprojection error and the spot error (the LED's distance from its
+reflected ray, turned into pixels by the focal length over the optical path), each weighted
+by its measured noise. The per-LED uncertainty is the 1-sigma of that fit's covariance.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from smartflash.core.atomic import atomic_write_bytes, atomic_write_json
+from smartflash.core.frames import cv_to_photometric
+from smartflash.core.rigfile import Led, Rig
+from smartflash.pipeline.calibration.board import BoardSpec
+from smartflash.pipeline.calibration.detect import BoardDetection, BoardDetector
+from smartflash.pipeline.calibration.errors import CalibrationError
+from smartflash.pipeline.calibration.geometry import (
+    PlanePose,
+    board_pose,
+    intersect_rays,
+    mirror_point,
+    pixel_rays,
+    ray_spread_deg,
+    reflect_rays,
+)
+from smartflash.pipeline.calibration.images import (
+    IMAGE_SUFFIXES,
+    find_frame,
+    read_grey8,
+    read_linear,
+)
+from smartflash.pipeline.calibration.intrinsics import Intrinsics
+from smartflash.pipeline.calibration.spots import SpotCandidate, find_candidates, window_mask
+
+CALIBRATION_VERSION = 1
+SATURATED = 0.98
+MIN_RAY_SPREAD_DEG = 2.0
+Progress = Callable[[float, str], None]
+
+
+@dataclass
+class Observation:
+    """The spot of LED `led` in pose `pose`: pixel centroid and the frame it came from."""
+
+    pose: int
+    led: int
+    xy: np.ndarray
+    path: str
+    peak: float
+
+
+@dataclass
+class _Pose:
+    folder: Path
+    detection: BoardDetection
+    pose: PlanePose
+    led_paths: list[Path]
+    candidates: list[list[SpotCandidate]]
+    expected_radius_px: float
+
+
+@dataclass
+class LightCalibration:
+    """Calibrated LEDs (positions in mm, OpenCV camera frame) or, from one pose, directions."""
+
+    K: np.ndarray
+    dist: np.ndarray
+    positions_mm: np.ndarray | None
+    uncertainty_mm: np.ndarray | None
+    residual_px: np.ndarray
+    directions: np.ndarray | None = None
+    gains: np.ndarray | None = None
+    poses: list[dict[str, Any]] = field(default_factory=list)
+    board: BoardSpec | None = None
+    camera: dict[str, Any] = field(default_factory=dict)
+    image_size: tuple[int, int] = (0, 0)
+    date: str = ""
+
+    @property
+    def count(self) -> int:
+        return len(self.residual_px)
+
+    def light_directions(self, target_mm: Sequence[float]) -> np.ndarray:
+        """Unit directions (N, 3) from `target_mm` toward each LED, photometric frame; the
+        single-pose directions when no positions are known."""
+        if self.positions_mm is None:
+            assert self.directions is not None
+            return cv_to_photometric(self.directions)
+        v = self.positions_mm - np.asarray(target_mm, float)
+        return cv_to_photometric(v / np.linalg.norm(v, axis=1, keepdims=True))
+
+    def to_rig(self) -> Rig:
+        if self.positions_mm is None:
+            raise CalibrationError("a single-pose calibration has directions only, no positions")
+        gains = np.ones(self.count) if self.gains is None else self.gains
+        leds = [Led(position_mm=p, gain=float(g),
+                    extra={"uncertainty_mm": u.tolist(), "residual_px": float(r)})
+                for p, g, u, r in zip(self.positions_mm, gains, self.uncertainty_mm,
+                                      self.residual_px, strict=True)]
+        return Rig(K=self.K, dist=self.dist, leds=leds, extra=self._extra())
+
+    def _extra(self) -> dict[str, Any]:
+        return {"kind": "light-calibration", "calibration_version": CALIBRATION_VERSION,
+                "date": self.date, "camera": self.camera, "image_size": list(self.image_size),
+                "board": None if self.board is None else self.board.to_dict(),
+                "gains_measured": self.gains is not None, "poses": self.poses}
+
+    def to_json(self) -> dict[str, Any]:
+        if self.positions_mm is not None:
+            return self.to_rig().to_json()
+        assert self.directions is not None
+        return {"version": CALIBRATION_VERSION, "mode": "directions",
+                "K": np.asarray(self.K).tolist(), "dist": np.asarray(self.dist).tolist(),
+                "directions_photometric": cv_to_photometric(self.directions).tolist(),
+                **self._extra()}
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the result: the rig-file schema (K, dist, leds[].position_mm, gain, plus
+        uncertainty and residuals), or the directions of a single-pose calibration."""
+        return atomic_write_json(path, self.to_json())
+
+    def save_lights_txt(self, path: str | os.PathLike[str],
+                        target_mm: Sequence[float] = (0.0, 0.0, 300.0)) -> Path:
+        """The prototype's lights.txt: one direction per line, photometric frame."""
+        lines = [" ".join(f"{v:.6f}" for v in d) for d in self.light_directions(target_mm)]
+        return atomic_write_bytes(path, ("\n".join(lines) + "\n").encode("ascii"))
+
+
+def _led_frames(folder: Path) -> list[Path]:
+    if not folder.is_dir():
+        raise CalibrationError(f"{folder}: pose folder not found")
+    indexed = {}
+    for p in folder.iterdir():
+        if p.suffix.lower() in IMAGE_SUFFIXES and p.stem.isdigit():
+            if int(p.stem) in indexed:
+                raise CalibrationError(f"{folder}: two images for LED {int(p.stem)}")
+            indexed[int(p.stem)] = p
+    if not indexed:
+        raise CalibrationError(f"{folder}: no LED images (0.jpg, 1.jpg, ...)")
+    missing = sorted(set(range(max(indexed) + 1)) - set(indexed))
+    if missing:
+        raise CalibrationError(f"{folder}: no image for LED {missing[0]}")
+    return [indexed[i] for i in range(len(indexed))]
+
+
+def _window_polygon(board: BoardSpec, pose: PlanePose, K: np.ndarray, dist: np.ndarray,
+                    inset_mm: float) -> np.ndarray:
+    x0, y0, x1, y1 = board.window_mm
+    x0, y0, x1, y1 = x0 + inset_mm, y0 + inset_mm, x1 - inset_mm, y1 - inset_mm
+    s = np.linspace(0.0, 1.0, 12, endpoint=False)
+    edge = np.concatenate([np.stack([x0 + (x1 - x0) * s, np.full_like(s, y0)], 1),
+                           np.stack([np.full_like(s, x1), y0 + (y1 - y0) * s], 1),
+                           np.stack([x1 - (x1 - x0) * s, np.full_like(s, y1)], 1),
+                           np.stack([np.full_like(s, x0), y1 - (y1 - y0) * s], 1)])
+    pts = np.concatenate([edge, np.zeros((len(edge), 1))], axis=1)
+    proj, _ = cv2.projectPoints(pts, pose.rvec, pose.tvec, K, dist)
+    return proj.reshape(-1, 2)
+
+
+def _check_saturation(image: np.ndarray, mask: np.ndarray, path: Path) -> None:
+    if np.mean(image[mask] >= SATURATED) > 0.5:
+        raise CalibrationError(f"{path}: saturated over the mirror window; lower the exposure "
+                               "or the room light")
+
+
+def _exclusive(diffs: list[np.ndarray], led: int, cand: SpotCandidate) -> bool:
+    """True when the blob is (nearly) absent from the other LEDs' frames."""
+    own = float(diffs[led][cand.pixels].mean())
+    others = [float(d[cand.pixels].mean()) for j, d in enumerate(diffs) if j != led]
+    return not others or np.median(others) < 0.3 * own
+
+
+def _analyse_pose(folder: Path, board: BoardSpec, detector: BoardDetector, K: np.ndarray,
+                  dist: np.ndarray, led_radius_mm: float) -> _Pose:
+    ambient_path = find_frame(folder, "ambient")
+    led_paths = _led_frames(folder)
+    grey = read_grey8(ambient_path)
+    det = detector.detect(grey)
+    pose = board_pose(det, K, dist, str(ambient_path))
+    if pose.normal @ pose.tvec <= 0:
+        raise CalibrationError(f"{ambient_path}: board seen from behind")
+    mask = window_mask(grey.shape, _window_polygon(board, pose, K, dist, inset_mm=1.0))
+    if mask.sum() < 50:
+        raise CalibrationError(f"{ambient_path}: mirror window not in the image")
+    ambient = read_linear(ambient_path)
+    _check_saturation(ambient, mask, ambient_path)
+    diffs = []
+    for path in led_paths:
+        frame = read_linear(path)
+        if frame.shape != ambient.shape:
+            raise CalibrationError(f"{path}: size {frame.shape[::-1]} differs from ambient's")
+        _check_saturation(frame, mask, path)
+        diffs.append(frame - ambient)
+    centre = pose.R @ board.window_centre_mm + pose.tvec
+    radius = K[0, 0] * led_radius_mm / (2.0 * np.linalg.norm(centre))
+    radius = float(np.hypot(radius, 0.7))
+    candidates = []
+    for led in range(len(led_paths)):
+        found = [c for c in find_candidates(diffs[led], mask, radius)
+                 if c.compact and c.size_ok(radius) and c.snr > 10 and
+                 _exclusive(diffs, led, c)]
+        candidates.append(found)
+    return _Pose(folder, det, pose, led_paths, candidates, radius)
+
+
+def _predicted_px(led_mm: np.ndarray, pose: PlanePose, K: np.ndarray,
+                  dist: np.ndarray) -> np.ndarray:
+    virtual = mirror_point(led_mm, pose.normal, pose.tvec)
+    proj, _ = cv2.projectPoints(virtual.reshape(1, 3), np.zeros(3), np.zeros(3), K, dist)
+    return proj.reshape(2)
+
+
+def _select_spots(poses: list[_Pose], K: np.ndarray, dist: np.ndarray,
+                  board: BoardSpec) -> list[Observation]:
+    """One spot per (pose, LED): the clear winner, else the one nearest the first estimate."""
+    chosen: dict[tuple[int, int], SpotCandidate] = {}
+    deferred: list[tuple[int, int]] = []
+    for k, p in enumerate(poses):
+        for led, cands in enumerate(p.candidates):
+            if not cands:
+                raise CalibrationError(f"LED {led}: no spot in {p.led_paths[led]} (nothing "
+                                       "compact, of the expected size and only in this LED's "
+                                       "frame inside the mirror window)")
+            usable = sorted(cands, key=lambda c: -c.peak)
+            if len(usable) == 1 or usable[1].peak < 0.5 * usable[0].peak:
+                chosen[(k, led)] = usable[0]
+            else:
+                deferred.append((k, led))
+    if deferred:
+        first = _triangulate(poses, chosen, K, dist, board, strict=False)
+        for k, led in deferred:
+            p = poses[k]
+            if led not in first:
+                raise CalibrationError(f"LED {led}: ambiguous spot in {p.led_paths[led]} "
+                                       f"({len(p.candidates[led])} similar blobs) and no other "
+                                       "pose to decide")
+            guess = _predicted_px(first[led], p.pose, K, dist)
+            tol = max(4.0 * p.expected_radius_px, 8.0)
+            near = [c for c in p.candidates[led] if np.linalg.norm(c.xy - guess) < tol]
+            if len(near) != 1:
+                raise CalibrationError(f"LED {led}: ambiguous spot in {p.led_paths[led]} "
+                                       f"({len(near)} blobs near the predicted position "
+                                       f"{guess.round(1).tolist()})")
+            chosen[(k, led)] = near[0]
+    obs = []
+    for (k, led), c in sorted(chosen.items()):
+        if c.clipped:
+            continue
+        obs.append(Observation(k, led, c.xy, str(poses[k].led_paths[led]), c.peak))
+    return obs
+
+
+def _rays_for(poses: list[_Pose], obs: list[Observation], K: np.ndarray, dist: np.ndarray,
+              board: BoardSpec, pose_params: list[PlanePose] | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(front hit points, exit points, reflected directions) of every observation."""
+    rays = pixel_rays(np.array([o.xy for o in obs]), K, dist)
+    front = np.empty_like(rays)
+    exits = np.empty_like(rays)
+    dirs = np.empty_like(rays)
+    for k in sorted({o.pose for o in obs}):
+        sel = np.array([o.pose == k for o in obs])
+        pp = (pose_params or [p.pose for p in poses])[k]
+        front[sel], exits[sel], dirs[sel] = reflect_rays(
+            rays[sel], pp.normal, pp.tvec, board.mirror_thickness_mm, board.mirror_index)
+    return front, exits, dirs
+
+
+def _triangulate(poses: list[_Pose], chosen: dict[tuple[int, int], SpotCandidate],
+                 K: np.ndarray, dist: np.ndarray, board: BoardSpec,
+                 strict: bool = True) -> dict[int, np.ndarray]:
+    obs = [Observation(k, led, c.xy, "", c.peak) for (k, led), c in chosen.items()]
+    return _intersect_all(poses, obs, K, dist, board, strict)
+
+
+def _intersect_all(poses: list[_Pose], obs: list[Observation], K: np.ndarray, dist: np.ndarray,
+                   board: BoardSpec, strict: bool = True) -> dict[int, np.ndarray]:
+    _, exits, dirs = _rays_for(poses, obs, K, dist, board)
+    leds = sorted({o.led for o in obs})
+    out = {}
+    for led in leds:
+        sel = np.array([o.led == led for o in obs])
+        if sel.sum() < 2:
+            if strict:
+                raise CalibrationError(f"LED {led}: a usable spot in only {sel.sum()} pose(s); "
+                                       "need 2 (spot cut by the window edge elsewhere?)")
+            continue
+        spread = ray_spread_deg(dirs[sel])
+        if spread < MIN_RAY_SPREAD_DEG:
+            raise CalibrationError(
+                f"LED {led}: poses too similar, its reflected rays are within {spread:.2f} deg "
+                f"of each other (need {MIN_RAY_SPREAD_DEG:g}); tilt the mirror 5-15 degrees in "
+                "different directions and move it across the view")
+        out[led] = intersect_rays(exits[sel], dirs[sel])[0]
+    return out
+
+
+def _refine(poses: list[_Pose], obs: list[Observation], leds: dict[int, np.ndarray],
+            K: np.ndarray, dist: np.ndarray, board: BoardSpec
+            ) -> tuple[list[PlanePose], np.ndarray, np.ndarray, np.ndarray]:
+    """Joint LM refinement of board poses and LED positions; returns refined poses, positions
+    (N, 3), their 1-sigma (N, 3) and per-observation spot residual vectors (px)."""
+    n_pose, n_led = len(poses), len(leds)
+    led_ids = sorted(leds)
+    col = {led: i for i, led in enumerate(led_ids)}
+    rays = pixel_rays(np.array([o.xy for o in obs]), K, dist)
+    obs_pose = np.array([o.pose for o in obs])
+    obs_led = np.array([col[o.led] for o in obs])
+    focal = float(np.sqrt(K[0, 0] * K[1, 1]))
+    x0 = np.concatenate([np.concatenate([p.pose.rvec, p.pose.tvec]) for p in poses]
+                        + [leds[i] for i in led_ids])
+
+    def split(x: np.ndarray) -> tuple[list[PlanePose], np.ndarray]:
+        pp = [PlanePose(x[6 * k:6 * k + 3], x[6 * k + 3:6 * k + 6]) for k in range(n_pose)]
+        return pp, x[6 * n_pose:].reshape(n_led, 3)
+
+    def spot_residuals(x: np.ndarray) -> np.ndarray:
+        pp, pos = split(x)
+        res = np.empty((len(obs), 2))
+        for k in range(n_pose):
+            sel = obs_pose == k
+            if not sel.any():
+                continue
+            front, exits, dirs = reflect_rays(rays[sel], pp[k].normal, pp[k].tvec,
+                                              board.mirror_thickness_mm, board.mirror_index)
+            v = pos[obs_led[sel]] - exits
+            perp = v - np.sum(v * dirs, axis=1, keepdims=True) * dirs
+            e1 = np.cross(dirs, [1.0, 0.0, 0.0])
+            e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+            e2 = np.cross(dirs, e1)
+            scale = focal / (np.linalg.norm(front, axis=1) + np.linalg.norm(v, axis=1))
+            res[sel] = np.stack([np.sum(perp * e1, 1), np.sum(perp * e2, 1)], 1) * scale[:, None]
+        return res
+
+    def corner_residuals(x: np.ndarray) -> np.ndarray:
+        pp, _ = split(x)
+        out = []
+        for k, p in enumerate(poses):
+            proj, _ = cv2.projectPoints(p.detection.object_points, pp[k].rvec, pp[k].tvec, K,
+                                        dist)
+            out.append((proj.reshape(-1, 2) - p.detection.image_points).ravel())
+        return np.concatenate(out)
+
+    sigma_c, sigma_s = 0.1, 0.1
+    x = x0
+    for _ in range(2):
+        def fun(x: np.ndarray, sc: float = sigma_c, ss: float = sigma_s) -> np.ndarray:
+            return np.concatenate([corner_residuals(x) / sc, spot_residuals(x).ravel() / ss])
+        result = least_squares(fun, x, method="trf", x_scale="jac")
+        x = result.x
+        rc, rs = corner_residuals(x), spot_residuals(x)
+        n_c, n_s = len(rc), rs.size
+        sigma_c = max(float(np.sqrt(np.sum(rc ** 2) / max(n_c - 6 * n_pose, 1))), 1e-3)
+        sigma_s = max(float(np.sqrt(np.sum(rs ** 2) / max(n_s - 3 * n_led, 1))), 1e-3)
+    J = result.jac
+    cov = np.linalg.pinv(J.T @ J) * (2 * result.cost / max(len(result.fun) - len(x), 1))
+    pp, pos = split(x)
+    sig = np.sqrt(np.clip(np.diag(cov)[6 * n_pose:], 0.0, None)).reshape(n_led, 3)
+    return pp, pos, sig, spot_residuals(x)
+
+
+def calibrate_lights(pose_dirs: Sequence[str | os.PathLike[str]], intrinsics: Intrinsics,
+                     board: BoardSpec, progress: Progress | None = None, *,
+                     led_radius_mm: float = 2.5) -> LightCalibration:
+    """Calibrate the LEDs from mirror pose folders (each: ambient.* and one image per LED).
+
+    Two or more poses give positions (mm, camera frame) with uncertainties; one pose gives the
+    prototype's directions only. Raises CalibrationError naming the pose, file or LED at fault.
+    """
+    if not pose_dirs:
+        raise CalibrationError("lights: no pose folders given")
+    report = progress or (lambda fraction, message: None)
+    K, dist = np.asarray(intrinsics.K, float), np.asarray(intrinsics.dist, float)
+    detector = BoardDetector(board)
+    poses: list[_Pose] = []
+    for k, raw in enumerate(pose_dirs):
+        report(0.8 * k / len(pose_dirs), f"pose {k + 1}/{len(pose_dirs)}: finding spots")
+        poses.append(_analyse_pose(Path(raw), board, detector, K, dist, led_radius_mm))
+    counts = {len(p.led_paths) for p in poses}
+    if len(counts) != 1:
+        raise CalibrationError("lights: the pose folders hold different numbers of LED images: "
+                               + ", ".join(f"{p.folder}: {len(p.led_paths)}" for p in poses))
+    n_led = counts.pop()
+    obs = _select_spots(poses, K, dist, board)
+    date = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+    common: dict[str, Any] = {"board": board, "camera": dict(intrinsics.camera),
+                              "image_size": poses[0].detection.image_size, "date": date}
+    if len(poses) == 1:
+        report(0.9, "one pose: directions only")
+        _, _, dirs = _rays_for(poses, obs, K, dist, board)
+        by_led = {o.led: d for o, d in zip(obs, dirs, strict=True)}
+        missing = [led for led in range(n_led) if led not in by_led]
+        if missing:
+            raise CalibrationError(f"LED {missing[0]}: spot cut by the window edge in "
+                                   f"{poses[0].led_paths[missing[0]]}")
+        return LightCalibration(K, dist, None, None, np.zeros(n_led),
+                                directions=np.array([by_led[i] for i in range(n_led)]),
+                                poses=[_pose_record(poses[0], poses[0].pose, obs, None)],
+                                **common)
+    report(0.8, "intersecting reflected rays")
+    first = _intersect_all(poses, obs, K, dist, board)
+    missing = [led for led in range(n_led) if led not in first]
+    if missing:
+        raise CalibrationError(f"LED {missing[0]}: no usable spot in any pose")
+    report(0.85, "joint refinement")
+    refined, positions, sigma, spot_res = _refine(poses, obs, first, K, dist, board)
+    residual = np.array([np.sqrt(np.mean(np.sum(spot_res[[o.led == i for o in obs]] ** 2, 1)))
+                         for i in range(n_led)])
+    records = [_pose_record(p, refined[k], [o for o in obs if o.pose == k],
+                            spot_res[[o.pose == k for o in obs]]) for k, p in enumerate(poses)]
+    report(1.0, "done")
+    return LightCalibration(K, dist, positions, sigma, residual, poses=records, **common)
+
+
+def _pose_record(p: _Pose, pose: PlanePose, obs: list[Observation],
+                 residuals: np.ndarray | None) -> dict[str, Any]:
+    spots = {str(o.led): [float(v) for v in o.xy] for o in obs}
+    out: dict[str, Any] = {"folder": str(p.folder), "rvec": [float(v) for v in pose.rvec],
+                           "tvec_mm": [float(v) for v in pose.tvec],
+                           "corners": len(p.detection), "corner_rms_px": p.pose.rms_px,
+                           "spots_px": spots}
+    if residuals is not None:
+        out["spot_residual_px"] = {str(o.led): float(np.hypot(*r))
+                                   for o, r in zip(obs, residuals, strict=True)}
+    return out
