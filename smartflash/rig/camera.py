@@ -422,7 +422,7 @@ class GPhotoCamera:
         gp = self._gp
         assert gp is not None
         for _ in range(100):
-            event, data = self._call("capture", self._camera.wait_for_event, 1)
+            event, data = self._call("capture", self._camera.wait_for_event, 0)
             if event == gp.GP_EVENT_TIMEOUT:
                 return
             if event == gp.GP_EVENT_FILE_ADDED:

@@ -11,7 +11,8 @@ this module is built on, checked on that wheel:
   time, for as many bytes as the file had when the camera was opened: the file keeps one fixed
   size (the "slot") and each frame is written over it, padded with zeros after its end marker;
 - its store reports full after about 26 captures per session, deleted or not, so the session
-  is re-opened (cheap: milliseconds) before that, when no capture awaits its download;
+  is re-opened before that (about 0.3 s), after a delete or else before a capture, when no
+  capture awaits its download;
 - libgphoto2 picks the virtual port driver through `IOLIBS`, which gphoto2 sets on import from
   `VCAMERADIR`; `prepare_vcamera_dir` also switches an already imported gphoto2 over.
 """
@@ -170,8 +171,7 @@ class RoutedCamera:
         with self._lock:
             if not self.gphoto.is_open:
                 raise CameraError("camera is not open: call open() first")
-            if self._session_captures >= self.captures_per_session and not self._pending:
-                self.reconnect()
+            self._renew_if_due()
             data = self.source.expose()
             self._load(data)
             carried = self.gphoto.capture()
@@ -208,6 +208,7 @@ class RoutedCamera:
                 raise CameraError(f"no image {captured.folder}/{captured.name} on the virtual "
                                   "camera")
             self.gphoto.delete(carried)
+            self._renew_if_due()  # here, after the LED is off, rather than in the next capture
 
     def summary(self) -> dict[str, Any]:
         with self._lock:
@@ -223,6 +224,12 @@ class RoutedCamera:
         with open(self.slot, "r+b") as handle:
             handle.write(data)
             handle.write(bytes(self._slot_bytes - len(data)))
+
+    def _renew_if_due(self) -> None:
+        """Re-open the virtual camera before its store fills, when no capture awaits download
+        (closing the virtual camera takes about 0.3 s)."""
+        if self._session_captures >= self.captures_per_session and not self._pending:
+            self.reconnect()
 
     def _forget_session(self) -> None:
         self._pending.clear()
