@@ -9,7 +9,7 @@ the mirror lies in the board plane z = 0; a second-surface mirror reflects at z 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, is_dataclass
 from typing import Any
 
 import cv2
@@ -93,6 +93,16 @@ class BoardSpec:
     def window_centre_mm(self) -> np.ndarray:
         x0, y0, x1, y1 = self.window_mm
         return np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+
+
+def spec_from_config(config: Any) -> BoardSpec:
+    """BoardSpec from a loaded config's `[calibration.board]` table; defaults when it has none."""
+    section = getattr(getattr(config, "calibration", None), "board", None)
+    if section is None:
+        return BoardSpec()
+    table = asdict(section) if is_dataclass(section) else dict(section)
+    return BoardSpec.from_dict(table, f"{getattr(config, 'source', 'config')}: "
+                                      "[calibration.board]")
 
 
 def make_board(spec: BoardSpec) -> cv2.aruco.CharucoBoard:

@@ -1,0 +1,113 @@
+"""`smartflash calibrate intrinsics|lights`: camera intrinsics and LED positions from images."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from smartflash.core.config import ConfigError, load_config
+from smartflash.pipeline.calibration.board import spec_from_config
+from smartflash.pipeline.calibration.errors import CalibrationError
+from smartflash.pipeline.calibration.images import IMAGE_SUFFIXES, list_images
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "calibrate", help="calibrate camera intrinsics or LED positions",
+        description="Calibrate the camera (ChArUco board views) or the LEDs (mirror poses).")
+    sub = parser.add_subparsers(dest="what", metavar="WHAT", required=True)
+    intr = sub.add_parser(
+        "intrinsics", help="camera intrinsics from board views",
+        description="Calibrate K and distortion from board views (folders of images or image "
+                    "files); refuses too few views or poor coverage and says what to shoot.")
+    intr.add_argument("inputs", nargs="+", metavar="DIR", help="folders or image files")
+    intr.add_argument("--out", required=True, metavar="FILE", help="intrinsics JSON to write")
+    intr.add_argument("--camera", help="camera model to record (default: from EXIF)")
+    intr.add_argument("--lens", help="lens to record (default: from EXIF)")
+    intr.add_argument("--focal-mm", type=float, help="focal length to record (default: EXIF)")
+    intr.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
+    intr.set_defaults(func=run_intrinsics)
+    lights = sub.add_parser(
+        "lights", help="LED positions from mirror poses",
+        description="Each POSE_DIR holds ambient.* and one image per LED named by index "
+                    "(0.jpg, 1.jpg, ...). Two or more poses give LED positions; one pose gives "
+                    "directions only (the prototype's lights.txt).")
+    lights.add_argument("poses", nargs="+", metavar="POSE_DIR")
+    lights.add_argument("--intrinsics", required=True, metavar="FILE",
+                        help="intrinsics (or rig) JSON with K and dist")
+    lights.add_argument("--out", required=True, metavar="FILE", help="calibration JSON to write")
+    lights.add_argument("--lights-txt", metavar="FILE",
+                        help="lights.txt to write (default: next to --out)")
+    lights.add_argument("--target-mm", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                        help="point the lights.txt directions start from (default: the working "
+                             "distance on the optical axis)")
+    lights.add_argument("--led-radius-mm", type=float, default=2.5,
+                        help="radius of an LED's emitting area (default 2.5)")
+    lights.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
+    lights.set_defaults(func=run_lights)
+
+
+def _images(inputs: list[str]) -> list[Path]:
+    paths: list[Path] = []
+    for raw in inputs:
+        path = Path(raw)
+        if path.is_dir():
+            paths.extend(list_images(path))
+        elif path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
+            paths.append(path)
+        else:
+            raise CalibrationError(f"{path}: not an image or a folder of images")
+    return paths
+
+
+def run_intrinsics(args: argparse.Namespace) -> int:
+    from smartflash.pipeline.calibration.intrinsics import calibrate_intrinsics
+
+    camera = {k: v for k, v in (("model", args.camera), ("lens", args.lens),
+                                ("focal_length_mm", args.focal_mm)) if v is not None}
+    try:
+        spec = spec_from_config(load_config(args.config))
+        result = calibrate_intrinsics(_images(args.inputs), spec, camera=camera)
+        result.save(args.out)
+    except (ConfigError, CalibrationError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    used = [v for v in result.views if v.rejected is None]
+    print(f"{args.out}: {len(used)} views, rms {result.rms_px:.3f} px, "
+          f"f = {result.K[0, 0]:.2f} / {result.K[1, 1]:.2f} px, "
+          f"c = ({result.K[0, 2]:.1f}, {result.K[1, 2]:.1f}), dist = "
+          + " ".join(f"{v:.4f}" for v in result.dist))
+    for view in result.views:
+        if view.rejected:
+            print(f"  skipped {view.path}: {view.rejected}")
+    return 0
+
+
+def run_lights(args: argparse.Namespace) -> int:
+    from smartflash.pipeline.calibration.intrinsics import Intrinsics
+    from smartflash.pipeline.calibration.lights import calibrate_lights
+
+    try:
+        config = load_config(args.config)
+        spec = spec_from_config(config)
+        intrinsics = Intrinsics.load(args.intrinsics)
+        result = calibrate_lights(args.poses, intrinsics, spec,
+                                  led_radius_mm=args.led_radius_mm)
+        target = args.target_mm or (0.0, 0.0, float(config.rig.working_distance_mm))
+        lights_txt = Path(args.lights_txt) if args.lights_txt else (
+            Path(args.out).parent / "lights.txt")
+        result.save(args.out)
+        result.save_lights_txt(lights_txt, target)
+    except (ConfigError, CalibrationError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(f"{args.out}: {result.count} LEDs from {len(args.poses)} pose(s); {lights_txt}")
+    if result.positions_mm is not None:
+        for i, (p, u, r) in enumerate(zip(result.positions_mm, result.uncertainty_mm,
+                                          result.residual_px, strict=True)):
+            print(f"  LED {i}: ({p[0]:7.2f}, {p[1]:7.2f}, {p[2]:7.2f}) mm "
+                  f"+- {np.linalg.norm(u):.2f} mm, spot residual {r:.3f} px")
+    return 0
