@@ -252,6 +252,15 @@ def test_prepare_vcamera_dir_refuses_other_jpegs_and_tiny_slots(
     assert os.environ["VCAMERADIR"] == "unset"
 
 
+def test_a_temporary_folder_is_removed_at_exit() -> None:
+    code = "from smartflash.sim.vcamera import prepare_vcamera_dir; print(prepare_vcamera_dir())"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, check=True)
+    folder = Path(proc.stdout.strip())
+    assert folder.name.startswith("smartflash-vcamera-")
+    assert not folder.exists()
+
+
 def test_slot_bytes_for() -> None:
     assert slot_bytes_for(100, 50) == 100 * 50 * 3 * 2 + 64 * 1024
     assert slot_bytes_for(100, 50, channels=1, bytes_per_sample=1) == 5000 + 64 * 1024

@@ -19,9 +19,11 @@ this module is built on, checked on that wheel:
 
 from __future__ import annotations
 
+import atexit
 import importlib.util
 import io
 import os
+import shutil
 import sys
 import tempfile
 import threading
@@ -84,8 +86,8 @@ def _vusb_dir() -> Path:
 
 def prepare_vcamera_dir(folder: str | os.PathLike[str] | None = None,
                         slot_bytes: int = slot_bytes_for(648, 432)) -> Path:
-    """Make `folder` (a new temporary folder when None) the virtual camera's, holding a
-    placeholder of `slot_bytes`, and point libgphoto2 at it (`VCAMERADIR`, `IOLIBS`).
+    """Make `folder` (when None, a temporary folder removed at exit) the virtual camera's,
+    holding a placeholder of `slot_bytes`, and point libgphoto2 at it (`VCAMERADIR`, `IOLIBS`).
 
     Call before the camera is opened: the virtual camera reads the slot's size then.
     """
@@ -94,8 +96,12 @@ def prepare_vcamera_dir(folder: str | os.PathLike[str] | None = None,
     if slot_bytes < len(placeholder):
         raise ValueError(f"slot_bytes {slot_bytes} is smaller than a JPEG can be "
                          f"({len(placeholder)} bytes)")
-    target = Path(tempfile.mkdtemp(prefix="smartflash-vcamera-") if folder is None else folder)
-    target.mkdir(parents=True, exist_ok=True)
+    if folder is None:
+        target = Path(tempfile.mkdtemp(prefix="smartflash-vcamera-"))
+        atexit.register(shutil.rmtree, target, ignore_errors=True)
+    else:
+        target = Path(folder)
+        target.mkdir(parents=True, exist_ok=True)
     others = sorted(p.name for p in target.iterdir()
                     if p.suffix.lower() in (".jpg", ".jpeg") and p.name != SLOT_NAME)
     if others:
