@@ -356,6 +356,7 @@ def test_missing_camera() -> None:
 def test_unknown_port_is_camera_not_found(vcamera_dir: Path) -> None:
     out = run_scenario("bad_port", vcamera_dir)
     assert out["error"] is not None and out["error"].startswith(MSG_NOT_FOUND)
+    assert out["error"].endswith("[port serial:/dev/no-such-port]")
 
 
 # ---------------------------------------------------------------- in-process: pure parts

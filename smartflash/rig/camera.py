@@ -265,7 +265,10 @@ class GPhotoCamera:
                     camera.set_port_info(ports[ports.lookup_path(self.port)])
                 camera.init()
             except gp.GPhoto2Error as err:
-                raise camera_error(err.code, err.string, "open", opened=False) from err
+                error = camera_error(err.code, err.string, "open", opened=False)
+                if self.port is not None:
+                    error = type(error)(f"{error} [port {self.port}]")
+                raise error from err
             self._camera = camera
             self._trigger = self.capture_mode == "trigger"
             self._exposure_s = self._read_exposure(self._call("open", camera.get_config))
