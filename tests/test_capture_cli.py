@@ -42,3 +42,22 @@ def test_bad_config_is_one_clear_error(tmp_path, capsys):
     assert main(["capture", "--simulate", "--config", str(bad), "--out", str(tmp_path)]) == 2
     assert f"{bad}: leds.pins[1] = 2 clashes with I2C" in capsys.readouterr().err
     assert not (tmp_path / "sessions").exists()
+
+
+def test_simulated_capture_through_libgphoto2_virtual_camera(tmp_path):
+    """The same cycle with every frame carried by python-gphoto2 (fresh interpreter, since
+    VCAMERADIR must be set before gphoto2 is first imported)."""
+    import subprocess
+    import sys
+
+    result = subprocess.run(
+        [sys.executable, "-m", "smartflash", "capture", "--simulate", "--via-gphoto2",
+         "--out", str(tmp_path), "--size", "160x106"],
+        capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    session = Path(result.stdout.strip())
+    manifest = json.loads((session / "session.json").read_text())
+    assert manifest["status"] == "complete"
+    assert "virtual_camera" in manifest["camera"]
+    assert len(manifest["images"]) == 9
+    assert verify_session(session) == []

@@ -33,14 +33,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="with --simulate: the scene in front of the camera")
     parser.add_argument("--size", default="648x432", metavar="WxH",
                         help="with --simulate: the simulated sensor size")
+    parser.add_argument("--via-gphoto2", action="store_true",
+                        help="with --simulate: carry every frame through libgphoto2's virtual "
+                             "camera, so the real python-gphoto2 path runs end to end")
     parser.set_defaults(func=run)
 
 
-def _simulated_devices(config, scene: str, size: str) -> tuple[Factory, Camera]:
+def _simulated_devices(config, scene: str, size: str,
+                       via_gphoto2: bool) -> tuple[Factory, Camera]:
     """MockFactory pins and the twin's camera, which sees whichever LED pins are high."""
     from gpiozero.pins.mock import MockFactory
 
     from smartflash.sim.camera import build_simulated_camera
+    from smartflash.sim.vcamera import RoutedCamera, prepare_vcamera_dir, slot_bytes_for
 
     width, height = (int(v) for v in size.lower().split("x"))
     factory = MockFactory()
@@ -51,6 +56,9 @@ def _simulated_devices(config, scene: str, size: str) -> tuple[Factory, Camera]:
         return [float(factory.pin(pin).state == on_level) for pin in pins]
 
     camera = build_simulated_camera(config, led_levels, scene=scene, size=(width, height))
+    if via_gphoto2:
+        folder = prepare_vcamera_dir(slot_bytes=slot_bytes_for(width, height))
+        return factory, RoutedCamera(camera, folder)
     return factory, camera
 
 
@@ -61,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", err)
         return 2
     if args.simulate:
-        factory, camera = _simulated_devices(config, args.scene, args.size)
+        factory, camera = _simulated_devices(config, args.scene, args.size,
+                                             args.via_gphoto2)
     else:
         factory, camera = None, build_camera(config)
     root = Path(args.out) if args.out else config.storage.root
