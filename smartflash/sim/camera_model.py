@@ -166,10 +166,16 @@ def _to_bgr(image: np.ndarray) -> np.ndarray:
 
 
 def encode_jpeg(linear: np.ndarray, quality: int = 95) -> bytes:
-    """sRGB-encode a linear [0, 1] image (H x W grey or H x W x 3 RGB) and JPEG it."""
+    """sRGB-encode a linear [0, 1] image (H x W grey or H x W x 3 RGB) and JPEG it.
+
+    Chroma is kept at full resolution (4:4:4, as in a camera's finest JPEG setting) so that
+    colour edges survive the round trip to linear within quantisation.
+    """
     data = np.round(srgb_encode(linear) * 255.0).astype(np.uint8)
     ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(_to_bgr(data)),
-                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality),
+                            cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
+                            cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444])
     if not ok:
         raise RuntimeError("OpenCV failed to encode a JPEG")
     return buf.tobytes()

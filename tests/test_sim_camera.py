@@ -1,0 +1,174 @@
+"""SimulatedCamera: real-time exposure of whichever LEDs are on, sensor noise, the Camera
+protocol, and a whole capture cycle through the real LED ring on gpiozero mock pins."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from smartflash.core.config import load_config
+from smartflash.core.session import SessionStore, read_manifest, verify_session
+from smartflash.rig.camera_api import CameraError, CameraSettings, CapturedFile
+from smartflash.rig.capture import CycleSettings, run_capture_cycle
+from smartflash.rig.leds import LedRing
+from smartflash.sim.camera import SimulatedCamera, build_simulated_camera, parse_shutter_speed
+from smartflash.sim.camera_model import CameraModel, Sensor, decode_image
+from smartflash.sim.library import sphere
+from smartflash.sim.render import Renderer
+from smartflash.sim.simrig import SimRig
+
+SIZE = (96, 64)
+MODEL = CameraModel.canon_1200d().scaled(*SIZE)
+
+
+def make_camera(levels: list[float], rig: SimRig | None = None, **kwargs) -> SimulatedCamera:
+    kwargs.setdefault("exposure_s", 0.01)
+    cam = SimulatedCamera(sphere(), rig or SimRig.ring(), lambda: levels, MODEL, **kwargs)
+    cam.open()
+    return cam
+
+
+def grab(cam: SimulatedCamera) -> np.ndarray:
+    captured = cam.capture()
+    return decode_image(cam.download(captured))
+
+
+def test_frame_is_the_lit_led_with_sensor_noise():
+    levels = [0.0] * 8
+    levels[3] = 1.0
+    sensor = Sensor(full_well_e=20000.0, read_noise_e=4.0)
+    cam = make_camera(levels, image_format="linear", sensor=sensor, ambient=0.0)
+    frame = grab(cam)
+    assert frame.shape == (64, 96, 3)
+    assert cam.last_weights.tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
+    expected = Renderer(sphere(), SimRig.ring(), MODEL).led_image(3)
+    mask = expected > 0.05
+    electrons = expected[mask] * 20000.0
+    sigma = np.sqrt(electrons + 16.0) / 20000.0
+    z = (frame[mask] - expected[mask][:, None]) / sigma[:, None]
+    # Per pixel within noise; as a whole, unbiased with unit spread (shot + read noise).
+    assert np.abs(z).max() < 5.5
+    assert abs(z.mean()) < 0.1 and z.std() == pytest.approx(1.0, abs=0.08)
+
+
+def test_led_off_too_early_gives_a_dimmer_frame():
+    levels = [0.0] * 8
+    cam = make_camera(levels, exposure_s=0.3, ambient=0.0, image_format="linear")
+    levels[0] = 1.0
+    full = grab(cam).mean()
+    timer = threading.Timer(0.15, levels.__setitem__, (0, 0.0))
+    timer.start()
+    half = grab(cam)
+    timer.join()
+    assert cam.last_weights[0] == pytest.approx(0.5, abs=0.12)
+    assert half.mean() / full == pytest.approx(cam.last_weights[0], abs=0.03)
+    dark = grab(cam)            # LED already off: only the (zero) ambient light
+    assert cam.last_weights.sum() == 0 and dark.max() < 0.01
+
+
+def test_capture_really_takes_the_exposure_time_plus_latency():
+    cam = make_camera([0.0] * 8, exposure_s=0.05, latency_s=0.05)
+    start = time.perf_counter()
+    cam.capture()
+    assert time.perf_counter() - start >= 0.1
+
+
+def test_settings_change_brightness_like_a_camera():
+    levels = [1.0] + [0.0] * 7
+    dim = SimRig.ring(intensity=SimRig.ring().intensity * 0.2)    # x2.04 stays unsaturated
+    cam = make_camera(levels, dim, image_format="linear", ambient=0.0)
+    assert cam.configure(CameraSettings(shutter_speed="1/60", iso="100", aperture="8")) == []
+    base = grab(cam).mean()
+    cam.configure(CameraSettings(shutter_speed="1/30"))
+    assert grab(cam).mean() / base == pytest.approx(2.0, rel=0.02)
+    cam.configure(CameraSettings(shutter_speed="1/60", iso="200"))
+    assert grab(cam).mean() / base == pytest.approx(2.0, rel=0.02)
+    cam.configure(CameraSettings(iso="100", aperture="5.6"))
+    assert grab(cam).mean() / base == pytest.approx((8 / 5.6) ** 2, rel=0.02)
+
+
+def test_configure_honours_formats_and_warns_for_the_rest():
+    cam = make_camera([0.0] * 8)
+    assert cam.configure(CameraSettings(image_format="raw", capture_target="card")) == []
+    assert cam.capture().name.endswith(".PNG") and cam.capture_target == "card"
+    warnings = cam.configure(CameraSettings(image_format="raw+jpeg", shutter_speed="fast",
+                                            iso="auto"))
+    assert len(warnings) == 3
+    assert "raw+jpeg" in warnings[0] and "fast" in warnings[1] and "auto" in warnings[2]
+    assert cam.image_format == "linear"
+    cam.configure(CameraSettings(image_format="jpeg"))
+    captured = cam.capture()
+    assert captured.name.endswith(".JPG") and cam.download(captured)[:3] == b"\xff\xd8\xff"
+
+
+def test_files_download_delete_and_errors():
+    cam = make_camera([0.0] * 8)
+    first, second = cam.capture(), cam.capture()
+    assert first != second and first.folder == second.folder
+    assert cam.download(first) != cam.download(second)      # fresh noise per frame
+    cam.delete(first)
+    with pytest.raises(CameraError, match=first.name):
+        cam.download(first)
+    with pytest.raises(CameraError, match="no file"):
+        cam.delete(CapturedFile(first.folder, "IMG_9999.JPG"))
+    cam.close()
+    with pytest.raises(CameraError, match="not open"):
+        cam.capture()
+    summary = cam.summary()
+    assert summary["scene"] == "sphere" and summary["size"] == list(SIZE)
+
+
+def test_wrong_number_of_levels_is_an_error():
+    cam = make_camera([0.0] * 5)
+    with pytest.raises(CameraError, match="5 levels for a ring of 8"):
+        cam.expose()
+
+
+def test_renders_are_cached_per_distinct_weights():
+    cam = make_camera([0.0] * 8)
+    a = cam.render_linear([0, 1, 0, 0, 0, 0, 0, 0])
+    assert cam.render_linear([0, 1, 0, 0, 0, 0, 0, 0]) is a
+    assert cam.render_linear([0, 0, 1, 0, 0, 0, 0, 0]) is not a
+    data = cam.expose()          # not stored on the camera
+    assert data[:3] == b"\xff\xd8\xff" and cam._files == {}
+
+
+def test_parse_shutter_speed():
+    assert parse_shutter_speed("1/60") == pytest.approx(1 / 60)
+    assert parse_shutter_speed('2"') == 2.0 and parse_shutter_speed("0.5") == 0.5
+    with pytest.raises(ValueError, match="1/60"):
+        parse_shutter_speed("fast")
+
+
+def test_capture_cycle_through_led_ring_on_mock_pins(mock_factory, tmp_path):
+    config_file = tmp_path / "config.toml"
+    config_file.write_text('[camera]\nimage_format = "raw"\n[rig]\nring_radius_mm = 60.0\n')
+    config = load_config(config_file)
+    pins = list(config.leds.pins)
+    ring = LedRing(pins, pin_factory=mock_factory, max_on_s=1.0)
+    ring.arm()
+    camera = build_simulated_camera(
+        config, lambda: [float(mock_factory.pin(p).state) for p in pins], size=SIZE,
+        exposure_s=0.01)
+    assert camera.image_format == "linear"
+    assert np.hypot(*camera.rig.positions_mm[0, :2]) == pytest.approx(60.0)
+    camera.open()
+    session = run_capture_cycle(ring, camera, SessionStore(tmp_path / "data").create(),
+                                CycleSettings(settle_s=0.001))
+    ring.close()
+    manifest = read_manifest(session.path)
+    assert manifest["status"] == "complete" and verify_session(session.path) == []
+    assert [r["file"] for r in manifest["images"]] == ["ambient.png"] + \
+        [f"{i}.png" for i in range(8)]
+    frames = [decode_image((session.path / r["file"]).read_bytes()).mean(axis=2)
+              for r in manifest["images"]]
+    renderer = Renderer(camera.scene, camera.rig, MODEL)
+    for led in range(8):
+        # Each frame correlates best with the render of its own LED.
+        scores = [np.corrcoef(frames[led + 1].ravel(), renderer.led_image(k).ravel())[0, 1]
+                  for k in range(8)]
+        assert int(np.argmax(scores)) == led
+        assert frames[led + 1].mean() > 3 * frames[0].mean()

@@ -1,0 +1,95 @@
+"""`smartflash simulate render|gallery`: the folder layout, ground truth and rig.json."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from smartflash.cli import main
+from smartflash.core.rigfile import load_rig
+from smartflash.sim import calibration_scenes, gallery
+from smartflash.sim.camera_model import decode_image
+from smartflash.sim.library import scene_names
+
+
+def test_render_writes_the_solve_layout_with_truth(tmp_path, capsys):
+    out = tmp_path / "v"
+    assert main(["simulate", "render", "--scene", "paper-v", "--out", str(out),
+                 "--size", "80x60", "--format", "linear", "--pose", "0,10,0,5,0,0"]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    names = {p.name for p in out.iterdir()}
+    assert {f"{i}.png" for i in range(8)} | {"ambient.png", "gt_normal.npy", "gt_depth.npy",
+                                             "gt_albedo.npy", "gt_points.npy", "mask.png",
+                                             "lights.txt", "rig.json"} == names
+    normal = np.load(out / "gt_normal.npy")
+    depth = np.load(out / "gt_depth.npy")
+    mask = decode_image((out / "mask.png").read_bytes()) > 0
+    assert normal.dtype == np.float32 and normal.shape == (60, 80, 3)
+    assert depth.shape == (60, 80) and 250 < depth[mask].mean() < 350
+    np.testing.assert_allclose(np.linalg.norm(normal[mask], axis=1), 1.0, rtol=1e-5)
+    assert np.all(normal[~mask] == 0)
+    lights = np.loadtxt(out / "lights.txt")
+    assert lights.shape == (8, 3)
+    np.testing.assert_allclose(np.linalg.norm(lights, axis=1), 1.0)
+    rig = load_rig(out / "rig.json")
+    assert len(rig.leds) == 8 and rig.K[0, 2] == pytest.approx(39.5)
+    assert rig.extra["scene"]["name"] == "paper-v"
+    assert rig.extra["scene"]["centre_mm"] == pytest.approx([5.0, 0.0, 300.0])
+    # lights.txt is the direction from the scene centre to each LED of rig.json.
+    centre = np.array(rig.extra["scene"]["centre_mm"])
+    v = rig.positions_mm - centre
+    np.testing.assert_allclose(lights, v / np.linalg.norm(v, axis=1)[:, None] * [1, -1, -1],
+                               atol=1e-8)
+    frames = [decode_image((out / f"{i}.png").read_bytes()) for i in range(8)]
+    ambient = decode_image((out / "ambient.png").read_bytes())
+    assert all(f[mask].mean() > 5 * ambient[mask].mean() for f in frames)
+
+
+def test_help_lists_every_scene(capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "render", "--help"])
+    text = capsys.readouterr().out
+    for name in [*scene_names(), "mirror"]:
+        assert name in text
+
+
+def test_bad_arguments_fail_with_a_message(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "render", "--scene", "teapot", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        main(["simulate", "render", "--scene", "sphere", "--out", str(tmp_path),
+              "--size", "big"])
+    assert "WxH" in capsys.readouterr().err
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    assert main(["simulate", "render", "--scene", "sphere", "--out", str(blocked),
+                 "--size", "32x24"]) == 1
+    assert str(blocked) in capsys.readouterr().err
+
+
+def test_mirror_scene_dispatches_to_the_calibration_scenes(tmp_path, monkeypatch, capsys):
+    calls = []
+
+    def fake(out_dir, poses, size, image_format, seed):
+        calls.append((str(out_dir), poses, size, image_format, seed))
+        return tmp_path
+
+    monkeypatch.setattr(calibration_scenes, "render_mirror_session", fake)
+    assert main(["simulate", "render", "--scene", "mirror", "--poses", "3", "--out",
+                 str(tmp_path), "--size", "320x240", "--seed", "4"]) == 0
+    assert calls == [(str(tmp_path), 3, (320, 240), "jpeg", 4)]
+    monkeypatch.delattr(calibration_scenes, "render_mirror_session")
+    assert main(["simulate", "render", "--scene", "mirror", "--out", str(tmp_path)]) == 1
+    assert "render_mirror_session" in capsys.readouterr().err
+
+
+def test_gallery_writes_every_scene_and_a_contact_sheet(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(gallery, "_mirror_strip", lambda camera: None)
+    assert main(["simulate", "gallery", "--out", str(tmp_path), "--size", "48x32"]) == 0
+    sheet = tmp_path / "gallery.png"
+    assert capsys.readouterr().out.strip() == str(sheet)
+    for name in scene_names():
+        strip = decode_image((tmp_path / f"{name}.png").read_bytes())
+        assert strip.shape == (32, 48 * 6, 3) and strip.max() > 0.2
+    image = decode_image(sheet.read_bytes())
+    assert image.shape == ((32 + gallery.LABEL_PX) * len(scene_names()), 48 * 6, 3)
