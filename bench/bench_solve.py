@@ -1,0 +1,141 @@
+"""Benchmark of `smartflash solve` at the camera's full 18 MP against OpenCV's decode time.
+
+Renders 8 synthetic 5184x3456 JPEGs (a bumpy textured relief under a ring of 8 distant lights,
+with sensor-like noise so the files decode like real photographs) with its own forward model,
+then runs, each in a fresh process, measuring wall time and peak RSS:
+  decode-only (cv2.imread colour and grey of the 8 files), solve --method ls, --method robust,
+  --preview (1/4), and ls with --depth over the full frame.
+Prints one line per run and the ratios the issue sets targets for. Usage:
+    python bench/bench_solve.py [--width 5184 --height 3456] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+DECODE = """
+import sys, time, cv2
+t = time.perf_counter()
+for p in sys.argv[2:]:
+    assert cv2.imread(p, int(sys.argv[1])) is not None
+print(time.perf_counter() - t)
+"""
+
+MEASURE = """
+import resource, subprocess, sys, time
+t = time.perf_counter()
+rc = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+wall = time.perf_counter() - t
+if rc.returncode:
+    sys.exit(rc.stderr)
+print(wall, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0)
+"""
+
+
+def ring_lights(count: int = 8, elevation_deg: float = 35.0) -> np.ndarray:
+    zen = np.radians(90.0 - elevation_deg)
+    az = np.arange(count) * 2 * np.pi / count
+    return np.stack([np.sin(zen) * np.cos(az), np.sin(zen) * np.sin(az),
+                     np.full(count, np.cos(zen))], axis=1)
+
+
+def render(folder: Path, width: int, height: int, seed: int = 1) -> None:
+    """Lambertian relief z = sum of Gaussian bumps, textured albedo, 8 lights, sRGB JPEG."""
+    rng = np.random.default_rng(seed)
+    lights = ring_lights()
+    np.savetxt(folder / "lights.txt", lights, fmt="%.6f")
+    bumps = [(rng.uniform(0, width), rng.uniform(0, height), rng.uniform(60, 500),
+              rng.uniform(-0.6, 0.6)) for _ in range(40)]
+    tint = np.array([0.55, 0.7, 0.8], np.float32)  # BGR
+    texture = cv2.resize(rng.uniform(0.5, 1.0, (height // 16, width // 16)).astype(np.float32),
+                         (width, height), interpolation=cv2.INTER_CUBIC)
+    images = [np.empty((height, width, 3), np.uint8) for _ in lights]
+    band = 256
+    u = np.arange(width, dtype=np.float32)
+    for r0 in range(0, height, band):
+        v = np.arange(r0, min(r0 + band, height), dtype=np.float32)[:, None]
+        gx = np.zeros((v.size, width), np.float32)
+        gy = np.zeros((v.size, width), np.float32)
+        for cx, cy, s, a in bumps:
+            e = a * s * np.exp(-((u - cx) ** 2 + (v - cy) ** 2) / (2 * s * s)) / s
+            gx += -e * (u - cx) / s
+            gy += e * (v - cy) / s  # image rows go down, y goes up
+        nrm = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
+        nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+        alb = texture[r0:r0 + v.size, :, None] * tint
+        for img, light in zip(images, lights, strict=True):
+            shade = np.clip(nrm @ light.astype(np.float32), 0, None)[..., None]
+            lin = np.clip(alb * shade, 0, 1)
+            srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
+            noisy = srgb * 255 + rng.normal(0, 2.0, lin.shape).astype(np.float32)
+            img[r0:r0 + v.size] = np.clip(np.round(noisy), 0, 255).astype(np.uint8)
+    for k, img in enumerate(images):
+        cv2.imwrite(str(folder / f"{k}.JPG"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+
+
+def measure(cmd: list[str]) -> tuple[float, float]:
+    out = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True)
+    if out.returncode:
+        raise SystemExit(f"failed: {' '.join(cmd)}\n{out.stderr}")
+    wall, rss = out.stdout.split()
+    return float(wall), float(rss)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--width", type=int, default=5184)
+    parser.add_argument("--height", type=int, default=3456)
+    parser.add_argument("--keep", type=Path, help="render into (and keep) this folder")
+    args = parser.parse_args()
+    folder = args.keep or Path(tempfile.mkdtemp(prefix="bench-solve-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    if not (folder / "7.JPG").exists():
+        t = time.perf_counter()
+        render(folder, args.width, args.height)
+        print(f"rendered 8 x {args.width}x{args.height} JPEGs in {time.perf_counter() - t:.1f} s"
+              f" into {folder}")
+    files = [str(folder / f"{k}.JPG") for k in range(8)]
+    size_mb = sum(Path(f).stat().st_size for f in files) / 1e6
+    solve = [sys.executable, "-m", "smartflash", "solve", str(folder)]
+    rows = {}
+    for name, cmd in [
+        ("decode colour", [sys.executable, "-c", DECODE, str(int(cv2.IMREAD_COLOR)), *files]),
+        ("decode grey", [sys.executable, "-c", DECODE, str(int(cv2.IMREAD_GRAYSCALE)), *files]),
+        ("solve ls", [*solve, "--method", "ls", "--out", str(folder / "out-ls")]),
+        ("solve robust", [*solve, "--method", "robust", "--out", str(folder / "out-robust")]),
+        ("solve --preview", [*solve, "--preview", "--out", str(folder / "out-preview")]),
+        ("ls + depth (full frame)", [*solve, "--auto-mask", "none", "--depth",
+                                     "--out", str(folder / "out-depth")]),
+    ]:
+        if name.startswith("decode"):
+            out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+            rows[name] = (float(out.stdout), float("nan"))
+        else:
+            rows[name] = measure(cmd)
+        wall, rss = rows[name]
+        print(f"{name:26s} wall {wall:6.2f} s   peak RSS {rss:7.0f} MB")
+    dec = rows["decode colour"][0]
+    ls = rows["solve ls"][0]
+    print(f"inputs: {size_mb:.1f} MB of JPEG")
+    print(f"ls / decode colour      = {ls / dec:.2f}  (target <= 2)")
+    print(f"ls / decode grey        = {ls / rows['decode grey'][0]:.2f}")
+    print(f"robust / ls             = {rows['solve robust'][0] / ls:.2f}  (target <= 3)")
+    print(f"preview wall            = {rows['solve --preview'][0]:.2f} s  (target <= 1 s)")
+    print(f"max peak RSS            = {max(r[1] for r in rows.values() if r[1] == r[1]):.0f} MB"
+          "  (target <= 1000 MB)")
+    print(f"own process max RSS     = "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB (renderer)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

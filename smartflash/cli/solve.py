@@ -1,0 +1,70 @@
+"""`smartflash solve DIR`: photometric stereo on a session or prototype folder (DESIGN.md)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from smartflash.core.rigfile import RigFileError
+from smartflash.pipeline.photometry.api import solve_folder
+from smartflash.pipeline.photometry.errors import SolveInputError
+from smartflash.pipeline.photometry.mask import AUTO_MODES
+from smartflash.pipeline.photometry.solve import METHODS
+
+log = logging.getLogger(__name__)
+
+METHOD_HELP = """methods:
+  ls      Woodham's least squares per pixel over the samples that are neither saturated nor
+          too dark (needs 3 such samples; fewer leaves the pixel unsolved).
+  robust  starts from ls, then per pixel repeatedly drops the sample with the largest residual
+          while it exceeds 0.01 + 5%% of the albedo (linear units) and more than 3 samples
+          remain, refitting each time: rejects specular highlights and cast shadows.
+
+DIR is a session folder (session.json) or a folder of images named 0.jpg ... N-1.jpg (any
+case; JPEG, PNG, TIFF or RAW) with lights.txt, optional mask.png and ambient.jpg.
+Writes normal.npy/png, albedo.npy/png, residual.npy, inliers.npy, lights.lp, result.json and,
+if asked, depth.npy and mesh.ply into OUTDIR (default DIR/results)."""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "solve", help="compute normals, albedo (and depth, mesh) from a capture folder",
+        description="Photometric stereo on a capture folder.", epilog=METHOD_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("dir", metavar="DIR", help="session or image folder")
+    parser.add_argument("--lights", metavar="FILE",
+                        help="light directions, one 'x y z' per line (photometric frame)")
+    parser.add_argument("--mask", metavar="FILE", help="mask image, non-zero = solve")
+    parser.add_argument("--method", default="ls", choices=METHODS, help="solver (default ls)")
+    parser.add_argument("--out", metavar="OUTDIR", help="output folder (default DIR/results)")
+    parser.add_argument("--preview", action="store_const", const=4, dest="preview",
+                        help="fast preview: decode and solve at 1/4 size")
+    parser.add_argument("--preview-scale", type=int, choices=(2, 4, 8), dest="preview",
+                        metavar="SCALE", help="preview at 1/SCALE size (2, 4 or 8)")
+    parser.add_argument("--auto-mask", default="threshold", choices=AUTO_MODES,
+                        help="mask when none is given: threshold the brightest image, keep the "
+                             "largest component too, or none (every pixel); default threshold")
+    parser.add_argument("--depth", action="store_true", help="integrate normals into depth.npy")
+    parser.add_argument("--mesh", action="store_true", help="write mesh.ply (implies --depth)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        result = solve_folder(args.dir, args.out, method=args.method, lights=args.lights,
+                              mask=args.mask, auto_mask_mode=args.auto_mask,
+                              preview_scale=args.preview, depth=args.depth or args.mesh,
+                              mesh=args.mesh)
+    except (SolveInputError, RigFileError) as err:
+        print(f"smartflash solve: error: {err}", file=sys.stderr)
+        return 1
+    except OSError as err:
+        print(f"smartflash solve: error: {err.filename or args.dir}: {err.strerror or err}",
+              file=sys.stderr)
+        return 1
+    t = result.timings
+    log.info("solved %dx%d (%s) in %.2f s: decode %.2f, solve %.2f, write %.2f -> %s",
+             result.shape[1], result.shape[0], result.method, t["total_s"], t["decode_s"],
+             t["solve_s"], t["write_s"], result.out_dir)
+    return 0

@@ -1,0 +1,124 @@
+"""Result files, each written atomically (core/atomic.py): maps as .npy and PNG, depth, a PLY
+mesh and the light-position file of RTI tools.
+
+- normal.png: 16-bit RGB = (n + 1) / 2, green up (DESIGN.md); zero normals (unsolved) stay 0.
+- albedo.png: 8-bit sRGB colour, linear albedo scaled so the 99.5th percentile inside the mask is
+  white (for viewing; albedo.npy keeps the linear luminance albedo).
+- mesh.ply: binary little-endian PLY, one vertex (x, y, z, nx, ny, nz) per kept pixel and two
+  triangles per grid square inside the mask (what MeshLab and Blender import).
+- lights.lp: the light file of RTIBuilder and Relight: the image count on the first line, then
+  one line per image, "file lx ly lz" (unit direction, x right, y up, z toward the viewer).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from smartflash.core.atomic import atomic_write_bytes, atomic_write_with
+from smartflash.pipeline.photometry.load import LUMA_BGR
+from smartflash.pipeline.photometry.png import write_png
+
+BAND_ROWS = 256
+STORE_ABOVE = 12_000_000  # samples: deflate of larger PNGs costs seconds; store them instead
+
+
+def write_npy(path: Path, array: np.ndarray) -> Path:
+    return atomic_write_with(path, lambda handle: np.save(handle, array, allow_pickle=False))
+
+
+def encode_normal_png(normal: np.ndarray) -> np.ndarray:
+    """(n + 1) / 2 as 16-bit RGB, band by band; unsolved (zero) normals map to black."""
+    out = np.empty(normal.shape, np.uint16)
+    for r0 in range(0, normal.shape[0], BAND_ROWS):
+        band = normal[r0:r0 + BAND_ROWS]
+        scaled = band * np.float32(32767.5)
+        scaled += np.float32(32768.0)  # +0.5 rounds in the truncating cast
+        np.clip(scaled, 0, 65535, out=scaled)
+        encoded = scaled.astype(np.uint16)
+        encoded[~band.any(axis=2)] = 0
+        out[r0:r0 + BAND_ROWS] = encoded
+    return out
+
+
+def _png_level(image: np.ndarray) -> int:
+    return 0 if image.size > STORE_ABOVE else 6
+
+
+def write_normal_png(path: Path, normal: np.ndarray) -> Path:
+    rgb = encode_normal_png(normal)
+    return atomic_write_with(path, lambda handle: write_png(handle, rgb, _png_level(rgb)))
+
+
+_SRGB8 = np.round(255 * np.where(np.arange(65536) / 65535 <= 0.0031308,
+                                 12.92 * np.arange(65536) / 65535,
+                                 1.055 * (np.arange(65536) / 65535) ** (1 / 2.4) - 0.055)
+                  ).astype(np.uint8)
+
+
+def albedo_colour_srgb(albedo: np.ndarray, colour: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """8-bit sRGB RGB albedo: luminance albedo x the mean colour's chromaticity, normalised."""
+    inside = albedo[::4, ::4][mask[::4, ::4]]
+    scale = float(np.percentile(inside, 99.5)) if inside.size else 1.0
+    scale = scale if scale > 0 else 1.0
+    out = np.empty((*albedo.shape, 3), np.uint8)
+    for r0 in range(0, albedo.shape[0], BAND_ROWS):
+        c = colour[r0:r0 + BAND_ROWS].astype(np.float32)
+        y = cv2.transform(c, LUMA_BGR)
+        factor = albedo[r0:r0 + BAND_ROWS] * np.float32(65535.0 / scale) / np.maximum(y, 1.0)
+        c *= factor[..., None]
+        np.clip(c, 0, 65535, out=c)
+        out[r0:r0 + BAND_ROWS] = np.take(_SRGB8, c.astype(np.uint16)[..., ::-1])
+    return out
+
+
+def write_albedo_png(path: Path, albedo: np.ndarray, colour: np.ndarray,
+                     mask: np.ndarray) -> Path:
+    rgb = albedo_colour_srgb(albedo, colour, mask)
+    return atomic_write_with(path, lambda handle: write_png(handle, rgb, _png_level(rgb)))
+
+
+def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, mask: np.ndarray) -> Path:
+    """Mesh over the grid: points and normals (H, W, 3), triangles where a square is in mask."""
+    h, w = mask.shape
+    index = -np.ones((h, w), np.int64)
+    index[mask] = np.arange(int(mask.sum()))
+    a, b = index[:-1, :-1], index[:-1, 1:]
+    c, d = index[1:, :-1], index[1:, 1:]
+    quad = (a >= 0) & (b >= 0) & (c >= 0) & (d >= 0)
+    tri = np.concatenate([np.stack([a[quad], c[quad], b[quad]], axis=1),
+                          np.stack([b[quad], c[quad], d[quad]], axis=1)])
+    vertex = np.zeros(int(mask.sum()), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
+                                              ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")])
+    for k, name in enumerate(("x", "y", "z")):
+        vertex[name] = points[..., k][mask]
+        vertex["n" + name] = normals[..., k][mask]
+    faces = np.zeros(tri.shape[0], dtype=[("n", "u1"), ("v", "<i4", (3,))])
+    faces["n"] = 3
+    faces["v"] = tri
+    header = ("ply\nformat binary_little_endian 1.0\ncomment smartflash photometric mesh\n"
+              f"element vertex {vertex.size}\n"
+              "property float x\nproperty float y\nproperty float z\n"
+              "property float nx\nproperty float ny\nproperty float nz\n"
+              f"element face {faces.size}\nproperty list uchar int vertex_indices\n"
+              "end_header\n").encode("ascii")
+
+    def writer(handle) -> None:
+        handle.write(header)
+        handle.write(vertex.tobytes())
+        handle.write(faces.tobytes())
+
+    return atomic_write_with(path, writer)
+
+
+def write_lp(path: Path, images: Sequence[Path], lights: np.ndarray) -> Path:
+    """RTI light-position file; image names relative to the .lp file's folder."""
+    lines = [str(len(images))]
+    for image, light in zip(images, lights, strict=True):
+        name = Path(os.path.relpath(Path(image).resolve(), Path(path).resolve().parent))
+        lines.append(f"{name.as_posix()} {light[0]:.6f} {light[1]:.6f} {light[2]:.6f}")
+    return atomic_write_bytes(path, ("\n".join(lines) + "\n").encode("utf-8"))

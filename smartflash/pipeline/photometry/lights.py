@@ -1,0 +1,91 @@
+"""Light directions: reading `lights.txt`, validating, and the conditioning check.
+
+A light direction is the unit vector from the surface toward the light in the photometric frame
+(x right, y up, z toward the camera; DESIGN.md). Lengths are discarded: only directions count.
+Woodham's least squares needs at least three lights that are not coplanar with the origin; the
+condition number of the N x 3 light matrix (ratio of its largest to smallest singular value)
+measures how close they come to that, and it amplifies image noise into normal error.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from smartflash.pipeline.photometry.errors import SolveInputError
+
+MAX_CONDITION = 100.0
+
+
+def parse_lights(text: str, source: str) -> np.ndarray:
+    """Parse one light per line, three numbers (blank lines and `#` comments skipped).
+
+    A first line holding a single integer (the count, as some tools write) is accepted and
+    checked against the number of lights that follow.
+    """
+    rows: list[list[float]] = []
+    declared: int | None = None
+    for number, line in enumerate(text.splitlines(), start=1):
+        content = line.split("#", 1)[0].replace(",", " ").split()
+        if not content:
+            continue
+        if not rows and declared is None and len(content) == 1 and content[0].isdigit():
+            declared = int(content[0])
+            continue
+        if len(content) != 3:
+            raise SolveInputError(f"{source}: line {number}: expected 3 numbers, "
+                                  f"got {len(content)}")
+        try:
+            rows.append([float(v) for v in content])
+        except ValueError:
+            raise SolveInputError(f"{source}: line {number}: not a number in {line.strip()!r}")\
+                from None
+    if declared is not None and declared != len(rows):
+        raise SolveInputError(f"{source}: declares {declared} lights but lists {len(rows)}")
+    if not rows:
+        raise SolveInputError(f"{source}: no light directions")
+    return np.array(rows, dtype=float)
+
+
+def read_lights(path: str | Path) -> np.ndarray:
+    """Read a lights file into an (N, 3) array (not yet validated)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SolveInputError(f"{path}: lights file not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise SolveInputError(f"{path}: cannot read lights file ({err})") from None
+    return parse_lights(text, str(path))
+
+
+def condition_number(lights: np.ndarray) -> float:
+    """Ratio of the largest to the smallest singular value of the (N, 3) light matrix."""
+    s = np.linalg.svd(np.asarray(lights, dtype=float), compute_uv=False)
+    return float("inf") if s[-1] <= s[0] * 1e-12 else float(s[0] / s[-1])
+
+
+def validate_lights(lights: np.ndarray, source: str, count: int | None = None,
+                    max_condition: float = MAX_CONDITION) -> np.ndarray:
+    """Check finiteness, non-zero length, count and conditioning; return unit directions."""
+    lights = np.asarray(lights, dtype=float)
+    if lights.ndim != 2 or lights.shape[1] != 3:
+        raise SolveInputError(f"{source}: lights must be N x 3, got shape {lights.shape}")
+    if count is not None and lights.shape[0] != count:
+        raise SolveInputError(f"{source}: {lights.shape[0]} lights for {count} images")
+    bad = np.flatnonzero(~np.all(np.isfinite(lights), axis=1))
+    if bad.size:
+        raise SolveInputError(f"{source}: light {bad[0]} is not finite: {lights[bad[0]].tolist()}")
+    norms = np.linalg.norm(lights, axis=1)
+    zero = np.flatnonzero(norms < 1e-9)
+    if zero.size:
+        raise SolveInputError(f"{source}: light {zero[0]} is a zero vector")
+    if lights.shape[0] < 3:
+        raise SolveInputError(f"{source}: need at least 3 lights, got {lights.shape[0]}")
+    unit = lights / norms[:, None]
+    cond = condition_number(unit)
+    if not cond <= max_condition:
+        raise SolveInputError(f"{source}: light directions are degenerate (coplanar or nearly): "
+                              f"condition number {cond:.3g} > {max_condition:g}")
+    return unit

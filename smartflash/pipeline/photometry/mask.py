@@ -1,0 +1,89 @@
+"""Solve masks: read a given one, or make one from the lit-minus-ambient images.
+
+The automatic mask keeps pixels whose brightest sample over all lights exceeds `fraction` of
+the frame's 99th percentile of that maximum (a dark or distant background never gets bright
+under any LED), then opens and closes with a disc about 1/200 of the image size to drop specks
+and fill pin-holes, and optionally keeps only the largest connected component.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from smartflash.pipeline.photometry.errors import SolveInputError
+from smartflash.pipeline.photometry.stack import BAND_ROWS, Stack
+
+AUTO_MODES = ("threshold", "largest", "none")
+
+
+def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
+    """Boolean mask (non-zero = solve) from an image file, resized to `shape` if it is an
+    integer multiple of it (a full-size mask used for a reduced preview)."""
+    path = Path(path)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise SolveInputError(f"{path}: mask file not found") from None
+    except OSError as err:
+        raise SolveInputError(f"{path}: cannot read mask ({err.strerror or err})") from None
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if image is None:
+        raise SolveInputError(f"{path}: corrupt or unreadable mask image")
+    mask = image.any(axis=2) if image.ndim == 3 else image != 0
+    h, w = shape
+    mh, mw = mask.shape
+    if (mh, mw) != (h, w):
+        if mh % h or mw % w or mh // h != mw // w:
+            raise SolveInputError(f"{path}: mask size {mw}x{mh} does not match the images' "
+                                  f"{w}x{h}")
+        mask = cv2.resize(mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+    if not mask.any():
+        raise SolveInputError(f"{path}: mask is empty (no non-zero pixel)")
+    return mask
+
+
+def brightest(stack: Stack) -> np.ndarray:
+    """Per-pixel maximum luminance over the images (uint16), computed in bands."""
+    h, _ = stack.shape
+    out = np.empty(stack.shape, np.uint16)
+    for r0 in range(0, h, BAND_ROWS):
+        np.max(stack.luminance[:, r0:r0 + BAND_ROWS], axis=0, out=out[r0:r0 + BAND_ROWS])
+    return out
+
+
+def auto_mask(stack: Stack, mode: str = "threshold", fraction: float = 0.1) -> np.ndarray:
+    """Automatic mask from the images (mode "threshold", "largest" or "none" = every pixel)."""
+    if mode not in AUTO_MODES:
+        raise ValueError(f"unknown mask mode {mode!r}; choose from {', '.join(AUTO_MODES)}")
+    h, w = stack.shape
+    if mode == "none":
+        return np.ones((h, w), bool)
+    peak = brightest(stack)
+    level = fraction * float(np.percentile(peak[::4, ::4], 99))
+    mask = (peak > max(level, 1.0)).astype(np.uint8)
+    del peak
+    # Morphology at <= 1000 px on the short side: the same shapes, a fraction of the time.
+    shrink = max(1, min(h, w) // 1000)
+    small = (cv2.resize(mask, (w // shrink, h // shrink), interpolation=cv2.INTER_AREA)
+             if shrink > 1 else mask)
+    radius = max(1, round(min(small.shape) / 200))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    small = cv2.morphologyEx(small, cv2.MORPH_OPEN, disc)
+    small = cv2.morphologyEx(small, cv2.MORPH_CLOSE, disc)
+    if shrink > 1:
+        cleaned = cv2.resize(small * np.uint8(255), (w, h), interpolation=cv2.INTER_LINEAR)
+        mask = (cleaned >= 128).astype(np.uint8)
+    else:
+        mask = small
+    if mode == "largest":
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        if count > 1:
+            keep = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+            mask = (labels == keep).astype(np.uint8)
+    if not mask.any():
+        raise SolveInputError(f"{stack.paths[0].parent}: automatic mask is empty "
+                              "(images too dark); give --mask")
+    return mask.astype(bool)

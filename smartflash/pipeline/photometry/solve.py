@@ -1,0 +1,224 @@
+"""Per-pixel photometric-stereo solvers over a Stack, tile by tile.
+
+`ls` is Woodham's least squares (Woodham 1980, "Photometric method for determining surface
+orientation from multiple images"): per pixel g = albedo x normal minimises |I - L g| over the
+samples not flagged saturated or too dark. Pixels are grouped by their set of valid samples
+(a bit pattern), and each group is solved with one precomputed pseudo-inverse, so the whole
+solve is a few matrix products per tile.
+
+`robust` starts from that fit and repeatedly drops, per pixel, the sample with the largest
+absolute residual while it exceeds `abs_tol + rel_tol x albedo` and more than `min_inliers`
+samples remain, refitting after each drop (iterative trimming). A specular highlight lies far
+above the Lambertian prediction and a cast shadow far below it, so both are dropped; pixels
+whose fit is already consistent are never touched again.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from smartflash.pipeline.photometry.errors import SolveCancelled
+from smartflash.pipeline.photometry.load import FULL_SCALE
+from smartflash.pipeline.photometry.stack import Stack
+
+METHODS = ("ls", "robust")
+TILE_PIXELS = 1 << 16
+MAX_SUBSET_CONDITION = 1e4
+
+
+@dataclass(frozen=True)
+class RobustOptions:
+    """Trimming threshold (linear intensity) and the fewest samples a pixel keeps."""
+
+    abs_tol: float = 0.01
+    rel_tol: float = 0.05
+    min_inliers: int = 3
+
+
+@dataclass
+class Solution:
+    """Per-pixel results: unit normals (photometric frame, zeros where unsolved), albedo,
+    RMS residual of the used samples relative to the albedo, and the number of samples used."""
+
+    normal: np.ndarray
+    albedo: np.ndarray
+    residual: np.ndarray
+    inliers: np.ndarray
+
+
+def apply(matrix: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    """matrix (J, K) @ samples (K, M) by einsum's own loops: for K <= 64 and huge M this is
+    several times faster than a threaded BLAS call, and it does not fight our tile threads."""
+    return np.einsum("jk,km->jm", matrix, samples)
+
+
+def popcount(codes: np.ndarray) -> np.ndarray:
+    """Number of set bits of each element of an unsigned integer array."""
+    return np.bitwise_count(codes).astype(np.uint8)
+
+
+class PatternSolver:
+    """Least squares for any subset of the lights, one cached pseudo-inverse per subset."""
+
+    def __init__(self, lights: np.ndarray, min_samples: int = 3) -> None:
+        self.lights = np.asarray(lights, dtype=np.float32)
+        self.n = self.lights.shape[0]
+        self.min_samples = max(3, min_samples)
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray] | None] = {}
+        self._lock = threading.Lock()
+
+    def matrices(self, code: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(3, N) pseudo-inverse using only the samples whose bit is set (zero columns
+        elsewhere) and the (N, N) residual operator (rows of unused samples zero); None when
+        the subset has fewer than `min_samples` lights or is degenerate."""
+        with self._lock:
+            if code in self._cache:
+                return self._cache[code]
+        idx = [k for k in range(self.n) if code >> k & 1]
+        result = None
+        if len(idx) >= self.min_samples:
+            sub = self.lights[idx].astype(np.float64)
+            s = np.linalg.svd(sub, compute_uv=False)
+            if s[-1] > s[0] / MAX_SUBSET_CONDITION:
+                pinv = np.zeros((3, self.n))
+                pinv[:, idx] = np.linalg.pinv(sub)
+                use = np.zeros((self.n, 1))
+                use[idx] = 1.0
+                resid = use * (np.eye(self.n) - self.lights.astype(np.float64) @ pinv)
+                result = pinv.astype(np.float32), resid.astype(np.float32)
+        with self._lock:
+            self._cache[code] = result
+        return result
+
+    def solve(self, intensities: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """g (3, M) and the sum of squared residuals of the used samples (M,) for intensities
+        (N, M) and valid-sample codes (M,); both zero where a pixel is unsolvable."""
+        m = intensities.shape[1]
+        g = np.zeros((3, m), np.float32)
+        rss = np.zeros(m, np.float32)
+        full = (1 << self.n) - 1
+        other = np.flatnonzero(codes != full)
+        if other.size < m:
+            mats = self.matrices(full)
+            if mats is not None:
+                g = apply(mats[0], intensities)
+                r = apply(mats[1], intensities)
+                rss = np.einsum("ij,ij->j", r, r)
+        if other.size == 0:
+            return g, rss
+        other_codes = codes[other]
+        order = np.argsort(other_codes, kind="stable")
+        sorted_codes = other_codes[order]
+        starts = np.concatenate(([0], np.flatnonzero(np.diff(sorted_codes)) + 1,
+                                 [sorted_codes.size]))
+        for s, e in zip(starts[:-1], starts[1:], strict=True):
+            idx = other[order[s:e]]
+            mats = self.matrices(int(sorted_codes[s]))
+            if mats is None:
+                g[:, idx] = 0.0
+                rss[idx] = 0.0
+                continue
+            block = intensities[:, idx]
+            g[:, idx] = apply(mats[0], block)
+            r = apply(mats[1], block)
+            rss[idx] = np.einsum("ij,ij->j", r, r)
+        return g, rss
+
+
+def _valid_mask(codes: np.ndarray, n: int) -> np.ndarray:
+    bits = np.arange(n, dtype=codes.dtype)[:, None]
+    return ((codes[None, :] >> bits) & 1).astype(bool)
+
+
+def robust_trim(intensities: np.ndarray, codes: np.ndarray, solver: PatternSolver,
+                options: RobustOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Iterative worst-residual trimming; returns g (3, M), residual sum of squares and the
+    final codes."""
+    codes = codes.copy()
+    g, rss = solver.solve(intensities, codes)
+    lights = solver.lights
+    n = solver.n
+    active = np.arange(codes.size)
+    one = codes.dtype.type(1)
+    for _ in range(max(0, n - options.min_inliers)):
+        ia, ga, ca = intensities[:, active], g[:, active], codes[active]
+        resid = np.abs(ia - apply(lights, ga))
+        resid[~_valid_mask(ca, n)] = -1.0
+        worst = np.argmax(resid, axis=0)
+        worst_r = resid[worst, np.arange(active.size)]
+        limit = options.abs_tol + options.rel_tol * np.sqrt(np.einsum("ij,ij->j", ga, ga))
+        drop = (worst_r > limit) & (popcount(ca) > options.min_inliers)
+        if not drop.any():
+            break
+        active = active[drop]
+        codes[active] = ca[drop] & ~(one << worst[drop].astype(codes.dtype))
+        g[:, active], rss[active] = solver.solve(intensities[:, active], codes[active])
+    return g, rss, codes
+
+
+def _tiles(height: int, width: int) -> list[tuple[int, int]]:
+    rows = max(1, TILE_PIXELS // max(1, width))
+    return [(r0, min(r0 + rows, height)) for r0 in range(0, height, rows)]
+
+
+def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str = "ls",
+                robust: RobustOptions = RobustOptions(),
+                progress: Callable[[float, str], None] | None = None,
+                cancel: threading.Event | None = None, workers: int = 2) -> Solution:
+    """Solve every masked pixel of `stack` under distant `lights` (N, 3 unit, photometric)."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    h, w = stack.shape
+    n = stack.count
+    solver = PatternSolver(lights, robust.min_inliers if method == "robust" else 3)
+    normal = np.zeros((h, w, 3), np.float32)
+    albedo = np.zeros((h, w), np.float32)
+    residual = np.zeros((h, w), np.float32)
+    inliers = np.zeros((h, w), np.uint8)
+    full = stack.flags.dtype.type((1 << n) - 1)
+    tiles = _tiles(h, w)
+    lock = threading.Lock()
+    done = [0]
+
+    def job(r0: int, r1: int) -> None:
+        if cancel is not None and cancel.is_set():
+            raise SolveCancelled("solve cancelled")
+        inside = mask[r0:r1].ravel()
+        sel = slice(None) if inside.all() else np.flatnonzero(inside)
+        lum = stack.luminance[:, r0:r1].reshape(n, -1)[:, sel]
+        if lum.size:
+            intensities = lum.astype(np.float32)
+            intensities *= np.float32(1.0 / FULL_SCALE)
+            codes = ~stack.flags[r0:r1].ravel()[sel] & full
+            if method == "robust":
+                g, rss, codes = robust_trim(intensities, codes, solver, robust)
+            else:
+                g, rss = solver.solve(intensities, codes)
+            rho = np.sqrt(np.einsum("ij,ij->j", g, g))
+            ok = rho > 0
+            inv = np.where(ok, 1.0 / np.where(ok, rho, 1.0), 0.0).astype(np.float32)
+            used = popcount(codes) * ok
+            normal[r0:r1].reshape(-1, 3)[sel] = (g * inv).T
+            albedo[r0:r1].reshape(-1)[sel] = rho
+            residual[r0:r1].reshape(-1)[sel] = np.sqrt(rss / np.maximum(used, 1)) * inv
+            inliers[r0:r1].reshape(-1)[sel] = used
+        with lock:
+            done[0] += 1
+            if progress is not None:
+                progress(done[0] / len(tiles), f"solved rows {r0}-{r1}")
+
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        futures = [pool.submit(job, r0, r1) for r0, r1 in tiles]
+        try:
+            for future in futures:
+                future.result()
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+    return Solution(normal=normal, albedo=albedo, residual=residual, inliers=inliers)
