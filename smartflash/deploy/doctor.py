@@ -1,0 +1,269 @@
+"""`smartflash doctor`: check the rig piece by piece and say how to fix what is wrong.
+
+Each check returns a `Finding` (ok, what was found, the fix). Checks read the system through a
+`DoctorEnv`, so tests point them at a fake root and fake tools. Run them with the service
+stopped: a running service holds the camera and the LED pins, and the checks say so.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from smartflash.core.config import Config
+from smartflash.deploy import layout
+from smartflash.deploy.firmware import config_fragment, find_block, strip_serial_console
+from smartflash.deploy.layout import under
+from smartflash.deploy.pins import (
+    PinError,
+    Runner,
+    Which,
+    header_chip,
+    is_on,
+    line_users,
+    read_pins,
+)
+
+MIN_FREE_BYTES = 1 << 30       # a RAW session of 8 frames plus results is about 300 MB
+INSTALL_CMD = "sudo ./firmware/install.sh"
+INSTALL_FIX = f"on the Pi, from the project checkout: {INSTALL_CMD}"
+STOP_SERVICE = "if the smartflash service is running, stop it first: sudo systemctl stop smartflash"
+# /proc/<pid>/comm (15 characters at most) of programs that claim a camera's USB device.
+CAMERA_CLAIMERS = ("gvfs-gphoto2-vo", "gvfsd-gphoto2", "gphoto2", "smartflash", "shotwell",
+                   "darktable", "digikam", "entangle")
+
+
+@dataclass(frozen=True)
+class Finding:
+    name: str
+    ok: bool
+    detail: str
+    fix: str = ""
+
+    def line(self) -> str:
+        text = f"{'OK  ' if self.ok else 'FAIL'}  {self.name}: {self.detail}"
+        return text if self.ok else f"{text}. Fix: {self.fix}"
+
+
+def _gphoto2_cameras() -> list[tuple[str, str]]:
+    import gphoto2 as gp  # late: optional on a desktop, and VCAMERADIR must come first
+
+    found = gp.Camera.autodetect()
+    return [(found.get_name(i), found.get_value(i)) for i in range(found.count())]
+
+
+def _open_camera(port: str) -> None:
+    from smartflash.rig.camera import GPhotoCamera
+
+    with GPhotoCamera(port=port):
+        pass
+
+
+def _processes(root: Path) -> list[str]:
+    names = []
+    for comm in Path(root, "proc").glob("[0-9]*/comm"):
+        try:
+            names.append(comm.read_text("utf-8").strip())
+        except OSError:
+            continue
+    return names
+
+
+@dataclass
+class DoctorEnv:
+    """What the checks look at: "/" and the real tools on the Pi, fakes in tests."""
+
+    root: Path = Path("/")
+    which: Which = shutil.which
+    run: Runner = subprocess.run
+    detect_cameras: Callable[[], list[tuple[str, str]]] = _gphoto2_cameras
+    open_camera: Callable[[str], None] = _open_camera
+    processes: Callable[[], list[str]] | None = None
+    i2c_probe: Callable[[Path, int], None] | None = None
+
+    def running(self) -> list[str]:
+        return self.processes() if self.processes else _processes(self.root)
+
+
+def check_install(config: Config, env: DoctorEnv) -> Finding:
+    missing = [str(p) for p in (*(layout.UNIT_DIR / u for u in layout.UNITS),
+                                layout.LEDS_OFF_SCRIPT, layout.UDEV_RULE)
+               if not under(env.root, p).is_file()]
+    if missing:
+        return Finding("install", False, f"not found: {', '.join(missing)}", INSTALL_FIX)
+    return Finding("install", True, "units, udev rule and LED-off script in place")
+
+
+def check_camera(config: Config, env: DoctorEnv) -> Finding:
+    from smartflash.rig.camera_api import CameraClaimedError, CameraError
+
+    try:
+        cameras = env.detect_cameras()
+    except ImportError:
+        return Finding("camera", False, "not found: python-gphoto2 is not installed",
+                       "install Smart Flash with its dependencies (" + INSTALL_FIX + ")")
+    if not cameras:
+        return Finding("camera", False, "not found: gphoto2 sees no camera on USB",
+                       "connect the camera's USB cable, switch it on (mode M, auto power off "
+                       "disabled) and check that `lsusb` lists it")
+    model, port = cameras[0]
+    try:
+        env.open_camera(port)
+    except CameraClaimedError:
+        holders = sorted({p for p in env.running() if p in CAMERA_CLAIMERS})
+        held_by = f" (running: {', '.join(holders)})" if holders else ""
+        return Finding("camera", False, f"{model} on {port} is claimed by another "
+                       f"program{held_by}",
+                       "mask the desktop's importer instead of killing it: sudo systemctl "
+                       f"--global mask {layout.GVFS_MONITOR}, log out and in; {STOP_SERVICE}; "
+                       "then switch the camera off and on")
+    except CameraError as err:
+        return Finding("camera", False, f"{model} on {port} does not open: {err}",
+                       "switch the camera off and on, check the cable, leave its menus")
+    return Finding("camera", True, f"{model} on {port}")
+
+
+def _probe_i2c(device: Path, address: int) -> None:
+    from smbus2 import SMBus
+
+    with SMBus(str(device)) as bus:
+        bus.write_quick(address)   # what i2cdetect sends to 0x3C: address, no data
+
+
+def check_oled(config: Config, env: DoctorEnv) -> Finding:
+    port, address = config.oled.i2c_port, config.oled.i2c_address
+    device = under(env.root, layout.PurePosixPath(f"/dev/i2c-{port}"))
+    shown = f"/dev/i2c-{port}"
+    if not device.exists():
+        return Finding("oled", False, f"not found: {shown} does not exist (I2C is off)",
+                       "enable I2C: dtparam=i2c_arm=on in config.txt and i2c-dev in "
+                       f"/etc/modules-load.d ({INSTALL_CMD} does both), then reboot")
+    try:
+        (env.i2c_probe or _probe_i2c)(device, address)
+    except PermissionError:
+        return Finding("oled", False, f"no permission to open {shown}",
+                       "add your user to group i2c: sudo usermod -aG i2c $USER, log in again")
+    except OSError as err:
+        return Finding("oled", False, f"no answer at 0x{address:02X} on {shown} ({err})",
+                       "check the wiring: VCC to header pin 1 (3.3 V), GND pin 6, SDA pin 3 "
+                       f"(BCM 2), SCL pin 5 (BCM 3); `i2cdetect -y {port}` shows the address; "
+                       "set oled.i2c_address if it is 0x3D")
+    return Finding("oled", True, f"{config.oled.driver} answers at 0x{address:02X} on {shown}")
+
+
+def check_led_pins(config: Config, env: DoctorEnv) -> Finding:
+    pins = config.leds.pins
+    if env.which("pinctrl") is None:
+        return Finding("led pins", False, "not found: no pinctrl to read the pins (not "
+                       "Raspberry Pi OS?)", "on Raspberry Pi OS Bookworm or later: sudo apt "
+                       "install raspi-utils")
+    try:
+        states = read_pins(pins, which=env.which, run=env.run)
+    except PinError as err:
+        return Finding("led pins", False, str(err), "run doctor as root or as a member of "
+                       "group gpio: sudo smartflash doctor")
+    problems = []
+    for index, pin in enumerate(pins):
+        state = states[pin]
+        if state.alternate:
+            problems.append(f"LED {index} BCM {pin} is taken by {state.name or state.function}")
+        elif is_on(state, config.leds.active_high):
+            problems.append(f"LED {index} BCM {pin} is {state.level}: its LED is on")
+    chip = header_chip(under(env.root, layout.PurePosixPath("/dev")))
+    if chip is not None:
+        for pin, user in line_users(chip, pins).items():
+            problems.append(f"BCM {pin} is held by '{user}'")
+    if problems:
+        return Finding("led pins", False, "; ".join(problems),
+                       "add the firmware fragment (" + INSTALL_FIX + "), enable_uart=0, and "
+                       f"run smartflash-leds-off; {STOP_SERVICE}; a pin that stays high after "
+                       "that lacks its base pull-down (hardware/wiring.md)")
+    return Finding("led pins", True, f"BCM {','.join(map(str, pins))} free and off")
+
+
+def _settings(text: str) -> list[str]:
+    return [line.strip() for line in text.splitlines()
+            if line.strip() and not line.lstrip().startswith("#")]
+
+
+def check_firmware(config: Config, env: DoctorEnv) -> Finding:
+    boot = layout.boot_dir(env.root)
+    if boot is None:
+        tried = " or ".join(str(d / "config.txt") for d in layout.BOOT_DIRS)
+        return Finding("firmware", False, f"not found: no {tried} (not a Raspberry Pi)",
+                       INSTALL_FIX + " (writes the fragment; see firmware/README.md)")
+    config_txt = boot / "config.txt"
+    shown = "/" + str(config_txt.relative_to(env.root))
+    block = find_block(config_txt.read_text("utf-8"))
+    if block is None:
+        return Finding("firmware", False, f"no smartflash fragment in {shown}",
+                       INSTALL_FIX + ", or append the output of `smartflash firmware`; reboot")
+    if _settings(block) != _settings(config_fragment(config)):
+        return Finding("firmware", False, f"the fragment in {shown} does not match the config "
+                       "(pins changed?)", INSTALL_FIX + ", then reboot")
+    cmdline = boot / "cmdline.txt"
+    if cmdline.is_file():
+        removed = strip_serial_console(cmdline.read_text("utf-8"))[1]
+        if removed:
+            return Finding("firmware", False, f"serial console on in cmdline.txt "
+                           f"({' '.join(removed)}): BCM 14/15 toggle at boot",
+                           f"remove {' '.join(removed)} from cmdline.txt ({INSTALL_CMD} does), "
+                           "reboot")
+    return Finding("firmware", True, f"fragment in {shown} matches the config")
+
+
+def check_gvfs(config: Config, env: DoctorEnv) -> Finding:
+    installed = any(under(env.root, d / layout.GVFS_MONITOR).exists()
+                    for d in layout.GVFS_UNIT_DIRS)
+    mask = under(env.root, layout.GVFS_MASK)
+    if not installed:
+        return Finding("gvfs", True, "no desktop camera importer installed")
+    if mask.is_symlink() and str(mask.readlink()) == "/dev/null":
+        return Finding("gvfs", True, f"{layout.GVFS_MONITOR} masked for all users")
+    return Finding("gvfs", False, f"{layout.GVFS_MONITOR} is not masked: it claims the camera",
+                   f"sudo systemctl --global mask {layout.GVFS_MONITOR}, then log out and in")
+
+
+def check_free_space(config: Config, env: DoctorEnv) -> Finding:
+    root = config.storage.root
+    existing = next(p for p in (root, *root.parents) if p.exists())
+    free = shutil.disk_usage(existing).free
+    detail = f"{free / (1 << 30):.1f} GiB free at {existing} (data root {root})"
+    if free < MIN_FREE_BYTES:
+        return Finding("free space", False, detail + f", below {MIN_FREE_BYTES >> 30} GiB",
+                       "export sessions to a USB stick and delete them, or point "
+                       "storage.data_root at a larger disk")
+    return Finding("free space", True, detail)
+
+
+def check_calibration(config: Config, env: DoctorEnv) -> Finding:
+    folder = config.storage.root / "calibration"
+    files = sorted(folder.glob("*.json"), key=lambda p: p.stat().st_mtime) \
+        if folder.is_dir() else []
+    if not files:
+        return Finding("calibration", False, f"not found: no *.json in {folder}",
+                       "calibrate the LED positions with the mirror and ChArUco board "
+                       "(`smartflash calibrate --help`); until then the nominal ring geometry "
+                       "is used")
+    return Finding("calibration", True, f"{len(files)} file(s), newest {files[-1].name}")
+
+
+CHECKS = (check_install, check_camera, check_oled, check_led_pins, check_firmware,
+          check_gvfs, check_free_space, check_calibration)
+
+
+def run_checks(config: Config, env: DoctorEnv | None = None) -> list[Finding]:
+    """Every check, in order; a check that crashes is reported as a failure, not raised."""
+    env = env or DoctorEnv()
+    findings = []
+    for check in CHECKS:
+        name = check.__name__.removeprefix("check_").replace("_", " ")
+        try:
+            findings.append(check(config, env))
+        except Exception as err:  # noqa: BLE001 - a doctor reports, it does not crash
+            findings.append(Finding(name, False, f"check crashed: {type(err).__name__}: {err}",
+                                    "report this with the output of `smartflash -v doctor`"))
+    return findings
