@@ -213,6 +213,7 @@ class CalibrationScene:
         radii = np.linalg.norm(rig.positions_mm[:, :2], axis=1)
         self._ring_r = (float(radii.min()), float(radii.max()))
         self._traced: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._ring: tuple[np.ndarray, np.ndarray] | None = None
 
     def _trace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(room-lit values of all sub-pixel rays, indices of the rays leaving the mirror,
@@ -255,7 +256,10 @@ class CalibrationScene:
         look, R, t = self.look, self.pose.R, self.pose.t
         n = R[:, 2]
         values = np.full(len(rays), look.table * look.ambient, np.float32)
-        lam, hits = _disc_hit(np.zeros_like(rays), rays, t, n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = (t @ n) / (rays @ n)
+        lam = np.where(np.isfinite(lam), lam, -1.0)
+        hits = rays * lam[:, None]
         b = (hits - t) @ R
         w_mm, h_mm = self.board.size_mm
         on_board = (lam > 0) & (b[:, 0] >= 0) & (b[:, 0] < w_mm) & (b[:, 1] >= 0) & (b[:, 1] < h_mm)
@@ -316,20 +320,32 @@ class CalibrationScene:
 
     def _led_light(self, origins: np.ndarray, dirs: np.ndarray, led: int,
                    unlit: np.ndarray) -> np.ndarray:
-        """Values seen along reflected rays with LED `led` lit, given the unlit values."""
+        """Values seen along reflected rays with LED `led` lit, given the unlit values.
+
+        Only rays passing the LED's plane near it are traced exactly (the rest cannot reach
+        the LED disc or its glow)."""
         look, rig = self.look, self.rig
         values = unlit.copy()
         gain, centre, axis = float(rig.gains[led]), rig.positions_mm[led], rig.axes[led]
+        housing, ring = self._ring_cache(origins, dirs)
+        reach = look.led_radius_mm + 6.0 + (4.0 * look.glow_sigma_mm if look.glow > 0 else 0.0)
+        near = np.flatnonzero(np.sum((ring - centre) ** 2, axis=1) < reach ** 2)
         if look.glow > 0:
-            housing, ring = self._ring_hits(origins, dirs)
-            d2 = np.sum((ring[housing] - centre) ** 2, axis=1)
-            values[housing] += (look.glow * look.led_value * gain
+            glowing = near[housing[near]]
+            d2 = np.sum((ring[glowing] - centre) ** 2, axis=1)
+            values[glowing] += (look.glow * look.led_value * gain
                                 * np.exp(-d2 / (2 * look.glow_sigma_mm ** 2))).astype(np.float32)
-        s, disc = _disc_hit(origins, dirs, centre, axis)
+        o, d = origins[near], dirs[near]
+        s, disc = _disc_hit(o, d, centre, axis)
         lit = (s > 0) & (np.sum((disc - centre) ** 2, axis=1) < look.led_radius_mm ** 2)
-        cos_e = np.clip(-(dirs[lit] @ axis), 0.0, 1.0)
-        values[lit] = look.led_value * gain * cos_e ** (rig.mu - 1.0)
+        cos_e = np.clip(-(d[lit] @ axis), 0.0, 1.0)
+        values[near[lit]] = look.led_value * gain * cos_e ** (rig.mu - 1.0)
         return values
+
+    def _ring_cache(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._ring is None:
+            self._ring = self._ring_hits(origins, dirs)
+        return self._ring
 
 
 def mirrored_led_pixels(camera: CameraModel, rig: SimRig, pose: BoardPose) -> np.ndarray:
