@@ -93,8 +93,8 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
     solve_mask = (read_mask(mask_file, stack.shape) if mask_file is not None
                   else auto_mask(stack, auto_mask_mode))
     t1 = time.perf_counter()
-    solution = solve_stack(stack, unit, solve_mask, method, robust,
-                           _stage(progress, 0.45, 0.8), cancel)
+    solution = solve_stack(stack, unit, solve_mask, method, robust=robust,
+                           progress=_stage(progress, 0.45, 0.8), cancel=cancel)
     timings["solve_s"] = time.perf_counter() - t1
     colour = stack.colour
     del stack

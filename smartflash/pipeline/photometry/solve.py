@@ -2,15 +2,18 @@
 
 `ls` is Woodham's least squares (Woodham 1980, "Photometric method for determining surface
 orientation from multiple images"): per pixel g = albedo x normal minimises |I - L g| over the
-samples not flagged saturated or too dark. Pixels are grouped by their set of valid samples
-(a bit pattern), and each group is solved with one precomputed pseudo-inverse, so the whole
-solve is a few matrix products per tile.
+samples not flagged saturated or too dark, and not below `shadow_fraction` of the pixel's
+brightest sample: an attached shadow reads ~0 + noise where the linear model predicts n.l < 0,
+and keeping it bends the normal away from that light. Pixels are grouped by their set of
+valid samples (a bit pattern), and each group is solved with one precomputed pseudo-inverse,
+so the whole solve is a few matrix products per tile.
 
-`robust` starts from that fit and repeatedly drops, per pixel, the sample with the largest
-absolute residual while it exceeds `abs_tol + rel_tol x albedo` and more than `min_inliers`
-samples remain, refitting after each drop (iterative trimming). A specular highlight lies far
-above the Lambertian prediction and a cast shadow far below it, so both are dropped; pixels
-whose fit is already consistent are never touched again.
+`robust` starts from that fit; while a pixel's largest absolute residual exceeds
+`abs_tol + rel_tol x albedo` and it has more than `min_inliers` samples, it refits with each
+sample left out in turn and drops the one whose removal leaves the smallest residual
+(leave-one-out trimming). A specular highlight lies far above the Lambertian prediction and a
+cast shadow far below it, so both are dropped; pixels whose fit is already consistent are
+never touched again.
 """
 
 from __future__ import annotations
@@ -33,11 +36,12 @@ MAX_SUBSET_CONDITION = 1e4
 
 @dataclass(frozen=True)
 class RobustOptions:
-    """Trimming threshold (linear intensity) and the fewest samples a pixel keeps."""
+    """Trimming threshold (linear intensity) and the fewest samples a pixel keeps (at least 4:
+    with 3 left every fit is exact and an outlier can no longer be told apart)."""
 
     abs_tol: float = 0.01
     rel_tol: float = 0.05
-    min_inliers: int = 3
+    min_inliers: int = 4
 
 
 @dataclass
@@ -55,6 +59,9 @@ def apply(matrix: np.ndarray, samples: np.ndarray) -> np.ndarray:
     """matrix (J, K) @ samples (K, M) by einsum's own loops: for K <= 64 and huge M this is
     several times faster than a threaded BLAS call, and it does not fight our tile threads."""
     return np.einsum("jk,km->jm", matrix, samples)
+
+
+DEFAULT_ROBUST = RobustOptions()
 
 
 def popcount(codes: np.ndarray) -> np.ndarray:
@@ -137,27 +144,44 @@ def _valid_mask(codes: np.ndarray, n: int) -> np.ndarray:
 
 def robust_trim(intensities: np.ndarray, codes: np.ndarray, solver: PatternSolver,
                 options: RobustOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Iterative worst-residual trimming; returns g (3, M), residual sum of squares and the
-    final codes."""
+    """Leave-one-out trimming; returns g (3, M), residual sum of squares and the final codes.
+
+    A pixel is inconsistent while its largest absolute residual exceeds the tolerance; for
+    each inconsistent pixel every one of its samples is left out in turn, and the sample whose
+    removal leaves the smallest residual is dropped. That test needs a residual after the drop,
+    so a pixel keeps at least `min_inliers` (>= 4) samples.
+    """
     codes = codes.copy()
     g, rss = solver.solve(intensities, codes)
     lights = solver.lights
     n = solver.n
+    keep_at_least = max(4, options.min_inliers)
     active = np.arange(codes.size)
     one = codes.dtype.type(1)
-    for _ in range(max(0, n - options.min_inliers)):
+    for _ in range(max(0, n - keep_at_least)):
         ia, ga, ca = intensities[:, active], g[:, active], codes[active]
-        resid = np.abs(ia - apply(lights, ga))
-        resid[~_valid_mask(ca, n)] = -1.0
-        worst = np.argmax(resid, axis=0)
-        worst_r = resid[worst, np.arange(active.size)]
+        resid = np.abs(ia - apply(lights, ga)) * _valid_mask(ca, n)
         limit = options.abs_tol + options.rel_tol * np.sqrt(np.einsum("ij,ij->j", ga, ga))
-        drop = (worst_r > limit) & (popcount(ca) > options.min_inliers)
-        if not drop.any():
+        bad = (resid.max(axis=0) > limit) & (popcount(ca) > keep_at_least)
+        if not bad.any():
             break
-        active = active[drop]
-        codes[active] = ca[drop] & ~(one << worst[drop].astype(codes.dtype))
-        g[:, active], rss[active] = solver.solve(intensities[:, active], codes[active])
+        active, ia, ca = active[bad], ia[:, bad], ca[bad]
+        best_rss = np.full(active.size, np.inf, np.float32)
+        best_g = np.zeros((3, active.size), np.float32)
+        best_codes = ca.copy()
+        for k in range(n):
+            has = (ca >> codes.dtype.type(k)) & one == one
+            if not has.any():
+                continue
+            trial = ca[has] & ~(one << codes.dtype.type(k))
+            g_k, rss_k = solver.solve(ia[:, has], trial)
+            better = np.zeros(active.size, bool)
+            better[has] = rss_k < best_rss[has]
+            take = better[has]
+            best_rss[better] = rss_k[take]
+            best_g[:, better] = g_k[:, take]
+            best_codes[better] = trial[take]
+        codes[active], g[:, active], rss[active] = best_codes, best_g, best_rss
     return g, rss, codes
 
 
@@ -166,8 +190,18 @@ def _tiles(height: int, width: int) -> list[tuple[int, int]]:
     return [(r0, min(r0 + rows, height)) for r0 in range(0, height, rows)]
 
 
+def shadow_codes(intensities: np.ndarray, codes: np.ndarray, fraction: float) -> np.ndarray:
+    """Clear the bit of every sample below `fraction` x the pixel's brightest valid sample."""
+    n = intensities.shape[0]
+    valid = _valid_mask(codes, n)
+    peak = np.max(np.where(valid, intensities, 0.0), axis=0)
+    keep = valid & (intensities >= fraction * peak)
+    weights = (np.ones(1, codes.dtype) << np.arange(n, dtype=codes.dtype))[:, None]
+    return np.sum(keep * weights, axis=0, dtype=codes.dtype)
+
+
 def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str = "ls",
-                robust: RobustOptions = RobustOptions(),
+                robust: RobustOptions = DEFAULT_ROBUST, shadow_fraction: float = 0.05,
                 progress: Callable[[float, str], None] | None = None,
                 cancel: threading.Event | None = None, workers: int = 2) -> Solution:
     """Solve every masked pixel of `stack` under distant `lights` (N, 3 unit, photometric)."""
@@ -195,6 +229,8 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
             intensities = lum.astype(np.float32)
             intensities *= np.float32(1.0 / FULL_SCALE)
             codes = ~stack.flags[r0:r1].ravel()[sel] & full
+            if shadow_fraction > 0:
+                codes = shadow_codes(intensities, codes, shadow_fraction)
             if method == "robust":
                 g, rss, codes = robust_trim(intensities, codes, solver, robust)
             else:
