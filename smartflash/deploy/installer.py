@@ -14,6 +14,7 @@ chmod (FAT refuses mode changes), and the first change keeps the original as
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shlex
 import shutil
@@ -67,10 +68,18 @@ def print_command(argv: Sequence[str]) -> None:
 
 
 def _write_replacing(path: Path, data: bytes) -> None:
-    """Write by rename without chmod, for FAT (atomic_write_bytes sets a mode, FAT refuses)."""
+    """Replace `path` by rename, keeping its mode.
+
+    Not atomic_write_bytes: it sets mode 0644, and FAT refuses a mode other than the one its
+    mount options give every file (EPERM). The old file's mode is that mode on FAT, and what
+    the file had on ext4 (/boot on older releases).
+    """
+    mode = path.stat().st_mode & 0o777
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
+            with contextlib.suppress(PermissionError):
+                os.fchmod(handle.fileno(), mode)
             handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())

@@ -1,0 +1,230 @@
+"""systemd units (systemd-analyze verify in a fake root) and the udev rule's syntax."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from smartflash.deploy import layout
+
+REPO = Path(__file__).resolve().parents[1]
+UNITS = [REPO / "systemd" / name for name in layout.UNITS]
+RULE = REPO / "systemd" / layout.UDEV_RULE.name
+SYSTEM_UNITS = Path("/usr/lib/systemd/system")
+
+needs_systemd = pytest.mark.skipif(
+    shutil.which("systemd-analyze") is None or not SYSTEM_UNITS.is_dir(),
+    reason="systemd-analyze or the system's unit directory is missing")
+
+
+def unit_entries(path: Path) -> list[tuple[str, str, str]]:
+    """(section, key, value) of every assignment; repeated keys are kept (DeviceAllow=)."""
+    entries, section = [], ""
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if not line or line.startswith(("#", ";")):
+            continue
+        if line.startswith("["):
+            section = line.strip("[]")
+            continue
+        key, _, value = line.partition("=")
+        entries.append((section, key.strip(), value.strip()))
+    return entries
+
+
+def values(path: Path, section: str, key: str) -> list[str]:
+    return [v for s, k, v in unit_entries(path) if (s, k) == (section, key)]
+
+
+def executables(path: Path) -> list[str]:
+    """Binaries named by Exec*= lines, without systemd's prefixes (+, -, @, !, :)."""
+    out = []
+    for section, key, value in unit_entries(path):
+        if section == "Service" and key.startswith("Exec"):
+            out.append(value.lstrip("+-@!:").split()[0])
+    return out
+
+
+def fake_root(tmp_path: Path, units: list[Path]) -> Path:
+    """A root holding the system's units, ours, and stub executables for what ours run."""
+    root = tmp_path / "root"
+    (root / "usr/lib/systemd").mkdir(parents=True)
+    shutil.copytree(SYSTEM_UNITS, root / "usr/lib/systemd/system", symlinks=True)
+    (root / "etc/systemd/system").mkdir(parents=True)
+    for unit in units:
+        shutil.copy(unit, root / "etc/systemd/system" / unit.name)
+        for binary in executables(unit):
+            stub = root / binary.lstrip("/")
+            stub.parent.mkdir(parents=True, exist_ok=True)
+            stub.write_text("#!/bin/sh\n")
+            stub.chmod(0o755)
+    return root
+
+
+def verify(root: Path, names: list[str]) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        ["systemd-analyze", "verify", "--man=no", f"--root={root}",
+         *(f"/etc/systemd/system/{n}" for n in names)],
+        capture_output=True, text=True, timeout=60)
+
+
+@needs_systemd
+def test_every_unit_verifies_cleanly(tmp_path):
+    root = fake_root(tmp_path, UNITS)
+    result = verify(root, [u.name for u in UNITS])
+    # verify exits 0 on unknown keys too, so any message about our units is a failure
+    assert result.returncode == 0, result.stderr
+    ours = [line for line in (result.stdout + result.stderr).splitlines()
+            if any(u.name in line for u in UNITS)]
+    assert ours == []
+
+
+@needs_systemd
+def test_verify_catches_a_broken_unit(tmp_path):
+    broken = tmp_path / "smartflash.service"
+    broken.write_text(UNITS[0].read_text().replace("WatchdogSec=", "WatchdogSecs=")
+                      .replace("Type=notify", "Type=notifyy"))
+    root = fake_root(tmp_path, [broken])
+    result = verify(root, [broken.name])
+    output = result.stdout + result.stderr
+    assert "WatchdogSecs" in output and "notifyy" in output
+
+
+@needs_systemd
+def test_units_enable_into_the_right_targets(tmp_path):
+    root = fake_root(tmp_path, UNITS)
+    result = subprocess.run(["systemctl", f"--root={root}", "enable", *layout.UNITS],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    system = root / "etc/systemd/system"
+    assert (system / "multi-user.target.wants/smartflash.service").is_symlink()
+    assert (system / "sysinit.target.wants/smartflash-leds-off.service").is_symlink()
+
+
+def test_service_contract():
+    unit = UNITS[0]
+
+    def one(key: str) -> str:
+        (value,) = values(unit, "Service", key)
+        return value
+
+    assert one("Type") == "notify"
+    assert 0 < int(one("WatchdogSec")) <= 30
+    assert one("Restart") == "on-failure"
+    assert one("User") == layout.SERVICE_USER
+    assert one("SupplementaryGroups").split() == list(layout.SERVICE_GROUPS)
+    assert one("ExecStart").startswith(str(layout.VENV / "bin" / "smartflash") + " run")
+    assert one("ExecStopPost") == "+" + str(layout.LEDS_OFF_SCRIPT)
+    assert "GPIOZERO_PIN_FACTORY=lgpio" in values(unit, "Service", "Environment")
+    state = one("StateDirectory")
+    assert one("WorkingDirectory") == f"/var/lib/{state}" == str(layout.STATE_DIR)
+    allowed = {v.split()[0] for v in values(unit, "Service", "DeviceAllow")}
+    assert {"char-gpiochip", "char-i2c", "char-usb_device", "/dev/gpiomem"} <= allowed
+    assert one("DevicePolicy") == "closed"
+    assert values(unit, "Service", "PrivateDevices") == []   # it would hide /dev/bus/usb
+    assert one("ProtectSystem") == "strict"
+
+
+def test_leds_off_unit_runs_early_at_boot_and_at_shutdown():
+    unit = UNITS[1]
+    assert values(unit, "Unit", "DefaultDependencies") == ["no"]
+    before = values(unit, "Unit", "Before")[0].split()
+    assert {"sysinit.target", "shutdown.target", "smartflash.service"} <= set(before)
+    assert values(unit, "Unit", "Conflicts") == ["shutdown.target"]
+    assert values(unit, "Service", "Type") == ["oneshot"]
+    assert values(unit, "Service", "RemainAfterExit") == ["yes"]
+    script = str(layout.LEDS_OFF_SCRIPT)
+    assert values(unit, "Service", "ExecStart") == values(unit, "Service", "ExecStop") == [script]
+
+
+# -- udev rule ------------------------------------------------------------------------------
+
+MATCH_KEYS = {"ACTION", "DEVPATH", "KERNEL", "KERNELS", "NAME", "SYMLINK", "SUBSYSTEM",
+              "SUBSYSTEMS", "DRIVER", "DRIVERS", "ATTR", "ATTRS", "SYSCTL", "ENV", "CONST",
+              "TAG", "TAGS", "TEST", "PROGRAM", "RESULT"}
+ASSIGN_KEYS = {"NAME", "SYMLINK", "OWNER", "GROUP", "MODE", "SECLABEL", "ATTR", "SYSCTL", "ENV",
+               "TAG", "RUN", "LABEL", "GOTO", "IMPORT", "OPTIONS"}
+NEEDS_ATTRIBUTE = {"ATTR", "ATTRS", "ENV", "SYSCTL", "IMPORT", "SECLABEL"}
+TOKEN = re.compile(r'\s*([A-Z_]+)(?:\{([^}]*)\})?\s*(==|!=|\+=|-=|:=|=)\s*"((?:[^"\\]|\\.)*)"\s*')
+
+
+def rule_lines(path: Path) -> list[str]:
+    lines, pending = [], ""
+    for raw in path.read_text().splitlines():
+        if not pending and (not raw.strip() or raw.lstrip().startswith("#")):
+            continue
+        pending += raw
+        if pending.endswith("\\"):
+            pending = pending[:-1]
+            continue
+        lines.append(pending)
+        pending = ""
+    return lines
+
+
+def parse_rule(line: str) -> list[tuple[str, str | None, str, str]]:
+    """Tokens of one rule line, as udev(7) spells them; AssertionError on anything else."""
+    tokens, pos = [], 0
+    while pos < len(line):
+        match = TOKEN.match(line, pos)
+        assert match, f"cannot parse at {line[pos:pos + 30]!r}"
+        key, attribute, op, value = match.groups()
+        is_match = op in ("==", "!=")
+        assert key in (MATCH_KEYS if is_match else ASSIGN_KEYS), f"{key}{op} is not udev"
+        assert attribute is not None or key not in NEEDS_ATTRIBUTE, f"{key} needs {{...}}"
+        tokens.append((key, attribute, op, value))
+        pos = match.end()
+        if pos < len(line):
+            assert line[pos] == ",", f"expected ',' at {line[pos:pos + 30]!r}"
+            pos += 1
+    return tokens
+
+
+def test_udev_rule_syntax():
+    rules = [parse_rule(line) for line in rule_lines(RULE)]
+    assert len(rules) == 2
+    for tokens in rules:
+        assert any(op in ("==", "!=") for _k, _a, op, _v in tokens), "a rule without a match"
+
+
+def test_udev_parser_rejects_what_udev_rejects():
+    for bad in ('SUBSYSTEM="usb", MODE="0660"', 'ENV=="x"', 'SUBSYSTEM=="usb" MODE="0660"',
+                'SUBSYSTEM==usb'):
+        with pytest.raises(AssertionError):
+            parse_rule(bad)
+
+
+def test_stick_mount_runs_systemd_mount_for_the_service_user():
+    (mount,) = [t for t in parse_rule(rule_lines(RULE)[1]) if t[0] == "RUN"]
+    argv = mount[3].split()
+    assert argv[0] == "/usr/bin/systemd-mount" and mount[1] == "program"
+    assert f"--owner={layout.SERVICE_USER}" in argv
+    assert argv[-2:] == ["$devnode", f"{layout.STICK_MOUNTS}/%k"]
+    if shutil.which("systemd-mount"):
+        help_text = subprocess.run(["systemd-mount", "--help"], capture_output=True,
+                                   text=True, timeout=10).stdout
+        for option in (a.split("=")[0] for a in argv if a.startswith("--")):
+            assert option in help_text, f"this systemd-mount has no {option}"
+
+
+def test_camera_rule_gives_ptp_devices_to_plugdev():
+    tokens = parse_rule(rule_lines(RULE)[0])
+    assert ("ENV", "ID_USB_INTERFACES", "==", "*:060101:*") in tokens
+    assert ("GROUP", None, "=", "plugdev") in tokens and "plugdev" in layout.SERVICE_GROUPS
+
+
+def test_udevadm_verify_where_available():
+    udevadm = shutil.which("udevadm")
+    if udevadm is None:
+        pytest.skip("udevadm missing (package udev); the syntax tests above still ran")
+    has_verify = "verify" in subprocess.run([udevadm, "--help"], capture_output=True,
+                                            text=True, timeout=10).stdout
+    if not has_verify:
+        pytest.skip("this udevadm has no 'verify' (systemd < 253)")
+    result = subprocess.run([udevadm, "verify", "--resolve-names=never", str(RULE)],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 0, result.stdout + result.stderr
