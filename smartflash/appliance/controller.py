@@ -1,0 +1,532 @@
+"""The appliance: one event queue, the state machine, the workers, the OLED, the stick.
+
+Everything that happens arrives as an event in one queue: button edges (posted by gpiozero's
+threads), job results and progress (posted by the worker thread), hot-plug changes and the
+periodic tick. The main loop takes events one at a time, so the state machine is only ever
+driven from one thread. Devices are handed in (pins, camera, OLED device, stick detector): the
+Pi and the simulation run this same code.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import shutil
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from transitions import EventData
+
+from smartflash.appliance import pages
+from smartflash.appliance.display import Display
+from smartflash.appliance.export import (
+    Exporter,
+    ExportReport,
+    Mount,
+    StickDetector,
+    pending_sessions,
+)
+from smartflash.appliance.locate import LightLocator, latest_path, new_pose_session
+from smartflash.appliance.machine import BUSY_STATES, build_machine
+from smartflash.appliance.messages import describe
+from smartflash.appliance.notify import Notifier
+from smartflash.appliance.solving import SessionSolver, SolveSummary
+from smartflash.appliance.worker import JobContext, Worker
+from smartflash.core.config import Config
+from smartflash.core.session import SessionStore, read_manifest
+from smartflash.rig.assembly import camera_settings, cycle_settings
+from smartflash.rig.camera_api import Camera, CameraClaimedError, CameraError
+from smartflash.rig.capture import CaptureError, run_capture_cycle
+from smartflash.rig.leds import LedRing
+
+log = logging.getLogger(__name__)
+
+TICK_S = 0.1
+STICK_POLL_S = 0.3
+CAMERA_RETRY_S = 5.0
+INFO_REFRESH_S = 5.0
+MIN_FRAME_S = 0.2
+TOAST_S = 1.5
+DEFAULT_POSES = 6
+IDLE_PAGES = ("ready", "result", "controls")
+WORKER_EVENTS = frozenset({"captured", "solved", "pose_captured", "calibrated", "exported"})
+
+
+@dataclass
+class CalibrationRun:
+    """The calibration being captured: its name, how many poses, the folders so far."""
+
+    name: str
+    poses: int
+    dirs: list[Path] = field(default_factory=list)
+
+
+class Controller:
+    """The appliance's main loop and the model of its state machine."""
+
+    state: str
+
+    def __init__(self, config: Config, ring: LedRing, camera: Camera, display: Display,
+                 detector: StickDetector, *, data_root: Path | None = None,
+                 solver: SessionSolver | None = None, locator: LightLocator | None = None,
+                 exporter: Exporter | None = None, notifier: Notifier | None = None,
+                 poses: int = DEFAULT_POSES, clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self.ring, self.camera, self.display, self.detector = ring, camera, display, detector
+        self.data_root = Path(data_root) if data_root is not None else config.storage.root
+        self.store = SessionStore(self.data_root)
+        self.solver = solver or SessionSolver(config.solve.method, config.solve.preview_scale,
+                                              config.rig, self.calibration_file)
+        self.locator = locator or LightLocator(self.data_root)
+        self.exporter = exporter or Exporter(config.export.delete_after_export)
+        self.notifier = notifier or Notifier()
+        self.poses = poses
+        self._clock = clock
+        self.queue: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
+        self.worker = Worker(self.post)
+        self.machine = build_machine(self, ring, self._on_exception)
+        self.camera_status = "not checked"
+        self.camera_open = False
+        self.stick: Mount | None = None
+        self.error: tuple[str, str] | None = None
+        self.progress: tuple[float, list[str]] = (0.0, [])
+        self.preview: SolveSummary | None = None
+        self.result: SolveSummary | None = None
+        self.result_session: str | None = None
+        self.session_path: Path | None = None
+        self.calibration: CalibrationRun | None = None
+        self.last_export: ExportReport | None = None
+        self.page = "ready"
+        self.last_page: pages.Page | None = None
+        self._toast: tuple[str, float] | None = None
+        self._export_failed: Mount | None = None
+        self._info: pages.ReadyInfo | None = None
+        self._last = {"tick": -1e9, "stick": -1e9, "camera": -1e9, "info": -1e9, "frame": -1e9}
+        self._dirty = False
+        self._handling_error = False
+        self.stopped = False
+
+    # -- queue and loop -------------------------------------------------------------------
+    def post(self, name: str, **data: Any) -> None:
+        """Queue an event (thread-safe: buttons and workers call this)."""
+        self.queue.put((name, data))
+
+    def start(self) -> None:
+        """Self-test on start-up: storage writable, camera (if present) opened."""
+        self._render()
+        try:
+            self.data_root.mkdir(parents=True, exist_ok=True)
+            probe = self.data_root / ".write-test"
+            probe.write_bytes(b"ok")
+            probe.unlink()
+        except OSError as err:
+            self._fail(err)
+            return
+        problem = self._connect_camera()
+        if isinstance(problem, CameraClaimedError):
+            self._fail(problem)
+            return
+        self.ready()
+        self.notifier.ready(f"ready; camera {self.camera_status}")
+
+    def step(self, timeout: float = TICK_S) -> None:
+        """Handle one event (or none within `timeout`), then the periodic work."""
+        try:
+            name, data = self.queue.get(timeout=timeout)
+        except queue.Empty:
+            name, data = None, {}
+        try:
+            if name is not None:
+                self._dispatch(name, data)
+            now = self._clock()
+            if now - self._last["tick"] >= TICK_S:
+                self._last["tick"] = now
+                self._tick(now)
+        except Exception as err:  # the loop never dies; the error page says what happened
+            log.exception("appliance error")
+            self._fail(err)
+
+    def run(self, stop: threading.Event) -> None:
+        """The main loop until `stop` is set (SIGTERM raises SystemExit through here)."""
+        try:
+            try:
+                self.start()
+            except Exception as err:
+                log.exception("self-test failed")
+                self._fail(err)
+            while not stop.is_set():
+                self.step()
+        finally:
+            self.shutdown()
+
+    def settled(self) -> bool:
+        """No event queued, no job running and the stick state seen: nothing will change
+        unless something from outside happens (used by scripts and tests)."""
+        return (self.state != "starting" and self.queue.empty() and not self.worker.busy
+                and self.detector.find() == self.stick)
+
+    def shutdown(self) -> None:
+        """LEDs off, job cancelled, camera closed, "stopped" on the screen."""
+        self.stopped = True
+        self.ring.disarm()
+        self.worker.cancel()
+        self.notifier.stopping()
+        try:
+            self.camera.close()
+        except Exception:
+            log.exception("closing the camera")
+        self.display.show(pages.text_page("SMART FLASH", ["Stopped.", "LEDs off."]).image)
+
+    # -- events ---------------------------------------------------------------------------
+    def _dispatch(self, name: str, data: dict[str, Any]) -> None:
+        if "token" in data and data["token"] != self.worker.token:
+            log.debug("stale %s from a retired job", name)
+            return
+        if name == "progress":
+            self.progress = (data["fraction"], data["rows"])
+            self._render(throttle=True)
+        elif name == "preview":
+            self.preview = data["summary"]
+            self._render()
+        elif name == "job_failed":
+            self.worker.cancel()
+            self._fail(data["error"])
+        elif name in WORKER_EVENTS:
+            self.worker.cancel()
+            self._job_done(name, data.get("result"))
+        elif name == "mode_press":
+            self._mode_press()
+        elif name == "stick_inserted":
+            if self.state == "idle" and self._export_wanted(data.get("fresh", False)):
+                self.stick_inserted()
+        elif name in ("shutter", "mode_hold"):
+            if getattr(self, f"may_{name}")():
+                self.trigger(name)
+            else:
+                self._busy(name)
+        else:
+            raise ValueError(f"unknown appliance event {name!r}")
+
+    def _job_done(self, name: str, result: Any) -> None:
+        if name == "captured":
+            self.session_path = result
+        elif name == "solved":
+            self.result, self.result_session = result, self.session_path.name
+            self.page = "result"
+        elif name == "pose_captured" and self.calibration is not None:
+            self.calibration.dirs.append(result)
+        elif name == "calibrated":
+            self._toast_text(f"Saved {Path(result).name}")
+            self.calibration = None
+        elif name == "exported":
+            self.last_export = result
+            self._toast_text(f"Exported {len(result.sessions)} session(s)")
+        self.trigger(name)
+
+    def _mode_press(self) -> None:
+        if self.state == "idle":
+            options = [p for p in IDLE_PAGES if p != "result" or self.result is not None]
+            index = options.index(self.page) if self.page in options else -1
+            self.page = options[(index + 1) % len(options)]
+            self._render()
+        else:
+            self._busy("mode_press")
+
+    def _busy(self, name: str) -> None:
+        hints = {"solving": "hold MODE: cancel", "locating": "hold MODE: cancel",
+                 "error": "hold MODE: continue", "guiding": "SHUTTER: capture pose"}
+        hint = hints.get(self.state, "please wait")
+        self._toast_text(f"Busy {self.state}: {hint}" if self.state in BUSY_STATES else hint)
+        log.info("%s ignored in %s", name, self.state)
+
+    def _toast_text(self, text: str) -> None:
+        self._toast = (text, self._clock() + TOAST_S)
+        self._render()
+
+    def _tick(self, now: float) -> None:
+        if now - self._last["stick"] >= STICK_POLL_S:
+            self._last["stick"] = now
+            self._poll_stick()
+        if (self.state == "idle" and self.camera_status != "connected"
+                and now - self._last["camera"] >= CAMERA_RETRY_S):
+            self._connect_camera()
+            self._render()
+        if self._toast is not None and now >= self._toast[1]:
+            self._toast = None
+            self._render()
+        if self.state == "idle" and now - self._last["info"] >= INFO_REFRESH_S:
+            self._info = None
+            self._render(throttle=True)
+        if self._dirty and now - self._last["frame"] >= MIN_FRAME_S:
+            self._render()
+        self.notifier.watchdog()
+        self.notifier.status(f"{self.state}; camera {self.camera_status}")
+
+    def _poll_stick(self) -> None:
+        mount = self.detector.find()
+        if mount == self.stick:
+            return
+        self._info = None
+        if mount is None:
+            self._export_failed = None
+            log.info("stick removed")
+        else:
+            log.info("stick at %s (%s)", mount.mount_point, mount.fstype)
+            self.post("stick_inserted", fresh=True)   # queued before `stick` changes: settled()
+        self.stick = mount
+        self._render()
+
+    def _export_wanted(self, fresh: bool) -> bool:
+        if self.stick is None or self.stick == self._export_failed:
+            return False
+        if not pending_sessions(self.store.sessions()):
+            if fresh:
+                self._toast_text("Stick: all exported")
+            return False
+        return True
+
+    # -- errors ---------------------------------------------------------------------------
+    def _fail(self, err: BaseException) -> None:
+        """Show `err` on the error page (from any state); LEDs off first."""
+        self.ring.disarm()
+        if self._handling_error:
+            log.error("error while handling an error: %s", err)
+            return
+        self._handling_error = True
+        try:
+            self.error = describe(err)
+            log.error("error: %s (%s)", self.error[0], err)
+            self.fail()
+        finally:
+            self._handling_error = False
+
+    def _on_exception(self, event: EventData) -> None:
+        log.error("exception in %s", event.event.name, exc_info=event.error)
+        self._fail(event.error)
+
+    def acknowledge(self, event: EventData | None = None) -> None:
+        self.error = None
+        self.ring.clear_fault()
+
+    # -- camera ---------------------------------------------------------------------------
+    def _connect_camera(self) -> CameraError | None:
+        """Open (or reconnect) the camera and apply the settings; the error, if any."""
+        self._last["camera"] = self._clock()
+        try:
+            reconnect = getattr(self.camera, "reconnect", None)
+            if self.camera_open and reconnect is not None:
+                reconnect()
+            else:
+                if self.camera_open:
+                    self.camera.close()
+                self.camera.open()
+            self.camera_open = True
+            for warning in self.camera.configure(camera_settings(self.config)):
+                log.warning("camera: %s", warning)
+        except CameraClaimedError as err:
+            self.camera_status = "held by other app"
+            return err
+        except CameraError as err:
+            self.camera_status = "not connected"
+            log.info("camera: %s", err)
+            return err
+        self.camera_status = "connected"
+        return None
+
+    def _capture_into(self, session: Any, ctx: JobContext, label: str) -> Path:
+        try:
+            run_capture_cycle(self.ring, self.camera, session, cycle_settings(self.config),
+                              progress=lambda k, n, what: ctx.progress(
+                                  k / n, [f"{label}frame {min(k + 1, n)}/{n}", what]))
+        except CaptureError as err:
+            if isinstance(err.__cause__, CameraError):
+                self.camera_status = "not connected"
+            raise
+        return session.path
+
+    def _require_camera(self) -> None:
+        if self.camera_status != "connected":
+            problem = self._connect_camera()
+            if problem is not None:
+                raise problem
+
+    # -- state callbacks ------------------------------------------------------------------
+    def on_enter_idle(self, event: EventData | None = None) -> None:
+        self._info = None
+        if self.page == "result" and self.result is None:
+            self.page = "ready"
+        self._render()
+        if self.stick is not None:
+            self.post("stick_inserted")
+
+    def on_enter_capturing(self, event: EventData | None = None) -> None:
+        self.ring.arm()
+        self.progress = (0.0, ["starting"])
+        self.preview = None
+
+        def job(ctx: JobContext) -> Path:
+            self._require_camera()
+            session = self.store.create(info={"config": self.config.to_dict(),
+                                              "camera": self.camera.summary()})
+            return self._capture_into(session, ctx, "")
+
+        self.worker.start("capture", job, "captured")
+        self._render()
+
+    def on_enter_solving(self, event: EventData | None = None) -> None:
+        self.progress = (0.0, ["preview first"])
+        session = self.session_path
+        count = sum(1 for r in read_manifest(session)["images"] if r.get("led") is not None)
+
+        def job(ctx: JobContext) -> SolveSummary:
+            return self.solver.solve(session, count, lambda f, m: ctx.progress(f, [m]),
+                                     ctx.cancel, lambda s: ctx.partial("preview", summary=s))
+
+        self.worker.start("solve", job, "solved")
+        self._render()
+
+    def cancel_job(self, event: EventData | None = None) -> None:
+        self.worker.cancel()
+        self._toast_text("Cancelled")
+
+    def begin_calibration(self, event: EventData | None = None) -> None:
+        from smartflash.appliance.locate import calibration_name
+
+        self.calibration = CalibrationRun(calibration_name(), self.poses)
+
+    def poses_complete(self, event: EventData | None = None) -> bool:
+        return self.calibration is not None and len(self.calibration.dirs) >= self.poses
+
+    def on_enter_guiding(self, event: EventData | None = None) -> None:
+        self._render()
+
+    def on_enter_calibrating(self, event: EventData | None = None) -> None:
+        self.ring.arm()
+        run = self.calibration
+        pose = len(run.dirs)
+        self.progress = (0.0, [f"pose {pose + 1}"])
+
+        def job(ctx: JobContext) -> Path:
+            self._require_camera()
+            session = new_pose_session(self.data_root, run.name, pose,
+                                       {"camera": self.camera.summary()})
+            return self._capture_into(session, ctx, f"pose {pose + 1}/{run.poses} ")
+
+        self.worker.start("pose", job, "pose_captured")
+        self._render()
+
+    def on_enter_locating(self, event: EventData | None = None) -> None:
+        run = self.calibration
+        self.progress = (0.0, ["finding LEDs"])
+
+        def job(ctx: JobContext) -> Path:
+            return self.locator.locate(run.name, run.dirs, lambda f, m: ctx.progress(f, [m]),
+                                       ctx.cancel)
+
+        self.worker.start("locate", job, "calibrated")
+        self._render()
+
+    def on_enter_exporting(self, event: EventData | None = None) -> None:
+        mount = self.stick
+        self.progress = (0.0, ["checking space"])
+
+        def job(ctx: JobContext) -> ExportReport:
+            started = time.monotonic()
+
+            def progress(done: int, total: int, label: str) -> None:
+                elapsed = time.monotonic() - started
+                eta = (total - done) * elapsed / done if done else 0.0
+                ctx.progress(done / total if total else 1.0,
+                             [f"{done / 1e6:.1f}/{total / 1e6:.1f} MB", f"ETA {eta:.0f} s"])
+
+            try:
+                return self.exporter.run(self.store.sessions(), mount,
+                                         present=lambda: self.detector.present(mount),
+                                         progress=progress, cancel=ctx.cancel)
+            except BaseException:
+                self._export_failed = mount
+                raise
+
+        self.worker.start("export", job, "exported")
+        self._render()
+
+    def on_enter_error(self, event: EventData | None = None) -> None:
+        self.worker.cancel()
+        self.calibration = None
+        self._render()
+
+    # -- the screen -----------------------------------------------------------------------
+    def calibration_file(self) -> Path | None:
+        path = latest_path(self.data_root)
+        return path if path.is_file() else None
+
+    def _ready_info(self) -> pages.ReadyInfo:
+        if self._info is None:
+            calib = self.calibration_file()
+            age = time.time() - calib.stat().st_mtime if calib is not None else None
+            sessions = self.store.sessions()
+            try:
+                free: int | None = shutil.disk_usage(self.data_root).free
+            except OSError:
+                free = None
+            self._info = pages.ReadyInfo(age, len(sessions), len(pending_sessions(sessions)),
+                                         free, self.camera_status, self.stick is not None)
+            self._last["info"] = self._clock()
+        return self._info
+
+    def current_page(self) -> pages.Page:
+        """The page for the current state (what the OLED shows next)."""
+        state = self.state
+        fraction, rows = self.progress
+        if state == "starting":
+            page = pages.text_page("SMART FLASH", ["Starting...", "checking storage",
+                                                   "and camera"])
+        elif state == "idle":
+            page = self._idle_page()
+        elif state == "capturing":
+            page = pages.progress_page("CAPTURING", fraction, rows)
+        elif state == "solving" and self.preview is None:
+            page = pages.progress_page("SOLVING", fraction, [*rows[:1], "hold MODE: cancel"])
+        elif state == "solving":
+            page = pages.result_page(f"PREVIEW solving {fraction * 100:.0f}%",
+                                     self.preview.normal, self.preview.rows)
+        elif state == "guiding":
+            run = self.calibration
+            page = pages.guide_page(len(run.dirs) + 1 if run else 1, self.poses)
+        elif state == "calibrating":
+            page = pages.progress_page("CALIBRATING", fraction, rows)
+        elif state == "locating":
+            page = pages.progress_page("LOCATING LEDS", fraction, [*rows[:1],
+                                                                   "hold MODE: cancel"])
+        elif state == "exporting":
+            page = pages.progress_page("EXPORTING", fraction, rows)
+        else:
+            message, action = self.error or ("Unknown error", "Hold MODE: continue")
+            page = pages.error_page(message, action)
+        if self._toast is not None:
+            page = pages.with_toast(page, self._toast[0])
+        return page
+
+    def _idle_page(self) -> pages.Page:
+        if self.page == "result" and self.result is not None:
+            return pages.result_page(f"RESULT {(self.result_session or '')[-6:]}",
+                                     self.result.normal, self.result.rows)
+        if self.page == "controls":
+            return pages.text_page("CONTROLS", ["SHUTTER: capture", "MODE: next page",
+                                                "Hold MODE: calibrate", "Hold MODE: cancel/OK",
+                                                "Stick: auto export"])
+        return pages.ready_page(self._ready_info())
+
+    def _render(self, throttle: bool = False) -> None:
+        now = self._clock()
+        if throttle and now - self._last["frame"] < MIN_FRAME_S:
+            self._dirty = True
+            return
+        self._dirty = False
+        self._last["frame"] = now
+        self.last_page = self.current_page()
+        self.display.show(self.last_page.image)

@@ -1,0 +1,186 @@
+"""OLED pages drawn into 128x64 one-bit PIL images (what luma's `device.display` takes).
+
+Every page is a title bar (inverted) and up to five text rows in the fixed 6x11 bitmap font
+that Pillow ships, so a line holds 21 characters and rendering needs no font files. A page
+also keeps its text lines, which the logs and tests read. Thumbnails are Floyd-Steinberg
+dithered by Pillow's `convert("1")` (Floyd and Steinberg, "An adaptive algorithm for spatial
+greyscale", 1976).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+WIDTH, HEIGHT = 128, 64
+TITLE_H = 11
+ROW_H = 10
+BODY_Y = 13
+CHARS = 21
+BAR = (4, 40, 123, 49)          # progress bar outline: x0, y0, x1, y1
+THUMB = (0, TITLE_H + 1, 64, HEIGHT)   # result thumbnail box: x0, y0, x1, y1
+FONT = ImageFont.load_default_imagefont()
+
+
+@dataclass
+class Page:
+    """A rendered page: the image for the display and the text it shows."""
+
+    image: Image.Image
+    lines: list[str] = field(default_factory=list)
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+
+def _fit(text: str, chars: int = CHARS) -> str:
+    return text if len(text) <= chars else text[:chars - 1] + "~"
+
+
+def body_row_y(row: int) -> int:
+    """Top y of body text row `row` (0-4)."""
+    return BODY_Y + row * ROW_H
+
+
+def _canvas(title: str) -> tuple[Image.Image, ImageDraw.ImageDraw, list[str]]:
+    image = Image.new("1", (WIDTH, HEIGHT), 0)
+    draw = ImageDraw.Draw(image)
+    draw.rectangle((0, 0, WIDTH - 1, TITLE_H - 1), fill=1)
+    title = _fit(title)
+    draw.text((1, 0), title, font=FONT, fill=0)
+    return image, draw, [title]
+
+
+def _rows(draw: ImageDraw.ImageDraw, lines: list[str], rows: list[str], start: int = 0,
+          x: int = 1, chars: int = CHARS) -> None:
+    for i, text in enumerate(rows):
+        text = _fit(text, chars)
+        draw.text((x, body_row_y(start + i)), text, font=FONT, fill=1)
+        lines.append(text)
+
+
+def text_page(title: str, rows: list[str]) -> Page:
+    """A title and up to five rows of text (start-up, messages)."""
+    image, draw, lines = _canvas(title)
+    _rows(draw, lines, rows[:5])
+    return Page(image, lines)
+
+
+def format_bytes(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if abs(n) < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000.0
+    return f"{n:.1f} GB"
+
+
+def format_age(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 172800:
+        return f"{seconds / 3600:.0f} h"
+    return f"{seconds / 86400:.0f} d"
+
+
+@dataclass
+class ReadyInfo:
+    """What the ready page reports."""
+
+    calibration_age_s: float | None
+    sessions: int
+    unexported: int
+    free_bytes: int | None
+    camera: str
+    stick: bool
+
+
+def ready_page(info: ReadyInfo) -> Page:
+    """Idle: calibration and its age, sessions stored, free space, camera, stick."""
+    calib = ("none" if info.calibration_age_s is None
+             else f"{format_age(info.calibration_age_s)} old")
+    free = "?" if info.free_bytes is None else format_bytes(info.free_bytes)
+    rows = [f"Calib: {calib}",
+            f"Sessions: {info.sessions} ({info.unexported} new)",
+            f"Free: {free}",
+            f"Camera: {info.camera}",
+            f"Stick: {'present' if info.stick else 'none'}"]
+    return text_page("READY", rows)
+
+
+def progress_page(title: str, fraction: float, rows: list[str]) -> Page:
+    """A title, up to two rows of detail and a bar filled to `fraction` (0-1)."""
+    image, draw, lines = _canvas(title)
+    _rows(draw, lines, rows[:2])
+    fraction = min(1.0, max(0.0, float(fraction)))
+    x0, y0, x1, y1 = BAR
+    draw.rectangle(BAR, outline=1, fill=0)
+    inner = x1 - x0 - 3
+    filled = round(inner * fraction)
+    if filled > 0:
+        draw.rectangle((x0 + 2, y0 + 2, x0 + 1 + filled, y1 - 2), fill=1)
+    percent = f"{fraction * 100:.0f}%"
+    draw.text((1, y1 + 2), percent, font=FONT, fill=1)
+    lines.append(percent)
+    return Page(image, lines)
+
+
+def shade_normals(normal: np.ndarray) -> np.ndarray:
+    """Grey shading (0-1) of a normal map lit from the upper left, zero where n = 0."""
+    light = np.array([-0.4, 0.4, 0.82])
+    light /= np.linalg.norm(light)
+    shade = np.clip(np.asarray(normal, dtype=np.float32) @ light.astype(np.float32), 0.0, 1.0)
+    return shade
+
+
+def thumbnail(normal: np.ndarray, box: tuple[int, int]) -> Image.Image:
+    """The shaded normal map scaled to fit `box` (w, h), dithered to one bit."""
+    grey = Image.fromarray(np.round(shade_normals(normal) * 255).astype(np.uint8), "L")
+    grey.thumbnail(box, Image.Resampling.LANCZOS)
+    return grey.convert("1")
+
+
+def result_page(title: str, normal: np.ndarray | None, rows: list[str]) -> Page:
+    """The dithered normal-map thumbnail on the left and the quality figures on the right."""
+    image, draw, lines = _canvas(title)
+    x0, y0, x1, y1 = THUMB
+    if normal is not None:
+        thumb = thumbnail(normal, (x1 - x0, y1 - y0))
+        image.paste(thumb, (x0 + (x1 - x0 - thumb.width) // 2, y0 + (y1 - y0 - thumb.height) // 2))
+    _rows(draw, lines, rows[:5], x=x1 + 2, chars=(WIDTH - x1 - 2) // 6)
+    return Page(image, lines)
+
+
+def guide_page(pose: int, total: int) -> Page:
+    """Calibration guide for pose `pose` (1-based) of `total`."""
+    return text_page(f"CALIBRATE pose {pose}/{total}",
+                     ["Tilt the mirror so", "the LED spots show,", "then press SHUTTER.",
+                      "", "Hold MODE: abandon"])
+
+
+def error_page(message: str, action: str) -> Page:
+    """A short message (wrapped on three rows) and what to do."""
+    words, rows, row = message.split(), [], ""
+    for word in words:
+        if row and len(row) + 1 + len(word) > CHARS:
+            rows.append(row)
+            row = word
+        else:
+            row = f"{row} {word}".strip()
+    rows.append(row)
+    return text_page("ERROR", rows[:3] + ["", action])
+
+
+def with_toast(page: Page, text: str) -> Page:
+    """`page` with `text` in an inverted strip over its bottom row (busy feedback)."""
+    image = page.image.copy()
+    draw = ImageDraw.Draw(image)
+    top = HEIGHT - ROW_H - 1
+    draw.rectangle((0, top, WIDTH - 1, HEIGHT - 1), fill=1)
+    text = _fit(text)
+    draw.text((1, top), text, font=FONT, fill=0)
+    return Page(image, [*page.lines, text])

@@ -1,0 +1,119 @@
+"""Solving a captured session on the device: light directions, preview, full result.
+
+Directions come from the latest light calibration (LED positions, camera frame) when there is
+one, else from the nominal ring of config [rig]; either way they point from the subject centre
+on the optical axis at the working distance toward each LED (distant-light approximation,
+DESIGN.md frames) and are written into the session as `lights.txt`, so `smartflash solve` on
+the exported session gives the same result. The preview is solved at 1/preview_scale first and
+shown on the OLED; the full-resolution result goes to `<session>/results/`.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from smartflash.core.atomic import atomic_write_bytes
+from smartflash.core.config import RigConfig
+from smartflash.core.frames import cv_to_photometric
+from smartflash.core.rigfile import load_rig
+
+LIGHTS_FILE = "lights.txt"
+THUMB_WIDTH = 128
+
+Progress = Callable[[float, str], None]
+
+
+def nominal_positions(rig: RigConfig, count: int) -> np.ndarray:
+    """(count, 3) LED positions in mm (camera frame) of the configured ring: LED 0 at 12
+    o'clock (-y), clockwise as seen from the subject (toward -x), `ring_offset_mm` forward."""
+    phi = np.arange(count) * (2.0 * np.pi / count)
+    r = rig.ring_radius_mm
+    return np.stack([-r * np.sin(phi), -r * np.cos(phi),
+                     np.full(count, rig.ring_offset_mm)], axis=1)
+
+
+def light_directions(positions_mm: np.ndarray, working_distance_mm: float) -> np.ndarray:
+    """Unit directions (photometric frame) from (0, 0, working distance) toward each LED."""
+    v = np.asarray(positions_mm, float) - np.array([0.0, 0.0, working_distance_mm])
+    return cv_to_photometric(v / np.linalg.norm(v, axis=1, keepdims=True))
+
+
+def lights_for(rig: RigConfig, count: int, calibration: Path | None) -> tuple[np.ndarray, str]:
+    """Directions for `count` LEDs and where they came from (calibration file or nominal)."""
+    if calibration is not None and calibration.is_file():
+        positions = load_rig(calibration).positions_mm
+        if len(positions) == count:
+            return light_directions(positions, rig.working_distance_mm), str(calibration)
+    return light_directions(nominal_positions(rig, count), rig.working_distance_mm), "nominal"
+
+
+def write_lights(session_dir: Path, directions: np.ndarray) -> Path:
+    text = "".join(f"{x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in directions)
+    return atomic_write_bytes(session_dir / LIGHTS_FILE, text.encode("ascii"))
+
+
+def small_normal(path: Path, width: int = THUMB_WIDTH) -> np.ndarray:
+    """normal.npy read by striding down to about `width` columns (for the OLED thumbnail)."""
+    normal = np.load(path, mmap_mode="r")
+    step = max(1, normal.shape[1] // width)
+    return np.array(normal[::step, ::step], dtype=np.float32)
+
+
+@dataclass
+class SolveSummary:
+    """The result shown on the OLED: a small normal map and quality figures."""
+
+    out_dir: Path
+    normal: np.ndarray
+    rows: list[str] = field(default_factory=list)
+
+
+def quality_rows(result_dir: Path, meta: dict) -> list[str]:
+    """"fit NN%" (solved / masked pixels) and "res N.N%" (median RMS residual / albedo)."""
+    masked = max(1, int(meta.get("mask_pixels", 0)))
+    solved = int(meta.get("solved_pixels", 0))
+    rows = [f"fit {100.0 * solved / masked:.0f}%"]
+    residual_file = result_dir / "residual.npy"
+    if residual_file.is_file() and solved:
+        residual = np.load(residual_file, mmap_mode="r")
+        used = residual[residual > 0]
+        if used.size:
+            rows.append(f"res {100.0 * float(np.median(used)):.1f}%")
+    rows.append(f"{meta.get('width', '?')}x{meta.get('height', '?')}")
+    return rows
+
+
+class SessionSolver:
+    """Preview then full solve of a session folder with the photometric engine."""
+
+    def __init__(self, method: str, preview_scale: int, rig: RigConfig,
+                 calibration: Callable[[], Path | None]) -> None:
+        self.method = method
+        self.preview_scale = preview_scale
+        self.rig = rig
+        self.calibration = calibration
+
+    def solve(self, session_dir: Path, count: int, progress: Progress,
+              cancel: threading.Event,
+              on_preview: Callable[[SolveSummary], None]) -> SolveSummary:
+        from smartflash.pipeline.photometry.api import solve_folder
+
+        directions, source = lights_for(self.rig, count, self.calibration())
+        write_lights(session_dir, directions)
+        results = session_dir / "results"
+        if self.preview_scale > 1:
+            preview = solve_folder(session_dir, results / "preview", self.method,
+                                   preview_scale=self.preview_scale, cancel=cancel,
+                                   progress=lambda f, m: progress(0.2 * f, m))
+            on_preview(SolveSummary(preview.out_dir, small_normal(preview.files["normal"]),
+                                    ["preview", *quality_rows(preview.out_dir, preview.meta)]))
+        full = solve_folder(session_dir, results, self.method, cancel=cancel,
+                            progress=lambda f, m: progress(0.2 + 0.8 * f, m))
+        rows = quality_rows(full.out_dir, full.meta)
+        return SolveSummary(full.out_dir, small_normal(full.files["normal"]),
+                            [*rows, "calib" if source != "nominal" else "nominal"])

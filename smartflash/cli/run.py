@@ -1,0 +1,192 @@
+"""`smartflash run`: the appliance itself, on the rig or on the simulated rig.
+
+On the Pi (the systemd service) it runs on the configured pins, camera and OLED until SIGTERM.
+With --simulate it runs the same appliance in the simulated world: buttons pressed on mock pins
+by a script (--script) or by keys on the terminal, every OLED frame saved under OUT/oled/ and
+as OUT/oled.gif.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+import time
+from pathlib import Path
+
+from smartflash.core.config import Config, ConfigError, load_config
+
+log = logging.getLogger("smartflash.run")
+
+KEYS = {"s": ("press", "shutter"), "m": ("press", "mode"), "M": ("hold", "mode"),
+        "i": ("insert", "stick"), "r": ("remove", "stick"), "t": ("tilt", "mirror"),
+        "o": ("place", "object")}
+KEY_HELP = ("keys: s shutter, m mode, M hold mode, i insert stick, r remove stick, "
+            "t tilt mirror, o object back, q quit")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "run", help="run the appliance (buttons, OLED, capture, solve, export)",
+        description="Run the Smart Flash appliance. With --simulate it runs on the simulated "
+                    "rig: mock pins, the digital twin's camera, a dummy OLED whose frames are "
+                    "saved, and a folder standing in for the USB stick.")
+    parser.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
+    parser.add_argument("--simulate", action="store_true", help="run on the simulated rig")
+    parser.add_argument("--script", metavar="EVENTS",
+                        help="with --simulate: comma-separated actions, e.g. "
+                             "'hold:mode,wait:guiding,tilt:mirror,press:shutter,wait:guiding,"
+                             "press:shutter,wait:idle,insert:stick,wait:idle' (actions: press:"
+                             "shutter|mode, hold:mode, wait:STATE, insert:stick, remove:stick, "
+                             "tilt:mirror, place:object, unplug:camera, plug:camera, sleep:S), "
+                             "or 'demo' for calibrate, capture, solve and export; without it, "
+                             "keys on the terminal press the buttons")
+    parser.add_argument("--out", metavar="DIR", default="smartflash-sim",
+                        help="with --simulate: folder for the data, the stick and the OLED "
+                             "frames (default: %(default)s)")
+    parser.add_argument("--size", default="648x432", metavar="WxH",
+                        help="with --simulate: simulated sensor size (default: %(default)s)")
+    parser.add_argument("--scene", default="sphere", help="with --simulate: the object")
+    parser.add_argument("--poses", type=int, default=6,
+                        help="mirror poses per light calibration (default: %(default)s)")
+    parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
+                        help="with --script: longest wait for one state (default: %(default)s)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.getLogger("transitions").setLevel(logging.WARNING)  # one line per callback
+    try:
+        config = load_config(args.config)
+    except ConfigError as err:
+        log.error("%s", err)
+        return 2
+    if args.poses < 1:
+        log.error("--poses must be at least 1")
+        return 2
+    if args.simulate:
+        return _simulate(config, args)
+    if args.script:
+        log.error("--script needs --simulate")
+        return 2
+    return _hardware(config, args)
+
+
+def _hardware(config: Config, args: argparse.Namespace) -> int:
+    from smartflash.appliance.service import build_appliance
+    from smartflash.rig.assembly import build_camera
+    from smartflash.rig.oled import OledError, build_oled
+
+    try:
+        oled = build_oled(config.oled)
+    except OledError as err:
+        log.error("%s; running without a screen", err)
+        oled = None
+    appliance = build_appliance(config, build_camera(config), oled=oled,
+                                oled_reopen=lambda: build_oled(config.oled), poses=args.poses)
+    appliance.run(threading.Event())
+    return 0
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size {text!r} is not WIDTHxHEIGHT, e.g. 648x432") from None
+    if not (16 <= width <= 6000 and 16 <= height <= 4000):
+        raise ValueError(f"--size {text!r} is out of range (16x16 to 6000x4000)")
+    return width, height
+
+
+def _simulate(config: Config, args: argparse.Namespace) -> int:
+    from smartflash.appliance.export import StickDetector
+    from smartflash.appliance.service import build_appliance
+    from smartflash.sim.world import ScriptError, SimWorld, demo_script, parse_script, perform
+
+    try:
+        size = _size(args.size)
+        script = args.script
+        actions = parse_script(demo_script(args.poses) if script == "demo" else script) \
+            if script else None
+    except (ValueError, ScriptError) as err:
+        log.error("%s", err)
+        return 2
+    out = Path(args.out)
+    world = SimWorld(config, out, size=size, scene=args.scene, poses=args.poses)
+    world.write_intrinsics()
+    appliance = build_appliance(config, world.camera, pin_factory=world.factory,
+                                oled=world.oled, data_root=world.data_root,
+                                detector=StickDetector(world.mountinfo, [world.media]),
+                                poses=args.poses)
+    controller = appliance.controller
+    stop = threading.Event()
+    thread = appliance.start_thread(stop)
+    started = time.monotonic()
+    code = 0
+    try:
+        if actions is not None:
+            for verb, arg in actions:
+                perform(world, controller, verb, arg, args.timeout)
+        else:
+            _keyboard(world, controller)
+    except ScriptError as err:
+        log.error("%s", err)
+        code = 1
+    except KeyboardInterrupt:
+        log.info("interrupted")
+    finally:
+        stop.set()
+        thread.join(timeout=30)
+        appliance.close()
+        gif = world.oled.save_gif(out / "oled.gif") if world.oled.frames else None
+        world.close()
+    _summary(world, controller, gif, time.monotonic() - started)
+    return code
+
+
+def _keyboard(world, controller) -> None:
+    from smartflash.sim.world import perform
+
+    print(KEY_HELP, file=sys.stderr)
+    for key in _keys():
+        if key == "q":
+            return
+        if key in KEYS:
+            threading.Thread(target=perform, args=(world, controller, *KEYS[key]),
+                             daemon=True).start()
+
+
+def _keys():
+    """Single key presses from a terminal (cbreak mode), else one per input character."""
+    if not sys.stdin.isatty():
+        for line in sys.stdin:
+            yield from line.strip()
+        return
+    import termios
+    import tty
+
+    fd = sys.stdin.fileno()
+    saved = termios.tcgetattr(fd)
+    try:
+        tty.setcbreak(fd)
+        while True:
+            yield sys.stdin.read(1)
+    finally:
+        termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+
+def _summary(world, controller, gif: Path | None, seconds: float) -> None:
+    sessions = controller.store.sessions()
+    print(f"simulated run finished in {seconds:.0f} s; appliance state: {controller.state}")
+    if sessions:
+        print(f"results:        {sessions[-1] / 'results'}")
+    calibration = controller.calibration_file()
+    if calibration is not None:
+        print(f"calibration:    {calibration}")
+    exported = world.stick_files() / "smartflash"
+    if exported.is_dir():
+        print(f"on the stick:   {exported}")
+    if gif is not None:
+        print(f"OLED animation: {gif} ({len(world.oled.frames)} frames in "
+              f"{world.oled.frames_dir})")

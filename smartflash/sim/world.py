@@ -1,0 +1,392 @@
+"""The simulated physical world that `smartflash run --simulate` puts around the appliance.
+
+It supplies only devices and physics, never appliance logic: gpiozero `MockFactory` pins (the
+buttons are pressed by driving their pins low for real durations, so gpiozero's own hold timer
+decides press or hold), the twin's camera photographing whatever stands in front of the rig
+(the object, or the ChArUco mirror board at the pose the user tilted it to), luma's `dummy`
+OLED that saves every frame it is sent, and a folder standing in for the USB stick that is
+"mounted" by writing a line into a mountinfo table the appliance's ordinary stick detector
+reads. Faults a user or the hardware can cause are world actions too: unplug the camera,
+another program claiming it, a broken OLED, pulling the stick.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gpiozero.pins.mock import MockFactory
+from luma.core.device import dummy
+from PIL import Image
+
+from smartflash.core.atomic import atomic_write_bytes, atomic_write_json
+from smartflash.core.config import Config
+from smartflash.rig.camera_api import (
+    CameraClaimedError,
+    CameraDisconnectedError,
+    CameraNotFoundError,
+    CameraSettings,
+    CapturedFile,
+)
+from smartflash.sim.calibration_scenes import CalibrationScene, PrintedBoard, mirror_poses
+from smartflash.sim.camera import SimulatedCamera, build_simulated_camera
+from smartflash.sim.simrig import SimRig
+
+log = logging.getLogger(__name__)
+
+STICK_LABEL = "SMARTSTICK"
+PRESS_S = 0.08
+# What a Raspberry Pi OS mount table starts with; the stick's line is appended to it.
+BASE_MOUNTINFO = (
+    "22 1 179:2 / / rw,noatime shared:1 - ext4 /dev/mmcblk0p2 rw\n"
+    "23 22 0:5 / /dev rw,relatime shared:2 - devtmpfs udev rw,size=1869604k\n"
+    "24 22 179:1 / /boot/firmware rw,relatime shared:3 - vfat /dev/mmcblk0p1 rw,fmask=0022\n")
+
+
+def _escape(path: Path) -> str:
+    """A path as mountinfo writes it: space, tab, newline and backslash as octal escapes."""
+    return "".join(f"\\{ord(c):03o}" if c in " \t\n\\" else c for c in str(path))
+
+
+class MirrorRenderer:
+    """The mirror board at one pose, for any LED drive (the same `render(weights)` as the
+    twin's own renderer): room light plus the lit LEDs' contribution, linear in the drive."""
+
+    def __init__(self, scene: CalibrationScene) -> None:
+        self.scene = scene
+        self._cache: dict[int | None, np.ndarray] = {}
+
+    def _image(self, led: int | None) -> np.ndarray:
+        if led not in self._cache:
+            self._cache[led] = self.scene.render(led)
+        return self._cache[led]
+
+    def render(self, weights: Sequence[float]) -> np.ndarray:
+        base = self._image(None)
+        out = base.copy()
+        for led, weight in enumerate(weights):
+            if weight > 0:
+                out += np.float32(weight) * (self._image(led) - base)
+        return out
+
+
+class WorldCamera:
+    """The camera on the rig (Camera protocol): the twin's camera for whatever is in front
+    of it now, plus the cable (unplugged, or claimed by another program)."""
+
+    def __init__(self, current: SimulatedCamera) -> None:
+        self.current = current
+        self.unplugged = False
+        self.claimed = False
+        self._settings: CameraSettings | None = None
+        self._open = False
+
+    def view(self, camera: SimulatedCamera) -> None:
+        """Something else is now in front of the lens."""
+        if self._open:
+            camera.open()
+        if self._settings is not None:
+            camera.configure(self._settings)
+        self.current = camera
+
+    def _check(self) -> None:
+        if self.unplugged:
+            self._open = False
+            raise CameraDisconnectedError("simulated camera unplugged (-7 I/O error)")
+
+    def open(self) -> None:
+        if self.claimed:
+            raise CameraClaimedError("could not claim the USB device (-53): another program "
+                                     "holds the camera")
+        if self.unplugged:
+            raise CameraNotFoundError("no camera found (-105 model not found)")
+        self.current.open()
+        self._open = True
+
+    def close(self) -> None:
+        self.current.close()
+        self._open = False
+
+    def configure(self, settings: CameraSettings) -> list[str]:
+        self._check()
+        self._settings = settings
+        return self.current.configure(settings)
+
+    def capture(self) -> CapturedFile:
+        self._check()
+        return self.current.capture()
+
+    def download(self, captured: CapturedFile) -> bytes:
+        self._check()
+        return self.current.download(captured)
+
+    def delete(self, captured: CapturedFile) -> None:
+        self._check()
+        self.current.delete(captured)
+
+    def summary(self) -> dict[str, Any]:
+        return self.current.summary()
+
+
+class RecordingOled(dummy):
+    """luma's dummy device that also keeps every frame (and when it came) and can break."""
+
+    def __init__(self, frames_dir: Path | None = None, **kwargs: Any) -> None:
+        super().__init__(width=128, height=64, mode="1", **kwargs)
+        self.frames_dir = frames_dir
+        self.frames: list[tuple[float, Image.Image]] = []
+        self.broken = False
+        self._lock = threading.Lock()
+        if frames_dir is not None:
+            frames_dir.mkdir(parents=True, exist_ok=True)
+
+    def display(self, image: Image.Image) -> None:
+        if self.broken:
+            raise OSError(121, "Remote I/O error (simulated I2C fault)")
+        super().display(image)
+        with self._lock:
+            frame = self.image.copy()
+            self.frames.append((time.monotonic(), frame))
+            if self.frames_dir is not None:
+                frame.convert("L").save(self.frames_dir / f"frame-{len(self.frames) - 1:04d}.png")
+
+    def save_gif(self, path: Path, scale: int = 2, max_frame_s: float = 3.0) -> Path:
+        """All frames as an animated GIF, each shown as long as it was on the screen."""
+        with self._lock:
+            frames = list(self.frames)
+        if not frames:
+            raise ValueError("no OLED frames to save")
+        times = [t for t, _ in frames] + [frames[-1][0] + 2.0]
+        durations = [max(40, min(int((b - a) * 1000), int(max_frame_s * 1000)))
+                     for a, b in zip(times, times[1:], strict=False)]
+        images = [img.convert("L").resize((img.width * scale, img.height * scale),
+                                          Image.Resampling.NEAREST) for _, img in frames]
+        images[0].save(path, save_all=True, append_images=images[1:], duration=durations,
+                       loop=0)
+        return path
+
+    def cleanup(self) -> None:  # the real device's atexit hook would blank it; keep frames
+        pass
+
+
+class SimWorld:
+    """Pins, camera, OLED and stick of a simulated rig, and the actions a user can take."""
+
+    def __init__(self, config: Config, out_dir: str | os.PathLike[str], *,
+                 size: tuple[int, int] = (648, 432), scene: str = "sphere", poses: int = 6,
+                 seed: int = 0, record_frames: bool = True, **camera_kwargs: Any) -> None:
+        self.config = config
+        self.out = Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.factory = MockFactory()
+        self.rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed)
+        self.object_camera = build_simulated_camera(config, self.led_levels, scene=scene,
+                                                    size=size, rig=self.rig, seed=seed,
+                                                    **camera_kwargs)
+        self._camera_kwargs = camera_kwargs
+        self.camera = WorldCamera(self.object_camera)
+        self.oled = RecordingOled(self.out / "oled" if record_frames else None)
+        self.data_root = self.out / "data"
+        self.media = self.out / "media"
+        self.stick_dir = self.media / STICK_LABEL
+        self._unplugged_dir = self.out / "stick-unplugged"
+        self.mountinfo = self.out / "mountinfo"
+        self.board = PrintedBoard()
+        self.seed = seed
+        self.poses_count = poses
+        self._poses: list[Any] | None = None
+        self.pose = -1
+        self.media.mkdir(exist_ok=True)
+        self._unplugged_dir.mkdir(exist_ok=True)
+        self._write_mountinfo(stick=False)
+
+    # -- the rig's wiring -----------------------------------------------------------------
+    def led_levels(self) -> list[float]:
+        """Drive level of each LED now, read from its mock pin (1 = on)."""
+        on = 1 if self.config.leds.active_high else 0
+        return [float(self.factory.pin(pin).state == on) for pin in self.config.leds.pins]
+
+    def write_intrinsics(self) -> Path:
+        """The camera's intrinsics file, as `smartflash calibrate intrinsics` would leave it
+        (the simulated lens is known exactly)."""
+        model = self.object_camera.model
+        return atomic_write_json(self.data_root / "calibration" / "intrinsics.json", {
+            "version": 1, "kind": "intrinsics", "K": np.asarray(model.K).tolist(),
+            "dist": np.asarray(model.dist).ravel().tolist(),
+            "image_size": [model.width, model.height], "rms_px": 0.0,
+            "camera": {"model": "simulated"}, "date": ""})
+
+    # -- buttons ----------------------------------------------------------------------------
+    def _pin(self, button: str) -> Any:
+        pins = {"shutter": self.config.buttons.shutter_pin, "mode": self.config.buttons.mode_pin}
+        if button not in pins:
+            raise ValueError(f"no button {button!r}; the rig has 'shutter' and 'mode'")
+        return self.factory.pin(pins[button])
+
+    def press(self, button: str, duration_s: float = PRESS_S) -> None:
+        """Press and release `button` (pulled up: pressed = low)."""
+        pin = self._pin(button)
+        pin.drive_low()
+        time.sleep(duration_s)
+        pin.drive_high()
+
+    def hold(self, button: str) -> None:
+        """Hold `button` a little longer than the configured hold time."""
+        self.press(button, self.config.buttons.hold_s + 0.3)
+
+    # -- what stands in front of the camera --------------------------------------------------
+    def tilt_mirror(self) -> int:
+        """Put the mirror board in front of the rig at its next pose; returns the pose index."""
+        model = self.object_camera.model
+        if self._poses is None:
+            self._poses = mirror_poses(model, self.rig, self.board, self.poses_count, self.seed)
+        self.pose = (self.pose + 1) % len(self._poses)
+        scene = CalibrationScene(model, self.board, self._poses[self.pose], self.rig)
+        camera = SimulatedCamera(self.object_camera.scene, self.rig, self.led_levels, model,
+                                 image_format=self.object_camera.image_format,
+                                 seed=self.seed + 100 + self.pose, color=False,
+                                 **self._camera_kwargs)
+        camera.renderer = MirrorRenderer(scene)
+        self.camera.view(camera)
+        log.info("world: mirror tilted to pose %d", self.pose + 1)
+        return self.pose
+
+    def place_object(self) -> None:
+        """Put the object back in front of the rig."""
+        self.camera.view(self.object_camera)
+        log.info("world: object in front of the camera")
+
+    # -- the USB stick --------------------------------------------------------------------
+    def _write_mountinfo(self, stick: bool) -> None:
+        text = BASE_MOUNTINFO
+        if stick:
+            text += (f"40 22 8:1 / {_escape(self.stick_dir)} rw,nosuid,nodev,relatime "
+                     "shared:20 - vfat /dev/sda1 rw,fmask=0022,dmask=0022,codepage=437\n")
+        atomic_write_bytes(self.mountinfo, text.encode("utf-8"))
+
+    @property
+    def stick_present(self) -> bool:
+        return self.stick_dir.is_dir()
+
+    def insert_stick(self) -> None:
+        """Plug the stick in: its files appear at the mount point and the table lists it."""
+        if self.stick_present:
+            return
+        held = self._unplugged_dir / STICK_LABEL
+        if held.is_dir():
+            held.rename(self.stick_dir)
+        else:
+            self.stick_dir.mkdir()
+        self._write_mountinfo(stick=True)
+        log.info("world: stick inserted")
+
+    def remove_stick(self) -> None:
+        """Pull the stick: it leaves the table and its files are gone from the mount point
+        (kept aside, as they are on the real stick, for the next insert)."""
+        if not self.stick_present:
+            return
+        self._write_mountinfo(stick=False)
+        self.stick_dir.rename(self._unplugged_dir / STICK_LABEL)
+        log.info("world: stick removed")
+
+    def stick_files(self) -> Path:
+        """Where the stick's files are now (mounted or in a drawer)."""
+        return self.stick_dir if self.stick_present else self._unplugged_dir / STICK_LABEL
+
+    def close(self) -> None:
+        self.factory.reset()
+
+
+# -- scripted users ---------------------------------------------------------------------------
+ACTIONS = {
+    "press": ("shutter", "mode"), "hold": ("mode", "shutter"), "wait": None,
+    "insert": ("stick",), "remove": ("stick",), "tilt": ("mirror",), "place": ("object",),
+    "sleep": None, "unplug": ("camera",), "plug": ("camera",),
+}
+
+
+class ScriptError(RuntimeError):
+    """A script is malformed, or the appliance did not do what the script waited for."""
+
+
+def parse_script(text: str) -> list[tuple[str, str]]:
+    """`press:shutter,wait:idle,...` as (verb, argument) pairs, checked before anything runs."""
+    actions = []
+    for item in (part.strip() for part in text.split(",")):
+        if not item:
+            continue
+        verb, _, arg = item.partition(":")
+        if verb not in ACTIONS:
+            raise ScriptError(f"script: unknown action {item!r}; actions are "
+                              f"{', '.join(sorted(ACTIONS))}")
+        allowed = ACTIONS[verb]
+        if allowed is not None and arg not in allowed:
+            raise ScriptError(f"script: {item!r}: {verb} takes one of {', '.join(allowed)}")
+        if verb == "sleep":
+            try:
+                float(arg)
+            except ValueError:
+                raise ScriptError(f"script: {item!r}: sleep takes seconds") from None
+        actions.append((verb, arg))
+    return actions
+
+
+def demo_script(poses: int) -> str:
+    """Calibrate with `poses` mirror poses, capture and solve, export, show every page."""
+    calibrate = ["hold:mode", "wait:guiding"]
+    for k in range(poses):
+        calibrate += ["tilt:mirror", "press:shutter",
+                      "wait:guiding" if k < poses - 1 else "wait:idle"]
+    return ",".join(["wait:idle", "press:mode", "press:mode", *calibrate, "place:object",
+                     "press:shutter", "sleep:0.5", "press:shutter", "wait:idle", "press:mode",
+                     "press:mode", "press:mode", "insert:stick", "wait:idle", "sleep:2"])
+
+
+def wait_for(controller: Any, state: str, timeout_s: float) -> None:
+    """Block until the appliance has settled in `state`; ScriptError if it settles elsewhere."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if controller.stopped:
+            raise ScriptError(f"waited for {state}, the appliance stopped")
+        if controller.settled():
+            time.sleep(0.05)        # settled twice in a row: nothing was in flight
+            if controller.settled():
+                if controller.state == state:
+                    return
+                detail = f": {controller.error[0]}" if controller.error else ""
+                raise ScriptError(f"waited for {state}, the appliance is in "
+                                  f"{controller.state}{detail}")
+        time.sleep(0.02)
+    raise ScriptError(f"waited {timeout_s:.0f} s for {state}; still {controller.state}")
+
+
+def perform(world: SimWorld, controller: Any, verb: str, arg: str,
+            timeout_s: float = 300.0) -> None:
+    """Do one scripted action in the world (or wait on the appliance)."""
+    log.info("script: %s%s", verb, f":{arg}" if arg else "")
+    if verb == "press":
+        world.press(arg)
+    elif verb == "hold":
+        world.hold(arg)
+    elif verb == "wait":
+        wait_for(controller, arg, timeout_s)
+    elif verb == "insert":
+        world.insert_stick()
+    elif verb == "remove":
+        world.remove_stick()
+    elif verb == "tilt":
+        world.tilt_mirror()
+    elif verb == "place":
+        world.place_object()
+    elif verb == "unplug":
+        world.camera.unplugged = True
+    elif verb == "plug":
+        world.camera.unplugged = False
+    elif verb == "sleep":
+        time.sleep(float(arg))
