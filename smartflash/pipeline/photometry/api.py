@@ -113,12 +113,12 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
         normal = solution.normal
         del solution
         p, q = normals_to_gradients(normal, solved)
-        height = integrate(p, q, solved)
+        z = integrate(p, q, solved)
         del p, q
-        z = -height * np.float32(scale)
+        z *= np.float32(scale)
         files["depth"] = export.write_npy(out / "depth.npy", z)
         if mesh:
-            files["mesh"] = _write_mesh(out / "mesh.ply", normal, height * scale, solved, scale)
+            files["mesh"] = _write_mesh(out / "mesh.ply", normal, -z, solved, scale)
     elif depth or mesh:
         raise SolveInputError(f"{inputs.folder}: no pixel could be solved; no depth")
     timings["write_s"] = time.perf_counter() - t2

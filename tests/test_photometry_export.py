@@ -1,0 +1,91 @@
+"""Result files: normal/albedo PNGs, .npy maps, depth and PLY mesh, RTI .lp, result.json."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import cv2
+import numpy as np
+import pytest
+from test_photometry_scenes import render, ring_lights, sphere, write_folder
+
+from smartflash.pipeline.photometry.api import solve_folder
+from smartflash.pipeline.photometry.png import write_png
+
+
+@pytest.mark.parametrize("level", [0, 6])
+@pytest.mark.parametrize("shape,dtype", [((300, 7, 3), np.uint16), ((129, 33), np.uint8),
+                                         ((5, 4, 4), np.uint8)])
+def test_png_writer_round_trips_through_opencv(level, shape, dtype):
+    rng = np.random.default_rng(1)
+    image = rng.integers(0, np.iinfo(dtype).max, shape, dtype=dtype, endpoint=True)
+    buf = io.BytesIO()
+    write_png(buf, image, level)
+    back = cv2.imdecode(np.frombuffer(buf.getvalue(), np.uint8), cv2.IMREAD_UNCHANGED)
+    if back.ndim == 3:
+        back = cv2.cvtColor(back, cv2.COLOR_BGR2RGB if shape[2] == 3 else cv2.COLOR_BGRA2RGBA)
+    assert back.dtype == dtype and np.array_equal(back, image)
+
+
+def _read_ply(path):
+    data = path.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode("ascii").splitlines()
+    nv = int(next(line for line in header if line.startswith("element vertex")).split()[-1])
+    nf = int(next(line for line in header if line.startswith("element face")).split()[-1])
+    vertex = np.frombuffer(data, "<f4", nv * 6, end).reshape(nv, 6)
+    faces = np.frombuffer(data, np.dtype([("n", "u1"), ("v", "<i4", (3,))]), nf, end + nv * 24)
+    assert end + nv * 24 + nf * 13 == len(data)
+    return header, vertex, faces
+
+
+def test_solve_writes_every_output(tmp_path):
+    size = 96
+    normal, inside, _ = sphere(size)
+    lights = ring_lights(8, 45.0)
+    folder = write_folder(tmp_path / "in", render(normal, inside, lights, albedo=0.6), lights)
+    result = solve_folder(folder, depth=True, mesh=True)
+    out = result.out_dir
+    assert out == folder / "results"
+    est = np.load(out / "normal.npy")
+    assert est.dtype == np.float32 and est.shape == (size, size, 3)
+    png = cv2.imread(str(out / "normal.png"), cv2.IMREAD_UNCHANGED)
+    assert png.dtype == np.uint16
+    rgb = png[..., ::-1].astype(float) / 65535
+    solved = np.any(est != 0, axis=2)
+    assert np.allclose(rgb[solved], (est[solved] + 1) / 2, atol=1e-4)
+    assert np.all(png[~solved] == 0)
+    # Green up: the top of the sphere has larger green than the bottom.
+    assert rgb[10, size // 2, 1] > 0.85 and rgb[size - 11, size // 2, 1] < 0.15
+    alb = cv2.imread(str(out / "albedo.png"), cv2.IMREAD_UNCHANGED)
+    assert alb.shape == (size, size, 3) and alb.dtype == np.uint8
+    assert np.load(out / "albedo.npy").dtype == np.float32
+    res = np.load(out / "residual.npy")
+    assert res.shape == (size, size) and np.median(res[solved]) < 1e-3
+    # Depth of a sphere: the centre is nearest (smallest z), the rim about a radius further.
+    depth = np.load(out / "depth.npy")
+    c = size // 2
+    assert depth[c, c] == depth[solved].min() or depth[c, c] < np.percentile(depth[solved], 1)
+    radius = 0.42 * size
+    assert 0.7 * radius < np.ptp(depth[solved]) < 1.1 * radius
+    header, vertex, faces = _read_ply(out / "mesh.ply")
+    assert "format binary_little_endian 1.0" in header
+    assert vertex.shape[0] == solved.sum() and faces.size > vertex.shape[0]
+    assert np.allclose(np.linalg.norm(vertex[:, 3:], axis=1), 1, atol=1e-5)
+    assert faces["v"].max() < vertex.shape[0] and np.all(faces["n"] == 3)
+    lp = (out / "lights.lp").read_text().splitlines()
+    assert lp[0] == "8" and lp[1].split()[0] == "../0.png"
+    assert np.allclose([float(x) for x in lp[3].split()[1:]], lights[2], atol=1e-6)
+    meta = json.loads((out / "result.json").read_text())
+    assert meta["method"] == "ls" and meta["solved_pixels"] == int(solved.sum())
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_preview_is_reduced(tmp_path):
+    normal, inside, _ = sphere(128)
+    lights = ring_lights()
+    folder = write_folder(tmp_path / "in", render(normal, inside, lights), lights, "jpg")
+    result = solve_folder(folder, preview_scale=4, out_dir=tmp_path / "p")
+    assert np.load(result.files["normal"]).shape == (32, 32, 3)
+    assert result.meta["preview_scale"] == 4

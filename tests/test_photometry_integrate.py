@@ -1,0 +1,69 @@
+"""Depth from normals: DCT over the full frame, sparse and conjugate-gradient solves on masks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
+
+
+def _surface(h: int, w: int):
+    """z (depth, forward) = smooth bumps; its unit normals in the photometric frame."""
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    z = 8 * np.exp(-((u - 0.4 * w) ** 2 + (v - 0.5 * h) ** 2) / (2 * (0.15 * w) ** 2)) \
+        - 5 * np.exp(-((u - 0.75 * w) ** 2 + (v - 0.3 * h) ** 2) / (2 * (0.1 * w) ** 2))
+    dz_du = np.gradient(z, axis=1)
+    dz_dv = np.gradient(z, axis=0)
+    # Height toward the camera is -z; rows go down while y goes up.
+    n = np.dstack([dz_du, -dz_dv, np.ones_like(z)])
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return z, n
+
+
+def _rms_error(est, truth, mask):
+    t = truth[mask] - truth[mask].mean()
+    return float(np.sqrt(np.mean((est[mask] - t) ** 2)))
+
+
+def test_gradients_follow_the_frame_conventions():
+    n = np.zeros((1, 1, 3))
+    n[0, 0] = [0.6, 0.0, 0.8]  # faces right: depth grows to the right
+    p, q = normals_to_gradients(n, np.ones((1, 1), bool))
+    assert p[0, 0] == pytest.approx(0.75) and q[0, 0] == 0
+    n[0, 0] = [0.0, 0.6, 0.8]  # faces up: depth grows downward in the image
+    p, q = normals_to_gradients(n, np.ones((1, 1), bool))
+    assert q[0, 0] == pytest.approx(-0.75)
+
+
+def test_dct_recovers_a_full_frame_surface():
+    z, n = _surface(90, 120)
+    full = np.ones(z.shape, bool)
+    p, q = normals_to_gradients(n.astype(np.float32), full)
+    est = integrate(p, q, full)
+    assert abs(est.mean()) < 1e-3
+    assert _rms_error(est, z, full) < 0.02 * np.ptp(z)
+
+
+@pytest.mark.parametrize("direct_limit", [10**9, 0])  # sparse direct, then float32 CG
+def test_masked_solves_recover_the_surface(direct_limit):
+    z, n = _surface(90, 120)
+    v, u = np.mgrid[0:90, 0:120]
+    mask = ((u - 60) ** 2 / 50**2 + (v - 45) ** 2 / 38**2) < 1
+    mask[40:50, 20:40] = False  # a hole
+    p, q = normals_to_gradients(n.astype(np.float32), mask)
+    est = integrate(p, q, mask, direct_limit=direct_limit)
+    assert np.all(est[~mask] == 0)
+    assert _rms_error(est, z, mask) < 0.02 * np.ptp(z)
+
+
+def test_two_components_each_get_their_own_offset():
+    z, n = _surface(60, 80)
+    mask = np.zeros(z.shape, bool)
+    mask[5:55, 5:35] = True
+    mask[5:55, 45:75] = True
+    p, q = normals_to_gradients(n.astype(np.float32), mask)
+    est = integrate(p, q, mask)
+    for part in (np.s_[5:55, 5:35], np.s_[5:55, 45:75]):
+        e, t = est[part], z[part]
+        assert np.allclose(e - e.mean(), t - t.mean(), atol=0.05 * np.ptp(z))
