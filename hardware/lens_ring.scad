@@ -1,0 +1,100 @@
+// Smart Flash lens ring: 8 LED seats at 45 degrees on a ring that screws into the lens's
+// filter thread.
+//
+// Print in MATTE BLACK (PETG or PLA): white PLA glows when the LEDs fire and its glow moved
+// the calibration spots. Print front face down (the flat side on the bed, thread up),
+// 0.1-0.15 mm layers for the thread, 4 perimeters, no supports.
+//
+// LEDs: 5 mm through-hole LEDs pushed in from the back until the rim seats on the shoulder;
+// the dome ends just below the front face, so no LED light reaches the lens directly.
+// LED 0 sits at 12 o'clock; the index goes clockwise as seen from the subject (looking into
+// the lens), as in the Smart Flash config. A notch in the rim marks LED 0.
+//
+// Render: openscad -o lens_ring.stl -D filter_thread_d=67 lens_ring.scad
+
+/* [Lens] */
+// Filter-thread diameter of the lens in mm (52, 55, 58, 62, 67, 72, 77, 82 ...).
+filter_thread_d = 58;
+// Thread pitch in mm: 0.75 for nearly all filter threads (1.0 on some 86+ mm).
+thread_pitch = 0.75;
+// Length of the thread that screws into the lens, mm.
+thread_length = 3.0;
+// Radial clearance so the printed thread runs freely, mm.
+thread_clearance = 0.15;
+// Turn the thread start (degrees) if LED 0 does not end up at 12 o'clock on your lens.
+thread_start_deg = 0;
+
+/* [LEDs] */
+// Radius of the LED circle in mm: set rig.ring_radius_mm in the config to the same value.
+led_circle_r = 45;
+led_count = 8;
+// Hole for the LED body (5 mm LED) and the counterbore for its rim.
+led_hole_d = 5.2;
+led_rim_d = 6.2;
+led_rim_depth = 1.3;
+
+/* [Ring] */
+// Front-to-back thickness: about the LED's height above its rim (8.6 mm LED: 7.3 mm).
+plate_t = 8.0;
+// Radial width of material outside the LED circle, mm.
+rim_margin = 6.0;
+// Cable channel on the back face along the LED circle, and its exit at the top.
+channel_w = 4.0;
+channel_depth = 2.5;
+exit_angle = 22.5;
+
+$fn = 120;
+
+thread_d = filter_thread_d - 2 * thread_clearance;
+thread_depth = 0.6 * thread_pitch;          // ISO external thread: 0.613 P
+bore_d = filter_thread_d - 2 * (thread_depth + 1.2);
+outer_r = led_circle_r + led_rim_d / 2 + rim_margin;
+
+assert(led_circle_r - led_rim_d / 2 - channel_w / 2 > filter_thread_d / 2 + 1,
+       "led_circle_r too small for this filter thread: the LEDs would cut into the thread");
+
+// Position of LED i: 12 o'clock is +y; seen from the subject (from -z, the front) clockwise
+// runs towards -x.
+function led_xy(i) = led_circle_r * [-sin(i * 360 / led_count), cos(i * 360 / led_count)];
+
+// Single-start right-hand thread: a cross-section whose radius rises and falls once per turn,
+// twisted one turn per pitch, has a triangular axial profile (left-hand rule of
+// linear_extrude, hence the negative twist).
+module thread(d, pitch, length, depth) {
+    steps = max(12, $fn);
+    profile = [for (k = [0 : steps - 1])
+        let (a = 360 * k / steps, t = 1 - abs(2 * k / steps - 1))
+        (d / 2 - depth + depth * t) * [cos(a), sin(a)]];
+    linear_extrude(height = length, twist = -360 * length / pitch,
+                   slices = ceil(length / pitch * steps / 4), convexity = 4)
+        difference() {
+            polygon(profile);
+            circle(d = bore_d);
+        }
+}
+
+module ring() {
+    difference() {
+        cylinder(r = outer_r, h = plate_t);
+        translate([0, 0, -1]) cylinder(d = bore_d, h = plate_t + 2);
+        for (i = [0 : led_count - 1]) translate(led_xy(i)) {
+            translate([0, 0, -1]) cylinder(d = led_hole_d, h = plate_t + 2);
+            translate([0, 0, plate_t - led_rim_depth]) cylinder(d = led_rim_d, h = 2);
+        }
+        // cable channel: a groove on the back face joining the seats ...
+        translate([0, 0, plate_t - channel_depth])
+            difference() {
+                cylinder(r = led_circle_r + channel_w / 2, h = channel_depth + 1);
+                translate([0, 0, -1]) cylinder(r = led_circle_r - channel_w / 2, h = channel_depth + 3);
+            }
+        // ... and leaving radially at the top, towards the hot-shoe box
+        rotate(exit_angle) translate([-channel_w / 2, led_circle_r, plate_t - channel_depth])
+            cube([channel_w, outer_r, channel_depth + 1]);
+        // notch marking LED 0 (12 o'clock) on the front edge
+        translate([0, outer_r, 0]) rotate(45) cube([2.5, 2.5, plate_t * 3], center = true);
+    }
+}
+
+ring();
+translate([0, 0, plate_t - 0.01])
+    rotate(thread_start_deg) thread(thread_d, thread_pitch, thread_length + 0.01, thread_depth);

@@ -1,0 +1,142 @@
+"""Every printable part renders to a closed STL with Debian's openscad; BOM and wiring agree."""
+
+from __future__ import annotations
+
+import csv
+import re
+import shutil
+import subprocess
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from smartflash.core.config import load_config
+
+REPO = Path(__file__).resolve().parents[1]
+HARDWARE = REPO / "hardware"
+PARTS = sorted(HARDWARE.glob("*.scad"))          # hardware/lib/ holds includes, not parts
+FAST = ["-D", "$fn=16"]                          # coarse circles: same shapes, quick render
+
+needs_openscad = pytest.mark.skipif(shutil.which("openscad") is None,
+                                    reason="openscad missing (CI installs Debian's openscad)")
+
+
+def render(part: Path, out: Path, *defines: str) -> subprocess.CompletedProcess[str]:
+    args = [a for d in defines for a in ("-D", d)]
+    return subprocess.run(["openscad", "-o", str(out), *FAST, *args, str(part)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def triangles(stl: Path) -> list[tuple[tuple[str, str, str], ...]]:
+    """Triangles of an ASCII STL, vertices as the exact text openscad wrote."""
+    out, current = [], []
+    for line in stl.read_text().splitlines():
+        words = line.split()
+        if words[:1] == ["vertex"]:
+            current.append(tuple(words[1:4]))
+            if len(current) == 3:
+                out.append(tuple(current))
+                current = []
+    return out
+
+
+def open_edges(tris) -> int:
+    """Edges not shared by exactly two triangles: 0 for a closed, manifold surface."""
+    edges = Counter(frozenset(pair) for t in tris for pair in ((t[0], t[1]), (t[1], t[2]),
+                                                               (t[2], t[0])))
+    return sum(count != 2 for count in edges.values())
+
+
+def extent(tris, axis: int) -> float:
+    values = [float(v[axis]) for t in tris for v in t]
+    return max(values) - min(values)
+
+
+def test_parts_are_listed():
+    names = {p.stem for p in PARTS}
+    assert {"lens_ring", "hotshoe_base", "hotshoe_deck", "hotshoe_lid"} <= names
+
+
+@needs_openscad
+@pytest.mark.slow
+@pytest.mark.parametrize("part", PARTS, ids=lambda p: p.stem)
+def test_part_renders_to_a_closed_stl(part, tmp_path):
+    stl = tmp_path / f"{part.stem}.stl"
+    result = render(part, stl)
+    assert result.returncode == 0, result.stderr
+    assert "WARNING" not in result.stderr, result.stderr
+    tris = triangles(stl)
+    assert len(tris) > 100
+    assert open_edges(tris) == 0
+    assert "Volumes:         2" in result.stderr    # one solid (CGAL counts the outside too)
+
+
+@needs_openscad
+@pytest.mark.slow
+def test_lens_ring_follows_its_parameters(tmp_path):
+    stl = tmp_path / "ring.stl"
+    result = render(HARDWARE / "lens_ring.scad", stl, "filter_thread_d=77", "led_circle_r=52",
+                    "thread_length=4")
+    assert result.returncode == 0, result.stderr
+    tris = triangles(stl)
+    # outer radius: LED circle + rim of the seat (6.2/2) + margin (6); thickness 8 + thread 4
+    assert extent(tris, 0) == pytest.approx(2 * (52 + 3.1 + 6), rel=1e-3)
+    assert extent(tris, 2) == pytest.approx(12.0, abs=0.05)
+    # the thread's crest sits at the thread diameter less the clearance
+    crest = max(float(x) ** 2 + float(y) ** 2 for t in tris for x, y, z in t if float(z) > 8.5)
+    assert crest ** 0.5 == pytest.approx(77 / 2 - 0.15, abs=0.05)
+
+
+@needs_openscad
+def test_lens_ring_refuses_leds_that_cut_into_the_thread(tmp_path):
+    result = render(HARDWARE / "lens_ring.scad", tmp_path / "bad.stl", "filter_thread_d=82")
+    assert result.returncode != 0 and "led_circle_r too small" in result.stderr
+
+
+def test_bom_totals_add_up():
+    with open(HARDWARE / "bom.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert {"part", "quantity", "unit_cost", "total"} <= set(rows[0])
+    items = [r for r in rows if r["part"] != "TOTAL"]
+    for row in items:
+        assert float(row["total"]) == pytest.approx(int(row["quantity"]) * float(row["unit_cost"]),
+                                                    abs=0.005), row["part"]
+    (total,) = [r for r in rows if r["part"] == "TOTAL"]
+    assert float(total["total"]) == pytest.approx(sum(float(r["total"]) for r in items),
+                                                  abs=0.01)
+    by_part = {r["part"]: int(r["quantity"]) for r in items}
+    leds = len(load_config(HARDWARE / "new-build.toml").leds.pins)
+    for needed in ("LED resistor", "base resistor", "base pull-down", "NPN transistor"):
+        (quantity,) = [q for p, q in by_part.items() if p.startswith(needed)]
+        assert quantity == leds, needed
+
+
+BCM_TO_HEADER = {2: 3, 3: 5, 4: 7, 5: 29, 6: 31, 7: 26, 8: 24, 9: 21, 10: 19, 11: 23, 12: 32,
+                 13: 33, 14: 8, 15: 10, 16: 36, 17: 11, 18: 12, 19: 35, 20: 38, 21: 40, 22: 15,
+                 23: 16, 24: 18, 25: 22, 26: 37, 27: 13}
+
+
+def wiring_rows(title: str) -> list[list[str]]:
+    """The table rows under the heading `title` in hardware/wiring.md."""
+    text = (HARDWARE / "wiring.md").read_text()
+    section = text.split(f"## {title}", 1)[1].split("\n## ", 1)[0]
+    return [[c.strip() for c in line.strip("|").split("|")]
+            for line in section.splitlines()
+            if line.startswith("|") and re.match(r"\|\s*\d", line)]
+
+
+@pytest.mark.parametrize("title,config", [
+    ("Pin map for a new build", HARDWARE / "new-build.toml"),
+    ("Prototype pin map", None),
+])
+def test_wiring_tables_match_the_configs(title, config, monkeypatch):
+    from smartflash.core import config as config_module
+
+    monkeypatch.delenv(config_module.ENV_VAR, raising=False)
+    monkeypatch.setattr(config_module, "SYSTEM_CONFIG", Path("/nonexistent/config.toml"))
+    pins = load_config(config).leds.pins
+    rows = wiring_rows(title)
+    assert [int(r[0]) for r in rows] == list(range(len(pins)))
+    assert [int(r[1]) for r in rows] == list(pins)
+    assert [int(r[2]) for r in rows] == [BCM_TO_HEADER[p] for p in pins]
