@@ -32,11 +32,14 @@ def srgb_to_linear(values: np.ndarray) -> np.ndarray:
     return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
+_SRGB_LUT = srgb_to_linear(np.arange(256) / 255.0)
+
+
 def read_linear(path: str | os.PathLike[str]) -> np.ndarray:
     """Grey linear intensity in [0, 1] (float32, H x W)."""
     image = _read(Path(path))
     if image.dtype == np.uint8:
-        return srgb_to_linear(image / 255.0)
+        return _SRGB_LUT[image]
     if image.dtype == np.uint16:
         return (image / 65535.0).astype(np.float32)
     return image.astype(np.float32)

@@ -14,6 +14,7 @@ by its measured noise. The per-LED uncertainty is the 1-sigma of that fit's cova
 from __future__ import annotations
 
 import datetime as dt
+import itertools
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -143,8 +144,6 @@ class LightCalibration:
 
 
 def _led_frames(folder: Path) -> list[Path]:
-    if not folder.is_dir():
-        raise CalibrationError(f"{folder}: pose folder not found")
     indexed = {}
     for p in folder.iterdir():
         if p.suffix.lower() in IMAGE_SUFFIXES and p.stem.isdigit():
@@ -188,6 +187,8 @@ def _exclusive(diffs: list[np.ndarray], led: int, cand: SpotCandidate) -> bool:
 
 def _analyse_pose(folder: Path, board: BoardSpec, detector: BoardDetector, K: np.ndarray,
                   dist: np.ndarray, led_radius_mm: float) -> _Pose:
+    if not folder.is_dir():
+        raise CalibrationError(f"{folder}: pose folder not found")
     ambient_path = find_frame(folder, "ambient")
     led_paths = _led_frames(folder)
     grey = read_grey8(ambient_path)
@@ -228,9 +229,11 @@ def _predicted_px(led_mm: np.ndarray, pose: PlanePose, K: np.ndarray,
 
 def _select_spots(poses: list[_Pose], K: np.ndarray, dist: np.ndarray,
                   board: BoardSpec) -> list[Observation]:
-    """One spot per (pose, LED): the clear winner, else the one nearest the first estimate."""
+    """One spot per (pose, LED): the clear winner where there is one; otherwise the candidate
+    that agrees best with the LED's other poses (nearest its predicted spot once two clear
+    poses give a first estimate, else the most consistent combination of candidates)."""
     chosen: dict[tuple[int, int], SpotCandidate] = {}
-    deferred: list[tuple[int, int]] = []
+    deferred: dict[int, list[int]] = {}
     for k, p in enumerate(poses):
         for led, cands in enumerate(p.candidates):
             if not cands:
@@ -241,29 +244,72 @@ def _select_spots(poses: list[_Pose], K: np.ndarray, dist: np.ndarray,
             if len(usable) == 1 or usable[1].peak < 0.5 * usable[0].peak:
                 chosen[(k, led)] = usable[0]
             else:
-                deferred.append((k, led))
-    if deferred:
-        first = _triangulate(poses, chosen, K, dist, board, strict=False)
-        for k, led in deferred:
-            p = poses[k]
-            if led not in first:
-                raise CalibrationError(f"LED {led}: ambiguous spot in {p.led_paths[led]} "
-                                       f"({len(p.candidates[led])} similar blobs) and no other "
-                                       "pose to decide")
-            guess = _predicted_px(first[led], p.pose, K, dist)
-            tol = max(4.0 * p.expected_radius_px, 8.0)
-            near = [c for c in p.candidates[led] if np.linalg.norm(c.xy - guess) < tol]
-            if len(near) != 1:
-                raise CalibrationError(f"LED {led}: ambiguous spot in {p.led_paths[led]} "
-                                       f"({len(near)} blobs near the predicted position "
-                                       f"{guess.round(1).tolist()})")
-            chosen[(k, led)] = near[0]
+                deferred.setdefault(led, []).append(k)
+    for led, pose_ids in deferred.items():
+        fixed = {k: c for (k, i), c in chosen.items() if i == led}
+        if len(poses) == 1:
+            raise CalibrationError(f"LED {led}: ambiguous spot in {poses[0].led_paths[led]} "
+                                   f"({len(poses[0].candidates[led])} similar blobs) and no "
+                                   "other pose to decide")
+        picks = (_pick_by_prediction(poses, fixed, pose_ids, led, K, dist, board)
+                 if len(fixed) >= 2 else
+                 _pick_by_consistency(poses, fixed, pose_ids, led, K, dist, board))
+        chosen.update({(k, led): c for k, c in picks.items()})
     obs = []
     for (k, led), c in sorted(chosen.items()):
         if c.clipped:
             continue
         obs.append(Observation(k, led, c.xy, str(poses[k].led_paths[led]), c.peak))
     return obs
+
+
+def _fit_led(poses: list[_Pose], picks: dict[int, SpotCandidate], led: int, K: np.ndarray,
+             dist: np.ndarray, board: BoardSpec) -> tuple[np.ndarray, float]:
+    """LED position from one spot per pose, and the rms miss of its rays (px)."""
+    obs = [Observation(k, led, c.xy, "", c.peak) for k, c in sorted(picks.items())]
+    front, exits, dirs = _rays_for(poses, obs, K, dist, board)
+    point, _ = intersect_rays(exits, dirs)
+    v = point - exits
+    miss = np.linalg.norm(v - np.sum(v * dirs, 1, keepdims=True) * dirs, axis=1)
+    scale = K[0, 0] / (np.linalg.norm(front, axis=1) + np.linalg.norm(v, axis=1))
+    return point, float(np.sqrt(np.mean((miss * scale) ** 2)))
+
+
+def _pick_by_prediction(poses: list[_Pose], fixed: dict[int, SpotCandidate], pose_ids: list[int],
+                        led: int, K: np.ndarray, dist: np.ndarray, board: BoardSpec
+                        ) -> dict[int, SpotCandidate]:
+    estimate, _ = _fit_led(poses, fixed, led, K, dist, board)
+    picks = {}
+    for k in pose_ids:
+        p = poses[k]
+        guess = _predicted_px(estimate, p.pose, K, dist)
+        tol = max(4.0 * p.expected_radius_px, 8.0)
+        near = [c for c in p.candidates[led] if np.linalg.norm(c.xy - guess) < tol]
+        if len(near) != 1:
+            raise CalibrationError(f"LED {led}: ambiguous spot in {p.led_paths[led]} "
+                                   f"({len(near)} blobs near the predicted position "
+                                   f"{guess.round(1).tolist()})")
+        picks[k] = near[0]
+    return picks
+
+
+def _pick_by_consistency(poses: list[_Pose], fixed: dict[int, SpotCandidate],
+                         pose_ids: list[int], led: int, K: np.ndarray, dist: np.ndarray,
+                         board: BoardSpec) -> dict[int, SpotCandidate]:
+    options = [poses[k].candidates[led] for k in pose_ids]
+    if np.prod([len(o) for o in options]) > 256:
+        raise CalibrationError(f"LED {led}: too many similar blobs in "
+                               f"{poses[pose_ids[0]].led_paths[led]} to decide")
+    scored = []
+    for combo in itertools.product(*options):
+        picks = dict(fixed) | dict(zip(pose_ids, combo, strict=True))
+        scored.append((_fit_led(poses, picks, led, K, dist, board)[1], picks))
+    scored.sort(key=lambda item: item[0])
+    if len(scored) > 1 and scored[1][0] < 3.0 * scored[0][0] + 0.5:
+        raise CalibrationError(f"LED {led}: ambiguous spot in "
+                               f"{poses[pose_ids[0]].led_paths[led]}: two choices of blobs fit "
+                               "the other poses equally well")
+    return {k: scored[0][1][k] for k in pose_ids}
 
 
 def _rays_for(poses: list[_Pose], obs: list[Observation], K: np.ndarray, dist: np.ndarray,
@@ -282,25 +328,16 @@ def _rays_for(poses: list[_Pose], obs: list[Observation], K: np.ndarray, dist: n
     return front, exits, dirs
 
 
-def _triangulate(poses: list[_Pose], chosen: dict[tuple[int, int], SpotCandidate],
-                 K: np.ndarray, dist: np.ndarray, board: BoardSpec,
-                 strict: bool = True) -> dict[int, np.ndarray]:
-    obs = [Observation(k, led, c.xy, "", c.peak) for (k, led), c in chosen.items()]
-    return _intersect_all(poses, obs, K, dist, board, strict)
-
-
 def _intersect_all(poses: list[_Pose], obs: list[Observation], K: np.ndarray, dist: np.ndarray,
-                   board: BoardSpec, strict: bool = True) -> dict[int, np.ndarray]:
+                   board: BoardSpec) -> dict[int, np.ndarray]:
     _, exits, dirs = _rays_for(poses, obs, K, dist, board)
     leds = sorted({o.led for o in obs})
     out = {}
     for led in leds:
         sel = np.array([o.led == led for o in obs])
         if sel.sum() < 2:
-            if strict:
-                raise CalibrationError(f"LED {led}: a usable spot in only {sel.sum()} pose(s); "
-                                       "need 2 (spot cut by the window edge elsewhere?)")
-            continue
+            raise CalibrationError(f"LED {led}: a usable spot in only {sel.sum()} pose(s); "
+                                   "need 2 (spot cut by the window edge elsewhere?)")
         spread = ray_spread_deg(dirs[sel])
         if spread < MIN_RAY_SPREAD_DEG:
             raise CalibrationError(
