@@ -226,3 +226,38 @@ def test_drive_leds_off_falls_back_to_gpiozero(defaults, mock_factory):
         assert mock_factory.pin(pin).state == 0
     for device in held:
         device.close()
+
+
+def test_cli_writes_fragment_and_script(defaults, tmp_path, capsys):
+    from smartflash.cli import main
+
+    fragment, script = tmp_path / "fragment.txt", tmp_path / "leds-off"
+    assert main(["firmware", "--out", str(fragment), "--leds-off-script", str(script)]) == 0
+    assert fragment.read_text() == config_fragment(defaults)
+    assert script.read_text() == leds_off_script(defaults) and os.access(script, os.X_OK)
+    assert "BCM 4: pulled up" in capsys.readouterr().err
+    assert main(["firmware", "--shutdown-pin", "3"]) == 2
+    assert "BCM 3 is not free" in capsys.readouterr().err
+
+
+def test_cli_leds_off_and_audit_use_pinctrl(defaults, tmp_path, monkeypatch, capsys):
+    from smartflash.cli import main
+
+    log = tmp_path / "calls.log"
+    bin_dir = tmp_path / "bin"
+    fake_tool(bin_dir, "pinctrl", log)
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}/usr/bin{os.pathsep}/bin")
+    assert main(["leds-off"]) == 0
+    assert log.read_text().splitlines() == [f"set {p} op dl" for p in defaults.leds.pins]
+    assert "(pinctrl)" in capsys.readouterr().out
+
+    pins = [*defaults.leds.pins, defaults.buttons.shutter_pin, defaults.buttons.mode_pin]
+    states = "\n".join(f"{p}: op dl pd | lo // GPIO{p} = output" for p in pins)
+    (bin_dir / "pinctrl").write_text(f"#!/bin/sh\ncat <<'END'\n{states}\nEND\n")
+    assert main(["firmware", "--audit"]) == 0
+    out = capsys.readouterr().out
+    assert len(out.splitlines()) == len(pins) and "LED ON" not in out
+    (bin_dir / "pinctrl").write_text(f"#!/bin/sh\ncat <<'END'\n{states.replace('| lo', '| hi')}"
+                                     "\nEND\n")
+    assert main(["firmware", "--audit"]) == 1
+    assert capsys.readouterr().out.count("<- LED ON") == len(defaults.leds.pins)

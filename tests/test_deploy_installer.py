@@ -74,6 +74,8 @@ def test_install_lays_out_every_file(pi_root):
     script = under(pi_root, layout.LEDS_OFF_SCRIPT)
     assert script.read_text() == leds_off_script(config)
     assert script.stat().st_mode & 0o777 == 0o755
+    assert os.readlink(under(pi_root, layout.CLI_LINK)) == str(layout.VENV / "bin/smartflash")
+    assert config.storage.root == Path(str(layout.DATA_ROOT))
     assert "i2c-dev" in under(pi_root, layout.MODULES_LOAD).read_text().split()
     assert under(pi_root, layout.STICK_MOUNTS).is_dir()
     mask = under(pi_root, layout.GVFS_MASK)
@@ -134,6 +136,8 @@ def test_new_pin_map_updates_block_and_script_and_keeps_the_first_backup(pi_root
     installer, _ = make(pi_root)
     changed = installer.install(REPO / "hardware" / "new-build.toml")
     assert any("config.toml" in c for c in changed)
+    previous = under(pi_root, layout.CONFIG_FILE).with_name("config.toml.previous")
+    assert "data_root" in previous.read_text()        # the template it replaced
     config = load_config(under(pi_root, layout.CONFIG_FILE))
     assert config.leds.pins == load_config(REPO / "hardware/new-build.toml").leds.pins
     text = (pi_root / "boot/firmware/config.txt").read_text()
@@ -153,7 +157,8 @@ def test_uninstall_restores_the_boot_files_and_removes_what_install_added(pi_roo
     assert (boot / "config.txt").read_text() == CONFIG_TXT
     assert (boot / "cmdline.txt").read_text() == CMDLINE
     for target in (*(layout.UNIT_DIR / u for u in layout.UNITS), layout.UDEV_RULE,
-                   layout.LEDS_OFF_SCRIPT, layout.MODULES_LOAD, layout.GVFS_MASK):
+                   layout.LEDS_OFF_SCRIPT, layout.MODULES_LOAD, layout.GVFS_MASK,
+                   layout.CLI_LINK):
         assert not os.path.lexists(under(pi_root, target)), target
     # kept: the config and the backups; nothing else of the original changed
     assert under(pi_root, layout.CONFIG_FILE).is_file()

@@ -39,10 +39,14 @@ from smartflash.deploy.layout import under
 
 Runner = Callable[[Sequence[str]], None]
 
-CONFIG_TEMPLATE = """\
+CONFIG_TEMPLATE = f"""\
 # Smart Flash configuration for this device. List only what differs from the shipped defaults
 # (see them with `smartflash config`); after changing [leds] pins run `sudo smartflash install`
 # again so the firmware settings and the LED-off script follow.
+
+[storage]
+# The service's state directory: the same place whoever runs `smartflash doctor`.
+data_root = "{layout.DATA_ROOT}"
 """
 
 
@@ -119,6 +123,17 @@ class Installer:
         path.chmod(mode)
         self._changed(f"wrote {target}")
 
+    def _link(self, target: PurePosixPath, points_to: str) -> None:
+        path = self.path(target)
+        if path.is_symlink() and os.readlink(path) == points_to:
+            return
+        if path.exists() or path.is_symlink():
+            raise InstallError(f"{target} exists and is not the link this installer makes; "
+                               "move it away and install again")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.symlink_to(points_to)
+        self._changed(f"linked {target} -> {points_to}")
+
     def _remove(self, target: PurePosixPath) -> None:
         path = self.path(target)
         if path.is_symlink() or path.exists():
@@ -161,6 +176,7 @@ class Installer:
         self._venv()
         config = self._config(config_file)
         self._write(layout.LEDS_OFF_SCRIPT, leds_off_script(config).encode(), 0o755)
+        self._link(layout.CLI_LINK, str(layout.VENV / "bin" / "smartflash"))
         for unit in layout.UNITS:
             self._write(layout.UNIT_DIR / unit, (self.source / "systemd" / unit).read_bytes())
         self._write(layout.UDEV_RULE,
@@ -218,7 +234,11 @@ class Installer:
     def _config(self, config_file: Path | None):
         target = self.path(layout.CONFIG_FILE)
         if config_file is not None:
-            self._write(layout.CONFIG_FILE, Path(config_file).read_bytes())
+            data = Path(config_file).read_bytes()
+            if target.is_file() and target.read_bytes() != data:
+                shutil.copyfile(target, target.with_name(target.name + ".previous"))
+                self._changed(f"kept the previous {layout.CONFIG_FILE} as config.toml.previous")
+            self._write(layout.CONFIG_FILE, data)
         elif not target.exists():
             self._write(layout.CONFIG_FILE, CONFIG_TEMPLATE.encode())
         try:
@@ -248,7 +268,8 @@ class Installer:
         self.run(["systemctl", "disable", "--now", *layout.UNITS])
         for unit in layout.UNITS:
             self._remove(layout.UNIT_DIR / unit)
-        for target in (layout.UDEV_RULE, layout.LEDS_OFF_SCRIPT, layout.MODULES_LOAD):
+        for target in (layout.UDEV_RULE, layout.LEDS_OFF_SCRIPT, layout.MODULES_LOAD,
+                       layout.CLI_LINK):
             self._remove(target)
         if os.path.islink(self.path(layout.GVFS_MASK)):
             self._remove(layout.GVFS_MASK)

@@ -22,6 +22,8 @@ UNIT_DIR = PurePosixPath("/etc/systemd/system")
 UNITS = ("smartflash.service", "smartflash-leds-off.service")
 UDEV_RULE = PurePosixPath("/etc/udev/rules.d/90-smartflash.rules")
 LEDS_OFF_SCRIPT = PurePosixPath("/usr/local/sbin/smartflash-leds-off")
+CLI_LINK = PurePosixPath("/usr/local/bin/smartflash")    # `smartflash doctor` on the PATH
+DATA_ROOT = STATE_DIR / "data"                           # storage.data_root of the installed config
 MODULES_LOAD = PurePosixPath("/etc/modules-load.d/smartflash.conf")
 STICK_MOUNTS = PurePosixPath("/media/smartflash")        # one automount per stick partition
 # Masking the desktop's camera importer for every user: a link to /dev/null, as
