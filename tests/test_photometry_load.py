@@ -7,7 +7,12 @@ import numpy as np
 import pytest
 
 from smartflash.pipeline.photometry.errors import SolveInputError
-from smartflash.pipeline.photometry.load import SRGB_LUT16, decode_image, srgb_to_linear
+from smartflash.pipeline.photometry.load import (
+    LUMA_BGR,
+    SRGB_LUT16,
+    decode_image,
+    srgb_to_linear,
+)
 from smartflash.pipeline.photometry.mask import auto_mask, read_mask
 from smartflash.pipeline.photometry.stack import Thresholds, load_stack
 
@@ -21,19 +26,32 @@ def test_inverse_srgb_curve_points():
 
 
 def test_8bit_png_is_linearised_and_16bit_png_kept(tmp_path):
-    cv2.imwrite(str(tmp_path / "a.png"), np.full((4, 5, 3), 128, np.uint8))
-    cv2.imwrite(str(tmp_path / "b.png"), np.full((4, 5), 1000, np.uint16))
+    cv2.imwrite(str(tmp_path / "a.png"), np.full((4, 6, 3), 128, np.uint8))
+    cv2.imwrite(str(tmp_path / "b.png"), np.full((4, 6), 1000, np.uint16))
     a = decode_image(tmp_path / "a.png")
     b = decode_image(tmp_path / "b.png")
-    assert a.is_srgb and a.linear_band(0, 4)[0, 0, 0] == SRGB_LUT16[128]
-    assert not b.is_srgb and b.linear_band(0, 4).shape == (4, 5, 3)
-    assert np.all(b.linear_band(0, 4) == 1000)
+    assert a.is_srgb and a.linear(a.grey)[0, 0] == SRGB_LUT16[128]
+    assert a.colour.shape == (2, 3, 3)  # half size
+    assert not b.is_srgb and np.all(b.linear(b.grey) == 1000) and np.all(b.colour == 1000)
+
+
+def test_luma_of_srgb_codes_is_proportional_to_shading():
+    """Why the solver may use the luma of gamma-encoded values: above the sRGB toe, the
+    linearised luma of rho x s is s times a per-pixel constant, whatever the colour."""
+    def encode(x):
+        return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+
+    rho = np.array([0.15, 0.35, 0.8])  # BGR: a saturated red
+    s = np.linspace(0.05, 1.0, 12)
+    luma = encode(rho[None, :] * s[:, None]) @ LUMA_BGR.ravel()
+    ratio = srgb_to_linear(luma) / s
+    assert np.ptp(ratio) < 1e-9 * ratio.mean()
 
 
 def test_float_tiff_is_linear_and_nan_rejected(tmp_path):
     img = np.full((6, 6, 3), 0.25, np.float32)
     cv2.imwrite(str(tmp_path / "f.tif"), img)
-    assert np.all(decode_image(tmp_path / "f.tif").code == round(0.25 * 65535))
+    assert np.all(decode_image(tmp_path / "f.tif").grey == round(0.25 * 65535))
     img[1, 1, 1] = np.nan
     cv2.imwrite(str(tmp_path / "g.tif"), img)
     with pytest.raises(SolveInputError, match="g.tif: float image contains NaN"):
@@ -60,8 +78,8 @@ def test_unsupported_and_missing(tmp_path):
 
 
 def test_stack_luminance_flags_and_ambient(tmp_path):
-    """Luminance is Rec. 709 of linear RGB minus the ambient frame; saturated and dark samples
-    are flagged per image."""
+    """Luma (BT.601 weights) of linear RGB minus the ambient frame; saturated and dark samples
+    are flagged per image; the mean colour is ambient-subtracted."""
     bgr = np.zeros((8, 8, 3), np.uint16)
     bgr[..., 0], bgr[..., 1], bgr[..., 2] = 10000, 20000, 30000
     ambient = np.full((8, 8, 3), 2000, np.uint16)
@@ -76,10 +94,11 @@ def test_stack_luminance_flags_and_ambient(tmp_path):
         cv2.imwrite(str(paths[-1]), img)
     cv2.imwrite(str(tmp_path / "ambient.png"), ambient)
     stack = load_stack(paths, tmp_path / "ambient.png", thresholds=Thresholds(0.98, 0.002))
-    expected = 0.0722 * 8000 + 0.7152 * 18000 + 0.2126 * 28000
+    expected = 0.114 * 8000 + 0.587 * 18000 + 0.299 * 28000
     assert abs(int(stack.luminance[0, 4, 4]) - expected) <= 1
     assert stack.flags[0, 0] == 0b010 and stack.flags[1, 1] == 0b100 and stack.flags[3, 3] == 0
-    assert np.allclose(stack.colour[4, 4], [8000, 18000, 28000], atol=2)
+    assert stack.colour.shape == (4, 4, 3)
+    assert np.allclose(stack.colour[2, 2], [8000, 18000, 28000], atol=2)
 
 
 def test_stack_rejects_mixed_bit_depths(tmp_path):

@@ -143,22 +143,22 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
 
 def _write_maps(out: Path, solution, colour: np.ndarray, mask: np.ndarray, images, unit
                 ) -> dict[str, Path]:
-    """The maps, their PNGs and the .lp file, written by two threads (I/O and zlib release
-    the GIL, so the PNG packing overlaps the .npy writes)."""
-    jobs = {"normal": lambda: export.write_npy(out / "normal.npy", solution.normal),
-            "albedo": lambda: export.write_npy(out / "albedo.npy", solution.albedo),
-            "residual": lambda: export.write_npy(out / "residual.npy", solution.residual),
-            "inliers": lambda: export.write_npy(out / "inliers.npy", solution.inliers),
-            "lp": lambda: export.write_lp(out / "lights.lp", images, unit)}
-    pngs = {"normal_png": lambda: export.write_normal_png(out / "normal.png", solution.normal),
-            "albedo_png": lambda: export.write_albedo_png(out / "albedo.png", solution.albedo,
-                                                          colour, mask)}
+    """The maps, their PNGs and the .lp file, in two balanced groups on two threads (file I/O
+    and zlib release the GIL)."""
+    solved = solution.inliers >= 3
+    groups = [
+        {"normal": lambda: export.write_npy(out / "normal.npy", solution.normal),
+         "normal_png": lambda: export.write_normal_png(out / "normal.png", solution.normal,
+                                                       solved)},
+        {"albedo": lambda: export.write_npy(out / "albedo.npy", solution.albedo),
+         "residual": lambda: export.write_npy(out / "residual.npy", solution.residual),
+         "inliers": lambda: export.write_npy(out / "inliers.npy", solution.inliers),
+         "albedo_png": lambda: export.write_albedo_png(out / "albedo.png", solution.albedo,
+                                                       colour, mask),
+         "lp": lambda: export.write_lp(out / "lights.lp", images, unit)}]
     with ThreadPoolExecutor(max_workers=2) as pool:
-        futures = {"files": pool.submit(lambda: {k: job() for k, job in jobs.items()})}
-        pngs_done = {k: job() for k, job in pngs.items()}
-        files = futures["files"].result()
-    files.update(pngs_done)
-    return files
+        results = list(pool.map(lambda group: {k: job() for k, job in group.items()}, groups))
+    return {k: v for part in results for k, v in part.items()}
 
 
 def _write_mesh(path: Path, normal: np.ndarray, height: np.ndarray, mask: np.ndarray,

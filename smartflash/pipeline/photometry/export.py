@@ -31,17 +31,16 @@ def write_npy(path: Path, array: np.ndarray) -> Path:
     return atomic_write_with(path, lambda handle: np.save(handle, array, allow_pickle=False))
 
 
-def encode_normal_png(normal: np.ndarray) -> np.ndarray:
-    """(n + 1) / 2 as 16-bit RGB, band by band; unsolved (zero) normals map to black."""
+def encode_normal_png(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
+    """(n + 1) / 2 as 16-bit RGB, band by band; unsolved pixels are black."""
     out = np.empty(normal.shape, np.uint16)
     for r0 in range(0, normal.shape[0], BAND_ROWS):
         band = normal[r0:r0 + BAND_ROWS]
         scaled = band * np.float32(32767.5)
         scaled += np.float32(32768.0)  # +0.5 rounds in the truncating cast
         np.clip(scaled, 0, 65535, out=scaled)
-        encoded = scaled.astype(np.uint16)
-        encoded[~band.any(axis=2)] = 0
-        out[r0:r0 + BAND_ROWS] = encoded
+        scaled *= solved[r0:r0 + BAND_ROWS, :, None]
+        out[r0:r0 + BAND_ROWS] = scaled
     return out
 
 
@@ -49,8 +48,8 @@ def _png_level(image: np.ndarray) -> int:
     return 0 if image.size > STORE_ABOVE else 6
 
 
-def write_normal_png(path: Path, normal: np.ndarray) -> Path:
-    rgb = encode_normal_png(normal)
+def write_normal_png(path: Path, normal: np.ndarray, solved: np.ndarray) -> Path:
+    rgb = encode_normal_png(normal, solved)
     return atomic_write_with(path, lambda handle: write_png(handle, rgb, _png_level(rgb)))
 
 
@@ -65,8 +64,11 @@ def albedo_colour_srgb(albedo: np.ndarray, colour: np.ndarray, mask: np.ndarray)
     inside = albedo[::4, ::4][mask[::4, ::4]]
     scale = float(np.percentile(inside, 99.5)) if inside.size else 1.0
     scale = scale if scale > 0 else 1.0
-    out = np.empty((*albedo.shape, 3), np.uint8)
-    for r0 in range(0, albedo.shape[0], BAND_ROWS):
+    h, w = albedo.shape
+    if colour.shape[:2] != (h, w):
+        colour = cv2.resize(colour, (w, h), interpolation=cv2.INTER_LINEAR)
+    out = np.empty((h, w, 3), np.uint8)
+    for r0 in range(0, h, BAND_ROWS):
         c = colour[r0:r0 + BAND_ROWS].astype(np.float32)
         y = cv2.transform(c, LUMA_BGR)
         factor = albedo[r0:r0 + BAND_ROWS] * np.float32(65535.0 / scale) / np.maximum(y, 1.0)

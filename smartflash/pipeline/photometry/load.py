@@ -1,11 +1,21 @@
-"""Decode one image into linear intensities (DESIGN.md "Conventions").
+"""Decode one image into what the solvers need: a luminance-like channel and a colour image.
 
-8-bit JPEG/PNG/TIFF pass through the inverse sRGB curve (IEC 61966-2-1) by a look-up table;
-16-bit PNG/TIFF are already linear; float TIFF is linear in [0, 1]; camera RAW (CR2, DNG, ...)
-is demosaiced linearly by LibRaw (rawpy) with gamma (1, 1), no auto-brightening, 16 bits.
-Everything is handed on as linear uint16 BGR (65535 = full scale), which halves the memory of
-float32 and converts to float per tile. JPEG previews use libjpeg's own DCT scaling
-(IMREAD_REDUCED_*), which decodes 1/2, 1/4, 1/8 size several times faster than full size.
+Intensities must be linear in scene radiance (DESIGN.md "Conventions"): 8-bit JPEG/PNG/TIFF
+pass through the inverse sRGB curve (IEC 61966-2-1) by a look-up table; 16-bit PNG/TIFF are
+already linear; float TIFF is linear in [0, 1]; camera RAW (CR2, DNG, ...) is demosaiced
+linearly by LibRaw (rawpy) with gamma (1, 1), no auto-brightening, 16 bits.
+
+The channel the normals are solved from is the image's luma Y' = 0.299 R' + 0.587 G' +
+0.114 B' in the file's own code values, linearised afterwards. For sRGB that is exactly
+proportional to the shading: above the curve's linear toe f(x) = 1.055 x^(1/2.4) - 0.055, and
+with weights summing to 1, sum_c w_c f(rho_c s) = f(s A) with A = (sum_c w_c rho_c^(1/2.4))^2.4,
+so f^-1 of the luma is s x A, a per-pixel constant times the shading, which is all photometric
+stereo needs. For JPEG it is also what the file stores (its Y channel), so libjpeg decodes it
+without colour conversion or chroma upsampling: about half the cost of a colour decode. Linear
+files use the same weights on linear values. The colour (for the albedo's colour and per-channel
+saturation) is decoded at half size, where JPEG's DCT scaling makes it cheap and where the
+camera's 4:2:x chroma resolution lies anyway. Reduced previews (1/2, 1/4, 1/8) use the same
+scaling (IMREAD_REDUCED_*).
 """
 
 from __future__ import annotations
@@ -22,10 +32,12 @@ FULL_SCALE = 65535
 RAW_SUFFIXES = frozenset({".cr2", ".cr3", ".dng", ".nef", ".arw", ".orf", ".rw2", ".raf"})
 IMAGE_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff"}) | RAW_SUFFIXES
 JPEG_SUFFIXES = frozenset({".jpg", ".jpeg"})
-_REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
-            8: cv2.IMREAD_REDUCED_COLOR_8}
-# Rec. 709 / sRGB luminance of linear values, in OpenCV's BGR channel order.
-LUMA_BGR = np.array([[0.0722, 0.7152, 0.2126]])
+_REDUCED_GREY = {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
+                 4: cv2.IMREAD_REDUCED_GRAYSCALE_4, 8: cv2.IMREAD_REDUCED_GRAYSCALE_8}
+_REDUCED_COLOUR = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
+                   4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+# Luma weights in OpenCV's BGR order (BT.601, as JPEG's Y and cv2.COLOR_BGR2GRAY).
+LUMA_BGR = np.array([[0.114, 0.587, 0.299]])
 
 
 def srgb_to_linear(values: np.ndarray) -> np.ndarray:
@@ -39,53 +51,54 @@ SRGB_LUT16 = np.round(srgb_to_linear(np.arange(256) / 255.0) * FULL_SCALE).astyp
 
 @dataclass
 class Decoded:
-    """One decoded image: `code` is the file's own pixel values (BGR), `linear` what they mean.
-
-    For 8-bit files `linear` is None and is made band by band with `linear_band` (the full-size
-    uint16 copy would cost 108 MB at 18 MP); `full_code` is the code value of saturation.
-    """
+    """One decoded image in the file's code values: `grey` (H, W) luma at the solve size,
+    `colour` (h, w, 3) BGR at half that size (or the same size for 1/8 previews)."""
 
     path: Path
-    code: np.ndarray
-    full_code: int
+    grey: np.ndarray
+    colour: np.ndarray
     is_srgb: bool
 
     @property
     def shape(self) -> tuple[int, int]:
-        return int(self.code.shape[0]), int(self.code.shape[1])
+        return int(self.grey.shape[0]), int(self.grey.shape[1])
 
-    def linear_band(self, r0: int, r1: int) -> np.ndarray:
-        """Linear uint16 BGR rows r0:r1."""
-        band = self.code[r0:r1]
-        return cv2.LUT(band, SRGB_LUT16) if self.is_srgb else band
+    @property
+    def full_code(self) -> int:
+        return 255 if self.is_srgb else FULL_SCALE
 
-    def saturated_band(self, r0: int, r1: int, level: float) -> np.ndarray:
-        """Boolean rows r0:r1: any channel at or above `level` x full code value."""
+    def linear(self, code: np.ndarray) -> np.ndarray:
+        """Linear uint16 values of code values of this image."""
+        return cv2.LUT(code, SRGB_LUT16) if self.is_srgb else code
+
+    def saturated(self, level: float) -> np.ndarray:
+        """(H, W) bool: luma or any colour channel at or above `level` x full code value."""
         limit = max(1, int(np.ceil(level * self.full_code)))
-        below = cv2.inRange(self.code[r0:r1], (0, 0, 0), (limit - 1,) * 3)
-        return below == 0
+        below = cv2.inRange(self.colour, (0, 0, 0), (limit - 1,) * 3)
+        h, w = self.shape
+        if below.shape != (h, w):
+            below = cv2.resize(below, (w, h), interpolation=cv2.INTER_NEAREST)
+        return (below == 0) | (self.grey >= limit)
 
 
-def _decode_raw(path: Path, scale: int) -> np.ndarray:
+def _decode_raw(path: Path) -> np.ndarray:
     import rawpy  # imported lazily: LibRaw is only needed for RAW files
 
     try:
         with rawpy.imread(str(path)) as raw:
             rgb = raw.postprocess(gamma=(1, 1), no_auto_bright=True, output_bps=16,
-                                  use_camera_wb=True, half_size=scale >= 2,
+                                  use_camera_wb=True,
                                   demosaic_algorithm=rawpy.DemosaicAlgorithm.LINEAR)
     except (rawpy.LibRawError, OSError, ValueError) as err:
         raise SolveInputError(f"{path}: not a readable RAW image ({err})") from None
-    bgr = np.ascontiguousarray(rgb[..., ::-1])
-    rest = scale // 2 if scale >= 2 else 1
-    return _shrink(bgr, rest)
+    return np.ascontiguousarray(rgb[..., ::-1])
 
 
 def _shrink(image: np.ndarray, factor: int) -> np.ndarray:
     if factor <= 1:
         return image
     h, w = image.shape[:2]
-    return cv2.resize(image, (max(1, w // factor), max(1, h // factor)),
+    return cv2.resize(image, (max(1, -(-w // factor)), max(1, -(-h // factor))),
                       interpolation=cv2.INTER_AREA)
 
 
@@ -100,47 +113,14 @@ def _check_jpeg_complete(path: Path, data: np.ndarray) -> None:
         raise SolveInputError(f"{path}: truncated JPEG (no end-of-image marker)")
 
 
-def decode_image(path: str | Path, scale: int = 1) -> Decoded:
-    """Decode `path` at 1/`scale` size (scale in 1, 2, 4, 8) into BGR code values."""
-    path = Path(path)
-    if scale not in (1, 2, 4, 8):
-        raise ValueError(f"preview scale must be 1, 2, 4 or 8, got {scale}")
-    suffix = path.suffix.lower()
-    if suffix not in IMAGE_SUFFIXES:
-        raise SolveInputError(f"{path}: unsupported image type {path.suffix!r}")
-    if suffix in RAW_SUFFIXES:
-        if not path.is_file():
-            raise SolveInputError(f"{path}: file not found")
-        code = _decode_raw(path, scale)
-        return Decoded(path, code, FULL_SCALE, is_srgb=False)
+def _read_bytes(path: Path) -> np.ndarray:
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except OSError as err:
         raise SolveInputError(f"{path}: cannot read ({err.strerror or err})") from None
     if data.size == 0:
         raise SolveInputError(f"{path}: empty file")
-    if suffix in JPEG_SUFFIXES:
-        _check_jpeg_complete(path, data)
-        flag = _REDUCED.get(scale, cv2.IMREAD_COLOR)
-        code = cv2.imdecode(data, flag)
-        rest = 1
-    else:
-        code = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-        rest = scale
-    if code is None or code.size == 0:
-        raise SolveInputError(f"{path}: corrupt or unreadable image")
-    code = _to_bgr(path, code)
-    code = _shrink(code, rest)
-    if code.dtype == np.uint8:
-        return Decoded(path, code, 255, is_srgb=True)
-    if code.dtype == np.uint16:
-        return Decoded(path, code, FULL_SCALE, is_srgb=False)
-    if code.dtype == np.float32:
-        if not np.all(np.isfinite(code)):
-            raise SolveInputError(f"{path}: float image contains NaN or infinity")
-        scaled = np.round(np.clip(code, 0.0, 1.0) * FULL_SCALE).astype(np.uint16)
-        return Decoded(path, scaled, FULL_SCALE, is_srgb=False)
-    raise SolveInputError(f"{path}: unsupported pixel type {code.dtype}")
+    return data
 
 
 def _to_bgr(path: Path, image: np.ndarray) -> np.ndarray:
@@ -153,6 +133,41 @@ def _to_bgr(path: Path, image: np.ndarray) -> np.ndarray:
     raise SolveInputError(f"{path}: unsupported channel layout {image.shape}")
 
 
-def luminance16(linear_bgr: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """Linear luminance (Rec. 709 weights) of linear uint16 BGR, as uint16."""
-    return cv2.transform(linear_bgr, LUMA_BGR, dst=out)
+def _from_full(path: Path, bgr: np.ndarray, scale: int) -> Decoded:
+    """Grey and half-size colour of a fully decoded (non-JPEG) image."""
+    if bgr.dtype == np.float32:
+        if not np.all(np.isfinite(bgr)):
+            raise SolveInputError(f"{path}: float image contains NaN or infinity")
+        bgr = np.round(np.clip(bgr, 0.0, 1.0) * FULL_SCALE).astype(np.uint16)
+    if bgr.dtype not in (np.uint8, np.uint16):
+        raise SolveInputError(f"{path}: unsupported pixel type {bgr.dtype}")
+    bgr = _shrink(bgr, scale)
+    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+    colour = _shrink(bgr, 2 if scale < 8 else 1)
+    return Decoded(path, grey, colour, is_srgb=bgr.dtype == np.uint8)
+
+
+def decode_image(path: str | Path, scale: int = 1) -> Decoded:
+    """Decode `path` at 1/`scale` size (scale in 1, 2, 4, 8)."""
+    path = Path(path)
+    if scale not in (1, 2, 4, 8):
+        raise ValueError(f"preview scale must be 1, 2, 4 or 8, got {scale}")
+    suffix = path.suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise SolveInputError(f"{path}: unsupported image type {path.suffix!r}")
+    if suffix in RAW_SUFFIXES:
+        if not path.is_file():
+            raise SolveInputError(f"{path}: file not found")
+        return _from_full(path, _decode_raw(path), scale)
+    data = _read_bytes(path)
+    if suffix in JPEG_SUFFIXES:
+        _check_jpeg_complete(path, data)
+        grey = cv2.imdecode(data, _REDUCED_GREY[scale])
+        colour = cv2.imdecode(data, _REDUCED_COLOUR[min(8, 2 * scale)])
+        if grey is None or colour is None or grey.size == 0:
+            raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
+        return Decoded(path, grey, colour, is_srgb=True)
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if image is None or image.size == 0:
+        raise SolveInputError(f"{path}: corrupt or unreadable image")
+    return _from_full(path, _to_bgr(path, image), scale)

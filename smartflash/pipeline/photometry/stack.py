@@ -1,15 +1,14 @@
 """Decode a set of images into one bounded-memory stack for the solvers.
 
-The stack keeps per image only linear luminance as uint16 (N x H x W: 287 MB for 8 x 18 MP),
-one bit per image in a per-pixel flag word (saturated or too dark: the solvers skip that
-sample), and one mean colour (uint16 linear BGR) from which the albedo's colour is taken: for a
-Lambertian surface under white light every channel is albedo_c x shading, so the mean colour
-divided by its luminance is albedo_c / albedo_Y. To keep the per-image cost low the mean is
-accumulated in the files' own code values and linearised once at the end; for sRGB files this
-keeps the chromaticity because the shading is common to the three channels of a (nearly)
-power-law curve, and the ambient frame's linear colour is then subtracted. Images are
-decoded by two worker threads (OpenCV releases the GIL) and converted in row bands, so the
-transient memory is one compressed image plus a band per worker.
+The stack keeps per image only the linear luma as uint16 (N x H x W: 287 MB for 8 x 18 MP;
+load.py explains why luma), one bit per image in a per-pixel flag word (saturated or too dark:
+the solvers skip that sample), and one mean colour (uint16 linear BGR, half size) from which
+the albedo's colour is taken: for a Lambertian surface under white light every channel is
+albedo_c x shading, so the mean colour divided by its luma is albedo_c / albedo_Y. The mean is
+accumulated in the files' code values and linearised once at the end (for sRGB this keeps the
+chromaticity for the reason given in load.py), then the ambient frame's colour is subtracted.
+Images are decoded by two worker threads (OpenCV releases the GIL), so the transient memory is
+one decoded image per worker.
 """
 
 from __future__ import annotations
@@ -24,13 +23,7 @@ import cv2
 import numpy as np
 
 from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputError
-from smartflash.pipeline.photometry.load import (
-    FULL_SCALE,
-    SRGB_LUT16,
-    Decoded,
-    decode_image,
-    luminance16,
-)
+from smartflash.pipeline.photometry.load import FULL_SCALE, SRGB_LUT16, Decoded, decode_image
 
 BAND_ROWS = 256
 MAX_IMAGES = 64
@@ -49,7 +42,7 @@ class Thresholds:
 @dataclass
 class Stack:
     """Decoded input: luminance (N, H, W) uint16 linear, flags (H, W) bit k = sample k invalid,
-    colour (H, W, 3) uint16 linear BGR mean over the images."""
+    colour (h, w, 3) uint16 linear BGR mean over the images (half size)."""
 
     luminance: np.ndarray
     flags: np.ndarray
@@ -73,11 +66,14 @@ def flag_dtype(count: int) -> type[np.unsignedinteger]:
     raise ValueError(f"at most {MAX_IMAGES} images are supported, got {count}")
 
 
-def _check_shape(decoded: Decoded, shape: tuple[int, int], reference: Path) -> None:
-    if decoded.shape != shape:
+def _check_like(decoded: Decoded, first: Decoded) -> None:
+    if decoded.shape != first.shape:
         h, w = decoded.shape
-        raise SolveInputError(f"{decoded.path}: size {w}x{h} differs from {reference.name}'s "
-                              f"{shape[1]}x{shape[0]}")
+        raise SolveInputError(f"{decoded.path}: size {w}x{h} differs from {first.path.name}'s "
+                              f"{first.shape[1]}x{first.shape[0]}")
+    if decoded.is_srgb != first.is_srgb:
+        raise SolveInputError(f"{decoded.path}: mixes 8-bit and 16-bit/RAW images "
+                              f"with {first.path.name}")
 
 
 def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 1,
@@ -92,51 +88,41 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
         raise SolveInputError(f"{paths[0].parent}: at most {MAX_IMAGES} images, got {len(paths)}")
     first = decode_image(paths[0], scale)
     shape = first.shape
-    amb = None
+    amb_grey = amb_colour = None
     if ambient is not None:
-        amb_decoded = decode_image(ambient, scale)
-        _check_shape(amb_decoded, shape, paths[0])
-        amb = np.empty((*shape, 3), np.uint16)
-        for r0 in range(0, shape[0], BAND_ROWS):
-            amb[r0:r0 + BAND_ROWS] = amb_decoded.linear_band(r0, r0 + BAND_ROWS)
-        del amb_decoded
+        amb = decode_image(ambient, scale)
+        _check_like(amb, first)
+        amb_grey, amb_colour = amb.linear(amb.grey), amb.linear(amb.colour)
+        del amb
     n = len(paths)
     lum = np.empty((n, *shape), np.uint16)
     flags = np.zeros(shape, flag_dtype(n))
-    code_sum = np.zeros((*shape, 3), np.uint16)
+    code_sum = np.zeros(first.colour.shape, np.uint16)
     lock = threading.Lock()
     dark_code = int(round(thresholds.dark * FULL_SCALE))
     done = [0]
     pending = {0: first}
-    srgb = first.is_srgb
-    del first
 
     def convert(k: int, decoded: Decoded) -> None:
-        bit = flags.dtype.type(1 << k)
-        for r0 in range(0, shape[0], BAND_ROWS):
-            r1 = min(r0 + BAND_ROWS, shape[0])
-            lin = decoded.linear_band(r0, r1)
-            if amb is not None:
-                lin = cv2.subtract(lin, amb[r0:r1])
-            y = luminance16(lin, out=lum[k, r0:r1])
-            bad = decoded.saturated_band(r0, r1, thresholds.saturated) | (y < dark_code)
-            with lock:
-                flags[r0:r1][bad] |= bit
-                if decoded.is_srgb:
-                    cv2.add(code_sum[r0:r1], decoded.code[r0:r1], dst=code_sum[r0:r1],
-                            dtype=cv2.CV_16U)
-                else:
-                    cv2.addWeighted(code_sum[r0:r1], 1.0, decoded.code[r0:r1], 1.0 / n, 0.0,
-                                    dst=code_sum[r0:r1], dtype=cv2.CV_16U)
+        y = decoded.linear(decoded.grey)
+        if amb_grey is not None:
+            y = cv2.subtract(y, amb_grey)
+        lum[k] = y
+        bad = decoded.saturated(thresholds.saturated) | (y < dark_code)
+        bad = bad.view(np.uint8).astype(flags.dtype) << flags.dtype.type(k)
+        with lock:
+            flags[...] |= bad
+            if decoded.is_srgb:
+                cv2.add(code_sum, decoded.colour, dst=code_sum, dtype=cv2.CV_16U)
+            else:
+                cv2.addWeighted(code_sum, 1.0, decoded.colour, 1.0 / n, 0.0, dst=code_sum,
+                                dtype=cv2.CV_16U)
 
     def job(k: int) -> None:
         if cancel is not None and cancel.is_set():
             raise SolveCancelled("solve cancelled while decoding")
         decoded = pending.pop(k) if k in pending else decode_image(paths[k], scale)
-        _check_shape(decoded, shape, paths[0])
-        if decoded.is_srgb != srgb:
-            raise SolveInputError(f"{decoded.path}: mixes 8-bit and 16-bit/RAW images "
-                                  f"with {paths[0].name}")
+        _check_like(decoded, first)
         convert(k, decoded)
         with lock:
             done[0] += 1
@@ -152,17 +138,15 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
             for future in futures:
                 future.cancel()
             raise
-    colour = _linear_mean(code_sum, n, srgb, amb)
+    colour = _linear_mean(code_sum, n, first.is_srgb, amb_colour)
     return Stack(luminance=lum, flags=flags, colour=colour, paths=paths)
 
 
 def _linear_mean(code_sum: np.ndarray, n: int, srgb: bool, ambient: np.ndarray | None
                  ) -> np.ndarray:
-    """Linear mean colour from the accumulated codes (sum for sRGB, mean otherwise), in place."""
-    for r0 in range(0, code_sum.shape[0], BAND_ROWS):
-        band = code_sum[r0:r0 + BAND_ROWS]
-        if srgb:
-            band[...] = cv2.LUT(cv2.convertScaleAbs(band, alpha=1.0 / n), SRGB_LUT16)
-        if ambient is not None:
-            cv2.subtract(band, ambient[r0:r0 + BAND_ROWS], dst=band)
-    return code_sum
+    """Linear mean colour from the accumulated codes (sum for sRGB, mean otherwise)."""
+    colour = cv2.LUT(cv2.convertScaleAbs(code_sum, alpha=1.0 / n), SRGB_LUT16) if srgb \
+        else code_sum
+    if ambient is not None:
+        colour = cv2.subtract(colour, ambient)
+    return colour
