@@ -44,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     lights.add_argument("--target-mm", type=float, nargs=3, metavar=("X", "Y", "Z"),
                         help="point the lights.txt directions start from (default: the working "
                              "distance on the optical axis)")
+    lights.add_argument("--gains", metavar="DIR",
+                        help="folder with ambient.* and one image per LED of the board (its "
+                             "white paper) at full LED drive: measure relative gains")
     lights.add_argument("--led-radius-mm", type=float, default=2.5,
                         help="radius of an LED's emitting area (default 2.5)")
     lights.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
@@ -87,6 +90,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
 
 
 def run_lights(args: argparse.Namespace) -> int:
+    from smartflash.pipeline.calibration.gains import calibrate_gains
     from smartflash.pipeline.calibration.intrinsics import Intrinsics
     from smartflash.pipeline.calibration.lights import calibrate_lights
 
@@ -97,6 +101,11 @@ def run_lights(args: argparse.Namespace) -> int:
         result = calibrate_lights(args.poses, intrinsics, spec,
                                   led_radius_mm=args.led_radius_mm)
         target = args.target_mm or (0.0, 0.0, float(config.rig.working_distance_mm))
+        if args.gains:
+            if result.positions_mm is None:
+                raise CalibrationError("--gains needs LED positions: give two or more poses")
+            result.gains = calibrate_gains(args.gains, result.positions_mm, intrinsics, spec,
+                                           aim_mm=(0.0, 0.0, config.rig.working_distance_mm))
         lights_txt = Path(args.lights_txt) if args.lights_txt else (
             Path(args.out).parent / "lights.txt")
         result.save(args.out)
@@ -106,8 +115,9 @@ def run_lights(args: argparse.Namespace) -> int:
         return 1
     print(f"{args.out}: {result.count} LEDs from {len(args.poses)} pose(s); {lights_txt}")
     if result.positions_mm is not None:
-        for i, (p, u, r) in enumerate(zip(result.positions_mm, result.uncertainty_mm,
-                                          result.residual_px, strict=True)):
+        gains = np.ones(result.count) if result.gains is None else result.gains
+        for i, (p, u, r, g) in enumerate(zip(result.positions_mm, result.uncertainty_mm,
+                                             result.residual_px, gains, strict=True)):
             print(f"  LED {i}: ({p[0]:7.2f}, {p[1]:7.2f}, {p[2]:7.2f}) mm "
-                  f"+- {np.linalg.norm(u):.2f} mm, spot residual {r:.3f} px")
+                  f"+- {np.linalg.norm(u):.2f} mm, spot residual {r:.3f} px, gain {g:.3f}")
     return 0

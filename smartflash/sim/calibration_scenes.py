@@ -152,6 +152,7 @@ class Look:
     flicker: float = 0.0          # per-frame relative spread of the room light (mains flicker)
     supersample: int = 3
     blur_px: float = 0.5
+    paper_lit: bool = False       # the lit LED also lights the paper (full drive: gain scenes)
 
 
 def _normalise(v: np.ndarray) -> np.ndarray:
@@ -213,6 +214,7 @@ class CalibrationScene:
         radii = np.linalg.norm(rig.positions_mm[:, :2], axis=1)
         self._ring_r = (float(radii.min()), float(radii.max()))
         self._traced: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._paper: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._ring: tuple[np.ndarray, np.ndarray] | None = None
 
     def _trace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -221,17 +223,19 @@ class CalibrationScene:
         if self._traced is None:
             rays = _subpixel_rays(self.camera, self.look.supersample).reshape(-1, 3)
             base = np.empty(len(rays), np.float32)
-            index, origins, dirs = [], [], []
+            index, origins, dirs, paper = [], [], [], []
             chunk = 1 << 18
             for start in range(0, len(rays), chunk):
                 part = rays[start:start + chunk].astype(float)
-                values, sel, o, d = self._shade_room(part)
+                values, sel, o, d, lit = self._shade_room(part)
                 base[start:start + chunk] = values
                 index.append(sel + start)
                 origins.append(o)
                 dirs.append(d)
+                paper.append((lit[0] + start, lit[1], lit[2]))
             self._traced = (base, np.concatenate(index), np.concatenate(origins),
                             np.concatenate(dirs))
+            self._paper = tuple(np.concatenate([p[i] for p in paper]) for i in range(3))
         return self._traced
 
     def render(self, led: int | None = None, room_scale: float = 1.0) -> np.ndarray:
@@ -245,14 +249,30 @@ class CalibrationScene:
             reflectance = self.mirror.reflectance if self.mirror is not None else 0.0
             lit = self._led_light(origins, dirs, led, values[index] / reflectance)
             values[index] = reflectance * lit
+        if led is not None and self.look.paper_lit:
+            self._light_paper(values, led)
         cam, s = self.camera, self.look.supersample
         out = values.reshape(cam.height, s, cam.width, s).mean(axis=(1, 3))
         if self.look.blur_px > 0:
             out = cv2.GaussianBlur(out, (0, 0), self.look.blur_px, borderType=cv2.BORDER_REFLECT)
         return out.astype(np.float32)
 
-    def _shade_room(self, rays: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _light_paper(self, values: np.ndarray, led: int) -> None:
+        """Add LED `led`'s light on the matte paper: rho * I * gain * cos^mu(off-axis) *
+        cos(incidence) / r^2 (inverse-square and Lambert's cosine law)."""
+        assert self._paper is not None
+        index, points, albedo = self._paper
+        rig = self.rig
+        to_led = rig.positions_mm[led] - points
+        r2 = np.sum(to_led ** 2, axis=1)
+        ldir = to_led / np.sqrt(r2)[:, None]
+        cos_in = np.clip(-(ldir @ self.pose.R[:, 2]), 0.0, None)
+        emission = np.clip(-(ldir @ rig.axes[led]), 0.0, None) ** rig.mu
+        values[index] += (albedo * rig.intensity * rig.gains[led] * emission * cos_in
+                          / r2).astype(np.float32)
+
+    def _shade_room(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                     np.ndarray, tuple[np.ndarray, ...]]:
         look, R, t = self.look, self.pose.R, self.pose.t
         n = R[:, 2]
         values = np.full(len(rays), look.table * look.ambient, np.float32)
@@ -268,7 +288,11 @@ class CalibrationScene:
         if paper.any():
             tex = _bilinear(self._texture, b[paper, 0] * self._ppm - 0.5,
                             b[paper, 1] * self._ppm - 0.5)
-            values[paper] = (look.ink + (look.paper - look.ink) * tex) * look.ambient
+            albedo = look.ink + (look.paper - look.ink) * tex
+            values[paper] = albedo * look.ambient
+        lit_paper: tuple[np.ndarray, ...] = (np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros(0))
+        if look.paper_lit and paper.any():
+            lit_paper = (np.flatnonzero(paper), hits[paper], albedo)
         sel = np.flatnonzero(window)
         origins, dirs = np.zeros((0, 3)), np.zeros((0, 3))
         if len(sel):
@@ -276,7 +300,7 @@ class CalibrationScene:
             values[sel] = 0.0
             sel, origins, dirs = sel[keep], origins[keep], dirs[keep]
             values[sel] = self.mirror.reflectance * self._environment(origins, dirs)
-        return values, sel, origins, dirs
+        return values, sel, origins, dirs, lit_paper
 
     def _mirror(self, rays: np.ndarray, front: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -521,6 +545,34 @@ def render_mirror_session(out_dir: str | os.PathLike[str], poses: int = 6,
                   mirror_poses=records,
                   views=[{"file": f"views/view-{k:02d}.{ext}", "board_to_camera": p.to_json()}
                          for k, p in enumerate(view_list)])
+    return out
+
+
+def render_gain_session(out_dir: str | os.PathLike[str], size: tuple[int, int] = DEFAULT_SIZE,
+                        image_format: str = "jpeg", seed: int = 0,
+                        spec: SessionSpec | None = None, distance_mm: float = 320.0) -> Path:
+    """The board with a white card in its window (a matte white plane) nearly frontal at
+    `distance_mm`, lit by each LED at full drive: DIR/ambient.*, DIR/0.* ... and DIR/rig.json
+    (true gains and board pose)."""
+    out = Path(out_dir)
+    if spec is None:
+        camera = CameraModel.canon_1200d(k1=-0.05, k2=0.05).scaled(*size)
+        spec = SessionSpec(camera=camera, rig=SimRig.ring(seed=seed))
+    look = replace(spec.look, paper_lit=True, ambient=0.15, supersample=2)
+    rng = np.random.default_rng(seed + 2)
+    tilt = np.radians(rng.uniform(3.0, 8.0))
+    phi = rng.uniform(0.0, 2 * np.pi)
+    axis = np.array([np.sin(tilt) * np.cos(phi), np.sin(tilt) * np.sin(phi), np.cos(tilt)])
+    centre = np.array([*np.array(spec.board.size_mm) / 2, 0.0])
+    pose = _pose_facing(axis, rng.uniform(-0.1, 0.1), centre, np.array([0, 0, distance_mm]))
+    scene = CalibrationScene(spec.camera, spec.board, pose, spec.rig, look=look)  # white card
+    ext = file_extension(image_format)
+    noise_rng = rng if spec.noise else None
+    for led in [None, *range(spec.rig.count)]:
+        image = spec.sensor.expose(scene.render(led), rng=noise_rng)
+        _write(out / f"{'ambient' if led is None else led}.{ext}", image, image_format)
+    spec.rig.save(out / "rig.json", spec.camera, board=asdict(spec.board),
+                  board_to_camera=pose.to_json(), paper_albedo=look.paper)
     return out
 
 
