@@ -228,3 +228,16 @@ def test_udevadm_verify_where_available():
     result = subprocess.run([udevadm, "verify", "--resolve-names=never", str(RULE)],
                             capture_output=True, text=True, timeout=30)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+@needs_systemd
+def test_service_hardening_keeps_exposure_low(tmp_path):
+    root = fake_root(tmp_path, UNITS)
+    result = subprocess.run(["systemd-analyze", "security", "--offline=yes", f"--root={root}",
+                             "--no-pager", "/etc/systemd/system/smartflash.service"],
+                            capture_output=True, text=True, timeout=60)
+    match = re.search(r"Overall exposure level for smartflash.service: ([\d.]+)", result.stdout)
+    if match is None and "--offline" in result.stderr:
+        pytest.skip("this systemd-analyze cannot score units offline")
+    assert match, result.stdout + result.stderr
+    assert float(match.group(1)) <= 2.5     # 1.7 as written; 10 is an unconfined service
