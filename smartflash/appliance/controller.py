@@ -328,7 +328,7 @@ class Controller:
             for warning in self.camera.configure(camera_settings(self.config)):
                 log.warning("camera: %s", warning)
         except CameraClaimedError as err:
-            self.camera_status = "held by other app"
+            self.camera_status = "in use by app"
             return err
         except CameraError as err:
             self.camera_status = "not connected"

@@ -42,8 +42,9 @@ class Notifier:
             return False
         try:
             with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
+                sock.setblocking(False)   # a stalled receiver must not stall the main loop
                 sock.connect(self._address)
-                sock.sendall(message.encode("utf-8"))
+                sock.send(message.encode("utf-8"))
         except OSError as err:
             log.warning("sd_notify %r failed: %s", message, err)
             return False

@@ -172,7 +172,8 @@ def error_page(message: str, action: str) -> Page:
         else:
             row = f"{row} {word}".strip()
     rows.append(row)
-    return text_page("ERROR", rows[:3] + ["", action])
+    rows = (rows[:3] + ["", "", ""])[:3]
+    return text_page("ERROR", [*rows, "", action])
 
 
 def with_toast(page: Page, text: str) -> Page:

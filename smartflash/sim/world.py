@@ -180,11 +180,12 @@ class SimWorld:
 
     def __init__(self, config: Config, out_dir: str | os.PathLike[str], *,
                  size: tuple[int, int] = (648, 432), scene: str = "sphere", poses: int = 6,
-                 seed: int = 0, record_frames: bool = True, **camera_kwargs: Any) -> None:
+                 seed: int = 0, record_frames: bool = True, factory: MockFactory | None = None,
+                 **camera_kwargs: Any) -> None:
         self.config = config
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
-        self.factory = MockFactory()
+        self.factory = factory or MockFactory()
         self.rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed)
         self.object_camera = build_simulated_camera(config, self.led_levels, scene=scene,
                                                     size=size, rig=self.rig, seed=seed,

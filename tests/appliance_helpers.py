@@ -1,0 +1,111 @@
+"""Shared pieces of the appliance tests: a small simulated rig and a quick solver double."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from smartflash.appliance.service import Appliance, build_appliance
+from smartflash.appliance.solving import SolveSummary
+from smartflash.core.atomic import atomic_write_json
+from smartflash.core.config import load_config
+from smartflash.pipeline.photometry.errors import SolveCancelled
+from smartflash.sim.world import SimWorld
+
+SIZE = (48, 32)
+
+
+def sphere_normals(h: int = 16, w: int = 24) -> np.ndarray:
+    y, x = np.mgrid[0:h, 0:w]
+    u, v = (x - w / 2) / (h / 2.2), -(y - h / 2) / (h / 2.2)
+    r2 = u * u + v * v
+    normal = np.zeros((h, w, 3), np.float32)
+    inside = r2 < 1
+    normal[inside] = np.stack([u, v, np.sqrt(np.clip(1 - r2, 0, 1))], -1)[inside]
+    return normal
+
+
+class QuickSolver:
+    """Stands in for the engine where its run time would dominate: writes a result file,
+    reports a preview and progress, honours cancel."""
+
+    def __init__(self, delay_s: float = 0.0) -> None:
+        self.delay_s = delay_s
+        self.calls = 0
+
+    def solve(self, session_dir: Path, count: int, progress, cancel: threading.Event,
+              on_preview) -> SolveSummary:
+        self.calls += 1
+        results = session_dir / "results"
+        on_preview(SolveSummary(results / "preview", sphere_normals(), ["preview"]))
+        for step in range(5):
+            if cancel.is_set():
+                raise SolveCancelled("solve cancelled")
+            progress(step / 5, f"step {step}")
+            time.sleep(self.delay_s)
+        atomic_write_json(results / "result.json", {"images": count})
+        return SolveSummary(results, sphere_normals(), ["fit 100%"])
+
+
+class FakeCalibration:
+    """What calibrate_lights returns: something with save(path)."""
+
+    def __init__(self, pose_dirs, intrinsics) -> None:
+        self.pose_dirs, self.intrinsics = pose_dirs, intrinsics
+
+    def save(self, path: Path) -> Path:
+        leds = [{"position_mm": [float(-45 * np.sin(a)), float(-45 * np.cos(a)), 45.0],
+                 "gain": 1.0} for a in np.arange(8) * np.pi / 4]
+        return atomic_write_json(path, {"version": 1, "K": self.intrinsics.K.tolist(),
+                                        "dist": [0.0] * 5, "leds": leds})
+
+
+def fake_calibrate(calls: list):
+    def calibrate(pose_dirs, intrinsics, board, progress):
+        calls.append(list(pose_dirs))
+        progress(0.5, "half way")
+        return FakeCalibration(pose_dirs, intrinsics)
+    return calibrate
+
+
+def make_rig(tmp_path: Path, factory, *, poses: int = 2, solver=None, calibrate=None,
+             exporter=None, size=SIZE, notifier=None) -> tuple[SimWorld, Appliance]:
+    from smartflash.appliance.locate import LightLocator
+
+    config = load_config()
+    world = SimWorld(config, tmp_path / "sim", size=size, poses=poses, factory=factory,
+                     record_frames=False, exposure_s=0.004)
+    world.write_intrinsics()
+    from smartflash.appliance.export import StickDetector
+
+    kwargs = {}
+    if calibrate is not None:
+        kwargs["locator"] = LightLocator(world.data_root, calibrate=calibrate)
+    if exporter is not None:
+        kwargs["exporter"] = exporter
+    appliance = build_appliance(config, world.camera, pin_factory=factory, oled=world.oled,
+                                data_root=world.data_root,
+                                detector=StickDetector(world.mountinfo, [world.media]),
+                                poses=poses, solver=solver or QuickSolver(),
+                                notifier=notifier, **kwargs)
+    return world, appliance
+
+
+def pump(controller, timeout_s: float = 20.0, until=None) -> None:
+    """Run the main loop here until `until()` (default: settled twice in a row)."""
+    deadline = time.monotonic() + timeout_s
+    calm = 0
+    while time.monotonic() < deadline:
+        controller.step(timeout=0.01)
+        if until is not None:
+            if until():
+                return
+            continue
+        calm = calm + 1 if controller.settled() else 0
+        if calm >= 3:
+            return
+    raise AssertionError(f"appliance did not settle in {timeout_s} s (state "
+                         f"{controller.state})")

@@ -1,0 +1,250 @@
+"""The appliance's flows on the simulated rig: capture -> solve -> result, busy presses,
+cancel, camera faults and their messages, calibration, export, systemd notifications."""
+
+from __future__ import annotations
+
+import socket
+import time
+from pathlib import Path
+
+import pytest
+from appliance_helpers import QuickSolver, fake_calibrate, make_rig, pump
+from ledcheck import all_low, max_simultaneous_on
+
+from smartflash.appliance.machine import mermaid_diagram
+from smartflash.appliance.notify import Notifier
+from smartflash.core.session import read_manifest, verify_session
+
+PINS = [27, 17, 22, 23, 4, 14, 15, 18]
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "state-machine.md"
+
+
+@pytest.fixture
+def rig(tmp_path, mock_factory):
+    made = []
+
+    def build(**kwargs):
+        world, appliance = make_rig(tmp_path, mock_factory, **kwargs)
+        made.append(appliance)
+        appliance.controller.start()
+        pump(appliance.controller)
+        return world, appliance.controller
+
+    yield build
+    for appliance in made:
+        appliance.controller.shutdown()
+        appliance.close()
+
+
+def test_shutter_captures_solves_and_shows_the_result(rig):
+    world, ctl = rig()
+    assert ctl.state == "idle" and ctl.camera_status == "connected"
+    assert ctl.last_page.lines[0] == "READY"
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "idle"
+    (session,) = ctl.store.sessions()
+    manifest = read_manifest(session)
+    assert manifest["status"] == "complete" and len(manifest["images"]) == 9
+    assert verify_session(session) == []
+    assert (session / "results" / "result.json").is_file()
+    assert ctl.last_page.lines[0].startswith("RESULT")
+    assert "fit 100%" in ctl.last_page.lines
+    assert max_simultaneous_on(world.factory, PINS) == 1
+    assert all_low(world.factory, PINS) and not ctl.ring.armed
+
+
+def test_mode_press_cycles_the_idle_pages(rig):
+    world, ctl = rig()
+    titles = []
+    for _ in range(3):
+        ctl.post("mode_press")
+        pump(ctl)
+        titles.append(ctl.last_page.lines[0])
+    assert titles == ["CONTROLS", "READY", "CONTROLS"]      # no result page before a result
+
+
+def test_presses_while_busy_are_ignored_with_feedback_and_hold_cancels(rig):
+    world, ctl = rig(solver=QuickSolver(delay_s=0.3))
+    ctl.post("shutter")
+    pump(ctl, until=lambda: ctl.state == "solving")
+    ctl.post("shutter")
+    pump(ctl, timeout_s=2.0,
+         until=lambda: any(line.startswith("Busy solving") for line in ctl.last_page.lines))
+    assert ctl.state == "solving" and len(ctl.store.sessions()) == 1
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "idle"
+    assert ctl.result is None and len(ctl.store.sessions()) == 1
+    assert not (ctl.store.sessions()[0] / "results" / "result.json").exists()
+
+
+def test_camera_held_by_another_program_is_named_and_recovers(rig):
+    world, ctl = rig()
+    world.camera.claimed = True
+    ctl.camera_open = False
+    ctl.camera_status = "not connected"
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "error"
+    assert "Another program holds" in ctl.last_page.lines[1]
+    assert all_low(world.factory, PINS)
+    world.camera.claimed = False
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "idle"
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "idle" and ctl.camera_status == "connected"
+
+
+def test_camera_unplugged_mid_cycle_keeps_the_partial_session(rig):
+    world, ctl = rig()
+    original = world.camera.capture
+    count = [0]
+
+    def unplug_after_three():
+        count[0] += 1
+        if count[0] == 4:
+            world.camera.unplugged = True
+        return original()
+
+    world.camera.capture = unplug_after_three
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "error"
+    assert ctl.error[0] == "Camera disconnected or asleep."
+    assert all_low(world.factory, PINS) and not ctl.ring.armed
+    (session,) = ctl.store.sessions()
+    assert read_manifest(session)["status"] == "incomplete"
+    assert verify_session(session) == []
+    world.camera.unplugged = False
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "idle"
+
+
+def test_calibration_guides_each_pose_and_saves_latest(rig):
+    calls = []
+    world, ctl = rig(calibrate=fake_calibrate(calls))
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "guiding" and ctl.last_page.lines[0] == "CALIBRATE pose 1/2"
+    world.tilt_mirror()
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "guiding" and ctl.last_page.lines[0] == "CALIBRATE pose 2/2"
+    world.tilt_mirror()
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "idle"
+    (dirs,) = calls
+    assert [d.name for d in dirs] == ["pose-0", "pose-1"]
+    for d in dirs:
+        names = sorted(p.name for p in d.iterdir() if p.suffix == ".jpg")
+        assert names == sorted(["ambient.jpg", *(f"{i}.jpg" for i in range(8))])
+    latest = ctl.calibration_file()
+    assert latest is not None and (latest.parent / f"{dirs[0].parent.name}.json").is_file()
+    assert ctl.last_page.lines[1].startswith("Calib: ")
+    assert "none" not in ctl.last_page.lines[1]
+    assert all_low(world.factory, PINS)
+
+
+def test_abandoned_calibration_returns_to_idle(rig):
+    world, ctl = rig(calibrate=fake_calibrate([]))
+    ctl.post("mode_hold")
+    pump(ctl)
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "idle" and ctl.calibration_file() is None
+
+
+def test_inserting_a_stick_exports_new_sessions(rig):
+    world, ctl = rig()
+    ctl.post("shutter")
+    pump(ctl)
+    world.insert_stick()
+    pump(ctl)
+    assert ctl.state == "idle"
+    (session,) = ctl.store.sessions()
+    assert read_manifest(session)["exports"][0]["verified"]
+    copied = world.stick_files() / "smartflash" / session.name
+    assert (copied / "0.jpg").read_bytes() == (session / "0.jpg").read_bytes()
+    assert "Exported 1 session(s)" in ctl.last_page.lines
+
+
+def test_stick_pulled_mid_copy_is_an_error_and_resumes(rig, tmp_path):
+    from smartflash.appliance.export import Exporter
+
+    class SlowExporter(Exporter):
+        def run(self, dirs, stick, *, present, progress, cancel):
+            def slow(done, total, label):
+                time.sleep(0.05)
+                progress(done, total, label)
+            return super().run(dirs, stick, present=present, progress=slow, cancel=cancel)
+
+    world, ctl = rig(exporter=SlowExporter(chunk_bytes=512))
+    ctl.post("shutter")
+    pump(ctl)
+    world.insert_stick()
+    pump(ctl, until=lambda: ctl.state == "exporting" and ctl.progress[0] > 0.2)
+    world.remove_stick()
+    pump(ctl)
+    assert ctl.state == "error" and ctl.error[1] == "Re-insert to resume"
+    names = [p.name for p in world.stick_files().rglob("*") if p.is_file()]
+    assert any(n.endswith(".part") for n in names)
+    ctl.post("mode_hold")
+    pump(ctl)
+    world.insert_stick()
+    pump(ctl)
+    assert ctl.state == "idle"
+    names = [p.name for p in world.stick_files().rglob("*") if p.is_file()]
+    assert not any(n.endswith(".part") for n in names)
+
+
+def test_broken_display_never_stops_the_appliance(rig):
+    world, ctl = rig()
+    world.oled.broken = True
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "idle" and not ctl.display.ok
+    world.oled.broken = False
+    ctl.post("mode_press")
+    pump(ctl)
+    assert ctl.display.ok
+
+
+def test_systemd_notifications(rig, tmp_path):
+    address = str(tmp_path / "notify.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(address)
+    server.settimeout(2.0)
+    try:
+        notifier = Notifier({"NOTIFY_SOCKET": address, "WATCHDOG_USEC": "200000"})
+        world, ctl = rig(notifier=notifier)
+        messages = []
+        server.setblocking(False)
+
+        def drain():
+            try:
+                while True:
+                    messages.append(server.recv(4096).decode())
+            except BlockingIOError:
+                pass
+
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            ctl.step(timeout=0.02)
+            drain()
+        ctl.shutdown()
+        drain()
+    finally:
+        server.close()
+    assert messages[0].startswith("READY=1\nSTATUS=ready")
+    assert messages.count("WATCHDOG=1") >= 3
+    assert "STATUS=idle; camera connected" in messages
+    assert messages[-1] == "STOPPING=1"
+
+
+def test_state_diagram_in_the_docs_is_current():
+    assert mermaid_diagram().strip() in DOCS.read_text(encoding="utf-8")

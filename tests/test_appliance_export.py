@@ -1,0 +1,182 @@
+"""Stick detection from mountinfo and the verified, resumable export."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import namedtuple
+from pathlib import Path
+
+import pytest
+
+from smartflash.appliance import export
+from smartflash.appliance.export import (
+    Exporter,
+    ExportError,
+    Mount,
+    StickDetector,
+    StickFullError,
+    StickRemovedError,
+    fat_safe_name,
+    parse_mountinfo,
+    pending_sessions,
+)
+from smartflash.core.atomic import sha256_file
+from smartflash.core.session import SessionStore, read_manifest, verify_session
+
+MOUNTINFO = """\
+22 1 179:2 / / rw,noatime shared:1 - ext4 /dev/mmcblk0p2 rw
+24 22 179:1 / /boot/firmware rw,relatime shared:3 - vfat /dev/mmcblk0p1 rw
+40 22 8:1 / /media/pi/MY\\040STICK rw,nosuid,nodev shared:20 master:1 - vfat /dev/sda1 rw
+"""
+
+
+def test_mountinfo_is_parsed_with_escapes_and_optional_fields():
+    mounts = parse_mountinfo(MOUNTINFO + "garbage line\n")
+    assert [m.mount_point for m in mounts] == [Path("/"), Path("/boot/firmware"),
+                                               Path("/media/pi/MY STICK")]
+    assert mounts[2] == Mount(Path("/media/pi/MY STICK"), "vfat", "/dev/sda1")
+
+
+def test_detector_finds_only_sticks_below_the_mount_roots(tmp_path):
+    table = tmp_path / "mountinfo"
+    table.write_text(MOUNTINFO)
+    found = StickDetector(table).find()
+    assert found is not None and found.mount_point == Path("/media/pi/MY STICK")
+    # the boot partition is vfat too, but not below a mount root
+    table.write_text(MOUNTINFO.splitlines(keepends=True)[1])
+    assert StickDetector(table).find() is None
+    assert StickDetector(tmp_path / "missing").find() is None
+    assert StickDetector(table, mount_roots=["/boot"]).find() is not None
+
+
+def test_fat_safe_names():
+    assert fat_safe_name("normal.png") == "normal.png"
+    assert fat_safe_name('a:b*c?"<>|.txt') == "a_b_c_____.txt"
+    assert fat_safe_name(".hidden") == "x.hidden"
+    assert len(fat_safe_name("x" * 300)) <= 255 - len(".part")
+
+
+def make_session(root: Path, n: int = 3, size: int = 5000, complete: bool = True) -> Path:
+    session = SessionStore(root).create()
+    for i in range(n):
+        session.add_image(f"{i}.jpg", os.urandom(size), i)
+    results = session.path / "results"
+    results.mkdir()
+    (results / "normal.npy").write_bytes(os.urandom(size))
+    if complete:
+        session.mark_complete()
+    return session.path
+
+
+@pytest.fixture
+def stick(tmp_path):
+    folder = tmp_path / "stick"
+    folder.mkdir()
+    return Mount(folder, "vfat", "/dev/sda1")
+
+
+def stick_files(stick: Mount) -> dict[str, Path]:
+    root = stick.mount_point
+    return {str(p.relative_to(root)): p for p in root.rglob("*") if p.is_file()}
+
+
+def test_export_copies_verifies_and_records(tmp_path, stick):
+    a = make_session(tmp_path / "data")
+    b = make_session(tmp_path / "data")
+    make_session(tmp_path / "data", complete=False)
+    sessions = SessionStore(tmp_path / "data").sessions()
+    seen = []
+    report = Exporter().run(sessions, stick, progress=lambda d, t, label: seen.append((d, t)))
+    assert sorted(report.sessions) == sorted([a.name, b.name])
+    files = stick_files(stick)
+    for folder in (a, b):
+        for record in read_manifest(folder)["images"]:
+            copy = files[f"smartflash/{folder.name}/{record['file']}"]
+            assert sha256_file(copy) == record["sha256"]
+        assert sha256_file(files[f"smartflash/{folder.name}/results/normal.npy"]) == \
+            sha256_file(folder / "results" / "normal.npy")
+        exports = read_manifest(folder)["exports"]
+        assert len(exports) == 1 and exports[0]["verified"] and exports[0]["files"] == 5
+        assert verify_session(folder) == []
+    assert not any(name.endswith(".part") for name in files)
+    assert seen[-1][0] == seen[-1][1] == report.bytes_copied
+    assert all(d1 <= d2 for (d1, _), (d2, _) in zip(seen, seen[1:], strict=False))
+    # nothing left to do; a second export copies nothing
+    assert pending_sessions(sessions) == []          # the incomplete one is never exported
+    again = Exporter().run(sessions, stick)
+    assert again.sessions == [] and again.files_copied == 0
+
+
+def test_pulled_stick_leaves_only_part_files_and_the_next_insert_resumes(tmp_path, stick):
+    folder = make_session(tmp_path / "data", n=4, size=300_000)
+    sessions = [folder]
+    present = [True]
+    copied = [0]
+
+    def pull_during_third_file(done, total, label):
+        copied[0] = done
+        if done > 2.5 * 300_000:
+            present[0] = False
+
+    with pytest.raises(StickRemovedError):
+        Exporter(chunk_bytes=64 * 1024).run(sessions, stick, present=lambda: present[0],
+                                            progress=pull_during_third_file)
+    files = stick_files(stick)
+    complete = [n for n in files if not n.endswith(".part")]
+    parts = [n for n in files if n.endswith(".part")]
+    assert len(complete) == 2 and len(parts) == 1
+    manifest = read_manifest(folder)
+    by_name = {r["file"]: r["sha256"] for r in manifest["images"]}
+    for name in complete:
+        assert sha256_file(files[name]) == by_name[Path(name).name]
+    assert manifest["exports"] == []            # not recorded: not complete
+    assert verify_session(folder) == []         # originals untouched
+    report = Exporter().run(sessions, stick)
+    assert report.files_skipped == 2 and report.files_copied == 4  # 2 images, npy, manifest
+    files = stick_files(stick)
+    assert not any(n.endswith(".part") for n in files)
+    assert read_manifest(folder)["exports"][0]["verified"]
+
+
+def test_a_damaged_original_is_refused(tmp_path, stick):
+    folder = make_session(tmp_path / "data")
+    (folder / "1.jpg").write_bytes(b"bit rot")
+    with pytest.raises(ExportError, match="checksum"):
+        Exporter().run([folder], stick)
+    files = stick_files(stick)
+    assert not any(n.endswith("1.jpg") for n in files)
+    assert read_manifest(folder)["exports"] == []
+
+
+def test_free_space_is_checked_before_copying(tmp_path, stick, monkeypatch):
+    folder = make_session(tmp_path / "data")
+    Vfs = namedtuple("Vfs", "f_bavail f_frsize")
+    monkeypatch.setattr(export.os, "statvfs", lambda path: Vfs(10, 4096))
+    with pytest.raises(StickFullError, match="MB free"):
+        Exporter().run([folder], stick)
+    assert stick_files(stick) == {}
+
+
+def test_symlinks_are_never_followed(tmp_path, stick):
+    folder = make_session(tmp_path / "data")
+    secret = tmp_path / "secret.txt"
+    secret.write_text("do not copy")
+    (folder / "results" / "link.txt").symlink_to(secret)
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    (stick.mount_point / "smartflash").symlink_to(outside)
+    with pytest.raises(ExportError, match="symlinks are never followed"):
+        Exporter().run([folder], stick)
+    assert list(outside.iterdir()) == []
+    (stick.mount_point / "smartflash").unlink()
+    Exporter().run([folder], stick)
+    assert not any("link.txt" in n for n in stick_files(stick))
+
+
+def test_delete_after_export_removes_only_verified_sessions(tmp_path, stick):
+    folder = make_session(tmp_path / "data")
+    report = Exporter(delete_after_export=True).run([folder], stick)
+    assert report.deleted == [folder.name] and not folder.exists()
+    copied = stick.mount_point / "smartflash" / folder.name
+    assert json.loads((copied / "session.json").read_text())["status"] == "complete"
