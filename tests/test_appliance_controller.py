@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
-from appliance_helpers import QuickSolver, fake_calibrate, make_rig, pump
+from test_appliance_helpers import QuickSolver, fake_calibrate, make_rig, pump
 from ledcheck import all_low, max_simultaneous_on
 
 from smartflash.appliance.machine import mermaid_diagram
