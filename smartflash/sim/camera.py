@@ -21,7 +21,13 @@ from typing import Any
 import numpy as np
 
 from smartflash.rig.camera_api import CameraError, CameraSettings, CapturedFile
-from smartflash.sim.camera_model import CameraModel, Sensor, encode_image, file_extension
+from smartflash.sim.camera_model import (
+    CameraModel,
+    Sensor,
+    encode_samples,
+    file_extension,
+    quantise,
+)
 from smartflash.sim.library import make_scene
 from smartflash.sim.render import Renderer
 from smartflash.sim.scenes import Scene
@@ -34,6 +40,7 @@ REFERENCE_APERTURE = 8.0
 REFERENCE_ISO = 100.0
 WEIGHT_STEPS = 50          # LED on-fractions are rounded to 1/50 of the exposure
 DEFAULT_CACHE_BYTES = 512 * 2 ** 20
+ENCODE_BAND_ROWS = 256
 
 
 def parse_shutter_speed(text: str) -> float:
@@ -201,14 +208,23 @@ class SimulatedCamera:
         return image
 
     def encode(self, linear: np.ndarray) -> bytes:
-        """Sensor (noise, exposure, ISO, aperture, saturation) then the configured encoder."""
-        if self.color and linear.ndim == 2:
-            linear = np.repeat(linear[..., None], 3, axis=2)
-        relative = (REFERENCE_APERTURE / self.aperture) ** 2
+        """Sensor (noise, exposure, ISO, aperture, saturation) then the configured encoder,
+        in row bands so that a full 18 MP frame needs little more than its own size."""
+        height, width = linear.shape[:2]
+        channels = 3 if (self.color or linear.ndim == 3) else 1
+        dtype = np.uint8 if self.image_format == "jpeg" else np.uint16
+        samples = np.empty((height, width, channels) if channels == 3 else (height, width),
+                           dtype)
+        relative = np.float32((REFERENCE_APERTURE / self.aperture) ** 2)
+        gain = self.iso / REFERENCE_ISO
         with self._lock:
-            signal = self.sensor.expose(linear * np.float32(relative), self.shutter_s,
-                                        self.iso / REFERENCE_ISO, self._rng)
-        return encode_image(signal, self.image_format, self.jpeg_quality)
+            for top in range(0, height, ENCODE_BAND_ROWS):
+                band = linear[top:top + ENCODE_BAND_ROWS]
+                if channels == 3 and band.ndim == 2:
+                    band = np.repeat(band[..., None], 3, axis=2)
+                signal = self.sensor.expose(band * relative, self.shutter_s, gain, self._rng)
+                samples[top:top + ENCODE_BAND_ROWS] = quantise(signal, self.image_format)
+        return encode_samples(samples, self.jpeg_quality)
 
     def _require_open(self) -> None:
         if not self._open:

@@ -141,12 +141,17 @@ class Sensor:
         if exposure_s <= 0 or gain <= 0:
             raise ValueError(f"exposure and gain must be positive, got {exposure_s}, {gain}")
         scale = self.full_well_e * exposure_s / self.reference_exposure_s
-        electrons = np.maximum(np.asarray(value, dtype=np.float32), 0.0) * np.float32(scale)
+        electrons = np.array(value, dtype=np.float32)     # a fresh array, worked in place
+        electrons *= np.float32(scale)
+        np.maximum(electrons, 0.0, out=electrons)
         if rng is not None:
-            sigma = np.sqrt(electrons + np.float32(self.read_noise_e ** 2))
-            electrons = electrons + sigma * rng.standard_normal(electrons.shape, dtype=np.float32)
-        signal = electrons * np.float32(gain / self.full_well_e)
-        return np.clip(signal, 0.0, 1.0).astype(np.float32, copy=False)
+            sigma = electrons + np.float32(self.read_noise_e ** 2)
+            np.sqrt(sigma, out=sigma)
+            noise = rng.standard_normal(electrons.shape, dtype=np.float32)
+            noise *= sigma
+            electrons += noise
+        electrons *= np.float32(gain / self.full_well_e)
+        return np.clip(electrons, 0.0, 1.0, out=electrons)
 
 
 def srgb_encode(linear: np.ndarray) -> np.ndarray:
@@ -165,39 +170,56 @@ def _to_bgr(image: np.ndarray) -> np.ndarray:
     return image[..., ::-1] if image.ndim == 3 else image
 
 
-def encode_jpeg(linear: np.ndarray, quality: int = 95) -> bytes:
-    """sRGB-encode a linear [0, 1] image (H x W grey or H x W x 3 RGB) and JPEG it.
+_LUT_BITS = 16
+# 8-bit sRGB code of each 16-bit linear level, as a camera's JPEG engine tabulates its curve.
+_SRGB8_LUT = np.round(srgb_encode(np.arange(2 ** _LUT_BITS) / (2 ** _LUT_BITS - 1)) * 255.0
+                      ).astype(np.uint8)
 
-    Chroma is kept at full resolution (4:4:4, as in a camera's finest JPEG setting) so that
-    colour edges survive the round trip to linear within quantisation.
+
+def quantise(linear: np.ndarray, image_format: str) -> np.ndarray:
+    """The stored samples of a linear [0, 1] image: 8-bit sRGB codes for "jpeg" (through a
+    16-bit lookup table), 16-bit linear codes for "linear" (so large frames can be quantised
+    band by band)."""
+    if image_format == "jpeg":
+        return _SRGB8_LUT[quantise(linear, "linear")]
+    if image_format == "linear":
+        return np.round(np.clip(linear, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    raise ValueError(f"image format must be one of {IMAGE_FORMATS}, got {image_format!r}")
+
+
+def encode_samples(samples: np.ndarray, quality: int = 95) -> bytes:
+    """JPEG (uint8 sRGB codes) or 16-bit PNG (uint16 linear codes) bytes of `quantise` output.
+
+    JPEG chroma is kept at full resolution (4:4:4, as in a camera's finest JPEG setting) so
+    that colour edges survive the round trip to linear within quantisation.
     """
-    data = np.round(srgb_encode(linear) * 255.0).astype(np.uint8)
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(_to_bgr(data)),
-                           [cv2.IMWRITE_JPEG_QUALITY, int(quality),
-                            cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
-                            cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444])
+    bgr = np.ascontiguousarray(_to_bgr(samples))
+    if samples.dtype == np.uint8:
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality),
+                                             cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
+                                             cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444])
+    elif samples.dtype == np.uint16:
+        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    else:
+        raise ValueError(f"samples must be uint8 or uint16, got {samples.dtype}")
     if not ok:
-        raise RuntimeError("OpenCV failed to encode a JPEG")
+        raise RuntimeError("OpenCV failed to encode the image")
     return buf.tobytes()
+
+
+def encode_jpeg(linear: np.ndarray, quality: int = 95) -> bytes:
+    """sRGB-encode a linear [0, 1] image (H x W grey or H x W x 3 RGB) and JPEG it."""
+    return encode_samples(quantise(linear, "jpeg"), quality)
 
 
 def encode_png16(linear: np.ndarray) -> bytes:
     """Write a linear [0, 1] image as a 16-bit PNG holding linear values (stands in for RAW)."""
-    data = np.round(np.clip(linear, 0.0, 1.0) * 65535.0).astype(np.uint16)
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(_to_bgr(data)),
-                           [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:
-        raise RuntimeError("OpenCV failed to encode a PNG")
-    return buf.tobytes()
+    return encode_samples(quantise(linear, "linear"))
 
 
 def encode_image(linear: np.ndarray, image_format: str, quality: int = 95) -> bytes:
     """Encode as "jpeg" (sRGB 8-bit) or "linear" (16-bit linear PNG)."""
-    if image_format == "jpeg":
-        return encode_jpeg(linear, quality)
-    if image_format == "linear":
-        return encode_png16(linear)
-    raise ValueError(f"image format must be one of {IMAGE_FORMATS}, got {image_format!r}")
+    return encode_samples(quantise(linear, image_format), quality)
 
 
 def file_extension(image_format: str) -> str:

@@ -23,6 +23,12 @@ SHADOW_EPS_MM = 1e-3
 _FACING_CAMERA = np.diag([1.0, -1.0, -1.0])
 
 
+def times(vectors: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """vectors (..., 3) @ matrix (3, 3) without BLAS: for millions of rows BLAS threads gain
+    nothing and stall on a busy machine, einsum's own loop does not."""
+    return np.einsum("...i,ij->...j", vectors, matrix)
+
+
 def rotation_xyz(rx_deg: float, ry_deg: float, rz_deg: float) -> np.ndarray:
     """R = Rz Ry Rx for angles (degrees) about the object's X, Y, Z axes."""
     ax, ay, az = np.radians([rx_deg, ry_deg, rz_deg])
@@ -114,18 +120,18 @@ class PosedScene:
         return self.pose.t
 
     def to_local(self, points: np.ndarray) -> np.ndarray:
-        return (points - self.pose.t) @ self.pose.R
+        return times(points - self.pose.t, self.pose.R)
 
     def intersect(self, rays: np.ndarray) -> Hit:
         origin = self.to_local(np.zeros(3))
-        dirs = rays @ self.pose.R
+        dirs = times(rays, self.pose.R)
         local = self._intersect_local(origin, dirs)
         mask = np.isfinite(local.s) & (local.s > 0)
         n = len(rays)
         albedo = np.zeros((n, 3) if self.channels == 3 else n)
         hit = Hit(mask, np.zeros((n, 3)), np.zeros((n, 3)), albedo)
         hit.points[mask] = rays[mask] * local.s[mask, None]
-        normals = local.normals[mask] @ self.pose.R.T
+        normals = times(local.normals[mask], self.pose.R.T)
         hit.normals[mask] = normals / np.linalg.norm(normals, axis=1, keepdims=True)
         hit.albedo[mask] = local.albedo[mask]
         return hit

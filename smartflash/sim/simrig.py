@@ -84,7 +84,7 @@ class SimRig:
 
     def emission(self, led: int, directions: np.ndarray) -> np.ndarray:
         """cos^mu anisotropy of LED `led` toward unit directions (..., 3) leaving the LED."""
-        c = np.clip(directions @ self.axes[led], 0.0, None)
+        c = np.clip(np.einsum("...i,i->...", directions, self.axes[led]), 0.0, None)
         return c if self.mu == 1.0 else np.power(c, self.mu)
 
     def to_rig(self, camera: CameraModel, **extra: Any) -> Rig:
