@@ -5,6 +5,7 @@ A reader (or a power cut) sees either the old file or the complete new one, neve
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -29,7 +30,8 @@ def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO],
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
-            os.fchmod(handle.fileno(), 0o644)  # mkstemp's 0600 would hide files from readers
+            with contextlib.suppress(PermissionError):  # FAT refuses modes its mount sets
+                os.fchmod(handle.fileno(), 0o644)  # mkstemp's 0600 would hide it from readers
             writer(handle)
             handle.flush()
             os.fsync(handle.fileno())
