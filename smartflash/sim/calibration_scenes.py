@@ -170,15 +170,16 @@ def _disc_hit(origins: np.ndarray, dirs: np.ndarray, centre: np.ndarray, normal:
 
 
 def _bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear samples of `image` at pixel coordinates (x, y), edges clamped."""
-    h, w = image.shape
-    x = np.clip(x, 0.0, w - 1.001)
-    y = np.clip(y, 0.0, h - 1.001)
-    x0, y0 = x.astype(np.intp), y.astype(np.intp)
-    fx, fy = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
-    top = image[y0, x0] * (1 - fx) + image[y0, x0 + 1] * fx
-    bottom = image[y0 + 1, x0] * (1 - fx) + image[y0 + 1, x0 + 1] * fx
-    return top * (1 - fy) + bottom * fy
+    """Bilinear samples of `image` at pixel coordinates (x, y), edges clamped (cv2.remap, fed
+    in rows of at most 32000 samples, its limit)."""
+    n = len(x)
+    width = 32000
+    rows = -(-n // width)
+    pad = rows * width - n
+    mx = np.pad(x.astype(np.float32), (0, pad)).reshape(rows, width)
+    my = np.pad(y.astype(np.float32), (0, pad)).reshape(rows, width)
+    out = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.ravel()[:n]
 
 
 @lru_cache(maxsize=2)

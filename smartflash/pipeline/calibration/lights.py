@@ -24,6 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.sparse import lil_matrix
 
 from smartflash.core.atomic import atomic_write_bytes, atomic_write_json
 from smartflash.core.frames import cv_to_photometric
@@ -199,15 +200,19 @@ def _analyse_pose(folder: Path, board: BoardSpec, detector: BoardDetector, K: np
     mask = window_mask(grey.shape, _window_polygon(board, pose, K, dist, inset_mm=1.0))
     if mask.sum() < 50:
         raise CalibrationError(f"{ambient_path}: mirror window not in the image")
+    ys, xs = np.nonzero(mask)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    crop = (slice(y0, y1), slice(x0, x1))     # only the window matters from here on
+    mask = mask[crop]
     ambient = read_linear(ambient_path)
-    _check_saturation(ambient, mask, ambient_path)
+    _check_saturation(ambient[crop], mask, ambient_path)
     diffs = []
     for path in led_paths:
         frame = read_linear(path)
         if frame.shape != ambient.shape:
             raise CalibrationError(f"{path}: size {frame.shape[::-1]} differs from ambient's")
-        _check_saturation(frame, mask, path)
-        diffs.append(frame - ambient)
+        _check_saturation(frame[crop], mask, path)
+        diffs.append(frame[crop] - ambient[crop])
     centre = pose.R @ board.window_centre_mm + pose.tvec
     radius = K[0, 0] * led_radius_mm / (2.0 * np.linalg.norm(centre))
     radius = float(np.hypot(radius, 0.7))
@@ -216,6 +221,8 @@ def _analyse_pose(folder: Path, board: BoardSpec, detector: BoardDetector, K: np
         found = [c for c in find_candidates(diffs[led], mask, radius)
                  if c.compact and c.size_ok(radius) and c.snr > 10 and
                  _exclusive(diffs, led, c)]
+        for c in found:
+            c.xy = c.xy + (x0, y0)
         candidates.append(found)
     return _Pose(folder, det, pose, led_paths, candidates, radius)
 
@@ -394,22 +401,41 @@ def _refine(poses: list[_Pose], obs: list[Observation], leds: dict[int, np.ndarr
             out.append((proj.reshape(-1, 2) - p.detection.image_points).ravel())
         return np.concatenate(out)
 
+    sparsity = _sparsity([len(p.detection) for p in poses], obs_pose, obs_led, n_led)
     sigma_c, sigma_s = 0.1, 0.1
     x = x0
     for _ in range(2):
         def fun(x: np.ndarray, sc: float = sigma_c, ss: float = sigma_s) -> np.ndarray:
             return np.concatenate([corner_residuals(x) / sc, spot_residuals(x).ravel() / ss])
-        result = least_squares(fun, x, method="trf", x_scale="jac")
+        result = least_squares(fun, x, method="trf", x_scale="jac", jac_sparsity=sparsity)
         x = result.x
         rc, rs = corner_residuals(x), spot_residuals(x)
         n_c, n_s = len(rc), rs.size
         sigma_c = max(float(np.sqrt(np.sum(rc ** 2) / max(n_c - 6 * n_pose, 1))), 1e-3)
         sigma_s = max(float(np.sqrt(np.sum(rs ** 2) / max(n_s - 3 * n_led, 1))), 1e-3)
-    J = result.jac
+    J = result.jac.toarray() if hasattr(result.jac, "toarray") else result.jac
     cov = np.linalg.pinv(J.T @ J) * (2 * result.cost / max(len(result.fun) - len(x), 1))
     pp, pos = split(x)
     sig = np.sqrt(np.clip(np.diag(cov)[6 * n_pose:], 0.0, None)).reshape(n_led, 3)
     return pp, pos, sig, spot_residuals(x)
+
+
+def _sparsity(corners: list[int], obs_pose: np.ndarray, obs_led: np.ndarray,
+              n_led: int) -> lil_matrix:
+    """Which parameters each residual depends on: the corners of pose k on pose k's six, a
+    spot on its pose's six and its LED's three (lets least_squares difference in groups)."""
+    n_pose = len(corners)
+    rows = 2 * sum(corners) + 2 * len(obs_pose)
+    pattern = lil_matrix((rows, 6 * n_pose + 3 * n_led), dtype=int)
+    row = 0
+    for k, count in enumerate(corners):
+        pattern[row:row + 2 * count, 6 * k:6 * k + 6] = 1
+        row += 2 * count
+    for k, led in zip(obs_pose, obs_led, strict=True):
+        pattern[row:row + 2, 6 * k:6 * k + 6] = 1
+        pattern[row:row + 2, 6 * n_pose + 3 * led:6 * n_pose + 3 * led + 3] = 1
+        row += 2
+    return pattern
 
 
 def calibrate_lights(pose_dirs: Sequence[str | os.PathLike[str]], intrinsics: Intrinsics,
