@@ -34,7 +34,12 @@ from smartflash.rig.camera_api import (
     CameraSettings,
     CapturedFile,
 )
-from smartflash.sim.calibration_scenes import CalibrationScene, PrintedBoard, mirror_poses
+from smartflash.sim.calibration_scenes import (
+    CalibrationScene,
+    Mirror,
+    PrintedBoard,
+    mirror_poses,
+)
 from smartflash.sim.camera import SimulatedCamera, build_simulated_camera
 from smartflash.sim.simrig import SimRig
 
@@ -248,7 +253,7 @@ class SimWorld:
         if self._poses is None:
             self._poses = mirror_poses(model, self.rig, self.board, self.poses_count, self.seed)
         self.pose = (self.pose + 1) % len(self._poses)
-        scene = CalibrationScene(model, self.board, self._poses[self.pose], self.rig)
+        scene = CalibrationScene(model, self.board, self._poses[self.pose], self.rig, Mirror())
         camera = SimulatedCamera(self.object_camera.scene, self.rig, self.led_levels, model,
                                  image_format=self.object_camera.image_format,
                                  seed=self.seed + 100 + self.pose, color=False,
