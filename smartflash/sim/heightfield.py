@@ -41,6 +41,11 @@ class Probe:
     slope: np.ndarray | float
     tops: list[tuple[float, np.ndarray]] = field(default_factory=list)
 
+    def take(self, which: np.ndarray) -> Probe:
+        """The probe of the points `which`."""
+        slope = self.slope[which] if isinstance(self.slope, np.ndarray) else self.slope
+        return Probe(self.h[which], slope, [(reach, top[which]) for reach, top in self.tops])
+
 
 @dataclass
 class Surface:
@@ -91,12 +96,14 @@ def _safe_step(f: Surface, pr: Probe, z: np.ndarray, g: np.ndarray, dz: np.ndarr
             for reach, top in pr.tops:
                 fall = np.minimum(reach * inv_dxy, (z - top) / -dz)
                 best = np.where(z > top, np.maximum(best, fall), best)
-        else:                       # rising rays cascade: clear of one reach, higher for the next
-            cleared = np.zeros_like(step)
+        else:
+            # Rising rays cascade: beyond the horizontal distance already known clear the ray
+            # is higher than where it is now, so it may clear the next, larger reach.
+            cleared = np.minimum(step * dxy, 1e9)
             alive = np.ones(len(step), bool)
             for reach, top in pr.tops:
                 alive &= z + rise * cleared > top
-                cleared = np.where(alive, reach, cleared)
+                cleared = np.where(alive, np.maximum(cleared, reach), cleared)
             best = cleared * inv_dxy
     return np.maximum(step, np.nan_to_num(best, posinf=1e9))
 
@@ -162,15 +169,23 @@ class HeightFieldScene(PosedScene):
         albedo[hit] = colour
         return LocalHit(s, normals, albedo)
 
-    def _occluded_local(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
-        f = self._field()
-        hx, hy = f.gradient(points[:, 0], points[:, 1])
+    def _prepare_local(self, points: np.ndarray) -> Starts:
+        """Shadow rays start a hair above the surface, along its normal; the probe there is
+        the same for every LED, so it is taken once."""
+        hx, hy = self._field().gradient(points[:, 0], points[:, 1])
         normal = np.stack([-hx, -hy, np.ones(len(points))], axis=1)
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        start = points + normal * SHADOW_LIFT_MM
+        lifted = points + normal * SHADOW_LIFT_MM
+        return Starts(lifted, self._field().probe(lifted[:, 0], lifted[:, 1]))
+
+    def _occluded_local(self, starts: Starts | np.ndarray, targets: np.ndarray) -> np.ndarray:
+        f = self._field()
+        if not isinstance(starts, Starts):
+            starts = self._prepare_local(starts)
+        start = starts.points
         d = targets - start
         # The ray is free once it is above the highest point, off the footprint or at the LED.
-        end = np.ones(len(points))
+        end = np.ones(len(start))
         with np.errstate(divide="ignore", invalid="ignore"):
             up = d[:, 2] > 0
             end[up] = np.minimum(end[up], (f.h_max - start[up, 2]) / d[up, 2])
@@ -178,22 +193,24 @@ class HeightFieldScene(PosedScene):
                 leave = (np.sign(d[:, axis]) * half - start[:, axis]) / d[:, axis]
                 end = np.where(np.isfinite(leave) & (d[:, axis] != 0), np.minimum(end, leave),
                                end)
-        blocked = np.zeros(len(points), bool)
+        blocked = np.zeros(len(start), bool)
         dxy_all = np.hypot(d[:, 0], d[:, 1])
         # Rays that rise faster than the steepest slope can never meet the surface again.
         idx = np.flatnonzero((f.slope * dxy_all - d[:, 2] > 0) & (end > 0))
         st, d, end, dxy = start[idx], d[idx], end[idx], dxy_all[idx]
+        pr = starts.probe.take(idx)
         dz = d[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             inv_dxy = np.where(dxy > 0, 1.0 / dxy, np.inf)
             rise = np.where(dxy > 0, dz * inv_dxy, np.sign(dz) * 1e9)
         cur = np.zeros(idx.size)
         falling = bool(np.any(dz <= 0))
-        for _ in range(MAX_STEPS):
+        for step_no in range(MAX_STEPS):
             if idx.size == 0:
                 break
             p = st + d * cur[:, None]
-            pr = f.probe(p[:, 0], p[:, 1])
+            if step_no:
+                pr = f.probe(p[:, 0], p[:, 1])
             g = p[:, 2] - pr.h
             hit = g < SHADOW_TOL_MM
             blocked[idx[hit]] = True
@@ -204,6 +221,20 @@ class HeightFieldScene(PosedScene):
             idx, cur, st, d, end, dz, dxy, inv_dxy, rise = (
                 a[keep] for a in (idx, cur, st, d, end, dz, dxy, inv_dxy, rise))
         return blocked
+
+
+@dataclass
+class Starts:
+    """Shadow-ray start points (n, 3) and the probe taken there; indexable like an array."""
+
+    points: np.ndarray
+    probe: Probe
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def __getitem__(self, which: np.ndarray) -> Starts:
+        return Starts(self.points[which], self.probe.take(which))
 
 
 _REMAP_COLS = 4096

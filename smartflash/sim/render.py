@@ -86,44 +86,61 @@ def scene_light_directions(scene: Scene, rig: SimRig) -> np.ndarray:
     return light_vectors(scene.centre_mm[None], rig)[:, 0].astype(float)
 
 
+class ShadingPoints:
+    """The lit-side facts of a set of hits that do not depend on the LED: masked points,
+    normals, albedo, view directions and the scene's shadow tester for them."""
+
+    def __init__(self, scene: Scene, hit: Hit) -> None:
+        self.scene, self.hit = scene, hit
+        m = hit.mask
+        self.points, self.normals, self.albedo = hit.points[m], hit.normals[m], hit.albedo[m]
+        self.tester = scene.shadow_tester(self.points)
+        self.view = (-self.points / np.linalg.norm(self.points, axis=1, keepdims=True)
+                     if scene.specular is not None else None)
+
+    def shade(self, rig: SimRig, led: int, light_model: str = "near") -> np.ndarray:
+        """Linear values (n,) or (n, 3) of the masked hits under LED `led` at drive 1."""
+        if light_model not in LIGHT_MODELS:
+            raise ValueError(f"light model must be one of {LIGHT_MODELS}, got {light_model!r}")
+        p, n = self.points, self.normals
+        led_pos = rig.positions_mm[led]
+        if light_model == "near":
+            v = led_pos - p
+            r2 = np.einsum("ij,ij->i", v, v)
+            ldir = v / np.sqrt(r2)[:, None]
+            e = rig.intensity * rig.gains[led] * rig.emission(led, -ldir) / r2
+            targets = led_pos
+        else:
+            v = led_pos - self.scene.centre_mm
+            r2 = float(v @ v)
+            ldir = np.broadcast_to(v / np.sqrt(r2), p.shape)
+            e = np.full(len(p), rig.intensity * rig.gains[led]
+                        * rig.emission(led, -ldir[:1])[0] / r2)
+            targets = p + ldir * DISTANT_RANGE_MM
+        cos = np.clip(np.einsum("ij,ij->i", n, ldir), 0.0, None)
+        lit = np.flatnonzero(cos > 0)
+        cos[lit[self.tester(targets, lit)]] = 0.0        # cast shadows
+        irradiance = e * cos
+        spec = None
+        if self.view is not None and self.scene.specular is not None:
+            half = ldir + self.view
+            half /= np.linalg.norm(half, axis=1, keepdims=True)
+            lobe = np.power(np.clip(np.einsum("ij,ij->i", n, half), 0.0, None),
+                            self.scene.specular.shininess)
+            spec = self.scene.specular.ks * lobe * irradiance
+        if self.albedo.ndim == 2:
+            value = self.albedo * irradiance[:, None]
+            return value if spec is None else value + spec[:, None]
+        value = self.albedo * irradiance
+        return value if spec is None else value + spec
+
+
 def shade(scene: Scene, rig: SimRig, hit: Hit, led: int, light_model: str = "near") -> np.ndarray:
-    """Linear value (n,) or (n, 3) at each hit of LED `led` at drive level 1 (see module doc)."""
-    if light_model not in LIGHT_MODELS:
-        raise ValueError(f"light model must be one of {LIGHT_MODELS}, got {light_model!r}")
+    """Linear value at every hit (zeros where the mask is off) of LED `led` at drive level 1
+    (see the module docstring)."""
     out = np.zeros(hit.albedo.shape, dtype=np.float32)
-    m = hit.mask
-    if not np.any(m):
-        return out
-    p, n = hit.points[m], hit.normals[m]
-    led_pos = rig.positions_mm[led]
-    if light_model == "near":
-        v = led_pos - p
-        r2 = np.einsum("ij,ij->i", v, v)
-        ldir = v / np.sqrt(r2)[:, None]
-        e = rig.intensity * rig.gains[led] * rig.emission(led, -ldir) / r2
-        targets = np.broadcast_to(led_pos, p.shape)
-    else:
-        v = led_pos - scene.centre_mm
-        r2 = float(v @ v)
-        ldir = np.broadcast_to(v / np.sqrt(r2), p.shape)
-        e = np.full(len(p), rig.intensity * rig.gains[led] * rig.emission(led, -ldir[:1])[0] / r2)
-        targets = p + ldir * DISTANT_RANGE_MM
-    cos = np.clip(np.einsum("ij,ij->i", n, ldir), 0.0, None)
-    lit = cos > 0
-    visible = np.zeros(len(p), bool)
-    visible[lit] = ~scene.occluded(p[lit], targets[lit])
-    irradiance = e * cos * visible
-    albedo = hit.albedo[m]
-    value = albedo * (irradiance[:, None] if albedo.ndim == 2 else irradiance)
-    if scene.specular is not None:
-        view = -p / np.linalg.norm(p, axis=1, keepdims=True)
-        half = ldir + view
-        half /= np.linalg.norm(half, axis=1, keepdims=True)
-        lobe = scene.specular.ks * np.power(
-            np.clip(np.einsum("ij,ij->i", n, half), 0.0, None), scene.specular.shininess)
-        spec = lobe * irradiance
-        value = value + (spec[:, None] if albedo.ndim == 2 else spec)
-    out[m] = value
+    if np.any(hit.mask):
+        out[hit.mask] = ShadingPoints(scene, hit).shade(rig, led, light_model)
     return out
 
 
@@ -140,7 +157,7 @@ class Renderer:
         self.scene, self.rig, self.camera = scene, rig, camera
         self.ambient, self.light_model, self.band_rows = ambient, light_model, band_rows
         self._use_basis = camera.width * camera.height <= basis_max_pixels
-        self._hit: Hit | None = None
+        self._shading: ShadingPoints | None = None
         self._basis: dict[int, np.ndarray] = {}
 
     @property
@@ -148,16 +165,18 @@ class Renderer:
         hw = (self.camera.height, self.camera.width)
         return hw + (3,) if self.scene.channels == 3 else hw
 
-    def _full_hit(self) -> Hit:
-        if self._hit is None:
-            self._hit = trace(self.scene, self.camera)
-        return self._hit
+    def _points(self) -> ShadingPoints:
+        if self._shading is None:
+            self._shading = ShadingPoints(self.scene, trace(self.scene, self.camera))
+        return self._shading
 
     def led_image(self, led: int) -> np.ndarray:
         """Image of LED `led` alone at drive level 1, no ambient (cached)."""
         if led not in self._basis:
-            self._basis[led] = shade(self.scene, self.rig, self._full_hit(), led,
-                                     self.light_model).reshape(self.shape)
+            pts = self._points()
+            out = np.zeros(pts.hit.albedo.shape, dtype=np.float32)
+            out[pts.hit.mask] = pts.shade(self.rig, led, self.light_model)
+            self._basis[led] = out.reshape(self.shape)
         return self._basis[led]
 
     def _check(self, weights: Sequence[float]) -> np.ndarray:
@@ -171,7 +190,7 @@ class Renderer:
         w = self._check(weights)
         if not self._use_basis:
             return self._render_bands(w)
-        hit = self._full_hit()
+        hit = self._points().hit
         out = (self.ambient * hit.albedo).astype(np.float32).reshape(self.shape)
         for led in np.flatnonzero(w):
             out += np.float32(w[led]) * self.led_image(int(led))
@@ -183,9 +202,10 @@ class Renderer:
             rows = slice(top, min(top + self.band_rows, self.camera.height))
             hit = trace(self.scene, self.camera, rows)
             band = (self.ambient * hit.albedo).astype(np.float32)
+            pts = ShadingPoints(self.scene, hit)
             for led in np.flatnonzero(w):
-                band += np.float32(w[led]) * shade(self.scene, self.rig, hit, int(led),
-                                                   self.light_model)
+                band[hit.mask] += np.float32(w[led]) * pts.shade(self.rig, int(led),
+                                                                 self.light_model)
             out[rows] = band.reshape((rows.stop - rows.start,) + self.shape[1:])
         return out
 

@@ -77,6 +77,9 @@ class Specular:
     shininess: float = 60.0
 
 
+ShadowTester = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
 class Scene(Protocol):
     """What the renderer needs of a scene (implemented by `PosedScene`)."""
 
@@ -90,6 +93,8 @@ class Scene(Protocol):
     def intersect(self, rays: np.ndarray) -> Hit: ...
 
     def occluded(self, points: np.ndarray, target: np.ndarray) -> np.ndarray: ...
+
+    def shadow_tester(self, points: np.ndarray) -> ShadowTester: ...
 
 
 @dataclass
@@ -105,8 +110,8 @@ class LocalHit:
 class PosedScene:
     """Base of all scenes: pose handling, transforms, the `Scene` interface of the renderer.
 
-    Subclasses implement `_intersect_local(origin, dirs)` and `_occluded_local(points, target)`
-    in the object frame.
+    Subclasses implement `_intersect_local(origin, dirs)` and `_occluded_local(points, targets)`
+    in the object frame (points as `_prepare_local` left them).
     """
 
     pose: Pose
@@ -139,10 +144,27 @@ class PosedScene:
     def occluded(self, points: np.ndarray, target: np.ndarray) -> np.ndarray:
         """(n,) True where the segment from each camera-frame point to its target (3,) or
         (n, 3) meets the object."""
-        if len(points) == 0:
-            return np.zeros(0, bool)
-        targets = np.broadcast_to(target, points.shape)
-        return self._occluded_local(self.to_local(points), self.to_local(targets))
+        return self.shadow_tester(points)(target, np.arange(len(points)))
+
+    def shadow_tester(self, points: np.ndarray) -> ShadowTester:
+        """`occluded` for fixed surface points and many lights: the per-point work (frame
+        change, offsets) is done once. The tester takes a target (3,) or (n, 3) in the camera
+        frame and the indices of the points to test."""
+        prepared = self._prepare_local(self.to_local(points))
+
+        def blocked(target: np.ndarray, which: np.ndarray) -> np.ndarray:
+            if len(which) == 0:
+                return np.zeros(0, bool)
+            local = self.to_local(np.asarray(target, dtype=float))
+            if local.ndim == 2:
+                local = local[which]
+            return self._occluded_local(prepared[which],
+                                        np.broadcast_to(local, (len(which), 3)))
+
+        return blocked
+
+    def _prepare_local(self, points: np.ndarray) -> np.ndarray:
+        return points
 
     def _intersect_local(self, origin: np.ndarray, dirs: np.ndarray) -> LocalHit:
         raise NotImplementedError
