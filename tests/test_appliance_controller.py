@@ -8,8 +8,8 @@ import time
 from pathlib import Path
 
 import pytest
-from test_appliance_helpers import QuickSolver, fake_calibrate, make_rig, pump
 from ledcheck import all_low, max_simultaneous_on
+from test_appliance_helpers import QuickSolver, fake_calibrate, make_rig, pump
 
 from smartflash.appliance.machine import mermaid_diagram
 from smartflash.appliance.notify import Notifier

@@ -56,5 +56,15 @@ def describe(err: BaseException) -> tuple[str, str]:
     if isinstance(cause, LedSafetyError):
         return f"LED safety: {cause}", ACK
     if isinstance(err, SessionError):
-        return f"Storage: {err}", ACK
-    return f"{type(err).__name__}: {err}", ACK
+        return f"Storage: {_tail(err)}", ACK
+    if type(err).__name__ == "CalibrationError":
+        return f"Calibration failed: {_tail(err)}", "Hold MODE; try again"
+    if type(err).__name__ == "SolveInputError":
+        return f"Solve failed: {_tail(err)}", ACK
+    return f"{type(err).__name__}: {_tail(err)}", ACK
+
+
+def _tail(err: BaseException) -> str:
+    """The part of a "<file>: <problem>" message that fits a 21-column screen (the whole
+    message goes to the log)."""
+    return str(err).rsplit(": ", 1)[-1]

@@ -1,0 +1,102 @@
+"""`smartflash run --simulate` end to end: the real capture, the real photometric engine, the
+real light calibration, the verified export, the OLED frames and GIF."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from smartflash.cli import main
+from smartflash.core.atomic import sha256_file
+from smartflash.core.config import load_config
+from smartflash.core.session import read_manifest, verify_session
+from smartflash.sim.camera_model import CameraModel
+from smartflash.sim.library import make_scene
+from smartflash.sim.render import ground_truth
+from smartflash.sim.simrig import SimRig
+from smartflash.sim.world import ScriptError, demo_script, parse_script
+
+
+def run(tmp_path, script: str, size: str = "96x64", poses: int = 2) -> tuple[int, str]:
+    return main(["run", "--simulate", "--out", str(tmp_path), "--size", size,
+                 "--poses", str(poses), "--script", script, "--timeout", "60"])
+
+
+def check_export(tmp_path, session) -> None:
+    copy = tmp_path / "media" / "SMARTSTICK" / "smartflash" / session.name
+    for record in read_manifest(session)["images"]:
+        assert sha256_file(copy / record["file"]) == record["sha256"]
+    assert sha256_file(copy / "results" / "normal.npy") == \
+        sha256_file(session / "results" / "normal.npy")
+    assert not list(copy.rglob("*.part"))
+    assert read_manifest(session)["exports"][0]["verified"]
+
+
+def test_capture_solve_export_with_the_real_engine(tmp_path, capsys):
+    code = run(tmp_path, "wait:idle,press:shutter,wait:idle,insert:stick,wait:idle")
+    out = capsys.readouterr().out
+    assert code == 0
+    (session,) = (tmp_path / "data" / "sessions").iterdir()
+    assert verify_session(session) == []
+    normal = np.load(session / "results" / "normal.npy")
+    assert normal.shape == (64, 96, 3)
+    truth = ground_truth(make_scene("sphere", distance_mm=load_config().rig.working_distance_mm),
+                         CameraModel.canon_1200d().scaled(96, 64))
+    solved = np.linalg.norm(normal, axis=2) > 0.5
+    assert (solved & truth.mask).sum() > 0.95 * truth.mask.sum()
+    # A sphere, not noise: with nominal (uncalibrated, gain-blind) lights all within 10 degrees
+    # of the view axis the absolute error is large, but the shape is there.
+    m = solved & truth.mask
+    angle = np.degrees(np.arccos(np.clip(np.sum(normal * truth.normal, axis=2), -1, 1)))[m]
+    assert np.median(angle) < 25.0
+    for axis in (0, 1):
+        assert np.corrcoef(normal[m][:, axis], truth.normal[m][:, axis])[0, 1] > 0.9
+    preview = np.load(session / "results" / "preview" / "normal.npy")
+    assert preview.shape == (16, 24, 3)
+    assert len((session / "lights.txt").read_text().splitlines()) == 8
+    check_export(tmp_path, session)
+    frames = sorted((tmp_path / "oled").glob("frame-*.png"))
+    gif = Image.open(tmp_path / "oled.gif")
+    assert gif.n_frames == len(frames) >= 8
+    assert f"results:        {session / 'results'}" in out
+    assert f"OLED animation: {tmp_path / 'oled.gif'}" in out
+
+
+@pytest.mark.slow
+def test_calibrate_then_capture_uses_the_calibrated_leds(tmp_path):
+    script = ",".join(["wait:idle", "hold:mode", "wait:guiding", "tilt:mirror", "press:shutter",
+                       "wait:guiding", "tilt:mirror", "press:shutter", "wait:idle",
+                       "place:object", "press:shutter", "wait:idle"])
+    assert run(tmp_path, script, size="648x432", poses=2) == 0
+    latest = json.loads((tmp_path / "data" / "calibration" / "latest.json").read_text())
+    found = np.array([led["position_mm"] for led in latest["leds"]])
+    truth = SimRig.from_config(load_config().rig, count=8, seed=0).positions_mm
+    assert np.linalg.norm(found - truth, axis=1).max() < 3.0
+    (session,) = (tmp_path / "data" / "sessions").iterdir()
+    result = json.loads((session / "results" / "result.json").read_text())
+    lights = np.loadtxt(session / "lights.txt")
+    centre = np.array([0.0, 0.0, load_config().rig.working_distance_mm])
+    v = found - centre
+    expected = v / np.linalg.norm(v, axis=1, keepdims=True) * np.array([1, -1, -1])
+    assert np.allclose(lights, expected, atol=1e-5)
+    assert result["solved_pixels"] > 0
+
+
+def test_scripts_are_checked_before_anything_runs(tmp_path):
+    with pytest.raises(ScriptError, match="unknown action"):
+        parse_script("press:shutter,jump:high")
+    with pytest.raises(ScriptError, match="press takes one of"):
+        parse_script("press:lens")
+    assert parse_script(" press:shutter , wait:idle,") == [("press", "shutter"),
+                                                          ("wait", "idle")]
+    demo = parse_script(demo_script(3))
+    assert demo.count(("tilt", "mirror")) == 3 and ("insert", "stick") in demo
+    assert run(tmp_path, "press:nothing") == 2
+    assert not (tmp_path / "oled").exists()
+
+
+def test_a_script_that_waits_for_the_wrong_state_fails(tmp_path):
+    assert run(tmp_path, "wait:idle,unplug:camera,press:shutter,wait:idle") == 1
