@@ -115,6 +115,16 @@ def test_led_positions_and_light_directions(session, lights):
     assert steps[-1] == 1.0 and steps == sorted(steps)
 
 
+def test_coplanar_refinement_puts_leds_in_one_plane(session, intrinsics):
+    out, truth = session
+    result = calibrate_lights(sorted(out.glob("pose-*"))[:4], intrinsics, BoardSpec(),
+                              coplanar=True)
+    pos = result.positions_mm
+    centred = pos - pos.mean(axis=0)
+    assert np.linalg.svd(centred)[1][2] < 1e-6            # exactly planar
+    assert np.linalg.norm(pos - _true_positions(truth), axis=1).max() < 3.0
+
+
 def test_result_file_and_lights_txt(tmp_path, session, lights):
     _, truth = session
     result, _ = lights

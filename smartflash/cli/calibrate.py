@@ -47,6 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     lights.add_argument("--gains", metavar="DIR",
                         help="folder with ambient.* and one image per LED of the board (its "
                              "white paper) at full LED drive: measure relative gains")
+    lights.add_argument("--coplanar", action="store_true",
+                        help="hold the LEDs in one plane in the joint refinement")
     lights.add_argument("--led-radius-mm", type=float, default=2.5,
                         help="radius of an LED's emitting area (default 2.5)")
     lights.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
@@ -99,7 +101,7 @@ def run_lights(args: argparse.Namespace) -> int:
         spec = spec_from_config(config)
         intrinsics = Intrinsics.load(args.intrinsics)
         result = calibrate_lights(args.poses, intrinsics, spec,
-                                  led_radius_mm=args.led_radius_mm)
+                                  led_radius_mm=args.led_radius_mm, coplanar=args.coplanar)
         target = args.target_mm or (0.0, 0.0, float(config.rig.working_distance_mm))
         if args.gains:
             if result.positions_mm is None:

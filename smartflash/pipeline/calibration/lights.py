@@ -23,8 +23,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
 
 from smartflash.core.atomic import atomic_write_bytes, atomic_write_json
 from smartflash.core.frames import cv_to_photometric
@@ -48,6 +46,7 @@ from smartflash.pipeline.calibration.images import (
     read_linear,
 )
 from smartflash.pipeline.calibration.intrinsics import Intrinsics
+from smartflash.pipeline.calibration.refine import RefineInput, refine
 from smartflash.pipeline.calibration.spots import SpotCandidate, find_candidates, window_mask
 
 CALIBRATION_VERSION = 1
@@ -355,96 +354,15 @@ def _intersect_all(poses: list[_Pose], obs: list[Observation], K: np.ndarray, di
     return out
 
 
-def _refine(poses: list[_Pose], obs: list[Observation], leds: dict[int, np.ndarray],
-            K: np.ndarray, dist: np.ndarray, board: BoardSpec
-            ) -> tuple[list[PlanePose], np.ndarray, np.ndarray, np.ndarray]:
-    """Joint LM refinement of board poses and LED positions; returns refined poses, positions
-    (N, 3), their 1-sigma (N, 3) and per-observation spot residual vectors (px)."""
-    n_pose, n_led = len(poses), len(leds)
-    led_ids = sorted(leds)
-    col = {led: i for i, led in enumerate(led_ids)}
-    rays = pixel_rays(np.array([o.xy for o in obs]), K, dist)
-    obs_pose = np.array([o.pose for o in obs])
-    obs_led = np.array([col[o.led] for o in obs])
-    focal = float(np.sqrt(K[0, 0] * K[1, 1]))
-    x0 = np.concatenate([np.concatenate([p.pose.rvec, p.pose.tvec]) for p in poses]
-                        + [leds[i] for i in led_ids])
-
-    def split(x: np.ndarray) -> tuple[list[PlanePose], np.ndarray]:
-        pp = [PlanePose(x[6 * k:6 * k + 3], x[6 * k + 3:6 * k + 6]) for k in range(n_pose)]
-        return pp, x[6 * n_pose:].reshape(n_led, 3)
-
-    def spot_residuals(x: np.ndarray) -> np.ndarray:
-        pp, pos = split(x)
-        res = np.empty((len(obs), 2))
-        for k in range(n_pose):
-            sel = obs_pose == k
-            if not sel.any():
-                continue
-            front, exits, dirs = reflect_rays(rays[sel], pp[k].normal, pp[k].tvec,
-                                              board.mirror_thickness_mm, board.mirror_index)
-            v = pos[obs_led[sel]] - exits
-            perp = v - np.sum(v * dirs, axis=1, keepdims=True) * dirs
-            e1 = np.cross(dirs, [1.0, 0.0, 0.0])
-            e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-            e2 = np.cross(dirs, e1)
-            scale = focal / (np.linalg.norm(front, axis=1) + np.linalg.norm(v, axis=1))
-            res[sel] = np.stack([np.sum(perp * e1, 1), np.sum(perp * e2, 1)], 1) * scale[:, None]
-        return res
-
-    def corner_residuals(x: np.ndarray) -> np.ndarray:
-        pp, _ = split(x)
-        out = []
-        for k, p in enumerate(poses):
-            proj, _ = cv2.projectPoints(p.detection.object_points, pp[k].rvec, pp[k].tvec, K,
-                                        dist)
-            out.append((proj.reshape(-1, 2) - p.detection.image_points).ravel())
-        return np.concatenate(out)
-
-    sparsity = _sparsity([len(p.detection) for p in poses], obs_pose, obs_led, n_led)
-    sigma_c, sigma_s = 0.1, 0.1
-    x = x0
-    for _ in range(2):
-        def fun(x: np.ndarray, sc: float = sigma_c, ss: float = sigma_s) -> np.ndarray:
-            return np.concatenate([corner_residuals(x) / sc, spot_residuals(x).ravel() / ss])
-        result = least_squares(fun, x, method="trf", x_scale="jac", jac_sparsity=sparsity)
-        x = result.x
-        rc, rs = corner_residuals(x), spot_residuals(x)
-        n_c, n_s = len(rc), rs.size
-        sigma_c = max(float(np.sqrt(np.sum(rc ** 2) / max(n_c - 6 * n_pose, 1))), 1e-3)
-        sigma_s = max(float(np.sqrt(np.sum(rs ** 2) / max(n_s - 3 * n_led, 1))), 1e-3)
-    J = result.jac.toarray() if hasattr(result.jac, "toarray") else result.jac
-    cov = np.linalg.pinv(J.T @ J) * (2 * result.cost / max(len(result.fun) - len(x), 1))
-    pp, pos = split(x)
-    sig = np.sqrt(np.clip(np.diag(cov)[6 * n_pose:], 0.0, None)).reshape(n_led, 3)
-    return pp, pos, sig, spot_residuals(x)
-
-
-def _sparsity(corners: list[int], obs_pose: np.ndarray, obs_led: np.ndarray,
-              n_led: int) -> lil_matrix:
-    """Which parameters each residual depends on: the corners of pose k on pose k's six, a
-    spot on its pose's six and its LED's three (lets least_squares difference in groups)."""
-    n_pose = len(corners)
-    rows = 2 * sum(corners) + 2 * len(obs_pose)
-    pattern = lil_matrix((rows, 6 * n_pose + 3 * n_led), dtype=int)
-    row = 0
-    for k, count in enumerate(corners):
-        pattern[row:row + 2 * count, 6 * k:6 * k + 6] = 1
-        row += 2 * count
-    for k, led in zip(obs_pose, obs_led, strict=True):
-        pattern[row:row + 2, 6 * k:6 * k + 6] = 1
-        pattern[row:row + 2, 6 * n_pose + 3 * led:6 * n_pose + 3 * led + 3] = 1
-        row += 2
-    return pattern
-
-
 def calibrate_lights(pose_dirs: Sequence[str | os.PathLike[str]], intrinsics: Intrinsics,
                      board: BoardSpec, progress: Progress | None = None, *,
-                     led_radius_mm: float = 2.5) -> LightCalibration:
+                     led_radius_mm: float = 2.5, coplanar: bool = False) -> LightCalibration:
     """Calibrate the LEDs from mirror pose folders (each: ambient.* and one image per LED).
 
     Two or more poses give positions (mm, camera frame) with uncertainties; one pose gives the
-    prototype's directions only. Raises CalibrationError naming the pose, file or LED at fault.
+    prototype's directions only. `coplanar` holds the LEDs in one plane in the joint
+    refinement. `progress(fraction, message)` is called as the work goes on. Raises
+    CalibrationError naming the pose, file or LED at fault.
     """
     if not pose_dirs:
         raise CalibrationError("lights: no pose folders given")
@@ -482,7 +400,16 @@ def calibrate_lights(pose_dirs: Sequence[str | os.PathLike[str]], intrinsics: In
     if missing:
         raise CalibrationError(f"LED {missing[0]}: no usable spot in any pose")
     report(0.85, "joint refinement")
-    refined, positions, sigma, spot_res = _refine(poses, obs, first, K, dist, board)
+    fit = refine(RefineInput(
+        object_points=[p.detection.object_points for p in poses],
+        image_points=[p.detection.image_points for p in poses],
+        poses=[p.pose for p in poses], obs_pose=np.array([o.pose for o in obs]),
+        obs_led=np.array([o.led for o in obs]), rays=pixel_rays(np.array([o.xy for o in obs]),
+                                                                K, dist),
+        leds=np.array([first[i] for i in range(n_led)]), thickness_mm=board.mirror_thickness_mm,
+        index=board.mirror_index), K, dist, coplanar=coplanar)
+    refined, positions, sigma, spot_res = (fit.poses, fit.positions_mm, fit.sigma_mm,
+                                           fit.spot_residuals_px)
     residual = np.array([np.sqrt(np.mean(np.sum(spot_res[[o.led == i for o in obs]] ** 2, 1)))
                          for i in range(n_led)])
     records = [_pose_record(p, refined[k], [o for o in obs if o.pose == k],
