@@ -15,7 +15,8 @@ from smartflash.sim.library import scene_names
 def test_render_writes_the_solve_layout_with_truth(tmp_path, capsys):
     out = tmp_path / "v"
     assert main(["simulate", "render", "--scene", "paper-v", "--out", str(out),
-                 "--size", "80x60", "--format", "linear", "--pose", "0,10,0,5,0,0"]) == 0
+                 "--size", "80x60", "--format", "linear", "--pose", "0,10,0,5,0,0",
+                 "--gloss", "0.4,50"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
     names = {p.name for p in out.iterdir()}
     assert {f"{i}.png" for i in range(8)} | {"ambient.png", "gt_normal.npy", "gt_depth.npy",
@@ -34,6 +35,7 @@ def test_render_writes_the_solve_layout_with_truth(tmp_path, capsys):
     rig = load_rig(out / "rig.json")
     assert len(rig.leds) == 8 and rig.K[0, 2] == pytest.approx(39.5)
     assert rig.extra["scene"]["name"] == "paper-v"
+    assert rig.extra["scene"]["specular"]["ks"] == 0.4
     assert rig.extra["scene"]["centre_mm"] == pytest.approx([5.0, 0.0, 300.0])
     # lights.txt is the direction from the scene centre to each LED of rig.json.
     centre = np.array(rig.extra["scene"]["centre_mm"])

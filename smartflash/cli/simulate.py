@@ -43,6 +43,16 @@ def _pose(text: str) -> tuple[tuple[float, float, float], tuple[float, float, fl
     return rot, off
 
 
+def _gloss(text: str) -> tuple[float, float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 2) or values[0] < 0 or (len(values) == 2 and values[1] <= 0):
+        raise argparse.ArgumentTypeError(f"gloss {text!r} is not KS[,SHININESS], e.g. 0.3,60")
+    return values[0], values[1] if len(values) == 2 else 60.0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     scenes = "\n".join(f"  {name:20s} {text}" for name, (_, text) in SCENES.items())
     scenes += "\n  mirror               ChArUco board on a mirror (calibration session; --poses)"
@@ -72,6 +82,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.add_argument("--ambient", type=float, default=0.02,
                         help="ambient light level (fraction of full scale at albedo 1)")
     render.add_argument("--no-noise", action="store_true", help="write noise-free images")
+    render.add_argument("--gloss", type=_gloss, metavar="KS[,SHININESS]",
+                        help="add a Blinn-Phong highlight to the object (e.g. 0.3,60)")
     render.add_argument("--distant", action="store_true",
                         help="distant lights (direction and irradiance at the scene centre)")
     render.set_defaults(func=run_render)
@@ -99,6 +111,7 @@ def _render_calibration(args: argparse.Namespace) -> Path:
 
 
 def run_render(args: argparse.Namespace) -> int:
+    from smartflash.sim.scenes import Specular
     from smartflash.sim.session import render_session
 
     try:
@@ -114,7 +127,8 @@ def run_render(args: argparse.Namespace) -> int:
                                  image_format=args.image_format, seed=args.seed,
                                  ambient=args.ambient, noise=not args.no_noise,
                                  light_model="distant" if args.distant else "near",
-                                 scene_kwargs=kwargs)
+                                 scene_kwargs=kwargs,
+                                 specular=None if args.gloss is None else Specular(*args.gloss))
     except (ValueError, RuntimeError, OSError) as err:
         print(f"smartflash simulate render: {err}", file=sys.stderr)
         return 1

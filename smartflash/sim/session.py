@@ -23,7 +23,7 @@ from smartflash.core.atomic import atomic_write_bytes
 from smartflash.sim.camera_model import CameraModel, Sensor, encode_image, file_extension
 from smartflash.sim.library import make_scene
 from smartflash.sim.render import Renderer, ground_truth, scene_light_directions
-from smartflash.sim.scenes import PosedScene
+from smartflash.sim.scenes import PosedScene, Specular
 from smartflash.sim.simrig import SimRig
 
 
@@ -45,11 +45,15 @@ def render_session(out_dir: str | os.PathLike[str], scene: str | PosedScene = "s
                    seed: int = 0, ambient: float = 0.02, noise: bool = True,
                    light_model: str = "near", rig: SimRig | None = None,
                    camera: CameraModel | None = None, sensor: Sensor | None = None,
-                   scene_kwargs: dict[str, Any] | None = None) -> Path:
+                   scene_kwargs: dict[str, Any] | None = None,
+                   specular: Specular | None = None) -> Path:
     """Render `scene` (a name of `smartflash.sim.library.SCENES` or a scene object) lit by
-    each LED in turn and write the folder described in the module docstring; returns it."""
+    each LED in turn and write the folder described in the module docstring; returns it.
+    `specular` adds a Blinn-Phong lobe to the scene's surface."""
     ext = file_extension(image_format)
     obj = make_scene(scene, **(scene_kwargs or {})) if isinstance(scene, str) else scene
+    if specular is not None:
+        obj.specular = specular
     rig = rig or SimRig.ring(seed=seed)
     camera = camera or CameraModel.canon_1200d().scaled(*size)
     sensor = sensor or Sensor()
@@ -73,6 +77,9 @@ def render_session(out_dir: str | os.PathLike[str], scene: str | PosedScene = "s
         f"{x:.9f} {y:.9f} {z:.9f}\n" for x, y, z in lights).encode("ascii"))
     scene_record = {"name": obj.name, "object_to_camera": obj.pose.to_json(),
                     "centre_mm": obj.centre_mm.tolist(), **obj.truth}
+    if obj.specular is not None:
+        scene_record["specular"] = {"model": "blinn-phong", "ks": obj.specular.ks,
+                                    "shininess": obj.specular.shininess}
     rig.save(out / "rig.json", camera, scene=scene_record, image_size=list(camera.size),
              light_model=light_model, ambient=ambient, image_format=image_format,
              noise=noise, seed=seed)
