@@ -270,3 +270,18 @@ def test_bad_input_is_refused():
         Renderer(sphere_scene(), SimRig.ring(), CAM, light_model="area")
     with pytest.raises(ValueError, match="unknown scene"):
         make_scene("teapot")
+
+
+@pytest.mark.parametrize("rotation, expected", [
+    ((0.0, 20.0, 0.0), (np.sin(np.radians(20)), 0.0, np.cos(np.radians(20)))),
+    ((15.0, 0.0, 0.0), (0.0, -np.sin(np.radians(15)), np.cos(np.radians(15)))),
+])
+def test_pose_turns_the_object_about_its_own_axes(rotation, expected):
+    # The plate's normal is +Z of its frame (X right, Y up, Z toward the camera, the
+    # photometric axes at the default pose); Ry(20) tips it right, Rx(15) tips it down.
+    gt = ground_truth(relief_plate(rotation_deg=rotation), CAM)
+    normals = gt.normal[gt.mask]
+    flat = np.median(normals, axis=0)
+    np.testing.assert_allclose(flat, expected, atol=1e-6)
+    # The pixel at the optical axis sees the plate's centre at 300 mm.
+    assert gt.depth[59:61, 79:81].mean() == pytest.approx(300.0, abs=0.5)
