@@ -124,3 +124,37 @@ def test_window_shows_the_room_and_the_paper_the_ambient_light(setup):
     corner = pose.R @ np.array([10.0, 10.0, 0.0]) + pose.t      # inside the black corner square
     px = np.round(camera.project(corner)).astype(int)
     assert image[px[1], px[0]] == pytest.approx(look.ink * look.ambient, abs=1e-3)
+
+
+def test_chrome_ball_highlight_where_the_reflection_law_holds(setup):
+    """The highlight sits at the ball point whose normal halves the angle between the camera
+    and the LED (found here by a direct search over the sphere)."""
+    from scipy.optimize import minimize
+
+    from smartflash.sim.calibration_scenes import ChromeBall, ChromeSphereScene
+
+    camera, rig, _, _ = setup
+    centre, radius = np.array([20.0, -10.0, 250.0]), 40.0
+    scene = ChromeSphereScene(camera, rig, ChromeBall(centre, radius), Look(blur_px=0.7))
+    led = 1
+    diff = scene.render(led) - scene.render()
+    P = rig.positions_mm[led]
+
+    def misfit(angles):
+        theta, phi = angles
+        n = np.array([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), -np.cos(theta)])
+        x = centre + radius * n
+        half = x / np.linalg.norm(x) * -1 + (P - x) / np.linalg.norm(P - x)
+        return 1.0 - (half / np.linalg.norm(half)) @ n
+
+    start = -(centre / np.linalg.norm(centre))
+    best = minimize(misfit, [np.arccos(-start[2]), np.arctan2(start[1], start[0])],
+                    method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-14})
+    theta, phi = best.x
+    n = np.array([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), -np.cos(theta)])
+    expected = camera.project(centre + radius * n)
+    y, x = np.unravel_index(np.argmax(diff), diff.shape)
+    win = np.clip(diff[y - 4:y + 5, x - 4:x + 5], 0, None)
+    yy, xx = np.mgrid[y - 4:y + 5, x - 4:x + 5]
+    found = np.array([(win * xx).sum() / win.sum(), (win * yy).sum() / win.sum()])
+    assert np.linalg.norm(found - expected) < 0.25

@@ -18,7 +18,6 @@ board plane; a second-surface mirror reflects at z = thickness.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
@@ -182,6 +181,71 @@ def _bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return out.ravel()[:n]
 
 
+class _Surroundings:
+    """What a ray leaving a mirror (or the chrome ball) meets near the rig: the lit LED (a
+    disc of finite radius facing along its axis), the ring's PLA housing (glowing next to the
+    lit LED), the camera body, a ceiling lamp, or the dim room."""
+
+    def __init__(self, rig: SimRig, look: Look, lamp: Lamp | None) -> None:
+        self.rig, self.look, self.lamp = rig, look, lamp
+        self._ring_z = float(np.mean(rig.positions_mm[:, 2]))
+        radii = np.linalg.norm(rig.positions_mm[:, :2], axis=1)
+        self._ring_r = (float(radii.min()), float(radii.max()))
+        self._ring: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _ring_hits(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which rays hit the ring housing (an annulus in the LEDs' plane), and where."""
+        s, ring = _disc_hit(origins, dirs, np.array([0.0, 0.0, self._ring_z]),
+                            np.array([0.0, 0.0, 1.0]))
+        radius = np.hypot(ring[:, 0], ring[:, 1])
+        half = self.look.housing_width_mm / 2
+        return (s > 0) & (radius > self._ring_r[0] - half) & (radius < self._ring_r[1] + half), ring
+
+    def environment(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """What reflected rays see with all LEDs off: room, lamp, camera body, ring housing."""
+        look = self.look
+        values = np.full(len(dirs), look.room, np.float32)
+        if self.lamp is not None:
+            to_lamp = self.lamp.position_mm - origins
+            along = np.einsum("ij,ij->i", to_lamp, dirs)
+            miss2 = np.einsum("ij,ij->i", to_lamp, to_lamp) - along ** 2
+            values[(along > 0) & (miss2 < self.lamp.radius_mm ** 2)] = self.lamp.value
+        s, body = _disc_hit(origins, dirs, np.zeros(3), np.array([0.0, 0.0, 1.0]))
+        values[(s > 0) & (np.hypot(body[:, 0], body[:, 1]) < look.body_radius_mm)] = look.body
+        values[self._ring_hits(origins, dirs)[0]] = look.housing
+        return values
+
+    def led_light(self, origins: np.ndarray, dirs: np.ndarray, led: int,
+                   unlit: np.ndarray) -> np.ndarray:
+        """Values seen along reflected rays with LED `led` lit, given the unlit values.
+
+        Only rays passing the LED's plane near it are traced exactly (the rest cannot reach
+        the LED disc or its glow)."""
+        look, rig = self.look, self.rig
+        values = unlit.copy()
+        gain, centre, axis = float(rig.gains[led]), rig.positions_mm[led], rig.axes[led]
+        housing, ring = self._ring_cache(origins, dirs)
+        reach = look.led_radius_mm + 6.0 + (4.0 * look.glow_sigma_mm if look.glow > 0 else 0.0)
+        near = np.flatnonzero(np.sum((ring - centre) ** 2, axis=1) < reach ** 2)
+        if look.glow > 0:
+            glowing = near[housing[near]]
+            d2 = np.sum((ring[glowing] - centre) ** 2, axis=1)
+            values[glowing] += (look.glow * look.led_value * gain
+                                * np.exp(-d2 / (2 * look.glow_sigma_mm ** 2))).astype(np.float32)
+        o, d = origins[near], dirs[near]
+        s, disc = _disc_hit(o, d, centre, axis)
+        lit = (s > 0) & (np.sum((disc - centre) ** 2, axis=1) < look.led_radius_mm ** 2)
+        cos_e = np.clip(-(d[lit] @ axis), 0.0, 1.0)
+        values[near[lit]] = look.led_value * gain * cos_e ** (rig.mu - 1.0)
+        return values
+
+    def _ring_cache(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Housing hits, traced once: a scene always asks about the same reflected rays."""
+        if self._ring is None:
+            self._ring = self._ring_hits(origins, dirs)
+        return self._ring
+
+
 @lru_cache(maxsize=2)
 def _subpixel_rays(camera: CameraModel, supersample: int) -> np.ndarray:
     """Unit rays (H, s, W, s, 3) float32 through s x s sub-pixel samples of every pixel."""
@@ -211,12 +275,9 @@ class CalibrationScene:
         ppm = float(np.clip(1.5 * self.look.supersample / mm_per_px, 4.0, 24.0))
         self._ppm = max(1, round(ppm * board.square_mm)) / board.square_mm
         self._texture = board.texture(self._ppm)
-        self._ring_z = float(np.mean(rig.positions_mm[:, 2]))
-        radii = np.linalg.norm(rig.positions_mm[:, :2], axis=1)
-        self._ring_r = (float(radii.min()), float(radii.max()))
+        self._world = _Surroundings(rig, self.look, lamp)
         self._traced: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._paper: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._ring: tuple[np.ndarray, np.ndarray] | None = None
 
     def _trace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(room-lit values of all sub-pixel rays, indices of the rays leaving the mirror,
@@ -248,7 +309,7 @@ class CalibrationScene:
         values = base * np.float32(room_scale)
         if led is not None and len(index):
             reflectance = self.mirror.reflectance if self.mirror is not None else 0.0
-            lit = self._led_light(origins, dirs, led, values[index] / reflectance)
+            lit = self._world.led_light(origins, dirs, led, values[index] / reflectance)
             values[index] = reflectance * lit
         if led is not None and self.look.paper_lit:
             self._light_paper(values, led)
@@ -300,7 +361,7 @@ class CalibrationScene:
             keep, origins, dirs = self._mirror(rays[sel], hits[sel])
             values[sel] = 0.0
             sel, origins, dirs = sel[keep], origins[keep], dirs[keep]
-            values[sel] = self.mirror.reflectance * self._environment(origins, dirs)
+            values[sel] = self.mirror.reflectance * self._world.environment(origins, dirs)
         return values, sel, origins, dirs, lit_paper
 
     def _mirror(self, rays: np.ndarray, front: np.ndarray
@@ -320,58 +381,6 @@ class CalibrationScene:
         lateral = inside - (inside @ n)[:, None] * n
         exit_points = front + 2.0 * depth[:, None] * lateral
         return self.board.in_window((exit_points - t) @ R), exit_points, reflected
-
-    def _ring_hits(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Which rays hit the ring housing (an annulus in the LEDs' plane), and where."""
-        s, ring = _disc_hit(origins, dirs, np.array([0.0, 0.0, self._ring_z]),
-                            np.array([0.0, 0.0, 1.0]))
-        radius = np.hypot(ring[:, 0], ring[:, 1])
-        half = self.look.housing_width_mm / 2
-        return (s > 0) & (radius > self._ring_r[0] - half) & (radius < self._ring_r[1] + half), ring
-
-    def _environment(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-        """What reflected rays see with all LEDs off: room, lamp, camera body, ring housing."""
-        look = self.look
-        values = np.full(len(dirs), look.room, np.float32)
-        if self.lamp is not None:
-            to_lamp = self.lamp.position_mm - origins
-            along = np.einsum("ij,ij->i", to_lamp, dirs)
-            miss2 = np.einsum("ij,ij->i", to_lamp, to_lamp) - along ** 2
-            values[(along > 0) & (miss2 < self.lamp.radius_mm ** 2)] = self.lamp.value
-        s, body = _disc_hit(origins, dirs, np.zeros(3), np.array([0.0, 0.0, 1.0]))
-        values[(s > 0) & (np.hypot(body[:, 0], body[:, 1]) < look.body_radius_mm)] = look.body
-        values[self._ring_hits(origins, dirs)[0]] = look.housing
-        return values
-
-    def _led_light(self, origins: np.ndarray, dirs: np.ndarray, led: int,
-                   unlit: np.ndarray) -> np.ndarray:
-        """Values seen along reflected rays with LED `led` lit, given the unlit values.
-
-        Only rays passing the LED's plane near it are traced exactly (the rest cannot reach
-        the LED disc or its glow)."""
-        look, rig = self.look, self.rig
-        values = unlit.copy()
-        gain, centre, axis = float(rig.gains[led]), rig.positions_mm[led], rig.axes[led]
-        housing, ring = self._ring_cache(origins, dirs)
-        reach = look.led_radius_mm + 6.0 + (4.0 * look.glow_sigma_mm if look.glow > 0 else 0.0)
-        near = np.flatnonzero(np.sum((ring - centre) ** 2, axis=1) < reach ** 2)
-        if look.glow > 0:
-            glowing = near[housing[near]]
-            d2 = np.sum((ring[glowing] - centre) ** 2, axis=1)
-            values[glowing] += (look.glow * look.led_value * gain
-                                * np.exp(-d2 / (2 * look.glow_sigma_mm ** 2))).astype(np.float32)
-        o, d = origins[near], dirs[near]
-        s, disc = _disc_hit(o, d, centre, axis)
-        lit = (s > 0) & (np.sum((disc - centre) ** 2, axis=1) < look.led_radius_mm ** 2)
-        cos_e = np.clip(-(d[lit] @ axis), 0.0, 1.0)
-        values[near[lit]] = look.led_value * gain * cos_e ** (rig.mu - 1.0)
-        return values
-
-    def _ring_cache(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self._ring is None:
-            self._ring = self._ring_hits(origins, dirs)
-        return self._ring
-
 
 def mirrored_led_pixels(camera: CameraModel, rig: SimRig, pose: BoardPose) -> np.ndarray:
     """Where each LED's image in a first-surface mirror projects (pose checks, tests)."""
@@ -577,9 +586,76 @@ def render_gain_session(out_dir: str | os.PathLike[str], size: tuple[int, int] =
     return out
 
 
-def board_views(camera: CameraModel, poses: Sequence[BoardPose], board: PrintedBoard | None = None,
-                look: Look | None = None) -> list[np.ndarray]:
-    """Noise-free renders of the board alone (no mirror) at `poses`."""
-    rig = SimRig.ring()
-    return [CalibrationScene(camera, board or PrintedBoard(), p, rig, look=look).render()
-            for p in poses]
+@dataclass(frozen=True)
+class ChromeBall:
+    """A polished steel ball (specular, reflectance ~0.6) in front of a matte backdrop."""
+
+    centre_mm: np.ndarray
+    radius_mm: float = 25.0
+    reflectance: float = 0.6
+    backdrop_mm: float = 150.0       # backdrop plane this far behind the ball's centre
+
+
+class ChromeSphereScene:
+    """The rig seen in a chrome ball: each LED's highlight where the ball mirrors it."""
+
+    def __init__(self, camera: CameraModel, rig: SimRig, ball: ChromeBall,
+                 look: Look | None = None, lamp: Lamp | None = None) -> None:
+        self.camera, self.rig, self.ball, self.look = camera, rig, ball, look or Look()
+        self._world = _Surroundings(rig, self.look, lamp)
+        rays = _subpixel_rays(camera, self.look.supersample).reshape(-1, 3).astype(float)
+        c, r = np.asarray(ball.centre_mm, float), ball.radius_mm
+        along = rays @ c
+        miss2 = c @ c - along ** 2
+        hit = (along > 0) & (miss2 < r * r)
+        self._index = np.flatnonzero(hit)
+        dist = along[hit] - np.sqrt(r * r - miss2[hit])
+        points = rays[hit] * dist[:, None]
+        normals = (points - c) / r
+        d = rays[hit]
+        self._origins = points
+        self._dirs = d - 2.0 * np.sum(d * normals, axis=1, keepdims=True) * normals
+        self._base = np.full(len(rays), self.look.table * self.look.ambient, np.float32)
+        self._base[self._index] = ball.reflectance * self._world.environment(self._origins,
+                                                                             self._dirs)
+
+    def render(self, led: int | None = None, room_scale: float = 1.0) -> np.ndarray:
+        """Noise-free scene values (float32, H x W) with LED `led` lit (None: all off)."""
+        values = self._base * np.float32(room_scale)
+        if led is not None:
+            unlit = values[self._index] / self.ball.reflectance
+            values[self._index] = self.ball.reflectance * self._world.led_light(
+                self._origins, self._dirs, led, unlit)
+        cam, s = self.camera, self.look.supersample
+        out = values.reshape(cam.height, s, cam.width, s).mean(axis=(1, 3))
+        if self.look.blur_px > 0:
+            out = cv2.GaussianBlur(out, (0, 0), self.look.blur_px, borderType=cv2.BORDER_REFLECT)
+        return out.astype(np.float32)
+
+
+def render_sphere_session(out_dir: str | os.PathLike[str], poses: int = 1,
+                          size: tuple[int, int] = DEFAULT_SIZE, image_format: str = "jpeg",
+                          seed: int = 0, spec: SessionSpec | None = None,
+                          radius_mm: float = 25.0) -> Path:
+    """A chrome ball at `poses` places around the working distance: DIR/pose-K/{ambient,0..}.*
+    and DIR/rig.json (true K, dist, LEDs and every ball's centre and radius)."""
+    out = Path(out_dir)
+    if spec is None:
+        camera = CameraModel.canon_1200d(k1=-0.05, k2=0.05).scaled(*size)
+        spec = SessionSpec(camera=camera, rig=SimRig.ring(seed=seed))
+    rng = np.random.default_rng(seed + 3)
+    noise_rng = rng if spec.noise else None
+    ext = file_extension(image_format)
+    balls = []
+    for k in range(poses):
+        centre = np.array([*rng.uniform(-40.0, 40.0, 2), rng.uniform(260.0, 340.0)])
+        ball = ChromeBall(centre, radius_mm)
+        scene = ChromeSphereScene(spec.camera, spec.rig, ball, spec.look)
+        for led in [None, *range(spec.rig.count)]:
+            image = spec.sensor.expose(scene.render(led), rng=noise_rng)
+            _write(out / f"pose-{k}" / f"{'ambient' if led is None else led}.{ext}", image,
+                   image_format)
+        balls.append({"folder": f"pose-{k}", "centre_mm": centre.tolist(),
+                      "radius_mm": radius_mm})
+    spec.rig.save(out / "rig.json", spec.camera, spheres=balls, image_size=list(spec.camera.size))
+    return out
