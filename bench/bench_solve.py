@@ -23,11 +23,9 @@ import cv2
 import numpy as np
 
 DECODE = """
-import sys, time, cv2
-t = time.perf_counter()
+import sys, cv2
 for p in sys.argv[2:]:
     assert cv2.imread(p, int(sys.argv[1])) is not None
-print(time.perf_counter() - t)
 """
 
 MEASURE = """
@@ -37,7 +35,8 @@ rc = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.P
 wall = time.perf_counter() - t
 if rc.returncode:
     sys.exit(rc.stderr)
-print(wall, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0)
+use = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(wall, use.ru_utime + use.ru_stime, use.ru_maxrss / 1024.0)
 """
 
 
@@ -82,12 +81,18 @@ def render(folder: Path, width: int, height: int, seed: int = 1) -> None:
         cv2.imwrite(str(folder / f"{k}.JPG"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
 
 
-def measure(cmd: list[str]) -> tuple[float, float]:
-    out = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True)
-    if out.returncode:
-        raise SystemExit(f"failed: {' '.join(cmd)}\n{out.stderr}")
-    wall, rss = out.stdout.split()
-    return float(wall), float(rss)
+def measure(cmd: list[str], repeats: int) -> tuple[float, float, float]:
+    """Fastest of `repeats` runs (the machine is shared): wall s, CPU s of that run, and the
+    largest peak RSS in MB over all runs."""
+    runs = []
+    for _ in range(repeats):
+        out = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True,
+                             text=True)
+        if out.returncode:
+            raise SystemExit(f"failed: {' '.join(cmd)}\n{out.stderr}")
+        runs.append(tuple(float(v) for v in out.stdout.split()))
+    wall, cpu, _ = min(runs)
+    return wall, cpu, max(r[2] for r in runs)
 
 
 def main() -> int:
@@ -95,6 +100,7 @@ def main() -> int:
     parser.add_argument("--width", type=int, default=5184)
     parser.add_argument("--height", type=int, default=3456)
     parser.add_argument("--keep", type=Path, help="render into (and keep) this folder")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per case; the fastest counts")
     args = parser.parse_args()
     folder = args.keep or Path(tempfile.mkdtemp(prefix="bench-solve-"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -116,13 +122,9 @@ def main() -> int:
         ("ls + depth (full frame)", [*solve, "--auto-mask", "none", "--depth",
                                      "--out", str(folder / "out-depth")]),
     ]:
-        if name.startswith("decode"):
-            out = subprocess.run(cmd, capture_output=True, text=True, check=True)
-            rows[name] = (float(out.stdout), float("nan"))
-        else:
-            rows[name] = measure(cmd)
-        wall, rss = rows[name]
-        print(f"{name:26s} wall {wall:6.2f} s   peak RSS {rss:7.0f} MB")
+        rows[name] = measure(cmd, args.repeats)
+        wall, cpu, rss = rows[name]
+        print(f"{name:26s} wall {wall:6.2f} s   CPU {cpu:6.2f} s   peak RSS {rss:6.0f} MB")
     dec = rows["decode colour"][0]
     ls = rows["solve ls"][0]
     print(f"inputs: {size_mb:.1f} MB of JPEG")
@@ -130,8 +132,10 @@ def main() -> int:
     print(f"ls / decode grey        = {ls / rows['decode grey'][0]:.2f}")
     print(f"robust / ls             = {rows['solve robust'][0] / ls:.2f}  (target <= 3)")
     print(f"preview wall            = {rows['solve --preview'][0]:.2f} s  (target <= 1 s)")
-    print(f"max peak RSS            = {max(r[1] for r in rows.values() if r[1] == r[1]):.0f} MB"
+    print(f"max peak RSS            = {max(r[2] for r in rows.values()):.0f} MB"
           "  (target <= 1000 MB)")
+    print("(decode rows time a whole interpreter start + 8 imreads: the fairest comparison with a"
+          " CLI run)")
     print(f"own process max RSS     = "
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB (renderer)")
     return 0

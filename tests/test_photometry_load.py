@@ -95,7 +95,7 @@ def test_stack_luminance_flags_and_ambient(tmp_path):
     cv2.imwrite(str(tmp_path / "ambient.png"), ambient)
     stack = load_stack(paths, tmp_path / "ambient.png", thresholds=Thresholds(0.98, 0.002))
     expected = 0.114 * 8000 + 0.587 * 18000 + 0.299 * 28000
-    assert abs(int(stack.luminance[0, 4, 4]) - expected) <= 1
+    assert abs(int(stack.image(0)[4, 4]) - expected) <= 1
     assert stack.flags[0, 0] == 0b010 and stack.flags[1, 1] == 0b100 and stack.flags[3, 3] == 0
     assert stack.colour.shape == (4, 4, 3)
     assert np.allclose(stack.colour[2, 2], [8000, 18000, 28000], atol=2)

@@ -83,7 +83,7 @@ def test_robust_trim_drops_exactly_the_outlier():
     g, rss, kept = robust_trim(samples, codes, PatternSolver(lights), RobustOptions())
     assert kept.tolist() == [255, 255 & ~(1 << 3)]
     assert np.allclose(g[:, 1], 0.6 * n, atol=1e-5)
-    assert np.all(rss < 1e-9)
+    assert np.all(rss < 1e-6)  # float32 normal-equation residual of an exact fit
 
 
 def test_pattern_solver_matches_per_pixel_lstsq():

@@ -94,7 +94,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                   else auto_mask(stack, auto_mask_mode))
     t1 = time.perf_counter()
     solution = solve_stack(stack, unit, solve_mask, method, robust=robust,
-                           progress=_stage(progress, 0.45, 0.8), cancel=cancel)
+                           progress=_stage(progress, 0.45, 0.8), cancel=cancel, release=True)
     timings["solve_s"] = time.perf_counter() - t1
     colour = stack.colour
     del stack
@@ -103,6 +103,8 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
         raise SolveCancelled("solve cancelled")
     t2 = time.perf_counter()
     report = _stage(progress, 0.8, 1.0)
+    if report:
+        report(0.0, "writing maps and images")
     files = _write_maps(out, solution, colour, solve_mask, inputs.images, unit)
     del colour
     if report:

@@ -21,9 +21,8 @@ import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes, atomic_write_with
 from smartflash.pipeline.photometry.load import LUMA_BGR
-from smartflash.pipeline.photometry.png import write_png
+from smartflash.pipeline.photometry.png import write_png_bands
 
-BAND_ROWS = 256
 STORE_ABOVE = 12_000_000  # samples: deflate of larger PNGs costs seconds; store them instead
 
 
@@ -31,26 +30,25 @@ def write_npy(path: Path, array: np.ndarray) -> Path:
     return atomic_write_with(path, lambda handle: np.save(handle, array, allow_pickle=False))
 
 
-def encode_normal_png(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
-    """(n + 1) / 2 as 16-bit RGB, band by band; unsolved pixels are black."""
-    out = np.empty(normal.shape, np.uint16)
-    for r0 in range(0, normal.shape[0], BAND_ROWS):
-        band = normal[r0:r0 + BAND_ROWS]
-        scaled = band * np.float32(32767.5)
-        scaled += np.float32(32768.0)  # +0.5 rounds in the truncating cast
-        np.clip(scaled, 0, 65535, out=scaled)
-        scaled *= solved[r0:r0 + BAND_ROWS, :, None]
-        out[r0:r0 + BAND_ROWS] = scaled
-    return out
+def encode_normal_band(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
+    """(n + 1) / 2 as 16-bit RGB; unsolved pixels are black."""
+    scaled = normal * np.float32(32767.5)
+    scaled += np.float32(32768.0)  # +0.5 rounds in the truncating cast
+    np.clip(scaled, 0, 65535, out=scaled)
+    scaled *= solved[..., None]
+    return scaled.astype(np.uint16)
 
 
-def _png_level(image: np.ndarray) -> int:
-    return 0 if image.size > STORE_ABOVE else 6
+def _png_level(shape: tuple[int, ...]) -> int:
+    return 0 if int(np.prod(shape)) > STORE_ABOVE else 6
 
 
 def write_normal_png(path: Path, normal: np.ndarray, solved: np.ndarray) -> Path:
-    rgb = encode_normal_png(normal, solved)
-    return atomic_write_with(path, lambda handle: write_png(handle, rgb, _png_level(rgb)))
+    """normal.png, encoded band by band while it is written."""
+    level = _png_level(normal.shape)
+    return atomic_write_with(path, lambda handle: write_png_bands(
+        handle, normal.shape, np.uint16,
+        lambda r0, r1: encode_normal_band(normal[r0:r1], solved[r0:r1]), level))
 
 
 _SRGB8 = np.round(255 * np.where(np.arange(65536) / 65535 <= 0.0031308,
@@ -59,29 +57,40 @@ _SRGB8 = np.round(255 * np.where(np.arange(65536) / 65535 <= 0.0031308,
                   ).astype(np.uint8)
 
 
-def albedo_colour_srgb(albedo: np.ndarray, colour: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """8-bit sRGB RGB albedo: luminance albedo x the mean colour's chromaticity, normalised."""
+def _albedo_scale(albedo: np.ndarray, mask: np.ndarray) -> float:
     inside = albedo[::4, ::4][mask[::4, ::4]]
     scale = float(np.percentile(inside, 99.5)) if inside.size else 1.0
-    scale = scale if scale > 0 else 1.0
+    return scale if scale > 0 else 1.0
+
+
+def albedo_srgb_band(albedo: np.ndarray, colour: np.ndarray, r0: int, full_height: int,
+                     scale: float) -> np.ndarray:
+    """8-bit sRGB RGB rows of the albedo starting at full-size row r0: luminance albedo x the
+    mean colour's chromaticity. `colour` is the stack's (half-size) linear mean colour,
+    upsampled here by pixel replication, band by band."""
     h, w = albedo.shape
-    if colour.shape[:2] != (h, w):
-        colour = cv2.resize(colour, (w, h), interpolation=cv2.INTER_LINEAR)
-    out = np.empty((h, w, 3), np.uint8)
-    for r0 in range(0, h, BAND_ROWS):
-        c = colour[r0:r0 + BAND_ROWS].astype(np.float32)
-        y = cv2.transform(c, LUMA_BGR)
-        factor = albedo[r0:r0 + BAND_ROWS] * np.float32(65535.0 / scale) / np.maximum(y, 1.0)
-        c *= factor[..., None]
-        np.clip(c, 0, 65535, out=c)
-        out[r0:r0 + BAND_ROWS] = np.take(_SRGB8, c.astype(np.uint16)[..., ::-1])
-    return out
+    fy = colour.shape[0] / full_height
+    fx = colour.shape[1] / w
+    rows = np.minimum((np.arange(r0, r0 + h) * fy).astype(int), colour.shape[0] - 1)
+    cols = np.minimum((np.arange(w) * fx).astype(int), colour.shape[1] - 1)
+    c = colour[rows][:, cols].astype(np.float32)
+    y = cv2.transform(c, LUMA_BGR)
+    factor = albedo * np.float32(65535.0 / scale) / np.maximum(y, 1.0)
+    c *= factor[..., None]
+    np.clip(c, 0, 65535, out=c)
+    return np.take(_SRGB8, c.astype(np.uint16)[..., ::-1])
 
 
 def write_albedo_png(path: Path, albedo: np.ndarray, colour: np.ndarray,
                      mask: np.ndarray) -> Path:
-    rgb = albedo_colour_srgb(albedo, colour, mask)
-    return atomic_write_with(path, lambda handle: write_png(handle, rgb, _png_level(rgb)))
+    """albedo.png, 8-bit sRGB colour scaled so the 99.5th percentile in the mask is white."""
+    scale = _albedo_scale(albedo, mask)
+    shape = (*albedo.shape, 3)
+    level = _png_level(shape)
+    return atomic_write_with(path, lambda handle: write_png_bands(
+        handle, shape, np.uint8,
+        lambda r0, r1: albedo_srgb_band(albedo[r0:r1], colour, r0, albedo.shape[0], scale),
+        level))
 
 
 def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, mask: np.ndarray) -> Path:

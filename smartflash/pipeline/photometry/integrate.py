@@ -16,9 +16,6 @@ Heights are returned relative (mean zero over the mask), in the gradients' units
 from __future__ import annotations
 
 import numpy as np
-import scipy.fft
-import scipy.sparse
-import scipy.sparse.linalg
 
 from smartflash.pipeline.photometry.errors import SolveInputError
 
@@ -55,6 +52,8 @@ def _divergence(eh: np.ndarray, ev: np.ndarray, shape: tuple[int, int]) -> np.nd
 
 def integrate_dct(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Full-frame least-squares integration (Neumann boundaries) by DCT; float32, mean zero."""
+    import scipy.fft  # imported here: 0.4 s of start-up that only depth needs
+
     h, w = p.shape
     eh, ev = _edge_targets(p, q)
     b = _divergence(eh, ev, (h, w))
@@ -74,6 +73,8 @@ def integrate_dct(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def _masked_system(p: np.ndarray, q: np.ndarray, mask: np.ndarray):
+    import scipy.sparse
+
     h, w = mask.shape
     index = -np.ones((h, w), np.int64)
     index[mask] = np.arange(int(mask.sum()))
@@ -94,6 +95,9 @@ def _masked_system(p: np.ndarray, q: np.ndarray, mask: np.ndarray):
 
 
 def _integrate_sparse(p: np.ndarray, q: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    import scipy.sparse
+    import scipy.sparse.linalg
+
     incidence, d = _masked_system(p, q, mask)
     lap = (incidence.T @ incidence).tocsc()
     rhs = incidence.T @ d

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from smartflash.pipeline.photometry.errors import SolveInputError
-from smartflash.pipeline.photometry.stack import BAND_ROWS, Stack
+from smartflash.pipeline.photometry.stack import Stack
 
 AUTO_MODES = ("threshold", "largest", "none")
 
@@ -47,10 +47,10 @@ def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
 
 def brightest(stack: Stack) -> np.ndarray:
     """Per-pixel maximum luminance over the images (uint16), computed in bands."""
-    h, _ = stack.shape
     out = np.empty(stack.shape, np.uint16)
-    for r0 in range(0, h, BAND_ROWS):
-        np.max(stack.luminance[:, r0:r0 + BAND_ROWS], axis=0, out=out[r0:r0 + BAND_ROWS])
+    for i in range(stack.band_count):
+        r0, r1 = stack.rows(i)
+        np.max(stack.band(i), axis=0, out=out[r0:r1])
     return out
 
 

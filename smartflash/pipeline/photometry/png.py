@@ -1,6 +1,7 @@
 """A minimal fast PNG encoder for large 8/16-bit images (ISO/IEC 15948, filter type 0).
 
-OpenCV's encoder needs 2-4 s for an 18 MP 16-bit RGB normal map. Here row bands are packed
+OpenCV's encoder needs 2-4 s for an 18 MP 16-bit RGB normal map. Here row bands are made on
+demand (the caller converts them from its float maps), packed
 (filter byte + big-endian samples) and deflated independently on worker threads (zlib releases
 the GIL); every band but the last ends on a byte boundary with a sync flush, so the raw deflate
 pieces concatenate into one zlib stream, written as consecutive IDAT chunks, and the Adler-32
@@ -12,7 +13,9 @@ from __future__ import annotations
 
 import struct
 import zlib
-from concurrent.futures import ThreadPoolExecutor
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import BinaryIO
 
 import numpy as np
@@ -40,35 +43,48 @@ def _chunk(handle: BinaryIO, tag: bytes, data: bytes | memoryview) -> None:
     handle.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)) & 0xFFFFFFFF))
 
 
-def write_png(handle: BinaryIO, image: np.ndarray, level: int = 6, workers: int = 2) -> None:
-    """Write `image` (H x W, H x W x 3 or x 4; uint8 or uint16; RGB order) as PNG."""
-    if image.dtype not in (np.uint8, np.uint16):
-        raise ValueError(f"PNG needs uint8 or uint16, got {image.dtype}")
-    channels = 1 if image.ndim == 2 else image.shape[2]
+def write_png_bands(handle: BinaryIO, shape: tuple[int, ...], dtype: np.dtype,
+                    band: Callable[[int, int], np.ndarray], level: int = 6,
+                    workers: int = 2) -> None:
+    """Write a PNG of `shape` (H, W) or (H, W, C) whose rows r0:r1 `band(r0, r1)` returns
+    (RGB order, uint8 or uint16), so the whole image never has to exist at once."""
+    dtype = np.dtype(dtype)
+    if dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"PNG needs uint8 or uint16, got {dtype}")
+    channels = 1 if len(shape) == 2 else shape[2]
     if channels not in _COLOUR_TYPE:
         raise ValueError(f"PNG needs 1, 3 or 4 channels, got {channels}")
-    h, w = image.shape[:2]
-    big_endian = image.dtype.newbyteorder(">")
+    h, w = shape[:2]
+    big_endian = dtype.newbyteorder(">")
     starts = list(range(0, h, BAND_ROWS))
 
     def pack(r0: int) -> tuple[bytes, int, int]:
-        band = image[r0:r0 + BAND_ROWS]
-        rows = np.zeros((band.shape[0], 1 + w * channels * image.dtype.itemsize), np.uint8)
-        rows[:, 1:] = band.astype(big_endian).reshape(band.shape[0], -1).view(np.uint8)
+        rows_in = band(r0, min(r0 + BAND_ROWS, h))
+        rows = np.zeros((rows_in.shape[0], 1 + w * channels * dtype.itemsize), np.uint8)
+        rows[:, 1:] = rows_in.astype(big_endian).reshape(rows_in.shape[0], -1).view(np.uint8)
         comp = zlib.compressobj(level, zlib.DEFLATED, -15, 9)
         last = r0 == starts[-1]
         data = comp.compress(rows) + comp.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
         return data, zlib.adler32(rows), rows.size
 
     handle.write(_SIGNATURE)
-    _chunk(handle, b"IHDR", struct.pack(">IIBBBBB", w, h, 8 * image.dtype.itemsize,
+    _chunk(handle, b"IHDR", struct.pack(">IIBBBBB", w, h, 8 * dtype.itemsize,
                                         _COLOUR_TYPE[channels], 0, 0, 0))
     adler = 1
-    first = True
+    window = 2 * max(1, workers)  # bands in flight: bounds the memory of finished pieces
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        for data, band_adler, length in pool.map(pack, starts):
+        pending: deque[Future] = deque(pool.submit(pack, r0) for r0 in starts[:window])
+        for index in range(len(starts)):
+            data, band_adler, length = pending.popleft().result()
+            if index + window < len(starts):
+                pending.append(pool.submit(pack, starts[index + window]))
             adler = adler32_combine(adler, band_adler, length)
-            _chunk(handle, b"IDAT", (b"\x78\x01" + data) if first else data)
-            first = False
+            _chunk(handle, b"IDAT", (b"\x78\x01" + data) if index == 0 else data)
     _chunk(handle, b"IDAT", struct.pack(">I", adler))
     _chunk(handle, b"IEND", b"")
+
+
+def write_png(handle: BinaryIO, image: np.ndarray, level: int = 6, workers: int = 2) -> None:
+    """Write `image` (H x W, H x W x 3 or x 4; uint8 or uint16; RGB order) as PNG."""
+    write_png_bands(handle, image.shape, image.dtype, lambda r0, r1: image[r0:r1], level,
+                    workers)

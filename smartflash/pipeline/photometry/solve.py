@@ -30,7 +30,6 @@ from smartflash.pipeline.photometry.load import FULL_SCALE
 from smartflash.pipeline.photometry.stack import Stack
 
 METHODS = ("ls", "robust")
-TILE_PIXELS = 1 << 16
 MAX_SUBSET_CONDITION = 1e4
 
 
@@ -70,19 +69,22 @@ def popcount(codes: np.ndarray) -> np.ndarray:
 
 
 class PatternSolver:
-    """Least squares for any subset of the lights, one cached pseudo-inverse per subset."""
+    """Least squares for any subset of the lights, one cached pseudo-inverse per subset.
+
+    The residual sum of squares comes from the normal equations, |I_S|^2 - g^T (L_S^T L_S) g,
+    about 20 multiply-adds per pixel instead of the 64 of forming the residual vector."""
 
     def __init__(self, lights: np.ndarray, min_samples: int = 3) -> None:
         self.lights = np.asarray(lights, dtype=np.float32)
         self.n = self.lights.shape[0]
         self.min_samples = max(3, min_samples)
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray] | None] = {}
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
         self._lock = threading.Lock()
 
-    def matrices(self, code: int) -> tuple[np.ndarray, np.ndarray] | None:
+    def matrices(self, code: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(3, N) pseudo-inverse using only the samples whose bit is set (zero columns
-        elsewhere) and the (N, N) residual operator (rows of unused samples zero); None when
-        the subset has fewer than `min_samples` lights or is degenerate."""
+        elsewhere), the subset's 3 x 3 Gram matrix and its (1, N) 0/1 selector; None when the
+        subset has fewer than `min_samples` lights or is degenerate."""
         with self._lock:
             if code in self._cache:
                 return self._cache[code]
@@ -94,18 +96,26 @@ class PatternSolver:
             if s[-1] > s[0] / MAX_SUBSET_CONDITION:
                 pinv = np.zeros((3, self.n))
                 pinv[:, idx] = np.linalg.pinv(sub)
-                use = np.zeros((self.n, 1))
-                use[idx] = 1.0
-                resid = use * (np.eye(self.n) - self.lights.astype(np.float64) @ pinv)
-                result = pinv.astype(np.float32), resid.astype(np.float32)
+                use = np.zeros((1, self.n))
+                use[0, idx] = 1.0
+                result = (pinv.astype(np.float32), (sub.T @ sub).astype(np.float32),
+                          use.astype(np.float32))
         with self._lock:
             self._cache[code] = result
         return result
+
+    def _fit(self, mats: tuple[np.ndarray, np.ndarray, np.ndarray], intensities: np.ndarray,
+             squares: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pinv, gram, use = mats
+        g = apply(pinv, intensities)
+        rss = apply(use, squares)[0] - np.einsum("jm,jm->m", g, apply(gram, g))
+        return g, np.maximum(rss, 0.0)
 
     def solve(self, intensities: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """g (3, M) and the sum of squared residuals of the used samples (M,) for intensities
         (N, M) and valid-sample codes (M,); both zero where a pixel is unsolvable."""
         m = intensities.shape[1]
+        squares = intensities * intensities
         g = np.zeros((3, m), np.float32)
         rss = np.zeros(m, np.float32)
         full = (1 << self.n) - 1
@@ -113,9 +123,7 @@ class PatternSolver:
         if other.size < m:
             mats = self.matrices(full)
             if mats is not None:
-                g = apply(mats[0], intensities)
-                r = apply(mats[1], intensities)
-                rss = np.einsum("ij,ij->j", r, r)
+                g, rss = self._fit(mats, intensities, squares)
         if other.size == 0:
             return g, rss
         other_codes = codes[other]
@@ -130,10 +138,7 @@ class PatternSolver:
                 g[:, idx] = 0.0
                 rss[idx] = 0.0
                 continue
-            block = intensities[:, idx]
-            g[:, idx] = apply(mats[0], block)
-            r = apply(mats[1], block)
-            rss[idx] = np.einsum("ij,ij->j", r, r)
+            g[:, idx], rss[idx] = self._fit(mats, intensities[:, idx], squares[:, idx])
         return g, rss
 
 
@@ -185,26 +190,30 @@ def robust_trim(intensities: np.ndarray, codes: np.ndarray, solver: PatternSolve
     return g, rss, codes
 
 
-def _tiles(height: int, width: int) -> list[tuple[int, int]]:
-    rows = max(1, TILE_PIXELS // max(1, width))
-    return [(r0, min(r0 + rows, height)) for r0 in range(0, height, rows)]
+def pack_codes(keep: np.ndarray, dtype: type[np.unsignedinteger]) -> np.ndarray:
+    """(N, M) booleans -> (M,) codes with bit k = row k."""
+    packed = np.packbits(keep, axis=0, bitorder="little")
+    width = np.dtype(dtype).itemsize
+    if packed.shape[0] < width:
+        packed = np.concatenate([packed, np.zeros((width - packed.shape[0], packed.shape[1]),
+                                                  np.uint8)])
+    return np.ascontiguousarray(packed.T).view(dtype).ravel()
 
 
 def shadow_codes(intensities: np.ndarray, codes: np.ndarray, fraction: float) -> np.ndarray:
-    """Clear the bit of every sample below `fraction` x the pixel's brightest valid sample."""
-    n = intensities.shape[0]
-    valid = _valid_mask(codes, n)
-    peak = np.max(np.where(valid, intensities, 0.0), axis=0)
-    keep = valid & (intensities >= fraction * peak)
-    weights = (np.ones(1, codes.dtype) << np.arange(n, dtype=codes.dtype))[:, None]
-    return np.sum(keep * weights, axis=0, dtype=codes.dtype)
+    """Clear the bit of every sample below `fraction` x the pixel's brightest sample."""
+    peak = intensities.max(axis=0)
+    bright = intensities >= fraction * peak
+    return codes & pack_codes(bright, codes.dtype.type)
 
 
 def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str = "ls",
                 robust: RobustOptions = DEFAULT_ROBUST, shadow_fraction: float = 0.05,
                 progress: Callable[[float, str], None] | None = None,
-                cancel: threading.Event | None = None, workers: int = 2) -> Solution:
-    """Solve every masked pixel of `stack` under distant `lights` (N, 3 unit, photometric)."""
+                cancel: threading.Event | None = None, workers: int = 2,
+                release: bool = False) -> Solution:
+    """Solve every masked pixel of `stack` under distant `lights` (N, 3 unit, photometric),
+    band by band on `workers` threads; `release` frees each stack band once solved."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
     h, w = stack.shape
@@ -215,16 +224,17 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
     residual = np.zeros((h, w), np.float32)
     inliers = np.zeros((h, w), np.uint8)
     full = stack.flags.dtype.type((1 << n) - 1)
-    tiles = _tiles(h, w)
+    count = stack.band_count
     lock = threading.Lock()
     done = [0]
 
-    def job(r0: int, r1: int) -> None:
+    def job(index: int) -> None:
         if cancel is not None and cancel.is_set():
             raise SolveCancelled("solve cancelled")
+        r0, r1 = stack.rows(index)
         inside = mask[r0:r1].ravel()
         sel = slice(None) if inside.all() else np.flatnonzero(inside)
-        lum = stack.luminance[:, r0:r1].reshape(n, -1)[:, sel]
+        lum = stack.band(index).reshape(n, -1)[:, sel]
         if lum.size:
             intensities = lum.astype(np.float32)
             intensities *= np.float32(1.0 / FULL_SCALE)
@@ -243,13 +253,15 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
             albedo[r0:r1].reshape(-1)[sel] = rho
             residual[r0:r1].reshape(-1)[sel] = np.sqrt(rss / np.maximum(used, 1)) * inv
             inliers[r0:r1].reshape(-1)[sel] = used
+        if release:
+            stack.release(index)
         with lock:
             done[0] += 1
             if progress is not None:
-                progress(done[0] / len(tiles), f"solved rows {r0}-{r1}")
+                progress(done[0] / count, f"solved rows {r0}-{r1}")
 
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        futures = [pool.submit(job, r0, r1) for r0, r1 in tiles]
+        futures = [pool.submit(job, i) for i in range(count)]
         try:
             for future in futures:
                 future.result()

@@ -1,22 +1,24 @@
 """Decode a set of images into one bounded-memory stack for the solvers.
 
 The stack keeps per image only the linear luma as uint16 (N x H x W: 287 MB for 8 x 18 MP;
-load.py explains why luma), one bit per image in a per-pixel flag word (saturated or too dark:
-the solvers skip that sample), and one mean colour (uint16 linear BGR, half size) from which
-the albedo's colour is taken: for a Lambertian surface under white light every channel is
-albedo_c x shading, so the mean colour divided by its luma is albedo_c / albedo_Y. The mean is
-accumulated in the files' code values and linearised once at the end (for sRGB this keeps the
-chromaticity for the reason given in load.py), then the ambient frame's colour is subtracted.
-Images are decoded by two worker threads (OpenCV releases the GIL), so the transient memory is
-one decoded image per worker.
+load.py explains why luma), stored in row bands so a solver can release each band once it has
+solved it (the outputs then grow into the memory the input gives back); one bit per image in
+a per-pixel flag word (saturated or too dark: the solvers skip that sample); and one mean
+colour (uint16 linear BGR, half size) from which the albedo's colour is taken: for a
+Lambertian surface under white light every channel is albedo_c x shading, so the mean colour
+divided by its luma is albedo_c / albedo_Y. The mean is accumulated in the files' code values
+and linearised once at the end (for sRGB this keeps the chromaticity for the reason given in
+load.py), then the ambient frame's colour is subtracted. Images are decoded by two worker
+threads (OpenCV releases the GIL), so the transient memory is one decoded image per worker.
 """
 
 from __future__ import annotations
 
+import mmap
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -25,7 +27,6 @@ import numpy as np
 from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputError
 from smartflash.pipeline.photometry.load import FULL_SCALE, SRGB_LUT16, Decoded, decode_image
 
-BAND_ROWS = 256
 MAX_IMAGES = 64
 Progress = Callable[[float, str], None]
 
@@ -41,21 +42,76 @@ class Thresholds:
 
 @dataclass
 class Stack:
-    """Decoded input: luminance (N, H, W) uint16 linear, flags (H, W) bit k = sample k invalid,
-    colour (h, w, 3) uint16 linear BGR mean over the images (half size)."""
+    """Decoded input: luminance as row bands (band, N, rows, W) uint16 linear in one anonymous
+    memory map; flags (H, W), bit k = sample k invalid; colour (h, w, 3) uint16 linear BGR
+    mean over the images (half size)."""
 
-    luminance: np.ndarray
+    data: np.ndarray
     flags: np.ndarray
     colour: np.ndarray
     paths: list[Path]
+    buffer: mmap.mmap | None = None
+    released: set[int] = field(default_factory=set)
 
     @property
     def shape(self) -> tuple[int, int]:
-        return int(self.luminance.shape[1]), int(self.luminance.shape[2])
+        return int(self.flags.shape[0]), int(self.flags.shape[1])
 
     @property
     def count(self) -> int:
-        return int(self.luminance.shape[0])
+        return len(self.paths)
+
+    @property
+    def band_rows(self) -> int:
+        return int(self.data.shape[2])
+
+    @property
+    def band_count(self) -> int:
+        return int(self.data.shape[0])
+
+    def rows(self, index: int) -> tuple[int, int]:
+        """Image rows r0:r1 of band `index`."""
+        r0 = index * self.band_rows
+        return r0, min(r0 + self.band_rows, self.shape[0])
+
+    def band(self, index: int) -> np.ndarray:
+        """(N, r1 - r0, W) luminance of band `index`."""
+        if index in self.released:
+            raise RuntimeError(f"stack band {index} was already released")
+        r0, r1 = self.rows(index)
+        return self.data[index, :, :r1 - r0]
+
+    def release(self, index: int) -> None:
+        """Give band `index`'s memory back to the system (a solver is done with it).
+
+        Freed numpy arrays stay in the C heap; dropping the pages of the memory map
+        (MADV_DONTNEED) lowers the resident size at once, so the outputs can grow into it.
+        """
+        self.released.add(index)
+        if self.buffer is None or not hasattr(mmap, "MADV_DONTNEED"):
+            return
+        size = self.data[index].nbytes
+        page = mmap.PAGESIZE
+        start = -(-(index * size) // page) * page
+        end = ((index + 1) * size // page) * page
+        if end > start:
+            self.buffer.madvise(mmap.MADV_DONTNEED, start, end - start)
+
+    def image(self, k: int) -> np.ndarray:
+        """Full (H, W) luminance of image k (for tests and small images)."""
+        return np.concatenate([self.band(i)[k] for i in range(self.band_count)])
+
+
+def _band_array(bands: int, n: int, rows: int, width: int) -> tuple[np.ndarray, mmap.mmap]:
+    size = bands * n * rows * width * 2
+    buffer = mmap.mmap(-1, max(size, 1))
+    data = np.frombuffer(buffer, np.uint16, bands * n * rows * width)
+    return data.reshape(bands, n, rows, width), buffer
+
+
+def band_rows_for(width: int, pixels: int = 1 << 16) -> int:
+    """Rows per band so a band holds about `pixels` pixels (cache-sized tiles)."""
+    return max(1, pixels // max(1, width))
 
 
 def flag_dtype(count: int) -> type[np.unsignedinteger]:
@@ -95,7 +151,8 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
         amb_grey, amb_colour = amb.linear(amb.grey), amb.linear(amb.colour)
         del amb
     n = len(paths)
-    lum = np.empty((n, *shape), np.uint16)
+    rows = band_rows_for(shape[1])
+    data, buffer = _band_array(-(-shape[0] // rows), n, rows, shape[1])
     flags = np.zeros(shape, flag_dtype(n))
     code_sum = np.zeros(first.colour.shape, np.uint16)
     lock = threading.Lock()
@@ -107,7 +164,9 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
         y = decoded.linear(decoded.grey)
         if amb_grey is not None:
             y = cv2.subtract(y, amb_grey)
-        lum[k] = y
+        for i in range(data.shape[0]):
+            part = y[i * rows:(i + 1) * rows]
+            data[i, k, :part.shape[0]] = part
         bad = decoded.saturated(thresholds.saturated) | (y < dark_code)
         bad = bad.view(np.uint8).astype(flags.dtype) << flags.dtype.type(k)
         with lock:
@@ -139,7 +198,7 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
                 future.cancel()
             raise
     colour = _linear_mean(code_sum, n, first.is_srgb, amb_colour)
-    return Stack(luminance=lum, flags=flags, colour=colour, paths=paths)
+    return Stack(data=data, flags=flags, colour=colour, paths=paths, buffer=buffer)
 
 
 def _linear_mean(code_sum: np.ndarray, n: int, srgb: bool, ambient: np.ndarray | None
