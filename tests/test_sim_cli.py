@@ -16,7 +16,7 @@ def test_render_writes_the_solve_layout_with_truth(tmp_path, capsys):
     out = tmp_path / "v"
     assert main(["simulate", "render", "--scene", "paper-v", "--out", str(out),
                  "--size", "80x60", "--format", "linear", "--pose", "0,10,0,5,0,0",
-                 "--gloss", "0.4,50"]) == 0
+                 "--gloss", "0.4,50", "--distortion=-0.1,0.02"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
     names = {p.name for p in out.iterdir()}
     assert {f"{i}.png" for i in range(8)} | {"ambient.png", "gt_normal.npy", "gt_depth.npy",
@@ -34,6 +34,7 @@ def test_render_writes_the_solve_layout_with_truth(tmp_path, capsys):
     np.testing.assert_allclose(np.linalg.norm(lights, axis=1), 1.0)
     rig = load_rig(out / "rig.json")
     assert len(rig.leds) == 8 and rig.K[0, 2] == pytest.approx(39.5)
+    assert rig.dist[:2].tolist() == [-0.1, 0.02]
     assert rig.extra["scene"]["name"] == "paper-v"
     assert rig.extra["scene"]["specular"]["ks"] == 0.4
     assert rig.extra["scene"]["centre_mm"] == pytest.approx([5.0, 0.0, 300.0])
@@ -45,6 +46,15 @@ def test_render_writes_the_solve_layout_with_truth(tmp_path, capsys):
     frames = [decode_image((out / f"{i}.png").read_bytes()) for i in range(8)]
     ambient = decode_image((out / "ambient.png").read_bytes())
     assert all(f[mask].mean() > 5 * ambient[mask].mean() for f in frames)
+
+
+def test_render_refuses_a_folder_with_the_other_format(tmp_path, capsys):
+    args = ["simulate", "render", "--scene", "sphere", "--out", str(tmp_path), "--size", "32x24"]
+    assert main(args) == 0
+    assert main(args) == 0                        # the same format again: re-rendered
+    assert main(args + ["--format", "linear"]) == 1
+    assert "0.jpg" in capsys.readouterr().err
+    assert not (tmp_path / "0.png").exists()
 
 
 def test_help_lists_every_scene(capsys):

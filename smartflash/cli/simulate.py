@@ -53,6 +53,15 @@ def _gloss(text: str) -> tuple[float, float]:
     return values[0], values[1] if len(values) == 2 else 60.0
 
 
+def _distortion(text: str) -> tuple[float, float]:
+    try:
+        k1, k2 = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"distortion {text!r} is not K1,K2, e.g. "
+                                         f"-0.05,0.05") from None
+    return k1, k2
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     scenes = "\n".join(f"  {name:20s} {text}" for name, (_, text) in SCENES.items())
     scenes += "\n  mirror               ChArUco board on a mirror (calibration session; --poses)"
@@ -71,7 +80,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.add_argument("--size", type=_size, default=(648, 432), metavar="WxH",
                         help="image size (the 1200D's 5184x3456 binned; default 648x432)")
     render.add_argument("--pose", type=_pose, metavar="RX,RY,RZ[,DX,DY,DZ]",
-                        help="turn the object (degrees) and shift it (mm)")
+                        help="turn the object (degrees about its own X right, Y up, Z toward the "
+                        "camera) and shift it (mm, camera frame); write --pose=-10,0,0 when "
+                        "the first value is negative")
     render.add_argument("--distance", type=float, metavar="MM",
                         help="distance of the object's centre (default: 300)")
     render.add_argument("--format", dest="image_format", choices=["jpeg", "linear"],
@@ -82,6 +93,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.add_argument("--ambient", type=float, default=0.02,
                         help="ambient light level (fraction of full scale at albedo 1)")
     render.add_argument("--no-noise", action="store_true", help="write noise-free images")
+    render.add_argument("--distortion", type=_distortion, default=(0.0, 0.0), metavar="K1,K2",
+                        help="radial lens distortion (OpenCV k1, k2; default none); write "
+                        "--distortion=-0.05,0.05 when K1 is negative")
     render.add_argument("--gloss", type=_gloss, metavar="KS[,SHININESS]",
                         help="add a Blinn-Phong highlight to the object (e.g. 0.3,60)")
     render.add_argument("--distant", action="store_true",
@@ -127,7 +141,7 @@ def run_render(args: argparse.Namespace) -> int:
                                  image_format=args.image_format, seed=args.seed,
                                  ambient=args.ambient, noise=not args.no_noise,
                                  light_model="distant" if args.distant else "near",
-                                 scene_kwargs=kwargs,
+                                 scene_kwargs=kwargs, distortion=args.distortion,
                                  specular=None if args.gloss is None else Specular(*args.gloss))
     except (ValueError, RuntimeError, OSError) as err:
         print(f"smartflash simulate render: {err}", file=sys.stderr)

@@ -45,20 +45,29 @@ def render_session(out_dir: str | os.PathLike[str], scene: str | PosedScene = "s
                    seed: int = 0, ambient: float = 0.02, noise: bool = True,
                    light_model: str = "near", rig: SimRig | None = None,
                    camera: CameraModel | None = None, sensor: Sensor | None = None,
+                   distortion: tuple[float, float] = (0.0, 0.0),
                    scene_kwargs: dict[str, Any] | None = None,
                    specular: Specular | None = None) -> Path:
     """Render `scene` (a name of `smartflash.sim.library.SCENES` or a scene object) lit by
     each LED in turn and write the folder described in the module docstring; returns it.
-    `specular` adds a Blinn-Phong lobe to the scene's surface."""
+    `specular` adds a Blinn-Phong lobe to the scene's surface; `distortion` (k1, k2) bends
+    the default camera's lens."""
     ext = file_extension(image_format)
     obj = make_scene(scene, **(scene_kwargs or {})) if isinstance(scene, str) else scene
     if specular is not None:
         obj.specular = specular
     rig = rig or SimRig.ring(seed=seed)
-    camera = camera or CameraModel.canon_1200d().scaled(*size)
+    camera = camera or CameraModel.canon_1200d(k1=distortion[0], k2=distortion[1]).scaled(*size)
     sensor = sensor or Sensor()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    other = "png" if ext == "jpg" else "jpg"
+    stale = [p.name for p in sorted(out.glob(f"*.{other}"))
+             if p.stem == "ambient" or p.stem.isdigit()]
+    if stale:
+        # The solver would see two images per LED: refuse rather than delete anything.
+        raise ValueError(f"{out} already holds {', '.join(stale[:3])} in the other image "
+                         f"format; render into an empty folder")
     renderer = Renderer(obj, rig, camera, ambient=ambient, light_model=light_model)
     rng = np.random.default_rng(seed) if noise else None
     frames = [("ambient", np.zeros(rig.count))] + [(str(i), np.eye(rig.count)[i])
