@@ -14,7 +14,13 @@ from smartflash.sim.camera_model import CameraModel
 from smartflash.sim.heightfield import GridField, HeightFieldScene
 from smartflash.sim.library import glossy_sphere, make_scene, paper_v, relief_plate, scene_names
 from smartflash.sim.library import sphere as sphere_scene
-from smartflash.sim.render import Renderer, ground_truth, light_vectors, scene_light_directions
+from smartflash.sim.render import (
+    Renderer,
+    ground_truth,
+    light_vectors,
+    render_scene,
+    scene_light_directions,
+)
 from smartflash.sim.scenes import Pose
 from smartflash.sim.simrig import SimRig
 
@@ -79,6 +85,7 @@ def test_weights_add_linearly_with_ambient():
     expected = dark + 0.5 * renderer.led_image(0) + renderer.led_image(2) \
         + 0.25 * renderer.led_image(6)
     np.testing.assert_allclose(mixed, expected, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(render_scene(scene, rig, CAM, w, ambient=0.05), mixed, rtol=1e-6)
 
 
 def test_row_bands_equal_the_whole_frame():

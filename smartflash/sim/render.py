@@ -135,15 +135,6 @@ class ShadingPoints:
         return value if spec is None else value + spec
 
 
-def shade(scene: Scene, rig: SimRig, hit: Hit, led: int, light_model: str = "near") -> np.ndarray:
-    """Linear value at every hit (zeros where the mask is off) of LED `led` at drive level 1
-    (see the module docstring)."""
-    out = np.zeros(hit.albedo.shape, dtype=np.float32)
-    if np.any(hit.mask):
-        out[hit.mask] = ShadingPoints(scene, hit).shade(rig, led, light_model)
-    return out
-
-
 class Renderer:
     """Renders `scene` under `rig` through `camera` for any vector of LED drive weights."""
 

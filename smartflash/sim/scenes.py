@@ -211,7 +211,7 @@ class SphereScene(PosedScene):
         return _chord_blocks(t0, t1, np.linalg.norm(targets - points, axis=1))
 
 
-Texture = Callable[[np.ndarray, np.ndarray], np.ndarray]
+LabelMap = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass
@@ -224,7 +224,7 @@ class CylinderScene(PosedScene):
 
     radius_mm: float = 35.0
     height_mm: float = 100.0
-    label: Texture | None = None
+    label: LabelMap | None = None
     base_albedo: tuple[float, float, float] = (0.6, 0.6, 0.6)
 
     def _roots(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
