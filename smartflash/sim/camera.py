@@ -55,7 +55,14 @@ def parse_shutter_speed(text: str) -> float:
 
 
 class SimulatedCamera:
-    """Renders `scene` lit by the LEDs of `rig` that `led_levels()` reports on (ring order)."""
+    """Renders `scene` lit by the LEDs of `rig` that `led_levels()` reports on (ring order).
+
+    `exposure_s` is the wall-clock time a capture keeps the shutter open and samples the LED
+    levels (every `sample_interval_s`); `latency_s` a shutter lag before it. The brightness
+    follows the configured shutter speed, ISO and aperture relative to 1/60 s, ISO 100, f/8.
+    `last_weights` holds the on-fractions of the last exposure. `renderer` is anything with
+    `render(weights) -> linear image`.
+    """
 
     def __init__(self, scene: Scene, rig: SimRig, led_levels: Callable[[], Sequence[float]],
                  camera_model: CameraModel | None = None, *, sensor: Sensor | None = None,
