@@ -14,8 +14,10 @@ $(BIN)/smartflash: pyproject.toml
 
 setup: $(BIN)/smartflash
 
+# Calibrate -> capture -> solve -> export on the simulated rig; prints where everything went.
 demo: setup
-	$(BIN)/smartflash capture --simulate --out $(OUT)
+	rm -rf $(OUT)
+	$(BIN)/smartflash run --simulate --script demo --out $(OUT)
 
 test: setup
 	$(BIN)/ruff check .
