@@ -172,3 +172,28 @@ def test_capture_cycle_through_led_ring_on_mock_pins(mock_factory, tmp_path):
                   for k in range(8)]
         assert int(np.argmax(scores)) == led
         assert frames[led + 1].mean() > 3 * frames[0].mean()
+
+
+def test_captured_sphere_pixels_match_hand_radiometry_within_noise():
+    # E * rho * cos(theta) / r^2 * cos^mu, by hand at a few pixels, against a real capture.
+    levels = [0.0] * 8
+    levels[5] = 1.0
+    rig = SimRig.ring(mu=2.0)
+    sensor = Sensor(full_well_e=20000.0, read_noise_e=4.0)
+    cam = SimulatedCamera(sphere(albedo=0.8), rig, lambda: levels, MODEL, sensor=sensor,
+                          ambient=0.0, image_format="linear", exposure_s=0.01, color=False)
+    cam.open()
+    frame = grab(cam)
+    centre = np.array([0.0, 0.0, 300.0])
+    for u, v in [(48, 32), (40, 26), (55, 38), (44, 37)]:
+        d = np.array([(u - MODEL.cx) / MODEL.fx, (v - MODEL.cy) / MODEL.fy, 1.0])
+        d /= np.linalg.norm(d)
+        t = d @ centre - np.sqrt((d @ centre) ** 2 - (centre @ centre - 40.0 ** 2))
+        p = t * d
+        n = (p - centre) / 40.0
+        to_led = rig.positions_mm[5] - p
+        r = np.linalg.norm(to_led)
+        expected = (rig.intensity * rig.gains[5] * 0.8 * (n @ to_led / r)
+                    * (rig.axes[5] @ (-to_led / r)) ** 2 / r ** 2)
+        sigma = np.sqrt(expected * 20000.0 + 16.0) / 20000.0
+        assert abs(frame[v, u] - expected) < 5 * sigma + 1 / 65535
