@@ -173,15 +173,41 @@ def test_missing_spot_names_led_and_pose(session, intrinsics, tmp_path):
         calibrate_lights(dirs, intrinsics, BoardSpec())
 
 
-def _paste_second_spot(folder: Path, led: int, truth_px: np.ndarray, centre_px: np.ndarray):
-    """Copy the LED's spot (LED - ambient) to halfway between it and the window centre."""
+def _paste_second_spot(folder: Path, led: int, truth_px: np.ndarray, centre_px: np.ndarray,
+                       move: bool = False):
+    """Copy the LED's spot (LED - ambient) to halfway between it and the window centre
+    (`move`: and remove the real one)."""
     ambient, frame = read_linear(folder / "ambient.jpg"), read_linear(folder / f"{led}.jpg")
     x, y = np.round(truth_px).astype(int)
     tx, ty = np.round((truth_px + centre_px) / 2).astype(int)
-    patch = (frame - ambient)[y - 7:y + 8, x - 7:x + 8]
+    patch = (frame - ambient)[y - 7:y + 8, x - 7:x + 8].copy()
+    if move:
+        frame[y - 7:y + 8, x - 7:x + 8] = ambient[y - 7:y + 8, x - 7:x + 8]
     frame[ty - 7:ty + 8, tx - 7:tx + 8] += patch
     (folder / f"{led}.jpg").unlink()
     (folder / f"{led}.png").write_bytes(encode_png16(np.clip(frame, 0, 1)))
+
+
+def _window_centre_px(truth, k: int) -> np.ndarray:
+    bt = truth["mirror_poses"][k]["board_to_camera"]
+    centre = np.array(bt["R"]) @ [130.0, 90.0, 0.0] + bt["t_mm"]
+    return cv2.projectPoints(centre, np.zeros(3), np.zeros(3), np.array(truth["K"]),
+                             np.array(truth["dist"]))[0].reshape(2)
+
+
+def test_a_lone_wrong_blob_is_dropped(session, intrinsics, lights, tmp_path):
+    _, truth = session
+    dirs = _copy_poses(session, tmp_path, ["pose-0", "pose-1", "pose-2", "pose-3"])
+    led = 2
+    spot = np.array(truth["mirror_poses"][1]["spots_px_first_surface"][led])
+    _paste_second_spot(dirs[1], led, spot, _window_centre_px(truth, 1), move=True)
+    result = calibrate_lights(dirs, intrinsics, BoardSpec())
+    assert str(led) not in result.poses[1]["spots_px"]
+    clean = lights[0].poses           # the same folders, untouched, in the full calibration
+    for k in (0, 2, 3):
+        assert result.poses[k]["spots_px"].keys() == clean[k]["spots_px"].keys()
+    error = np.linalg.norm(result.positions_mm - _true_positions(truth), axis=1)
+    assert error.max() < 3.0
 
 
 def test_ambiguous_spot(session, intrinsics, tmp_path):
@@ -189,13 +215,8 @@ def test_ambiguous_spot(session, intrinsics, tmp_path):
     dirs = _copy_poses(session, tmp_path, ["pose-0", "pose-1", "pose-2"])
     led = 5
     for k in (0, 1):
-        pose = truth["mirror_poses"][k]
-        spot = np.array(pose["spots_px_first_surface"][led])
-        bt = pose["board_to_camera"]
-        centre = np.array(bt["R"]) @ [130.0, 90.0, 0.0] + bt["t_mm"]
-        cpx = cv2.projectPoints(centre, np.zeros(3), np.zeros(3), np.array(truth["K"]),
-                                np.array(truth["dist"]))[0].reshape(2)
-        _paste_second_spot(dirs[k], led, spot, cpx)
+        spot = np.array(truth["mirror_poses"][k]["spots_px_first_surface"][led])
+        _paste_second_spot(dirs[k], led, spot, _window_centre_px(truth, k))
     with pytest.raises(CalibrationError, match=rf"LED {led}: ambiguous spot in .*pose-0"):
         calibrate_lights(dirs[:1], intrinsics, BoardSpec())
     # with a third, clean pose the first estimate picks the right blob in the other two

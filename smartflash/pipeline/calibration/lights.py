@@ -52,6 +52,7 @@ from smartflash.pipeline.calibration.spots import SpotCandidate, find_candidates
 CALIBRATION_VERSION = 1
 SATURATED = 0.98
 MIN_RAY_SPREAD_DEG = 2.0
+CONSISTENT_PX = 1.0        # rms miss of an LED's reflected rays that still counts as agreement
 Progress = Callable[[float, str], None]
 
 
@@ -269,9 +270,10 @@ def _select_spots(poses: list[_Pose], K: np.ndarray, dist: np.ndarray,
     return obs
 
 
-def _fit_led(poses: list[_Pose], picks: dict[int, SpotCandidate], led: int, K: np.ndarray,
+def _fit_led(poses: list[_Pose], picks: dict[int, Any], led: int, K: np.ndarray,
              dist: np.ndarray, board: BoardSpec) -> tuple[np.ndarray, float]:
-    """LED position from one spot per pose, and the rms miss of its rays (px)."""
+    """LED position from one spot (anything with .xy and .peak) per pose, and the rms miss of
+    its rays (px)."""
     obs = [Observation(k, led, c.xy, "", c.peak) for k, c in sorted(picks.items())]
     front, exits, dirs = _rays_for(poses, obs, K, dist, board)
     point, _ = intersect_rays(exits, dirs)
@@ -316,6 +318,36 @@ def _pick_by_consistency(poses: list[_Pose], fixed: dict[int, SpotCandidate],
                                f"{poses[pose_ids[0]].led_paths[led]}: two choices of blobs fit "
                                "the other poses equally well")
     return {k: scored[0][1][k] for k in pose_ids}
+
+
+def _recheck_spots(poses: list[_Pose], obs: list[Observation], K: np.ndarray,
+                   dist: np.ndarray, board: BoardSpec) -> list[Observation]:
+    """For an LED with three or more spots whose reflected rays do not meet (rms miss above
+    CONSISTENT_PX): the spot without which the others meet best is replaced by the candidate
+    found where the others predict it, or dropped; repeated while that helps."""
+    kept = []
+    for led in sorted({o.led for o in obs}):
+        mine = [o for o in obs if o.led == led]
+        replaced: set[int] = set()
+        while len(mine) >= 3:
+            full = _fit_led(poses, {o.pose: o for o in mine}, led, K, dist, board)[1]
+            if full <= CONSISTENT_PX:
+                break
+            fits = [_fit_led(poses, {o.pose: o for i, o in enumerate(mine) if i != j}, led, K,
+                             dist, board) for j in range(len(mine))]
+            worst = int(np.argmin([rms for _, rms in fits]))
+            if fits[worst][1] > 0.5 * full:
+                break
+            bad = mine.pop(worst)
+            p = poses[bad.pose]
+            guess = _predicted_px(fits[worst][0], p.pose, K, dist)
+            near = [c for c in p.candidates[led] if not c.clipped
+                    and np.linalg.norm(c.xy - guess) < max(2.0 * p.expected_radius_px, 4.0)]
+            if len(near) == 1 and bad.pose not in replaced:
+                replaced.add(bad.pose)
+                mine.append(Observation(bad.pose, led, near[0].xy, bad.path, near[0].peak))
+        kept.extend(mine)
+    return sorted(kept, key=lambda o: (o.pose, o.led))
 
 
 def _rays_for(poses: list[_Pose], obs: list[Observation], K: np.ndarray, dist: np.ndarray,
@@ -378,6 +410,11 @@ def calibrate_lights(pose_dirs: Sequence[str | os.PathLike[str]], intrinsics: In
         raise CalibrationError("lights: the pose folders hold different numbers of LED images: "
                                + ", ".join(f"{p.folder}: {len(p.led_paths)}" for p in poses))
     n_led = counts.pop()
+    size = poses[0].detection.image_size
+    if intrinsics.image_size not in ((0, 0), size):
+        raise CalibrationError(f"{poses[0].folder}: images are {size[0]}x{size[1]} but the "
+                               f"intrinsics were calibrated at {intrinsics.image_size[0]}x"
+                               f"{intrinsics.image_size[1]}")
     obs = _select_spots(poses, K, dist, board)
     date = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
     common: dict[str, Any] = {"board": board, "camera": dict(intrinsics.camera),
@@ -395,6 +432,7 @@ def calibrate_lights(pose_dirs: Sequence[str | os.PathLike[str]], intrinsics: In
                                 poses=[_pose_record(poses[0], poses[0].pose, obs, None)],
                                 **common)
     report(0.8, "intersecting reflected rays")
+    obs = _recheck_spots(poses, obs, K, dist, board)
     first = _intersect_all(poses, obs, K, dist, board)
     missing = [led for led in range(n_led) if led not in first]
     if missing:
