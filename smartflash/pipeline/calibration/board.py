@@ -150,10 +150,3 @@ def board_image(spec: BoardSpec, px_per_mm: float) -> np.ndarray:
     image[y0:y1, x0:x1] = 255
     return image
 
-
-def window_mask_mm(spec: BoardSpec, points_mm: np.ndarray, inset_mm: float = 0.0) -> np.ndarray:
-    """True where board-frame points (..., >=2) fall inside the window shrunk by `inset_mm`."""
-    x0, y0, x1, y1 = spec.window_mm
-    x, y = points_mm[..., 0], points_mm[..., 1]
-    return ((x > x0 + inset_mm) & (x < x1 - inset_mm)
-            & (y > y0 + inset_mm) & (y < y1 - inset_mm))
