@@ -105,3 +105,15 @@ def test_gallery_writes_every_scene_and_a_contact_sheet(tmp_path, monkeypatch, c
         assert strip.shape == (32, 48 * 6, 3) and strip.max() > 0.2
     image = decode_image(sheet.read_bytes())
     assert image.shape == ((32 + gallery.LABEL_PX) * len(scene_names()), 48 * 6, 3)
+
+
+def test_backdrop_is_lit_but_outside_the_mask(tmp_path):
+    plain, walled = tmp_path / "plain", tmp_path / "walled"
+    base = ["simulate", "render", "--scene", "can", "--size", "64x48", "--no-noise"]
+    assert main(base + ["--out", str(plain)]) == 0
+    assert main(base + ["--out", str(walled), "--backdrop", "0.4"]) == 0
+    mask = decode_image((walled / "mask.png").read_bytes()) > 0
+    assert np.array_equal(mask, decode_image((plain / "mask.png").read_bytes()) > 0)
+    lit = decode_image((walled / "3.jpg").read_bytes())
+    assert lit[~mask].mean() > 0.05 > decode_image((plain / "3.jpg").read_bytes())[~mask].mean()
+    assert load_rig(walled / "rig.json").extra["scene"]["backdrop"]["albedo"] == 0.4

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from smartflash.sim.backdrop import WithBackdrop
 from smartflash.sim.camera_model import CameraModel
 from smartflash.sim.heightfield import GridField, HeightFieldScene
 from smartflash.sim.library import glossy_sphere, make_scene, paper_v, relief_plate, scene_names
@@ -292,3 +293,35 @@ def test_pose_turns_the_object_about_its_own_axes(rotation, expected):
     np.testing.assert_allclose(flat, expected, atol=1e-6)
     # The pixel at the optical axis sees the plate's centre at 300 mm.
     assert gt.depth[59:61, 79:81].mean() == pytest.approx(300.0, abs=0.5)
+
+
+def test_backdrop_catches_the_sphere_shadow_and_stays_out_of_the_mask():
+    rig = SimRig.ring(gain_spread=0.0)
+    scene = WithBackdrop(sphere_scene(300.0, 40.0), albedo=0.5, gap_mm=60.0)
+    renderer = Renderer(scene, rig, CAM)
+    gt = ground_truth(scene, CAM)
+    assert np.array_equal(gt.mask, ground_truth(sphere_scene(300.0, 40.0), CAM).mask)
+    centre = np.array([0.0, 0.0, 300.0])
+    checked = shadowed = 0
+    for u in range(0, 160, 3):
+        for v in range(0, 120, 3):
+            d = hand_ray(u, v)
+            b = d @ centre
+            if b * b - (centre @ centre - 1600.0) > 0:
+                continue                          # the sphere is in the way: not backdrop
+            p = d * 360.0 / d[2]                  # the wall at z = 360 mm
+            for k in (0, 4):
+                seg = rig.positions_mm[k] - p
+                # Does the segment to the LED pass through the sphere? (closest approach)
+                t = np.clip((centre - p) @ seg / (seg @ seg), 0, 1)
+                miss = np.linalg.norm(p + t * seg - centre) - 40.0
+                if abs(miss) < 0.5:
+                    continue                      # grazing the limb: left out
+                expected = 0.0 if miss < 0 else hand_lambert(p, np.array([0, 0, -1.0]), rig,
+                                                             k, 0.5)
+                assert renderer.led_image(k)[v, u] == pytest.approx(expected, rel=1e-5)
+                checked += 1
+                shadowed += miss < 0
+    assert checked > 500 and shadowed > 10
+    with pytest.raises(ValueError, match="height field"):
+        WithBackdrop(make_scene("blocks"))

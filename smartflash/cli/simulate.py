@@ -98,6 +98,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "--distortion=-0.05,0.05 when K1 is negative")
     render.add_argument("--gloss", type=_gloss, metavar="KS[,SHININESS]",
                         help="add a Blinn-Phong highlight to the object (e.g. 0.3,60)")
+    render.add_argument("--backdrop", type=float, metavar="ALBEDO",
+                        help="a matte wall 60 mm behind the sphere or can, catching its "
+                             "shadows (left out of mask.png)")
     render.add_argument("--distant", action="store_true",
                         help="distant lights (direction and irradiance at the scene centre)")
     render.set_defaults(func=run_render)
@@ -142,6 +145,7 @@ def run_render(args: argparse.Namespace) -> int:
                                  ambient=args.ambient, noise=not args.no_noise,
                                  light_model="distant" if args.distant else "near",
                                  scene_kwargs=kwargs, distortion=args.distortion,
+                                 backdrop=args.backdrop,
                                  specular=None if args.gloss is None else Specular(*args.gloss))
     except (ValueError, RuntimeError, OSError) as err:
         print(f"smartflash simulate render: {err}", file=sys.stderr)

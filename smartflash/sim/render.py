@@ -35,8 +35,9 @@ DISTANT_RANGE_MM = 1e5
 
 @dataclass
 class GroundTruth:
-    """Exact per-pixel truth: mask (H, W), points (H, W, 3) mm camera frame, normal (H, W, 3)
-    photometric frame, depth (H, W) mm (z, 0 outside), albedo (H, W) or (H, W, 3)."""
+    """Exact per-pixel truth of the object (a backdrop is left out): mask (H, W), points
+    (H, W, 3) mm camera frame, normal (H, W, 3) photometric frame, depth (H, W) mm (z), albedo
+    (H, W) or (H, W, 3); zero outside the mask."""
 
     mask: np.ndarray
     points: np.ndarray
@@ -57,10 +58,12 @@ def ground_truth(scene: Scene, camera: CameraModel) -> GroundTruth:
     hit = trace(scene, camera)
     albedo_shape = (h, w, 3) if hit.albedo.ndim == 2 else (h, w)
     normal = cv_to_photometric(hit.normals).reshape(h, w, 3)
-    return GroundTruth(mask=hit.mask.reshape(h, w), points=hit.points.reshape(h, w, 3),
-                       normal=normal.astype(np.float32),
-                       depth=hit.points[:, 2].reshape(h, w).astype(np.float32),
-                       albedo=hit.albedo.reshape(albedo_shape).astype(np.float32))
+    m = hit.object_mask
+    return GroundTruth(mask=m.reshape(h, w), points=(hit.points * m[:, None]).reshape(h, w, 3),
+                       normal=(normal * m.reshape(h, w, 1)).astype(np.float32),
+                       depth=(hit.points[:, 2] * m).reshape(h, w).astype(np.float32),
+                       albedo=(hit.albedo * (m[:, None] if hit.albedo.ndim == 2 else m)
+                               ).reshape(albedo_shape).astype(np.float32))
 
 
 def light_vectors(points: np.ndarray, rig: SimRig, mask: np.ndarray | None = None,
@@ -97,6 +100,8 @@ class ShadingPoints:
         self.tester = scene.shadow_tester(self.points)
         self.view = (-self.points / np.linalg.norm(self.points, axis=1, keepdims=True)
                      if scene.specular is not None else None)
+        # A glossy object's backdrop stays matte.
+        self.glossy = None if hit.foreground is None else hit.foreground[m]
 
     def shade(self, rig: SimRig, led: int, light_model: str = "near") -> np.ndarray:
         """Linear values (n,) or (n, 3) of the masked hits under LED `led` at drive 1."""
@@ -128,6 +133,8 @@ class ShadingPoints:
             lobe = np.power(np.clip(np.einsum("ij,ij->i", n, half), 0.0, None),
                             self.scene.specular.shininess)
             spec = self.scene.specular.ks * lobe * irradiance
+            if self.glossy is not None:
+                spec = spec * self.glossy
         if self.albedo.ndim == 2:
             value = self.albedo * irradiance[:, None]
             return value if spec is None else value + spec[:, None]

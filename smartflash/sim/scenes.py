@@ -61,12 +61,18 @@ class Pose:
 @dataclass
 class Hit:
     """First hits of n rays: mask (n,), points (n, 3), unit normals (n, 3) in the camera
-    frame, albedo (n,) or (n, 3). Entries where mask is False are zero."""
+    frame, albedo (n,) or (n, 3). Entries where mask is False are zero. `foreground`, when
+    set, marks the hits on the object itself (the rest being its backdrop)."""
 
     mask: np.ndarray
     points: np.ndarray
     normals: np.ndarray
     albedo: np.ndarray
+    foreground: np.ndarray | None = None
+
+    @property
+    def object_mask(self) -> np.ndarray:
+        return self.mask if self.foreground is None else self.mask & self.foreground
 
 
 @dataclass(frozen=True)

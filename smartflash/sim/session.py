@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes
+from smartflash.sim.backdrop import WithBackdrop
 from smartflash.sim.camera_model import CameraModel, Sensor, encode_image, file_extension
 from smartflash.sim.library import make_scene
 from smartflash.sim.render import Renderer, ground_truth, scene_light_directions
@@ -40,22 +41,27 @@ def _png_bytes(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def render_session(out_dir: str | os.PathLike[str], scene: str | PosedScene = "sphere", *,
+def render_session(out_dir: str | os.PathLike[str],
+                   scene: str | PosedScene | WithBackdrop = "sphere", *,
                    size: tuple[int, int] = (648, 432), image_format: str = "jpeg",
                    seed: int = 0, ambient: float = 0.02, noise: bool = True,
                    light_model: str = "near", rig: SimRig | None = None,
                    camera: CameraModel | None = None, sensor: Sensor | None = None,
                    distortion: tuple[float, float] = (0.0, 0.0),
                    scene_kwargs: dict[str, Any] | None = None,
-                   specular: Specular | None = None) -> Path:
+                   specular: Specular | None = None,
+                   backdrop: float | None = None) -> Path:
     """Render `scene` (a name of `smartflash.sim.library.SCENES` or a scene object) lit by
     each LED in turn and write the folder described in the module docstring; returns it.
-    `specular` adds a Blinn-Phong lobe to the scene's surface; `distortion` (k1, k2) bends
-    the default camera's lens."""
+    `specular` adds a Blinn-Phong lobe to the scene's surface; `backdrop` (an albedo) puts a
+    matte wall behind the object to catch its shadows; `distortion` (k1, k2) bends the
+    default camera's lens."""
     ext = file_extension(image_format)
     obj = make_scene(scene, **(scene_kwargs or {})) if isinstance(scene, str) else scene
     if specular is not None:
         obj.specular = specular
+    if backdrop is not None:
+        obj = WithBackdrop(obj, albedo=backdrop)
     rig = rig or SimRig.ring(seed=seed)
     camera = camera or CameraModel.canon_1200d(k1=distortion[0], k2=distortion[1]).scaled(*size)
     sensor = sensor or Sensor()
