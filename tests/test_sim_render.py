@@ -325,3 +325,16 @@ def test_backdrop_catches_the_sphere_shadow_and_stays_out_of_the_mask():
     assert checked > 500 and shadowed > 10
     with pytest.raises(ValueError, match="height field"):
         WithBackdrop(make_scene("blocks"))
+
+
+def test_tilted_can_shows_its_top_cap():
+    # Tipped 30 degrees toward the camera (about its X axis) the lid faces (0, cos, sin).
+    gt = ground_truth(make_scene("can", rotation_deg=(30.0, 0.0, 0.0)), CAM)
+    lid = gt.mask & (gt.normal[..., 1] > 0.8)
+    assert lid.sum() > 100
+    np.testing.assert_allclose(gt.normal[lid], np.broadcast_to(
+        [0.0, np.cos(np.radians(30)), np.sin(np.radians(30))], (lid.sum(), 3)), atol=1e-9)
+    # The lid is above the label in the image and shares no pixel with the side.
+    rows = np.flatnonzero(lid.any(axis=1))
+    side_rows = np.flatnonzero((gt.mask & (np.abs(gt.normal[..., 1]) < 0.6)).any(axis=1))
+    assert rows.min() < side_rows.min()

@@ -197,7 +197,7 @@ def _chord_blocks(t0: np.ndarray, t1: np.ndarray, seg: np.ndarray) -> np.ndarray
     surface that is the self-shadowed side."""
     eps = SHADOW_EPS_MM / np.maximum(seg, 1e-12)
     with np.errstate(invalid="ignore"):
-        return np.isfinite(t0) & (t1 > eps) & (t0 < 1.0) & (t1 - t0 > eps)
+        return ~np.isnan(t0) & (t1 > eps) & (t0 < 1.0) & (t1 - t0 > eps)
 
 
 @dataclass
@@ -222,10 +222,11 @@ LabelMap = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 @dataclass
 class CylinderScene(PosedScene):
-    """An upright solid cylinder (axis = object Y) whose side carries a printed label.
+    """An upright solid cylinder (axis = object Y, flat caps) whose side carries a printed
+    label.
 
     `label(u, v)` gives RGB albedo at u = arc angle (rad, 0 facing the camera, positive to
-    the right) and v = height (mm, up), for points on the side.
+    the right) and v = height (mm, up), for points on the side; the caps are `base_albedo`.
     """
 
     radius_mm: float = 35.0
@@ -233,35 +234,47 @@ class CylinderScene(PosedScene):
     label: LabelMap | None = None
     base_albedo: tuple[float, float, float] = (0.6, 0.6, 0.6)
 
-    def _roots(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _chord(self, o: np.ndarray, d: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Entry and exit parameters of lines o + t d through the solid (nan: missed) and
+        whether the entry is through the side: the solid is the infinite cylinder cut by
+        the slab |Y| <= height / 2, so its chord is the overlap of their chords."""
         o2, d2 = o[..., [0, 2]], d[..., [0, 2]]
         a = np.einsum("...i,...i->...", d2, d2)
         b = np.einsum("...i,...i->...", d2, o2)
         c = np.einsum("...i,...i->...", o2, o2) - self.radius_mm ** 2
         disc = b * b - a * c
+        half = self.height_mm / 2
         with np.errstate(invalid="ignore", divide="ignore"):
             root = np.sqrt(np.where((disc >= 0) & (a > 0), disc, np.nan))
-            return (-b - root) / a, (-b + root) / a
+            along = a == 0               # parallel to the axis: inside or outside throughout
+            c0 = np.where(along, np.where(c <= 0, -np.inf, np.nan), (-b - root) / a)
+            c1 = np.where(along, np.where(c <= 0, np.inf, np.nan), (-b + root) / a)
+            y0, y1 = (-half - o[..., 1]) / d[..., 1], (half - o[..., 1]) / d[..., 1]
+            flat = d[..., 1] == 0
+            inside = np.abs(o[..., 1]) <= half
+            s0 = np.where(flat, np.where(inside, -np.inf, np.nan), np.minimum(y0, y1))
+            s1 = np.where(flat, np.where(inside, np.inf, np.nan), np.maximum(y0, y1))
+            t_in, t_out = np.maximum(c0, s0), np.minimum(c1, s1)
+            ok = t_in < t_out
+        return np.where(ok, t_in, np.nan), np.where(ok, t_out, np.nan), c0 >= s0
 
     def _intersect_local(self, origin: np.ndarray, dirs: np.ndarray) -> LocalHit:
         o = np.broadcast_to(origin, dirs.shape)
-        t0, _ = self._roots(o, dirs)
-        pts = o + dirs * np.nan_to_num(t0)[:, None]
-        inside = np.abs(pts[:, 1]) <= self.height_mm / 2
-        s = np.where(inside, t0, np.nan)
-        normals = pts * np.array([1.0, 0.0, 1.0]) / self.radius_mm
+        t_in, _, side = self._chord(o, dirs)
+        s = np.where(t_in > 0, t_in, np.nan)
+        pts = o + dirs * np.nan_to_num(s)[:, None]
+        cap = np.zeros((len(dirs), 3))
+        cap[:, 1] = -np.sign(dirs[:, 1])          # a ray going down meets the top cap
+        normals = np.where(side[:, None], pts * np.array([1.0, 0.0, 1.0]) / self.radius_mm,
+                           cap)
         albedo = np.broadcast_to(np.asarray(self.base_albedo, float), (len(dirs), 3)).copy()
-        if self.label is not None:
-            u = np.arctan2(pts[:, 0], pts[:, 2])
-            albedo = self.label(u, pts[:, 1]).astype(float)
+        if self.label is not None and np.any(side):
+            u = np.arctan2(pts[side, 0], pts[side, 2])
+            albedo[side] = self.label(u, pts[side, 1]).astype(float)
         return LocalHit(s, normals, albedo)
 
     def _occluded_local(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
         d = targets - points
-        t0, t1 = self._roots(points, d)
-        blocked = _chord_blocks(t0, t1, np.linalg.norm(d, axis=1))
-        # The chord must pass within the cylinder's height somewhere on the segment.
-        a, b = np.clip(np.nan_to_num(t0), 0, 1), np.clip(np.nan_to_num(t1), 0, 1)
-        ya, yb = points[:, 1] + a * d[:, 1], points[:, 1] + b * d[:, 1]
-        half = self.height_mm / 2
-        return blocked & (np.minimum(ya, yb) <= half) & (np.maximum(ya, yb) >= -half)
+        t_in, t_out, _ = self._chord(points, d)
+        return _chord_blocks(t_in, t_out, np.linalg.norm(d, axis=1))
