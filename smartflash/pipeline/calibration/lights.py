@@ -2,13 +2,13 @@
 
 Each pose folder holds `ambient.*` and one frame per LED named by index. Per pose: the board
 pose (IPPE + LM) from the ambient frame; per LED the spot in (LED - ambient) inside the mirror
-window, validated (compact, of the expected size, absent from the other LEDs' frames, near the
-mirrored first estimate when the choice is not clear); the camera ray through the spot is
-reflected by the mirror (second-surface traced exactly). Every LED is the least-squares
-intersection of its reflected rays, then all LEDs and board poses are refined together,
-minimising the corner reprojection error and the spot error (the LED's distance from its
-reflected ray, turned into pixels by the focal length over the optical path), each weighted
-by its measured noise. The per-LED uncertainty is the 1-sigma of that fit's covariance.
+window, validated (compact, of the expected size, absent from the other LEDs' frames; where
+two blobs qualify, the one that agrees with the LED's other poses); the camera ray through the
+spot is reflected by the mirror (second-surface traced exactly). A spot whose ray disagrees
+with the LED's other rays is replaced by the blob where they predict it, or dropped. Every LED
+is the least-squares intersection of its reflected rays, then all LEDs and board poses are
+refined together (refine.py). The per-LED uncertainty is the 1-sigma of that fit; it does not
+include the uncertainty of the intrinsics, which are held fixed.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from smartflash.pipeline.calibration.images import (
     read_grey8,
     read_linear,
 )
-from smartflash.pipeline.calibration.intrinsics import Intrinsics
+from smartflash.pipeline.calibration.intrinsics import Intrinsics, camera_metadata
 from smartflash.pipeline.calibration.refine import RefineInput, refine
 from smartflash.pipeline.calibration.spots import SpotCandidate, find_candidates, window_mask
 
@@ -410,6 +410,7 @@ def calibrate_lights(pose_dirs: Sequence[str | os.PathLike[str]], intrinsics: In
         raise CalibrationError("lights: the pose folders hold different numbers of LED images: "
                                + ", ".join(f"{p.folder}: {len(p.led_paths)}" for p in poses))
     n_led = counts.pop()
+    _check_same_lens(intrinsics, find_frame(poses[0].folder, "ambient"))
     size = poses[0].detection.image_size
     if intrinsics.image_size not in ((0, 0), size):
         raise CalibrationError(f"{poses[0].folder}: images are {size[0]}x{size[1]} but the "
@@ -454,6 +455,15 @@ def calibrate_lights(pose_dirs: Sequence[str | os.PathLike[str]], intrinsics: In
                             spot_res[[o.pose == k for o in obs]]) for k, p in enumerate(poses)]
     report(1.0, "done")
     return LightCalibration(K, dist, positions, sigma, residual, poses=records, **common)
+
+
+def _check_same_lens(intrinsics: Intrinsics, image: Path) -> None:
+    """Refuse pose images taken at another focal length than the intrinsics (EXIF)."""
+    then = intrinsics.camera.get("focal_length_mm")
+    now = camera_metadata(image).get("focal_length_mm")
+    if then is not None and now is not None and abs(float(then) - float(now)) > 0.5:
+        raise CalibrationError(f"{image}: taken at {now:g} mm but the intrinsics are for "
+                               f"{float(then):g} mm; recalibrate the intrinsics after zooming")
 
 
 def _pose_record(p: _Pose, pose: PlanePose, obs: list[Observation],
