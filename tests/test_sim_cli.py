@@ -16,7 +16,8 @@ def test_render_writes_the_solve_layout_with_truth(tmp_path, capsys):
     out = tmp_path / "v"
     assert main(["simulate", "render", "--scene", "paper-v", "--out", str(out),
                  "--size", "80x60", "--format", "linear", "--pose", "0,10,0,5,0,0",
-                 "--gloss", "0.4,50", "--distortion=-0.1,0.02"]) == 0
+                 "--gloss", "0.4,50", "--distortion=-0.1,0.02", "--ring-radius", "60",
+                 "--ring-offset", "30", "--gain-spread", "0", "--mu", "2"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
     names = {p.name for p in out.iterdir()}
     assert {f"{i}.png" for i in range(8)} | {"ambient.png", "gt_normal.npy", "gt_depth.npy",
@@ -35,6 +36,9 @@ def test_render_writes_the_solve_layout_with_truth(tmp_path, capsys):
     rig = load_rig(out / "rig.json")
     assert len(rig.leds) == 8 and rig.K[0, 2] == pytest.approx(39.5)
     assert rig.dist[:2].tolist() == [-0.1, 0.02]
+    np.testing.assert_allclose(np.hypot(*rig.positions_mm[:, :2].T), 60.0)
+    assert np.all(rig.positions_mm[:, 2] == 30.0) and np.all(rig.gains == 1.0)
+    assert {led.mu for led in rig.leds} == {2.0}
     assert rig.extra["scene"]["name"] == "paper-v"
     assert rig.extra["scene"]["specular"]["ks"] == 0.4
     assert rig.extra["scene"]["centre_mm"] == pytest.approx([5.0, 0.0, 300.0])

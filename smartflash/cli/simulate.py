@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from smartflash.sim.library import SCENES
+from smartflash.sim.simrig import DEFAULT_OFFSET_MM, DEFAULT_RADIUS_MM
 
 # Calibration scenes come from smartflash.sim.calibration_scenes (imported when asked for).
 CALIBRATION_SCENES = {"mirror": "render_mirror_session"}
@@ -96,6 +97,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.add_argument("--distortion", type=_distortion, default=(0.0, 0.0), metavar="K1,K2",
                         help="radial lens distortion (OpenCV k1, k2; default none); write "
                         "--distortion=-0.05,0.05 when K1 is negative")
+    render.add_argument("--ring-radius", type=float, default=DEFAULT_RADIUS_MM, metavar="MM",
+                        help=f"LED ring radius (default {DEFAULT_RADIUS_MM:g})")
+    render.add_argument("--ring-offset", type=float, default=DEFAULT_OFFSET_MM, metavar="MM",
+                        help=f"ring in front of the lens (default {DEFAULT_OFFSET_MM:g})")
+    render.add_argument("--gain-spread", type=float, default=0.1, metavar="F",
+                        help="LED intensities drawn in 1 +- F (default 0.1)")
+    render.add_argument("--mu", type=float, default=1.0,
+                        help="LED emission cos^mu about its axis (default 1)")
     render.add_argument("--gloss", type=_gloss, metavar="KS[,SHININESS]",
                         help="add a Blinn-Phong highlight to the object (e.g. 0.3,60)")
     render.add_argument("--backdrop", type=float, metavar="ALBEDO",
@@ -130,6 +139,7 @@ def _render_calibration(args: argparse.Namespace) -> Path:
 def run_render(args: argparse.Namespace) -> int:
     from smartflash.sim.scenes import Specular
     from smartflash.sim.session import render_session
+    from smartflash.sim.simrig import SimRig
 
     try:
         if args.scene in CALIBRATION_SCENES:
@@ -140,7 +150,9 @@ def run_render(args: argparse.Namespace) -> int:
                 kwargs["rotation_deg"], kwargs["offset_mm"] = args.pose
             if args.distance is not None:
                 kwargs["distance_mm"] = args.distance
-            out = render_session(args.out, args.scene, size=args.size,
+            rig = SimRig.ring(radius_mm=args.ring_radius, offset_mm=args.ring_offset,
+                              gain_spread=args.gain_spread, mu=args.mu, seed=args.seed)
+            out = render_session(args.out, args.scene, size=args.size, rig=rig,
                                  image_format=args.image_format, seed=args.seed,
                                  ambient=args.ambient, noise=not args.no_noise,
                                  light_model="distant" if args.distant else "near",
