@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes
+from smartflash.sim.backdrop import WithBackdrop
 from smartflash.sim.camera_model import CameraModel, decode_image, srgb_encode
 from smartflash.sim.library import SCENES, make_scene
 from smartflash.sim.render import Renderer, ground_truth
@@ -29,9 +30,12 @@ def _rgb8(linear: np.ndarray) -> np.ndarray:
     return np.round(srgb_encode(linear) * 255).astype(np.uint8)
 
 
-def scene_strip(name: str, camera: CameraModel, rig: SimRig, ambient: float = 0.02) -> np.ndarray:
+def scene_strip(name: str, camera: CameraModel, rig: SimRig, ambient: float = 0.02,
+                backdrop: float | None = None) -> np.ndarray:
     """RGB uint8 strip: the scene under LEDs 0, 2, 4, 6, then its normal map and mask."""
     scene = make_scene(name)
+    if backdrop is not None:
+        scene = WithBackdrop(scene, albedo=backdrop)
     renderer = Renderer(scene, rig, camera, ambient=ambient)
     tiles = [_rgb8(renderer.render(np.eye(rig.count)[i % rig.count])) for i in GALLERY_LEDS]
     gt = ground_truth(scene, camera)
@@ -73,7 +77,8 @@ def _png(rgb: np.ndarray) -> bytes:
 
 def write_gallery(out_dir: str | os.PathLike[str], size: tuple[int, int] = (324, 216),
                   include_mirror: bool = True) -> Path:
-    """Write OUT/<scene>.png for every scene and OUT/gallery.png (all strips); returns the
+    """Write OUT/<scene>.png for every scene (and the sphere on a backdrop, and the mirror
+    when the calibration scenes are there) and OUT/gallery.png (all strips); returns the
     contact sheet's path."""
     out = Path(out_dir)
     camera = CameraModel.canon_1200d().scaled(*size)
@@ -83,6 +88,9 @@ def write_gallery(out_dir: str | os.PathLike[str], size: tuple[int, int] = (324,
         strip = scene_strip(name, camera, rig)
         atomic_write_bytes(out / f"{name}.png", _png(strip))
         strips.append(_label(strip, f"{name}: {text}  |  LEDs 0 2 4 6, normal, mask"))
+    strip = scene_strip("sphere", camera, rig, backdrop=0.5)
+    atomic_write_bytes(out / "sphere-backdrop.png", _png(strip))
+    strips.append(_label(strip, "sphere --backdrop 0.5: cast shadows on a wall behind it"))
     mirror = _mirror_strip(camera) if include_mirror else None
     if mirror is not None:
         atomic_write_bytes(out / "mirror.png", _png(mirror))
