@@ -69,8 +69,8 @@ def test_presses_while_busy_are_ignored_with_feedback_and_hold_cancels(rig):
     ctl.post("shutter")
     pump(ctl, until=lambda: ctl.state == "solving")
     ctl.post("shutter")
-    pump(ctl, timeout_s=2.0,
-         until=lambda: any(line.startswith("Busy solving") for line in ctl.last_page.lines))
+    busy = "Hold MODE to cancel"
+    pump(ctl, timeout_s=2.0, until=lambda: busy in ctl.last_page.lines)
     assert ctl.state == "solving" and len(ctl.store.sessions()) == 1
     ctl.post("mode_hold")
     pump(ctl)

@@ -199,3 +199,13 @@ def test_display_reopens_an_unplugged_screen():
 def test_no_display_at_all_is_not_an_error_for_the_caller():
     display = Display(None)
     assert display.show(pages.text_page("A", []).image) is False
+
+
+def test_an_absent_oled_is_a_clear_error():
+    from smartflash.core.config import OledConfig
+    from smartflash.rig.oled import OledError, build_oled
+
+    with pytest.raises(OledError, match="/dev/i2c-9 address 0x3c"):
+        build_oled(OledConfig(driver="sh1106", i2c_port=9, i2c_address=0x3C, rotate=0))
+    with pytest.raises(OledError, match="unknown OLED driver"):
+        build_oled(OledConfig(driver="ssd1351", i2c_port=1, i2c_address=0x3C, rotate=0))

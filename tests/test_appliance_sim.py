@@ -100,3 +100,35 @@ def test_scripts_are_checked_before_anything_runs(tmp_path):
 
 def test_a_script_that_waits_for_the_wrong_state_fails(tmp_path):
     assert run(tmp_path, "wait:idle,unplug:camera,press:shutter,wait:idle") == 1
+
+
+def test_sigterm_stops_the_simulated_appliance_with_leds_off(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "smartflash", "run", "--simulate", "--out",
+                             str(tmp_path), "--size", "64x48"], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        proc.stdin.write(b"s")          # a key press: shutter
+        proc.stdin.flush()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not list(
+                (tmp_path / "data" / "sessions").glob("*/results/result.json")):
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, err.decode()[-2000:]
+    frames = sorted((tmp_path / "oled").glob("frame-*.png"))
+    last = Image.open(frames[-1]).convert("1")
+    from smartflash.appliance import pages
+
+    stopped = pages.text_page("SMART FLASH", ["Stopped.", "LEDs off."]).image
+    assert last.tobytes() == stopped.tobytes()
+    assert (tmp_path / "oled.gif").is_file()

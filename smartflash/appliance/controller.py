@@ -31,7 +31,7 @@ from smartflash.appliance.export import (
     pending_sessions,
 )
 from smartflash.appliance.locate import LightLocator, latest_path, new_pose_session
-from smartflash.appliance.machine import BUSY_STATES, build_machine
+from smartflash.appliance.machine import build_machine
 from smartflash.appliance.messages import describe
 from smartflash.appliance.notify import Notifier
 from smartflash.appliance.solving import SessionSolver, SolveSummary
@@ -237,10 +237,9 @@ class Controller:
             self._busy("mode_press")
 
     def _busy(self, name: str) -> None:
-        hints = {"solving": "hold MODE: cancel", "locating": "hold MODE: cancel",
-                 "error": "hold MODE: continue", "guiding": "SHUTTER: capture pose"}
-        hint = hints.get(self.state, "please wait")
-        self._toast_text(f"Busy {self.state}: {hint}" if self.state in BUSY_STATES else hint)
+        hints = {"solving": "Hold MODE to cancel", "locating": "Hold MODE to cancel",
+                 "error": "Hold MODE to continue", "guiding": "SHUTTER: capture pose"}
+        self._toast_text(hints.get(self.state, f"Busy: {self.state}"))
         log.info("%s ignored in %s", name, self.state)
 
     def _toast_text(self, text: str) -> None:

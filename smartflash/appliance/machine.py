@@ -27,8 +27,6 @@ from transitions import EventData, Machine
 STATES = ["starting", "idle", "capturing", "solving", "guiding", "calibrating", "locating",
           "exporting", "error"]
 ARMED_STATES = frozenset({"capturing", "calibrating"})
-BUSY_STATES = frozenset({"starting", "capturing", "solving", "calibrating", "locating",
-                         "exporting"})
 
 # trigger, source, dest[, conditions]: the whole behaviour of the appliance in one table.
 TRANSITIONS: list[dict[str, Any]] = [

@@ -344,14 +344,18 @@ def parse_script(text: str) -> list[tuple[str, str]]:
 
 
 def demo_script(poses: int) -> str:
-    """Calibrate with `poses` mirror poses, capture and solve, export, show every page."""
+    """Calibrate with `poses` mirror poses, capture and solve, show a camera fault and its
+    acknowledgement, export: every page appears on the OLED."""
     calibrate = ["hold:mode", "wait:guiding"]
     for k in range(poses):
         calibrate += ["tilt:mirror", "press:shutter",
                       "wait:guiding" if k < poses - 1 else "wait:idle"]
+    fault = ["unplug:camera", "press:shutter", "wait:error", "sleep:1.5", "plug:camera",
+             "hold:mode", "wait:idle"]
     return ",".join(["wait:idle", "press:mode", "press:mode", *calibrate, "place:object",
                      "press:shutter", "sleep:0.5", "press:shutter", "wait:idle", "press:mode",
-                     "press:mode", "press:mode", "insert:stick", "wait:idle", "sleep:2"])
+                     "press:mode", "press:mode", *fault, "insert:stick", "wait:idle",
+                     "sleep:2"])
 
 
 def wait_for(controller: Any, state: str, timeout_s: float) -> None:
