@@ -7,10 +7,9 @@ import logging
 import sys
 
 from smartflash.core.rigfile import RigFileError
-from smartflash.pipeline.photometry.api import solve_folder
+from smartflash.pipeline.photometry.api import ALL_METHODS, solve_folder
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.mask import AUTO_MODES
-from smartflash.pipeline.photometry.solve import METHODS
 
 log = logging.getLogger(__name__)
 
@@ -20,6 +19,13 @@ METHOD_HELP = """methods:
   robust  starts from ls, then per pixel repeatedly drops the sample with the largest residual
           while it exceeds 0.01 + 5%% of the albedo (linear units) and more than 3 samples
           remain, refitting each time: rejects specular highlights and cast shadows.
+  near    near-light model from a calibration file (--calibration): each pixel sees each
+          LED from its own direction and distance (inverse square, LED gain, cos^mu about
+          the LED axis). Alternates normals and perspective depth (mm) from a plane at the
+          working distance (--distance, else the file's working_distance_mm, else 300) on a
+          reduced copy until the depth settles, fitting the distance too unless
+          --fixed-distance, then solves full size; outliers rejected as in robust. Always
+          writes depth.npy (mm); iterations and residuals go to result.json.
 
 DIR is a session folder (session.json) or a folder of images named 0.jpg ... N-1.jpg (any
 case; JPEG, PNG, TIFF or RAW) with lights.txt, optional mask.png and ambient.jpg.
@@ -36,7 +42,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--lights", metavar="FILE",
                         help="light directions, one 'x y z' per line (photometric frame)")
     parser.add_argument("--mask", metavar="FILE", help="mask image, non-zero = solve")
-    parser.add_argument("--method", default="ls", choices=METHODS, help="solver (default ls)")
+    parser.add_argument("--method", default="ls", choices=ALL_METHODS,
+                        help="solver (default ls)")
+    parser.add_argument("--calibration", metavar="FILE",
+                        help="rig/calibration JSON with LED positions (for --method near)")
+    parser.add_argument("--distance", type=float, metavar="MM",
+                        help="near: working distance to start from, in mm")
+    parser.add_argument("--fixed-distance", action="store_true",
+                        help="near: keep the geometric-mean depth at --distance instead of "
+                             "fitting it")
     parser.add_argument("--out", metavar="OUTDIR", help="output folder (default DIR/results)")
     parser.add_argument("--preview", action="store_const", const=4, dest="preview",
                         help="fast preview: decode and solve at 1/4 size")
@@ -55,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
         result = solve_folder(args.dir, args.out, method=args.method, lights=args.lights,
                               mask=args.mask, auto_mask_mode=args.auto_mask,
                               preview_scale=args.preview, depth=args.depth or args.mesh,
-                              mesh=args.mesh)
+                              mesh=args.mesh, calibration=args.calibration,
+                              distance=args.distance, fit_distance=not args.fixed_distance)
     except (SolveInputError, RigFileError) as err:
         print(f"smartflash solve: error: {err}", file=sys.stderr)
         return 1
@@ -64,6 +79,11 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     t = result.timings
+    near = result.meta.get("near")
+    if near:
+        log.info("near: %d iterations (converged: %s), final rms residual %.6f, depth change "
+                 "%.4f mm", near["iterations"], near["converged"], near["final_rms_residual"],
+                 near["history"][-1]["change_mm"])
     log.info("solved %dx%d (%s) in %.2f s: decode %.2f, solve %.2f, write %.2f -> %s",
              result.shape[1], result.shape[0], result.method, t["total_s"], t["decode_s"],
              t["solve_s"], t["write_s"], result.out_dir)

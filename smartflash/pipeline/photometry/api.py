@@ -21,16 +21,22 @@ from typing import Any, Protocol
 import numpy as np
 
 from smartflash.core.atomic import atomic_write_json
+from smartflash.core.frames import cv_to_photometric
+from smartflash.core.rigfile import load_rig
 from smartflash.pipeline.photometry import export
 from smartflash.pipeline.photometry.dataset import read_folder
 from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputError
 from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
 from smartflash.pipeline.photometry.lights import condition_number, read_lights, validate_lights
 from smartflash.pipeline.photometry.mask import auto_mask, read_mask
+from smartflash.pipeline.photometry.near import Camera, LedModel, solve_near
 from smartflash.pipeline.photometry.solve import METHODS, RobustOptions, solve_stack
 from smartflash.pipeline.photometry.stack import Thresholds, load_stack
 
 MESH_MAX_VERTICES = 1_000_000
+ALL_METHODS = (*METHODS, "near")
+DEFAULT_DISTANCE_MM = 300.0
+NEAR_TOL_MM = 0.02
 DEFAULT_THRESHOLDS = Thresholds()
 DEFAULT_ROBUST = RobustOptions()
 
@@ -68,22 +74,57 @@ def _lights_for(inputs, lights: str | Path | np.ndarray | None) -> tuple[np.ndar
     return np.asarray(lights, dtype=float), "lights"
 
 
+def _near_setup(inputs, calibration, distance, scale, shape):
+    """LEDs, camera (at the solve size), start distance and unit directions for `near`."""
+    if calibration is None:
+        raise SolveInputError(f"{inputs.folder}: --method near needs --calibration FILE "
+                              "(a rig or calibration file with LED positions)")
+    rig = load_rig(calibration)
+    source = str(calibration)
+    leds = LedModel.from_rig(rig, inputs.leds, source)
+    camera = Camera(np.asarray(rig.K, float), np.asarray(rig.dist, float))
+    size = rig.extra.get("image_size")
+    full = (shape[1] * scale, shape[0] * scale)
+    if isinstance(size, list) and len(size) == 2 and tuple(size) != full:
+        ratio = size[0] / full[0]
+        if abs(size[1] / full[1] - ratio) > 1e-3:
+            raise SolveInputError(f"{source}: calibrated for {size[0]}x{size[1]} images, "
+                                  f"these are {full[0]}x{full[1]}")
+        camera = camera.scaled(ratio)
+    if scale > 1:
+        camera = camera.scaled(scale)
+    if distance is None:
+        distance = float(rig.extra.get("working_distance_mm", DEFAULT_DISTANCE_MM))
+    if not distance > 0:
+        raise SolveInputError(f"{source}: working distance must be positive, got {distance}")
+    centre = np.array([0.0, 0.0, distance])
+    towards = leds.positions - centre
+    unit = cv_to_photometric(towards / np.linalg.norm(towards, axis=1, keepdims=True))
+    return leds, camera, float(distance), validate_lights(unit, source), source
+
+
 def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, method: str = "ls",
                  lights: str | Path | np.ndarray | None = None, mask: str | Path | None = None,
                  auto_mask_mode: str = "threshold", preview_scale: int | None = None,
                  depth: bool = False, mesh: bool = False,
                  progress: Callable[[float, str], None] | None = None,
                  cancel: CancelFlag | None = None, thresholds: Thresholds = DEFAULT_THRESHOLDS,
-                 robust: RobustOptions = DEFAULT_ROBUST) -> SolveResult:
-    """Solve `input_dir` with `method` ("ls" or "robust") and write into `out_dir`
-    (default input_dir/results); `preview_scale` 2, 4 or 8 decodes at reduced size."""
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+                 robust: RobustOptions = DEFAULT_ROBUST, calibration: str | Path | None = None,
+                 distance: float | None = None, fit_distance: bool = True) -> SolveResult:
+    """Solve `input_dir` with `method` ("ls", "robust" or "near") and write into `out_dir`
+    (default input_dir/results); `preview_scale` 2, 4 or 8 decodes at reduced size. `near`
+    needs `calibration` (a rig file) and starts at `distance` mm (default: the rig file's
+    working_distance_mm, else 300); it always writes depth.npy."""
+    if method not in ALL_METHODS:
+        raise ValueError(f"unknown method {method!r}; choose from {', '.join(ALL_METHODS)}")
     t0 = time.perf_counter()
     inputs = read_folder(input_dir)
     out = Path(out_dir) if out_dir is not None else inputs.folder / "results"
-    raw_lights, source = _lights_for(inputs, lights)
-    unit = validate_lights(raw_lights, source, count=len(inputs.images))
+    if method != "near":
+        raw_lights, source = _lights_for(inputs, lights)
+        unit = validate_lights(raw_lights, source, count=len(inputs.images))
+    elif calibration is None:
+        _near_setup(inputs, calibration, distance, 1, (1, 1))  # raises the missing-file error
     scale = preview_scale or 1
     timings: dict[str, float] = {}
     stack = load_stack(inputs.images, inputs.ambient, scale, thresholds,
@@ -93,8 +134,26 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
     solve_mask = (read_mask(mask_file, stack.shape) if mask_file is not None
                   else auto_mask(stack, auto_mask_mode))
     t1 = time.perf_counter()
-    solution = solve_stack(stack, unit, solve_mask, method, robust=robust,
-                           progress=_stage(progress, 0.45, 0.8), cancel=cancel, release=True)
+    near_info: dict[str, Any] | None = None
+    near_depth = None
+    camera = None
+    if method == "near":
+        leds, camera, start, unit, source = _near_setup(inputs, calibration, distance, scale,
+                                                         stack.shape)
+        result = solve_near(stack, camera, leds, solve_mask, start, "robust", robust,
+                            progress=_stage(progress, 0.45, 0.8), cancel=cancel,
+                            fit_scale=fit_distance)
+        solution, near_depth = result.solution, result.depth
+        near_info = {"distance_start_mm": start, "fit_distance": fit_distance,
+                     "reduced_by": result.scale_factor, "iterations": len(result.history),
+                     "converged": bool(result.history)
+                     and result.history[-1]["change_mm"] < NEAR_TOL_MM,
+                     "final_rms_residual": result.history[-1]["rms_residual"],
+                     "history": result.history}
+    else:
+        solution = solve_stack(stack, unit, solve_mask, method, robust=robust,
+                               progress=_stage(progress, 0.45, 0.8), cancel=cancel,
+                               release=True)
     timings["solve_s"] = time.perf_counter() - t1
     colour = stack.colour
     del stack
@@ -111,10 +170,17 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
         report(0.6, "wrote maps and images")
     albedo = solution.albedo
     solved = solve_mask & (solution.inliers >= 3)
-    if (depth or mesh) and solved.any():
+    if near_depth is not None:
+        files["depth"] = export.write_npy(out / "depth.npy", near_depth)
+        if mesh:
+            files["mesh"] = _write_perspective_mesh(out / "mesh.ply", solution.normal,
+                                                    near_depth, solved, camera)
+    elif (depth or mesh) and solved.any():
         normal = solution.normal
-        del solution
+        del solution  # residual and inliers are written: free them for the integration
         p, q = normals_to_gradients(normal, solved)
+        if not mesh:
+            del normal
         z = integrate(p, q, solved)
         del p, q
         z *= np.float32(scale)
@@ -134,8 +200,11 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
             "mask": str(mask_file) if mask_file is not None else f"auto:{auto_mask_mode}",
             "mask_pixels": int(solve_mask.sum()), "solved_pixels": int(solved.sum()),
             "width": w, "height": h, "preview_scale": scale,
-            "depth_units": "pixel (full-resolution pixel widths), z forward, mean zero",
+            "depth_units": ("mm, camera z (perspective)" if near_depth is not None else
+                            "pixel (full-resolution pixel widths), z forward, mean zero"),
             "timings": {k: round(v, 4) for k, v in timings.items()}}
+    if near_info is not None:
+        meta["near"] = near_info
     files["result"] = atomic_write_json(out / "result.json", meta)
     if progress is not None:
         progress(1.0, "done")
@@ -161,6 +230,19 @@ def _write_maps(out: Path, solution, colour: np.ndarray, mask: np.ndarray, image
     with ThreadPoolExecutor(max_workers=2) as pool:
         results = list(pool.map(lambda group: {k: job() for k, job in group.items()}, groups))
     return {k: v for part in results for k, v in part.items()}
+
+
+def _write_perspective_mesh(path: Path, normal: np.ndarray, depth: np.ndarray,
+                            mask: np.ndarray, camera: Camera) -> Path:
+    """PLY of the perspective surface points (mm), photometric frame like the normals."""
+    step = max(1, int(np.ceil(np.sqrt(mask.sum() / MESH_MAX_VERTICES))))
+    h, w = mask.shape
+    rows = np.arange(0, h, step)
+    rays = np.concatenate([camera.rays(int(r), int(r) + 1, w)[:, ::step] for r in rows], axis=1)
+    sub = (slice(None, None, step), slice(None, None, step))
+    m = mask[sub]
+    points = (rays * depth[sub].ravel()).T.reshape(*m.shape, 3)
+    return export.write_ply(path, cv_to_photometric(points).astype(np.float32), normal[sub], m)
 
 
 def _write_mesh(path: Path, normal: np.ndarray, height: np.ndarray, mask: np.ndarray,

@@ -25,13 +25,19 @@ MAX_SLOPE = 20.0
 
 def normals_to_gradients(normal: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """dz/du and dz/dv (z = depth along the optical axis, u right, v down, per pixel) from unit
-    normals in the photometric frame (orthographic camera); zero outside `mask`."""
-    nz = normal[..., 2]
-    ok = mask & (nz > 1.0 / MAX_SLOPE)
-    safe = np.where(ok, nz, 1.0)
-    p = np.where(ok, np.clip(normal[..., 0] / safe, -MAX_SLOPE, MAX_SLOPE), 0.0)
-    q = np.where(ok, np.clip(-normal[..., 1] / safe, -MAX_SLOPE, MAX_SLOPE), 0.0)
-    return p.astype(np.float32), q.astype(np.float32)
+    normals in the photometric frame (orthographic camera); zero outside `mask`. Computed in
+    row bands to keep the temporaries small."""
+    h, w = mask.shape
+    p = np.zeros((h, w), np.float32)
+    q = np.zeros((h, w), np.float32)
+    for r0 in range(0, h, 256):
+        band = normal[r0:r0 + 256]
+        nz = band[..., 2]
+        ok = mask[r0:r0 + 256] & (nz > 1.0 / MAX_SLOPE)
+        inv = np.where(ok, 1.0 / np.where(ok, nz, 1.0), 0.0).astype(np.float32)
+        p[r0:r0 + 256] = np.clip(band[..., 0] * inv, -MAX_SLOPE, MAX_SLOPE)
+        q[r0:r0 + 256] = np.clip(-band[..., 1] * inv, -MAX_SLOPE, MAX_SLOPE)
+    return p, q
 
 
 def _edge_targets(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,25 +127,33 @@ def _apply_laplacian(z: np.ndarray, wh: np.ndarray, wv: np.ndarray) -> np.ndarra
     return out
 
 
-def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray, tol: float = 1e-5,
+def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
+                  initial: np.ndarray | None = None, tol: float = 1e-5,
                   max_iter: int = 2000) -> np.ndarray:
-    wh = (mask[:, 1:] & mask[:, :-1]).astype(np.float32)
-    wv = (mask[1:, :] & mask[:-1, :]).astype(np.float32)
+    """Jacobi-preconditioned conjugate gradients on L z = D^T d, in place where possible,
+    from `initial` or else the full-frame DCT solution of the masked gradients."""
+    wh = mask[:, 1:] & mask[:, :-1]
+    wv = mask[1:, :] & mask[:-1, :]
     eh, ev = _edge_targets(p, q)
-    b = _divergence(eh * wh, ev * wv, mask.shape)
+    eh *= wh
+    ev *= wv
+    b = _divergence(eh, ev, mask.shape)
     del eh, ev
-    z = integrate_dct(p * mask, q * mask) * mask
-    degree = np.zeros_like(z)
-    degree[:, :-1] += wh
-    degree[:, 1:] += wh
-    degree[:-1, :] += wv
-    degree[1:, :] += wv
-    inv_d = np.where(degree > 0, 1.0 / np.maximum(degree, 1.0), 0.0).astype(np.float32)
-    r = (b - _apply_laplacian(z, wh, wv)) * mask
-    y = r * inv_d
-    direction = y.copy()
-    ry = float(np.vdot(r, y))
     norm_b = float(np.linalg.norm(b)) or 1.0
+    z = integrate_dct(p * mask, q * mask) if initial is None else initial.astype(np.float32)
+    z *= mask
+    r = b
+    r -= _apply_laplacian(z, wh, wv)
+    r *= mask
+    del b
+    inv_d = np.zeros(mask.shape, np.float32)
+    inv_d[:, :-1] += wh
+    inv_d[:, 1:] += wh
+    inv_d[:-1, :] += wv
+    inv_d[1:, :] += wv
+    np.divide(1.0, inv_d, out=inv_d, where=inv_d > 0)
+    direction = r * inv_d
+    ry = float(np.vdot(r, direction))
     for _ in range(max_iter):
         if np.sqrt(max(float(np.vdot(r, r)), 0.0)) <= tol * norm_b:
             break
@@ -147,16 +161,20 @@ def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray, tol: float = 1
         alpha = ry / float(np.vdot(direction, a_dir))
         z += alpha * direction
         r -= alpha * a_dir
+        del a_dir
         y = r * inv_d
         ry_new = float(np.vdot(r, y))
-        direction = y + (ry_new / ry) * direction
+        direction *= ry_new / ry
+        direction += y
+        del y
         ry = ry_new
     return z
 
 
 def integrate(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
-              direct_limit: int = DIRECT_LIMIT) -> np.ndarray:
-    """Heights from gradients over `mask` (all-true: DCT), mean zero over the mask, 0 outside."""
+              direct_limit: int = DIRECT_LIMIT, initial: np.ndarray | None = None) -> np.ndarray:
+    """Depths from gradients over `mask` (all-true: DCT), mean zero over the mask, 0 outside;
+    `initial` (a close guess, e.g. an upsampled coarse solution) starts the iterative solve."""
     if p.shape != q.shape or p.shape != mask.shape:
         raise ValueError("gradients and mask must have the same shape")
     count = int(mask.sum())
@@ -167,7 +185,7 @@ def integrate(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
     elif count <= direct_limit:
         z = _integrate_sparse(p, q, mask)
     else:
-        z = _integrate_cg(p, q, mask)
+        z = _integrate_cg(p, q, mask, initial)
     z = z.astype(np.float32, copy=False)
     z -= np.float32(z[mask].mean())
     z[~mask] = 0.0

@@ -209,3 +209,28 @@ def _linear_mean(code_sum: np.ndarray, n: int, srgb: bool, ambient: np.ndarray |
     if ambient is not None:
         colour = cv2.subtract(colour, ambient)
     return colour
+
+
+def downsample_stack(stack: Stack, factor: int) -> Stack:
+    """A `factor` times smaller copy (area averages; a sample is flagged where any pixel of its
+    block is), for the coarse iterations of the near-light solver."""
+    h, w = stack.shape
+    hc, wc = h // factor, w // factor
+    if hc < 1 or wc < 1:
+        raise ValueError(f"cannot reduce {w}x{h} by {factor}")
+    n = stack.count
+    rows = band_rows_for(wc)
+    data, buffer = _band_array(-(-hc // rows), n, rows, wc)
+    flags = np.zeros((hc, wc), stack.flags.dtype)
+    for k in range(n):
+        small = cv2.resize(stack.image(k)[:hc * factor, :wc * factor], (wc, hc),
+                           interpolation=cv2.INTER_AREA)
+        for i in range(data.shape[0]):
+            part = small[i * rows:(i + 1) * rows]
+            data[i, k, :part.shape[0]] = part
+        bit = ((stack.flags[:hc * factor, :wc * factor] >> stack.flags.dtype.type(k)) & 1)
+        hit = cv2.resize(bit.astype(np.float32), (wc, hc), interpolation=cv2.INTER_AREA) > 0
+        flags |= hit.astype(flags.dtype) << flags.dtype.type(k)
+    colour = cv2.resize(stack.colour, (max(1, wc // 2), max(1, hc // 2)),
+                        interpolation=cv2.INTER_AREA)
+    return Stack(data=data, flags=flags, colour=colour, paths=stack.paths, buffer=buffer)

@@ -1,0 +1,455 @@
+"""Near-light photometric stereo from calibrated LED positions (issue 6).
+
+Image model per pixel and LED k (Queau, Durou, Aujol et al. 2018, "LED-based photometric
+stereo: modeling, calibration and numerical solution", JMIV):
+
+    I_k = rho * gain_k * (axis_k . -l_k)^mu_k / r_k^2 * max(0, n . l_k)
+
+with X the surface point (OpenCV camera frame, mm), l_k = (P_k - X) / r_k the unit vector
+toward the LED at P_k and r_k = |P_k - X|. Writing s_k = gain_k (axis_k . -l_k)^mu_k
+(d0 / r_k)^2 l_k (d0 = working distance, so the numbers stay near 1) makes the model linear in
+g = rho n: I_k = s_k . g, a least-squares problem per pixel with its own 3 x 3 normal
+equations; samples flagged saturated, too dark or attached-shadowed are left out, and
+`robust` drops outliers by leave-one-out as the distant solver does (rank-one downdates of
+the normal equations).
+
+The depth X = z m (m = K^-1 [u, v, 1]) enters only through s_k, which varies slowly with z.
+So the alternation "normals under the current depth, then depth from the normals" runs on a
+reduced copy of the images (about 0.06 MP): perspective normal integration of log z (for a
+normal n in the camera frame, d log z / du = -n_x / (f_x n.m), d log z / dv = -n_y / (f_y n.m))
+gives the shape up to a scale, and the scale is the one that minimises the photometric
+residual (a golden-section search on log scale, in a window that halves every iteration: the
+inverse-square falloff and the spread of light directions fix it, but weakly, and a 2 % scale
+error already tilts normals by ~0.8 deg at the edge of the field). With `fit_scale` off the
+scale is instead pinned so that the geometric-mean depth over the mask is the working
+distance (for a subject whose distance is known). It starts from a plane at the working
+distance and stops when the median depth change is below `tol_mm`. The converged depth,
+upsampled, gives the lights for one full-resolution normal solve, and the full-resolution
+normals are integrated once more for the final depth map, anchored to the reduced depth.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputError
+from smartflash.pipeline.photometry.integrate import integrate
+from smartflash.pipeline.photometry.load import FULL_SCALE
+from smartflash.pipeline.photometry.solve import (
+    DEFAULT_ROBUST,
+    RobustOptions,
+    Solution,
+    _valid_mask,
+    pack_codes,
+    popcount,
+    shadow_codes,
+)
+from smartflash.pipeline.photometry.stack import Stack, downsample_stack
+
+COARSE_PIXELS = 60_000
+MAX_ITERATIONS = 12
+MIN_DENOMINATOR = 0.05
+
+
+@dataclass(frozen=True)
+class LedModel:
+    """Calibrated LEDs in image order: positions (N, 3) mm and unit axes (N, 3) in OpenCV's
+    camera frame, gains (N,), anisotropy exponents (N,; 0 = isotropic)."""
+
+    positions: np.ndarray
+    gains: np.ndarray
+    axes: np.ndarray
+    mu: np.ndarray
+
+    @classmethod
+    def from_rig(cls, rig, leds: list[int], source: str) -> LedModel:
+        """Select the rig's LEDs by index (the images' LED numbers)."""
+        if max(leds) >= len(rig.leds):
+            raise SolveInputError(f"{source}: has {len(rig.leds)} LEDs but the images use LED "
+                                  f"{max(leds)}")
+        chosen = [rig.leds[k] for k in leds]
+        positions = np.array([led.position_mm for led in chosen], float)
+        gains = np.array([led.gain for led in chosen], float)
+        if not np.all(gains > 0):
+            raise SolveInputError(f"{source}: LED gains must be positive")
+        forward = np.array([0.0, 0.0, 1.0])  # unused: an LED without an axis is isotropic
+        axes = np.array([led.axis if led.axis is not None else forward for led in chosen],
+                        float)
+        norms = np.linalg.norm(axes, axis=1, keepdims=True)
+        if np.any(norms < 1e-9):
+            raise SolveInputError(f"{source}: an LED axis is a zero vector")
+        mu = np.array([led.mu if led.mu is not None and led.axis is not None else 0.0
+                       for led in chosen], float)
+        return cls(positions, gains, axes / norms, mu)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole intrinsics at the solve resolution (distortion removed from the rays)."""
+
+    K: np.ndarray
+    dist: np.ndarray
+
+    def scaled(self, factor: float) -> Camera:
+        """Intrinsics of an image reduced `factor` times (pixel centres kept aligned)."""
+        K = np.array(self.K, float)
+        K[0, 0] /= factor
+        K[1, 1] /= factor
+        K[0, 2] = (K[0, 2] + 0.5) / factor - 0.5
+        K[1, 2] = (K[1, 2] + 0.5) / factor - 0.5
+        return Camera(K, self.dist)
+
+    def rays(self, r0: int, r1: int, width: int) -> np.ndarray:
+        """(3, M) rays m = (x, y, 1) (camera frame) of the pixels of rows r0:r1."""
+        v, u = np.mgrid[r0:r1, 0:width].astype(np.float64)
+        pts = np.stack([u.ravel(), v.ravel()], axis=1)
+        if np.any(self.dist):
+            xy = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.K, self.dist).reshape(-1, 2)
+        else:
+            xy = (pts - self.K[:2, 2]) / np.diag(self.K)[:2]
+        return np.vstack([xy.T, np.ones(len(xy))]).astype(np.float32)
+
+
+@dataclass
+class NearResult:
+    """Solution maps plus the depth (mm, camera z, 0 outside) and the convergence record."""
+
+    solution: Solution
+    depth: np.ndarray
+    history: list[dict] = field(default_factory=list)
+    scale_factor: int = 1
+
+
+def light_vectors(points: np.ndarray, leds: LedModel, d0: float) -> np.ndarray:
+    """(N, 3, M) s_k per pixel (photometric frame) for surface points (3, M) in mm."""
+    d = leds.positions[:, :, None].astype(np.float32) - points[None]  # (N, 3, M) cv frame
+    r2 = np.einsum("kim,kim->km", d, d)
+    inv_r = 1.0 / np.sqrt(r2)
+    lv = d * inv_r[:, None, :]
+    weight = leds.gains[:, None].astype(np.float32) * np.float32(d0 * d0) / r2
+    if np.any(leds.mu):
+        cos = -np.einsum("ki,kim->km", leds.axes.astype(np.float32), lv)
+        weight *= np.clip(cos, 0.0, None) ** leds.mu[:, None].astype(np.float32)
+    s = lv * weight[:, None, :]
+    s[:, 1:] *= -1.0  # OpenCV (x, y, z) -> photometric (x, -y, -z)
+    return s
+
+
+def _solve3(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched symmetric 3 x 3 solve; a = (6, M) [xx, yy, zz, xy, xz, yz], b = (3, M).
+    Returns g (3, M) and a mask of well-conditioned pixels."""
+    xx, yy, zz, xy, xz, yz = a
+    c0 = yy * zz - yz * yz
+    c1 = xz * yz - xy * zz
+    c2 = xy * yz - xz * yy
+    det = xx * c0 + xy * c1 + xz * c2
+    scale = (xx + yy + zz) ** 3
+    ok = np.abs(det) > 1e-6 * np.maximum(scale, 1e-30)
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    c3 = xx * zz - xz * xz
+    c4 = xy * xz - xx * yz
+    c5 = xx * yy - xy * xy
+    g = np.stack([c0 * b[0] + c1 * b[1] + c2 * b[2],
+                  c1 * b[0] + c3 * b[1] + c4 * b[2],
+                  c2 * b[0] + c4 * b[1] + c5 * b[2]]) * inv
+    return g, ok
+
+
+_PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def _normal_equations(s: np.ndarray, intensities: np.ndarray, weights: np.ndarray):
+    """A (6, M) packed, b (3, M) and sum of weighted squares (M,) of the per-pixel system."""
+    ws = s * weights[:, None, :]
+    a = np.stack([np.einsum("km,km->m", ws[:, i], s[:, j]) for i, j in _PAIRS])
+    b = np.einsum("kim,km->im", ws, intensities)
+    sq = np.einsum("km,km->m", weights * intensities, intensities)
+    return a, b, sq
+
+
+def _fit(a, b, sq, count, min_samples: int = 3):
+    g, ok = _solve3(a, b)
+    ok &= count >= min_samples
+    g *= ok
+    rss = np.maximum(sq - np.einsum("im,im->m", g, b), 0.0) * ok
+    return g, rss
+
+
+def _outer6(v: np.ndarray) -> np.ndarray:
+    """(6, M) [xx, yy, zz, xy, xz, yz] of vectors v (3, M)."""
+    return np.stack([v[0] * v[0], v[1] * v[1], v[2] * v[2], v[0] * v[1], v[0] * v[2],
+                     v[1] * v[2]])
+
+
+def near_fit(intensities: np.ndarray, codes: np.ndarray, s: np.ndarray, method: str,
+             robust: RobustOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-pixel least squares under per-pixel lights s (N, 3, M); returns g, rss, codes."""
+    n = intensities.shape[0]
+    weights = _valid_mask(codes, n).astype(np.float32)
+    a, b, sq = _normal_equations(s, intensities, weights)
+    g, rss = _fit(a, b, sq, popcount(codes))
+    if method != "robust":
+        return g, rss, codes
+    keep_at_least = max(4, robust.min_inliers)
+    codes = codes.copy()
+    active = np.arange(codes.size)
+    for _ in range(max(0, n - keep_at_least)):
+        ia, sa, ga = intensities[:, active], s[:, :, active], g[:, active]
+        wa = weights[:, active]
+        pred = np.einsum("kim,im->km", sa, ga)
+        worst = (np.abs(ia - pred) * wa).max(axis=0)
+        limit = robust.abs_tol + robust.rel_tol * np.sqrt(np.einsum("im,im->m", ga, ga))
+        bad = (worst > limit) & (popcount(codes[active]) > keep_at_least)
+        if not bad.any():
+            break
+        active = active[bad]
+        ia, sa, wa = ia[:, bad], sa[:, :, bad], wa[:, bad]
+        aa, ba, sqa = a[:, active], b[:, active], sq[active]
+        count = wa.sum(axis=0)
+        best = (np.full(active.size, np.inf, np.float32), np.zeros((3, active.size), np.float32),
+                np.full(active.size, -1))
+        for k in range(n):
+            has = wa[k] > 0
+            if not has.any():
+                continue
+            sk = sa[k][:, has]
+            gk, rk = _fit(aa[:, has] - _outer6(sk), ba[:, has] - sk * ia[k, has],
+                          sqa[has] - ia[k, has] ** 2, count[has] - 1)
+            better = np.zeros(active.size, bool)
+            better[has] = rk < best[0][has]
+            take = better[has]
+            best[0][better] = rk[take]
+            best[1][:, better] = gk[:, take]
+            best[2][better] = k
+        drop = best[2]
+        weights[drop, active] = 0.0
+        sk = s[drop, :, active].T
+        a[:, active] -= _outer6(sk)
+        b[:, active] -= sk * intensities[drop, active]
+        sq[active] -= intensities[drop, active] ** 2
+        g[:, active], rss[active] = best[1], best[0]
+    codes = pack_codes(weights > 0, codes.dtype.type)
+    return g, rss, codes
+
+
+def perspective_gradients(normal: np.ndarray, mask: np.ndarray, camera: Camera
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """d log z / du and d log z / dv from unit normals (photometric frame), zero outside
+    `mask` and where the surface is seen edge-on."""
+    h, w = mask.shape
+    p = np.zeros((h, w), np.float32)
+    q = np.zeros((h, w), np.float32)
+    fx, fy = float(camera.K[0, 0]), float(camera.K[1, 1])
+    rows = max(1, (1 << 16) // max(1, w))
+    for r0 in range(0, h, rows):
+        r1 = min(h, r0 + rows)
+        m = camera.rays(r0, r1, w)
+        n = normal[r0:r1].reshape(-1, 3).T
+        ncv = n * np.array([[1.0], [-1.0], [-1.0]], np.float32)
+        denom = np.einsum("im,im->m", ncv, m)
+        ok = mask[r0:r1].ravel() & (denom < -MIN_DENOMINATOR)
+        inv = np.where(ok, 1.0 / np.where(ok, denom, -1.0), 0.0)
+        p[r0:r1] = (-ncv[0] * inv / fx).reshape(r1 - r0, w)
+        q[r0:r1] = (-ncv[1] * inv / fy).reshape(r1 - r0, w)
+    return p, q
+
+
+def _pass(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, mask: np.ndarray,
+          method: str, robust: RobustOptions, d0: float, shadow_fraction: float,
+          cancel: threading.Event | None, progress: Callable[[float, str], None] | None,
+          release: bool, workers: int = 2) -> Solution:
+    """One normal/albedo solve of every masked pixel under lights from `depth` (mm)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    h, w = stack.shape
+    n = stack.count
+    normal = np.zeros((h, w, 3), np.float32)
+    albedo = np.zeros((h, w), np.float32)
+    residual = np.zeros((h, w), np.float32)
+    inliers = np.zeros((h, w), np.uint8)
+    full = stack.flags.dtype.type((1 << n) - 1)
+    lock = threading.Lock()
+    done = [0]
+
+    def job(index: int) -> None:
+        if cancel is not None and cancel.is_set():
+            raise SolveCancelled("solve cancelled")
+        r0, r1 = stack.rows(index)
+        sel = np.flatnonzero(mask[r0:r1].ravel())
+        if sel.size:
+            intensities = stack.band(index).reshape(n, -1)[:, sel].astype(np.float32)
+            intensities *= np.float32(1.0 / FULL_SCALE)
+            codes = ~stack.flags[r0:r1].ravel()[sel] & full
+            codes = shadow_codes(intensities, codes, shadow_fraction)
+            m = camera.rays(r0, r1, w)[:, sel]
+            points = m * depth[r0:r1].ravel()[sel]
+            s = light_vectors(points, leds, d0)
+            g, rss, codes = near_fit(intensities, codes, s, method, robust)
+            rho = np.sqrt(np.einsum("im,im->m", g, g))
+            ok = rho > 0
+            inv = np.where(ok, 1.0 / np.where(ok, rho, 1.0), 0.0).astype(np.float32)
+            used = popcount(codes) * ok
+            normal[r0:r1].reshape(-1, 3)[sel] = (g * inv).T
+            albedo[r0:r1].reshape(-1)[sel] = rho
+            residual[r0:r1].reshape(-1)[sel] = np.sqrt(rss / np.maximum(used, 1)) * inv
+            inliers[r0:r1].reshape(-1)[sel] = used
+        if release:
+            stack.release(index)
+        with lock:
+            done[0] += 1
+            if progress is not None:
+                progress(done[0] / stack.band_count, f"near solve rows {r0}-{r1}")
+
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        futures = [pool.submit(job, i) for i in range(stack.band_count)]
+        try:
+            for future in futures:
+                future.result()
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+    return Solution(normal=normal, albedo=albedo, residual=residual, inliers=inliers)
+
+
+@dataclass
+class _Samples:
+    """A fixed subset of solved pixels for the scale search: intensities, codes, rays, zeta."""
+
+    intensities: np.ndarray
+    codes: np.ndarray
+    rays: np.ndarray
+    zeta: np.ndarray
+
+
+def _samples(stack: Stack, camera: Camera, solved: np.ndarray, zeta: np.ndarray,
+             limit: int = 5_000) -> _Samples:
+    h, w = stack.shape
+    flat = np.flatnonzero(solved.ravel())
+    flat = flat[:: max(1, flat.size // limit)]
+    rows, cols = np.divmod(flat, w)
+    lum = np.stack([stack.image(k)[rows, cols] for k in range(stack.count)])
+    intensities = lum.astype(np.float32) / np.float32(FULL_SCALE)
+    n = stack.count
+    full = stack.flags.dtype.type((1 << n) - 1)
+    codes = ~stack.flags[rows, cols] & full
+    codes = shadow_codes(intensities, codes, 0.05)
+    return _Samples(intensities, codes, _rays_at(camera, rows, cols), zeta[rows, cols])
+
+
+def _rays_at(camera: Camera, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    pts = np.stack([cols, rows], axis=1).astype(np.float64)
+    if np.any(camera.dist):
+        xy = cv2.undistortPoints(pts.reshape(-1, 1, 2), camera.K, camera.dist).reshape(-1, 2)
+    else:
+        xy = (pts - camera.K[:2, 2]) / np.diag(camera.K)[:2]
+    return np.vstack([xy.T, np.ones(len(xy))]).astype(np.float32)
+
+
+def _photometric_residual(samples: _Samples, leds: LedModel, log_scale: float,
+                          d0: float) -> float:
+    points = samples.rays * np.exp(samples.zeta + log_scale).astype(np.float32)
+    s = light_vectors(points, leds, d0)
+    weights = _valid_mask(samples.codes, samples.intensities.shape[0]).astype(np.float32)
+    a, b, sq = _normal_equations(s, samples.intensities, weights)
+    _, rss = _fit(a, b, sq, popcount(samples.codes))
+    return float(np.mean(rss))
+
+
+def _best_log_scale(samples: _Samples, leds: LedModel, centre: float, d0: float,
+                    half_width: float = 0.4, precision: float = 2e-4) -> float:
+    """Golden-section search of the photometric residual over the log depth scale, until the
+    bracket is `precision` wide (2e-4: 0.06 mm at 300 mm)."""
+    ratio = (np.sqrt(5.0) - 1.0) / 2.0
+    lo, hi = centre - half_width, centre + half_width
+    x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    f1 = _photometric_residual(samples, leds, x1, d0)
+    f2 = _photometric_residual(samples, leds, x2, d0)
+    while hi - lo > precision:
+        if f1 < f2:
+            hi, x2, f2 = x2, x1, f1
+            x1 = hi - ratio * (hi - lo)
+            f1 = _photometric_residual(samples, leds, x1, d0)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = lo + ratio * (hi - lo)
+            f2 = _photometric_residual(samples, leds, x2, d0)
+    return 0.5 * (lo + hi)
+
+
+def _reduce_mask(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    h, w = shape
+    cropped = mask[: h * (mask.shape[0] // h), : w * (mask.shape[1] // w)]
+    return cv2.resize(cropped.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0.99
+
+
+def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
+               distance_mm: float, method: str = "robust",
+               robust: RobustOptions = DEFAULT_ROBUST, shadow_fraction: float = 0.05,
+               tol_mm: float = 0.02, max_iterations: int = MAX_ITERATIONS,
+               fit_scale: bool = True,
+               progress: Callable[[float, str], None] | None = None,
+               cancel: threading.Event | None = None) -> NearResult:
+    """Alternate near-light normals and perspective depth on a reduced copy, then solve the
+    full-resolution normals and depth; `method` "ls" or "robust" picks the per-pixel fit."""
+    if not distance_mm > 0:
+        raise SolveInputError(f"working distance must be positive, got {distance_mm}")
+    h, w = stack.shape
+    factor = max(1, int(round(np.sqrt(h * w / COARSE_PIXELS))))
+    coarse = downsample_stack(stack, factor) if factor > 1 else stack
+    cam_c = camera.scaled(factor) if factor > 1 else camera
+    mask_c = _reduce_mask(mask, coarse.shape) if factor > 1 else mask
+    if not mask_c.any():
+        raise SolveInputError("near: the mask is empty at the reduced size")
+    d0 = float(distance_mm)
+    depth = np.full(coarse.shape, d0, np.float32)
+    log_scale = np.log(d0)
+    history: list[dict] = []
+    for iteration in range(1, max_iterations + 1):
+        sol = _pass(coarse, cam_c, leds, depth, mask_c, method, robust, d0, shadow_fraction,
+                    cancel, None, release=False)
+        solved = mask_c & (sol.inliers >= 3)
+        if not solved.any():
+            raise SolveInputError("near: no pixel could be solved")
+        p, q = perspective_gradients(sol.normal, solved, cam_c)
+        zeta = integrate(p, q, solved)
+        samples = _samples(coarse, cam_c, solved, zeta)
+        if fit_scale:
+            # The residual is shallow in the scale: narrow the search window each iteration
+            # so that scale and shape settle together instead of trading off.
+            log_scale = _best_log_scale(samples, leds, log_scale, d0,
+                                        half_width=0.3 * 0.5 ** (iteration - 1))
+        new = np.where(solved, np.exp(zeta + log_scale), np.exp(log_scale)).astype(np.float32)
+        change = float(np.median(np.abs(new - depth)[solved]))
+        rms = float(np.sqrt(_photometric_residual(samples, leds, log_scale, d0)))
+        history.append({"iteration": iteration, "change_mm": round(change, 5),
+                        "rms_residual": round(rms, 7),
+                        "median_depth_mm": round(float(np.median(new[solved])), 4)})
+        depth = new
+        if progress is not None:
+            progress(0.5 * iteration / max_iterations,
+                     f"near iteration {iteration}: depth change {change:.3f} mm")
+        if change < tol_mm:
+            break
+    full_depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_LINEAR) if factor > 1 \
+        else depth
+    stage = None if progress is None else (lambda f, m: progress(0.5 + 0.45 * f, m))
+    solution = _pass(stack, camera, leds, full_depth, mask, method, robust, d0,
+                     shadow_fraction, cancel, stage, release=True)
+    solved = mask & (solution.inliers >= 3)
+    log_full = np.log(full_depth)
+    del full_depth
+    anchor = float(np.mean(log_full[solved])) if solved.any() else np.log(d0)
+    log_full -= np.float32(anchor)
+    p, q = perspective_gradients(solution.normal, solved, camera)
+    zeta = integrate(p, q, solved, initial=log_full)
+    del p, q, log_full
+    zeta += np.float32(anchor)
+    np.exp(zeta, out=zeta)
+    zeta[~solved] = 0.0
+    return NearResult(solution=solution, depth=zeta, history=history, scale_factor=factor)
