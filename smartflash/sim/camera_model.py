@@ -199,9 +199,9 @@ def encode_samples(samples: np.ndarray, quality: int = 95) -> bytes:
                                              cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
                                              cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444])
     elif samples.dtype == np.uint16:
-        # Level 0 (stored): 16-bit samples with sensor noise in their low bits hardly
-        # compress, and deflate would take most of the encoding time.
-        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 0])
+        # Fast deflate. Not stored (level 0): a stored 18 MP PNG is ~170 kB larger than its
+        # samples (chunk and block headers), more than a fixed-size file slot allows for.
+        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     else:
         raise ValueError(f"samples must be uint8 or uint16, got {samples.dtype}")
     if not ok:
