@@ -57,15 +57,24 @@ def test_a_hold_fires_while_the_button_is_still_down(buttons):
     assert events == [MODE_HOLD]
 
 
-def test_contact_bounce_is_ignored(buttons):
-    b, events, factory = buttons
-    pin = factory.pin(SHUTTER_PIN)
-    for _ in range(4):              # a bouncing contact: edges 2 ms apart
+def test_contact_bounce_is_ignored(mock_factory):
+    now = [100.0]
+    events: list[str] = []
+    b = Buttons(SHUTTER_PIN, MODE_PIN, events.append, hold_s=0.3, bounce_s=0.02,
+                pin_factory=mock_factory, clock=lambda: now[0])
+    try:
+        pin = mock_factory.pin(SHUTTER_PIN)
+        for _ in range(4):              # a bouncing contact: edges 2 ms apart
+            pin.drive_low()
+            now[0] += 0.002
+            pin.drive_high()
+            now[0] += 0.002
+        time.sleep(0.03)
+        assert events == [SHUTTER]
+        now[0] += 0.05
         pin.drive_low()
-        time.sleep(0.002)
         pin.drive_high()
-        time.sleep(0.002)
-    time.sleep(0.03)
-    assert events == [SHUTTER]
-    press(factory, SHUTTER_PIN, 0.03)
-    assert events == [SHUTTER, SHUTTER]
+        time.sleep(0.03)
+        assert events == [SHUTTER, SHUTTER]
+    finally:
+        b.close()

@@ -114,12 +114,15 @@ def test_sigterm_stops_the_simulated_appliance_with_leds_off(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        proc.stdin.write(b"s")          # a key press: shutter
-        proc.stdin.flush()
         deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and len(list((tmp_path / "oled").glob("*.png"))) < 2:
+            time.sleep(0.05)            # the self-test is over once the ready page is shown
+        proc.stdin.write(b"s\n")        # a key press: shutter (a pipe is read by lines)
+        proc.stdin.flush()
         while time.monotonic() < deadline and not list(
                 (tmp_path / "data" / "sessions").glob("*/results/result.json")):
             time.sleep(0.1)
+        assert list((tmp_path / "data" / "sessions").glob("*/results/result.json"))
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=30)
     finally:
