@@ -30,7 +30,12 @@ from smartflash.appliance.export import (
     StickDetector,
     pending_sessions,
 )
-from smartflash.appliance.locate import LightLocator, latest_path, new_pose_session
+from smartflash.appliance.locate import (
+    LightLocator,
+    calibration_name,
+    latest_path,
+    new_pose_session,
+)
 from smartflash.appliance.machine import build_machine
 from smartflash.appliance.messages import describe
 from smartflash.appliance.notify import Notifier
@@ -393,8 +398,6 @@ class Controller:
         self._toast_text("Cancelled")
 
     def begin_calibration(self, event: EventData | None = None) -> None:
-        from smartflash.appliance.locate import calibration_name
-
         self.calibration = CalibrationRun(calibration_name(), self.poses)
 
     def poses_complete(self, event: EventData | None = None) -> bool:
