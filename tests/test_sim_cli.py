@@ -65,7 +65,7 @@ def test_help_lists_every_scene(capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "render", "--help"])
     text = capsys.readouterr().out
-    for name in [*scene_names(), "mirror"]:
+    for name in [*scene_names(), "mirror", "chrome-sphere", "gain-card"]:
         assert name in text
 
 
@@ -86,14 +86,20 @@ def test_bad_arguments_fail_with_a_message(tmp_path, capsys):
 def test_mirror_scene_dispatches_to_the_calibration_scenes(tmp_path, monkeypatch, capsys):
     calls = []
 
-    def fake(out_dir, poses, size, image_format, seed):
+    def fake(out_dir, size, image_format, seed, **poses):
         calls.append((str(out_dir), poses, size, image_format, seed))
         return tmp_path
 
-    monkeypatch.setattr(calibration_scenes, "render_mirror_session", fake)
+    for name in ("render_mirror_session", "render_sphere_session", "render_gain_session"):
+        monkeypatch.setattr(calibration_scenes, name, fake)
     assert main(["simulate", "render", "--scene", "mirror", "--poses", "3", "--out",
                  str(tmp_path), "--size", "320x240", "--seed", "4"]) == 0
-    assert calls == [(str(tmp_path), 3, (320, 240), "jpeg", 4)]
+    assert main(["simulate", "render", "--scene", "chrome-sphere", "--poses", "2", "--out",
+                 str(tmp_path), "--format", "linear"]) == 0
+    assert main(["simulate", "render", "--scene", "gain-card", "--out", str(tmp_path)]) == 0
+    assert calls == [(str(tmp_path), {"poses": 3}, (320, 240), "jpeg", 4),
+                     (str(tmp_path), {"poses": 2}, (648, 432), "linear", 0),
+                     (str(tmp_path), {}, (648, 432), "jpeg", 0)]
     monkeypatch.delattr(calibration_scenes, "render_mirror_session")
     assert main(["simulate", "render", "--scene", "mirror", "--out", str(tmp_path)]) == 1
     assert "render_mirror_session" in capsys.readouterr().err

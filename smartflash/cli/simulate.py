@@ -16,8 +16,16 @@ from pathlib import Path
 from smartflash.sim.library import SCENES
 from smartflash.sim.simrig import DEFAULT_OFFSET_MM, DEFAULT_RADIUS_MM
 
-# Calibration scenes come from smartflash.sim.calibration_scenes (imported when asked for).
-CALIBRATION_SCENES = {"mirror": "render_mirror_session"}
+# Calibration scenes come from smartflash.sim.calibration_scenes (imported when asked for):
+# name -> (its function, whether it takes --poses, description).
+CALIBRATION_SCENES = {
+    "mirror": ("render_mirror_session", True,
+               "ChArUco board on a mirror: DIR/views, DIR/pose-K (--poses), rig.json"),
+    "chrome-sphere": ("render_sphere_session", True,
+                      "chrome ball at --poses places: DIR/pose-K, rig.json"),
+    "gain-card": ("render_gain_session", False,
+                  "white card in the board's window, for LED gains"),
+}
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -65,7 +73,8 @@ def _distortion(text: str) -> tuple[float, float]:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     scenes = "\n".join(f"  {name:20s} {text}" for name, (_, text) in SCENES.items())
-    scenes += "\n  mirror               ChArUco board on a mirror (calibration session; --poses)"
+    scenes += "".join(f"\n  {name:20s} {text}"
+                      for name, (_, _, text) in CALIBRATION_SCENES.items())
     parser = subparsers.add_parser(
         "simulate", help="render the digital twin of the rig",
         description="Render scenes of the digital twin (camera, LED ring, objects).",
@@ -89,7 +98,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.add_argument("--format", dest="image_format", choices=["jpeg", "linear"],
                         default="jpeg", help="8-bit sRGB JPEG or 16-bit linear PNG")
     render.add_argument("--poses", type=int, default=6, metavar="K",
-                        help="mirror scene: number of mirror poses (default 6)")
+                        help="mirror / chrome-sphere: number of poses (default 6)")
     render.add_argument("--seed", type=int, default=0, help="noise and LED-gain seed")
     render.add_argument("--ambient", type=float, default=0.02,
                         help="ambient light level (fraction of full scale at albedo 1)")
@@ -126,14 +135,15 @@ def _render_calibration(args: argparse.Namespace) -> Path:
         from smartflash.sim import calibration_scenes
     except ImportError as err:
         raise RuntimeError(f"calibration scenes are not available ({err})") from None
-    name = CALIBRATION_SCENES[args.scene]
+    name, takes_poses, _ = CALIBRATION_SCENES[args.scene]
     render = getattr(calibration_scenes, name, None)
     if render is None:
         raise RuntimeError(f"smartflash.sim.calibration_scenes has no {name}()")
     if args.poses < 1:
         raise ValueError(f"--poses must be at least 1, got {args.poses}")
-    return render(args.out, poses=args.poses, size=args.size, image_format=args.image_format,
-                  seed=args.seed)
+    extra = {"poses": args.poses} if takes_poses else {}
+    return render(args.out, size=args.size, image_format=args.image_format, seed=args.seed,
+                  **extra)
 
 
 def run_render(args: argparse.Namespace) -> int:
