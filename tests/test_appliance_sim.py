@@ -66,23 +66,34 @@ def test_capture_solve_export_with_the_real_engine(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_calibrate_then_capture_uses_the_calibrated_leds(tmp_path):
+def test_light_calibration_on_the_device_finds_the_leds(tmp_path):
     script = ",".join(["wait:idle", "hold:mode", "wait:guiding", "tilt:mirror", "press:shutter",
-                       "wait:guiding", "tilt:mirror", "press:shutter", "wait:idle",
-                       "place:object", "press:shutter", "wait:idle"])
+                       "wait:guiding", "tilt:mirror", "press:shutter", "wait:idle"])
     assert run(tmp_path, script, size="648x432", poses=2) == 0
-    latest = json.loads((tmp_path / "data" / "calibration" / "latest.json").read_text())
+    folder = tmp_path / "data" / "calibration"
+    latest = json.loads((folder / "latest.json").read_text())
+    (named,) = [p for p in folder.glob("calib-*.json")]
+    assert json.loads(named.read_text()) == latest
     found = np.array([led["position_mm"] for led in latest["leds"]])
     truth = SimRig.from_config(load_config().rig, count=8, seed=0).positions_mm
     assert np.linalg.norm(found - truth, axis=1).max() < 3.0
+
+
+def test_with_a_calibration_the_session_is_solved_with_near_lights(tmp_path):
+    from smartflash.sim.camera_model import CameraModel as Model
+
+    config = load_config()
+    rig = SimRig.from_config(config.rig, count=8, seed=0)
+    latest = tmp_path / "data" / "calibration" / "latest.json"
+    rig.save(latest, Model.canon_1200d().scaled(96, 64))
+    assert run(tmp_path, "wait:idle,press:shutter,wait:idle") == 0
     (session,) = (tmp_path / "data" / "sessions").iterdir()
     result = json.loads((session / "results" / "result.json").read_text())
+    assert result["method"] == "near" and result["solved_pixels"] > 0
     lights = np.loadtxt(session / "lights.txt")
-    centre = np.array([0.0, 0.0, load_config().rig.working_distance_mm])
-    v = found - centre
+    v = rig.positions_mm - np.array([0.0, 0.0, config.rig.working_distance_mm])
     expected = v / np.linalg.norm(v, axis=1, keepdims=True) * np.array([1, -1, -1])
     assert np.allclose(lights, expected, atol=1e-5)
-    assert result["solved_pixels"] > 0
 
 
 def test_scripts_are_checked_before_anything_runs(tmp_path):

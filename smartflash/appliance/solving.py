@@ -5,7 +5,9 @@ one, else from the nominal ring of config [rig]; either way they point from the 
 on the optical axis at the working distance toward each LED (distant-light approximation,
 DESIGN.md frames) and are written into the session as `lights.txt`, so `smartflash solve` on
 the exported session gives the same result. The preview is solved at 1/preview_scale first and
-shown on the OLED; the full-resolution result goes to `<session>/results/`.
+shown on the OLED; the full-resolution result goes to `<session>/results/`. With a calibration
+and an engine that offers it, the near-light method (LED positions, gains and axes from the
+rig file) is used instead of the configured distant-light method.
 """
 
 from __future__ import annotations
@@ -101,19 +103,26 @@ class SessionSolver:
     def solve(self, session_dir: Path, count: int, progress: Progress,
               cancel: threading.Event,
               on_preview: Callable[[SolveSummary], None]) -> SolveSummary:
-        from smartflash.pipeline.photometry.api import solve_folder
+        from smartflash.pipeline.photometry.api import ALL_METHODS, solve_folder
 
-        directions, source = lights_for(self.rig, count, self.calibration())
+        calibration = self.calibration()
+        directions, source = lights_for(self.rig, count, calibration)
         write_lights(session_dir, directions)
+        options: dict = {"method": self.method}
+        if calibration is not None and source != "nominal" and "near" in ALL_METHODS:
+            # near lights with the calibrated LED positions, gains and emission axes
+            options = {"method": "near", "calibration": calibration,
+                       "distance": self.rig.working_distance_mm}
+        label = "near" if options["method"] == "near" else (
+            "calib" if source != "nominal" else "nominal")
         results = session_dir / "results"
         if self.preview_scale > 1:
-            preview = solve_folder(session_dir, results / "preview", self.method,
+            preview = solve_folder(session_dir, results / "preview",
                                    preview_scale=self.preview_scale, cancel=cancel,
-                                   progress=lambda f, m: progress(0.2 * f, m))
+                                   progress=lambda f, m: progress(0.2 * f, m), **options)
             on_preview(SolveSummary(preview.out_dir, small_normal(preview.files["normal"]),
                                     ["preview", *quality_rows(preview.out_dir, preview.meta)]))
-        full = solve_folder(session_dir, results, self.method, cancel=cancel,
-                            progress=lambda f, m: progress(0.2 + 0.8 * f, m))
+        full = solve_folder(session_dir, results, cancel=cancel,
+                            progress=lambda f, m: progress(0.2 + 0.8 * f, m), **options)
         rows = quality_rows(full.out_dir, full.meta)
-        return SolveSummary(full.out_dir, small_normal(full.files["normal"]),
-                            [*rows, "calib" if source != "nominal" else "nominal"])
+        return SolveSummary(full.out_dir, small_normal(full.files["normal"]), [*rows, label])

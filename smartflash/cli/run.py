@@ -177,10 +177,10 @@ def _keys():
 
 
 def _summary(world, controller, gif: Path | None, seconds: float) -> None:
-    sessions = controller.store.sessions()
+    solved = [s for s in controller.store.sessions() if (s / "results" / "normal.npy").is_file()]
     print(f"simulated run finished in {seconds:.0f} s; appliance state: {controller.state}")
-    if sessions:
-        print(f"results:        {sessions[-1] / 'results'}")
+    if solved:
+        print(f"results:        {solved[-1] / 'results'}")
     calibration = controller.calibration_file()
     if calibration is not None:
         print(f"calibration:    {calibration}")
