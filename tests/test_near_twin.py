@@ -52,7 +52,8 @@ def test_sphere_near_beats_distant_lights_fourfold_and_is_under_a_degree(sphere)
     depth = np.load(near.files["depth"])
     truth = np.load(sphere / "gt_depth.npy")
     inside = (depth > 0) & (truth > 0)
-    assert abs(np.median(depth[inside] - truth[inside])) < 2.0  # mm, distance fitted
+    # The distance is fitted (weakly observable): within 1.5 % of the truth.
+    assert abs(np.median(depth[inside] - truth[inside])) < 0.015 * np.median(truth[inside])
 
 
 def test_plate_depth_is_flat_where_distant_lights_bend_it(plate):

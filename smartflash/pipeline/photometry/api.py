@@ -29,7 +29,7 @@ from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputErro
 from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
 from smartflash.pipeline.photometry.lights import condition_number, read_lights, validate_lights
 from smartflash.pipeline.photometry.mask import auto_mask, read_mask
-from smartflash.pipeline.photometry.near import Camera, LedModel, solve_near
+from smartflash.pipeline.photometry.near import Camera, LedModel, near_depth, solve_near
 from smartflash.pipeline.photometry.solve import METHODS, RobustOptions, solve_stack
 from smartflash.pipeline.photometry.stack import Thresholds, load_stack
 
@@ -135,7 +135,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                   else auto_mask(stack, auto_mask_mode))
     t1 = time.perf_counter()
     near_info: dict[str, Any] | None = None
-    near_depth = None
+    log_depth = None
     camera = None
     if method == "near":
         leds, camera, start, unit, source = _near_setup(inputs, calibration, distance, scale,
@@ -143,7 +143,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
         result = solve_near(stack, camera, leds, solve_mask, start, "robust", robust,
                             progress=_stage(progress, 0.45, 0.8), cancel=cancel,
                             fit_scale=fit_distance)
-        solution, near_depth = result.solution, result.depth
+        solution, log_depth = result.solution, result.log_depth
         near_info = {"distance_start_mm": start, "fit_distance": fit_distance,
                      "reduced_by": result.scale_factor, "iterations": len(result.history),
                      "converged": bool(result.history)
@@ -170,11 +170,15 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
         report(0.6, "wrote maps and images")
     albedo = solution.albedo
     solved = solve_mask & (solution.inliers >= 3)
-    if near_depth is not None:
-        files["depth"] = export.write_npy(out / "depth.npy", near_depth)
+    if log_depth is not None:
+        normal = solution.normal
+        del solution  # residual and inliers are written: free them for the integration
+        near_z = near_depth(normal, solved, camera, log_depth)
+        del log_depth
+        files["depth"] = export.write_npy(out / "depth.npy", near_z)
         if mesh:
-            files["mesh"] = _write_perspective_mesh(out / "mesh.ply", solution.normal,
-                                                    near_depth, solved, camera)
+            files["mesh"] = _write_perspective_mesh(out / "mesh.ply", normal, near_z, solved,
+                                                    camera)
     elif (depth or mesh) and solved.any():
         normal = solution.normal
         del solution  # residual and inliers are written: free them for the integration
@@ -200,7 +204,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
             "mask": str(mask_file) if mask_file is not None else f"auto:{auto_mask_mode}",
             "mask_pixels": int(solve_mask.sum()), "solved_pixels": int(solved.sum()),
             "width": w, "height": h, "preview_scale": scale,
-            "depth_units": ("mm, camera z (perspective)" if near_depth is not None else
+            "depth_units": ("mm, camera z (perspective)" if method == "near" else
                             "pixel (full-resolution pixel widths), z forward, mean zero"),
             "timings": {k: round(v, 4) for k, v in timings.items()}}
     if near_info is not None:

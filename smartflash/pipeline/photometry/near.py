@@ -117,26 +117,40 @@ class Camera:
 
 @dataclass
 class NearResult:
-    """Solution maps plus the depth (mm, camera z, 0 outside) and the convergence record."""
+    """Solution maps, the converged coarse depth upsampled to full size (log mm; near_depth
+    turns it into the final depth map) and the convergence record."""
 
     solution: Solution
-    depth: np.ndarray
+    log_depth: np.ndarray
     history: list[dict] = field(default_factory=list)
     scale_factor: int = 1
 
 
 def light_vectors(points: np.ndarray, leds: LedModel, d0: float) -> np.ndarray:
-    """(N, 3, M) s_k per pixel (photometric frame) for surface points (3, M) in mm."""
-    d = leds.positions[:, :, None].astype(np.float32) - points[None]  # (N, 3, M) cv frame
-    r2 = np.einsum("kim,kim->km", d, d)
+    """(N, 3, M) s_k per pixel (photometric frame) for surface points (3, M) in mm (OpenCV
+    frame). Worked in the photometric frame from the start: (x, y, z) -> (x, -y, -z) is a
+    reflection, so distances and the cosine to the LED axis are unchanged."""
+    flip = np.array([1.0, -1.0, -1.0], np.float32)
+    pos = (leds.positions * flip).astype(np.float32)
+    pts = points * flip[:, None]
+    s = pos[:, :, None] - pts[None]  # (N, 3, M): toward the LEDs
+    r2 = s[:, 0] * s[:, 0]
+    r2 += s[:, 1] * s[:, 1]
+    r2 += s[:, 2] * s[:, 2]
     inv_r = 1.0 / np.sqrt(r2)
-    lv = d * inv_r[:, None, :]
-    weight = leds.gains[:, None].astype(np.float32) * np.float32(d0 * d0) / r2
+    # gain (d0 / r)^2 / r: the last 1 / r normalises the direction.
+    weight = (leds.gains.astype(np.float32) * np.float32(d0 * d0))[:, None] * inv_r ** 3
     if np.any(leds.mu):
-        cos = -np.einsum("ki,kim->km", leds.axes.astype(np.float32), lv)
-        weight *= np.clip(cos, 0.0, None) ** leds.mu[:, None].astype(np.float32)
-    s = lv * weight[:, None, :]
-    s[:, 1:] *= -1.0  # OpenCV (x, y, z) -> photometric (x, -y, -z)
+        axes = (leds.axes * flip).astype(np.float32)
+        cos = -(axes[:, 0, None] * s[:, 0] + axes[:, 1, None] * s[:, 1]
+                + axes[:, 2, None] * s[:, 2]) * inv_r
+        np.clip(cos, 0.0, None, out=cos)
+        for k, mu in enumerate(leds.mu):
+            if mu == 1.0:
+                weight[k] *= cos[k]
+            elif mu != 0.0:
+                weight[k] *= cos[k] ** np.float32(mu)
+    s *= weight[:, None, :]
     return s
 
 
@@ -163,12 +177,14 @@ def _solve3(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 _PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 
 
-def _normal_equations(s: np.ndarray, intensities: np.ndarray, weights: np.ndarray):
-    """A (6, M) packed, b (3, M) and sum of weighted squares (M,) of the per-pixel system."""
-    ws = s * weights[:, None, :]
-    a = np.stack([np.einsum("km,km->m", ws[:, i], s[:, j]) for i, j in _PAIRS])
-    b = np.einsum("kim,km->im", ws, intensities)
-    sq = np.einsum("km,km->m", weights * intensities, intensities)
+def _normal_equations(s: np.ndarray, intensities: np.ndarray, weights: np.ndarray | None):
+    """A (6, M) packed, b (3, M) and sum of weighted squares (M,) of the per-pixel system;
+    `weights` None means every sample counts."""
+    ws = s if weights is None else s * weights[:, None, :]
+    wi = intensities if weights is None else intensities * weights
+    a = np.stack([(ws[:, i] * s[:, j]).sum(axis=0) for i, j in _PAIRS])
+    b = np.stack([(ws[:, i] * intensities).sum(axis=0) for i in range(3)])
+    sq = (wi * intensities).sum(axis=0)
     return a, b, sq
 
 
@@ -190,49 +206,48 @@ def near_fit(intensities: np.ndarray, codes: np.ndarray, s: np.ndarray, method: 
              robust: RobustOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-pixel least squares under per-pixel lights s (N, 3, M); returns g, rss, codes."""
     n = intensities.shape[0]
+    full = codes.dtype.type((1 << n) - 1)
+    everything = bool(np.all(codes == full))
     weights = _valid_mask(codes, n).astype(np.float32)
-    a, b, sq = _normal_equations(s, intensities, weights)
+    a, b, sq = _normal_equations(s, intensities, None if everything else weights)
     g, rss = _fit(a, b, sq, popcount(codes))
     if method != "robust":
         return g, rss, codes
     keep_at_least = max(4, robust.min_inliers)
-    codes = codes.copy()
     active = np.arange(codes.size)
+    ia, sa, ga, wa = intensities, s, g, weights
     for _ in range(max(0, n - keep_at_least)):
-        ia, sa, ga = intensities[:, active], s[:, :, active], g[:, active]
-        wa = weights[:, active]
-        pred = np.einsum("kim,im->km", sa, ga)
-        worst = (np.abs(ia - pred) * wa).max(axis=0)
-        limit = robust.abs_tol + robust.rel_tol * np.sqrt(np.einsum("im,im->m", ga, ga))
-        bad = (worst > limit) & (popcount(codes[active]) > keep_at_least)
+        resid = ia - sa[:, 0] * ga[0]
+        resid -= sa[:, 1] * ga[1]
+        resid -= sa[:, 2] * ga[2]
+        np.abs(resid, out=resid)
+        resid *= wa
+        limit = robust.abs_tol + robust.rel_tol * np.sqrt(ga[0] ** 2 + ga[1] ** 2 + ga[2] ** 2)
+        bad = (resid.max(axis=0) > limit) & (wa.sum(axis=0) > keep_at_least)
         if not bad.any():
             break
         active = active[bad]
         ia, sa, wa = ia[:, bad], sa[:, :, bad], wa[:, bad]
         aa, ba, sqa = a[:, active], b[:, active], sq[active]
-        count = wa.sum(axis=0)
-        best = (np.full(active.size, np.inf, np.float32), np.zeros((3, active.size), np.float32),
-                np.full(active.size, -1))
+        count = wa.sum(axis=0) - 1
+        best_rss = np.full(active.size, np.inf, np.float32)
+        best_g = np.zeros((3, active.size), np.float32)
+        drop = np.zeros(active.size, np.intp)
         for k in range(n):
-            has = wa[k] > 0
-            if not has.any():
-                continue
-            sk = sa[k][:, has]
-            gk, rk = _fit(aa[:, has] - _outer6(sk), ba[:, has] - sk * ia[k, has],
-                          sqa[has] - ia[k, has] ** 2, count[has] - 1)
-            better = np.zeros(active.size, bool)
-            better[has] = rk < best[0][has]
-            take = better[has]
-            best[0][better] = rk[take]
-            best[1][:, better] = gk[:, take]
-            best[2][better] = k
-        drop = best[2]
+            # Leave sample k out by a rank-one downdate of the normal equations.
+            sk = sa[k]
+            gk, rk = _fit(aa - _outer6(sk), ba - sk * ia[k], sqa - ia[k] ** 2, count)
+            better = (wa[k] > 0) & (rk < best_rss)
+            best_rss = np.where(better, rk, best_rss)
+            best_g = np.where(better, gk, best_g)
+            drop = np.where(better, k, drop)
         weights[drop, active] = 0.0
         sk = s[drop, :, active].T
         a[:, active] -= _outer6(sk)
         b[:, active] -= sk * intensities[drop, active]
         sq[active] -= intensities[drop, active] ** 2
-        g[:, active], rss[active] = best[1], best[0]
+        g[:, active], rss[active] = best_g, best_rss
+        ia, sa, ga, wa = intensities[:, active], s[:, :, active], best_g, weights[:, active]
     codes = pack_codes(weights > 0, codes.dtype.type)
     return g, rss, codes
 
@@ -441,15 +456,23 @@ def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
     stage = None if progress is None else (lambda f, m: progress(0.5 + 0.45 * f, m))
     solution = _pass(stack, camera, leds, full_depth, mask, method, robust, d0,
                      shadow_fraction, cancel, stage, release=True)
-    solved = mask & (solution.inliers >= 3)
     log_full = np.log(full_depth)
     del full_depth
-    anchor = float(np.mean(log_full[solved])) if solved.any() else np.log(d0)
-    log_full -= np.float32(anchor)
-    p, q = perspective_gradients(solution.normal, solved, camera)
-    zeta = integrate(p, q, solved, initial=log_full)
-    del p, q, log_full
+    return NearResult(solution=solution, log_depth=log_full, history=history,
+                      scale_factor=factor)
+
+
+def near_depth(normal: np.ndarray, solved: np.ndarray, camera: Camera,
+               log_depth: np.ndarray) -> np.ndarray:
+    """Full-resolution depth (mm, 0 outside `solved`): perspective integration of the normals,
+    started from and anchored (geometric mean) to the upsampled coarse `log_depth`, which is
+    overwritten."""
+    anchor = float(np.mean(log_depth[solved])) if solved.any() else 0.0
+    log_depth -= np.float32(anchor)
+    p, q = perspective_gradients(normal, solved, camera)
+    zeta = integrate(p, q, solved, initial=log_depth)
+    del p, q
     zeta += np.float32(anchor)
     np.exp(zeta, out=zeta)
     zeta[~solved] = 0.0
-    return NearResult(solution=solution, depth=zeta, history=history, scale_factor=factor)
+    return zeta
