@@ -150,6 +150,8 @@ class RecordingOled(dummy):
         self._lock = threading.Lock()
         if frames_dir is not None:
             frames_dir.mkdir(parents=True, exist_ok=True)
+            for old in frames_dir.glob("frame-*.png"):   # a previous run's frames
+                old.unlink()
 
     def display(self, image: Image.Image) -> None:
         if self.broken:
