@@ -209,3 +209,17 @@ def test_an_absent_oled_is_a_clear_error():
         build_oled(OledConfig(driver="sh1106", i2c_port=9, i2c_address=0x3C, rotate=0))
     with pytest.raises(OledError, match="unknown OLED driver"):
         build_oled(OledConfig(driver="ssd1351", i2c_port=1, i2c_address=0x3C, rotate=0))
+
+
+@pytest.mark.parametrize("driver", ["ssd1306", "sh1106"])
+def test_oled_devices_are_built_from_the_config(driver):
+    from luma.core.interface.serial import noop
+
+    from smartflash.core.config import OledConfig
+    from smartflash.rig.oled import build_oled
+
+    device = build_oled(OledConfig(driver=driver, i2c_port=1, i2c_address=0x3C, rotate=2),
+                        serial=noop())
+    assert type(device).__name__ == driver
+    assert device.size == (128, 64) and device.rotate == 2 and device.persist
+    device.display(pages.text_page("READY", []).image)

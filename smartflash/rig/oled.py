@@ -17,8 +17,9 @@ class OledError(RuntimeError):
     """The OLED could not be opened (no I2C bus, nothing at the address, unknown driver)."""
 
 
-def build_oled(config: OledConfig) -> Any:
-    """A luma device for the configured driver at i2c_port/i2c_address (persist on exit)."""
+def build_oled(config: OledConfig, serial: Any | None = None) -> Any:
+    """A luma device for the configured driver at i2c_port/i2c_address (persist on exit);
+    `serial` replaces the I2C interface (luma's `noop` in tests)."""
     from luma.core.error import DeviceNotFoundError, DevicePermissionError
     from luma.core.interface.serial import i2c
     from luma.oled.device import sh1106, ssd1306
@@ -28,7 +29,8 @@ def build_oled(config: OledConfig) -> Any:
         raise OledError(f"unknown OLED driver {config.driver!r}; use ssd1306 or sh1106")
     where = f"/dev/i2c-{config.i2c_port} address {config.i2c_address:#04x}"
     try:
-        serial = i2c(port=config.i2c_port, address=config.i2c_address)
+        if serial is None:
+            serial = i2c(port=config.i2c_port, address=config.i2c_address)
         device = drivers[config.driver](serial, width=WIDTH, height=HEIGHT,
                                         rotate=config.rotate)
     except (DeviceNotFoundError, DevicePermissionError, OSError) as err:
