@@ -29,7 +29,13 @@ from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputErro
 from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
 from smartflash.pipeline.photometry.lights import condition_number, read_lights, validate_lights
 from smartflash.pipeline.photometry.mask import auto_mask, read_mask
-from smartflash.pipeline.photometry.near import Camera, LedModel, near_depth, solve_near
+from smartflash.pipeline.photometry.near import (
+    Camera,
+    LedModel,
+    near_depth,
+    perspective_gradients,
+    solve_near,
+)
 from smartflash.pipeline.photometry.solve import METHODS, RobustOptions, solve_stack
 from smartflash.pipeline.photometry.stack import Thresholds, load_stack
 
@@ -168,13 +174,16 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
     del colour
     if report:
         report(0.6, "wrote maps and images")
-    albedo = solution.albedo
+    h, w = solution.albedo.shape
     solved = solve_mask & (solution.inliers >= 3)
     if log_depth is not None:
         normal = solution.normal
         del solution  # residual and inliers are written: free them for the integration
-        near_z = near_depth(normal, solved, camera, log_depth)
-        del log_depth
+        p, q = perspective_gradients(normal, solved, camera)
+        if not mesh:
+            del normal
+        near_z = near_depth(p, q, solved, log_depth)
+        del p, q, log_depth
         files["depth"] = export.write_npy(out / "depth.npy", near_z)
         if mesh:
             files["mesh"] = _write_perspective_mesh(out / "mesh.ply", normal, near_z, solved,
@@ -195,7 +204,6 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
         raise SolveInputError(f"{inputs.folder}: no pixel could be solved; no depth")
     timings["write_s"] = time.perf_counter() - t2
     timings["total_s"] = time.perf_counter() - t0
-    h, w = albedo.shape
     meta = {"method": method, "input": str(inputs.folder),
             "images": [p.name for p in inputs.images], "leds": inputs.leds,
             "ambient": inputs.ambient.name if inputs.ambient else None,

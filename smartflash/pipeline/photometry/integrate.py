@@ -115,11 +115,15 @@ def _integrate_sparse(p: np.ndarray, q: np.ndarray, mask: np.ndarray) -> np.ndar
     return out
 
 
-def _apply_laplacian(z: np.ndarray, wh: np.ndarray, wv: np.ndarray) -> np.ndarray:
-    """Masked graph Laplacian (degree - adjacency) times z, matrix-free."""
-    out = np.zeros_like(z)
-    dh = (z[:, 1:] - z[:, :-1]) * wh
-    dv = (z[1:, :] - z[:-1, :]) * wv
+def _apply_laplacian(z: np.ndarray, wh: np.ndarray, wv: np.ndarray, out: np.ndarray,
+                     dh: np.ndarray, dv: np.ndarray) -> np.ndarray:
+    """Masked graph Laplacian (degree - adjacency) times z into `out`, matrix-free, with the
+    edge differences in the preallocated `dh` (H, W-1) and `dv` (H-1, W)."""
+    out[...] = 0.0
+    np.subtract(z[:, 1:], z[:, :-1], out=dh)
+    dh *= wh
+    np.subtract(z[1:, :], z[:-1, :], out=dv)
+    dv *= wv
     out[:, :-1] -= dh
     out[:, 1:] += dh
     out[:-1, :] -= dv
@@ -130,43 +134,50 @@ def _apply_laplacian(z: np.ndarray, wh: np.ndarray, wv: np.ndarray) -> np.ndarra
 def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
                   initial: np.ndarray | None = None, tol: float = 1e-5,
                   max_iter: int = 2000) -> np.ndarray:
-    """Jacobi-preconditioned conjugate gradients on L z = D^T d, in place where possible,
-    from `initial` or else the full-frame DCT solution of the masked gradients."""
+    """Jacobi-preconditioned conjugate gradients on L z = D^T d with eight H x W float32
+    buffers, started from `initial` (used in place) or else the full-frame DCT solution of the
+    masked gradients."""
+    h, w = mask.shape
     wh = mask[:, 1:] & mask[:, :-1]
     wv = mask[1:, :] & mask[:-1, :]
     eh, ev = _edge_targets(p, q)
     eh *= wh
     ev *= wv
-    b = _divergence(eh, ev, mask.shape)
+    r = _divergence(eh, ev, mask.shape)
     del eh, ev
-    norm_b = float(np.linalg.norm(b)) or 1.0
-    z = integrate_dct(p * mask, q * mask) if initial is None else initial.astype(np.float32)
+    norm_b = float(np.linalg.norm(r)) or 1.0
+    if initial is None:
+        z = integrate_dct(p * mask, q * mask)
+    else:
+        z = initial if initial.dtype == np.float32 else initial.astype(np.float32)
     z *= mask
-    r = b
-    r -= _apply_laplacian(z, wh, wv)
+    dh = np.empty((h, w - 1), np.float32)
+    dv = np.empty((h - 1, w), np.float32)
+    a_dir = np.empty((h, w), np.float32)
+    r -= _apply_laplacian(z, wh, wv, a_dir, dh, dv)
     r *= mask
-    del b
-    inv_d = np.zeros(mask.shape, np.float32)
+    inv_d = np.zeros((h, w), np.float32)
     inv_d[:, :-1] += wh
     inv_d[:, 1:] += wh
     inv_d[:-1, :] += wv
     inv_d[1:, :] += wv
     np.divide(1.0, inv_d, out=inv_d, where=inv_d > 0)
     direction = r * inv_d
+    y = np.empty((h, w), np.float32)
     ry = float(np.vdot(r, direction))
     for _ in range(max_iter):
         if np.sqrt(max(float(np.vdot(r, r)), 0.0)) <= tol * norm_b:
             break
-        a_dir = _apply_laplacian(direction, wh, wv)
+        _apply_laplacian(direction, wh, wv, a_dir, dh, dv)
         alpha = ry / float(np.vdot(direction, a_dir))
-        z += alpha * direction
-        r -= alpha * a_dir
-        del a_dir
-        y = r * inv_d
+        np.multiply(direction, np.float32(alpha), out=y)
+        z += y
+        np.multiply(a_dir, np.float32(alpha), out=y)
+        r -= y
+        np.multiply(r, inv_d, out=y)
         ry_new = float(np.vdot(r, y))
-        direction *= ry_new / ry
+        direction *= np.float32(ry_new / ry)
         direction += y
-        del y
         ry = ry_new
     return z
 

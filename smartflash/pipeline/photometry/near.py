@@ -456,22 +456,19 @@ def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
     stage = None if progress is None else (lambda f, m: progress(0.5 + 0.45 * f, m))
     solution = _pass(stack, camera, leds, full_depth, mask, method, robust, d0,
                      shadow_fraction, cancel, stage, release=True)
-    log_full = np.log(full_depth)
-    del full_depth
-    return NearResult(solution=solution, log_depth=log_full, history=history,
+    np.log(full_depth, out=full_depth)
+    return NearResult(solution=solution, log_depth=full_depth, history=history,
                       scale_factor=factor)
 
 
-def near_depth(normal: np.ndarray, solved: np.ndarray, camera: Camera,
+def near_depth(p: np.ndarray, q: np.ndarray, solved: np.ndarray,
                log_depth: np.ndarray) -> np.ndarray:
-    """Full-resolution depth (mm, 0 outside `solved`): perspective integration of the normals,
-    started from and anchored (geometric mean) to the upsampled coarse `log_depth`, which is
-    overwritten."""
+    """Full-resolution depth (mm, 0 outside `solved`) from the perspective gradients p, q
+    (perspective_gradients), started from and anchored (geometric mean) to the upsampled
+    coarse `log_depth`, which is used up."""
     anchor = float(np.mean(log_depth[solved])) if solved.any() else 0.0
     log_depth -= np.float32(anchor)
-    p, q = perspective_gradients(normal, solved, camera)
     zeta = integrate(p, q, solved, initial=log_depth)
-    del p, q
     zeta += np.float32(anchor)
     np.exp(zeta, out=zeta)
     zeta[~solved] = 0.0
