@@ -19,10 +19,10 @@ import time
 from pathlib import Path
 
 from gpiozero.pins.mock import MockFactory
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, event, settings
 from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 from ledcheck import RecordingMockPin, events, max_simultaneous_on, on_intervals
-from test_appliance_helpers import fake_calibrate, make_rig, pump
+from test_appliance_helpers import QuickSolver, fake_calibrate, make_rig, pump
 
 from smartflash.appliance.export import Exporter
 from smartflash.appliance.machine import ARMED_STATES
@@ -69,7 +69,8 @@ class Appliance(RuleBasedStateMachine):
         self.exporter = PullingExporter()
         self.world, self.appliance = make_rig(self.tmp, self.factory, poses=2,
                                               calibrate=fake_calibrate([]),
-                                              exporter=self.exporter)
+                                              exporter=self.exporter,
+                                              solver=QuickSolver(delay_s=0.03))
         self.exporter.world = self.world
         self.ctl = self.appliance.controller
         self.ring = self.ctl.ring
@@ -122,9 +123,18 @@ class Appliance(RuleBasedStateMachine):
         was_error = self.ctl.state == "error"
         self.visited.clear()
         self._post("mode_hold")
+        event(f"mode held, now {self.ctl.state}")
         if was_error:
             assert self.visited and self.visited[0] == "idle", \
                 f"acknowledge did not leave error: {self.visited}"
+
+    @rule()
+    def press_shutter_then_hold_mode_to_cancel(self):
+        self.ctl.post("shutter")
+        pump(self.ctl, timeout_s=30.0,
+             until=lambda: self.ctl.state == "solving" or self.ctl.settled())
+        event(f"mode held in {self.ctl.state}")
+        self._post("mode_hold")
 
     @rule()
     def insert_stick(self):
