@@ -156,6 +156,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                      and result.history[-1]["change_mm"] < NEAR_TOL_MM,
                      "final_rms_residual": result.history[-1]["rms_residual"],
                      "history": result.history}
+        del result  # it holds the maps: let them go once written
     else:
         solution = solve_stack(stack, unit, solve_mask, method, robust=robust,
                                progress=_stage(progress, 0.45, 0.8), cancel=cancel,
