@@ -152,3 +152,24 @@ def test_close_leaves_pins_low(mock_factory):
     assert all_low(mock_factory, PINS)
     with pytest.raises(LedSafetyError, match="closed"), ring.exposure(0):
         pass
+
+
+def test_disarm_racing_an_exposure_never_leaves_the_led_on(mock_factory):
+    """disarm() from another thread while exposures start: no LED stays on once disarmed."""
+    ring = LedRing(PINS, pin_factory=mock_factory, max_on_s=1.0)
+    try:
+        for _ in range(50):
+            ring.arm()
+            racer = threading.Thread(target=ring.disarm)
+            racer.start()
+            try:
+                with ring.exposure(0):
+                    racer.join()
+                    assert not ring.armed
+                    assert all_low(mock_factory, PINS)   # disarmed: off, even mid-exposure
+            except LedSafetyError:
+                racer.join()
+            assert all_low(mock_factory, PINS)
+        assert max_simultaneous_on(mock_factory, PINS) <= 1
+    finally:
+        ring.close()

@@ -137,6 +137,10 @@ class LedRing:
                                      f"{self.max_simultaneous} may be on at once")
             self._on_since[index] = self._clock()
             self._leds[index].on()
+            if not self._armed:  # disarm() takes no lock: it may have run between check and on
+                _drive_low(self._leds[index])
+                self._on_since[index] = None
+                raise LedSafetyError("the ring was disarmed as the LED went on")
         try:
             yield
         finally:
