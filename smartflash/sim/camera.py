@@ -87,7 +87,7 @@ class SimulatedCamera:
         self._rng = np.random.default_rng(seed)
         self._cache: OrderedDict[tuple[float, ...], np.ndarray] = OrderedDict()
         self._cache_bytes = cache_bytes
-        self._files: dict[str, bytes] = {}
+        self._files: dict[str, bytes | np.ndarray] = {}  # bytes once developed
         self._counter = 0
         self._open = False
         self._lock = threading.Lock()
@@ -137,21 +137,29 @@ class SimulatedCamera:
         return warnings
 
     def capture(self) -> CapturedFile:
-        data = self.expose()
+        """Expose; the frame is rendered and encoded at download, after the shutter closed,
+        so the LED is not kept on while the simulation computes (a real camera's LED time is
+        its exposure, not our rendering)."""
+        weights = self._expose_weights()
         with self._lock:
             self._counter += 1
             ext = "JPG" if self.image_format == "jpeg" else "PNG"
             name = f"IMG_{self._counter:04d}.{ext}"
-            self._files[name] = data
+            self._files[name] = weights
         return CapturedFile(FOLDER, name)
 
     def download(self, captured: CapturedFile) -> bytes:
         self._require_open()
         try:
-            return self._files[captured.name]
+            frame = self._files[captured.name]
         except KeyError:
             raise CameraError(f"simulated camera has no file {captured.folder}/"
                               f"{captured.name}") from None
+        if isinstance(frame, np.ndarray):   # not developed yet: only its LED weights
+            frame = self.encode(self.render_linear(frame))
+            with self._lock:
+                self._files[captured.name] = frame
+        return frame
 
     def delete(self, captured: CapturedFile) -> None:
         self._require_open()
@@ -169,12 +177,16 @@ class SimulatedCamera:
     # -- exposure --------------------------------------------------------------------------
     def expose(self) -> bytes:
         """Expose one frame in real time and return its encoded bytes (not stored)."""
+        return self.encode(self.render_linear(self._expose_weights()))
+
+    def _expose_weights(self) -> np.ndarray:
+        """Shutter latency, then the exposure: each LED's on-fraction (`last_weights`)."""
         self._require_open()
         if self.latency_s:
             time.sleep(self.latency_s)
         weights = self._integrate_levels()
         self.last_weights = weights
-        return self.encode(self.render_linear(weights))
+        return weights
 
     def _integrate_levels(self) -> np.ndarray:
         """Fraction of the exposure each LED was on (sample-and-hold integration)."""
