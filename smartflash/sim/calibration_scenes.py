@@ -242,20 +242,42 @@ class _Surroundings:
     def _ring_cache(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Housing hits, traced once: a scene always asks about the same reflected rays."""
         if self._ring is None:
-            self._ring = self._ring_hits(origins, dirs)
+            housing, ring = self._ring_hits(origins, dirs)
+            self._ring = housing, ring.astype(np.float32)
         return self._ring
+
+
+CACHED_RAYS_MAX = 12_000_000
+
+
+def _ray_bands(camera: CameraModel, supersample: int, chunk_rows: int = 64):
+    """Unit rays, float32, through s x s sub-pixel samples, in bands of `chunk_rows` image
+    rows: yields (first flat index, rays (n, 3)) in the (H, s, W, s) order. Small images reuse
+    one cached ray array; large ones compute each band afresh (full 18 MP stays in memory)."""
+    per_row = camera.width * supersample ** 2
+    if camera.height * per_row <= CACHED_RAYS_MAX:
+        rays = _subpixel_rays(camera, supersample).reshape(-1, 3)
+        for top in range(0, camera.height, chunk_rows):
+            yield top * per_row, rays[top * per_row:(top + chunk_rows) * per_row]
+        return
+    for top in range(0, camera.height, chunk_rows):
+        rows = np.arange(top, min(top + chunk_rows, camera.height))
+        yield top * per_row, _rays_for_rows(camera, supersample, rows)
+
+
+def _rays_for_rows(camera: CameraModel, supersample: int, rows: np.ndarray) -> np.ndarray:
+    offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
+    v = (rows[:, None] + offsets[None, :]).ravel()
+    u = (np.arange(camera.width)[:, None] + offsets[None, :]).ravel()
+    vv, uu = np.meshgrid(v, u, indexing="ij")
+    return camera.rays(uu, vv).reshape(-1, 3).astype(np.float32)
 
 
 @lru_cache(maxsize=2)
 def _subpixel_rays(camera: CameraModel, supersample: int) -> np.ndarray:
     """Unit rays (H, s, W, s, 3) float32 through s x s sub-pixel samples of every pixel."""
-    offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
-    v = (np.arange(camera.height)[:, None] + offsets[None, :]).ravel()
-    u = (np.arange(camera.width)[:, None] + offsets[None, :]).ravel()
-    rays = np.empty((len(v), len(u), 3), np.float32)
-    for top in range(0, len(v), BAND_ROWS):
-        vv, uu = np.meshgrid(v[top:top + BAND_ROWS], u, indexing="ij")
-        rays[top:top + BAND_ROWS] = camera.rays(uu, vv)
+    rays = np.concatenate([_rays_for_rows(camera, supersample, np.arange(top, min(
+        top + BAND_ROWS, camera.height))) for top in range(0, camera.height, BAND_ROWS)])
     return rays.reshape(camera.height, supersample, camera.width, supersample, 3)
 
 
@@ -283,18 +305,16 @@ class CalibrationScene:
         """(room-lit values of all sub-pixel rays, indices of the rays leaving the mirror,
         their origins, their directions)."""
         if self._traced is None:
-            rays = _subpixel_rays(self.camera, self.look.supersample).reshape(-1, 3)
-            base = np.empty(len(rays), np.float32)
+            cam, ss = self.camera, self.look.supersample
+            base = np.empty(cam.width * cam.height * ss * ss, np.float32)
             index, origins, dirs, paper = [], [], [], []
-            chunk = 1 << 18
-            for start in range(0, len(rays), chunk):
-                part = rays[start:start + chunk].astype(float)
-                values, sel, o, d, lit = self._shade_room(part)
-                base[start:start + chunk] = values
+            for start, band in _ray_bands(cam, ss):
+                values, sel, o, d, lit = self._shade_room(band.astype(float))
+                base[start:start + len(band)] = values
                 index.append(sel + start)
-                origins.append(o)
-                dirs.append(d)
-                paper.append((lit[0] + start, lit[1], lit[2]))
+                origins.append(o.astype(np.float32))
+                dirs.append(d.astype(np.float32))
+                paper.append((lit[0] + start, lit[1].astype(np.float32), lit[2]))
             self._traced = (base, np.concatenate(index), np.concatenate(origins),
                             np.concatenate(dirs))
             self._paper = tuple(np.concatenate([p[i] for p in paper]) for i in range(3))
