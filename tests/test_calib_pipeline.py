@@ -266,3 +266,9 @@ def test_cli_end_to_end_and_nothing_half_written(session, tmp_path, capsys):
                  str(intr), "--out", str(bad)]) == 1
     assert "nope: pose folder not found" in capsys.readouterr().err
     assert not bad.exists() and not (bad.parent / "lights.txt").exists()
+
+
+def test_intrinsics_of_another_image_size_refused(session, intrinsics):
+    other = Intrinsics(intrinsics.K, intrinsics.dist, (1280, 852))
+    with pytest.raises(CalibrationError, match="intrinsics were calibrated at 1280x852"):
+        calibrate_lights([session[0] / "pose-0", session[0] / "pose-1"], other, BoardSpec())
