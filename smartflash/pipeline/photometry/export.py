@@ -23,7 +23,7 @@ from smartflash.core.atomic import atomic_write_bytes, atomic_write_with
 from smartflash.pipeline.photometry.load import LUMA_BGR
 from smartflash.pipeline.photometry.png import write_png_bands
 
-STORE_ABOVE = 12_000_000  # samples: deflate of larger PNGs costs seconds; store them instead
+STORE_ABOVE = 12_000_000  # samples: deflate (level 1 below) of larger PNGs costs seconds: store
 
 
 def write_npy(path: Path, array: np.ndarray) -> Path:
@@ -40,7 +40,7 @@ def encode_normal_band(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
 
 
 def _png_level(shape: tuple[int, ...]) -> int:
-    return 0 if int(np.prod(shape)) > STORE_ABOVE else 6
+    return 0 if int(np.prod(shape)) > STORE_ABOVE else 1
 
 
 def write_normal_png(path: Path, normal: np.ndarray, solved: np.ndarray) -> Path:

@@ -14,8 +14,9 @@ stereo needs. For JPEG it is also what the file stores (its Y channel), so libjp
 without colour conversion or chroma upsampling: about half the cost of a colour decode. Linear
 files use the same weights on linear values. The colour (for the albedo's colour and per-channel
 saturation) is decoded at half size, where JPEG's DCT scaling makes it cheap and where the
-camera's 4:2:x chroma resolution lies anyway. Reduced previews (1/2, 1/4, 1/8) use the same
-scaling (IMREAD_REDUCED_*).
+camera's 4:2:x chroma resolution lies anyway. Reduced previews (1/2, 1/4, 1/8) decode colour
+once with the same scaling (IMREAD_REDUCED_COLOR_*: entropy decoding, the bulk of a scaled
+decode, is then done once) and take the luma from it.
 """
 
 from __future__ import annotations
@@ -32,8 +33,6 @@ FULL_SCALE = 65535
 RAW_SUFFIXES = frozenset({".cr2", ".cr3", ".dng", ".nef", ".arw", ".orf", ".rw2", ".raf"})
 IMAGE_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff"}) | RAW_SUFFIXES
 JPEG_SUFFIXES = frozenset({".jpg", ".jpeg"})
-_REDUCED_GREY = {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
-                 4: cv2.IMREAD_REDUCED_GRAYSCALE_4, 8: cv2.IMREAD_REDUCED_GRAYSCALE_8}
 _REDUCED_COLOUR = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
                    4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 # Luma weights in OpenCV's BGR order (BT.601, as JPEG's Y and cv2.COLOR_BGR2GRAY).
@@ -162,8 +161,14 @@ def decode_image(path: str | Path, scale: int = 1) -> Decoded:
     data = _read_bytes(path)
     if suffix in JPEG_SUFFIXES:
         _check_jpeg_complete(path, data)
-        grey = cv2.imdecode(data, _REDUCED_GREY[scale])
-        colour = cv2.imdecode(data, _REDUCED_COLOUR[min(8, 2 * scale)])
+        if scale > 1:
+            # Entropy decoding costs the same at any scale: one colour decode, grey from it.
+            colour = cv2.imdecode(data, _REDUCED_COLOUR[scale])
+            if colour is None or colour.size == 0:
+                raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
+            return _from_full(path, colour, 1)
+        grey = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+        colour = cv2.imdecode(data, cv2.IMREAD_REDUCED_COLOR_2)
         if grey is None or colour is None or grey.size == 0:
             raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
         return Decoded(path, grey, colour, is_srgb=True)
