@@ -18,16 +18,20 @@ from smartflash.pipeline.calibration.errors import CalibrationError
 from smartflash.pipeline.calibration.images import read_linear
 from smartflash.pipeline.calibration.intrinsics import Intrinsics, calibrate_intrinsics
 from smartflash.pipeline.calibration.lights import calibrate_lights
-from smartflash.sim.calibration_scenes import render_mirror_session
-from smartflash.sim.camera_model import encode_png16
+from smartflash.sim.calibration_scenes import Look, SessionSpec, render_mirror_session
+from smartflash.sim.camera_model import CameraModel, encode_png16
+from smartflash.sim.simrig import SimRig
 
 OBJECT_CENTRE = np.array([0.0, 0.0, 400.0])
 
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
-    out = render_mirror_session(tmp_path_factory.mktemp("mirror"), poses=6, size=(640, 426),
-                                image_format="jpeg", seed=11, views=12, lamp=True, glow=0.08)
+    camera = CameraModel.canon_1200d(k1=-0.05, k2=0.05).scaled(640, 426)
+    spec = SessionSpec(camera=camera, rig=SimRig.ring(seed=11), lamp=True,
+                       look=Look(glow=0.08, flicker=0.03, supersample=2))
+    out = render_mirror_session(tmp_path_factory.mktemp("mirror"), poses=6, image_format="jpeg",
+                                seed=11, views=12, spec=spec)
     truth = json.loads((out / "rig.json").read_text())
     return out, truth
 
