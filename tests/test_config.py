@@ -57,6 +57,11 @@ def test_explicit_path_beats_environment(tmp_path, monkeypatch):
     ("[leds]\npins = [27, 40]\n", "leds.pins[1] = 40 is not a BCM GPIO"),
     ("[leds]\npins = []\n", "leds.pins is empty"),
     ("[leds\npins = []\n", "not valid TOML"),
+    ("[calibration.board]\nsquare = 20\n", "unknown key calibration.board.square; keys of "
+                                            "[calibration.board] are:"),
+    ("[calibration]\nboard = 3\n", "'calibration.board' must be a table"),
+    ("[calibration.board]\nsquares_x = 2\n", "calibration.board.squares_x = 2 is out of range"),
+    ("[leds]\nmax_on_s = {a = 1}\n", "leds.max_on_s must be a value, not a table"),
 ])
 def test_bad_values_name_the_file_and_key(tmp_path, text, expected):
     path = write(tmp_path, text)
@@ -76,3 +81,14 @@ def test_to_dict_round_trips_values():
     data = load_config().to_dict()
     assert data["leds"]["pins"] == [27, 17, 22, 23, 4, 14, 15, 18]
     assert data["camera"]["capture_target"] == "sdram"
+
+
+def test_board_table_overrides_and_feeds_the_calibration(tmp_path):
+    from smartflash.pipeline.calibration.board import spec_from_config
+
+    config = load_config(write(tmp_path, "[calibration.board]\nsquare_mm = 25\n"
+                                         "mirror_thickness_mm = 3\n"))
+    spec = spec_from_config(config)
+    assert spec.square_mm == 25.0 and spec.mirror_thickness_mm == 3.0
+    assert spec.squares_x == 13 and config.calibration.poses == 6
+    assert config.to_dict()["calibration"]["board"]["square_mm"] == 25.0

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, is_dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
@@ -90,6 +90,29 @@ class ExportConfig:
 
 
 @dataclass(frozen=True)
+class BoardConfig:
+    """The printed ChArUco board; the fields of pipeline.calibration.board.BoardSpec."""
+
+    squares_x: int
+    squares_y: int
+    square_mm: float
+    marker_mm: float
+    dictionary: str
+    legacy_pattern: bool
+    window_squares_x: int
+    window_squares_y: int
+    mirror_thickness_mm: float
+    mirror_index: float
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    poses: int
+    led_radius_mm: float
+    board: BoardConfig
+
+
+@dataclass(frozen=True)
 class Config:
     leds: LedConfig
     buttons: ButtonConfig
@@ -99,6 +122,7 @@ class Config:
     storage: StorageConfig
     solve: SolveConfig
     export: ExportConfig
+    calibration: CalibrationConfig
     source: str = "<defaults>"
 
     def to_dict(self) -> dict[str, Any]:
@@ -107,12 +131,13 @@ class Config:
         for section in fields(self):
             if section.name == "source":
                 continue
-            value = getattr(self, section.name)
-            out[section.name] = {f.name: _plain(getattr(value, f.name)) for f in fields(value)}
+            out[section.name] = _plain(getattr(self, section.name))
         return out
 
 
 def _plain(value: Any) -> Any:
+    if is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in fields(value)}
     return list(value) if isinstance(value, tuple) else value
 
 
@@ -125,6 +150,12 @@ _RANGES: dict[str, tuple[float, float]] = {
     "camera.capture_timeout_s": (0.5, 3600.0),
     "rig.ring_radius_mm": (1.0, 500.0), "rig.ring_offset_mm": (-200.0, 500.0),
     "rig.working_distance_mm": (20.0, 5000.0),
+    "calibration.poses": (2, 20), "calibration.led_radius_mm": (0.1, 20.0),
+    "calibration.board.squares_x": (3, 100), "calibration.board.squares_y": (3, 100),
+    "calibration.board.square_mm": (1.0, 500.0), "calibration.board.marker_mm": (0.5, 500.0),
+    "calibration.board.window_squares_x": (0, 98), "calibration.board.window_squares_y": (0, 98),
+    "calibration.board.mirror_thickness_mm": (0.0, 50.0),
+    "calibration.board.mirror_index": (1.0, 3.0),
 }
 _CHOICES: dict[str, tuple[Any, ...]] = {
     "oled.driver": ("ssd1306", "sh1106"),
@@ -150,20 +181,26 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML ({err})") from None
 
 
-def _merge(defaults: dict[str, Any], user: dict[str, Any], source: str) -> dict[str, Any]:
-    merged = {name: dict(table) for name, table in defaults.items()}
-    for name, table in user.items():
-        if name not in defaults:
+def _merge(defaults: dict[str, Any], user: dict[str, Any], source: str,
+           prefix: str = "") -> dict[str, Any]:
+    """`defaults` overridden by `user`, key by key and table by table; unknown keys refused."""
+    merged = dict(defaults)
+    for key, value in user.items():
+        name = f"{prefix}{key}"
+        if key not in defaults:
             known = ", ".join(sorted(defaults))
+            if prefix:
+                raise ConfigError(f"{source}: unknown key {name}; keys of [{prefix[:-1]}] "
+                                  f"are: {known}")
             raise ConfigError(f"{source}: unknown section [{name}]; known sections: {known}")
-        if not isinstance(table, dict):
-            raise ConfigError(f"{source}: '{name}' must be a table ([{name}])")
-        for key, value in table.items():
-            if key not in defaults[name]:
-                known = ", ".join(sorted(defaults[name]))
-                raise ConfigError(f"{source}: unknown key {name}.{key}; "
-                                  f"keys of [{name}] are: {known}")
-            merged[name][key] = value
+        if isinstance(defaults[key], dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{source}: '{name}' must be a table ([{name}])")
+            merged[key] = _merge(defaults[key], value, source, f"{name}.")
+        elif isinstance(value, dict):
+            raise ConfigError(f"{source}: {name} must be a value, not a table")
+        else:
+            merged[key] = value
     return merged
 
 
@@ -227,21 +264,23 @@ def _check_pins(config: Config, source: str) -> None:
         used[pin] = key
 
 
-def _build(merged: dict[str, Any], source: str) -> Config:
-    sections = {}
-    section_types = get_type_hints(Config)
-    for section in fields(Config):
-        if section.name == "source":
+def _section(cls: type, table: dict[str, Any], prefix: str, source: str) -> Any:
+    """Instantiate dataclass `cls` from `table`, checking each value (nested tables too)."""
+    values = {}
+    for name, hint in get_type_hints(cls).items():
+        key = f"{prefix}{name}"
+        if is_dataclass(hint):
+            values[name] = _section(hint, table[name], f"{key}.", source)
             continue
-        cls = section_types[section.name]
-        hints = get_type_hints(cls)
-        values = {}
-        for name, hint in hints.items():
-            key = f"{section.name}.{name}"
-            value = _coerce(merged[section.name][name], hint, key, source)
-            _check_value(key, value, source)
-            values[name] = value
-        sections[section.name] = cls(**values)
+        value = _coerce(table[name], hint, key, source)
+        _check_value(key, value, source)
+        values[name] = value
+    return cls(**values)
+
+
+def _build(merged: dict[str, Any], source: str) -> Config:
+    sections = {name: _section(hint, merged[name], f"{name}.", source)
+                for name, hint in get_type_hints(Config).items() if name != "source"}
     config = Config(**sections, source=source)
     _check_pins(config, source)
     return config
