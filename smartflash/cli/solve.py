@@ -14,11 +14,13 @@ from smartflash.pipeline.photometry.mask import AUTO_MODES
 log = logging.getLogger(__name__)
 
 METHOD_HELP = """methods:
-  ls      Woodham's least squares per pixel over the samples that are neither saturated nor
-          too dark (needs 3 such samples; fewer leaves the pixel unsolved).
-  robust  starts from ls, then per pixel repeatedly drops the sample with the largest residual
-          while it exceeds 0.01 + 5%% of the albedo (linear units) and more than 3 samples
-          remain, refitting each time: rejects specular highlights and cast shadows.
+  ls      Woodham's least squares per pixel over the samples that are not saturated, not
+          too dark and not below 5% of the pixel's brightest sample (attached shadow); needs
+          3 such samples, fewer leaves the pixel unsolved.
+  robust  starts from ls; while a pixel's largest residual exceeds 0.01 + 5% of its albedo
+          (linear units) and it keeps more than 4 samples, refits with each sample left out
+          in turn and drops the one whose removal fits best (leave-one-out trimming):
+          rejects specular highlights and cast shadows.
   near    near-light model from a calibration file (--calibration): each pixel sees each
           LED from its own direction and distance (inverse square, LED gain, cos^mu about
           the LED axis). Alternates normals and perspective depth (mm) from a plane at the
