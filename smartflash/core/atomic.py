@@ -23,15 +23,20 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None]) -> Path:
-    """Write `path` atomically; `writer` receives the open binary temp file."""
+def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
+                      mode: int = 0o644) -> Path:
+    """Write `path` atomically with permissions `mode`; `writer` gets the open temp file.
+
+    On FAT (the Pi's boot partition, USB sticks) every file has the mode the mount options
+    give and chmod fails with EPERM: the file then keeps that mode.
+    """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
-            with contextlib.suppress(PermissionError):  # FAT refuses modes its mount sets
-                os.fchmod(handle.fileno(), 0o644)  # mkstemp's 0600 would hide it from readers
+            with contextlib.suppress(PermissionError):
+                os.fchmod(handle.fileno(), mode)  # mkstemp's 0600 would hide it from readers
             writer(handle)
             handle.flush()
             os.fsync(handle.fileno())
@@ -43,9 +48,9 @@ def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO],
     return target
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, mode: int = 0o644) -> Path:
     """Write `data` to `path` atomically."""
-    return atomic_write_with(path, lambda handle: handle.write(data))
+    return atomic_write_with(path, lambda handle: handle.write(data), mode)
 
 
 def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:

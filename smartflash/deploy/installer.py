@@ -7,19 +7,16 @@ executes them; with any other root the commands are printed, not run: that is th
 the way to prepare a mounted SD card from another machine.
 
 Every step checks first and changes only what differs, so running it twice changes nothing.
-config.txt and cmdline.txt live on a FAT partition: they are replaced by rename without
-chmod (FAT refuses mode changes), and the first change keeps the original as
-`<name>.smartflash-backup`.
+config.txt and cmdline.txt live on a FAT partition: they are replaced by rename keeping their
+mode, and the first change keeps the original as `<name>.smartflash-backup`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import shlex
 import shutil
 import subprocess
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -69,28 +66,6 @@ def run_command(argv: Sequence[str]) -> None:
 def print_command(argv: Sequence[str]) -> None:
     """The runner for a root other than "/": list the command for whoever boots that system."""
     print(f"not run (not the live system): {shlex.join(argv)}")
-
-
-def _write_replacing(path: Path, data: bytes) -> None:
-    """Replace `path` by rename, keeping its mode.
-
-    Not atomic_write_bytes: it sets mode 0644, and FAT refuses a mode other than the one its
-    mount options give every file (EPERM). The old file's mode is that mode on FAT, and what
-    the file had on ext4 (/boot on older releases).
-    """
-    mode = path.stat().st_mode & 0o777
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            with contextlib.suppress(PermissionError):
-                os.fchmod(handle.fileno(), mode)
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _names_in(path: Path) -> set[str]:
@@ -153,7 +128,8 @@ class Installer:
         if not backup.exists():
             shutil.copyfile(path, backup)
             self._changed(f"backup of {path.name} in {backup.name}")
-        _write_replacing(path, new_text.encode("utf-8"))
+        # Keep the file's mode: on FAT it is what the mount gives, on ext4 what it had.
+        atomic_write_bytes(path, new_text.encode("utf-8"), mode=path.stat().st_mode & 0o777)
         self._changed(f"edited {path.relative_to(self.root)}")
         return True
 
