@@ -12,7 +12,7 @@ from smartflash.pipeline.photometry.api import solve_folder
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.sim.session import render_session
 
-SIZE = (216, 144)
+SIZE = (324, 216)
 
 
 def _angular(est, truth, mask):
@@ -43,6 +43,7 @@ def _compare(folder, **near_kwargs):
     return near, err_ls, err_near, solved
 
 
+@pytest.mark.slow
 def test_sphere_near_beats_distant_lights_fourfold_and_is_under_a_degree(sphere):
     near, err_ls, err_near, _ = _compare(sphere)
     assert err_near <= err_ls / 4, (err_ls, err_near)
@@ -56,6 +57,7 @@ def test_sphere_near_beats_distant_lights_fourfold_and_is_under_a_degree(sphere)
     assert abs(np.median(depth[inside] - truth[inside])) < 0.015 * np.median(truth[inside])
 
 
+@pytest.mark.slow
 def test_plate_depth_is_flat_where_distant_lights_bend_it(plate):
     near, err_ls, err_near, solved = _compare(plate)
     assert err_near <= err_ls / 4, (err_ls, err_near)
@@ -90,9 +92,10 @@ def test_near_needs_a_calibration_file(sphere, tmp_path, capsys):
 def test_near_from_the_cli_reports_convergence(sphere, tmp_path, capsys):
     out = tmp_path / "cli"
     assert main(["solve", str(sphere), "--method", "near", "--calibration",
-                 str(sphere / "rig.json"), "--distance", "290", "--out", str(out)]) == 0
+                 str(sphere / "rig.json"), "--distance", "290", "--fixed-distance",
+                 "--out", str(out)]) == 0
     meta = json.loads((out / "result.json").read_text())
-    assert meta["near"]["distance_start_mm"] == 290.0
+    assert meta["near"]["distance_start_mm"] == 290.0 == meta["near"]["distance_mm"]
     assert meta["near"]["iterations"] == len(meta["near"]["history"])
     assert "near:" in capsys.readouterr().err
     assert np.load(out / "depth.npy").max() > 200

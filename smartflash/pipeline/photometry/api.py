@@ -151,10 +151,12 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                             fit_scale=fit_distance)
         solution, log_depth = result.solution, result.log_depth
         near_info = {"distance_start_mm": start, "fit_distance": fit_distance,
+                     "distance_mm": round(result.distance_mm, 4),
                      "reduced_by": result.scale_factor, "iterations": len(result.history),
                      "converged": bool(result.history)
-                     and result.history[-1]["change_mm"] < NEAR_TOL_MM,
-                     "final_rms_residual": result.history[-1]["rms_residual"],
+                     and min(h["change_mm"] for h in result.history
+                             if h["distance_mm"] == round(result.distance_mm, 4)) < NEAR_TOL_MM,
+                     "final_rms_residual": min(h["rms_residual"] for h in result.history),
                      "history": result.history}
         del result  # it holds the maps: let them go once written
     else:

@@ -14,18 +14,18 @@ equations; samples flagged saturated, too dark or attached-shadowed are left out
 the normal equations).
 
 The depth X = z m (m = K^-1 [u, v, 1]) enters only through s_k, which varies slowly with z.
-So the alternation "normals under the current depth, then depth from the normals" runs on a
-reduced copy of the images (about 0.06 MP): perspective normal integration of log z (for a
-normal n in the camera frame, d log z / du = -n_x / (f_x n.m), d log z / dv = -n_y / (f_y n.m))
-gives the shape up to a scale, and the scale is the one that minimises the photometric
-residual (a golden-section search on log scale, in a window that halves every iteration: the
-inverse-square falloff and the spread of light directions fix it, but weakly, and a 2 % scale
-error already tilts normals by ~0.8 deg at the edge of the field). With `fit_scale` off the
-scale is instead pinned so that the geometric-mean depth over the mask is the working
-distance (for a subject whose distance is known). It starts from a plane at the working
-distance and stops when the median depth change is below `tol_mm`. The converged depth,
-upsampled, gives the lights for one full-resolution normal solve, and the full-resolution
-normals are integrated once more for the final depth map, anchored to the reduced depth.
+So the depth is found on a reduced copy of the images (about 0.06 MP): with the geometric-mean
+depth pinned, alternating "normals under the current depth" and "depth from the normals"
+(perspective integration of log z: for a normal n in the camera frame, d log z / du =
+-n_x / (f_x n.m), d log z / dv = -n_y / (f_y n.m)) settles in a few passes, starting from a
+plane at the working distance. The scale is only weakly observable (a flat plate and a
+slightly bent plate at another distance explain the images almost equally) but the settled
+solution's photometric residual is smallest at the true distance, so with `fit_scale` a
+golden-section search over the pinned distance picks it (on the twin: within a few mm at
+300 mm; 2 % off would tilt normals by ~0.7 deg at the edge of the field). Without
+`fit_scale` the geometric-mean depth is the given distance. The settled depth, upsampled,
+gives the lights for one full-resolution normal solve, and the full-resolution normals are
+integrated once more for the final depth map, anchored to the reduced depth.
 """
 
 from __future__ import annotations
@@ -124,6 +124,7 @@ class NearResult:
     log_depth: np.ndarray
     history: list[dict] = field(default_factory=list)
     scale_factor: int = 1
+    distance_mm: float = 0.0
 
 
 def light_vectors(points: np.ndarray, leds: LedModel, d0: float) -> np.ndarray:
@@ -376,42 +377,70 @@ def _photometric_residual(samples: _Samples, leds: LedModel, log_scale: float,
     return float(np.mean(rss))
 
 
-def _best_log_scale(samples: _Samples, leds: LedModel, centre: float, d0: float,
-                    half_width: float = 0.4, precision: float = 2e-4) -> float:
-    """Golden-section search of the photometric residual over the log depth scale, until the
-    bracket is `precision` wide (2e-4: 0.06 mm at 300 mm)."""
-    ratio = (np.sqrt(5.0) - 1.0) / 2.0
-    lo, hi = centre - half_width, centre + half_width
-    x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-    f1 = _photometric_residual(samples, leds, x1, d0)
-    f2 = _photometric_residual(samples, leds, x2, d0)
-    while hi - lo > precision:
-        if f1 < f2:
-            hi, x2, f2 = x2, x1, f1
-            x1 = hi - ratio * (hi - lo)
-            f1 = _photometric_residual(samples, leds, x1, d0)
-        else:
-            lo, x1, f1 = x1, x2, f2
-            x2 = lo + ratio * (hi - lo)
-            f2 = _photometric_residual(samples, leds, x2, d0)
-    return 0.5 * (lo + hi)
-
-
 def _reduce_mask(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     h, w = shape
     cropped = mask[: h * (mask.shape[0] // h), : w * (mask.shape[1] // w)]
     return cv2.resize(cropped.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0.99
 
 
+@dataclass
+class _Coarse:
+    """The reduced problem the depth is found on."""
+
+    stack: Stack
+    camera: Camera
+    mask: np.ndarray
+    leds: LedModel
+    method: str
+    robust: RobustOptions
+    d0: float
+    shadow_fraction: float
+    cancel: threading.Event | None
+
+
+def _settle(c: _Coarse, log_distance: float, zeta: np.ndarray, tol_mm: float, max_passes: int,
+            history: list[dict]) -> tuple[np.ndarray, float]:
+    """Alternate normals and shape with the geometric-mean depth pinned at exp(log_distance),
+    from the shape `zeta` (log depth, mean zero); returns the settled shape and the rms
+    photometric residual, appending one record per pass to `history`."""
+    depth = np.exp(zeta + log_distance).astype(np.float32)
+    rms = float("inf")
+    for _ in range(max_passes):
+        sol = _pass(c.stack, c.camera, c.leds, depth, c.mask, c.method, c.robust, c.d0,
+                    c.shadow_fraction, c.cancel, None, release=False)
+        solved = c.mask & (sol.inliers >= 3)
+        if not solved.any():
+            raise SolveInputError("near: no pixel could be solved")
+        p, q = perspective_gradients(sol.normal, solved, c.camera)
+        zeta = integrate(p, q, solved)
+        new = np.where(solved, np.exp(zeta + log_distance), np.exp(log_distance))
+        change = float(np.median(np.abs(new - depth)[solved]))
+        depth = new.astype(np.float32)
+        samples = _samples(c.stack, c.camera, solved, zeta)
+        rms = float(np.sqrt(_photometric_residual(samples, c.leds, log_distance, c.d0)))
+        history.append({"iteration": len(history) + 1,
+                        "distance_mm": round(float(np.exp(log_distance)), 4),
+                        "change_mm": round(change, 5), "rms_residual": round(rms, 8)})
+        if change < tol_mm:
+            break
+    return zeta, rms
+
+
 def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
                distance_mm: float, method: str = "robust",
                robust: RobustOptions = DEFAULT_ROBUST, shadow_fraction: float = 0.05,
                tol_mm: float = 0.02, max_iterations: int = MAX_ITERATIONS,
-               fit_scale: bool = True,
+               fit_scale: bool = True, search_half_width: float = 0.2,
+               search_precision: float = 2e-3,
                progress: Callable[[float, str], None] | None = None,
                cancel: threading.Event | None = None) -> NearResult:
-    """Alternate near-light normals and perspective depth on a reduced copy, then solve the
-    full-resolution normals and depth; `method` "ls" or "robust" picks the per-pixel fit."""
+    """Find the depth on a reduced copy, then solve the full-resolution normals under it.
+
+    For a pinned geometric-mean distance the alternation normals <-> shape settles in a few
+    passes; with `fit_scale` the distance itself is the one whose settled solution has the
+    smallest photometric residual (golden-section search on log distance within
+    +-`search_half_width`, each trial warm-started from the previous shape). `method` "ls" or
+    "robust" picks the per-pixel fit."""
     if not distance_mm > 0:
         raise SolveInputError(f"working distance must be positive, got {distance_mm}")
     h, w = stack.shape
@@ -422,35 +451,39 @@ def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
     if not mask_c.any():
         raise SolveInputError("near: the mask is empty at the reduced size")
     d0 = float(distance_mm)
-    depth = np.full(coarse.shape, d0, np.float32)
-    log_scale = np.log(d0)
+    c = _Coarse(coarse, cam_c, mask_c, leds, method, robust, d0, shadow_fraction, cancel)
     history: list[dict] = []
-    for iteration in range(1, max_iterations + 1):
-        sol = _pass(coarse, cam_c, leds, depth, mask_c, method, robust, d0, shadow_fraction,
-                    cancel, None, release=False)
-        solved = mask_c & (sol.inliers >= 3)
-        if not solved.any():
-            raise SolveInputError("near: no pixel could be solved")
-        p, q = perspective_gradients(sol.normal, solved, cam_c)
-        zeta = integrate(p, q, solved)
-        samples = _samples(coarse, cam_c, solved, zeta)
-        if fit_scale:
-            # The residual is shallow in the scale: narrow the search window each iteration
-            # so that scale and shape settle together instead of trading off.
-            log_scale = _best_log_scale(samples, leds, log_scale, d0,
-                                        half_width=0.3 * 0.5 ** (iteration - 1))
-        new = np.where(solved, np.exp(zeta + log_scale), np.exp(log_scale)).astype(np.float32)
-        change = float(np.median(np.abs(new - depth)[solved]))
-        rms = float(np.sqrt(_photometric_residual(samples, leds, log_scale, d0)))
-        history.append({"iteration": iteration, "change_mm": round(change, 5),
-                        "rms_residual": round(rms, 7),
-                        "median_depth_mm": round(float(np.median(new[solved])), 4)})
-        depth = new
+    zeta = np.zeros(coarse.shape, np.float32)
+    shapes: dict[float, tuple[np.ndarray, float]] = {}
+
+    def trial(log_d: float, passes: int) -> float:
+        nonlocal zeta
+        zeta, rms = _settle(c, log_d, zeta, tol_mm, passes, history)
+        shapes[log_d] = (zeta, rms)
         if progress is not None:
-            progress(0.5 * iteration / max_iterations,
-                     f"near iteration {iteration}: depth change {change:.3f} mm")
-        if change < tol_mm:
-            break
+            progress(min(0.5, 0.02 * len(history)),
+                     f"near pass {len(history)}: distance {np.exp(log_d):.1f} mm")
+        return rms
+
+    centre = float(np.log(d0))
+    trial(centre, max_iterations)
+    if fit_scale:
+        ratio = (np.sqrt(5.0) - 1.0) / 2.0
+        lo, hi = centre - search_half_width, centre + search_half_width
+        x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        f1, f2 = trial(x1, 4), trial(x2, 4)
+        while hi - lo > search_precision:
+            if f1 < f2:
+                hi, x2, f2 = x2, x1, f1
+                x1 = hi - ratio * (hi - lo)
+                f1 = trial(x1, 4)
+            else:
+                lo, x1, f1 = x1, x2, f2
+                x2 = lo + ratio * (hi - lo)
+                f2 = trial(x2, 4)
+    best = min(shapes, key=lambda k: shapes[k][1])
+    zeta = shapes[best][0]
+    depth = np.where(mask_c, np.exp(zeta + best), np.exp(best)).astype(np.float32)
     full_depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_LINEAR) if factor > 1 \
         else depth
     stage = None if progress is None else (lambda f, m: progress(0.5 + 0.45 * f, m))
@@ -458,7 +491,7 @@ def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
                      shadow_fraction, cancel, stage, release=True)
     np.log(full_depth, out=full_depth)
     return NearResult(solution=solution, log_depth=full_depth, history=history,
-                      scale_factor=factor)
+                      scale_factor=factor, distance_mm=float(np.exp(best)))
 
 
 def near_depth(p: np.ndarray, q: np.ndarray, solved: np.ndarray,
