@@ -134,7 +134,8 @@ def main() -> int:
         print(f"{name:14s} wall {wall:6.2f} s   CPU {cpu:6.2f} s   peak RSS {rss:6.0f} MB")
     near = json.loads((folder / "out-near" / "result.json").read_text())["near"]
     print(f"near: {near['iterations']} iterations, converged {near['converged']}, final rms "
-          f"residual {near['final_rms_residual']}, reduced by {near['reduced_by']}")
+          f"residual {near['final_rms_residual']}, reduced by {near['reduced_by']}, distance "
+          f"{near['distance_mm']} mm (truth: plane at {DISTANCE_MM} mm + bumps)")
     ls_t, near_t = rows["solve ls"], rows["solve near"]
     print(f"near / ls wall = {near_t[0] / ls_t[0]:.2f}, CPU = {near_t[1] / ls_t[1]:.2f}"
           "  (target <= 5)")
