@@ -9,11 +9,21 @@ from pathlib import Path
 
 import pytest
 from ledcheck import all_low, max_simultaneous_on
-from test_appliance_helpers import QuickSolver, fake_calibrate, make_rig, pump
+from test_appliance_helpers import (
+    FAKE_GAINS,
+    QuickSolver,
+    fake_calibrate,
+    fake_gains,
+    make_rig,
+    pump,
+)
 
 from smartflash.appliance.machine import mermaid_diagram
 from smartflash.appliance.notify import Notifier
+from smartflash.core.config import load_config
+from smartflash.core.rigfile import load_rig
 from smartflash.core.session import read_manifest, verify_session
+from smartflash.pipeline.calibration.board import spec_from_config
 
 PINS = [27, 17, 22, 23, 4, 14, 15, 18]
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "state-machine.md"
@@ -124,30 +134,83 @@ def test_camera_unplugged_mid_cycle_keeps_the_partial_session(rig):
     assert ctl.state == "idle"
 
 
-def test_calibration_guides_each_pose_and_saves_latest(rig):
-    calls = []
-    world, ctl = rig(calibrate=fake_calibrate(calls))
+def _capture_poses(world, ctl, poses: int = 2) -> None:
     ctl.post("mode_hold")
     pump(ctl)
-    assert ctl.state == "guiding" and ctl.last_page.lines[0] == "CALIBRATE pose 1/2"
-    world.tilt_mirror()
-    ctl.post("shutter")
-    pump(ctl)
-    assert ctl.state == "guiding" and ctl.last_page.lines[0] == "CALIBRATE pose 2/2"
-    world.tilt_mirror()
+    for k in range(poses):
+        assert ctl.state == "guiding" and ctl.last_page.lines[0] == f"CALIBRATE pose {k + 1}/2"
+        world.tilt_mirror()
+        ctl.post("shutter")
+        pump(ctl)
+
+
+def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
+    calls, gain_calls, seen = [], [], {}
+    world, ctl = rig(calibrate=fake_calibrate(calls, seen), measure_gains=fake_gains(gain_calls))
+    _capture_poses(world, ctl)
+    assert ctl.state == "gain_guide" and ctl.last_page.lines[0] == "CALIBRATE gains"
+    assert "Hold MODE: skip" in ctl.last_page.lines and all_low(world.factory, PINS)
+    world.place_card()
     ctl.post("shutter")
     pump(ctl)
     assert ctl.state == "idle"
     (dirs,) = calls
     assert [d.name for d in dirs] == ["pose-0", "pose-1"]
-    for d in dirs:
+    (gain_call,) = gain_calls
+    assert gain_call["folder"] == dirs[0].parent / "gains"
+    assert gain_call["aim_mm"] == (0.0, 0.0, ctl.config.rig.working_distance_mm)
+    for d in [*dirs, gain_call["folder"]]:
         names = sorted(p.name for p in d.iterdir() if p.suffix == ".jpg")
         assert names == sorted(["ambient.jpg", *(f"{i}.jpg" for i in range(8))])
+        assert verify_session(d) == []
+    assert seen == {"board": spec_from_config(ctl.config),
+                    "led_radius_mm": ctl.config.calibration.led_radius_mm}
     latest = ctl.calibration_file()
     assert latest is not None and (latest.parent / f"{dirs[0].parent.name}.json").is_file()
-    assert ctl.last_page.lines[1].startswith("Calib: ")
+    saved = load_rig(latest)
+    assert saved.gains.tolist() == FAKE_GAINS.tolist() and saved.extra["gains_measured"]
+    assert saved.positions_mm.shape == (8, 3) and saved.K.shape == (3, 3)
+    assert ctl.last_page.lines[1].startswith("Calib: ") and ctl.last_page.lines[1].endswith(
+        " old")
     assert "none" not in ctl.last_page.lines[1]
-    assert all_low(world.factory, PINS)
+    assert max_simultaneous_on(world.factory, PINS) == 1 and all_low(world.factory, PINS)
+
+
+def test_holding_mode_at_the_gain_card_skips_the_gains(rig):
+    gain_calls = []
+    world, ctl = rig(calibrate=fake_calibrate([]), measure_gains=fake_gains(gain_calls))
+    _capture_poses(world, ctl)
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "idle" and gain_calls == []
+    saved = load_rig(ctl.calibration_file())
+    assert saved.gains.tolist() == [1.0] * 8 and not saved.extra.get("gains_measured")
+    assert ctl.last_page.lines[1].endswith("no gains")
+    assert not list((ctl.data_root / "calibration-sessions").glob("*/gains"))
+
+
+def test_calibration_uses_the_configured_board_and_poses(rig, tmp_path):
+    path = tmp_path / "board.toml"
+    path.write_text("[calibration]\nposes = 3\nled_radius_mm = 3.5\n"
+                    "[calibration.board]\nsquares_x = 11\nsquares_y = 9\nsquare_mm = 22.0\n")
+    config = load_config(path)
+    seen = {}
+    world, ctl = rig(calibrate=fake_calibrate([], seen), measure_gains=fake_gains([]),
+                     config=config, poses=None)
+    assert ctl.poses == 3 and world.poses_count == 3
+    assert (world.board.squares_x, world.board.square_mm) == (11, 22.0)
+    assert world.look.led_radius_mm == 3.5
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.last_page.lines[0] == "CALIBRATE pose 1/3"
+    for _ in range(3):              # the calibration double needs no mirror in view
+        ctl.post("shutter")
+        pump(ctl)
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "idle"
+    assert seen["board"].squares_x == 11 and seen["board"].square_mm == 22.0
+    assert seen["led_radius_mm"] == 3.5
 
 
 def test_abandoned_calibration_returns_to_idle(rig):

@@ -63,27 +63,44 @@ class FakeCalibration:
                                         "dist": [0.0] * 5, "leds": leds})
 
 
-def fake_calibrate(calls: list):
-    def calibrate(pose_dirs, intrinsics, board, progress):
+def fake_calibrate(calls: list, seen: dict | None = None):
+    """calibrate_lights' double; `seen` receives the board and LED radius it was given."""
+    def calibrate(pose_dirs, intrinsics, board, progress, *, led_radius_mm):
         calls.append(list(pose_dirs))
+        if seen is not None:
+            seen.update(board=board, led_radius_mm=led_radius_mm)
         progress(0.5, "half way")
         return FakeCalibration(pose_dirs, intrinsics)
     return calibrate
 
 
-def make_rig(tmp_path: Path, factory, *, poses: int = 2, solver=None, calibrate=None,
-             exporter=None, size=SIZE, notifier=None) -> tuple[SimWorld, Appliance]:
+FAKE_GAINS = np.array([1.1, 0.9, 1.05, 0.95, 1.0, 1.02, 0.98, 1.0])
+
+
+def fake_gains(calls: list):
+    """calibrate_gains' double (the tests' tiny images hold no detectable board)."""
+    def measure(folder, positions_mm, intrinsics, board, *, axes, mu, aim_mm):
+        calls.append({"folder": Path(folder), "positions_mm": positions_mm, "aim_mm": aim_mm})
+        return FAKE_GAINS.copy()
+    return measure
+
+
+def make_rig(tmp_path: Path, factory, *, poses: int | None = 2, solver=None, calibrate=None,
+             measure_gains=None, exporter=None, size=SIZE, notifier=None,
+             config=None) -> tuple[SimWorld, Appliance]:
     from smartflash.appliance.locate import LightLocator
 
-    config = load_config()
-    world = SimWorld(config, tmp_path / "sim", size=size, poses=poses, factory=factory,
+    config = config or load_config()
+    world = SimWorld(config, tmp_path / "sim", size=size,
+                     poses=poses or config.calibration.poses, factory=factory,
                      record_frames=False, exposure_s=0.004)
     world.write_intrinsics()
     from smartflash.appliance.export import StickDetector
 
     kwargs = {}
-    if calibrate is not None:
-        kwargs["locator"] = LightLocator(world.data_root, calibrate=calibrate)
+    if calibrate is not None or measure_gains is not None:
+        kwargs["locator"] = LightLocator(world.data_root, config, calibrate=calibrate,
+                                         measure_gains=measure_gains)
     if exporter is not None:
         kwargs["exporter"] = exporter
     appliance = build_appliance(config, world.camera, pin_factory=factory, oled=world.oled,

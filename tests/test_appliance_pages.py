@@ -64,6 +64,27 @@ def test_ready_page_without_calibration_or_stick():
     assert "Camera: in use by app" in page.lines
 
 
+@pytest.mark.parametrize(("age_s", "row"), [(3 * 3600, "Calib: 3h no gains"),
+                                             (25 * 60, "Calib: 25min no gains")])
+def test_ready_page_says_when_the_gains_were_not_measured(age_s, row):
+    image = shown(pages.ready_page(pages.ReadyInfo(age_s, 1, 0, 10**9, "connected", False,
+                                                   gains_measured=False)))
+    assert row_matches(image, 0, row)
+    measured = shown(pages.ready_page(pages.ReadyInfo(age_s, 1, 0, 10**9, "connected", False,
+                                                      gains_measured=True)))
+    assert row_matches(measured, 0, f"Calib: {pages.format_age(age_s)} old")
+
+
+def test_gain_guide_page_says_how_to_lay_the_card_and_how_to_skip():
+    page = pages.gain_guide_page()
+    image = shown(page)
+    assert title_matches(image, "CALIBRATE gains")
+    assert row_matches(image, 0, "Lay the board flat,")
+    assert row_matches(image, 2, "the white card, then")
+    assert row_matches(image, 3, "press SHUTTER.")
+    assert row_matches(image, 4, "Hold MODE: skip")
+
+
 @pytest.mark.parametrize("fraction", [0.0, 0.1, 0.37, 0.5, 0.9, 1.0])
 def test_progress_bar_width_is_proportional(fraction):
     page = pages.progress_page("EXPORTING", fraction, ["1.0/2.0 MB", "ETA 3 s"])

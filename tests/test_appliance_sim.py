@@ -52,6 +52,11 @@ def test_capture_solve_export_with_the_real_engine(tmp_path, capsys):
     m = solved & truth.mask
     angle = np.degrees(np.arccos(np.clip(np.sum(normal * truth.normal, axis=2), -1, 1)))[m]
     assert np.median(angle) < 25.0
+    quality = json.loads((tmp_path / "quality.json").read_text())
+    assert quality["median_deg"] == pytest.approx(float(np.median(angle)), abs=1e-3)
+    assert quality["mean_deg"] == pytest.approx(float(np.mean(angle)), abs=1e-3)
+    assert quality["pixels"] == int(m.sum()) and quality["calibration"] is None
+    assert f"median {quality['median_deg']:.2f} deg" in out
     for axis in (0, 1):
         assert np.corrcoef(normal[m][:, axis], truth.normal[m][:, axis])[0, 1] > 0.9
     preview = np.load(session / "results" / "preview" / "normal.npy")
@@ -66,17 +71,24 @@ def test_capture_solve_export_with_the_real_engine(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_light_calibration_on_the_device_finds_the_leds(tmp_path):
+def test_light_calibration_on_the_device_finds_the_leds_and_their_gains(tmp_path):
     script = ",".join(["wait:idle", "hold:mode", "wait:guiding", "tilt:mirror", "press:shutter",
-                       "wait:guiding", "tilt:mirror", "press:shutter", "wait:idle"])
+                       "wait:guiding", "tilt:mirror", "press:shutter", "wait:gain_guide",
+                       "place:card", "press:shutter", "wait:idle"])
     assert run(tmp_path, script, size="648x432", poses=2) == 0
     folder = tmp_path / "data" / "calibration"
     latest = json.loads((folder / "latest.json").read_text())
     (named,) = [p for p in folder.glob("calib-*.json")]
     assert json.loads(named.read_text()) == latest
     found = np.array([led["position_mm"] for led in latest["leds"]])
-    truth = SimRig.from_config(load_config().rig, count=8, seed=0).positions_mm
-    assert np.linalg.norm(found - truth, axis=1).max() < 3.0
+    truth = SimRig.from_config(load_config().rig, count=8, seed=0)
+    assert np.linalg.norm(found - truth.positions_mm, axis=1).max() < 3.0
+    assert latest["gains_measured"] is True
+    gains = np.array([led["gain"] for led in latest["leds"]])
+    assert np.abs(gains / (truth.gains / truth.gains.mean()) - 1).max() < 0.02
+    assert np.ptp(truth.gains) > 0.05          # the truth has a spread to find
+    true_rig = json.loads((tmp_path / "rig-true.json").read_text())
+    assert [led["gain"] for led in true_rig["leds"]] == pytest.approx(truth.gains.tolist())
 
 
 def test_with_a_calibration_the_session_is_solved_with_near_lights(tmp_path):
@@ -105,6 +117,11 @@ def test_scripts_are_checked_before_anything_runs(tmp_path):
                                                           ("wait", "idle")]
     demo = parse_script(demo_script(3))
     assert demo.count(("tilt", "mirror")) == 3 and ("insert", "stick") in demo
+    card = demo.index(("place", "card"))
+    assert demo[card - 1] == ("wait", "gain_guide") and demo[card + 1] == ("press", "shutter")
+    skipping = parse_script(demo_script(3, gains=False))
+    assert ("place", "card") not in skipping
+    assert skipping[skipping.index(("wait", "gain_guide")) + 1] == ("hold", "mode")
     assert run(tmp_path, "press:nothing") == 2
     assert not (tmp_path / "oled").exists()
 

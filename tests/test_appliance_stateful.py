@@ -2,9 +2,9 @@
 
 Faults: the camera unplugged or held by another program, the device's disk full, the stick
 pulled mid-copy, the OLED failing. After every step: the LED invariants of DESIGN.md (an LED
-only on while the ring is armed, the ring armed only in capturing/calibrating, one LED at a
+only on while the ring is armed, the ring armed only in the capturing states, one LED at a
 time, none on longer than max_on_s, all low now), the machine settled in idle, error or the
-calibration guide, error left on acknowledge, every session's checksums valid, every file on
+calibration guides, error left on acknowledge, every session's checksums valid, every file on
 the stick either a verified copy or a `.part`.
 """
 
@@ -22,7 +22,7 @@ from gpiozero.pins.mock import MockFactory
 from hypothesis import HealthCheck, event, settings
 from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 from ledcheck import RecordingMockPin, events, max_simultaneous_on, on_intervals
-from test_appliance_helpers import QuickSolver, fake_calibrate, make_rig, pump
+from test_appliance_helpers import QuickSolver, fake_calibrate, fake_gains, make_rig, pump
 
 from smartflash.appliance.export import Exporter
 from smartflash.appliance.machine import ARMED_STATES
@@ -30,7 +30,7 @@ from smartflash.core.atomic import sha256_file
 from smartflash.core.session import Session, read_manifest, verify_session
 
 PINS = [27, 17, 22, 23, 4, 14, 15, 18]
-SETTLED_STATES = {"idle", "error", "guiding"}
+SETTLED_STATES = {"idle", "error", "guiding", "gain_guide"}
 
 
 class PullingExporter(Exporter):
@@ -69,6 +69,7 @@ class Appliance(RuleBasedStateMachine):
         self.exporter = PullingExporter()
         self.world, self.appliance = make_rig(self.tmp, self.factory, poses=2,
                                               calibrate=fake_calibrate([]),
+                                              measure_gains=fake_gains([]),
                                               exporter=self.exporter,
                                               solver=QuickSolver(delay_s=0.03))
         self.exporter.world = self.world
@@ -160,6 +161,10 @@ class Appliance(RuleBasedStateMachine):
     @rule()
     def place_object(self):
         self.world.place_object()
+
+    @rule()
+    def place_card(self):
+        self.world.place_card()
 
     # -- faults ------------------------------------------------------------------------------
     @rule()

@@ -33,7 +33,9 @@ from smartflash.appliance.export import (
 from smartflash.appliance.locate import (
     LightLocator,
     calibration_name,
+    gains_measured,
     latest_path,
+    new_gain_session,
     new_pose_session,
 )
 from smartflash.appliance.machine import build_machine
@@ -56,18 +58,20 @@ CAMERA_RETRY_S = 5.0
 INFO_REFRESH_S = 5.0
 MIN_FRAME_S = 0.2
 TOAST_S = 1.5
-DEFAULT_POSES = 6
 IDLE_PAGES = ("ready", "result", "controls")
-WORKER_EVENTS = frozenset({"captured", "solved", "pose_captured", "calibrated", "exported"})
+WORKER_EVENTS = frozenset({"captured", "solved", "pose_captured", "gains_captured", "calibrated",
+                           "exported"})
 
 
 @dataclass
 class CalibrationRun:
-    """The calibration being captured: its name, how many poses, the folders so far."""
+    """The calibration being captured: its name, how many poses, the folders so far and the
+    white-card folder of the gain step (None until captured, or when skipped)."""
 
     name: str
     poses: int
     dirs: list[Path] = field(default_factory=list)
+    gain_dir: Path | None = None
 
 
 class Controller:
@@ -79,17 +83,17 @@ class Controller:
                  detector: StickDetector, *, data_root: Path | None = None,
                  solver: SessionSolver | None = None, locator: LightLocator | None = None,
                  exporter: Exporter | None = None, notifier: Notifier | None = None,
-                 poses: int = DEFAULT_POSES, clock: Callable[[], float] = time.monotonic) -> None:
+                 poses: int | None = None, clock: Callable[[], float] = time.monotonic) -> None:
         self.config = config
         self.ring, self.camera, self.display, self.detector = ring, camera, display, detector
         self.data_root = Path(data_root) if data_root is not None else config.storage.root
         self.store = SessionStore(self.data_root)
         self.solver = solver or SessionSolver(config.solve.method, config.solve.preview_scale,
                                               config.rig, self.calibration_file)
-        self.locator = locator or LightLocator(self.data_root)
+        self.locator = locator or LightLocator(self.data_root, config)
         self.exporter = exporter or Exporter(config.export.delete_after_export)
         self.notifier = notifier or Notifier()
-        self.poses = poses
+        self.poses = poses if poses is not None else config.calibration.poses
         self._clock = clock
         self.queue: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
         self.worker = Worker(self.post)
@@ -224,8 +228,11 @@ class Controller:
             self.page = "result"
         elif name == "pose_captured" and self.calibration is not None:
             self.calibration.dirs.append(result)
+        elif name == "gains_captured" and self.calibration is not None:
+            self.calibration.gain_dir = result
         elif name == "calibrated":
-            self._toast_text(f"Saved {Path(result).name}")
+            self._toast_text(f"Saved {Path(result).name}" if gains_measured(Path(result))
+                             else "Saved; gains not measured")
             self.calibration = None
         elif name == "exported":
             self.last_export = result
@@ -243,7 +250,8 @@ class Controller:
 
     def _busy(self, name: str) -> None:
         hints = {"solving": "Hold MODE to cancel", "locating": "Hold MODE to cancel",
-                 "error": "Hold MODE to continue", "guiding": "SHUTTER: capture pose"}
+                 "error": "Hold MODE to continue", "guiding": "SHUTTER: capture pose",
+                 "gain_guide": "SHUTTER: capture card"}
         self._toast_text(hints.get(self.state, f"Busy: {self.state}"))
         log.info("%s ignored in %s", name, self.state)
 
@@ -421,13 +429,33 @@ class Controller:
         self.worker.start("pose", job, "pose_captured")
         self._render()
 
+    def on_enter_gain_guide(self, event: EventData | None = None) -> None:
+        self._render()
+
+    def skip_gains(self, event: EventData | None = None) -> None:
+        self._toast_text("Gains skipped (all 1)")
+
+    def on_enter_gain_capture(self, event: EventData | None = None) -> None:
+        self.ring.arm()
+        run = self.calibration
+        self.progress = (0.0, ["white card"])
+
+        def job(ctx: JobContext) -> Path:
+            self._require_camera()
+            session = new_gain_session(self.data_root, run.name,
+                                       {"camera": self.camera.summary()})
+            return self._capture_into(session, ctx, "gains ")
+
+        self.worker.start("gains", job, "gains_captured")
+        self._render()
+
     def on_enter_locating(self, event: EventData | None = None) -> None:
         run = self.calibration
         self.progress = (0.0, ["finding LEDs"])
 
         def job(ctx: JobContext) -> Path:
             return self.locator.locate(run.name, run.dirs, lambda f, m: ctx.progress(f, [m]),
-                                       ctx.cancel)
+                                       ctx.cancel, gain_dir=run.gain_dir)
 
         self.worker.start("locate", job, "calibrated")
         self._render()
@@ -470,13 +498,15 @@ class Controller:
         if self._info is None:
             calib = self.calibration_file()
             age = time.time() - calib.stat().st_mtime if calib is not None else None
+            gains = gains_measured(calib) if calib is not None else None
             sessions = self.store.sessions()
             try:
                 free: int | None = shutil.disk_usage(self.data_root).free
             except OSError:
                 free = None
             self._info = pages.ReadyInfo(age, len(sessions), len(pending_sessions(sessions)),
-                                         free, self.camera_status, self.stick is not None)
+                                         free, self.camera_status, self.stick is not None,
+                                         gains)
             self._last["info"] = self._clock()
         return self._info
 
@@ -501,6 +531,10 @@ class Controller:
             page = pages.guide_page(len(run.dirs) + 1 if run else 1, self.poses)
         elif state == "calibrating":
             page = pages.progress_page("CALIBRATING", fraction, rows)
+        elif state == "gain_guide":
+            page = pages.gain_guide_page()
+        elif state == "gain_capture":
+            page = pages.progress_page("CALIBRATING GAINS", fraction, rows)
         elif state == "locating":
             page = pages.progress_page("LOCATING LEDS", fraction, [*rows[:1],
                                                                    "hold MODE: cancel"])

@@ -1,12 +1,16 @@
 """Light calibration on the device: the pose folders it captures and where the result goes.
 
     <data_root>/calibration-sessions/<name>/pose-<k>/ambient.jpg, 0.jpg ... 7.jpg
+    <data_root>/calibration-sessions/<name>/gains/ambient.jpg, 0.jpg ... (white card)
     <data_root>/calibration/intrinsics.json      camera intrinsics (`smartflash calibrate`)
-    <data_root>/calibration/<name>.json          the LED positions found from those poses
+    <data_root>/calibration/<name>.json          LED positions (and gains) found from those
     <data_root>/calibration/latest.json          a copy of the newest, read by the solver
 
 The folder layout is what `smartflash calibrate lights` reads; the solving itself is the
-calibration pipeline's (mirror + ChArUco board), run here in a worker with progress.
+calibration pipeline's (mirror + ChArUco board of config [calibration.board]), run here in a
+worker with progress. The gains come from the board's white paper lit by each LED
+(pipeline.calibration.gains): without them every LED counts as equally bright, which the
+narrow light cone of a small ring turns into degrees of normal error.
 """
 
 from __future__ import annotations
@@ -17,14 +21,19 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from smartflash import __version__
 from smartflash.core.atomic import atomic_write_bytes
+from smartflash.core.config import Config
+from smartflash.core.rigfile import load_rig, save_rig
 from smartflash.core.session import FORMAT_VERSION, STATUS_INCOMPLETE, Session
 
 CALIBRATION_SESSIONS = "calibration-sessions"
 CALIBRATION = "calibration"
 INTRINSICS = "intrinsics.json"
 LATEST = "latest.json"
+GAINS = "gains"
 
 Progress = Callable[[float, str], None]
 
@@ -38,15 +47,18 @@ def pose_dir(data_root: Path, name: str, pose: int) -> Path:
     return data_root / CALIBRATION_SESSIONS / name / f"pose-{pose}"
 
 
-def new_pose_session(data_root: Path, name: str, pose: int,
-                     info: dict[str, Any] | None = None) -> Session:
-    """A fresh session folder for one mirror pose (never reused: exclusive mkdir)."""
-    path = pose_dir(data_root, name, pose)
+def gains_dir(data_root: Path, name: str) -> Path:
+    return data_root / CALIBRATION_SESSIONS / name / GAINS
+
+
+def _new_session(path: Path, name: str, kind: dict[str, Any],
+                 info: dict[str, Any] | None) -> Session:
+    """A fresh calibration capture folder (never reused: exclusive mkdir)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.mkdir()
     manifest: dict[str, Any] = {
         "format_version": FORMAT_VERSION, "software": f"smartflash {__version__}",
-        "session": f"{name}/{path.name}", "kind": "calibration-pose", "pose": pose,
+        "session": f"{name}/{path.name}", **kind,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "status": STATUS_INCOMPLETE,
         "error": None, "images": [], "exports": [], **(info or {})}
     session = Session(path, manifest)
@@ -54,38 +66,103 @@ def new_pose_session(data_root: Path, name: str, pose: int,
     return session
 
 
+def new_pose_session(data_root: Path, name: str, pose: int,
+                     info: dict[str, Any] | None = None) -> Session:
+    """A fresh session folder for one mirror pose."""
+    return _new_session(pose_dir(data_root, name, pose), name,
+                        {"kind": "calibration-pose", "pose": pose}, info)
+
+
+def new_gain_session(data_root: Path, name: str,
+                     info: dict[str, Any] | None = None) -> Session:
+    """A fresh session folder for the white card lit by each LED (the gain step)."""
+    return _new_session(gains_dir(data_root, name), name, {"kind": "calibration-gains"}, info)
+
+
 def latest_path(data_root: Path) -> Path:
     return data_root / CALIBRATION / LATEST
 
 
-class LightLocator:
-    """Finds the LED positions from the captured mirror poses and stores the calibration."""
+def gains_measured(calibration: Path) -> bool:
+    """Whether a calibration's LED gains were measured: its `gains_measured` flag, or for a
+    rig file without one (written by other tools), whether any gain differs from 1."""
+    try:
+        rig = load_rig(calibration)
+    except ValueError:
+        return False
+    flag = rig.extra.get("gains_measured")
+    return bool(flag) if flag is not None else bool(np.any(rig.gains != 1.0))
 
-    def __init__(self, data_root: Path,
-                 calibrate: Callable[..., Any] | None = None) -> None:
+
+class LightLocator:
+    """Finds the LED positions (and gains) from the captured calibration and stores it.
+
+    `calibrate` and `measure_gains` default to the calibration pipeline's calibrate_lights
+    and calibrate_gains (tests hand in doubles with the same signatures).
+    """
+
+    def __init__(self, data_root: Path, config: Config,
+                 calibrate: Callable[..., Any] | None = None,
+                 measure_gains: Callable[..., Any] | None = None) -> None:
         self.data_root = data_root
+        self.config = config
         self._calibrate = calibrate
+        self._measure_gains = measure_gains
 
     def locate(self, name: str, pose_dirs: Sequence[Path], progress: Progress,
-               cancel: threading.Event) -> Path:
-        """Solve the poses, save `<name>.json` and `latest.json`; return the saved file."""
-        from smartflash.pipeline.calibration.board import BoardSpec
+               cancel: threading.Event, gain_dir: Path | None = None) -> Path:
+        """Solve the poses (then the gains from `gain_dir`, if given), save `<name>.json` and
+        `latest.json`; return the saved file."""
+        from smartflash.pipeline.calibration.board import spec_from_config
         from smartflash.pipeline.calibration.intrinsics import Intrinsics
 
         calibrate = self._calibrate or _pipeline_calibrate()
+        board = spec_from_config(self.config)
         intrinsics = Intrinsics.load(self.data_root / CALIBRATION / INTRINSICS)
-        result = calibrate(list(pose_dirs), intrinsics, BoardSpec(), progress)
+        share = 0.85 if gain_dir is not None else 1.0
+        result = calibrate(list(pose_dirs), intrinsics, board,
+                           lambda f, m: progress(share * f, m),
+                           led_radius_mm=self.config.calibration.led_radius_mm)
         if cancel.is_set():
             raise InterruptedError("calibration cancelled")
         folder = self.data_root / CALIBRATION
         folder.mkdir(parents=True, exist_ok=True)
         target = folder / f"{name}.json"
         result.save(target)
+        if gain_dir is not None:
+            progress(share, "measuring LED gains")
+            self._store_gains(target, gain_dir, intrinsics, board)
+            if cancel.is_set():
+                raise InterruptedError("calibration cancelled")
         atomic_write_bytes(folder / LATEST, target.read_bytes())
         return target
+
+    def _store_gains(self, target: Path, gain_dir: Path, intrinsics: Any, board: Any) -> None:
+        """Measure the gains with the positions just saved and write them into `target`."""
+        measure = self._measure_gains or _pipeline_gains()
+        rig = load_rig(target)
+        axes = None
+        if all(led.axis is not None for led in rig.leds):
+            axes = np.array([led.axis for led in rig.leds])
+        mu = rig.leds[0].mu if rig.leds[0].mu is not None else 1.0
+        gains = measure(gain_dir, rig.positions_mm, intrinsics, board, axes=axes, mu=mu,
+                        aim_mm=(0.0, 0.0, self.config.rig.working_distance_mm))
+        if len(gains) != len(rig.leds):
+            raise ValueError(f"{gain_dir}: {len(gains)} gains for {len(rig.leds)} LEDs")
+        for led, gain in zip(rig.leds, gains, strict=True):
+            led.gain = float(gain)
+        rig.extra["gains_measured"] = True
+        rig.extra["gains_session"] = str(gain_dir)
+        save_rig(target, rig)
 
 
 def _pipeline_calibrate() -> Callable[..., Any]:
     from smartflash.pipeline.calibration.lights import calibrate_lights
 
     return calibrate_lights
+
+
+def _pipeline_gains() -> Callable[..., Any]:
+    from smartflash.pipeline.calibration.gains import calibrate_gains
+
+    return calibrate_gains

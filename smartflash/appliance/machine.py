@@ -6,7 +6,10 @@
     solving      preview then full photometric solve in a worker; a mode hold cancels
     guiding      calibration guide "pose k of K: tilt the mirror, press shutter"
     calibrating  one mirror pose captured in a worker; the LED ring is armed
-    locating     LED positions solved from the poses in a worker; a mode hold cancels
+    gain_guide   "lay the board flat, mirror covered (white card), press shutter"; a mode
+                 hold skips the gain step (gains stay 1)
+    gain_capture the white card lit by each LED, captured in a worker; the LED ring is armed
+    locating     LED positions (then gains, if captured) solved in a worker; a hold cancels
     exporting    verified copy of new sessions onto the USB stick
     error        a short message and what to do; a mode hold acknowledges
 
@@ -24,9 +27,9 @@ from typing import Any, Protocol
 
 from transitions import EventData, Machine
 
-STATES = ["starting", "idle", "capturing", "solving", "guiding", "calibrating", "locating",
-          "exporting", "error"]
-ARMED_STATES = frozenset({"capturing", "calibrating"})
+STATES = ["starting", "idle", "capturing", "solving", "guiding", "calibrating", "gain_guide",
+          "gain_capture", "locating", "exporting", "error"]
+ARMED_STATES = frozenset({"capturing", "calibrating", "gain_capture"})
 
 # trigger, source, dest[, conditions]: the whole behaviour of the appliance in one table.
 TRANSITIONS: list[dict[str, Any]] = [
@@ -39,9 +42,12 @@ TRANSITIONS: list[dict[str, Any]] = [
      "before": "begin_calibration"},
     {"trigger": "shutter", "source": "guiding", "dest": "calibrating"},
     {"trigger": "mode_hold", "source": "guiding", "dest": "idle"},
-    {"trigger": "pose_captured", "source": "calibrating", "dest": "locating",
+    {"trigger": "pose_captured", "source": "calibrating", "dest": "gain_guide",
      "conditions": "poses_complete"},
     {"trigger": "pose_captured", "source": "calibrating", "dest": "guiding"},
+    {"trigger": "shutter", "source": "gain_guide", "dest": "gain_capture"},
+    {"trigger": "mode_hold", "source": "gain_guide", "dest": "locating", "before": "skip_gains"},
+    {"trigger": "gains_captured", "source": "gain_capture", "dest": "locating"},
     {"trigger": "calibrated", "source": "locating", "dest": "idle"},
     {"trigger": "mode_hold", "source": "locating", "dest": "idle", "before": "cancel_job"},
     {"trigger": "stick_inserted", "source": "idle", "dest": "exporting"},
@@ -97,6 +103,8 @@ def mermaid_diagram() -> str:
         def cancel_job(self, event: EventData) -> None: ...
 
         def begin_calibration(self, event: EventData) -> None: ...
+
+        def skip_gains(self, event: EventData) -> None: ...
 
         def acknowledge(self, event: EventData) -> None: ...
 

@@ -97,12 +97,14 @@ class ReadyInfo:
     free_bytes: int | None
     camera: str
     stick: bool
+    gains_measured: bool | None = None     # of the calibration; None: no calibration
 
 
 def ready_page(info: ReadyInfo) -> Page:
     """Idle: calibration and its age, sessions stored, free space, camera, stick."""
     calib = ("none" if info.calibration_age_s is None
-             else f"{format_age(info.calibration_age_s)} old")
+             else f"{format_age(info.calibration_age_s)} old" if info.gains_measured is not False
+             else f"{format_age(info.calibration_age_s).replace(' ', '')} no gains")
     free = "?" if info.free_bytes is None else format_bytes(info.free_bytes)
     rows = [f"Calib: {calib}",
             f"Sessions: {info.sessions} ({info.unexported} new)",
@@ -160,6 +162,13 @@ def guide_page(pose: int, total: int) -> Page:
     return text_page(f"CALIBRATE pose {pose}/{total}",
                      ["Tilt the mirror so", "the LED spots show,", "then press SHUTTER.",
                       "", "Hold MODE: abandon"])
+
+
+def gain_guide_page() -> Page:
+    """Last calibration step: the white paper lit by each LED gives the LEDs' gains."""
+    return text_page("CALIBRATE gains", ["Lay the board flat,", "mirror covered with",
+                                         "the white card, then", "press SHUTTER.",
+                                         "Hold MODE: skip"])
 
 
 def error_page(message: str, action: str) -> Page:

@@ -15,7 +15,7 @@ from typing import Any
 
 from gpiozero.pins import Factory
 
-from smartflash.appliance.controller import DEFAULT_POSES, Controller
+from smartflash.appliance.controller import Controller
 from smartflash.appliance.display import Display
 from smartflash.appliance.export import StickDetector
 from smartflash.appliance.notify import Notifier
@@ -55,7 +55,7 @@ class Appliance:
 def build_appliance(config: Config, camera: Camera, *, pin_factory: Factory | None = None,
                     oled: Any | None = None, oled_reopen: Callable[[], Any] | None = None,
                     detector: StickDetector | None = None, data_root: Path | None = None,
-                    notifier: Notifier | None = None, poses: int = DEFAULT_POSES,
+                    notifier: Notifier | None = None, poses: int | None = None,
                     **controller_kwargs: Any) -> Appliance:
     """LED ring (with the process-wide safety hooks), buttons, display and controller."""
     ring = build_ring(config, pin_factory)

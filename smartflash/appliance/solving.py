@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from smartflash.appliance.locate import gains_measured
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.config import RigConfig
 from smartflash.core.frames import cv_to_photometric
@@ -124,5 +125,7 @@ class SessionSolver:
                                     ["preview", *quality_rows(preview.out_dir, preview.meta)]))
         full = solve_folder(session_dir, results, cancel=cancel,
                             progress=lambda f, m: progress(0.2 + 0.8 * f, m), **options)
-        rows = quality_rows(full.out_dir, full.meta)
-        return SolveSummary(full.out_dir, small_normal(full.files["normal"]), [*rows, label])
+        rows = [*quality_rows(full.out_dir, full.meta), label]
+        if label == "near" and not gains_measured(calibration):
+            rows.append("no gains")
+        return SolveSummary(full.out_dir, small_normal(full.files["normal"]), rows)

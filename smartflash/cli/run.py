@@ -3,27 +3,31 @@
 On the Pi (the systemd service) it runs on the configured pins, camera and OLED until SIGTERM.
 With --simulate it runs the same appliance in the simulated world: buttons pressed on mock pins
 by a script (--script) or by keys on the terminal, every OLED frame saved under OUT/oled/ and
-as OUT/oled.gif.
+as OUT/oled.gif; at the end the last result's normal map is compared with the simulated
+object's true normals (OUT/quality.json) and the true rig is left as OUT/rig-true.json.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import threading
 import time
 from pathlib import Path
 
+from smartflash.appliance.locate import gains_measured
+from smartflash.core.atomic import atomic_write_json
 from smartflash.core.config import Config, ConfigError, load_config
 
 log = logging.getLogger("smartflash.run")
 
 KEYS = {"s": ("press", "shutter"), "m": ("press", "mode"), "M": ("hold", "mode"),
         "i": ("insert", "stick"), "r": ("remove", "stick"), "t": ("tilt", "mirror"),
-        "o": ("place", "object")}
+        "o": ("place", "object"), "c": ("place", "card")}
 KEY_HELP = ("keys: s shutter, m mode, M hold mode, i insert stick, r remove stick, "
-            "t tilt mirror, o object back, q quit")
+            "t tilt mirror, c white card (gain step), o object back, q quit")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -39,8 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "'hold:mode,wait:guiding,tilt:mirror,press:shutter,wait:guiding,"
                              "press:shutter,wait:idle,insert:stick,wait:idle' (actions: press:"
                              "shutter|mode, hold:mode, wait:STATE, insert:stick, remove:stick, "
-                             "tilt:mirror, place:object, unplug:camera, plug:camera, sleep:S), "
-                             "or 'demo' for calibrate, capture, solve and export; without it, "
+                             "tilt:mirror, place:card, place:object, unplug:camera, plug:camera, "
+                             "sleep:S), or 'demo' for calibrate (mirror poses, then LED gains "
+                             "from the white card), capture, solve and export; without it, "
                              "keys on the terminal press the buttons")
     parser.add_argument("--out", metavar="DIR", default="smartflash-sim",
                         help="with --simulate: folder for the data, the stick and the OLED "
@@ -48,8 +53,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--size", default="648x432", metavar="WxH",
                         help="with --simulate: simulated sensor size (default: %(default)s)")
     parser.add_argument("--scene", default="sphere", help="with --simulate: the object")
-    parser.add_argument("--poses", type=int, default=6,
-                        help="mirror poses per light calibration (default: %(default)s)")
+    parser.add_argument("--poses", type=int, default=None,
+                        help="mirror poses per light calibration (default: config "
+                             "calibration.poses)")
     parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
                         help="with --script: longest wait for one state (default: %(default)s)")
     parser.set_defaults(func=run)
@@ -62,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as err:
         log.error("%s", err)
         return 2
+    if args.poses is None:
+        args.poses = config.calibration.poses
     if args.poses < 1:
         log.error("--poses must be at least 1")
         return 2
@@ -115,6 +123,7 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
     out = Path(args.out)
     world = SimWorld(config, out, size=size, scene=args.scene, poses=args.poses)
     world.write_intrinsics()
+    world.write_true_rig()
     appliance = build_appliance(config, world.camera, pin_factory=world.factory,
                                 oled=world.oled, data_root=world.data_root,
                                 detector=StickDetector(world.mountinfo, [world.media]),
@@ -142,7 +151,26 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
         gif = world.oled.save_gif(out / "oled.gif") if world.oled.frames else None
         world.close()
     _summary(world, controller, gif, time.monotonic() - started)
+    _quality(world, controller, out)
     return code
+
+
+def _quality(world, controller, out: Path) -> None:
+    """Angular error of the last full-size result against the simulated object's truth."""
+    solved = [s for s in controller.store.sessions() if (s / "results" / "normal.npy").is_file()]
+    if not solved:
+        return
+    results = solved[-1] / "results"
+    quality = world.normal_error(results / "normal.npy")
+    meta = results / "result.json"
+    quality["method"] = json.loads(meta.read_text()).get("method") if meta.is_file() else None
+    calibration = controller.calibration_file()
+    quality["calibration"] = None if calibration is None else str(calibration)
+    quality["gains_measured"] = calibration is not None and gains_measured(calibration)
+    atomic_write_json(out / "quality.json", quality)
+    print(f"normal error:   mean {quality['mean_deg']:.2f} deg, median "
+          f"{quality['median_deg']:.2f} deg over {quality['pixels']} object pixels "
+          f"({out / 'quality.json'})")
 
 
 def _keyboard(world, controller) -> None:

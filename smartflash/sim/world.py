@@ -3,7 +3,8 @@
 It supplies only devices and physics, never appliance logic: gpiozero `MockFactory` pins (the
 buttons are pressed by driving their pins low for real durations, so gpiozero's own hold timer
 decides press or hold), the twin's camera photographing whatever stands in front of the rig
-(the object, or the ChArUco mirror board at the pose the user tilted it to), luma's `dummy`
+(the object, the ChArUco mirror board of config [calibration.board] at the pose the user
+tilted it to, or that board lying flat with a white card over its mirror), luma's `dummy`
 OLED that saves every frame it is sent, and a folder standing in for the USB stick that is
 "mounted" by writing a line into a mountinfo table the appliance's ordinary stick detector
 reads. Faults a user or the hardware can cause are world actions too: unplug the camera,
@@ -17,9 +18,11 @@ import os
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from gpiozero.pins.mock import MockFactory
 from luma.core.device import dummy
@@ -35,18 +38,25 @@ from smartflash.rig.camera_api import (
     CapturedFile,
 )
 from smartflash.sim.calibration_scenes import (
+    BoardPose,
     CalibrationScene,
+    Look,
     Mirror,
     PrintedBoard,
     mirror_poses,
 )
 from smartflash.sim.camera import SimulatedCamera, build_simulated_camera
+from smartflash.sim.render import ground_truth
 from smartflash.sim.simrig import SimRig
 
 log = logging.getLogger(__name__)
 
 STICK_LABEL = "SMARTSTICK"
 PRESS_S = 0.08
+CARD_DISTANCE_MM = 320.0
+# The gain step's lighting: the LEDs light the paper at full drive, a dim room (as in the
+# twin's own gain sessions, calibration_scenes.render_gain_session).
+CARD_LOOK = {"paper_lit": True, "ambient": 0.15, "supersample": 2}
 # What a Raspberry Pi OS mount table starts with; the stick's line is appended to it.
 BASE_MOUNTINFO = (
     "22 1 179:2 / / rw,noatime shared:1 - ext4 /dev/mmcblk0p2 rw\n"
@@ -79,6 +89,23 @@ class MirrorRenderer:
             if weight > 0:
                 out += np.float32(weight) * (self._image(led) - base)
         return out
+
+
+def printed_board(config: Config) -> tuple[PrintedBoard, Mirror]:
+    """The physical board and mirror that config [calibration.board] describes."""
+    table = config.calibration.board
+    board = PrintedBoard(**{f.name: getattr(table, f.name) for f in fields(PrintedBoard)})
+    return board, Mirror(thickness_mm=table.mirror_thickness_mm, index=table.mirror_index)
+
+
+def card_pose(board: PrintedBoard, distance_mm: float, seed: int) -> BoardPose:
+    """The board lying nearly frontal (tilted 3-8 degrees) with its centre on the optical
+    axis at `distance_mm`."""
+    rng = np.random.default_rng(seed + 7)
+    tilt, phi = np.radians(rng.uniform(3.0, 8.0)), rng.uniform(0.0, 2 * np.pi)
+    R, _ = cv2.Rodrigues(tilt * np.array([np.cos(phi), np.sin(phi), 0.0]))
+    centre = np.array([*np.array(board.size_mm) / 2, 0.0])
+    return BoardPose(R, np.array([0.0, 0.0, distance_mm]) - R @ centre)
 
 
 class WorldCamera:
@@ -205,7 +232,8 @@ class SimWorld:
         self.stick_dir = self.media / STICK_LABEL
         self._unplugged_dir = self.out / "stick-unplugged"
         self.mountinfo = self.out / "mountinfo"
-        self.board = PrintedBoard()
+        self.board, self.mirror = printed_board(config)
+        self.look = Look(led_radius_mm=config.calibration.led_radius_mm)
         self.seed = seed
         self.poses_count = poses
         self._poses: list[Any] | None = None
@@ -255,20 +283,57 @@ class SimWorld:
         if self._poses is None:
             self._poses = mirror_poses(model, self.rig, self.board, self.poses_count, self.seed)
         self.pose = (self.pose + 1) % len(self._poses)
-        scene = CalibrationScene(model, self.board, self._poses[self.pose], self.rig, Mirror())
-        camera = SimulatedCamera(self.object_camera.scene, self.rig, self.led_levels, model,
-                                 image_format=self.object_camera.image_format,
-                                 seed=self.seed + 100 + self.pose, color=False,
-                                 **self._camera_kwargs)
-        camera.renderer = MirrorRenderer(scene)
-        self.camera.view(camera)
+        scene = CalibrationScene(model, self.board, self._poses[self.pose], self.rig,
+                                 self.mirror, look=self.look)
+        self._view_board(scene, self.seed + 100 + self.pose)
         log.info("world: mirror tilted to pose %d", self.pose + 1)
         return self.pose
+
+    def place_card(self) -> None:
+        """Lay the board flat in front of the rig with a white card over the mirror (the gain
+        step): matte paper lit by each LED."""
+        scene = CalibrationScene(self.object_camera.model, self.board,
+                                 card_pose(self.board, CARD_DISTANCE_MM, self.seed), self.rig,
+                                 look=replace(self.look, **CARD_LOOK))
+        self._view_board(scene, self.seed + 99)
+        log.info("world: board with the white card in front of the camera")
+
+    def _view_board(self, scene: CalibrationScene, seed: int) -> None:
+        camera = SimulatedCamera(self.object_camera.scene, self.rig, self.led_levels,
+                                 self.object_camera.model,
+                                 image_format=self.object_camera.image_format, seed=seed,
+                                 color=False, **self._camera_kwargs)
+        camera.renderer = MirrorRenderer(scene)
+        self.camera.view(camera)
 
     def place_object(self) -> None:
         """Put the object back in front of the rig."""
         self.camera.view(self.object_camera)
         log.info("world: object in front of the camera")
+
+    # -- what the world knows and the appliance does not ------------------------------------
+    def write_true_rig(self) -> Path:
+        """The rig as it really is (LED positions, gains, axes, mu, lens) as a rig file, for
+        comparing an on-device calibration or solving with the truth."""
+        return self.rig.save(self.out / "rig-true.json", self.object_camera.model)
+
+    def normal_error(self, normal_file: Path) -> dict[str, Any]:
+        """Angular error (degrees) of a solved normal map against the object's true normals,
+        within the object's mask where the solver gave a normal."""
+        normal = np.load(normal_file)
+        truth = ground_truth(self.object_camera.scene, self.object_camera.model)
+        if normal.shape != truth.normal.shape:
+            raise ValueError(f"{normal_file}: {normal.shape[1]}x{normal.shape[0]} but the "
+                             f"camera is {truth.normal.shape[1]}x{truth.normal.shape[0]}")
+        solved = truth.mask & (np.linalg.norm(normal, axis=2) > 0.5)
+        cosine = np.clip(np.sum(normal * truth.normal, axis=2), -1.0, 1.0)[solved]
+        angle = np.degrees(np.arccos(cosine))
+        if not angle.size:
+            raise ValueError(f"{normal_file}: no solved pixel on the object")
+        return {"normal_file": str(normal_file), "pixels": int(angle.size),
+                "coverage": float(solved.sum() / max(1, truth.mask.sum())),
+                "mean_deg": float(angle.mean()), "median_deg": float(np.median(angle)),
+                "p90_deg": float(np.percentile(angle, 90))}
 
     # -- the USB stick --------------------------------------------------------------------
     def _write_mountinfo(self, stick: bool) -> None:
@@ -314,7 +379,7 @@ class SimWorld:
 # -- scripted users ---------------------------------------------------------------------------
 ACTIONS = {
     "press": ("shutter", "mode"), "hold": ("mode", "shutter"), "wait": None,
-    "insert": ("stick",), "remove": ("stick",), "tilt": ("mirror",), "place": ("object",),
+    "insert": ("stick",), "remove": ("stick",), "tilt": ("mirror",), "place": ("object", "card"),
     "sleep": None, "unplug": ("camera",), "plug": ("camera",),
 }
 
@@ -345,13 +410,15 @@ def parse_script(text: str) -> list[tuple[str, str]]:
     return actions
 
 
-def demo_script(poses: int) -> str:
-    """Calibrate with `poses` mirror poses, capture and solve, show a camera fault and its
-    acknowledgement, export: every page appears on the OLED."""
+def demo_script(poses: int, gains: bool = True) -> str:
+    """Calibrate with `poses` mirror poses and the gain card (or skip it), capture and solve,
+    show a camera fault and its acknowledgement, export: every page appears on the OLED."""
     calibrate = ["hold:mode", "wait:guiding"]
     for k in range(poses):
         calibrate += ["tilt:mirror", "press:shutter",
-                      "wait:guiding" if k < poses - 1 else "wait:idle"]
+                      "wait:guiding" if k < poses - 1 else "wait:gain_guide"]
+    calibrate += (["place:card", "press:shutter", "wait:idle"] if gains
+                  else ["hold:mode", "wait:idle"])
     fault = ["unplug:camera", "press:shutter", "wait:error", "sleep:1.5", "plug:camera",
              "hold:mode", "wait:idle"]
     return ",".join(["wait:idle", "press:mode", "press:mode", *calibrate, "place:object",
@@ -394,6 +461,8 @@ def perform(world: SimWorld, controller: Any, verb: str, arg: str,
         world.remove_stick()
     elif verb == "tilt":
         world.tilt_mirror()
+    elif verb == "place" and arg == "card":
+        world.place_card()
     elif verb == "place":
         world.place_object()
     elif verb == "unplug":
