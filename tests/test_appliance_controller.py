@@ -7,6 +7,7 @@ import socket
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from ledcheck import all_low, max_simultaneous_on
 from test_appliance_helpers import (
@@ -170,6 +171,12 @@ def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
     saved = load_rig(latest)
     assert saved.gains.tolist() == FAKE_GAINS.tolist() and saved.extra["gains_measured"]
     assert saved.positions_mm.shape == (8, 3) and saved.K.shape == (3, 3)
+    # the emission model the gains were fitted with is written with them
+    aim = np.array([0.0, 0.0, ctl.config.rig.working_distance_mm])
+    for led in saved.leds:
+        expected = (aim - led.position_mm) / np.linalg.norm(aim - led.position_mm)
+        assert np.allclose(led.axis, expected) and led.mu == 1.0
+    assert saved.extra["emission"]["assumed"] is True
     assert ctl.last_page.lines[1].startswith("Calib: ") and ctl.last_page.lines[1].endswith(
         " old")
     assert "none" not in ctl.last_page.lines[1]

@@ -74,7 +74,8 @@ def test_capture_solve_export_with_the_real_engine(tmp_path, capsys):
 def test_light_calibration_on_the_device_finds_the_leds_and_their_gains(tmp_path):
     script = ",".join(["wait:idle", "hold:mode", "wait:guiding", "tilt:mirror", "press:shutter",
                        "wait:guiding", "tilt:mirror", "press:shutter", "wait:gain_guide",
-                       "place:card", "press:shutter", "wait:idle"])
+                       "place:card", "press:shutter", "wait:idle", "place:object",
+                       "press:shutter", "wait:idle"])
     assert run(tmp_path, script, size="648x432", poses=2) == 0
     folder = tmp_path / "data" / "calibration"
     latest = json.loads((folder / "latest.json").read_text())
@@ -89,6 +90,11 @@ def test_light_calibration_on_the_device_finds_the_leds_and_their_gains(tmp_path
     assert np.ptp(truth.gains) > 0.05          # the truth has a spread to find
     true_rig = json.loads((tmp_path / "rig-true.json").read_text())
     assert [led["gain"] for led in true_rig["leds"]] == pytest.approx(truth.gains.tolist())
+    # With measured positions and gains the near-light result is within a few degrees (with
+    # every gain taken as 1 it is above 10 degrees: the narrow cone of a 45 mm ring).
+    quality = json.loads((tmp_path / "quality.json").read_text())
+    assert quality["method"] == "near" and quality["gains_measured"] is True
+    assert quality["coverage"] > 0.95 and quality["median_deg"] < 2.0
 
 
 def test_with_a_calibration_the_session_is_solved_with_near_lights(tmp_path):

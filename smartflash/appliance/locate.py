@@ -141,16 +141,24 @@ class LightLocator:
         """Measure the gains with the positions just saved and write them into `target`."""
         measure = self._measure_gains or _pipeline_gains()
         rig = load_rig(target)
-        axes = None
+        aim = (0.0, 0.0, self.config.rig.working_distance_mm)
         if all(led.axis is not None for led in rig.leds):
             axes = np.array([led.axis for led in rig.leds])
-        mu = rig.leds[0].mu if rig.leds[0].mu is not None else 1.0
+            mu = rig.leds[0].mu if rig.leds[0].mu is not None else 1.0
+        else:
+            # The calibration does not measure the emission axes; the gains are fitted with
+            # every LED aimed at the subject centre (cos^1 pattern) and that model is written
+            # with them, so the solver uses the very model the gains belong to.
+            axes = np.asarray(aim) - rig.positions_mm
+            axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+            mu = 1.0
+            rig.extra["emission"] = {"assumed": True, "aim_mm": list(aim), "mu": mu}
         gains = measure(gain_dir, rig.positions_mm, intrinsics, board, axes=axes, mu=mu,
-                        aim_mm=(0.0, 0.0, self.config.rig.working_distance_mm))
+                        aim_mm=aim)
         if len(gains) != len(rig.leds):
             raise ValueError(f"{gain_dir}: {len(gains)} gains for {len(rig.leds)} LEDs")
-        for led, gain in zip(rig.leds, gains, strict=True):
-            led.gain = float(gain)
+        for led, gain, axis in zip(rig.leds, gains, axes, strict=True):
+            led.gain, led.axis, led.mu = float(gain), axis, mu
         rig.extra["gains_measured"] = True
         rig.extra["gains_session"] = str(gain_dir)
         save_rig(target, rig)
