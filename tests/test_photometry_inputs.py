@@ -173,3 +173,18 @@ def test_cli_in_a_subprocess_reports_a_missing_folder(tmp_path):
     assert out.returncode != 0
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "none: not a folder" in lines[0]
+
+
+def test_cli_parser_lists_the_engines_choices_without_importing_it():
+    from smartflash.cli import solve as cli_solve
+    from smartflash.pipeline.photometry.api import ALL_METHODS
+    from smartflash.pipeline.photometry.mask import AUTO_MODES
+
+    assert cli_solve.METHODS == ALL_METHODS and cli_solve.AUTO_MASK_MODES == AUTO_MODES
+    code = ("import sys; from smartflash.cli import build_parser; build_parser('solve'); "
+            "print(sorted(m for m in ('numpy', 'cv2', 'smartflash.pipeline.photometry') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

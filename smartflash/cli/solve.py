@@ -6,12 +6,12 @@ import argparse
 import logging
 import sys
 
-from smartflash.core.rigfile import RigFileError
-from smartflash.pipeline.photometry.api import ALL_METHODS, solve_folder
-from smartflash.pipeline.photometry.errors import SolveInputError
-from smartflash.pipeline.photometry.mask import AUTO_MODES
-
 log = logging.getLogger(__name__)
+
+# Spelt out here so that building the parser imports neither numpy nor OpenCV (a quick
+# `--preview` pays for every import); tests check they match the engine's own lists.
+METHODS = ("ls", "robust", "near")
+AUTO_MASK_MODES = ("threshold", "largest", "none")
 
 METHOD_HELP = """methods:
   ls      Woodham's least squares per pixel over the samples that are not saturated, not
@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--lights", metavar="FILE",
                         help="light directions, one 'x y z' per line (photometric frame)")
     parser.add_argument("--mask", metavar="FILE", help="mask image, non-zero = solve")
-    parser.add_argument("--method", default="ls", choices=ALL_METHODS,
+    parser.add_argument("--method", default="ls", choices=METHODS,
                         help="solver (default ls)")
     parser.add_argument("--calibration", metavar="FILE",
                         help="rig/calibration JSON with LED positions (for --method near)")
@@ -58,7 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="fast preview: decode and solve at 1/4 size")
     parser.add_argument("--preview-scale", type=int, choices=(2, 4, 8), dest="preview",
                         metavar="SCALE", help="preview at 1/SCALE size (2, 4 or 8)")
-    parser.add_argument("--auto-mask", default="threshold", choices=AUTO_MODES,
+    parser.add_argument("--auto-mask", default="threshold", choices=AUTO_MASK_MODES,
                         help="mask when none is given: threshold the brightest image, keep the "
                              "largest component too, or none (every pixel); default threshold")
     parser.add_argument("--depth", action="store_true", help="integrate normals into depth.npy")
@@ -67,6 +67,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from smartflash.core.rigfile import RigFileError
+    from smartflash.pipeline.photometry.api import solve_folder
+    from smartflash.pipeline.photometry.errors import SolveInputError
+
     try:
         result = solve_folder(args.dir, args.out, method=args.method, lights=args.lights,
                               mask=args.mask, auto_mask_mode=args.auto_mask,
