@@ -196,6 +196,21 @@ def test_holding_mode_at_the_gain_card_skips_the_gains(rig):
     assert not list((ctl.data_root / "calibration-sessions").glob("*/gains"))
 
 
+@pytest.mark.parametrize(("extra", "gains", "measured"), [
+    ({"gains_measured": True}, [1.0] * 8, True), ({"gains_measured": False}, [1.0] * 8, False),
+    ({}, [1.1, 0.9] * 4, True), ({}, [1.0] * 8, False)])
+def test_a_calibration_says_whether_its_gains_were_measured(tmp_path, extra, gains, measured):
+    from smartflash.appliance.locate import gains_measured
+    from smartflash.core.rigfile import Led, Rig, save_rig
+
+    path = tmp_path / "calib.json"
+    save_rig(path, Rig(np.eye(3), np.zeros(5), [Led(np.array([0.0, 0.0, 1.0]), g)
+                                               for g in gains], extra=extra))
+    assert gains_measured(path) is measured
+    path.write_text("{not json")
+    assert gains_measured(path) is False
+
+
 def test_calibration_uses_the_configured_board_and_poses(rig, tmp_path):
     path = tmp_path / "board.toml"
     path.write_text("[calibration]\nposes = 3\nled_radius_mm = 3.5\n"

@@ -124,10 +124,11 @@ def test_scripts_are_checked_before_anything_runs(tmp_path):
     demo = parse_script(demo_script(3))
     assert demo.count(("tilt", "mirror")) == 3 and ("insert", "stick") in demo
     card = demo.index(("place", "card"))
-    assert demo[card - 1] == ("wait", "gain_guide") and demo[card + 1] == ("press", "shutter")
+    assert ("wait", "gain_guide") in demo[card - 2:card] and demo[card + 1] == ("press", "shutter")
     skipping = parse_script(demo_script(3, gains=False))
     assert ("place", "card") not in skipping
-    assert skipping[skipping.index(("wait", "gain_guide")) + 1] == ("hold", "mode")
+    at = skipping.index(("wait", "gain_guide"))
+    assert ("hold", "mode") in skipping[at + 1:at + 3]
     assert run(tmp_path, "press:nothing") == 2
     assert not (tmp_path / "oled").exists()
 

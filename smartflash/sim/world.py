@@ -417,8 +417,8 @@ def demo_script(poses: int, gains: bool = True) -> str:
     for k in range(poses):
         calibrate += ["tilt:mirror", "press:shutter",
                       "wait:guiding" if k < poses - 1 else "wait:gain_guide"]
-    calibrate += (["place:card", "press:shutter", "wait:idle"] if gains
-                  else ["hold:mode", "wait:idle"])
+    calibrate += (["sleep:1", "place:card", "press:shutter", "wait:idle"] if gains
+                  else ["sleep:1", "hold:mode", "wait:idle"])
     fault = ["unplug:camera", "press:shutter", "wait:error", "sleep:1.5", "plug:camera",
              "hold:mode", "wait:idle"]
     return ",".join(["wait:idle", "press:mode", "press:mode", *calibrate, "place:object",
