@@ -114,6 +114,28 @@ def test_with_a_calibration_the_session_is_solved_with_near_lights(tmp_path):
     assert np.allclose(lights, expected, atol=1e-5)
 
 
+def test_the_result_says_when_the_calibration_has_no_measured_gains(tmp_path):
+    import threading
+
+    from smartflash.appliance.solving import SessionSolver
+    from smartflash.sim.camera_model import CameraModel as Model
+
+    config = load_config()
+    assert run(tmp_path, "wait:idle,press:shutter,wait:idle") == 0
+    (session,) = (tmp_path / "data" / "sessions").iterdir()
+    rig = SimRig.from_config(config.rig, count=8, seed=0)
+    measured, unmeasured = tmp_path / "measured.json", tmp_path / "unmeasured.json"
+    rig.save(measured, Model.canon_1200d().scaled(96, 64), gains_measured=True)
+    rig.save(unmeasured, Model.canon_1200d().scaled(96, 64), gains_measured=False)
+    rows = {}
+    for path in (measured, unmeasured):
+        solver = SessionSolver("ls", 1, config.rig, lambda path=path: path)
+        rows[path] = solver.solve(session, 8, lambda f, m: None, threading.Event(),
+                                  lambda s: None).rows
+    assert "near" in rows[measured] and "no gains" not in rows[measured]
+    assert rows[unmeasured][-2:] == ["near", "no gains"]
+
+
 def test_scripts_are_checked_before_anything_runs(tmp_path):
     with pytest.raises(ScriptError, match="unknown action"):
         parse_script("press:shutter,jump:high")
