@@ -66,19 +66,24 @@ def _albedo_scale(albedo: np.ndarray, mask: np.ndarray) -> float:
 def albedo_srgb_band(albedo: np.ndarray, colour: np.ndarray, r0: int, full_height: int,
                      scale: float) -> np.ndarray:
     """8-bit sRGB RGB rows of the albedo starting at full-size row r0: luminance albedo x the
-    mean colour's chromaticity. `colour` is the stack's (half-size) linear mean colour,
-    upsampled here by pixel replication, band by band."""
+    mean colour's chromaticity. `colour` is the stack's linear mean colour (BGR) at 1/k of the
+    full size (k = 1 or 2): the chromaticity is worked out at that size, where there are k^2
+    times fewer pixels, then replicated to full size (cv2.resize, nearest) band by band."""
     h, w = albedo.shape
-    fy = colour.shape[0] / full_height
-    fx = colour.shape[1] / w
-    rows = np.minimum((np.arange(r0, r0 + h) * fy).astype(int), colour.shape[0] - 1)
-    cols = np.minimum((np.arange(w) * fx).astype(int), colour.shape[1] - 1)
-    c = colour[rows][:, cols].astype(np.float32)
-    y = cv2.transform(c, LUMA_BGR)
-    factor = albedo * np.float32(65535.0 / scale) / np.maximum(y, 1.0)
-    c *= factor[..., None]
-    np.clip(c, 0, 65535, out=c)
-    return np.take(_SRGB8, c.astype(np.uint16)[..., ::-1])
+    k = max(1, int(round(full_height / colour.shape[0])))
+    c0, c1 = r0 // k, min(colour.shape[0], -(-(r0 + h) // k))
+    part = colour[c0:c1, :, ::-1].astype(np.float32)  # RGB from here on
+    y = cv2.transform(part, LUMA_BGR[:, ::-1])
+    np.maximum(y, 1.0, out=y)
+    part *= (np.float32(65535.0 / scale) / y)[..., None]
+    if k > 1:
+        part = cv2.resize(part, (part.shape[1] * k, part.shape[0] * k),
+                          interpolation=cv2.INTER_NEAREST)
+    top = r0 - c0 * k
+    c = part[top:top + h, :w]
+    c *= albedo[..., None]
+    np.minimum(c, 65535.0, out=c)
+    return np.take(_SRGB8, c.astype(np.uint16))
 
 
 def write_albedo_png(path: Path, albedo: np.ndarray, colour: np.ndarray,
