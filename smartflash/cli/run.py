@@ -39,9 +39,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
     parser.add_argument("--simulate", action="store_true", help="run on the simulated rig")
     parser.add_argument("--script", metavar="EVENTS",
-                        help="with --simulate: comma-separated actions, e.g. "
+                        help="with --simulate: comma-separated actions, e.g. with --poses 2 "
                              "'hold:mode,wait:guiding,tilt:mirror,press:shutter,wait:guiding,"
-                             "press:shutter,wait:idle,insert:stick,wait:idle' (actions: press:"
+                             "tilt:mirror,press:shutter,wait:gain_guide,place:card,"
+                             "press:shutter,wait:idle,place:object,press:shutter,wait:idle,"
+                             "insert:stick,wait:idle' (actions: press:"
                              "shutter|mode, hold:mode, wait:STATE, insert:stick, remove:stick, "
                              "tilt:mirror, place:card, place:object, unplug:camera, plug:camera, "
                              "sleep:S), or 'demo' for calibrate (mirror poses, then LED gains "
