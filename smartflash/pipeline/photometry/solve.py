@@ -191,20 +191,24 @@ def robust_trim(intensities: np.ndarray, codes: np.ndarray, solver: PatternSolve
 
 
 def pack_codes(keep: np.ndarray, dtype: type[np.unsignedinteger]) -> np.ndarray:
-    """(N, M) booleans -> (M,) codes with bit k = row k."""
-    packed = np.packbits(keep, axis=0, bitorder="little")
-    width = np.dtype(dtype).itemsize
-    if packed.shape[0] < width:
-        packed = np.concatenate([packed, np.zeros((width - packed.shape[0], packed.shape[1]),
-                                                  np.uint8)])
-    return np.ascontiguousarray(packed.T).view(dtype).ravel()
+    """(N, M) booleans -> (M,) codes with bit k = row k (one shift-or pass per row: several
+    times faster than packbits along the short axis and its transposed copy)."""
+    codes = np.zeros(keep.shape[1], dtype)
+    for k in range(keep.shape[0]):
+        codes |= np.left_shift(keep[k].view(np.uint8), dtype(k), dtype=dtype)
+    return codes
 
 
 def shadow_codes(intensities: np.ndarray, codes: np.ndarray, fraction: float) -> np.ndarray:
     """Clear the bit of every sample below `fraction` x the pixel's brightest sample."""
-    peak = intensities.max(axis=0)
-    bright = intensities >= fraction * peak
-    return codes & pack_codes(bright, codes.dtype.type)
+    limit = intensities.max(axis=0)
+    limit *= np.float32(fraction)
+    dtype = codes.dtype.type
+    dark = np.zeros_like(codes)
+    for k in range(intensities.shape[0]):
+        dark |= np.left_shift(np.less(intensities[k], limit).view(np.uint8), dtype(k),
+                              dtype=dtype)
+    return codes & ~dark
 
 
 def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str = "ls",
