@@ -211,6 +211,25 @@ def test_a_calibration_says_whether_its_gains_were_measured(tmp_path, extra, gai
     assert gains_measured(path) is False
 
 
+def test_a_failed_gain_measurement_keeps_the_positions_and_says_why(rig):
+    from smartflash.pipeline.calibration.errors import CalibrationError
+
+    def no_board(folder, *args, **kwargs):
+        raise CalibrationError(f"{folder}/ambient.jpg: board not found")
+
+    world, ctl = rig(calibrate=fake_calibrate([]), measure_gains=no_board)
+    _capture_poses(world, ctl)
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "error" and "board not found" in ctl.last_page.text
+    saved = load_rig(ctl.calibration_file())
+    assert saved.positions_mm.shape == (8, 3) and saved.gains.tolist() == [1.0] * 8
+    assert not saved.extra.get("gains_measured")
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "idle" and ctl.last_page.lines[1].endswith("no gains")
+
+
 def test_calibration_uses_the_configured_board_and_poses(rig, tmp_path):
     path = tmp_path / "board.toml"
     path.write_text("[calibration]\nposes = 3\nled_radius_mm = 3.5\n"

@@ -131,7 +131,12 @@ class LightLocator:
         result.save(target)
         if gain_dir is not None:
             progress(share, "measuring LED gains")
-            self._store_gains(target, gain_dir, intrinsics, board)
+            try:
+                self._store_gains(target, gain_dir, intrinsics, board)
+            except Exception:
+                # the positions are good: keep them (gains not measured), then report why
+                atomic_write_bytes(folder / LATEST, target.read_bytes())
+                raise
             if cancel.is_set():
                 raise InterruptedError("calibration cancelled")
         atomic_write_bytes(folder / LATEST, target.read_bytes())
