@@ -23,7 +23,7 @@ from smartflash.core.atomic import atomic_write_bytes, atomic_write_with
 from smartflash.pipeline.photometry.load import LUMA_BGR
 from smartflash.pipeline.photometry.png import write_png_bands
 
-STORE_ABOVE = 12_000_000  # samples: deflate (level 1 below) of larger PNGs costs seconds: store
+STORE_ABOVE = 1_000_000  # samples; deflate (level 1) costs ~40 ns a byte to save ~10 %: store
 
 
 def write_npy(path: Path, array: np.ndarray) -> Path:
