@@ -103,8 +103,12 @@ class Stack:
 
 
 def _band_array(bands: int, n: int, rows: int, width: int) -> tuple[np.ndarray, mmap.mmap]:
+    """A private anonymous map, populated at once where the system can (Linux MAP_POPULATE:
+    one kernel call instead of a page fault per 4 KiB; shared anonymous maps cost twice as
+    much again, being shared memory)."""
     size = bands * n * rows * width * 2
-    buffer = mmap.mmap(-1, max(size, 1))
+    flags = mmap.MAP_PRIVATE | getattr(mmap, "MAP_POPULATE", 0)
+    buffer = mmap.mmap(-1, max(size, 1), flags=flags)
     data = np.frombuffer(buffer, np.uint16, bands * n * rows * width)
     return data.reshape(bands, n, rows, width), buffer
 
@@ -142,35 +146,38 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
                               f"got {len(paths)}")
     if len(paths) > MAX_IMAGES:
         raise SolveInputError(f"{paths[0].parent}: at most {MAX_IMAGES} images, got {len(paths)}")
-    first = decode_image(paths[0], scale)
-    shape = first.shape
-    amb_grey = amb_colour = None
-    if ambient is not None:
-        amb = decode_image(ambient, scale)
-        _check_like(amb, first)
-        amb_grey, amb_colour = amb.linear(amb.grey), amb.linear(amb.colour)
-        del amb
     n = len(paths)
-    rows = band_rows_for(shape[1])
-    data, buffer = _band_array(-(-shape[0] // rows), n, rows, shape[1])
-    flags = np.zeros(shape, flag_dtype(n))
-    code_sum = np.zeros(first.colour.shape, np.uint16)
     lock = threading.Lock()
+    ready = threading.Event()
     dark_code = int(round(thresholds.dark * FULL_SCALE))
     done = [0]
-    pending = {0: first}
+    st: dict = {}  # what image 0 (and the ambient frame) set up for the others
+
+    def setup(first: Decoded) -> None:
+        """Arrays sized from image 0, the ambient frame subtracted from every image."""
+        st["first"] = first
+        if ambient is not None:
+            amb = decode_image(ambient, scale)
+            _check_like(amb, first)
+            st["amb_grey"], st["amb_colour"] = amb.linear(amb.grey), amb.linear(amb.colour)
+        shape = first.shape
+        st["rows"] = rows = band_rows_for(shape[1])
+        st["data"], st["buffer"] = _band_array(-(-shape[0] // rows), n, rows, shape[1])
+        st["flags"] = np.zeros(shape, flag_dtype(n))
+        st["code_sum"] = np.zeros(first.colour.shape, np.uint16)
 
     def convert(k: int, decoded: Decoded) -> None:
+        data, rows, flags, code_sum = st["data"], st["rows"], st["flags"], st["code_sum"]
         y = decoded.linear(decoded.grey)
-        if amb_grey is not None:
-            y = cv2.subtract(y, amb_grey)
+        if st.get("amb_grey") is not None:
+            y = cv2.subtract(y, st["amb_grey"])
         for i in range(data.shape[0]):
             part = y[i * rows:(i + 1) * rows]
             data[i, k, :part.shape[0]] = part
         bad = decoded.saturated(thresholds.saturated) | (y < dark_code)
-        bad = bad.view(np.uint8).astype(flags.dtype) << flags.dtype.type(k)
+        bad = np.left_shift(bad.view(np.uint8), flags.dtype.type(k), dtype=flags.dtype)
         with lock:
-            flags[...] |= bad
+            flags |= bad
             if decoded.is_srgb:
                 cv2.add(code_sum, decoded.colour, dst=code_sum, dtype=cv2.CV_16U)
             else:
@@ -180,14 +187,23 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
     def job(k: int) -> None:
         if cancel is not None and cancel.is_set():
             raise SolveCancelled("solve cancelled while decoding")
-        decoded = pending.pop(k) if k in pending else decode_image(paths[k], scale)
-        _check_like(decoded, first)
+        if k == 0:
+            try:
+                setup(decode_image(paths[0], scale))
+            finally:
+                ready.set()  # on failure too: the others stop waiting, image 0's error shows
+        decoded = st["first"] if k == 0 else decode_image(paths[k], scale)
+        ready.wait()
+        if "code_sum" not in st:
+            return
+        _check_like(decoded, st["first"])
         convert(k, decoded)
         with lock:
             done[0] += 1
             if progress is not None:
                 progress(done[0] / n, f"decoded {decoded.path.name}")
 
+    # Image 0 sizes the arrays; the other workers decode meanwhile instead of waiting for it.
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
         futures = [pool.submit(job, k) for k in range(n)]
         try:
@@ -197,6 +213,8 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
             for future in futures:
                 future.cancel()
             raise
+    first, data, flags, buffer = st["first"], st["data"], st["flags"], st["buffer"]
+    code_sum, amb_colour = st["code_sum"], st.get("amb_colour")
     colour = _linear_mean(code_sum, n, first.is_srgb, amb_colour)
     return Stack(data=data, flags=flags, colour=colour, paths=paths, buffer=buffer)
 
