@@ -130,6 +130,8 @@ def main() -> int:
     print(f"inputs: {size_mb:.1f} MB of JPEG")
     print(f"ls / decode colour      = {ls / dec:.2f}  (target <= 2)")
     print(f"ls / decode grey        = {ls / rows['decode grey'][0]:.2f}")
+    print(f"ls / decode colour, CPU = {rows['solve ls'][1] / rows['decode colour'][1]:.2f}"
+          "  (what contention from other processes leaves comparable)")
     print(f"robust / ls             = {rows['solve robust'][0] / ls:.2f}  (target <= 3)")
     print(f"preview wall            = {rows['solve --preview'][0]:.2f} s  (target <= 1 s)")
     print(f"max peak RSS            = {max(r[2] for r in rows.values()):.0f} MB"
