@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
+from smartflash.core.atomic import fsync_folder
 from smartflash.core.session import (
     MANIFEST,
     STATUS_COMPLETE,
@@ -213,14 +214,6 @@ def plan_session(folder: Path) -> list[FileCopy]:
     return plan
 
 
-def _fsync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _sha256_uncached(path: Path) -> str:
     """sha256 of a file as stored: the page cache is dropped first so the stick is re-read."""
     fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
@@ -363,7 +356,7 @@ class Exporter:
             if not present():
                 raise StickRemovedError("USB stick removed during the export")
             os.replace(part, target)
-            _fsync_dir(folder)
+            fsync_folder(folder)
         except ExportError:
             raise
         except OSError as err:

@@ -15,8 +15,9 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 
-def _fsync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
+def fsync_folder(folder: Path) -> None:
+    """Make the entries of `folder` (new names, renames) durable."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
     try:
         os.fsync(fd)
     finally:
@@ -24,11 +25,14 @@ def _fsync_dir(folder: Path) -> None:
 
 
 def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
-                      mode: int = 0o644) -> Path:
+                      mode: int = 0o644, sync_folder: bool = True) -> Path:
     """Write `path` atomically with permissions `mode`; `writer` gets the open temp file.
 
     On FAT (the Pi's boot partition, USB sticks) every file has the mode the mount options
-    give and chmod fails with EPERM: the file then keeps that mode.
+    give and chmod fails with EPERM: the file then keeps that mode. `sync_folder=False` skips
+    the folder fsync that makes the rename itself durable: after a power cut the reader then
+    sees the old or the new file, both complete; for a caller that rewrites the same file often
+    and syncs the folder at the end.
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -44,7 +48,8 @@ def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO],
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
         raise
-    _fsync_dir(target.parent)
+    if sync_folder:
+        fsync_folder(target.parent)
     return target
 
 
@@ -53,10 +58,10 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, mode: int = 0o
     return atomic_write_with(path, lambda handle: handle.write(data), mode)
 
 
-def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
+def atomic_write_json(path: str | os.PathLike[str], obj: Any, sync_folder: bool = True) -> Path:
     """Write `obj` as indented UTF-8 JSON to `path` atomically."""
-    text = json.dumps(obj, indent=2, sort_keys=False) + "\n"
-    return atomic_write_bytes(path, text.encode("utf-8"))
+    data = (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode("utf-8")
+    return atomic_write_with(path, lambda handle: handle.write(data), sync_folder=sync_folder)
 
 
 def sha256_bytes(data: bytes) -> str:

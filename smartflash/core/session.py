@@ -58,10 +58,10 @@ class Session:
     def complete(self) -> bool:
         return self.manifest.get("status") == STATUS_COMPLETE
 
-    def save(self) -> None:
-        """Write the manifest atomically (temp file, fsync, rename)."""
+    def save(self, sync_folder: bool = True) -> None:
+        """Write the manifest atomically (temp file, fsync, rename, folder fsync)."""
         self.manifest["updated"] = _now_iso()
-        atomic_write_json(self.path / MANIFEST, self.manifest)
+        atomic_write_json(self.path / MANIFEST, self.manifest, sync_folder=sync_folder)
 
     def add_image(self, file_name: str, data: bytes, led: int | None,
                   timings: dict[str, float] | None = None) -> dict[str, Any]:
@@ -82,7 +82,10 @@ class Session:
         record = {"file": file_name, "led": led, "bytes": len(data),
                   "sha256": sha256_bytes(data), "timings": dict(timings or {})}
         self.manifest["images"].append(record)
-        self.save()
+        # Image and manifest contents are fsynced; the folder entries are made durable by the
+        # status change that ends every cycle (mark_complete / mark_incomplete): one folder
+        # fsync per cycle instead of one per frame.
+        self.save(sync_folder=False)
         return record
 
     def mark_complete(self) -> None:
