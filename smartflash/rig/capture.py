@@ -86,7 +86,6 @@ def run_capture_cycle(ring: LedRing, camera: Camera, session: Session,
                 progress(done, len(frames), label)
             record = _take_frame(ring, camera, session, led, settings)
             log.debug("%s: %s", label, record["timings"])
-        session.save()
     except BaseException as err:
         ring.all_off()
         message = f"capture stopped at frame {len(session.manifest['images'])} " \
