@@ -62,6 +62,11 @@ def _simulated_devices(config, scene: str, size: str,
     return factory, camera
 
 
+def _log_frame(done: int, total: int, label: str) -> None:
+    if done < total:
+        log.info("frame %d/%d: %s", done + 1, total, label)
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config)
@@ -84,9 +89,7 @@ def run(args: argparse.Namespace) -> int:
         session = SessionStore(root).create(info={"config": config.to_dict(),
                                                   "camera": camera.summary()})
         ring.arm()
-        run_capture_cycle(ring, camera, session, cycle_settings(config),
-                          progress=lambda k, n, label: log.info("frame %d/%d: %s", k + 1, n,
-                                                                label) if k < n else None)
+        run_capture_cycle(ring, camera, session, cycle_settings(config), progress=_log_frame)
     except (CameraError, CaptureError) as err:
         log.error("%s", err)
         return 1
