@@ -13,7 +13,7 @@ from __future__ import annotations
 import gc
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -36,8 +36,15 @@ from smartflash.pipeline.photometry.near import (
     perspective_gradients,
     solve_near,
 )
-from smartflash.pipeline.photometry.solve import METHODS, RobustOptions, solve_stack
+from smartflash.pipeline.photometry.solve import (
+    METHODS,
+    RobustOptions,
+    Solution,
+    empty_solution,
+    solve_stack,
+)
 from smartflash.pipeline.photometry.stack import Thresholds, load_stack
+from smartflash.pipeline.photometry.stream import RowWatermark
 
 MESH_MAX_VERTICES = 1_000_000
 ALL_METHODS = (*METHODS, "near")
@@ -160,9 +167,8 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                      "history": result.history}
         del result  # it holds the maps: let them go once written
     else:
-        solution = solve_stack(stack, unit, solve_mask, method, robust=robust,
-                               progress=_stage(progress, 0.45, 0.8), cancel=cancel,
-                               release=True)
+        solution, files = _solve_streamed(out, stack, unit, solve_mask, method, robust,
+                                          _stage(progress, 0.45, 0.8), cancel)
     timings["solve_s"] = time.perf_counter() - t1
     colour = stack.colour
     del stack
@@ -173,7 +179,10 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
     report = _stage(progress, 0.8, 1.0)
     if report:
         report(0.0, "writing maps and images")
-    files = _write_maps(out, solution, colour, solve_mask, inputs.images, unit)
+    if method == "near":
+        files = _write_maps(out, solution, colour, solve_mask, inputs.images, unit)
+    else:
+        files.update(_write_colour(out, solution, colour, solve_mask, inputs.images, unit))
     del colour
     if report:
         report(0.6, "wrote maps and images")
@@ -227,15 +236,55 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                        timings=timings, meta=meta)
 
 
+def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, method: str,
+                    robust: RobustOptions, progress, cancel: CancelFlag | None
+                    ) -> tuple[Solution, dict[str, Path]]:
+    """solve_stack with the maps streamed into their files as their rows are solved
+    (stream.py): the writes overlap the solve. The files are renamed into place only once the
+    whole solve stands; a failure or a cancel leaves none of them behind."""
+    solution = empty_solution(stack.shape)
+    rows = RowWatermark(stack.band_rows, stack.shape[0])
+    jobs = {"normal": lambda: export.write_npy(out / "normal.npy", solution.normal, rows.wait),
+            "normal_png": lambda: export.write_normal_png(out / "normal.png", solution.normal,
+                                                          solution.inliers, rows.wait),
+            "albedo": lambda: export.write_npy(out / "albedo.npy", solution.albedo, rows.wait),
+            "residual": lambda: export.write_npy(out / "residual.npy", solution.residual,
+                                                 rows.wait),
+            "inliers": lambda: export.write_npy(out / "inliers.npy", solution.inliers,
+                                                rows.wait)}
+    with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+        futures = {name: pool.submit(job) for name, job in jobs.items()}
+        try:
+            solve_stack(stack, unit, mask, method, robust=robust, progress=progress,
+                        cancel=cancel, release=True, out=solution, on_band=rows.done)
+            if cancel is not None and cancel.is_set():
+                raise SolveCancelled("solve cancelled")
+            rows.seal()
+            files = {name: future.result() for name, future in futures.items()}
+        except BaseException:
+            rows.abort()
+            wait(futures.values())
+            raise
+    return solution, files
+
+
+def _write_colour(out: Path, solution: Solution, colour: np.ndarray, mask: np.ndarray, images,
+                  unit: np.ndarray) -> dict[str, Path]:
+    """What needs the whole solution first: albedo.png (scaled by a percentile of the albedo)
+    and the .lp file."""
+    return {"albedo_png": export.write_albedo_png(out / "albedo.png", solution.albedo, colour,
+                                                  mask),
+            "lp": export.write_lp(out / "lights.lp", images, unit)}
+
+
 def _write_maps(out: Path, solution, colour: np.ndarray, mask: np.ndarray, images, unit
                 ) -> dict[str, Path]:
     """The maps, their PNGs and the .lp file, in two balanced groups on two threads (file I/O
     and zlib release the GIL)."""
-    solved = solution.inliers >= 3
     groups = [
         {"normal": lambda: export.write_npy(out / "normal.npy", solution.normal),
          "normal_png": lambda: export.write_normal_png(out / "normal.png", solution.normal,
-                                                       solved)},
+                                                       solution.inliers)},
         {"albedo": lambda: export.write_npy(out / "albedo.npy", solution.albedo),
          "residual": lambda: export.write_npy(out / "residual.npy", solution.residual),
          "inliers": lambda: export.write_npy(out / "inliers.npy", solution.inliers),

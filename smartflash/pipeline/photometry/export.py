@@ -13,7 +13,7 @@ mesh and the light-position file of RTI tools.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import cv2
@@ -26,8 +26,27 @@ from smartflash.pipeline.photometry.png import write_png_bands
 STORE_ABOVE = 1_000_000  # samples; deflate (level 1) costs ~40 ns a byte to save ~10 %: store
 
 
-def write_npy(path: Path, array: np.ndarray) -> Path:
-    return atomic_write_with(path, lambda handle: np.save(handle, array, allow_pickle=False))
+STREAM_ROWS = 128  # rows per write when streaming a map that is still being solved
+Ready = Callable[[int], None]  # ready(r1) blocks until rows 0:r1 may be read
+
+
+def write_npy(path: Path, array: np.ndarray, ready: Ready | None = None) -> Path:
+    """`array` as .npy (the bytes np.save writes); with `ready`, rows are written as they become
+    ready (stream.py), so the file grows while later rows are still being solved."""
+    if ready is None or array.ndim == 0:
+        return atomic_write_with(path, lambda handle: np.save(handle, array, allow_pickle=False))
+    if not array.flags.c_contiguous:
+        raise ValueError(f"{path}: streaming needs a C-contiguous array")
+
+    def writer(handle) -> None:
+        np.lib.format.write_array_header_1_0(
+            handle, np.lib.format.header_data_from_array_1_0(array))
+        for r0 in range(0, array.shape[0], STREAM_ROWS):
+            r1 = min(r0 + STREAM_ROWS, array.shape[0])
+            ready(r1)
+            handle.write(memoryview(array[r0:r1]).cast("B"))
+
+    return atomic_write_with(path, writer)
 
 
 def encode_normal_band(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
@@ -43,12 +62,19 @@ def _png_level(shape: tuple[int, ...]) -> int:
     return 0 if int(np.prod(shape)) > STORE_ABOVE else 1
 
 
-def write_normal_png(path: Path, normal: np.ndarray, solved: np.ndarray) -> Path:
-    """normal.png, encoded band by band while it is written."""
+def write_normal_png(path: Path, normal: np.ndarray, inliers: np.ndarray,
+                     ready: Ready | None = None) -> Path:
+    """normal.png, encoded band by band while it is written; pixels with fewer than 3 inliers
+    are unsolved (black). With `ready`, each band waits until its rows are solved."""
     level = _png_level(normal.shape)
+
+    def band(r0: int, r1: int) -> np.ndarray:
+        if ready is not None:
+            ready(r1)
+        return encode_normal_band(normal[r0:r1], inliers[r0:r1] >= 3)
+
     return atomic_write_with(path, lambda handle: write_png_bands(
-        handle, normal.shape, np.uint16,
-        lambda r0, r1: encode_normal_band(normal[r0:r1], solved[r0:r1]), level))
+        handle, normal.shape, np.uint16, band, level))
 
 
 _SRGB8 = np.round(255 * np.where(np.arange(65536) / 65535 <= 0.0031308,

@@ -70,15 +70,6 @@ class Decoded:
         """Linear uint16 values of code values of this image."""
         return cv2.LUT(code, SRGB_LUT16) if self.is_srgb else code
 
-    def saturated(self, level: float) -> np.ndarray:
-        """(H, W) bool: luma or any colour channel at or above `level` x full code value."""
-        limit = max(1, int(np.ceil(level * self.full_code)))
-        below = cv2.inRange(self.colour, (0, 0, 0), (limit - 1,) * 3)
-        h, w = self.shape
-        if below.shape != (h, w):
-            below = cv2.resize(below, (w, h), interpolation=cv2.INTER_NEAREST)
-        return (below == 0) | (self.grey >= limit)
-
 
 def _decode_raw(path: Path) -> np.ndarray:
     import rawpy  # imported lazily: LibRaw is only needed for RAW files

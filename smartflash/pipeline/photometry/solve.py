@@ -54,6 +54,13 @@ class Solution:
     inliers: np.ndarray
 
 
+def empty_solution(shape: tuple[int, int]) -> Solution:
+    """Zeroed maps for an image of `shape` (H, W), for solve_stack(out=...)."""
+    h, w = shape
+    return Solution(normal=np.zeros((h, w, 3), np.float32), albedo=np.zeros((h, w), np.float32),
+                    residual=np.zeros((h, w), np.float32), inliers=np.zeros((h, w), np.uint8))
+
+
 def apply(matrix: np.ndarray, samples: np.ndarray) -> np.ndarray:
     """matrix (J, K) @ samples (K, M) by einsum's own loops: for K <= 64 and huge M this is
     several times faster than a threaded BLAS call, and it does not fight our tile threads."""
@@ -215,18 +222,21 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
                 robust: RobustOptions = DEFAULT_ROBUST, shadow_fraction: float = 0.05,
                 progress: Callable[[float, str], None] | None = None,
                 cancel: threading.Event | None = None, workers: int = 2,
-                release: bool = False) -> Solution:
+                release: bool = False, out: Solution | None = None,
+                on_band: Callable[[int], None] | None = None) -> Solution:
     """Solve every masked pixel of `stack` under distant `lights` (N, 3 unit, photometric),
-    band by band on `workers` threads; `release` frees each stack band once solved."""
+    band by band on `workers` threads; `release` frees each stack band once solved. `out`
+    (from empty_solution) receives the maps; `on_band(index)` is called as each band's rows
+    are final (stream.py's RowWatermark.done, so writers can stream them)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
-    h, w = stack.shape
     n = stack.count
     solver = PatternSolver(lights, robust.min_inliers if method == "robust" else 3)
-    normal = np.zeros((h, w, 3), np.float32)
-    albedo = np.zeros((h, w), np.float32)
-    residual = np.zeros((h, w), np.float32)
-    inliers = np.zeros((h, w), np.uint8)
+    solution = out if out is not None else empty_solution(stack.shape)
+    if solution.albedo.shape != stack.shape:
+        raise ValueError(f"out maps are {solution.albedo.shape}, the stack is {stack.shape}")
+    normal, albedo = solution.normal, solution.albedo
+    residual, inliers = solution.residual, solution.inliers
     full = stack.flags.dtype.type((1 << n) - 1)
     count = stack.band_count
     lock = threading.Lock()
@@ -259,6 +269,8 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
             inliers[r0:r1].reshape(-1)[sel] = used
         if release:
             stack.release(index)
+        if on_band is not None:
+            on_band(index)
         with lock:
             done[0] += 1
             if progress is not None:
@@ -273,4 +285,4 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
             for future in futures:
                 future.cancel()
             raise
-    return Solution(normal=normal, albedo=albedo, residual=residual, inliers=inliers)
+    return solution

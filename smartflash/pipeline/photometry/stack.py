@@ -168,16 +168,29 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
 
     def convert(k: int, decoded: Decoded) -> None:
         data, rows, flags, code_sum = st["data"], st["rows"], st["flags"], st["code_sum"]
-        y = decoded.linear(decoded.grey)
-        if st.get("amb_grey") is not None:
-            y = cv2.subtract(y, st["amb_grey"])
+        amb = st.get("amb_grey")
+        grey = decoded.grey
+        dark = None if amb is None and decoded.is_srgb else np.empty(grey.shape, np.uint8)
         for i in range(data.shape[0]):
-            part = y[i * rows:(i + 1) * rows]
-            data[i, k, :part.shape[0]] = part
-        bad = decoded.saturated(thresholds.saturated) | (y < dark_code)
-        bad = np.left_shift(bad.view(np.uint8), flags.dtype.type(k), dtype=flags.dtype)
+            r0 = i * rows
+            dst = data[i, k, :min(rows, grey.shape[0] - r0)]
+            src = grey[r0:r0 + dst.shape[0]]
+            if decoded.is_srgb:
+                cv2.LUT(src, SRGB_LUT16, dst=dst)
+            else:
+                dst[...] = src
+            if amb is not None:
+                cv2.subtract(dst, amb[r0:r0 + dst.shape[0]], dst=dst)
+            if dark is not None:
+                cv2.compare(dst, dark_code, cv2.CMP_LT, dst=dark[r0:r0 + dst.shape[0]])
+        bad = _invalid(decoded, thresholds.saturated, None if dark is not None else dark_code)
+        if dark is not None:
+            cv2.bitwise_or(bad, dark, dst=bad)
         with lock:
-            flags |= bad
+            if flags.dtype.itemsize <= 2:  # what OpenCV's bitwise operations take
+                cv2.bitwise_or(flags, 1 << k, dst=flags, mask=bad)
+            else:
+                np.bitwise_or(flags, flags.dtype.type(1 << k), out=flags, where=bad != 0)
             if decoded.is_srgb:
                 cv2.add(code_sum, decoded.colour, dst=code_sum, dtype=cv2.CV_16U)
             else:
@@ -217,6 +230,24 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
     code_sum, amb_colour = st["code_sum"], st.get("amb_colour")
     colour = _linear_mean(code_sum, n, first.is_srgb, amb_colour)
     return Stack(data=data, flags=flags, colour=colour, paths=paths, buffer=buffer)
+
+
+def _invalid(decoded: Decoded, saturated: float, dark_code: int | None) -> np.ndarray:
+    """(H, W) uint8, 255 where the sample is unusable: luma or any colour channel at or above
+    `saturated` x full code, or (where `dark_code` is given: sRGB, no ambient frame) linear
+    luma below it, found by one look-up on the luma codes (the sRGB curve is monotonic)."""
+    limit = max(1, int(np.ceil(saturated * decoded.full_code)))
+    if dark_code is not None:
+        codes = np.arange(256)
+        table = np.where((codes >= limit) | (SRGB_LUT16 < dark_code), 255, 0).astype(np.uint8)
+        bad = cv2.LUT(decoded.grey, table)
+    else:
+        bad = cv2.compare(decoded.grey, limit, cv2.CMP_GE)
+    hot = cv2.bitwise_not(cv2.inRange(decoded.colour, (0, 0, 0), (limit - 1,) * 3))
+    h, w = decoded.shape
+    if hot.shape != (h, w):
+        hot = cv2.resize(hot, (w, h), interpolation=cv2.INTER_NEAREST)
+    return cv2.bitwise_or(bad, hot, dst=bad)
 
 
 def _linear_mean(code_sum: np.ndarray, n: int, srgb: bool, ambient: np.ndarray | None
