@@ -244,6 +244,8 @@ def _invalid(decoded: Decoded, saturated: float, dark_code: int | None) -> np.nd
     else:
         bad = cv2.compare(decoded.grey, limit, cv2.CMP_GE)
     hot = cv2.bitwise_not(cv2.inRange(decoded.colour, (0, 0, 0), (limit - 1,) * 3))
+    if not cv2.hasNonZero(hot):  # the usual case: no saturated colour, skip two full passes
+        return bad
     h, w = decoded.shape
     if hot.shape != (h, w):
         hot = cv2.resize(hot, (w, h), interpolation=cv2.INTER_NEAREST)
