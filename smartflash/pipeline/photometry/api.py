@@ -168,7 +168,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
         del result  # it holds the maps: let them go once written
     else:
         solution, files = _solve_streamed(out, stack, unit, solve_mask, method, robust,
-                                          _stage(progress, 0.45, 0.8), cancel)
+                                          _stage(progress, 0.45, 0.8), cancel, inputs.images)
     timings["solve_s"] = time.perf_counter() - t1
     colour = stack.colour
     del stack
@@ -181,8 +181,6 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
         report(0.0, "writing maps and images")
     if method == "near":
         files = _write_maps(out, solution, colour, solve_mask, inputs.images, unit)
-    else:
-        files.update(_write_colour(out, solution, colour, solve_mask, inputs.images, unit))
     del colour
     if report:
         report(0.6, "wrote maps and images")
@@ -237,11 +235,13 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
 
 
 def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, method: str,
-                    robust: RobustOptions, progress, cancel: CancelFlag | None
+                    robust: RobustOptions, progress, cancel: CancelFlag | None, images
                     ) -> tuple[Solution, dict[str, Path]]:
     """solve_stack with the maps streamed into their files as their rows are solved
-    (stream.py): the writes overlap the solve. The files are renamed into place only once the
-    whole solve stands; a failure or a cancel leaves none of them behind."""
+    (stream.py): the writes overlap the solve, and albedo.png and the .lp file (which need the
+    whole solution) overlap the streamed files' last writes and fsyncs. The streamed files are
+    renamed into place only once the whole solve stands; a failure or a cancel leaves none of
+    them behind."""
     solution = empty_solution(stack.shape)
     rows = RowWatermark(stack.band_rows, stack.shape[0])
     jobs = {"normal": lambda: export.write_npy(out / "normal.npy", solution.normal, rows.wait),
@@ -260,7 +260,8 @@ def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, method
             if cancel is not None and cancel.is_set():
                 raise SolveCancelled("solve cancelled")
             rows.seal()
-            files = {name: future.result() for name, future in futures.items()}
+            files = _write_colour(out, solution, stack.colour, mask, images, unit)
+            files.update({name: future.result() for name, future in futures.items()})
         except BaseException:
             rows.abort()
             wait(futures.values())
