@@ -3,7 +3,9 @@
 `solve_folder` reads the folder (dataset.py), decodes the images into a bounded stack
 (stack.py), picks the mask (given, the folder's mask.png, or automatic), solves tile by tile
 (solve.py), integrates depth if asked (integrate.py) and writes everything atomically
-(export.py). `progress(fraction, message)` is called as work advances; `cancel` (anything with
+(export.py); for `ls` and `robust` the maps stream into their files while later rows are still
+being solved (stream.py), so the timings' solve_s includes those writes. `progress(fraction,
+message)` is called as work advances; `cancel` (anything with
 `is_set()`, e.g. threading.Event) is checked between images and tiles and raises
 SolveCancelled, leaving no partial result files.
 """
