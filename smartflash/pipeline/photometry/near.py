@@ -40,14 +40,17 @@ import numpy as np
 from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputError
 from smartflash.pipeline.photometry.integrate import integrate
 from smartflash.pipeline.photometry.load import FULL_SCALE
+from smartflash.pipeline.photometry.parallel import run_parallel
 from smartflash.pipeline.photometry.solve import (
     DEFAULT_ROBUST,
     RobustOptions,
     Solution,
     _valid_mask,
+    empty_solution,
     pack_codes,
     popcount,
     shadow_codes,
+    store_fit,
 )
 from smartflash.pipeline.photometry.stack import Stack, downsample_stack
 
@@ -280,14 +283,9 @@ def _pass(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, mask:
           cancel: threading.Event | None, progress: Callable[[float, str], None] | None,
           release: bool, workers: int = 2) -> Solution:
     """One normal/albedo solve of every masked pixel under lights from `depth` (mm)."""
-    from concurrent.futures import ThreadPoolExecutor
-
     h, w = stack.shape
     n = stack.count
-    normal = np.zeros((h, w, 3), np.float32)
-    albedo = np.zeros((h, w), np.float32)
-    residual = np.zeros((h, w), np.float32)
-    inliers = np.zeros((h, w), np.uint8)
+    solution = empty_solution((h, w))
     full = stack.flags.dtype.type((1 << n) - 1)
     lock = threading.Lock()
     done = [0]
@@ -306,14 +304,7 @@ def _pass(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, mask:
             points = m * depth[r0:r1].ravel()[sel]
             s = light_vectors(points, leds, d0)
             g, rss, codes = near_fit(intensities, codes, s, method, robust)
-            rho = np.sqrt(np.einsum("im,im->m", g, g))
-            ok = rho > 0
-            inv = np.where(ok, 1.0 / np.where(ok, rho, 1.0), 0.0).astype(np.float32)
-            used = popcount(codes) * ok
-            normal[r0:r1].reshape(-1, 3)[sel] = (g * inv).T
-            albedo[r0:r1].reshape(-1)[sel] = rho
-            residual[r0:r1].reshape(-1)[sel] = np.sqrt(rss / np.maximum(used, 1)) * inv
-            inliers[r0:r1].reshape(-1)[sel] = used
+            store_fit(solution, r0, r1, sel, g, rss, codes)
         if release:
             stack.release(index)
         with lock:
@@ -321,16 +312,8 @@ def _pass(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, mask:
             if progress is not None:
                 progress(done[0] / stack.band_count, f"near solve rows {r0}-{r1}")
 
-    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        futures = [pool.submit(job, i) for i in range(stack.band_count)]
-        try:
-            for future in futures:
-                future.result()
-        except BaseException:
-            for future in futures:
-                future.cancel()
-            raise
-    return Solution(normal=normal, albedo=albedo, residual=residual, inliers=inliers)
+    run_parallel(job, stack.band_count, workers)
+    return solution
 
 
 @dataclass

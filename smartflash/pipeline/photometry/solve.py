@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from smartflash.pipeline.photometry.errors import SolveCancelled
 from smartflash.pipeline.photometry.load import FULL_SCALE
+from smartflash.pipeline.photometry.parallel import run_parallel
 from smartflash.pipeline.photometry.stack import Stack
 
 METHODS = ("ls", "robust")
@@ -59,6 +59,20 @@ def empty_solution(shape: tuple[int, int]) -> Solution:
     h, w = shape
     return Solution(normal=np.zeros((h, w, 3), np.float32), albedo=np.zeros((h, w), np.float32),
                     residual=np.zeros((h, w), np.float32), inliers=np.zeros((h, w), np.uint8))
+
+
+def store_fit(solution: Solution, r0: int, r1: int, sel: slice | np.ndarray, g: np.ndarray,
+              rss: np.ndarray, codes: np.ndarray) -> None:
+    """Write the fitted g = albedo * normal (3, M) of rows r0:r1 (pixels `sel`) into the maps:
+    unit normal, albedo |g|, residual RMS / albedo, and the number of samples used."""
+    rho = np.sqrt(np.einsum("ij,ij->j", g, g))
+    ok = rho > 0
+    inv = np.where(ok, 1.0 / np.where(ok, rho, 1.0), 0.0).astype(np.float32)
+    used = popcount(codes) * ok
+    solution.normal[r0:r1].reshape(-1, 3)[sel] = (g * inv).T
+    solution.albedo[r0:r1].reshape(-1)[sel] = rho
+    solution.residual[r0:r1].reshape(-1)[sel] = np.sqrt(rss / np.maximum(used, 1)) * inv
+    solution.inliers[r0:r1].reshape(-1)[sel] = used
 
 
 def apply(matrix: np.ndarray, samples: np.ndarray) -> np.ndarray:
@@ -235,8 +249,6 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
     solution = out if out is not None else empty_solution(stack.shape)
     if solution.albedo.shape != stack.shape:
         raise ValueError(f"out maps are {solution.albedo.shape}, the stack is {stack.shape}")
-    normal, albedo = solution.normal, solution.albedo
-    residual, inliers = solution.residual, solution.inliers
     full = stack.flags.dtype.type((1 << n) - 1)
     count = stack.band_count
     lock = threading.Lock()
@@ -259,14 +271,7 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
                 g, rss, codes = robust_trim(intensities, codes, solver, robust)
             else:
                 g, rss = solver.solve(intensities, codes)
-            rho = np.sqrt(np.einsum("ij,ij->j", g, g))
-            ok = rho > 0
-            inv = np.where(ok, 1.0 / np.where(ok, rho, 1.0), 0.0).astype(np.float32)
-            used = popcount(codes) * ok
-            normal[r0:r1].reshape(-1, 3)[sel] = (g * inv).T
-            albedo[r0:r1].reshape(-1)[sel] = rho
-            residual[r0:r1].reshape(-1)[sel] = np.sqrt(rss / np.maximum(used, 1)) * inv
-            inliers[r0:r1].reshape(-1)[sel] = used
+            store_fit(solution, r0, r1, sel, g, rss, codes)
         if release:
             stack.release(index)
         if on_band is not None:
@@ -276,13 +281,5 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
             if progress is not None:
                 progress(done[0] / count, f"solved rows {r0}-{r1}")
 
-    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        futures = [pool.submit(job, i) for i in range(count)]
-        try:
-            for future in futures:
-                future.result()
-        except BaseException:
-            for future in futures:
-                future.cancel()
-            raise
+    run_parallel(job, count, workers)
     return solution

@@ -17,7 +17,6 @@ from __future__ import annotations
 import mmap
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import numpy as np
 
 from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputError
 from smartflash.pipeline.photometry.load import FULL_SCALE, SRGB_LUT16, Decoded, decode_image
+from smartflash.pipeline.photometry.parallel import run_parallel
 
 MAX_IMAGES = 64
 Progress = Callable[[float, str], None]
@@ -217,15 +217,7 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
                 progress(done[0] / n, f"decoded {decoded.path.name}")
 
     # Image 0 sizes the arrays; the other workers decode meanwhile instead of waiting for it.
-    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        futures = [pool.submit(job, k) for k in range(n)]
-        try:
-            for future in futures:
-                future.result()
-        except BaseException:
-            for future in futures:
-                future.cancel()
-            raise
+    run_parallel(job, n, workers)
     first, data, flags, buffer = st["first"], st["data"], st["flags"], st["buffer"]
     code_sum, amb_colour = st["code_sum"], st.get("amb_colour")
     colour = _linear_mean(code_sum, n, first.is_srgb, amb_colour)
