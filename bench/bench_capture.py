@@ -21,7 +21,7 @@ from smartflash.core.config import load_config
 from smartflash.core.session import SessionStore
 from smartflash.rig.assembly import build_ring, cycle_settings
 from smartflash.rig.capture import run_capture_cycle
-from smartflash.sim.camera import build_simulated_camera
+from smartflash.sim.camera import build_simulated_camera, mock_led_levels
 
 
 class TimedCamera:
@@ -57,9 +57,8 @@ def main() -> None:
     config = load_config()
     settings = cycle_settings(config)
     factory = MockFactory()
-    pins = list(config.leds.pins)
-    camera = build_simulated_camera(
-        config, lambda: [float(factory.pin(p).state) for p in pins], size=(width, height))
+    camera = build_simulated_camera(config, mock_led_levels(factory, config.leds),
+                                    size=(width, height))
     camera.open()
     ring = build_ring(config, factory)
     ring.arm()

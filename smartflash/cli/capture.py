@@ -44,18 +44,13 @@ def _simulated_devices(config, scene: str, size: str,
     """MockFactory pins and the twin's camera, which sees whichever LED pins are high."""
     from gpiozero.pins.mock import MockFactory
 
-    from smartflash.sim.camera import build_simulated_camera
+    from smartflash.sim.camera import build_simulated_camera, mock_led_levels
     from smartflash.sim.vcamera import RoutedCamera, prepare_vcamera_dir, slot_bytes_for
 
     width, height = (int(v) for v in size.lower().split("x"))
     factory = MockFactory()
-    pins = list(config.leds.pins)
-    on_level = 1 if config.leds.active_high else 0
-
-    def led_levels() -> list[float]:
-        return [float(factory.pin(pin).state == on_level) for pin in pins]
-
-    camera = build_simulated_camera(config, led_levels, scene=scene, size=(width, height))
+    camera = build_simulated_camera(config, mock_led_levels(factory, config.leds), scene=scene,
+                                    size=(width, height))
     if via_gphoto2:
         folder = prepare_vcamera_dir(slot_bytes=slot_bytes_for(width, height))
         return factory, RoutedCamera(camera, folder)

@@ -250,6 +250,17 @@ class SimulatedCamera:
             raise CameraError("simulated camera is not open (call open() first)")
 
 
+def mock_led_levels(factory: Any, leds: Any) -> Callable[[], list[float]]:
+    """The `led_levels` wiring of the simulation: each LED's drive level (1 = on), read from
+    its gpiozero mock pin in ring order; `leds` is the config's [leds] section."""
+    pins, on = list(leds.pins), 1 if leds.active_high else 0
+
+    def levels() -> list[float]:
+        return [float(factory.pin(pin).state == on) for pin in pins]
+
+    return levels
+
+
 def build_simulated_camera(config: Any, led_levels: Callable[[], Sequence[float]], *,
                            scene: str | Scene = "sphere", size: tuple[int, int] = (648, 432),
                            image_format: str | None = None, seed: int = 0,

@@ -45,7 +45,7 @@ from smartflash.sim.calibration_scenes import (
     PrintedBoard,
     mirror_poses,
 )
-from smartflash.sim.camera import SimulatedCamera, build_simulated_camera
+from smartflash.sim.camera import SimulatedCamera, build_simulated_camera, mock_led_levels
 from smartflash.sim.render import ground_truth
 from smartflash.sim.simrig import SimRig
 
@@ -220,6 +220,7 @@ class SimWorld:
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
         self.factory = factory or MockFactory()
+        self._led_levels = mock_led_levels(self.factory, config.leds)
         self.rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed)
         self.object_camera = build_simulated_camera(config, self.led_levels, scene=scene,
                                                     size=size, rig=self.rig, seed=seed,
@@ -245,8 +246,7 @@ class SimWorld:
     # -- the rig's wiring -----------------------------------------------------------------
     def led_levels(self) -> list[float]:
         """Drive level of each LED now, read from its mock pin (1 = on)."""
-        on = 1 if self.config.leds.active_high else 0
-        return [float(self.factory.pin(pin).state == on) for pin in self.config.leds.pins]
+        return self._led_levels()
 
     def write_intrinsics(self) -> Path:
         """The camera's intrinsics file, as `smartflash calibrate intrinsics` would leave it
