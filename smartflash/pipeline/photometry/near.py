@@ -21,8 +21,9 @@ depth pinned, alternating "normals under the current depth" and "depth from the 
 plane at the working distance. The scale is only weakly observable (a flat plate and a
 slightly bent plate at another distance explain the images almost equally) but the settled
 solution's photometric residual is smallest at the true distance, so with `fit_scale` a
-golden-section search over the pinned distance picks it (on the twin: within a few mm at
-300 mm; 2 % off would tilt normals by ~0.7 deg at the edge of the field). Without
+golden-section search over the pinned distance picks it (on the twin's noise-free plate
+300.06-300.09 mm from starts at 270-330 mm; 2 % off would tilt normals by ~0.7 deg at the edge
+of the field). Without
 `fit_scale` the geometric-mean depth is the given distance. The settled depth, upsampled,
 gives the lights for one full-resolution normal solve, and the full-resolution normals are
 integrated once more for the final depth map, anchored to the reduced depth.
@@ -356,8 +357,13 @@ def _photometric_residual(samples: _Samples, leds: LedModel, log_scale: float,
     s = light_vectors(points, leds, d0)
     weights = _valid_mask(samples.codes, samples.intensities.shape[0]).astype(np.float32)
     a, b, sq = _normal_equations(s, samples.intensities, weights)
-    _, rss = _fit(a, b, sq, popcount(samples.codes))
-    return float(np.mean(rss))
+    g, _ = _fit(a, b, sq, popcount(samples.codes))
+    # Formed explicitly: |I|^2 - g.b cancels to float32 round-off (~1e-7 on the twin's
+    # plate), as large as the residual of a noise-free fit, which made the score a noise
+    # floor whose minimum lay anywhere within ~10 mm.
+    resid = samples.intensities - np.einsum("kjm,jm->km", s, g)
+    resid *= weights
+    return float(np.mean(np.einsum("km,km->m", resid, resid)))
 
 
 def _reduce_mask(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
