@@ -16,7 +16,8 @@ from smartflash.pipeline.photometry.png import write_png
 
 @pytest.mark.parametrize("level", [0, 6])
 @pytest.mark.parametrize("shape,dtype", [((300, 7, 3), np.uint16), ((129, 33), np.uint8),
-                                         ((5, 4, 4), np.uint8)])
+                                         ((5, 4, 4), np.uint8),
+                                         ((260, 400, 3), np.uint16)])  # > 64 KiB a band
 def test_png_writer_round_trips_through_opencv(level, shape, dtype):
     rng = np.random.default_rng(1)
     image = rng.integers(0, np.iinfo(dtype).max, shape, dtype=dtype, endpoint=True)

@@ -24,6 +24,38 @@ def fsync_folder(folder: Path) -> None:
         os.close(fd)
 
 
+WRITEBACK_STEP = 32 << 20  # bytes
+
+
+class EarlyWriteback:
+    """Starts the system's writeback of a file as it grows, every WRITEBACK_STEP bytes, so
+    that the fsync at the end waits only for the last part instead of the whole file.
+
+    posix_fadvise(POSIX_FADV_DONTNEED) on Linux starts asynchronous writeback of the dirty
+    range (it does not wait for it) and drops the range from the page cache once clean: the
+    writer keeps its own copy of what it wrote. Where the call does not exist this does
+    nothing."""
+
+    def __init__(self, handle: BinaryIO) -> None:
+        self.handle = handle
+        self.done = 0
+        try:
+            self.active = hasattr(os, "posix_fadvise") and handle.fileno() >= 0
+        except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation: in memory
+            self.active = False
+
+    def __call__(self) -> None:
+        """Call after a write: starts writeback of what was written since the last start."""
+        if not self.active:
+            return
+        position = self.handle.tell()
+        if position - self.done >= WRITEBACK_STEP:
+            self.handle.flush()
+            os.posix_fadvise(self.handle.fileno(), self.done, position - self.done,
+                             os.POSIX_FADV_DONTNEED)
+            self.done = position
+
+
 def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
                       mode: int = 0o644, sync_folder: bool = True) -> Path:
     """Write `path` atomically with permissions `mode`; `writer` gets the open temp file.

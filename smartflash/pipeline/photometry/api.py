@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from smartflash.core.atomic import atomic_write_json
 from smartflash.core.frames import cv_to_photometric
@@ -43,6 +44,7 @@ from smartflash.pipeline.photometry.solve import (
     RobustOptions,
     Solution,
     empty_solution,
+    sampled_albedo,
     solve_stack,
 )
 from smartflash.pipeline.photometry.stack import Thresholds, load_stack
@@ -118,6 +120,9 @@ def _near_setup(inputs, calibration, distance, scale, shape):
     return leds, camera, float(distance), validate_lights(unit, source), source
 
 
+# Our threads are the parallelism: BLAS threads woken by any product on the way would spin
+# against them (2 % of the CPU of an 18 MP solve, measured with perf).
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, method: str = "ls",
                  lights: str | Path | np.ndarray | None = None, mask: str | Path | None = None,
                  auto_mask_mode: str = "threshold", preview_scale: int | None = None,
@@ -148,6 +153,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
     mask_file = Path(mask) if mask is not None else inputs.mask_file
     solve_mask = (read_mask(mask_file, stack.shape) if mask_file is not None
                   else auto_mask(stack, auto_mask_mode))
+    stack.peak = None  # only the mask needed it
     t1 = time.perf_counter()
     near_info: dict[str, Any] | None = None
     log_depth = None
@@ -240,12 +246,15 @@ def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, method
                     robust: RobustOptions, progress, cancel: CancelFlag | None, images
                     ) -> tuple[Solution, dict[str, Path]]:
     """solve_stack with the maps streamed into their files as their rows are solved
-    (stream.py): the writes overlap the solve, and albedo.png and the .lp file (which need the
-    whole solution) overlap the streamed files' last writes and fsyncs. The streamed files are
-    renamed into place only once the whole solve stands; a failure or a cancel leaves none of
-    them behind."""
+    (stream.py), so the writes overlap the solve; albedo.png streams too, its white level
+    taken beforehand from a 1/16 sample fitted the same way (sampled_albedo), and lights.lp is
+    written and synced at once, while the disk is idle (once the maps' fsyncs run, even a
+    small file's open and close wait for the journal: 0.4 s at 18 MP). The streamed
+    files are renamed into place only once the whole solve stands; a failure or a cancel
+    leaves none of them behind."""
     solution = empty_solution(stack.shape)
     rows = RowWatermark(stack.band_rows, stack.shape[0])
+    white = export.albedo_scale(sampled_albedo(stack, unit, mask, method, robust))
     jobs = {"normal": lambda: export.write_npy(out / "normal.npy", solution.normal, rows.wait),
             "normal_png": lambda: export.write_normal_png(out / "normal.png", solution.normal,
                                                           solution.inliers, rows.wait),
@@ -253,7 +262,12 @@ def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, method
             "residual": lambda: export.write_npy(out / "residual.npy", solution.residual,
                                                  rows.wait),
             "inliers": lambda: export.write_npy(out / "inliers.npy", solution.inliers,
-                                                rows.wait)}
+                                                rows.wait),
+            "albedo_png": lambda: export.write_albedo_png(out / "albedo.png", solution.albedo,
+                                                          stack.colour, mask, rows.wait,
+                                                          white),
+            "lp": lambda: export.write_lp(out / "lights.lp", images, unit,
+                                          lambda: rows.wait(stack.shape[0]))}
     with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
         futures = {name: pool.submit(job) for name, job in jobs.items()}
         try:
@@ -262,22 +276,12 @@ def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, method
             if cancel is not None and cancel.is_set():
                 raise SolveCancelled("solve cancelled")
             rows.seal()
-            files = _write_colour(out, solution, stack.colour, mask, images, unit)
-            files.update({name: future.result() for name, future in futures.items()})
+            files = {name: future.result() for name, future in futures.items()}
         except BaseException:
             rows.abort()
             wait(futures.values())
             raise
     return solution, files
-
-
-def _write_colour(out: Path, solution: Solution, colour: np.ndarray, mask: np.ndarray, images,
-                  unit: np.ndarray) -> dict[str, Path]:
-    """What needs the whole solution first: albedo.png (scaled by a percentile of the albedo)
-    and the .lp file."""
-    return {"albedo_png": export.write_albedo_png(out / "albedo.png", solution.albedo, colour,
-                                                  mask),
-            "lp": export.write_lp(out / "lights.lp", images, unit)}
 
 
 def _write_maps(out: Path, solution, colour: np.ndarray, mask: np.ndarray, images, unit

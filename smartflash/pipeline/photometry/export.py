@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from smartflash.core.atomic import atomic_write_bytes, atomic_write_with
+from smartflash.core.atomic import EarlyWriteback, atomic_write_bytes, atomic_write_with
 from smartflash.pipeline.photometry.load import LUMA_BGR
 from smartflash.pipeline.photometry.png import write_png_bands
 
@@ -41,10 +41,12 @@ def write_npy(path: Path, array: np.ndarray, ready: Ready | None = None) -> Path
     def writer(handle) -> None:
         np.lib.format.write_array_header_1_0(
             handle, np.lib.format.header_data_from_array_1_0(array))
+        writeback = EarlyWriteback(handle)
         for r0 in range(0, array.shape[0], STREAM_ROWS):
             r1 = min(r0 + STREAM_ROWS, array.shape[0])
             ready(r1)
             handle.write(memoryview(array[r0:r1]).cast("B"))
+            writeback()
 
     return atomic_write_with(path, writer)
 
@@ -78,51 +80,72 @@ def write_normal_png(path: Path, normal: np.ndarray, inliers: np.ndarray,
         handle, normal.shape, np.uint16, band, level))
 
 
-_SRGB8 = np.round(255 * np.where(np.arange(65536) / 65535 <= 0.0031308,
-                                 12.92 * np.arange(65536) / 65535,
-                                 1.055 * (np.arange(65536) / 65535) ** (1 / 2.4) - 0.055)
-                  ).astype(np.uint8)
+SRGB_TOE = 0.0031308 ** (1 / 2.4)  # the sRGB curve's linear toe ends here in x^(1/2.4)
+# Codes of the toe, 255 x 12.92 x, indexed by x^(1/2.4) in steps of SRGB_TOE / 255.
+_TOE8 = np.round(255 * 12.92 * (np.arange(256) * SRGB_TOE / 255.0) ** 2.4).astype(np.uint8)
 
 
-def _albedo_scale(albedo: np.ndarray, mask: np.ndarray) -> float:
-    inside = albedo[::4, ::4][mask[::4, ::4]]
-    scale = float(np.percentile(inside, 99.5)) if inside.size else 1.0
+def albedo_scale(values: np.ndarray) -> float:
+    """The albedo shown as white: the 99.5th percentile of `values` (albedo samples inside
+    the mask), 1 where there are none."""
+    scale = float(np.percentile(values, 99.5)) if values.size else 1.0
     return scale if scale > 0 else 1.0
 
 
 def albedo_srgb_band(albedo: np.ndarray, colour: np.ndarray, r0: int, full_height: int,
                      scale: float) -> np.ndarray:
     """8-bit sRGB RGB rows of the albedo starting at full-size row r0: luminance albedo x the
-    mean colour's chromaticity. `colour` is the stack's linear mean colour (BGR) at 1/k of the
-    full size (k = 1 or 2): the chromaticity is worked out at that size, where there are k^2
-    times fewer pixels, then replicated to full size (cv2.resize, nearest) band by band."""
+    mean colour's chromaticity, divided by `scale`. `colour` is the stack's linear mean colour
+    (BGR) at 1/k of the full size (k = 1 or 2).
+
+    sRGB (IEC 61966-2-1) is 1.055 x^(1/2.4) - 0.055 above its toe, and (a c)^(1/2.4) =
+    a^(1/2.4) c^(1/2.4): so the power is taken of the chromaticity at its own (k^2 times
+    smaller) size and of the one-channel albedo, and their product P gives the codes by one
+    saturating linear conversion; the toe pixels (P < SRGB_TOE, codes 0-10) are looked up from
+    P. Within one code of the exact curve, with a fifth fewer full-size passes than a 16-bit
+    look-up."""
     h, w = albedo.shape
     k = max(1, int(round(full_height / colour.shape[0])))
     c0, c1 = r0 // k, min(colour.shape[0], -(-(r0 + h) // k))
-    part = colour[c0:c1, :, ::-1].astype(np.float32)  # RGB from here on
-    y = cv2.transform(part, LUMA_BGR[:, ::-1])
-    np.maximum(y, 1.0, out=y)
-    part *= (np.float32(65535.0 / scale) / y)[..., None]
+    chroma = colour[c0:c1].astype(np.float32)
+    inv_y = cv2.max(cv2.transform(chroma, LUMA_BGR), 1.0)
+    cv2.divide(np.float32(1.0 / scale), inv_y, dst=inv_y)
+    cv2.multiply(chroma, cv2.merge([inv_y, inv_y, inv_y]), dst=chroma)
+    cv2.pow(chroma, 1 / 2.4, dst=chroma)
+    chroma = cv2.cvtColor(chroma, cv2.COLOR_BGR2RGB)
     if k > 1:
-        part = cv2.resize(part, (part.shape[1] * k, part.shape[0] * k),
-                          interpolation=cv2.INTER_NEAREST)
+        chroma = cv2.resize(chroma, (chroma.shape[1] * k, chroma.shape[0] * k),
+                            interpolation=cv2.INTER_NEAREST)
     top = r0 - c0 * k
-    c = part[top:top + h, :w]
-    c *= albedo[..., None]
-    np.minimum(c, 65535.0, out=c)
-    return np.take(_SRGB8, c.astype(np.uint16))
+    power = np.ascontiguousarray(chroma[top:top + h, :w])
+    shade = cv2.pow(cv2.max(albedo, 0.0), 1 / 2.4)
+    cv2.multiply(power, cv2.merge([shade, shade, shade]), dst=power)
+    flat = power.reshape(h, -1)  # one channel: OpenCV applies a scalar to channel 0 only
+    out = cv2.addWeighted(flat, 1.055 * 255, flat, 0.0, -0.055 * 255, dtype=cv2.CV_8U)
+    toe = cv2.compare(flat, SRGB_TOE, cv2.CMP_LT)
+    if cv2.hasNonZero(toe):
+        index = cv2.addWeighted(flat, 255.0 / SRGB_TOE, flat, 0.0, 0.0, dtype=cv2.CV_8U)
+        cv2.copyTo(cv2.LUT(index, _TOE8), toe, out)
+    return out.reshape(h, w, 3)
 
 
-def write_albedo_png(path: Path, albedo: np.ndarray, colour: np.ndarray,
-                     mask: np.ndarray) -> Path:
-    """albedo.png, 8-bit sRGB colour scaled so the 99.5th percentile in the mask is white."""
-    scale = _albedo_scale(albedo, mask)
+def write_albedo_png(path: Path, albedo: np.ndarray, colour: np.ndarray, mask: np.ndarray,
+                     ready: Ready | None = None, scale: float | None = None) -> Path:
+    """albedo.png, 8-bit sRGB colour scaled so `scale` (default: albedo_scale of every 4th
+    pixel of every 4th row in the mask) is white. With `ready` (and a `scale` known in
+    advance), each band waits until its rows are solved."""
+    if scale is None:
+        scale = albedo_scale(albedo[::4, ::4][mask[::4, ::4]])
     shape = (*albedo.shape, 3)
     level = _png_level(shape)
+
+    def band(r0: int, r1: int) -> np.ndarray:
+        if ready is not None:
+            ready(r1)
+        return albedo_srgb_band(albedo[r0:r1], colour, r0, albedo.shape[0], scale)
+
     return atomic_write_with(path, lambda handle: write_png_bands(
-        handle, shape, np.uint8,
-        lambda r0, r1: albedo_srgb_band(albedo[r0:r1], colour, r0, albedo.shape[0], scale),
-        level))
+        handle, shape, np.uint8, band, level))
 
 
 def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, mask: np.ndarray) -> Path:
@@ -158,10 +181,23 @@ def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, mask: np.ndar
     return atomic_write_with(path, writer)
 
 
-def write_lp(path: Path, images: Sequence[Path], lights: np.ndarray) -> Path:
-    """RTI light-position file; image names relative to the .lp file's folder."""
+def write_lp(path: Path, images: Sequence[Path], lights: np.ndarray,
+             ready: Callable[[], None] | None = None) -> Path:
+    """RTI light-position file; image names relative to the .lp file's folder. With `ready`,
+    the file is written and synced at once but renamed into place only once `ready()`
+    returns (it raises to leave nothing behind)."""
     lines = [str(len(images))]
     for image, light in zip(images, lights, strict=True):
         name = Path(os.path.relpath(Path(image).resolve(), Path(path).resolve().parent))
         lines.append(f"{name.as_posix()} {light[0]:.6f} {light[1]:.6f} {light[2]:.6f}")
-    return atomic_write_bytes(path, ("\n".join(lines) + "\n").encode("utf-8"))
+    data = ("\n".join(lines) + "\n").encode("utf-8")
+    if ready is None:
+        return atomic_write_bytes(path, data)
+
+    def writer(handle) -> None:
+        handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
+        ready()
+
+    return atomic_write_with(path, writer)

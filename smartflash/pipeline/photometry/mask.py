@@ -46,7 +46,10 @@ def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
 
 
 def brightest(stack: Stack) -> np.ndarray:
-    """Per-pixel maximum luminance over the images (uint16), computed in bands."""
+    """Per-pixel maximum luminance over the images (uint16): the loader's, else computed in
+    bands."""
+    if stack.peak is not None:
+        return stack.peak
     out = np.empty(stack.shape, np.uint16)
     for i in range(stack.band_count):
         r0, r1 = stack.rows(i)

@@ -6,7 +6,8 @@ demand (the caller converts them from its float maps), packed
 the GIL); every band but the last ends on a byte boundary with a sync flush, so the raw deflate
 pieces concatenate into one zlib stream, written as consecutive IDAT chunks, and the Adler-32
 of the whole is combined from the bands' (zlib's adler32_combine). `level` 0 stores the rows
-uncompressed: for noisy 16-bit maps deflate saves only 10-30 % and costs seconds per 18 MP.
+uncompressed, as stored deflate blocks made here without copying the data: for noisy 16-bit
+maps deflate saves only 10-30 % and costs seconds per 18 MP.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from typing import BinaryIO
 
 import numpy as np
+
+from smartflash.core.atomic import EarlyWriteback
 
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _COLOUR_TYPE = {1: 0, 3: 2, 4: 6}
@@ -43,6 +46,25 @@ def _chunk(handle: BinaryIO, tag: bytes, data: bytes | memoryview) -> None:
     handle.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)) & 0xFFFFFFFF))
 
 
+STORED_MAX = 65535  # bytes of one stored deflate block (RFC 1951, 3.2.4)
+_IDAT_CRC = zlib.crc32(b"IDAT")
+
+
+def _stored_chunks(raw: memoryview, last: bool) -> list[tuple[bytes, memoryview, int]]:
+    """`raw` as stored deflate blocks, one IDAT chunk each: (block header, data, chunk CRC).
+
+    A stored block is a 5-byte header and the bytes themselves, so the data is never copied
+    (zlib at level 0 copies it and takes three times as long as the CRC)."""
+    chunks = []
+    for start in range(0, len(raw), STORED_MAX):
+        piece = raw[start:start + STORED_MAX]
+        final = last and start + STORED_MAX >= len(raw)
+        header = struct.pack("<BHH", int(final), len(piece), len(piece) ^ 0xFFFF)
+        chunks.append((header, piece, zlib.crc32(piece, zlib.crc32(header, _IDAT_CRC))))
+    return chunks
+
+
+
 def write_png_bands(handle: BinaryIO, shape: tuple[int, ...], dtype: np.dtype,
                     band: Callable[[int, int], np.ndarray], level: int = 6,
                     workers: int = 2) -> None:
@@ -58,28 +80,43 @@ def write_png_bands(handle: BinaryIO, shape: tuple[int, ...], dtype: np.dtype,
     big_endian = dtype.newbyteorder(">")
     starts = list(range(0, h, BAND_ROWS))
 
-    def pack(r0: int) -> tuple[bytes, int, int]:
+    def pack(r0: int) -> tuple[list[tuple[bytes, memoryview, int]], int, int]:
         rows_in = band(r0, min(r0 + BAND_ROWS, h))
-        rows = np.zeros((rows_in.shape[0], 1 + w * channels * dtype.itemsize), np.uint8)
-        rows[:, 1:] = rows_in.astype(big_endian).reshape(rows_in.shape[0], -1).view(np.uint8)
-        comp = zlib.compressobj(level, zlib.DEFLATED, -15, 9)
+        rows = np.empty((rows_in.shape[0], 1 + w * channels * dtype.itemsize), np.uint8)
+        rows[:, 0] = 0  # filter type 0 (none) on every row
+        # One pass: the byte swap to PNG's big-endian order is the copy into the rows.
+        rows[:, 1:].view(big_endian)[...] = rows_in.reshape(rows_in.shape[0], -1)
+        raw = memoryview(rows).cast("B")
         last = r0 == starts[-1]
-        data = comp.compress(rows) + comp.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
-        return data, zlib.adler32(rows), rows.size
+        if level == 0:
+            chunks = _stored_chunks(raw, last)
+        else:
+            comp = zlib.compressobj(level, zlib.DEFLATED, -15, 9)
+            data = comp.compress(raw) + comp.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
+            chunks = [(b"", memoryview(data), zlib.crc32(data, _IDAT_CRC))]
+        return chunks, zlib.adler32(raw), len(raw)
 
     handle.write(_SIGNATURE)
     _chunk(handle, b"IHDR", struct.pack(">IIBBBBB", w, h, 8 * dtype.itemsize,
                                         _COLOUR_TYPE[channels], 0, 0, 0))
+    _chunk(handle, b"IDAT", b"\x78\x01")  # the zlib header, alone in the first IDAT
     adler = 1
+    writeback = EarlyWriteback(handle)
     window = 2 * max(1, workers)  # bands in flight: bounds the memory of finished pieces
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
         pending: deque[Future] = deque(pool.submit(pack, r0) for r0 in starts[:window])
         for index in range(len(starts)):
-            data, band_adler, length = pending.popleft().result()
+            chunks, band_adler, length = pending.popleft().result()
             if index + window < len(starts):
                 pending.append(pool.submit(pack, starts[index + window]))
             adler = adler32_combine(adler, band_adler, length)
-            _chunk(handle, b"IDAT", (b"\x78\x01" + data) if index == 0 else data)
+            for header, data, crc in chunks:
+                handle.write(struct.pack(">I", len(header) + len(data)))
+                handle.write(b"IDAT")
+                handle.write(header)
+                handle.write(data)
+                handle.write(struct.pack(">I", crc & 0xFFFFFFFF))
+            writeback()
     _chunk(handle, b"IDAT", struct.pack(">I", adler))
     _chunk(handle, b"IEND", b"")
 

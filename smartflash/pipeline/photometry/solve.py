@@ -22,7 +22,9 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from smartflash.pipeline.photometry.errors import SolveCancelled
 from smartflash.pipeline.photometry.load import FULL_SCALE
@@ -62,23 +64,34 @@ def empty_solution(shape: tuple[int, int]) -> Solution:
 
 
 def store_fit(solution: Solution, r0: int, r1: int, sel: slice | np.ndarray, g: np.ndarray,
-              rss: np.ndarray, codes: np.ndarray) -> None:
+              rss: np.ndarray, codes: np.ndarray, scale: float = 1.0) -> None:
     """Write the fitted g = albedo * normal (3, M) of rows r0:r1 (pixels `sel`) into the maps:
-    unit normal, albedo |g|, residual RMS / albedo, and the number of samples used."""
+    unit normal, albedo |g|, residual RMS / albedo, and the number of samples used. `scale`
+    converts g (and sqrt(rss)) into intensity units, for a fit made in the files' codes."""
     rho = np.sqrt(np.einsum("ij,ij->j", g, g))
     ok = rho > 0
-    inv = np.where(ok, 1.0 / np.where(ok, rho, 1.0), 0.0).astype(np.float32)
-    used = popcount(codes) * ok
-    solution.normal[r0:r1].reshape(-1, 3)[sel] = (g * inv).T
+    inv = np.divide(np.float32(1.0), rho, out=np.zeros_like(rho), where=ok)
+    used = popcount(codes)
+    used *= ok
+    unit = g * inv
+    # cv2.merge interleaves the three rows into (M, 3) at memory speed; a transposed numpy
+    # assignment is seven times slower.
+    merged = cv2.merge([unit[0][:, None], unit[1][:, None], unit[2][:, None]])
+    solution.normal[r0:r1].reshape(-1, 3)[sel] = merged.reshape(-1, 3)
+    if scale != 1.0:
+        rho *= np.float32(scale)
     solution.albedo[r0:r1].reshape(-1)[sel] = rho
-    solution.residual[r0:r1].reshape(-1)[sel] = np.sqrt(rss / np.maximum(used, 1)) * inv
+    rms = rss / np.maximum(used, 1)
+    np.sqrt(rms, out=rms)
+    rms *= inv
+    solution.residual[r0:r1].reshape(-1)[sel] = rms
     solution.inliers[r0:r1].reshape(-1)[sel] = used
 
 
 def apply(matrix: np.ndarray, samples: np.ndarray) -> np.ndarray:
-    """matrix (J, K) @ samples (K, M) by einsum's own loops: for K <= 64 and huge M this is
-    several times faster than a threaded BLAS call, and it does not fight our tile threads."""
-    return np.einsum("jk,km->jm", matrix, samples)
+    """matrix (J, K) @ samples (K, M), float32, by BLAS: twice as fast as einsum's loops, and
+    solve_stack keeps BLAS to one thread per caller (its tile threads are the parallelism)."""
+    return np.matmul(matrix, samples)
 
 
 DEFAULT_ROBUST = RobustOptions()
@@ -126,40 +139,46 @@ class PatternSolver:
         return result
 
     def _fit(self, mats: tuple[np.ndarray, np.ndarray, np.ndarray], intensities: np.ndarray,
-             squares: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+             squares: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         pinv, gram, use = mats
         g = apply(pinv, intensities)
-        rss = apply(use, squares)[0] - np.einsum("jm,jm->m", g, apply(gram, g))
-        return g, np.maximum(rss, 0.0)
+        if squares is None:  # every sample used: the sum of squares in one pass
+            total = np.einsum("km,km->m", intensities, intensities)
+        else:
+            total = apply(use, squares)[0]
+        total -= np.einsum("jm,jm->m", g, apply(gram, g))
+        return g, np.maximum(total, 0.0, out=total)
 
     def solve(self, intensities: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """g (3, M) and the sum of squared residuals of the used samples (M,) for intensities
         (N, M) and valid-sample codes (M,); both zero where a pixel is unsolvable."""
         m = intensities.shape[1]
-        squares = intensities * intensities
-        g = np.zeros((3, m), np.float32)
-        rss = np.zeros(m, np.float32)
         full = (1 << self.n) - 1
         other = np.flatnonzero(codes != full)
-        if other.size < m:
-            mats = self.matrices(full)
-            if mats is not None:
-                g, rss = self._fit(mats, intensities, squares)
+        mats = self.matrices(full) if other.size < m else None
+        if mats is not None:
+            g, rss = self._fit(mats, intensities, None)
+        else:
+            g = np.zeros((3, m), np.float32)
+            rss = np.zeros(m, np.float32)
         if other.size == 0:
             return g, rss
+        squares = intensities[:, other]
+        squares *= squares
         other_codes = codes[other]
         order = np.argsort(other_codes, kind="stable")
         sorted_codes = other_codes[order]
         starts = np.concatenate(([0], np.flatnonzero(np.diff(sorted_codes)) + 1,
                                  [sorted_codes.size]))
         for s, e in zip(starts[:-1], starts[1:], strict=True):
-            idx = other[order[s:e]]
+            pos = order[s:e]
+            idx = other[pos]
             mats = self.matrices(int(sorted_codes[s]))
             if mats is None:
                 g[:, idx] = 0.0
                 rss[idx] = 0.0
                 continue
-            g[:, idx], rss[idx] = self._fit(mats, intensities[:, idx], squares[:, idx])
+            g[:, idx], rss[idx] = self._fit(mats, intensities[:, idx], squares[:, pos])
         return g, rss
 
 
@@ -221,15 +240,84 @@ def pack_codes(keep: np.ndarray, dtype: type[np.unsignedinteger]) -> np.ndarray:
 
 
 def shadow_codes(intensities: np.ndarray, codes: np.ndarray, fraction: float) -> np.ndarray:
-    """Clear the bit of every sample below `fraction` x the pixel's brightest sample."""
-    limit = intensities.max(axis=0)
-    limit *= np.float32(fraction)
+    """Clear the bit of every sample below `fraction` x the pixel's brightest sample.
+
+    Works on any numeric type (the solver passes the uint16 codes: a quarter of the memory
+    traffic of float32). Only pixels whose darkest sample is below the limit are examined
+    sample by sample; on a well-lit subject that is a small part of the image."""
+    limit = intensities.max(axis=0) * np.float32(fraction)
+    some = np.flatnonzero(intensities.min(axis=0) < limit)
+    if some.size == 0:
+        return codes
+    sub, sub_limit = intensities[:, some], limit[some]
     dtype = codes.dtype.type
-    dark = np.zeros_like(codes)
+    dark = np.zeros(some.size, codes.dtype)
     for k in range(intensities.shape[0]):
-        dark |= np.left_shift(np.less(intensities[k], limit).view(np.uint8), dtype(k),
+        dark |= np.left_shift(np.less(sub[k], sub_limit).view(np.uint8), dtype(k),
                               dtype=dtype)
-    return codes & ~dark
+    codes = codes.copy()
+    codes[some] &= ~dark
+    return codes
+
+
+def fit_samples(lum: np.ndarray, codes: np.ndarray, method: str, solver: PatternSolver,
+                robust: RobustOptions, shadow_fraction: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Fit pixels from their samples `lum` (N, M, linear uint16 codes) and valid-sample
+    `codes`: g, rss, the codes used and the factor that turns g into [0, 1] intensity units.
+    `ls` fits the codes themselves (the albedo is scaled afterwards; the residual relative to
+    the albedo does not depend on the scale); `robust`'s tolerances are in [0, 1] units."""
+    if shadow_fraction > 0:
+        codes = shadow_codes(lum, codes, shadow_fraction)
+    if method == "robust":
+        intensities = lum.astype(np.float32)
+        intensities *= np.float32(1.0 / FULL_SCALE)
+        g, rss, codes = robust_trim(intensities, codes, solver, robust)
+        return g, rss, codes, 1.0
+    g, rss = solver.solve(lum.astype(np.float32), codes)
+    return g, rss, codes, 1.0 / FULL_SCALE
+
+
+def solver_for(lights: np.ndarray, method: str, robust: RobustOptions) -> PatternSolver:
+    """The pattern solver `method` uses (robust keeps at least robust.min_inliers)."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    return PatternSolver(lights, robust.min_inliers if method == "robust" else 3)
+
+
+def sampled_albedo(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str = "ls",
+                   robust: RobustOptions = DEFAULT_ROBUST, shadow_fraction: float = 0.05,
+                   step: int = 4) -> np.ndarray:
+    """Albedo of the masked pixels of the grid [::step, ::step], fitted as solve_stack fits
+    them: what albedo.png's scale is taken from, known before the full solve so that
+    albedo.png can stream like the other maps (a 1/16 sample costs 1/16 of the solve)."""
+    solver = solver_for(lights, method, robust)
+    n = stack.count
+    full = stack.flags.dtype.type((1 << n) - 1)
+    lums, codes = [], []
+    for index in range(stack.band_count):
+        r0, r1 = stack.rows(index)
+        first = -(-r0 // step) * step
+        inside = mask[first:r1:step, ::step]
+        if first >= r1 or not inside.any():
+            continue
+        lum = stack.band(index)[:, first - r0:r1 - r0:step, ::step]
+        lums.append(lum.reshape(n, -1)[:, inside.ravel()])
+        codes.append(~stack.flags[first:r1:step, ::step][inside] & full)
+    if not lums:
+        return np.zeros(0, np.float32)
+    lum, code = np.concatenate(lums, axis=1), np.concatenate(codes)
+    albedo = np.empty(code.size, np.float32)
+    chunk = 1 << 16
+    with threadpool_limits(limits=1, user_api="blas"):
+        for c0 in range(0, code.size, chunk):
+            part = np.ascontiguousarray(lum[:, c0:c0 + chunk])  # reductions over axis 0
+            g, _, _, scale = fit_samples(part, code[c0:c0 + chunk], method, solver, robust,
+                                         shadow_fraction)
+            rho = np.sqrt(np.einsum("ij,ij->j", g, g))
+            rho *= np.float32(scale)
+            albedo[c0:c0 + chunk] = rho
+    return albedo
 
 
 def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str = "ls",
@@ -242,10 +330,8 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
     band by band on `workers` threads; `release` frees each stack band once solved. `out`
     (from empty_solution) receives the maps; `on_band(index)` is called as each band's rows
     are final (stream.py's RowWatermark.done, so writers can stream them)."""
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    solver = solver_for(lights, method, robust)
     n = stack.count
-    solver = PatternSolver(lights, robust.min_inliers if method == "robust" else 3)
     solution = out if out is not None else empty_solution(stack.shape)
     if solution.albedo.shape != stack.shape:
         raise ValueError(f"out maps are {solution.albedo.shape}, the stack is {stack.shape}")
@@ -262,16 +348,10 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
         sel = slice(None) if inside.all() else np.flatnonzero(inside)
         lum = stack.band(index).reshape(n, -1)[:, sel]
         if lum.size:
-            intensities = lum.astype(np.float32)
-            intensities *= np.float32(1.0 / FULL_SCALE)
             codes = ~stack.flags[r0:r1].ravel()[sel] & full
-            if shadow_fraction > 0:
-                codes = shadow_codes(intensities, codes, shadow_fraction)
-            if method == "robust":
-                g, rss, codes = robust_trim(intensities, codes, solver, robust)
-            else:
-                g, rss = solver.solve(intensities, codes)
-            store_fit(solution, r0, r1, sel, g, rss, codes)
+            g, rss, codes, scale = fit_samples(lum, codes, method, solver, robust,
+                                               shadow_fraction)
+            store_fit(solution, r0, r1, sel, g, rss, codes, scale)
         if release:
             stack.release(index)
         if on_band is not None:
@@ -281,5 +361,8 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
             if progress is not None:
                 progress(done[0] / count, f"solved rows {r0}-{r1}")
 
-    run_parallel(job, count, workers)
+    # BLAS would otherwise wake its own threads for every tile's product, and they spin
+    # against the tile threads: on 2 cores the ls solve took 2.7 times as long.
+    with threadpool_limits(limits=1, user_api="blas"):
+        run_parallel(job, count, workers)
     return solution

@@ -44,7 +44,8 @@ class Thresholds:
 class Stack:
     """Decoded input: luminance as row bands (band, N, rows, W) uint16 linear in one anonymous
     memory map; flags (H, W), bit k = sample k invalid; colour (h, w, 3) uint16 linear BGR
-    mean over the images (half size)."""
+    mean over the images (half size); peak, where the loader kept it, the per-pixel maximum
+    luminance (what the automatic mask thresholds)."""
 
     data: np.ndarray
     flags: np.ndarray
@@ -52,6 +53,7 @@ class Stack:
     paths: list[Path]
     buffer: mmap.mmap | None = None
     released: set[int] = field(default_factory=set)
+    peak: np.ndarray | None = None  # (H, W) brightest sample, kept while decoding
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -151,6 +153,8 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
     ready = threading.Event()
     dark_code = int(round(thresholds.dark * FULL_SCALE))
     done = [0]
+    own = threading.local()
+    peaks: list[np.ndarray] = []
     st: dict = {}  # what image 0 (and the ambient frame) set up for the others
 
     def setup(first: Decoded) -> None:
@@ -171,6 +175,10 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
         amb = st.get("amb_grey")
         grey = decoded.grey
         dark = None if amb is None and decoded.is_srgb else np.empty(grey.shape, np.uint8)
+        if not hasattr(own, "peak"):  # one running maximum per worker: no lock per band
+            own.peak = np.zeros(grey.shape, np.uint16)
+            with lock:
+                peaks.append(own.peak)
         for i in range(data.shape[0]):
             r0 = i * rows
             dst = data[i, k, :min(rows, grey.shape[0] - r0)]
@@ -181,6 +189,8 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
                 dst[...] = src
             if amb is not None:
                 cv2.subtract(dst, amb[r0:r0 + dst.shape[0]], dst=dst)
+            top = own.peak[r0:r0 + dst.shape[0]]
+            cv2.max(top, dst, dst=top)
             if dark is not None:
                 cv2.compare(dst, dark_code, cv2.CMP_LT, dst=dark[r0:r0 + dst.shape[0]])
         bad = _invalid(decoded, thresholds.saturated, None if dark is not None else dark_code)
@@ -191,8 +201,8 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
                 cv2.bitwise_or(flags, 1 << k, dst=flags, mask=bad)
             else:
                 np.bitwise_or(flags, flags.dtype.type(1 << k), out=flags, where=bad != 0)
-            if decoded.is_srgb:
-                cv2.add(code_sum, decoded.colour, dst=code_sum, dtype=cv2.CV_16U)
+            if decoded.is_srgb:  # numpy's mixed-type add: a quarter of cv2.add's CPU here
+                np.add(code_sum, decoded.colour, out=code_sum)
             else:
                 cv2.addWeighted(code_sum, 1.0, decoded.colour, 1.0 / n, 0.0, dst=code_sum,
                                 dtype=cv2.CV_16U)
@@ -221,7 +231,10 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
     first, data, flags, buffer = st["first"], st["data"], st["flags"], st["buffer"]
     code_sum, amb_colour = st["code_sum"], st.get("amb_colour")
     colour = _linear_mean(code_sum, n, first.is_srgb, amb_colour)
-    return Stack(data=data, flags=flags, colour=colour, paths=paths, buffer=buffer)
+    peak = peaks[0]
+    for other in peaks[1:]:
+        cv2.max(peak, other, dst=peak)
+    return Stack(data=data, flags=flags, colour=colour, paths=paths, buffer=buffer, peak=peak)
 
 
 def _invalid(decoded: Decoded, saturated: float, dark_code: int | None) -> np.ndarray:

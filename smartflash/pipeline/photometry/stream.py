@@ -12,6 +12,7 @@ is left behind. The last rows are handed out only after `seal()`: the caller's f
 
 from __future__ import annotations
 
+import heapq
 import threading
 
 
@@ -31,6 +32,7 @@ class RowWatermark:
         self._aborted = False
         self._sealed = False
         self._cond = threading.Condition()
+        self._targets: list[int] = []  # rows each waiting writer waits for (a heap)
 
     @property
     def rows(self) -> int:
@@ -46,7 +48,9 @@ class RowWatermark:
                 self._done.discard(self._next)
                 self._next += 1
                 advanced = True
-            if advanced:
+            # Wake the writers only once the first of them can go on: with a dozen writer
+            # threads and hundreds of bands, waking all on every band cost more than it did.
+            if advanced and self._targets and self.rows >= self._targets[0]:
                 self._cond.notify_all()
 
     def seal(self) -> None:
@@ -68,4 +72,9 @@ class RowWatermark:
             while self.rows < rows or (rows == self.height and not self._sealed):
                 if self._aborted:
                     raise StreamAborted("solve stopped before these rows were solved")
-                self._cond.wait()
+                heapq.heappush(self._targets, rows)
+                try:
+                    self._cond.wait()
+                finally:
+                    self._targets.remove(rows)
+                    heapq.heapify(self._targets)
