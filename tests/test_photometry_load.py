@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from smartflash.pipeline.photometry import load
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.load import (
     LUMA_BGR,
@@ -133,3 +134,65 @@ def test_read_mask_rescales_for_previews(tmp_path):
     cv2.imwrite(str(tmp_path / "mask.png"), full)
     small = read_mask(tmp_path / "mask.png", (16, 24))
     assert small.shape == (16, 24) and small[8, 12] and not small[0, 0]
+
+
+def _jpeg(tmp_path, image, sampling=None, name="c.jpg"):
+    params = [cv2.IMWRITE_JPEG_QUALITY, 92]
+    if sampling is not None:
+        params += [cv2.IMWRITE_JPEG_SAMPLING_FACTOR, sampling]
+    assert cv2.imwrite(str(tmp_path / name), image, params)
+    return tmp_path / name
+
+
+def _opencv_decode(path, monkeypatch):
+    with monkeypatch.context() as patch:
+        patch.setattr(load, "turbo_decoder", lambda: None)
+        return decode_image(path)
+
+
+@pytest.mark.skipif(load.turbo_decoder() is None, reason="libturbojpeg not installed")
+@pytest.mark.parametrize("sampling", [cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420,
+                                      cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
+                                      cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444,
+                                      cv2.IMWRITE_JPEG_SAMPLING_FACTOR_411])
+@pytest.mark.parametrize("size,worst,mean", [((96, 64), 6, 1.0), ((101, 67), 60, 6.0)])
+def test_planar_jpeg_decode_matches_opencv(tmp_path, monkeypatch, sampling, size, worst, mean):
+    """TurboJPEG's planes give OpenCV's luma exactly and a half-size colour as close to the
+    full colour decode reduced by area as OpenCV's own reduced decode is, for every chroma
+    subsampling (odd sizes: the last half pixel covers one pixel, hence the looser bound)."""
+    w, h = size
+    rng = np.random.default_rng(3)
+    image = cv2.GaussianBlur(rng.integers(0, 256, (h, w, 3)).astype(np.uint8), (0, 0), 6)
+    image = cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX)
+    path = _jpeg(tmp_path, image, sampling)
+    planar, fallback = decode_image(path), _opencv_decode(path, monkeypatch)
+    assert planar.grey.shape == (h, w) and planar.colour.shape == fallback.colour.shape
+    assert np.array_equal(planar.grey, fallback.grey)
+    full = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    reference = cv2.resize(full, planar.colour.shape[1::-1], interpolation=cv2.INTER_AREA)
+    error = np.abs(planar.colour.astype(int) - reference)
+    assert error.max() <= worst and error.mean() < mean
+
+
+@pytest.mark.skipif(load.turbo_decoder() is None, reason="libturbojpeg not installed")
+def test_planar_decode_of_grey_jpeg_and_corrupt_file(tmp_path, monkeypatch):
+    grey = np.tile(np.arange(0, 250, 5, dtype=np.uint8), (40, 1))
+    decoded = decode_image(_jpeg(tmp_path, grey, name="g.jpg"))
+    assert decoded.colour.shape == (20, 25, 3)
+    assert np.array_equal(decoded.grey, _opencv_decode(tmp_path / "g.jpg", monkeypatch).grey)
+    data = bytearray((_jpeg(tmp_path, np.full((64, 64, 3), 90, np.uint8))).read_bytes())
+    data[200:600] = bytes(400)  # entropy-coded data destroyed, end marker kept
+    (tmp_path / "bad.jpg").write_bytes(bytes(data))
+    try:
+        result = decode_image(tmp_path / "bad.jpg")
+    except SolveInputError as err:
+        assert "bad.jpg" in str(err)
+    else:  # libjpeg may decode garbage without an error; it must still be a whole image
+        assert result.grey.shape == (64, 64)
+
+
+def test_without_turbojpeg_opencv_decodes(tmp_path, monkeypatch):
+    image = np.full((48, 64, 3), (40, 120, 200), np.uint8)
+    decoded = _opencv_decode(_jpeg(tmp_path, image), monkeypatch)
+    assert decoded.grey.shape == (48, 64) and decoded.colour.shape == (24, 32, 3)
+    assert np.allclose(decoded.colour[12, 16], (40, 120, 200), atol=3)

@@ -11,6 +11,7 @@ import json
 import os
 import tempfile
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -56,16 +57,34 @@ class EarlyWriteback:
             self.done = position
 
 
-def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
-                      mode: int = 0o644, sync_folder: bool = True) -> Path:
-    """Write `path` atomically with permissions `mode`; `writer` gets the open temp file.
+@dataclass(frozen=True)
+class Staged:
+    """A complete, synced temporary file next to `target`, waiting for commit()."""
+
+    temp: Path
+    target: Path
+
+    def commit(self, sync_folder: bool = True) -> Path:
+        """Rename onto the target (and make the rename durable unless `sync_folder` is
+        False: for a caller that commits several files and syncs the folder once)."""
+        os.replace(self.temp, self.target)
+        if sync_folder:
+            fsync_folder(self.target.parent)
+        return self.target
+
+    def discard(self) -> None:
+        self.temp.unlink(missing_ok=True)
+
+
+def stage_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
+               mode: int = 0o644) -> Staged:
+    """Write and fsync a temporary file next to `path` with permissions `mode` (`writer` gets
+    the open file); renaming it into place is left to Staged.commit(). A caller writing many
+    large files at once renames them together after the last fsync: a rename waits for the
+    journal while other files' fsyncs run (14-120 ms each, measured at 18 MP).
 
     On FAT (the Pi's boot partition, USB sticks) every file has the mode the mount options
-    give and chmod fails with EPERM: the file then keeps that mode. `sync_folder=False` skips
-    the folder fsync that makes the rename itself durable: after a power cut the reader then
-    sees the old or the new file, both complete; for a caller that rewrites the same file often
-    and syncs the folder at the end.
-    """
+    give and chmod fails with EPERM: the file then keeps that mode."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
@@ -76,13 +95,22 @@ def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO],
             writer(handle)
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(tmp_name, target)
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
         raise
-    if sync_folder:
-        fsync_folder(target.parent)
-    return target
+    return Staged(Path(tmp_name), target)
+
+
+def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
+                      mode: int = 0o644, sync_folder: bool = True) -> Path:
+    """Write `path` atomically with permissions `mode`; `writer` gets the open temp file.
+
+    A reader (or a power cut) sees the old file or the complete new one (stage_with, then
+    the rename). `sync_folder=False` skips the folder fsync that makes the rename itself
+    durable: after a power cut the reader then sees the old or the new file, both complete;
+    for a caller that rewrites the same file often and syncs the folder at the end.
+    """
+    return stage_with(path, writer, mode).commit(sync_folder)
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, mode: int = 0o644) -> Path:

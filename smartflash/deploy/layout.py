@@ -11,8 +11,9 @@ from pathlib import Path, PurePosixPath
 SERVICE_USER = "smartflash"
 # gpio: /dev/gpiochip* and /dev/gpiomem; i2c: /dev/i2c-*; plugdev: the camera's USB device.
 SERVICE_GROUPS = ("gpio", "i2c", "plugdev")
-# Raspberry Pi OS packages: the venv module, lgpio (no aarch64 wheel on PyPI), i2cdetect.
-APT_PACKAGES = ("python3-venv", "python3-lgpio", "i2c-tools")
+# Raspberry Pi OS packages: the venv module, lgpio (no aarch64 wheel on PyPI), i2cdetect, and
+# libturbojpeg (the solver decodes JPEGs to planes with it: half the time of OpenCV's decode).
+APT_PACKAGES = ("python3-venv", "python3-lgpio", "i2c-tools", "libturbojpeg0")
 
 PREFIX = PurePosixPath("/opt/smartflash")
 VENV = PREFIX / "venv"

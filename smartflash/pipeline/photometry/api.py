@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from smartflash.core.atomic import atomic_write_json
+from smartflash.core.atomic import atomic_write_json, fsync_folder
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import load_rig
 from smartflash.pipeline.photometry import export
@@ -44,7 +44,7 @@ from smartflash.pipeline.photometry.solve import (
     RobustOptions,
     Solution,
     empty_solution,
-    sampled_albedo,
+    grid_albedo,
     solve_stack,
 )
 from smartflash.pipeline.photometry.stack import Thresholds, load_stack
@@ -151,9 +151,14 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                        _stage(progress, 0.0, 0.45), cancel)
     timings["decode_s"] = time.perf_counter() - t0
     mask_file = Path(mask) if mask is not None else inputs.mask_file
-    solve_mask = (read_mask(mask_file, stack.shape) if mask_file is not None
-                  else auto_mask(stack, auto_mask_mode))
-    stack.peak = None  # only the mask needed it
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        # albedo.png's white level (streamed solves) is fitted while the mask is made.
+        grid = pool.submit(grid_albedo, stack, unit, method, robust) if method != "near" \
+            else None
+        solve_mask = (read_mask(mask_file, stack.shape) if mask_file is not None
+                      else auto_mask(stack, auto_mask_mode))
+        stack.peak = None  # only the mask needed it
+        white = export.albedo_scale(grid.result()[solve_mask[::4, ::4]]) if grid else None
     t1 = time.perf_counter()
     near_info: dict[str, Any] | None = None
     log_depth = None
@@ -175,7 +180,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                      "history": result.history}
         del result  # it holds the maps: let them go once written
     else:
-        solution, files = _solve_streamed(out, stack, unit, solve_mask, method, robust,
+        solution, files = _solve_streamed(out, stack, unit, solve_mask, white, method, robust,
                                           _stage(progress, 0.45, 0.8), cancel, inputs.images)
     timings["solve_s"] = time.perf_counter() - t1
     colour = stack.colour
@@ -242,32 +247,33 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                        timings=timings, meta=meta)
 
 
-def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, method: str,
-                    robust: RobustOptions, progress, cancel: CancelFlag | None, images
-                    ) -> tuple[Solution, dict[str, Path]]:
+def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, white: float,
+                    method: str, robust: RobustOptions, progress, cancel: CancelFlag | None,
+                    images) -> tuple[Solution, dict[str, Path]]:
     """solve_stack with the maps streamed into their files as their rows are solved
     (stream.py), so the writes overlap the solve; albedo.png streams too, its white level
-    taken beforehand from a 1/16 sample fitted the same way (sampled_albedo), and lights.lp is
-    written and synced at once, while the disk is idle (once the maps' fsyncs run, even a
-    small file's open and close wait for the journal: 0.4 s at 18 MP). The streamed
-    files are renamed into place only once the whole solve stands; a failure or a cancel
-    leaves none of them behind."""
+    `white` taken beforehand from a 1/16 sample fitted the same way (grid_albedo). Each file
+    is written and synced under a temporary name; all are renamed into place together once
+    the whole solve stands and every file is synced (a rename waits for the journal while
+    other files' fsyncs run: up to 0.12 s each at 18 MP). A failure or a cancel leaves none of
+    them behind."""
     solution = empty_solution(stack.shape)
     rows = RowWatermark(stack.band_rows, stack.shape[0])
-    white = export.albedo_scale(sampled_albedo(stack, unit, mask, method, robust))
-    jobs = {"normal": lambda: export.write_npy(out / "normal.npy", solution.normal, rows.wait),
+    jobs = {"normal": lambda: export.write_npy(out / "normal.npy", solution.normal, rows.wait,
+                                               stage=True),
             "normal_png": lambda: export.write_normal_png(out / "normal.png", solution.normal,
-                                                          solution.inliers, rows.wait),
-            "albedo": lambda: export.write_npy(out / "albedo.npy", solution.albedo, rows.wait),
+                                                          solution.inliers, rows.wait,
+                                                          stage=True),
+            "albedo": lambda: export.write_npy(out / "albedo.npy", solution.albedo, rows.wait,
+                                               stage=True),
             "residual": lambda: export.write_npy(out / "residual.npy", solution.residual,
-                                                 rows.wait),
+                                                 rows.wait, stage=True),
             "inliers": lambda: export.write_npy(out / "inliers.npy", solution.inliers,
-                                                rows.wait),
+                                                rows.wait, stage=True),
             "albedo_png": lambda: export.write_albedo_png(out / "albedo.png", solution.albedo,
                                                           stack.colour, mask, rows.wait,
-                                                          white),
-            "lp": lambda: export.write_lp(out / "lights.lp", images, unit,
-                                          lambda: rows.wait(stack.shape[0]))}
+                                                          white, stage=True),
+            "lp": lambda: export.write_lp(out / "lights.lp", images, unit, stage=True)}
     with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
         futures = {name: pool.submit(job) for name, job in jobs.items()}
         try:
@@ -276,11 +282,16 @@ def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, method
             if cancel is not None and cancel.is_set():
                 raise SolveCancelled("solve cancelled")
             rows.seal()
-            files = {name: future.result() for name, future in futures.items()}
+            staged = {name: future.result() for name, future in futures.items()}
         except BaseException:
             rows.abort()
             wait(futures.values())
+            for future in futures.values():
+                if not future.cancelled() and future.exception() is None:
+                    future.result().discard()
             raise
+    files = {name: item.commit(sync_folder=False) for name, item in staged.items()}
+    fsync_folder(out)
     return solution, files
 
 

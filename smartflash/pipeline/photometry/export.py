@@ -19,7 +19,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from smartflash.core.atomic import EarlyWriteback, atomic_write_bytes, atomic_write_with
+from smartflash.core.atomic import (
+    EarlyWriteback,
+    Staged,
+    atomic_write_with,
+    stage_with,
+)
 from smartflash.pipeline.photometry.load import LUMA_BGR
 from smartflash.pipeline.photometry.png import write_png_bands
 
@@ -30,11 +35,18 @@ STREAM_ROWS = 128  # rows per write when streaming a map that is still being sol
 Ready = Callable[[int], None]  # ready(r1) blocks until rows 0:r1 may be read
 
 
-def write_npy(path: Path, array: np.ndarray, ready: Ready | None = None) -> Path:
+def _save(path: Path, writer: Callable, stage: bool) -> Path | Staged:
+    """atomic_write_with, or with `stage` only stage_with (the caller commits)."""
+    return stage_with(path, writer) if stage else atomic_write_with(path, writer)
+
+
+def write_npy(path: Path, array: np.ndarray, ready: Ready | None = None,
+              stage: bool = False) -> Path | Staged:
     """`array` as .npy (the bytes np.save writes); with `ready`, rows are written as they become
-    ready (stream.py), so the file grows while later rows are still being solved."""
+    ready (stream.py), so the file grows while later rows are still being solved. With
+    `stage`, the synced file is left to the caller to commit (atomic.Staged)."""
     if ready is None or array.ndim == 0:
-        return atomic_write_with(path, lambda handle: np.save(handle, array, allow_pickle=False))
+        return _save(path, lambda handle: np.save(handle, array, allow_pickle=False), stage)
     if not array.flags.c_contiguous:
         raise ValueError(f"{path}: streaming needs a C-contiguous array")
 
@@ -48,7 +60,7 @@ def write_npy(path: Path, array: np.ndarray, ready: Ready | None = None) -> Path
             handle.write(memoryview(array[r0:r1]).cast("B"))
             writeback()
 
-    return atomic_write_with(path, writer)
+    return _save(path, writer, stage)
 
 
 def encode_normal_band(normal: np.ndarray, inliers: np.ndarray) -> np.ndarray:
@@ -66,7 +78,7 @@ def _png_level(shape: tuple[int, ...]) -> int:
 
 
 def write_normal_png(path: Path, normal: np.ndarray, inliers: np.ndarray,
-                     ready: Ready | None = None) -> Path:
+                     ready: Ready | None = None, stage: bool = False) -> Path | Staged:
     """normal.png, encoded band by band while it is written; pixels with fewer than 3 inliers
     are unsolved (black). With `ready`, each band waits until its rows are solved."""
     level = _png_level(normal.shape)
@@ -76,8 +88,8 @@ def write_normal_png(path: Path, normal: np.ndarray, inliers: np.ndarray,
             ready(r1)
         return encode_normal_band(normal[r0:r1], inliers[r0:r1])
 
-    return atomic_write_with(path, lambda handle: write_png_bands(
-        handle, normal.shape, np.uint16, band, level))
+    return _save(path, lambda handle: write_png_bands(handle, normal.shape, np.uint16, band,
+                                                      level), stage)
 
 
 SRGB_TOE = 0.0031308 ** (1 / 2.4)  # the sRGB curve's linear toe ends here in x^(1/2.4)
@@ -130,7 +142,8 @@ def albedo_srgb_band(albedo: np.ndarray, colour: np.ndarray, r0: int, full_heigh
 
 
 def write_albedo_png(path: Path, albedo: np.ndarray, colour: np.ndarray, mask: np.ndarray,
-                     ready: Ready | None = None, scale: float | None = None) -> Path:
+                     ready: Ready | None = None, scale: float | None = None,
+                     stage: bool = False) -> Path | Staged:
     """albedo.png, 8-bit sRGB colour scaled so `scale` (default: albedo_scale of every 4th
     pixel of every 4th row in the mask) is white. With `ready` (and a `scale` known in
     advance), each band waits until its rows are solved."""
@@ -144,8 +157,8 @@ def write_albedo_png(path: Path, albedo: np.ndarray, colour: np.ndarray, mask: n
             ready(r1)
         return albedo_srgb_band(albedo[r0:r1], colour, r0, albedo.shape[0], scale)
 
-    return atomic_write_with(path, lambda handle: write_png_bands(
-        handle, shape, np.uint8, band, level))
+    return _save(path, lambda handle: write_png_bands(handle, shape, np.uint8, band, level),
+                 stage)
 
 
 def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, mask: np.ndarray) -> Path:
@@ -182,22 +195,11 @@ def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, mask: np.ndar
 
 
 def write_lp(path: Path, images: Sequence[Path], lights: np.ndarray,
-             ready: Callable[[], None] | None = None) -> Path:
-    """RTI light-position file; image names relative to the .lp file's folder. With `ready`,
-    the file is written and synced at once but renamed into place only once `ready()`
-    returns (it raises to leave nothing behind)."""
+             stage: bool = False) -> Path | Staged:
+    """RTI light-position file; image names relative to the .lp file's folder."""
     lines = [str(len(images))]
     for image, light in zip(images, lights, strict=True):
         name = Path(os.path.relpath(Path(image).resolve(), Path(path).resolve().parent))
         lines.append(f"{name.as_posix()} {light[0]:.6f} {light[1]:.6f} {light[2]:.6f}")
     data = ("\n".join(lines) + "\n").encode("utf-8")
-    if ready is None:
-        return atomic_write_bytes(path, data)
-
-    def writer(handle) -> None:
-        handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-        ready()
-
-    return atomic_write_with(path, writer)
+    return _save(path, lambda handle: handle.write(data), stage)

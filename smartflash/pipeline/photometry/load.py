@@ -10,17 +10,22 @@ The channel the normals are solved from is the image's luma Y' = 0.299 R' + 0.58
 proportional to the shading: above the curve's linear toe f(x) = 1.055 x^(1/2.4) - 0.055, and
 with weights summing to 1, sum_c w_c f(rho_c s) = f(s A) with A = (sum_c w_c rho_c^(1/2.4))^2.4,
 so f^-1 of the luma is s x A, a per-pixel constant times the shading, which is all photometric
-stereo needs. For JPEG it is also what the file stores (its Y channel), so libjpeg decodes it
-without colour conversion or chroma upsampling: about half the cost of a colour decode. Linear
-files use the same weights on linear values. The colour (for the albedo's colour and per-channel
-saturation) is decoded at half size, where JPEG's DCT scaling makes it cheap and where the
-camera's 4:2:x chroma resolution lies anyway. Reduced previews (1/2, 1/4, 1/8) decode colour
-once with the same scaling (IMREAD_REDUCED_COLOR_*: entropy decoding, the bulk of a scaled
-decode, is then done once) and take the luma from it.
+stereo needs. For JPEG it is also what the file stores (its Y channel). Linear files use the
+same weights on linear values. The colour (for the albedo's colour and per-channel saturation)
+is kept at half size, where the camera's 4:2:x chroma resolution lies anyway.
+
+A full-size JPEG is decoded once into its planes by libjpeg-turbo's own API (TurboJPEG, via
+PyTurboJPEG, where the system has libturbojpeg): Y at full size and the chroma planes as stored,
+with no colour conversion or upsampling; the half-size colour is converted from Y reduced to the
+chroma's size. That is one entropy decode, the bulk of any decode: 82 ms for an 18 MP file
+against 160 ms for OpenCV's grey decode plus half-size colour decode, the fallback where
+TurboJPEG is missing. Reduced previews (1/2, 1/4, 1/8) decode colour once with libjpeg's DCT
+scaling (IMREAD_REDUCED_COLOR_*) and take the luma from it.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +33,11 @@ import cv2
 import numpy as np
 
 from smartflash.pipeline.photometry.errors import SolveInputError
+
+try:
+    from turbojpeg import TurboJPEG
+except ImportError:  # a desktop without PyTurboJPEG: OpenCV decodes
+    TurboJPEG = None
 
 FULL_SCALE = 65535
 RAW_SUFFIXES = frozenset({".cr2", ".cr3", ".dng", ".nef", ".arw", ".orf", ".rw2", ".raf"})
@@ -137,6 +147,46 @@ def _from_full(path: Path, bgr: np.ndarray, scale: int) -> Decoded:
     return Decoded(path, grey, colour, is_srgb=bgr.dtype == np.uint8)
 
 
+@functools.cache
+def turbo_decoder() -> TurboJPEG | None:
+    """The system's libjpeg-turbo (libturbojpeg), or None where it is missing."""
+    if TurboJPEG is None:
+        return None
+    try:
+        return TurboJPEG()
+    except (OSError, RuntimeError):  # library not found, or not one PyTurboJPEG supports
+        return None
+
+
+def _from_planes(path: Path, planes: list[np.ndarray], shape: tuple[int, int]) -> Decoded:
+    """Luma and half-size BGR colour from a JPEG's Y (and Cb, Cr) planes, any subsampling.
+    OpenCV's YCrCb is JPEG's (JFIF, full-range BT.601)."""
+    h, w = shape
+    grey = planes[0][:h, :w]
+    half = (max(1, -(-w // 2)), max(1, -(-h // 2)))
+    y = cv2.resize(grey, half, interpolation=cv2.INTER_AREA)
+    if len(planes) == 1:
+        return Decoded(path, grey, cv2.cvtColor(y, cv2.COLOR_GRAY2BGR), is_srgb=True)
+    chroma = [p if p.shape[::-1] == half else cv2.resize(p, half, interpolation=cv2.INTER_AREA)
+              for p in planes[1:]]
+    colour = cv2.cvtColor(cv2.merge([y, chroma[1], chroma[0]]), cv2.COLOR_YCrCb2BGR)
+    return Decoded(path, grey, colour, is_srgb=True)
+
+
+def _decode_jpeg_planes(path: Path, data: np.ndarray) -> Decoded | None:
+    """The full-size decode by TurboJPEG's planes, or None (no TurboJPEG, or a file it does not
+    decode to planes, e.g. CMYK: OpenCV then decodes it or reports it)."""
+    turbo = turbo_decoder()
+    if turbo is None:
+        return None
+    try:
+        width, height, _, _ = turbo.decode_header(data)
+        planes = turbo.decode_to_yuv_planes(data)
+    except (OSError, ValueError):  # its own errors, and sizes from a broken header
+        return None
+    return _from_planes(path, planes, (height, width))
+
+
 def decode_image(path: str | Path, scale: int = 1) -> Decoded:
     """Decode `path` at 1/`scale` size (scale in 1, 2, 4, 8)."""
     path = Path(path)
@@ -158,6 +208,9 @@ def decode_image(path: str | Path, scale: int = 1) -> Decoded:
             if colour is None or colour.size == 0:
                 raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
             return _from_full(path, colour, 1)
+        planar = _decode_jpeg_planes(path, data)
+        if planar is not None:
+            return planar
         grey = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
         colour = cv2.imdecode(data, cv2.IMREAD_REDUCED_COLOR_2)
         if grey is None or colour is None or grey.size == 0:

@@ -285,38 +285,32 @@ def solver_for(lights: np.ndarray, method: str, robust: RobustOptions) -> Patter
     return PatternSolver(lights, robust.min_inliers if method == "robust" else 3)
 
 
-def sampled_albedo(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str = "ls",
-                   robust: RobustOptions = DEFAULT_ROBUST, shadow_fraction: float = 0.05,
-                   step: int = 4) -> np.ndarray:
-    """Albedo of the masked pixels of the grid [::step, ::step], fitted as solve_stack fits
-    them: what albedo.png's scale is taken from, known before the full solve so that
-    albedo.png can stream like the other maps (a 1/16 sample costs 1/16 of the solve)."""
+def grid_albedo(stack: Stack, lights: np.ndarray, method: str = "ls",
+                robust: RobustOptions = DEFAULT_ROBUST, shadow_fraction: float = 0.05,
+                step: int = 4) -> np.ndarray:
+    """Albedo of every pixel of the grid [::step, ::step], fitted as solve_stack fits it: what
+    albedo.png's white level is taken from, known before the full solve so that albedo.png
+    can stream like the other maps (1/16 of the pixels, 1/16 of the solve). Needs no mask, so
+    it can run while the mask is being made."""
     solver = solver_for(lights, method, robust)
     n = stack.count
     full = stack.flags.dtype.type((1 << n) - 1)
-    lums, codes = [], []
-    for index in range(stack.band_count):
-        r0, r1 = stack.rows(index)
-        first = -(-r0 // step) * step
-        inside = mask[first:r1:step, ::step]
-        if first >= r1 or not inside.any():
-            continue
-        lum = stack.band(index)[:, first - r0:r1 - r0:step, ::step]
-        lums.append(lum.reshape(n, -1)[:, inside.ravel()])
-        codes.append(~stack.flags[first:r1:step, ::step][inside] & full)
-    if not lums:
-        return np.zeros(0, np.float32)
-    lum, code = np.concatenate(lums, axis=1), np.concatenate(codes)
-    albedo = np.empty(code.size, np.float32)
-    chunk = 1 << 16
+    h, w = stack.shape
+    albedo = np.zeros((-(-h // step), -(-w // step)), np.float32)
     with threadpool_limits(limits=1, user_api="blas"):
-        for c0 in range(0, code.size, chunk):
-            part = np.ascontiguousarray(lum[:, c0:c0 + chunk])  # reductions over axis 0
-            g, _, _, scale = fit_samples(part, code[c0:c0 + chunk], method, solver, robust,
-                                         shadow_fraction)
+        for index in range(stack.band_count):
+            r0, r1 = stack.rows(index)
+            first = -(-r0 // step) * step
+            if first >= r1:
+                continue
+            lum = stack.band(index)[:, first - r0:r1 - r0:step, ::step].reshape(n, -1)
+            codes = ~stack.flags[first:r1:step, ::step].ravel() & full
+            g, _, _, scale = fit_samples(np.ascontiguousarray(lum), codes, method, solver,
+                                         robust, shadow_fraction)
             rho = np.sqrt(np.einsum("ij,ij->j", g, g))
             rho *= np.float32(scale)
-            albedo[c0:c0 + chunk] = rho
+            g0 = first // step
+            albedo[g0:g0 + -(-(r1 - first) // step)] = rho.reshape(-1, albedo.shape[1])
     return albedo
 
 
