@@ -110,12 +110,15 @@ class Camera:
 
     def rays(self, r0: int, r1: int, width: int) -> np.ndarray:
         """(3, M) rays m = (x, y, 1) (camera frame) of the pixels of rows r0:r1."""
+        if not np.any(self.dist):  # x depends on the column only, y on the row only
+            rays = np.ones((3, r1 - r0, width), np.float32)
+            rays[0] = ((np.arange(width) - self.K[0, 2]) / self.K[0, 0]).astype(np.float32)
+            rays[1] = ((np.arange(r0, r1) - self.K[1, 2]) / self.K[1, 1]).astype(
+                np.float32)[:, None]
+            return rays.reshape(3, -1)
         v, u = np.mgrid[r0:r1, 0:width].astype(np.float64)
         pts = np.stack([u.ravel(), v.ravel()], axis=1)
-        if np.any(self.dist):
-            xy = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.K, self.dist).reshape(-1, 2)
-        else:
-            xy = (pts - self.K[:2, 2]) / np.diag(self.K)[:2]
+        xy = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.K, self.dist).reshape(-1, 2)
         return np.vstack([xy.T, np.ones(len(xy))]).astype(np.float32)
 
 
@@ -137,18 +140,18 @@ def light_vectors(points: np.ndarray, leds: LedModel, d0: float) -> np.ndarray:
     reflection, so distances and the cosine to the LED axis are unchanged."""
     flip = np.array([1.0, -1.0, -1.0], np.float32)
     pos = (leds.positions * flip).astype(np.float32)
-    pts = points * flip[:, None]
-    s = pos[:, :, None] - pts[None]  # (N, 3, M): toward the LEDs
-    r2 = s[:, 0] * s[:, 0]
-    r2 += s[:, 1] * s[:, 1]
-    r2 += s[:, 2] * s[:, 2]
-    inv_r = 1.0 / np.sqrt(r2)
+    s = pos[:, :, None] - (points * flip[:, None])[None]  # (N, 3, M): toward the LEDs
+    inv_r = np.einsum("kim,kim->km", s, s)
+    np.sqrt(inv_r, out=inv_r)
+    np.reciprocal(inv_r, out=inv_r)
     # gain (d0 / r)^2 / r: the last 1 / r normalises the direction.
-    weight = (leds.gains.astype(np.float32) * np.float32(d0 * d0))[:, None] * inv_r ** 3
+    weight = inv_r * inv_r
+    weight *= inv_r
+    weight *= (leds.gains.astype(np.float32) * np.float32(d0 * d0))[:, None]
     if np.any(leds.mu):
         axes = (leds.axes * flip).astype(np.float32)
-        cos = -(axes[:, 0, None] * s[:, 0] + axes[:, 1, None] * s[:, 1]
-                + axes[:, 2, None] * s[:, 2]) * inv_r
+        cos = np.einsum("ki,kim->km", -axes, s)
+        cos *= inv_r
         np.clip(cos, 0.0, None, out=cos)
         for k, mu in enumerate(leds.mu):
             if mu == 1.0:
@@ -187,9 +190,10 @@ def _normal_equations(s: np.ndarray, intensities: np.ndarray, weights: np.ndarra
     `weights` None means every sample counts."""
     ws = s if weights is None else s * weights[:, None, :]
     wi = intensities if weights is None else intensities * weights
-    a = np.stack([(ws[:, i] * s[:, j]).sum(axis=0) for i, j in _PAIRS])
-    b = np.stack([(ws[:, i] * intensities).sum(axis=0) for i in range(3)])
-    sq = (wi * intensities).sum(axis=0)
+    # einsum sums the products without the (N, M) temporaries: half the time.
+    a = np.stack([np.einsum("km,km->m", ws[:, i], s[:, j]) for i, j in _PAIRS])
+    b = np.stack([np.einsum("km,km->m", ws[:, i], intensities) for i in range(3)])
+    sq = np.einsum("km,km->m", wi, intensities)
     return a, b, sq
 
 
@@ -266,7 +270,9 @@ def perspective_gradients(normal: np.ndarray, mask: np.ndarray, camera: Camera
     q = np.zeros((h, w), np.float32)
     fx, fy = float(camera.K[0, 0]), float(camera.K[1, 1])
     rows = max(1, (1 << 16) // max(1, w))
-    for r0 in range(0, h, rows):
+
+    def band(index: int) -> None:
+        r0 = index * rows
         r1 = min(h, r0 + rows)
         m = camera.rays(r0, r1, w)
         n = normal[r0:r1].reshape(-1, 3).T
@@ -276,6 +282,8 @@ def perspective_gradients(normal: np.ndarray, mask: np.ndarray, camera: Camera
         inv = np.where(ok, 1.0 / np.where(ok, denom, -1.0), 0.0)
         p[r0:r1] = (-ncv[0] * inv / fx).reshape(r1 - r0, w)
         q[r0:r1] = (-ncv[1] * inv / fy).reshape(r1 - r0, w)
+
+    run_parallel(band, -(-h // rows), 2)
     return p, q
 
 
@@ -295,12 +303,13 @@ def _pass(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, mask:
         if cancel is not None and cancel.is_set():
             raise SolveCancelled("solve cancelled")
         r0, r1 = stack.rows(index)
-        sel = np.flatnonzero(mask[r0:r1].ravel())
-        if sel.size:
-            intensities = stack.band(index).reshape(n, -1)[:, sel].astype(np.float32)
+        inside = mask[r0:r1].ravel()
+        sel = slice(None) if inside.all() else np.flatnonzero(inside)
+        lum = stack.band(index).reshape(n, -1)[:, sel]
+        if lum.size:
+            codes = shadow_codes(lum, ~stack.flags[r0:r1].ravel()[sel] & full, shadow_fraction)
+            intensities = lum.astype(np.float32)
             intensities *= np.float32(1.0 / FULL_SCALE)
-            codes = ~stack.flags[r0:r1].ravel()[sel] & full
-            codes = shadow_codes(intensities, codes, shadow_fraction)
             m = camera.rays(r0, r1, w)[:, sel]
             points = m * depth[r0:r1].ravel()[sel]
             s = light_vectors(points, leds, d0)
