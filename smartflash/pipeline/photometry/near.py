@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputError
+from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.integrate import integrate
 from smartflash.pipeline.photometry.load import FULL_SCALE
 from smartflash.pipeline.photometry.parallel import run_parallel
@@ -47,6 +47,7 @@ from smartflash.pipeline.photometry.solve import (
     RobustOptions,
     Solution,
     _valid_mask,
+    each_masked_band,
     empty_solution,
     pack_codes,
     popcount,
@@ -293,36 +294,19 @@ def _pass(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, mask:
           release: bool, workers: int = 2) -> Solution:
     """One normal/albedo solve of every masked pixel under lights from `depth` (mm)."""
     h, w = stack.shape
-    n = stack.count
     solution = empty_solution((h, w))
-    full = stack.flags.dtype.type((1 << n) - 1)
-    lock = threading.Lock()
-    done = [0]
 
-    def job(index: int) -> None:
-        if cancel is not None and cancel.is_set():
-            raise SolveCancelled("solve cancelled")
-        r0, r1 = stack.rows(index)
-        inside = mask[r0:r1].ravel()
-        sel = slice(None) if inside.all() else np.flatnonzero(inside)
-        lum = stack.band(index).reshape(n, -1)[:, sel]
-        if lum.size:
-            codes = shadow_codes(lum, ~stack.flags[r0:r1].ravel()[sel] & full, shadow_fraction)
-            intensities = lum.astype(np.float32)
-            intensities *= np.float32(1.0 / FULL_SCALE)
-            m = camera.rays(r0, r1, w)[:, sel]
-            points = m * depth[r0:r1].ravel()[sel]
-            s = light_vectors(points, leds, d0)
-            g, rss, codes = near_fit(intensities, codes, s, method, robust)
-            store_fit(solution, r0, r1, sel, g, rss, codes)
-        if release:
-            stack.release(index)
-        with lock:
-            done[0] += 1
-            if progress is not None:
-                progress(done[0] / stack.band_count, f"near solve rows {r0}-{r1}")
+    def fit(r0: int, r1: int, sel: slice | np.ndarray, lum: np.ndarray,
+            codes: np.ndarray) -> None:
+        codes = shadow_codes(lum, codes, shadow_fraction)
+        intensities = lum.astype(np.float32)
+        intensities *= np.float32(1.0 / FULL_SCALE)
+        points = camera.rays(r0, r1, w)[:, sel] * depth[r0:r1].ravel()[sel]
+        s = light_vectors(points, leds, d0)
+        g, rss, codes = near_fit(intensities, codes, s, method, robust)
+        store_fit(solution, r0, r1, sel, g, rss, codes)
 
-    run_parallel(job, stack.band_count, workers)
+    each_masked_band(stack, mask, fit, "near solve", progress, cancel, release, workers)
     return solution
 
 

@@ -325,10 +325,30 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
     (from empty_solution) receives the maps; `on_band(index)` is called as each band's rows
     are final (stream.py's RowWatermark.done, so writers can stream them)."""
     solver = solver_for(lights, method, robust)
-    n = stack.count
     solution = out if out is not None else empty_solution(stack.shape)
     if solution.albedo.shape != stack.shape:
         raise ValueError(f"out maps are {solution.albedo.shape}, the stack is {stack.shape}")
+
+    def fit(r0: int, r1: int, sel: slice | np.ndarray, lum: np.ndarray,
+            codes: np.ndarray) -> None:
+        g, rss, codes, scale = fit_samples(lum, codes, method, solver, robust, shadow_fraction)
+        store_fit(solution, r0, r1, sel, g, rss, codes, scale)
+
+    each_masked_band(stack, mask, fit, "solved", progress, cancel, release, workers, on_band)
+    return solution
+
+
+def each_masked_band(stack: Stack, mask: np.ndarray,
+                     fit: Callable[[int, int, slice | np.ndarray, np.ndarray, np.ndarray], None],
+                     label: str, progress: Callable[[float, str], None] | None = None,
+                     cancel: threading.Event | None = None, release: bool = False,
+                     workers: int = 2, on_band: Callable[[int], None] | None = None) -> None:
+    """Call `fit(r0, r1, sel, lum, codes)` for the masked pixels of every band of `stack`, on
+    `workers` threads: `sel` picks them out of rows r0:r1, `lum` (N, M) are their samples and
+    `codes` their valid-sample bits (none set by the loader's flags). Checks `cancel` before
+    each band; after it frees the band if `release`, calls `on_band(index)` and reports
+    `progress(fraction, "<label> rows r0-r1")`."""
+    n = stack.count
     full = stack.flags.dtype.type((1 << n) - 1)
     count = stack.band_count
     lock = threading.Lock()
@@ -342,10 +362,7 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
         sel = slice(None) if inside.all() else np.flatnonzero(inside)
         lum = stack.band(index).reshape(n, -1)[:, sel]
         if lum.size:
-            codes = ~stack.flags[r0:r1].ravel()[sel] & full
-            g, rss, codes, scale = fit_samples(lum, codes, method, solver, robust,
-                                               shadow_fraction)
-            store_fit(solution, r0, r1, sel, g, rss, codes, scale)
+            fit(r0, r1, sel, lum, ~stack.flags[r0:r1].ravel()[sel] & full)
         if release:
             stack.release(index)
         if on_band is not None:
@@ -353,10 +370,9 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
         with lock:
             done[0] += 1
             if progress is not None:
-                progress(done[0] / count, f"solved rows {r0}-{r1}")
+                progress(done[0] / count, f"{label} rows {r0}-{r1}")
 
     # BLAS would otherwise wake its own threads for every tile's product, and they spin
     # against the tile threads: on 2 cores the ls solve took 2.7 times as long.
     with threadpool_limits(limits=1, user_api="blas"):
         run_parallel(job, count, workers)
-    return solution
