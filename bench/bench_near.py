@@ -14,16 +14,13 @@ both against the rendered normals. Usage:
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
-from bench_solve import DECODE, measure
+from bench_solve import DECODE, bench_folder, measure_cases
 
 RING_MM, OFFSET_MM, DISTANCE_MM, FOCAL_PX_PER_WIDTH = 45.0, 45.0, 300.0, 1.57
 
@@ -107,31 +104,15 @@ def error_deg(folder: Path, out: str) -> float:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--width", type=int, default=5184)
-    parser.add_argument("--height", type=int, default=3456)
-    parser.add_argument("--keep", type=Path, help="render into (and keep) this folder")
-    parser.add_argument("--repeats", type=int, default=2, help="runs per case; fastest counts")
-    args = parser.parse_args()
-    folder = args.keep or Path(tempfile.mkdtemp(prefix="bench-near-"))
-    folder.mkdir(parents=True, exist_ok=True)
-    if not (folder / "rig.json").exists():
-        t = time.perf_counter()
-        render(folder, args.width, args.height)
-        print(f"rendered 8 x {args.width}x{args.height} near-lit JPEGs in "
-              f"{time.perf_counter() - t:.1f} s into {folder}")
+    folder, repeats = bench_folder(__doc__, "bench-near-", 2, "rig.json", render)
     files = [str(folder / f"{k}.JPG") for k in range(8)]
     solve = [sys.executable, "-m", "smartflash", "solve", str(folder), "--auto-mask", "none"]
-    rows = {}
-    for name, cmd in [
+    rows = measure_cases([
         ("decode colour", [sys.executable, "-c", DECODE, str(int(cv2.IMREAD_COLOR)), *files]),
         ("solve ls", [*solve, "--method", "ls", "--out", str(folder / "out-ls")]),
         ("solve near", [*solve, "--method", "near", "--calibration", str(folder / "rig.json"),
                         "--out", str(folder / "out-near")]),
-    ]:
-        rows[name] = measure(cmd, args.repeats)
-        wall, cpu, rss = rows[name]
-        print(f"{name:14s} wall {wall:6.2f} s   CPU {cpu:6.2f} s   peak RSS {rss:6.0f} MB")
+    ], repeats)
     near = json.loads((folder / "out-near" / "result.json").read_text())["near"]
     print(f"near: {near['iterations']} iterations, converged {near['converged']}, final rms "
           f"residual {near['final_rms_residual']}, reduced by {near['reduced_by']}, distance "

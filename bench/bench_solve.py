@@ -17,6 +17,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -95,25 +96,46 @@ def measure(cmd: list[str], repeats: int) -> tuple[float, float, float]:
     return wall, cpu, max(r[2] for r in runs)
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def bench_folder(doc: str, prefix: str, repeats: int, ready: str,
+                 render_into: Callable[[Path, int, int], None]) -> tuple[Path, int]:
+    """The benchmarks' common options (--width, --height, --keep, --repeats): the folder to
+    work in, rendered by `render_into(folder, width, height)` unless it already holds `ready`,
+    and the runs per case."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--width", type=int, default=5184)
     parser.add_argument("--height", type=int, default=3456)
     parser.add_argument("--keep", type=Path, help="render into (and keep) this folder")
-    parser.add_argument("--repeats", type=int, default=3, help="runs per case; the fastest counts")
+    parser.add_argument("--repeats", type=int, default=repeats,
+                        help="runs per case; the fastest counts")
     args = parser.parse_args()
-    folder = args.keep or Path(tempfile.mkdtemp(prefix="bench-solve-"))
+    folder = args.keep or Path(tempfile.mkdtemp(prefix=prefix))
     folder.mkdir(parents=True, exist_ok=True)
-    if not (folder / "7.JPG").exists():
+    if not (folder / ready).exists():
         t = time.perf_counter()
-        render(folder, args.width, args.height)
+        render_into(folder, args.width, args.height)
         print(f"rendered 8 x {args.width}x{args.height} JPEGs in {time.perf_counter() - t:.1f} s"
               f" into {folder}")
+    return folder, args.repeats
+
+
+def measure_cases(cases: list[tuple[str, list[str]]], repeats: int
+                  ) -> dict[str, tuple[float, float, float]]:
+    """measure() each (name, command) and print its line."""
+    rows = {}
+    width = max(len(name) for name, _ in cases)
+    for name, cmd in cases:
+        rows[name] = measure(cmd, repeats)
+        wall, cpu, rss = rows[name]
+        print(f"{name:{width}s} wall {wall:6.2f} s   CPU {cpu:6.2f} s   peak RSS {rss:6.0f} MB")
+    return rows
+
+
+def main() -> int:
+    folder, repeats = bench_folder(__doc__, "bench-solve-", 3, "7.JPG", render)
     files = [str(folder / f"{k}.JPG") for k in range(8)]
     size_mb = sum(Path(f).stat().st_size for f in files) / 1e6
     solve = [sys.executable, "-m", "smartflash", "solve", str(folder)]
-    rows = {}
-    for name, cmd in [
+    rows = measure_cases([
         ("decode colour", [sys.executable, "-c", DECODE, str(int(cv2.IMREAD_COLOR)), *files]),
         ("decode grey", [sys.executable, "-c", DECODE, str(int(cv2.IMREAD_GRAYSCALE)), *files]),
         ("solve ls", [*solve, "--method", "ls", "--out", str(folder / "out-ls")]),
@@ -121,10 +143,7 @@ def main() -> int:
         ("solve --preview", [*solve, "--preview", "--out", str(folder / "out-preview")]),
         ("ls + depth (full frame)", [*solve, "--auto-mask", "none", "--depth",
                                      "--out", str(folder / "out-depth")]),
-    ]:
-        rows[name] = measure(cmd, args.repeats)
-        wall, cpu, rss = rows[name]
-        print(f"{name:26s} wall {wall:6.2f} s   CPU {cpu:6.2f} s   peak RSS {rss:6.0f} MB")
+    ], repeats)
     dec = rows["decode colour"][0]
     ls = rows["solve ls"][0]
     print(f"inputs: {size_mb:.1f} MB of JPEG")
