@@ -147,10 +147,11 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
         _near_setup(inputs, calibration, distance, 1, (1, 1))  # raises the missing-file error
     scale = preview_scale or 1
     timings: dict[str, float] = {}
-    stack = load_stack(inputs.images, inputs.ambient, scale, thresholds,
-                       _stage(progress, 0.0, 0.45), cancel)
-    timings["decode_s"] = time.perf_counter() - t0
     mask_file = Path(mask) if mask is not None else inputs.mask_file
+    stack = load_stack(inputs.images, inputs.ambient, scale, thresholds,
+                       _stage(progress, 0.0, 0.45), cancel,
+                       keep_peak=mask_file is None and auto_mask_mode != "none")
+    timings["decode_s"] = time.perf_counter() - t0
     with ThreadPoolExecutor(max_workers=1) as pool:
         # albedo.png's white level (streamed solves) is fitted while the mask is made.
         grid = pool.submit(grid_albedo, stack, unit, method, robust) if method != "near" \

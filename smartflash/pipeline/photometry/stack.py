@@ -140,8 +140,10 @@ def _check_like(decoded: Decoded, first: Decoded) -> None:
 
 def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 1,
                thresholds: Thresholds = Thresholds(), progress: Progress | None = None,
-               cancel: threading.Event | None = None, workers: int = 2) -> Stack:
-    """Decode `paths` (one per light) and an optional ambient frame into a Stack."""
+               cancel: threading.Event | None = None, workers: int = 2,
+               keep_peak: bool = True) -> Stack:
+    """Decode `paths` (one per light) and an optional ambient frame into a Stack; with
+    `keep_peak` the per-pixel maximum (for the automatic mask) is kept while decoding."""
     paths = [Path(p) for p in paths]
     if len(paths) < 3:
         raise SolveInputError(f"{paths[0].parent if paths else '.'}: need at least 3 images, "
@@ -175,7 +177,7 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
         amb = st.get("amb_grey")
         grey = decoded.grey
         dark = None if amb is None and decoded.is_srgb else np.empty(grey.shape, np.uint8)
-        if not hasattr(own, "peak"):  # one running maximum per worker: no lock per band
+        if keep_peak and not hasattr(own, "peak"):  # one maximum per worker: no lock per band
             own.peak = np.zeros(grey.shape, np.uint16)
             with lock:
                 peaks.append(own.peak)
@@ -189,8 +191,9 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
                 dst[...] = src
             if amb is not None:
                 cv2.subtract(dst, amb[r0:r0 + dst.shape[0]], dst=dst)
-            top = own.peak[r0:r0 + dst.shape[0]]
-            cv2.max(top, dst, dst=top)
+            if keep_peak:
+                top = own.peak[r0:r0 + dst.shape[0]]
+                cv2.max(top, dst, dst=top)
             if dark is not None:
                 cv2.compare(dst, dark_code, cv2.CMP_LT, dst=dark[r0:r0 + dst.shape[0]])
         bad = _invalid(decoded, thresholds.saturated, None if dark is not None else dark_code)
@@ -231,7 +234,7 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
     first, data, flags, buffer = st["first"], st["data"], st["flags"], st["buffer"]
     code_sum, amb_colour = st["code_sum"], st.get("amb_colour")
     colour = _linear_mean(code_sum, n, first.is_srgb, amb_colour)
-    peak = peaks[0]
+    peak = peaks[0] if peaks else None
     for other in peaks[1:]:
         cv2.max(peak, other, dst=peak)
     return Stack(data=data, flags=flags, colour=colour, paths=paths, buffer=buffer, peak=peak)
