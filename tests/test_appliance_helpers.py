@@ -12,7 +12,7 @@ from smartflash.appliance.service import Appliance, build_appliance
 from smartflash.appliance.solving import SolveSummary
 from smartflash.core.atomic import atomic_write_json
 from smartflash.core.config import load_config
-from smartflash.pipeline.photometry.errors import SolveCancelled
+from smartflash.core.errors import Cancelled
 from smartflash.sim.world import SimWorld
 
 SIZE = (48, 32)
@@ -43,7 +43,7 @@ class QuickSolver:
         on_preview(SolveSummary(results / "preview", sphere_normals(), ["preview"]))
         for step in range(5):
             if cancel.is_set():
-                raise SolveCancelled("solve cancelled")
+                raise Cancelled("solve cancelled")
             progress(step / 5, f"step {step}")
             time.sleep(self.delay_s)
         atomic_write_json(results / "result.json", {"images": count})

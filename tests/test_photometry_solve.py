@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from test_photometry_scenes import angular_error_deg, render, ring_lights, sphere, write_folder
 
+from smartflash.core.errors import Cancelled
 from smartflash.pipeline.photometry.api import solve_folder
-from smartflash.pipeline.photometry.errors import SolveCancelled
 from smartflash.pipeline.photometry.solve import PatternSolver, RobustOptions, robust_trim
 
 SIZE = 160
@@ -112,6 +112,6 @@ def test_progress_reaches_one_and_cancel_stops(tmp_path):
     assert seen[-1] == 1.0 and all(b >= a for a, b in zip(seen, seen[1:], strict=False))
     cancel = threading.Event()
     cancel.set()
-    with pytest.raises(SolveCancelled):
+    with pytest.raises(Cancelled):
         solve_folder(folder, out_dir=tmp_path / "never", cancel=cancel)
     assert not (tmp_path / "never").exists()

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from test_photometry_scenes import render, ring_lights, sphere, write_folder
 
+from smartflash.core.errors import Cancelled
 from smartflash.pipeline.photometry import export
 from smartflash.pipeline.photometry.api import solve_folder
-from smartflash.pipeline.photometry.errors import SolveCancelled
 from smartflash.pipeline.photometry.stream import RowWatermark, StreamAborted
 
 
@@ -97,7 +97,7 @@ def test_cancel_during_the_solve_leaves_no_result_files(tmp_path):
         if "solved rows" in message:
             cancel.set()
 
-    with pytest.raises(SolveCancelled):
+    with pytest.raises(Cancelled):
         solve_folder(folder, out_dir=tmp_path / "out", progress=progress, cancel=cancel)
     assert not [p for p in (tmp_path / "out").glob("*") if p.is_file()]
     full = solve_folder(folder, out_dir=tmp_path / "ok")

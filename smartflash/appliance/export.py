@@ -17,6 +17,7 @@ deleted only when asked and after the whole session verified.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import logging
 import os
@@ -30,6 +31,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from smartflash.core.atomic import fsync_folder
+from smartflash.core.errors import ApplianceError, Cancelled
 from smartflash.core.session import (
     MANIFEST,
     STATUS_COMPLETE,
@@ -53,20 +55,24 @@ SPACE_MARGIN = 1 << 20
 _ESCAPE = re.compile(r"\\([0-7]{3})")
 
 
-class ExportError(RuntimeError):
+class ExportError(ApplianceError, RuntimeError):
     """The export stopped; the message says why and what to do."""
+
+    prefix = "Export: "
 
 
 class StickRemovedError(ExportError):
     """The stick went away during the export."""
 
+    oled = "Stick removed during export. Nothing lost."
+    fix = "Re-insert to resume"
+
 
 class StickFullError(ExportError):
     """Not enough free space on the stick (checked before copying)."""
 
-
-class ExportCancelled(ExportError):
-    """The caller cancelled the export."""
+    oled = "USB stick full."
+    fix = "Use a bigger stick"
 
 
 @dataclass(frozen=True)
@@ -266,7 +272,7 @@ class Exporter:
         for folder, items in todo:
             for item, done in items:
                 if cancel is not None and cancel.is_set():
-                    raise ExportCancelled("export cancelled; sessions copied so far are kept")
+                    raise Cancelled("export cancelled; sessions copied so far are kept")
                 if done:
                     report.files_skipped += 1
                     continue
@@ -362,6 +368,8 @@ class Exporter:
         except OSError as err:
             if not present():
                 raise StickRemovedError("USB stick removed during the export") from err
+            if err.errno == errno.ENOSPC:
+                raise StickFullError(f"{target}: the stick is full") from err
             raise ExportError(f"{target}: {err.strerror or err}") from err
 
     @staticmethod

@@ -26,6 +26,7 @@ import numpy as np
 from smartflash import __version__
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.config import Config
+from smartflash.core.errors import Cancelled
 from smartflash.core.rigfile import load_rig, save_rig
 from smartflash.core.session import FORMAT_VERSION, STATUS_INCOMPLETE, Session
 
@@ -124,7 +125,7 @@ class LightLocator:
                            lambda f, m: progress(share * f, m),
                            led_radius_mm=self.config.calibration.led_radius_mm)
         if cancel.is_set():
-            raise InterruptedError("calibration cancelled")
+            raise Cancelled("calibration cancelled")
         folder = self.data_root / CALIBRATION
         folder.mkdir(parents=True, exist_ok=True)
         target = folder / f"{name}.json"
@@ -138,7 +139,7 @@ class LightLocator:
                 atomic_write_bytes(folder / LATEST, target.read_bytes())
                 raise
             if cancel.is_set():
-                raise InterruptedError("calibration cancelled")
+                raise Cancelled("calibration cancelled")
         atomic_write_bytes(folder / LATEST, target.read_bytes())
         return target
 

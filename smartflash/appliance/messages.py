@@ -1,66 +1,37 @@
-"""What the error page says: a short message and what to do, for each kind of failure."""
+"""What the error page says: a short message and what to do, chosen by the error's type.
+
+Every explained failure is a SmartFlashError carrying its own page text and fix line
+(core/errors.py); a wrapper such as CaptureError shows the camera, LED or storage error it was
+raised from, since that is what the person can act on.
+"""
 
 from __future__ import annotations
 
 import errno
 
-from smartflash.appliance.export import ExportError, StickFullError, StickRemovedError
-from smartflash.core.session import SessionError
-from smartflash.rig.camera_api import (
-    CameraBusyError,
-    CameraClaimedError,
-    CameraDisconnectedError,
-    CameraError,
-    CameraNotFoundError,
-    CameraStorageFullError,
-    CameraTimeoutError,
-)
-from smartflash.rig.leds import LedSafetyError, LedWatchdogError
+from smartflash.core.errors import ACK, SmartFlashError
 
-ACK = "Hold MODE: continue"
+DISK_FULL = ("Storage full on the device.", "Export, free space")
 
 
 def _root_cause(err: BaseException) -> BaseException:
-    """The camera or OS error a CaptureError (or similar wrapper) was raised from."""
-    seen = err
-    while seen.__cause__ is not None and not isinstance(seen, CameraError | OSError):
+    """The deepest explained error (or OS error) `err` was raised from, else `err` itself."""
+    found, seen = err, err.__cause__
+    while seen is not None:
+        if isinstance(seen, SmartFlashError | OSError):
+            found = seen
         seen = seen.__cause__
-    return seen
+    return found
 
 
 def describe(err: BaseException) -> tuple[str, str]:
     """(message, action) for the error page."""
     cause = _root_cause(err)
-    if isinstance(cause, CameraClaimedError):
-        return "Another program holds the camera.", "Close it; hold MODE"
-    if isinstance(cause, CameraNotFoundError):
-        return "No camera found. Check USB cable and power.", ACK
-    if isinstance(cause, CameraDisconnectedError):
-        return "Camera disconnected or asleep.", "Reconnect; hold MODE"
-    if isinstance(cause, CameraBusyError | CameraTimeoutError):
-        return "Camera did not answer in time.", "Wait; hold MODE"
-    if isinstance(cause, CameraStorageFullError):
-        return "Camera card full.", "Free card; hold MODE"
-    if isinstance(cause, CameraError):
-        return f"Camera: {cause}", ACK
-    if isinstance(err, StickRemovedError):
-        return "Stick removed during export. Nothing lost.", "Re-insert to resume"
-    if isinstance(err, StickFullError):
-        return "USB stick full.", "Use a bigger stick"
-    if isinstance(err, ExportError):
-        return f"Export: {err}", ACK
     if isinstance(cause, OSError) and cause.errno == errno.ENOSPC:
-        return "Storage full on the device.", "Export, free space"
-    if isinstance(cause, LedWatchdogError):
-        return "LED watchdog tripped: LEDs forced off.", ACK
-    if isinstance(cause, LedSafetyError):
-        return f"LED safety: {cause}", ACK
-    if isinstance(err, SessionError):
-        return f"Storage: {_tail(err)}", ACK
-    if type(err).__name__ == "CalibrationError":
-        return f"Calibration failed: {_tail(err)}", "Hold MODE; try again"
-    if type(err).__name__ == "SolveInputError":
-        return f"Solve failed: {_tail(err)}", ACK
+        return DISK_FULL
+    for candidate in (cause, err):
+        if isinstance(candidate, SmartFlashError):
+            return candidate.page_text(), candidate.fix
     return f"{type(err).__name__}: {_tail(err)}", ACK
 
 

@@ -15,13 +15,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
+from smartflash.core.errors import CoreError
+
 SYSTEM_CONFIG = Path("/etc/smartflash/config.toml")
 ENV_VAR = "SMARTFLASH_CONFIG"
 I2C_PINS = (2, 3)   # BCM 2/3 are SDA/SCL with fixed pull-ups: the OLED's bus.
 BCM_MAX = 27
 
 
-class ConfigError(ValueError):
+class ConfigError(CoreError, ValueError):
     """A configuration file is unreadable or holds a bad value (the message says the fix)."""
 
 

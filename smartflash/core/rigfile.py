@@ -16,11 +16,12 @@ from typing import Any
 import numpy as np
 
 from smartflash.core.atomic import atomic_write_json
+from smartflash.core.errors import CoreError
 
 RIG_FILE_VERSION = 1
 
 
-class RigFileError(ValueError):
+class RigFileError(CoreError, ValueError):
     """A rig or calibration file is missing, unreadable or malformed (the message names it)."""
 
 

@@ -26,6 +26,7 @@ from typing import Any
 
 from smartflash import __version__
 from smartflash.core.atomic import atomic_write_json, sha256_bytes, sha256_file
+from smartflash.core.errors import CoreError
 
 MANIFEST = "session.json"
 FORMAT_VERSION = 1
@@ -34,8 +35,10 @@ STATUS_INCOMPLETE = "incomplete"
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
-class SessionError(RuntimeError):
+class SessionError(CoreError, RuntimeError):
     """A session folder or manifest is missing, malformed or does not verify."""
+
+    prefix = "Storage: "
 
 
 def is_fat_safe(name: str) -> bool:

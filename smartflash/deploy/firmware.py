@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 
 from smartflash.core.config import I2C_PINS, Config
+from smartflash.core.errors import DeployError
 from smartflash.deploy.layout import VENV
 
 BEGIN = "# >>> smartflash: generated block, `smartflash install` manages it; do not edit >>>"
@@ -25,7 +26,7 @@ PULLED_UP_AT_RESET = range(0, 9)
 _SERIAL_CONSOLE = re.compile(r"^console=(serial\d|ttyAMA\d+|ttyS\d+)(,.*)?$")
 
 
-class FirmwareError(ValueError):
+class FirmwareError(DeployError, ValueError):
     """A firmware file cannot be edited safely (the message names the file and the fix)."""
 
 

@@ -23,6 +23,7 @@ from pathlib import Path, PurePosixPath
 
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.config import ConfigError, load_config
+from smartflash.core.errors import DeployError
 from smartflash.deploy import layout
 from smartflash.deploy.firmware import (
     FirmwareError,
@@ -47,7 +48,7 @@ data_root = "{layout.DATA_ROOT}"
 """
 
 
-class InstallError(RuntimeError):
+class InstallError(DeployError, RuntimeError):
     """The installer cannot go on (the message names the file or command and the fix)."""
 
 

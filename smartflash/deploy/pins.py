@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from smartflash.core.config import Config
+from smartflash.core.errors import DeployError
 from smartflash.deploy.firmware import off_level
 
 Runner = Callable[..., subprocess.CompletedProcess[str]]
@@ -31,7 +32,7 @@ HEADER_CHIP_LABELS = ("pinctrl-bcm2835", "pinctrl-bcm2711", "pinctrl-rp1")
 _LINE = re.compile(r"^\s*(\d+):\s*(.*?)\s*\|\s*(hi|lo|--)\s*(?://\s*(\S+)\s*=\s*(.*?))?\s*$")
 
 
-class PinError(RuntimeError):
+class PinError(DeployError, RuntimeError):
     """GPIO state could not be read or set (the message says the fix)."""
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from smartflash.core.errors import RigError
+
 
 @dataclass(frozen=True)
 class CapturedFile:
@@ -31,32 +33,51 @@ class CameraSettings:
     aperture: str | None = None         # e.g. "8"
 
 
-class CameraError(RuntimeError):
+class CameraError(RigError, RuntimeError):
     """A camera failure with a message a user can act on."""
+
+    prefix = "Camera: "
 
 
 class CameraNotFoundError(CameraError):
     """No camera on USB (libgphoto2 -105 model not found, -52 USB device not found)."""
 
+    oled = "No camera found. Check USB cable and power."
+
 
 class CameraClaimedError(CameraError):
     """Another program holds the camera (libgphoto2 -53: could not claim the USB device)."""
+
+    oled = "Another program holds the camera."
+    fix = "Close it; hold MODE"
 
 
 class CameraBusyError(CameraError):
     """The camera is busy (libgphoto2 -110), e.g. still writing or focusing."""
 
+    oled = "Camera did not answer in time."
+    fix = "Wait; hold MODE"
+
 
 class CameraDisconnectedError(CameraError):
     """The camera went away mid-session (libgphoto2 -7 I/O error, -52 after open)."""
+
+    oled = "Camera disconnected or asleep."
+    fix = "Reconnect; hold MODE"
 
 
 class CameraTimeoutError(CameraError):
     """The camera did not answer in time (libgphoto2 -10, or our own capture deadline)."""
 
+    oled = "Camera did not answer in time."
+    fix = "Wait; hold MODE"
+
 
 class CameraStorageFullError(CameraError):
     """The card or the camera's store is full."""
+
+    oled = "Camera card full."
+    fix = "Free card; hold MODE"
 
 
 class Camera(Protocol):

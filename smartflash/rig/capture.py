@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import PurePosixPath
 from typing import Any
 
+from smartflash.core.errors import RigError
 from smartflash.core.session import Session
 from smartflash.rig.camera_api import Camera, CapturedFile
 from smartflash.rig.leds import LedRing
@@ -25,7 +26,7 @@ AMBIENT = "ambient"
 Progress = Callable[[int, int, str], None]
 
 
-class CaptureError(RuntimeError):
+class CaptureError(RigError, RuntimeError):
     """A capture cycle failed; the partial session is kept, marked incomplete."""
 
     def __init__(self, message: str, session: Session) -> None:

@@ -26,15 +26,21 @@ from contextlib import contextmanager
 from gpiozero import OutputDevice
 from gpiozero.pins import Factory
 
+from smartflash.core.errors import RigError
+
 log = logging.getLogger(__name__)
 
 
-class LedSafetyError(RuntimeError):
+class LedSafetyError(RigError, RuntimeError):
     """An LED was asked to go on where the safety rules forbid it."""
+
+    prefix = "LED safety: "
 
 
 class LedWatchdogError(LedSafetyError):
     """The watchdog forced the LEDs off: an LED stayed on past `max_on_s`."""
+
+    oled = "LED watchdog tripped: LEDs forced off."
 
 
 def _drive_low(led: OutputDevice) -> None:

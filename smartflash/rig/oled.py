@@ -9,11 +9,12 @@ from __future__ import annotations
 from typing import Any
 
 from smartflash.core.config import OledConfig
+from smartflash.core.errors import RigError
 
 WIDTH, HEIGHT = 128, 64
 
 
-class OledError(RuntimeError):
+class OledError(RigError, RuntimeError):
     """The OLED could not be opened (no I2C bus, nothing at the address, unknown driver)."""
 
 

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from smartflash.core.errors import PipelineError
 
-class CalibrationError(ValueError):
+
+class CalibrationError(PipelineError, ValueError):
     """Calibration input is missing, degenerate or inconsistent (the message says what to fix)."""
+
+    prefix = "Calibration failed: "
+    fix = "Hold MODE; try again"

@@ -7,7 +7,7 @@
 being solved (stream.py), so the timings' solve_s includes those writes. `progress(fraction,
 message)` is called as work advances; `cancel` (anything with
 `is_set()`, e.g. threading.Event) is checked between images and tiles and raises
-SolveCancelled, leaving no partial result files.
+Cancelled, leaving no partial result files.
 """
 
 from __future__ import annotations
@@ -24,11 +24,12 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from smartflash.core.atomic import atomic_write_json, fsync_folder
+from smartflash.core.errors import Cancelled
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import load_rig
 from smartflash.pipeline.photometry import export
 from smartflash.pipeline.photometry.dataset import read_folder
-from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputError
+from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
 from smartflash.pipeline.photometry.lights import condition_number, read_lights, validate_lights
 from smartflash.pipeline.photometry.mask import auto_mask, read_mask
@@ -188,7 +189,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
     del stack
     gc.collect()
     if cancel is not None and cancel.is_set():
-        raise SolveCancelled("solve cancelled")
+        raise Cancelled("solve cancelled")
     t2 = time.perf_counter()
     report = _stage(progress, 0.8, 1.0)
     if report:
@@ -281,7 +282,7 @@ def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, white:
             solve_stack(stack, unit, mask, method, robust=robust, progress=progress,
                         cancel=cancel, release=True, out=solution, on_band=rows.done)
             if cancel is not None and cancel.is_set():
-                raise SolveCancelled("solve cancelled")
+                raise Cancelled("solve cancelled")
             rows.seal()
             staged = {name: future.result() for name, future in futures.items()}
         except BaseException:

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+from smartflash.core.errors import PipelineError
 
-class SolveInputError(ValueError):
+
+class SolveInputError(PipelineError, ValueError):
     """Bad solve input (images, lights, mask, calibration); str() is one line naming the file."""
 
-
-class SolveCancelled(RuntimeError):
-    """The caller's cancel event was set; the solve stopped between tiles and wrote nothing."""
+    prefix = "Solve failed: "

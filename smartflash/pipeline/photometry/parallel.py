@@ -12,7 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 def run_parallel(job: Callable[[int], None], count: int, workers: int) -> None:
     """Call `job(i)` for i in range(count) on `workers` threads; re-raise the first error
-    (e.g. SolveCancelled) after cancelling the jobs not yet started."""
+    (e.g. Cancelled) after cancelling the jobs not yet started."""
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
         futures = [pool.submit(job, i) for i in range(count)]
         try:

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from smartflash.pipeline.photometry.errors import SolveCancelled
+from smartflash.core.errors import Cancelled
 from smartflash.pipeline.photometry.load import FULL_SCALE
 from smartflash.pipeline.photometry.parallel import run_parallel
 from smartflash.pipeline.photometry.stack import Stack
@@ -356,7 +356,7 @@ def each_masked_band(stack: Stack, mask: np.ndarray,
 
     def job(index: int) -> None:
         if cancel is not None and cancel.is_set():
-            raise SolveCancelled("solve cancelled")
+            raise Cancelled("solve cancelled")
         r0, r1 = stack.rows(index)
         inside = mask[r0:r1].ravel()
         sel = slice(None) if inside.all() else np.flatnonzero(inside)

@@ -23,7 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from smartflash.pipeline.photometry.errors import SolveCancelled, SolveInputError
+from smartflash.core.errors import Cancelled
+from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.load import FULL_SCALE, SRGB_LUT16, Decoded, decode_image
 from smartflash.pipeline.photometry.parallel import run_parallel
 
@@ -212,7 +213,7 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
 
     def job(k: int) -> None:
         if cancel is not None and cancel.is_set():
-            raise SolveCancelled("solve cancelled while decoding")
+            raise Cancelled("solve cancelled while decoding")
         if k == 0:
             try:
                 setup(decode_image(paths[0], scale))
