@@ -63,7 +63,8 @@ def test_the_error_page_picks_text_by_type_not_name():
     class CalibrationError(RuntimeError):  # same name, not the family: no special text
         pass
 
-    assert describe(CalibrationError("x: boom")) == ("CalibrationError: boom", "Hold MODE: continue")
+    assert describe(CalibrationError("x: boom")) == ("CalibrationError: boom",
+                                                     "Hold MODE: continue")
     from smartflash.pipeline.calibration import errors
 
     text, fix = describe(errors.CalibrationError("pose-1/1.jpg: LED 1: no spot"))
