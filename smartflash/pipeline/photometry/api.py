@@ -1,11 +1,18 @@
 """One call for the command line and the appliance: solve a folder and write the results.
 
-`solve_folder` reads the folder (dataset.py), decodes the images into a bounded stack
-(stack.py), picks the mask (given, the folder's mask.png, or automatic), solves tile by tile
-(solve.py), integrates depth if asked (integrate.py) and writes everything atomically
-(export.py); for `ls` and `robust` the maps stream into their files while later rows are still
-being solved (stream.py), so the timings' solve_s includes those writes. `progress(fraction,
-message)` is called as work advances; `cancel` (anything with
+`solve_folder` runs three steps, so a new method plugs in at one place (FAMILIES):
+
+1. `prepare`: read the folder (dataset.py), check the method family's inputs before any
+   decoding, decode the images into a bounded stack (stack.py) and pick the mask (given, the
+   folder's mask.png, or automatic);
+2. the method family's solve: `distant` (ls, robust: solve.py tile by tile, the maps
+   streaming into their files while later rows are still being solved, stream.py, so the
+   timings' solve_s includes those writes) or `near` (near.py, LED positions from a
+   calibration);
+3. `write_results`: the maps not yet written, depth and mesh if asked (integrate.py), and
+   result.json, each file atomically (export.py).
+
+`progress(fraction, message)` is called as work advances; `cancel` (anything with
 `is_set()`, e.g. threading.Event) is checked between images and tiles and raises
 Cancelled, leaving no partial result files.
 """
@@ -28,7 +35,7 @@ from smartflash.core.errors import Cancelled
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import load_rig
 from smartflash.pipeline.photometry import export
-from smartflash.pipeline.photometry.dataset import read_folder
+from smartflash.pipeline.photometry.dataset import SolveInput, read_folder
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
 from smartflash.pipeline.photometry.lights import condition_number, read_lights, validate_lights
@@ -48,11 +55,10 @@ from smartflash.pipeline.photometry.solve import (
     grid_albedo,
     solve_stack,
 )
-from smartflash.pipeline.photometry.stack import Thresholds, load_stack
+from smartflash.pipeline.photometry.stack import Stack, Thresholds, load_stack
 from smartflash.pipeline.photometry.stream import RowWatermark
 
 MESH_MAX_VERTICES = 1_000_000
-ALL_METHODS = (*METHODS, "near")
 DEFAULT_DISTANCE_MM = 300.0
 NEAR_TOL_MM = 0.02
 DEFAULT_THRESHOLDS = Thresholds()
@@ -75,28 +81,191 @@ class SolveResult:
     meta: dict[str, Any] = field(default_factory=dict)
 
 
-def _stage(progress: Callable[[float, str], None] | None, lo: float, hi: float):
+Progress = Callable[[float, str], None]
+
+
+def _stage(progress: Progress | None, lo: float, hi: float) -> Progress | None:
     if progress is None:
         return None
     return lambda fraction, message: progress(lo + (hi - lo) * fraction, message)
 
 
-def _lights_for(inputs, lights: str | Path | np.ndarray | None) -> tuple[np.ndarray, str]:
+@dataclass(frozen=True)
+class SolveRequest:
+    """Everything solve_folder was asked for, handed to each step."""
+
+    method: str = "ls"
+    lights: str | Path | np.ndarray | None = None
+    mask: str | Path | None = None
+    auto_mask_mode: str = "threshold"
+    scale: int = 1
+    depth: bool = False
+    mesh: bool = False
+    thresholds: Thresholds = DEFAULT_THRESHOLDS
+    robust: RobustOptions = DEFAULT_ROBUST
+    calibration: str | Path | None = None
+    distance: float | None = None
+    fit_distance: bool = True
+
+
+@dataclass
+class Lights:
+    """Unit light directions (N, 3, photometric frame) and where they came from."""
+
+    unit: np.ndarray
+    source: str
+
+
+@dataclass
+class Prepared:
+    """The decoded input a method family solves: the folder, output folder, stack, mask, the
+    distant lights when the family knows them before decoding, and what `alongside_mask`
+    returned (for `distant`: albedo.png's white level)."""
+
+    inputs: SolveInput
+    out: Path
+    stack: Stack | None
+    mask: np.ndarray
+    mask_label: str
+    lights: Lights | None
+    extra: Any
+    timings: dict[str, float]
+    started: float
+
+
+@dataclass
+class DepthMaker:
+    """Depth from the normals of the solved pixels, and the mesh writer for it; `always`:
+    the family writes depth.npy even when not asked."""
+
+    make: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    mesh: Callable[[Path, np.ndarray, np.ndarray, np.ndarray], Path]
+    units: str
+    always: bool = False
+
+
+@dataclass
+class Solved:
+    """What a method family hands to the writing step: the maps (`files` holds those already
+    written), the lights written to lights.lp and result.json, the stack's mean colour (for
+    albedo.png), how depth is made from the normals, and its own result.json entries."""
+
+    solution: Solution
+    lights: Lights
+    colour: np.ndarray
+    files: dict[str, Path]
+    depth: DepthMaker
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Family:
+    """One family of methods: `check(inputs, request)` runs before any decoding (bad lights
+    or calibration fail at once) and returns the lights if known then; `alongside_mask(stack,
+    lights, request)`, if given, runs while the mask is made; `solve(prepared, request,
+    progress, cancel)` returns the maps."""
+
+    check: Callable[[SolveInput, SolveRequest], Lights | None]
+    solve: Callable[[Prepared, SolveRequest, Progress | None, CancelFlag | None], Solved]
+    alongside_mask: Callable[[Stack, Lights, SolveRequest], Any] | None = None
+
+
+def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
+            request: SolveRequest, progress: Progress | None = None,
+            cancel: CancelFlag | None = None) -> Prepared:
+    """Inputs, lights, stack and mask: everything before the solve (0 - 0.45 of progress)."""
+    t0 = time.perf_counter()
+    inputs = read_folder(input_dir)
+    out = Path(out_dir) if out_dir is not None else inputs.folder / "results"
+    lights = family.check(inputs, request)
+    mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
+    stack = load_stack(inputs.images, inputs.ambient, request.scale, request.thresholds,
+                       _stage(progress, 0.0, 0.45), cancel,
+                       keep_peak=mask_file is None and request.auto_mask_mode != "none")
+    timings = {"decode_s": time.perf_counter() - t0}
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        side = (pool.submit(family.alongside_mask, stack, lights, request)
+                if family.alongside_mask is not None else None)
+        solve_mask = (read_mask(mask_file, stack.shape) if mask_file is not None
+                      else auto_mask(stack, request.auto_mask_mode))
+        stack.peak = None  # only the mask needed it
+        extra = side.result() if side is not None else None
+    label = str(mask_file) if mask_file is not None else f"auto:{request.auto_mask_mode}"
+    return Prepared(inputs, out, stack, solve_mask, label, lights, extra, timings, t0)
+
+
+def _take_stack(prep: Prepared) -> Stack:
+    """The stack, dropped from `prep` so that it is freed once the family is done with it."""
+    stack, prep.stack = prep.stack, None
+    if stack is None:
+        raise RuntimeError("the stack was already handed to a solver")
+    return stack
+
+
+# -- distant lights: ls, robust ------------------------------------------------------------
+
+def _distant_check(inputs: SolveInput, request: SolveRequest) -> Lights:
+    lights = request.lights
     if lights is None:
         if inputs.lights_file is None:
             raise SolveInputError(f"{inputs.folder}: no lights file (lights.txt) and no "
                                   "--lights given")
         lights = inputs.lights_file
     if isinstance(lights, str | Path):
-        return read_lights(lights), str(lights)
-    return np.asarray(lights, dtype=float), "lights"
+        raw, source = read_lights(lights), str(lights)
+    else:
+        raw, source = np.asarray(lights, dtype=float), "lights"
+    return Lights(validate_lights(raw, source, count=len(inputs.images)), source)
 
 
-def _near_setup(inputs, calibration, distance, scale, shape):
-    """LEDs, camera (at the solve size), start distance and unit directions for `near`."""
-    if calibration is None:
+def _distant_white(stack: Stack, lights: Lights, request: SolveRequest) -> np.ndarray:
+    """albedo.png's white level (streamed solves) is fitted on a grid while the mask is made;
+    the mask picks its pixels afterwards."""
+    return grid_albedo(stack, lights.unit, request.method, request.robust)
+
+
+def _distant_solve(prep: Prepared, request: SolveRequest, progress: Progress | None,
+                   cancel: CancelFlag | None) -> Solved:
+    stack = _take_stack(prep)
+    lights = prep.lights
+    assert lights is not None
+    white = export.albedo_scale(prep.extra[prep.mask[::4, ::4]])
+    solution, files = _solve_streamed(prep.out, stack, lights.unit, prep.mask, white,
+                                      request.method, request.robust, progress, cancel,
+                                      prep.inputs.images)
+    scale = request.scale
+
+    def make(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
+        p, q = normals_to_gradients(normal, solved)
+        z = integrate(p, q, solved)
+        del p, q
+        z *= np.float32(scale)
+        return z
+
+    def mesh(path: Path, normal: np.ndarray, z: np.ndarray, solved: np.ndarray) -> Path:
+        return _write_mesh(path, normal, -z, solved, scale)
+
+    depth = DepthMaker(make, mesh, "pixel (full-resolution pixel widths), z forward, "
+                       "mean zero")
+    return Solved(solution, lights, stack.colour, files, depth)
+
+
+DISTANT = Family(check=_distant_check, solve=_distant_solve, alongside_mask=_distant_white)
+
+
+# -- near lights: calibrated LED positions ----------------------------------------------------
+
+def _near_check(inputs: SolveInput, request: SolveRequest) -> None:
+    if request.calibration is None:
         raise SolveInputError(f"{inputs.folder}: --method near needs --calibration FILE "
                               "(a rig or calibration file with LED positions)")
+
+
+def _near_setup(inputs: SolveInput, request: SolveRequest, shape: tuple[int, int]
+                ) -> tuple[LedModel, Camera, float, Lights]:
+    """LEDs, camera (at the solve size), start distance and unit directions for `near`."""
+    calibration, scale = request.calibration, request.scale
+    assert calibration is not None
     rig = load_rig(calibration)
     source = str(calibration)
     leds = LedModel.from_rig(rig, inputs.leds, source)
@@ -111,6 +280,7 @@ def _near_setup(inputs, calibration, distance, scale, shape):
         camera = camera.scaled(ratio)
     if scale > 1:
         camera = camera.scaled(scale)
+    distance = request.distance
     if distance is None:
         distance = float(rig.extra.get("working_distance_mm", DEFAULT_DISTANCE_MM))
     if not distance > 0:
@@ -118,7 +288,97 @@ def _near_setup(inputs, calibration, distance, scale, shape):
     centre = np.array([0.0, 0.0, distance])
     towards = leds.positions - centre
     unit = cv_to_photometric(towards / np.linalg.norm(towards, axis=1, keepdims=True))
-    return leds, camera, float(distance), validate_lights(unit, source), source
+    return leds, camera, float(distance), Lights(validate_lights(unit, source), source)
+
+
+def _near_solve(prep: Prepared, request: SolveRequest, progress: Progress | None,
+                cancel: CancelFlag | None) -> Solved:
+    stack = _take_stack(prep)
+    leds, camera, start, lights = _near_setup(prep.inputs, request, stack.shape)
+    result = solve_near(stack, camera, leds, prep.mask, start, "robust", request.robust,
+                        progress=progress, cancel=cancel, fit_scale=request.fit_distance)
+    colour = stack.colour
+    del stack
+    history = result.history
+    distance = round(result.distance_mm, 4)
+    info = {"distance_start_mm": start, "fit_distance": request.fit_distance,
+            "distance_mm": distance, "reduced_by": result.scale_factor,
+            "iterations": len(history),
+            "converged": bool(history) and min(h["change_mm"] for h in history
+                                               if h["distance_mm"] == distance) < NEAR_TOL_MM,
+            "final_rms_residual": min(h["rms_residual"] for h in history),
+            "history": history}
+    log_depth = [result.log_depth]
+    solution = result.solution
+    del result  # it holds the maps: let them go once written
+
+    def make(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
+        p, q = perspective_gradients(normal, solved, camera)
+        return near_depth(p, q, solved, log_depth.pop())
+
+    def mesh(path: Path, normal: np.ndarray, z: np.ndarray, solved: np.ndarray) -> Path:
+        return _write_perspective_mesh(path, normal, z, solved, camera)
+
+    depth = DepthMaker(make, mesh, "mm, camera z (perspective)", always=True)
+    return Solved(solution, lights, colour, {}, depth, {"near": info})
+
+
+NEAR = Family(check=_near_check, solve=_near_solve)
+
+FAMILIES: dict[str, Family] = {**dict.fromkeys(METHODS, DISTANT), "near": NEAR}
+ALL_METHODS = tuple(FAMILIES)
+
+
+# -- one writing step -------------------------------------------------------------------------
+
+def write_results(prep: Prepared, solved: Solved, request: SolveRequest,
+                  progress: Progress | None = None) -> SolveResult:
+    """The maps the family has not written yet, depth and mesh if asked (or always, for a
+    family that says so) and result.json (0.8 - 1.0 of progress)."""
+    t2 = time.perf_counter()
+    out = prep.out
+    report = _stage(progress, 0.8, 1.0)
+    if report:
+        report(0.0, "writing maps and images")
+    files = dict(solved.files)
+    if not files:
+        files = _write_maps(out, solved.solution, solved.colour, prep.mask, prep.inputs.images,
+                            solved.lights.unit)
+    solved.colour = np.empty((0, 0, 3), np.uint16)  # albedo.png is written: free the colour
+    if report:
+        report(0.6, "wrote maps and images")
+    solution = solved.solution
+    h, w = solution.albedo.shape
+    ok = prep.mask & (solution.inliers >= 3)
+    maker = solved.depth
+    if (request.depth or request.mesh or maker.always) and (ok.any() or maker.always):
+        normal = solution.normal
+        solved.solution = solution = None  # residual and inliers are written: free them
+        z = maker.make(normal, ok)
+        files["depth"] = export.write_npy(out / "depth.npy", z)
+        if request.mesh:
+            files["mesh"] = maker.mesh(out / "mesh.ply", normal, z, ok)
+        del normal, z
+    elif request.depth or request.mesh:
+        raise SolveInputError(f"{prep.inputs.folder}: no pixel could be solved; no depth")
+    timings = prep.timings
+    timings["write_s"] = time.perf_counter() - t2
+    timings["total_s"] = time.perf_counter() - prep.started
+    inputs, unit = prep.inputs, solved.lights.unit
+    meta = {"method": request.method, "input": str(inputs.folder),
+            "images": [p.name for p in inputs.images], "leds": inputs.leds,
+            "ambient": inputs.ambient.name if inputs.ambient else None,
+            "lights": unit.round(6).tolist(), "lights_source": solved.lights.source,
+            "light_condition_number": round(condition_number(unit), 4),
+            "mask": prep.mask_label, "mask_pixels": int(prep.mask.sum()),
+            "solved_pixels": int(ok.sum()), "width": w, "height": h,
+            "preview_scale": request.scale, "depth_units": maker.units,
+            "timings": {k: round(v, 4) for k, v in timings.items()}, **solved.meta}
+    files["result"] = atomic_write_json(out / "result.json", meta)
+    if progress is not None:
+        progress(1.0, "done")
+    return SolveResult(out_dir=out, files=files, shape=(h, w), method=request.method,
+                       timings=timings, meta=meta)
 
 
 # Our threads are the parallelism: BLAS threads woken by any product on the way would spin
@@ -128,7 +388,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                  lights: str | Path | np.ndarray | None = None, mask: str | Path | None = None,
                  auto_mask_mode: str = "threshold", preview_scale: int | None = None,
                  depth: bool = False, mesh: bool = False,
-                 progress: Callable[[float, str], None] | None = None,
+                 progress: Progress | None = None,
                  cancel: CancelFlag | None = None, thresholds: Thresholds = DEFAULT_THRESHOLDS,
                  robust: RobustOptions = DEFAULT_ROBUST, calibration: str | Path | None = None,
                  distance: float | None = None, fit_distance: bool = True) -> SolveResult:
@@ -136,122 +396,24 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
     (default input_dir/results); `preview_scale` 2, 4 or 8 decodes at reduced size. `near`
     needs `calibration` (a rig file) and starts at `distance` mm (default: the rig file's
     working_distance_mm, else 300); it always writes depth.npy."""
-    if method not in ALL_METHODS:
+    family = FAMILIES.get(method)
+    if family is None:
         raise ValueError(f"unknown method {method!r}; choose from {', '.join(ALL_METHODS)}")
-    t0 = time.perf_counter()
-    inputs = read_folder(input_dir)
-    out = Path(out_dir) if out_dir is not None else inputs.folder / "results"
-    if method != "near":
-        raw_lights, source = _lights_for(inputs, lights)
-        unit = validate_lights(raw_lights, source, count=len(inputs.images))
-    elif calibration is None:
-        _near_setup(inputs, calibration, distance, 1, (1, 1))  # raises the missing-file error
-    scale = preview_scale or 1
-    timings: dict[str, float] = {}
-    mask_file = Path(mask) if mask is not None else inputs.mask_file
-    stack = load_stack(inputs.images, inputs.ambient, scale, thresholds,
-                       _stage(progress, 0.0, 0.45), cancel,
-                       keep_peak=mask_file is None and auto_mask_mode != "none")
-    timings["decode_s"] = time.perf_counter() - t0
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        # albedo.png's white level (streamed solves) is fitted while the mask is made.
-        grid = pool.submit(grid_albedo, stack, unit, method, robust) if method != "near" \
-            else None
-        solve_mask = (read_mask(mask_file, stack.shape) if mask_file is not None
-                      else auto_mask(stack, auto_mask_mode))
-        stack.peak = None  # only the mask needed it
-        white = export.albedo_scale(grid.result()[solve_mask[::4, ::4]]) if grid else None
+    request = SolveRequest(method, lights, mask, auto_mask_mode, preview_scale or 1, depth,
+                           mesh, thresholds, robust, calibration, distance, fit_distance)
+    prep = prepare(input_dir, out_dir, family, request, progress, cancel)
     t1 = time.perf_counter()
-    near_info: dict[str, Any] | None = None
-    log_depth = None
-    camera = None
-    if method == "near":
-        leds, camera, start, unit, source = _near_setup(inputs, calibration, distance, scale,
-                                                         stack.shape)
-        result = solve_near(stack, camera, leds, solve_mask, start, "robust", robust,
-                            progress=_stage(progress, 0.45, 0.8), cancel=cancel,
-                            fit_scale=fit_distance)
-        solution, log_depth = result.solution, result.log_depth
-        near_info = {"distance_start_mm": start, "fit_distance": fit_distance,
-                     "distance_mm": round(result.distance_mm, 4),
-                     "reduced_by": result.scale_factor, "iterations": len(result.history),
-                     "converged": bool(result.history)
-                     and min(h["change_mm"] for h in result.history
-                             if h["distance_mm"] == round(result.distance_mm, 4)) < NEAR_TOL_MM,
-                     "final_rms_residual": min(h["rms_residual"] for h in result.history),
-                     "history": result.history}
-        del result  # it holds the maps: let them go once written
-    else:
-        solution, files = _solve_streamed(out, stack, unit, solve_mask, white, method, robust,
-                                          _stage(progress, 0.45, 0.8), cancel, inputs.images)
-    timings["solve_s"] = time.perf_counter() - t1
-    colour = stack.colour
-    del stack
-    gc.collect()
+    solved = family.solve(prep, request, _stage(progress, 0.45, 0.8), cancel)
+    prep.timings["solve_s"] = time.perf_counter() - t1
+    gc.collect()  # the stack is gone: give its memory back before the writes
     if cancel is not None and cancel.is_set():
         raise Cancelled("solve cancelled")
-    t2 = time.perf_counter()
-    report = _stage(progress, 0.8, 1.0)
-    if report:
-        report(0.0, "writing maps and images")
-    if method == "near":
-        files = _write_maps(out, solution, colour, solve_mask, inputs.images, unit)
-    del colour
-    if report:
-        report(0.6, "wrote maps and images")
-    h, w = solution.albedo.shape
-    solved = solve_mask & (solution.inliers >= 3)
-    if log_depth is not None:
-        normal = solution.normal
-        del solution  # residual and inliers are written: free them for the integration
-        p, q = perspective_gradients(normal, solved, camera)
-        if not mesh:
-            del normal
-        near_z = near_depth(p, q, solved, log_depth)
-        del p, q, log_depth
-        files["depth"] = export.write_npy(out / "depth.npy", near_z)
-        if mesh:
-            files["mesh"] = _write_perspective_mesh(out / "mesh.ply", normal, near_z, solved,
-                                                    camera)
-    elif (depth or mesh) and solved.any():
-        normal = solution.normal
-        del solution  # residual and inliers are written: free them for the integration
-        p, q = normals_to_gradients(normal, solved)
-        if not mesh:
-            del normal
-        z = integrate(p, q, solved)
-        del p, q
-        z *= np.float32(scale)
-        files["depth"] = export.write_npy(out / "depth.npy", z)
-        if mesh:
-            files["mesh"] = _write_mesh(out / "mesh.ply", normal, -z, solved, scale)
-    elif depth or mesh:
-        raise SolveInputError(f"{inputs.folder}: no pixel could be solved; no depth")
-    timings["write_s"] = time.perf_counter() - t2
-    timings["total_s"] = time.perf_counter() - t0
-    meta = {"method": method, "input": str(inputs.folder),
-            "images": [p.name for p in inputs.images], "leds": inputs.leds,
-            "ambient": inputs.ambient.name if inputs.ambient else None,
-            "lights": unit.round(6).tolist(), "lights_source": source,
-            "light_condition_number": round(condition_number(unit), 4),
-            "mask": str(mask_file) if mask_file is not None else f"auto:{auto_mask_mode}",
-            "mask_pixels": int(solve_mask.sum()), "solved_pixels": int(solved.sum()),
-            "width": w, "height": h, "preview_scale": scale,
-            "depth_units": ("mm, camera z (perspective)" if method == "near" else
-                            "pixel (full-resolution pixel widths), z forward, mean zero"),
-            "timings": {k: round(v, 4) for k, v in timings.items()}}
-    if near_info is not None:
-        meta["near"] = near_info
-    files["result"] = atomic_write_json(out / "result.json", meta)
-    if progress is not None:
-        progress(1.0, "done")
-    return SolveResult(out_dir=out, files=files, shape=(h, w), method=method,
-                       timings=timings, meta=meta)
+    return write_results(prep, solved, request, progress)
 
 
-def _solve_streamed(out: Path, stack, unit: np.ndarray, mask: np.ndarray, white: float,
-                    method: str, robust: RobustOptions, progress, cancel: CancelFlag | None,
-                    images) -> tuple[Solution, dict[str, Path]]:
+def _solve_streamed(out: Path, stack: Stack, unit: np.ndarray, mask: np.ndarray, white: float,
+                    method: str, robust: RobustOptions, progress: Progress | None,
+                    cancel: CancelFlag | None, images) -> tuple[Solution, dict[str, Path]]:
     """solve_stack with the maps streamed into their files as their rows are solved
     (stream.py), so the writes overlap the solve; albedo.png streams too, its white level
     `white` taken beforehand from a 1/16 sample fitted the same way (grid_albedo). Each file
