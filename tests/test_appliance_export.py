@@ -139,14 +139,82 @@ def test_pulled_stick_leaves_only_part_files_and_the_next_insert_resumes(tmp_pat
     assert read_manifest(folder)["exports"][0]["verified"]
 
 
-def test_a_damaged_original_is_refused(tmp_path, stick):
-    folder = make_session(tmp_path / "data")
-    (folder / "1.jpg").write_bytes(b"bit rot")
-    with pytest.raises(ExportError, match="checksum"):
-        Exporter().run([folder], stick)
+def test_a_damaged_original_is_left_out_named_and_the_rest_exported(tmp_path, stick):
+    """Issue 12.2: a flipped byte in one session's 1.jpg, a missing 2.jpg in another; the
+    third session still goes to the stick, and the report names the two left out."""
+    flipped = make_session(tmp_path / "data")
+    data = bytearray((flipped / "1.jpg").read_bytes())
+    data[100] ^= 0x01
+    (flipped / "1.jpg").write_bytes(bytes(data))
+    missing = make_session(tmp_path / "data")
+    (missing / "2.jpg").unlink()
+    good = make_session(tmp_path / "data")
+    sessions = SessionStore(tmp_path / "data").sessions()
+    report = Exporter(delete_after_export=True).run(sessions, stick)
+    assert report.sessions == [good.name] and report.deleted == [good.name]
+    assert set(report.skipped) == {flipped.name, missing.name}
+    assert "checksum" in report.skipped[flipped.name]
+    assert "missing" in report.skipped[missing.name]
     files = stick_files(stick)
-    assert not any(n.endswith("1.jpg") for n in files)
+    assert not any(n.endswith(("1.jpg", ".part")) and f"/{flipped.name}/" in n for n in files)
+    assert read_manifest(flipped)["exports"] == [] and read_manifest(missing)["exports"] == []
+    assert flipped.exists() and missing.exists()       # never deleted
+    lines = report.summary()
+    assert lines == ["Exported 1 session(s)", "Skipped 2 damaged:",
+                     *sorted([flipped.name, missing.name])]
+    assert all(len(line) <= 21 for line in lines)
+    # the next insert offers the damaged ones again (still not exported) and skips them again
+    again = Exporter().run(SessionStore(tmp_path / "data").sessions(), stick)
+    assert again.sessions == [] and set(again.skipped) == {flipped.name, missing.name}
+
+
+@pytest.mark.parametrize("link", ["smartflash", "session"])
+def test_a_stick_folder_linked_back_to_the_sd_card_is_refused_and_nothing_deleted(
+        tmp_path, stick, link):
+    """Issue 12.1: the stick's smartflash folder (or a session folder in it) is a symlink
+    to the SD card's own sessions: the old export 'verified' the originals against
+    themselves, recorded the export and, with delete_after_export, deleted them."""
+    folder = make_session(tmp_path / "data")
+    sessions_dir = folder.parent
+    if link == "smartflash":
+        (stick.mount_point / "smartflash").symlink_to(sessions_dir)
+    else:
+        (stick.mount_point / "smartflash").mkdir()
+        (stick.mount_point / "smartflash" / folder.name).symlink_to(folder)
+    with pytest.raises(ExportError, match="symlinks are never followed"):
+        Exporter(delete_after_export=True).run([folder], stick)
+    assert folder.exists() and verify_session(folder) == []
     assert read_manifest(folder)["exports"] == []
+    assert sorted(p.name for p in folder.iterdir()) == sorted(
+        ["0.jpg", "1.jpg", "2.jpg", "results", "session.json"])
+
+
+def test_a_hard_link_of_the_original_is_no_copy(tmp_path, stick):
+    """A stick entry that is the original itself (same inode: a bind mount or hard link of
+    the SD card) is not taken as a verified copy: the bytes are copied for real."""
+    folder = make_session(tmp_path / "data")
+    target = stick.mount_point / "smartflash" / folder.name
+    target.mkdir(parents=True)
+    os.link(folder / "0.jpg", target / "0.jpg")
+    report = Exporter(delete_after_export=True).run([folder], stick)
+    assert report.files_skipped == 0 and report.files_copied == 5
+    assert os.stat(target / "0.jpg").st_nlink == 1          # a real copy replaced the link
+    assert not folder.exists()
+
+
+def test_free_space_is_rounded_up_to_whole_clusters(tmp_path, stick, monkeypatch):
+    """Three 5000-byte images, a 5000-byte npy and the manifest on 32 KiB clusters need 5
+    clusters plus one per folder: 7 x 32 KiB + 1 MiB; a byte sum (26 KB) would pass."""
+    folder = make_session(tmp_path / "data")
+    Vfs = namedtuple("Vfs", "f_bavail f_frsize")
+    cluster = 32768
+    need = 7 * cluster + export.SPACE_MARGIN
+    monkeypatch.setattr(export.os, "statvfs", lambda path: Vfs(need // cluster - 1, cluster))
+    with pytest.raises(StickFullError, match="MB free"):
+        Exporter().run([folder], stick)
+    assert stick_files(stick) == {}
+    monkeypatch.setattr(export.os, "statvfs", lambda path: Vfs(need // cluster, cluster))
+    assert Exporter().run([folder], stick).sessions == [folder.name]
 
 
 def test_free_space_is_checked_before_copying(tmp_path, stick, monkeypatch):

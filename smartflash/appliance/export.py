@@ -10,9 +10,15 @@ Every file is written as `<name>.part`, fsynced, read back past the page cache a
 against the manifest's sha256 (or the hash of the bytes read from the source for files the
 manifest does not list), and only then renamed to its name: a stick pulled mid-copy leaves
 nothing that looks complete, and the next insert skips the files already verified and resumes.
-Nothing on the stick is executed, no symlink is followed on either side, names are checked to be
-FAT32/exFAT-safe, and free space is checked before the first byte is written. Originals are
-deleted only when asked and after the whole session verified.
+Nothing on the stick is executed. No symlink is followed on either side: every folder on the
+stick is opened level by level relative to its parent with O_NOFOLLOW (openat(2)), so a stick
+whose `smartflash` folder (or a session folder in it) links back to the SD card is refused
+instead of "verifying" the originals against themselves; a stick entry that is the original
+itself (a bind mount, a hard link) never counts as a copy. Names are checked to be
+FAT32/exFAT-safe, and free space, rounded up to whole clusters, is checked before the first
+byte is written. A damaged session (a file missing, unreadable or not matching its sha256) is
+left out and named in the report; the others are exported. Originals are deleted only when
+asked, after the whole session verified and every copy was read back from the stick again.
 """
 
 from __future__ import annotations
@@ -30,7 +36,6 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-from smartflash.core.atomic import fsync_folder
 from smartflash.core.errors import ApplianceError, Cancelled
 from smartflash.core.session import (
     MANIFEST,
@@ -66,6 +71,11 @@ class StickRemovedError(ExportError):
 
     oled = "Stick removed during export. Nothing lost."
     fix = "Re-insert to resume"
+
+
+class SessionDamagedError(ExportError):
+    """One session cannot be exported (a file missing, unreadable or not matching its
+    checksum): it is left out and named, and the others are exported."""
 
 
 class StickFullError(ExportError):
@@ -153,13 +163,23 @@ class FileCopy:
 
 @dataclass
 class ExportReport:
-    """What an export did."""
+    """What an export did; `skipped` maps each damaged session left out to the reason."""
 
     sessions: list[str] = field(default_factory=list)
     files_copied: int = 0
     files_skipped: int = 0
     bytes_copied: int = 0
     deleted: list[str] = field(default_factory=list)
+    skipped: dict[str, str] = field(default_factory=dict)
+
+    def summary(self) -> list[str]:
+        """OLED lines (21 columns): how many went to the stick and, each on its own line, the
+        sessions left out (a session name is at most 18 characters)."""
+        lines = [f"Exported {len(self.sessions)} session(s)"]
+        if self.skipped:
+            lines.append(f"Skipped {len(self.skipped)} damaged:")
+            lines.extend(sorted(self.skipped))
+        return lines
 
 
 Progress = Callable[[int, int, str], None]
@@ -182,24 +202,29 @@ def exported(manifest: dict) -> bool:
     return any(record.get("verified") for record in manifest.get("exports", []))
 
 
-def pending_sessions(session_dirs: Sequence[Path]) -> list[Path]:
-    """Complete sessions without a verified export, oldest first."""
+def _pending(session_dirs: Sequence[Path], skipped: dict[str, str]) -> list[Path]:
     out = []
     for folder in session_dirs:
         try:
             manifest = read_manifest(folder)
         except SessionError as err:
             log.warning("not exporting %s", err)
+            skipped[folder.name] = str(err)
             continue
         if manifest.get("status") == STATUS_COMPLETE and not exported(manifest):
             out.append(folder)
     return out
 
 
+def pending_sessions(session_dirs: Sequence[Path]) -> list[Path]:
+    """Complete sessions without a verified export, oldest first."""
+    return _pending(session_dirs, {})
+
+
 def plan_session(folder: Path) -> list[FileCopy]:
     """The files of one session, manifest last, with the manifest's checksums for images."""
     if not is_fat_safe(folder.name):
-        raise ExportError(f"{folder}: session name is not FAT-safe; rename it")
+        raise SessionDamagedError(f"{folder}: session name is not FAT-safe; rename it")
     known = {record["file"]: record for record in read_manifest(folder)["images"]}
     plan, manifest = [], None
     for path in _walk(folder):
@@ -214,15 +239,16 @@ def plan_session(folder: Path) -> list[FileCopy]:
             plan.append(item)
     missing = set(known) - {str(p.source.relative_to(folder)) for p in plan}
     if missing:
-        raise ExportError(f"{folder}: images missing from the session: {sorted(missing)}")
+        raise SessionDamagedError(f"{folder}: images missing from the session: "
+                                  f"{sorted(missing)}")
     if manifest is not None:
         plan.append(manifest)
     return plan
 
 
-def _sha256_uncached(path: Path) -> str:
+def _sha256_uncached(name: str | Path, dir_fd: int | None = None) -> str:
     """sha256 of a file as stored: the page cache is dropped first so the stick is re-read."""
-    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    fd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW, dir_fd=dir_fd)
     try:
         os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
         digest = hashlib.sha256()
@@ -233,20 +259,48 @@ def _sha256_uncached(path: Path) -> str:
         os.close(fd)
 
 
-def _make_dirs(stick: Path, relative: Path) -> Path:
-    """Create the folders of `relative` below `stick`, refusing any that is a symlink."""
-    folder = stick
-    for part in relative.parts:
-        folder = folder / part
-        try:
-            info = os.lstat(folder)
-        except FileNotFoundError:
-            os.mkdir(folder)
-            continue
-        if not stat.S_ISDIR(info.st_mode):
-            raise ExportError(f"{folder}: exists on the stick and is not a folder "
-                              "(symlinks are never followed); remove it")
-    return folder
+_DIR_FLAGS = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW
+
+
+def _open_folder(root_fd: int, root: Path, relative: Path, create: bool) -> int:
+    """A descriptor of the folder `relative` below the stick's root, opened level by level
+    relative to its parent with O_NOFOLLOW: a symlink at any level (the stick's smartflash
+    folder, a session folder) is refused, never followed, and nothing can swap a level for a
+    link between the check and the use. With `create`, missing levels are made."""
+    fd = os.dup(root_fd)
+    path = root
+    try:
+        for part in relative.parts:
+            path = path / part
+            try:
+                child = os.open(part, _DIR_FLAGS, dir_fd=fd)
+            except FileNotFoundError:
+                if not create:
+                    raise
+                os.mkdir(part, dir_fd=fd)
+                os.fsync(fd)
+                child = os.open(part, _DIR_FLAGS, dir_fd=fd)
+            except OSError as err:
+                if err.errno in (errno.ELOOP, errno.ENOTDIR):
+                    raise ExportError(f"{path}: exists on the stick and is not a folder "
+                                      "(symlinks are never followed); remove it") from None
+                raise
+            os.close(fd)
+            fd = child
+        return fd
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _same_file(info: os.stat_result, source: Path) -> bool:
+    """True when the stick's entry is the source itself (a bind mount or a hard link of the
+    SD card): it is then no copy at all."""
+    try:
+        other = os.stat(source, follow_symlinks=False)
+    except OSError:
+        return False
+    return (info.st_dev, info.st_ino) == (other.st_dev, other.st_ino)
 
 
 class Exporter:
@@ -259,61 +313,119 @@ class Exporter:
     def run(self, session_dirs: Sequence[Path], stick: Mount, *,
             present: Callable[[], bool] = lambda: True, progress: Progress | None = None,
             cancel: threading.Event | None = None) -> ExportReport:
-        """Export every pending session in `session_dirs` to `stick`; raise ExportError."""
+        """Export every pending session in `session_dirs` to `stick`, leaving out (and
+        naming in the report) each damaged one; raise ExportError when the stick fails."""
         report = ExportReport()
         root = stick.mount_point
-        plans = [(folder, plan_session(folder)) for folder in pending_sessions(session_dirs)]
-        todo = [(folder, [(item, self._verified(root / item.relative, item)) for item in plan])
-                for folder, plan in plans]
-        self._check_space(stick, [item for _, items in todo for item, done in items
-                                  if not done])
-        total = sum(item.size for _, items in todo for item, done in items if not done)
-        done_bytes = 0
-        for folder, items in todo:
-            for item, done in items:
-                if cancel is not None and cancel.is_set():
-                    raise Cancelled("export cancelled; sessions copied so far are kept")
-                if done:
-                    report.files_skipped += 1
+        try:
+            root_fd = os.open(root, os.O_RDONLY | os.O_DIRECTORY)
+        except OSError as err:
+            raise StickRemovedError(f"{root}: stick not readable ({err.strerror})") from err
+        try:
+            todo = []
+            for folder in _pending(session_dirs, report.skipped):
+                try:
+                    plan = plan_session(folder)
+                except (SessionDamagedError, SessionError, OSError) as err:
+                    self._skip(report, folder, err)
                     continue
-
-                def step(n: int, base: int = done_bytes,
-                         label: str = f"{folder.name}/{item.source.name}") -> None:
-                    if progress:
-                        progress(base + n, total, label)
-
-                self._copy(root, item, present, step)
-                done_bytes += item.size
-                report.files_copied += 1
-                report.bytes_copied += item.size
-            self._record(folder, stick, len(items))
-            report.sessions.append(folder.name)
-            if self.delete_after_export:
-                shutil.rmtree(folder)
-                report.deleted.append(folder.name)
+                todo.append((folder, [(item, self._verified(root_fd, root, item))
+                                      for item in plan]))
+            self._check_space(stick, [item for _, items in todo for item, done in items
+                                      if not done])
+            total = sum(item.size for _, items in todo for item, done in items if not done)
+            done_bytes = 0
+            for folder, items in todo:
+                try:
+                    done_bytes = self._export_session(root_fd, root, folder, items, report,
+                                                      present, progress, cancel, done_bytes,
+                                                      total)
+                except SessionDamagedError as err:
+                    self._skip(report, folder, err)
+                    continue
+                self._record(folder, stick, len(items))
+                report.sessions.append(folder.name)
+                if self.delete_after_export:
+                    self._delete_verified(root_fd, root, folder, items)
+                    report.deleted.append(folder.name)
+        finally:
+            os.close(root_fd)
         if progress:
             progress(total, total, "done")
         return report
 
     @staticmethod
-    def _verified(target: Path, item: FileCopy) -> bool:
-        """True when `target` is already a complete copy of `item` (resume after a pull)."""
+    def _skip(report: ExportReport, folder: Path, err: BaseException) -> None:
+        log.error("export: leaving out damaged session %s: %s", folder.name, err)
+        report.skipped[folder.name] = str(err)
+
+    def _export_session(self, root_fd: int, root: Path, folder: Path,
+                        items: list[tuple[FileCopy, bool]], report: ExportReport,
+                        present: Callable[[], bool], progress: Progress | None,
+                        cancel: threading.Event | None, done_bytes: int, total: int) -> int:
+        for item, done in items:
+            if cancel is not None and cancel.is_set():
+                raise Cancelled("export cancelled; sessions copied so far are kept")
+            if done:
+                report.files_skipped += 1
+                continue
+
+            def step(n: int, base: int = done_bytes,
+                     label: str = f"{folder.name}/{item.source.name}") -> None:
+                if progress:
+                    progress(base + n, total, label)
+
+            self._copy(root_fd, root, item, present, step)
+            done_bytes += item.size
+            report.files_copied += 1
+            report.bytes_copied += item.size
+        return done_bytes
+
+    def _delete_verified(self, root_fd: int, root: Path, folder: Path,
+                         items: list[tuple[FileCopy, bool]]) -> None:
+        """Delete the original only after every copy on the stick is read back once more and
+        matches (the manifest on the stick is the one copied before the export was
+        recorded, so only the images and other files are compared)."""
+        for item, _ in items:
+            if item.source.name == MANIFEST and item.source.parent == folder:
+                continue
+            if not self._verified(root_fd, root, item):
+                raise ExportError(f"{root / item.relative}: copy does not verify before "
+                                  f"deleting the original; {folder.name} is kept")
+        shutil.rmtree(folder)
+
+    @staticmethod
+    def _verified(root_fd: int, root: Path, item: FileCopy) -> bool:
+        """True when the stick already holds a complete copy of `item`, read back from the
+        stick itself (resume after a pull; never through a symlink, never the original)."""
         try:
-            info = os.lstat(target)
-        except OSError:
+            fd = _open_folder(root_fd, root, item.relative.parent, create=False)
+        except FileNotFoundError:
             return False
-        if not stat.S_ISREG(info.st_mode) or info.st_size != item.size:
+        try:
+            info = os.stat(item.relative.name, dir_fd=fd, follow_symlinks=False)
+            if (not stat.S_ISREG(info.st_mode) or info.st_size != item.size
+                    or _same_file(info, item.source)):
+                return False
+            expected = item.sha256 or _source_sha(item.source)
+            return _sha256_uncached(item.relative.name, dir_fd=fd) == expected
+        except FileNotFoundError:
             return False
-        expected = item.sha256 or _source_sha(item.source)
-        return _sha256_uncached(target) == expected
+        finally:
+            os.close(fd)
 
     @staticmethod
     def _check_space(stick: Mount, items: list[FileCopy]) -> None:
-        need = sum(item.size for item in items)
+        """Free space for the files rounded up to whole clusters (FAT and exFAT allocate
+        clusters of 4 KiB to 128 KiB; statvfs's f_frsize is that unit), one cluster per
+        folder for its entries, and a margin."""
         try:
             vfs = os.statvfs(stick.mount_point)
         except OSError as err:
             raise StickRemovedError(f"{stick.mount_point}: stick not readable ({err})") from err
+        unit = max(1, vfs.f_frsize)
+        folders = {item.relative.parent for item in items}
+        need = sum(-(-item.size // unit) * unit for item in items) + len(folders) * unit
         free = vfs.f_bavail * vfs.f_frsize
         if need + SPACE_MARGIN > free:
             raise StickFullError(f"stick {stick.mount_point} has {free / 1e6:.1f} MB free, "
@@ -325,20 +437,31 @@ class Exporter:
                 raise ExportError(f"{big[0].source}: larger than FAT32's 4 GiB file limit; "
                                   "use an exFAT stick")
 
-    def _copy(self, root: Path, item: FileCopy, present: Callable[[], bool],
+    def _read_source(self, src: int, item: FileCopy) -> bytes:
+        try:
+            return os.read(src, self.chunk_bytes)
+        except OSError as err:
+            raise SessionDamagedError(f"{item.source}: cannot be read "
+                                      f"({err.strerror}); the original is damaged") from err
+
+    def _copy(self, root_fd: int, root: Path, item: FileCopy, present: Callable[[], bool],
               step: Callable[[int], None]) -> None:
         target = root / item.relative
-        part = target.with_name(target.name + PART)
+        name, part = item.relative.name, item.relative.name + PART
         try:
-            folder = _make_dirs(root, item.relative.parent)
-            digest = hashlib.sha256()
             src = os.open(item.source, os.O_RDONLY | os.O_NOFOLLOW)
+        except OSError as err:
+            raise SessionDamagedError(f"{item.source}: cannot be opened ({err.strerror}); "
+                                      "the original is damaged or was replaced") from err
+        try:
+            folder = _open_folder(root_fd, root, item.relative.parent, create=True)
             try:
+                digest = hashlib.sha256()
                 dst = os.open(part, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW,
-                              0o644)
+                              0o644, dir_fd=folder)
                 try:
                     written = 0
-                    while chunk := os.read(src, self.chunk_bytes):
+                    while chunk := self._read_source(src, item):
                         if not present():
                             raise StickRemovedError("USB stick removed during the export")
                         digest.update(chunk)
@@ -350,19 +473,22 @@ class Exporter:
                     os.fsync(dst)
                 finally:
                     os.close(dst)
+                expected = item.sha256 or digest.hexdigest()
+                if digest.hexdigest() != expected:
+                    os.unlink(part, dir_fd=folder)
+                    raise SessionDamagedError(f"{item.source}: does not match its checksum in "
+                                              "the manifest; the original is damaged, "
+                                              "not exported")
+                if _sha256_uncached(part, dir_fd=folder) != expected:
+                    os.unlink(part, dir_fd=folder)
+                    raise ExportError(f"{target}: copy on the stick does not verify "
+                                      "(bad stick?)")
+                if not present():
+                    raise StickRemovedError("USB stick removed during the export")
+                os.replace(part, name, src_dir_fd=folder, dst_dir_fd=folder)
+                os.fsync(folder)
             finally:
-                os.close(src)
-            expected = item.sha256 or digest.hexdigest()
-            if digest.hexdigest() != expected:
-                raise ExportError(f"{item.source}: does not match its checksum in the "
-                                  "manifest; the original is damaged, not exported")
-            if _sha256_uncached(part) != expected:
-                part.unlink(missing_ok=True)
-                raise ExportError(f"{target}: copy on the stick does not verify (bad stick?)")
-            if not present():
-                raise StickRemovedError("USB stick removed during the export")
-            os.replace(part, target)
-            fsync_folder(folder)
+                os.close(folder)
         except ExportError:
             raise
         except OSError as err:
@@ -371,6 +497,8 @@ class Exporter:
             if err.errno == errno.ENOSPC:
                 raise StickFullError(f"{target}: the stick is full") from err
             raise ExportError(f"{target}: {err.strerror or err}") from err
+        finally:
+            os.close(src)
 
     @staticmethod
     def _record(folder: Path, stick: Mount, files: int) -> None:
