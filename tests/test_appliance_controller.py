@@ -19,8 +19,9 @@ from test_appliance_helpers import (
     pump,
 )
 
-from smartflash.appliance.machine import mermaid_diagram
+from smartflash.appliance.machine import ARMED_STATES, with_generated_sections
 from smartflash.appliance.notify import Notifier
+from smartflash.appliance.states import ALL_STATES
 from smartflash.core.config import load_config
 from smartflash.core.rigfile import load_rig
 from smartflash.core.session import read_manifest, verify_session
@@ -350,5 +351,19 @@ def test_systemd_notifications(rig, tmp_path):
     assert messages[-1] == "STOPPING=1"
 
 
-def test_state_diagram_in_the_docs_is_current():
-    assert mermaid_diagram().strip() in DOCS.read_text(encoding="utf-8")
+def test_state_diagram_and_table_in_the_docs_are_current():
+    doc = DOCS.read_text(encoding="utf-8")
+    assert with_generated_sections(doc) == doc
+
+
+def test_every_state_object_is_wired_consistently():
+    names = {state.name for state in ALL_STATES}
+    assert len(names) == len(ALL_STATES)
+    for state in ALL_STATES:
+        for go in state.transitions:
+            assert go.dest in names, (state.name, go)
+        if state.done is not None:   # a job's result has an edge out of its own state
+            assert any(go.trigger == state.done for go in state.transitions), state.name
+        if state.armed:              # the ring is armed only for a job that exposes
+            assert state.done is not None, state.name
+    assert ARMED_STATES == {"capturing", "calibrating", "gain_capture"}

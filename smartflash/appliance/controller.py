@@ -35,16 +35,15 @@ from smartflash.appliance.locate import (
     calibration_name,
     gains_measured,
     latest_path,
-    new_gain_session,
-    new_pose_session,
 )
 from smartflash.appliance.machine import build_machine
 from smartflash.appliance.messages import describe
 from smartflash.appliance.notify import Notifier
 from smartflash.appliance.solving import SessionSolver, SolveSummary
+from smartflash.appliance.states import BY_DONE_EVENT, BY_NAME, State
 from smartflash.appliance.worker import JobContext, Worker
 from smartflash.core.config import Config
-from smartflash.core.session import SessionStore, read_manifest
+from smartflash.core.session import SessionStore
 from smartflash.rig.assembly import camera_settings, cycle_settings
 from smartflash.rig.camera_api import Camera, CameraClaimedError, CameraError
 from smartflash.rig.capture import CaptureError, run_capture_cycle
@@ -58,9 +57,6 @@ CAMERA_RETRY_S = 5.0
 INFO_REFRESH_S = 5.0
 MIN_FRAME_S = 0.2
 TOAST_S = 1.5
-IDLE_PAGES = ("ready", "result", "controls")
-WORKER_EVENTS = frozenset({"captured", "solved", "pose_captured", "gains_captured", "calibrated",
-                           "exported"})
 
 
 @dataclass
@@ -126,7 +122,7 @@ class Controller:
 
     def start(self) -> None:
         """Self-test on start-up: storage writable, camera (if present) opened."""
-        self._render()
+        self.render()
         try:
             self.data_root.mkdir(parents=True, exist_ok=True)
             probe = self.data_root / ".write-test"
@@ -197,18 +193,19 @@ class Controller:
             return
         if name == "progress":
             self.progress = (data["fraction"], data["rows"])
-            self._render(throttle=True)
+            self.render(throttle=True)
         elif name == "preview":
             self.preview = data["summary"]
-            self._render()
+            self.render()
         elif name == "job_failed":
             self.worker.cancel()
             self._fail(data["error"])
-        elif name in WORKER_EVENTS:
+        elif name in BY_DONE_EVENT:
             self.worker.cancel()
-            self._job_done(name, data.get("result"))
+            BY_DONE_EVENT[name].finish(self, data.get("result"))
+            self.trigger(name)
         elif name == "mode_press":
-            self._mode_press()
+            BY_NAME[self.state].mode_press(self)
         elif name == "stick_inserted":
             if self.state == "idle" and self._export_wanted(data.get("fresh", False)):
                 self.stick_inserted()
@@ -216,48 +213,30 @@ class Controller:
             if getattr(self, f"may_{name}")():
                 self.trigger(name)
             else:
-                self._busy(name)
+                self.busy(name)
         else:
             raise ValueError(f"unknown appliance event {name!r}")
 
-    def _job_done(self, name: str, result: Any) -> None:
-        if name == "captured":
-            self.session_path = result
-        elif name == "solved":
-            self.result, self.result_session = result, self.session_path.name
-            self.page = "result"
-        elif name == "pose_captured" and self.calibration is not None:
-            self.calibration.dirs.append(result)
-        elif name == "gains_captured" and self.calibration is not None:
-            self.calibration.gain_dir = result
-        elif name == "calibrated":
-            self._toast_text(f"Saved {Path(result).name}" if gains_measured(Path(result))
-                             else "Saved; gains not measured")
-            self.calibration = None
-        elif name == "exported":
-            self.last_export = result
-            self._toast_text(f"Exported {len(result.sessions)} session(s)")
-        self.trigger(name)
+    def entered(self, state: State) -> None:
+        """On entering `state` (the machine has forced the LEDs low): arm the ring where the
+        state may expose, run its entry hook, start its job, draw its page."""
+        if state.armed:
+            self.ring.arm()
+        state.enter(self)
+        job = state.job(self)
+        if job is not None:
+            self.worker.start(state.name, job, state.done)
+        self.render()
 
-    def _mode_press(self) -> None:
-        if self.state == "idle":
-            options = [p for p in IDLE_PAGES if p != "result" or self.result is not None]
-            index = options.index(self.page) if self.page in options else -1
-            self.page = options[(index + 1) % len(options)]
-            self._render()
-        else:
-            self._busy("mode_press")
-
-    def _busy(self, name: str) -> None:
-        hints = {"solving": "Hold MODE to cancel", "locating": "Hold MODE to cancel",
-                 "error": "Hold MODE to continue", "guiding": "SHUTTER: capture pose",
-                 "gain_guide": "SHUTTER: capture card"}
-        self._toast_text(hints.get(self.state, f"Busy: {self.state}"))
+    def busy(self, name: str) -> None:
+        """A press the current state refuses: its hint on the OLED."""
+        self.toast(BY_NAME[self.state].hint or f"Busy: {self.state}")
         log.info("%s ignored in %s", name, self.state)
 
-    def _toast_text(self, text: str) -> None:
+    def toast(self, text: str) -> None:
+        """A short message over the page for TOAST_S."""
         self._toast = (text, self._clock() + TOAST_S)
-        self._render()
+        self.render()
 
     def _tick(self, now: float) -> None:
         if now - self._last["stick"] >= STICK_POLL_S:
@@ -266,15 +245,15 @@ class Controller:
         if (self.state == "idle" and self.camera_status != "connected"
                 and now - self._last["camera"] >= CAMERA_RETRY_S):
             self._connect_camera()
-            self._render()
+            self.render()
         if self._toast is not None and now >= self._toast[1]:
             self._toast = None
-            self._render()
+            self.render()
         if self.state == "idle" and now - self._last["info"] >= INFO_REFRESH_S:
-            self._info = None
-            self._render(throttle=True)
+            self.forget_info()
+            self.render(throttle=True)
         if self._dirty and now - self._last["frame"] >= MIN_FRAME_S:
-            self._render()
+            self.render()
         self.notifier.watchdog()
         self.notifier.status(f"{self.state}; camera {self.camera_status}")
 
@@ -282,7 +261,7 @@ class Controller:
         mount = self.detector.find()
         if mount == self.stick:
             return
-        self._info = None
+        self.forget_info()
         if mount is None:
             self._export_failed = None
             log.info("stick removed")
@@ -290,16 +269,23 @@ class Controller:
             log.info("stick at %s (%s)", mount.mount_point, mount.fstype)
             self.post("stick_inserted", fresh=True)   # queued before `stick` changes: settled()
         self.stick = mount
-        self._render()
+        self.render()
 
     def _export_wanted(self, fresh: bool) -> bool:
         if self.stick is None or self.stick == self._export_failed:
             return False
         if not pending_sessions(self.store.sessions()):
             if fresh:
-                self._toast_text("Stick: all exported")
+                self.toast("Stick: all exported")
             return False
         return True
+
+    def export_failed(self, mount: Mount | None) -> None:
+        """Remember a stick whose export failed: no retry until it is re-inserted."""
+        self._export_failed = mount
+
+    def begin_calibration(self) -> None:
+        self.calibration = CalibrationRun(calibration_name(), self.poses)
 
     # -- errors ---------------------------------------------------------------------------
     def _fail(self, err: BaseException) -> None:
@@ -319,10 +305,6 @@ class Controller:
     def _on_exception(self, event: EventData) -> None:
         log.error("exception in %s", event.event.name, exc_info=event.error)
         self._fail(event.error)
-
-    def acknowledge(self, event: EventData | None = None) -> None:
-        self.error = None
-        self.ring.clear_fault()
 
     # -- camera ---------------------------------------------------------------------------
     def _connect_camera(self) -> CameraError | None:
@@ -349,7 +331,8 @@ class Controller:
         self.camera_status = "connected"
         return None
 
-    def _capture_into(self, session: Any, ctx: JobContext, label: str) -> Path:
+    def capture_into(self, session: Any, ctx: JobContext, label: str) -> Path:
+        """Run one capture cycle into `session`, progress rows prefixed by `label`."""
         try:
             run_capture_cycle(self.ring, self.camera, session, cycle_settings(self.config),
                               progress=lambda k, n, what: ctx.progress(
@@ -360,141 +343,23 @@ class Controller:
             raise
         return session.path
 
-    def _require_camera(self) -> None:
+    def require_camera(self) -> None:
+        """Reconnect the camera if it is not connected; raise its error if that fails."""
         if self.camera_status != "connected":
             problem = self._connect_camera()
             if problem is not None:
                 raise problem
-
-    # -- state callbacks ------------------------------------------------------------------
-    def on_enter_idle(self, event: EventData | None = None) -> None:
-        self._info = None
-        if self.page == "result" and self.result is None:
-            self.page = "ready"
-        self._render()
-        if self.stick is not None:
-            self.post("stick_inserted")
-
-    def on_enter_capturing(self, event: EventData | None = None) -> None:
-        self.ring.arm()
-        self.progress = (0.0, ["starting"])
-        self.preview = None
-
-        def job(ctx: JobContext) -> Path:
-            self._require_camera()
-            session = self.store.create(info={"config": self.config.to_dict(),
-                                              "camera": self.camera.summary()})
-            return self._capture_into(session, ctx, "")
-
-        self.worker.start("capture", job, "captured")
-        self._render()
-
-    def on_enter_solving(self, event: EventData | None = None) -> None:
-        self.progress = (0.0, ["preview first"])
-        session = self.session_path
-        count = sum(1 for r in read_manifest(session)["images"] if r.get("led") is not None)
-
-        def job(ctx: JobContext) -> SolveSummary:
-            return self.solver.solve(session, count, lambda f, m: ctx.progress(f, [m]),
-                                     ctx.cancel, lambda s: ctx.partial("preview", summary=s))
-
-        self.worker.start("solve", job, "solved")
-        self._render()
-
-    def cancel_job(self, event: EventData | None = None) -> None:
-        self.worker.cancel()
-        self._toast_text("Cancelled")
-
-    def begin_calibration(self, event: EventData | None = None) -> None:
-        self.calibration = CalibrationRun(calibration_name(), self.poses)
-
-    def poses_complete(self, event: EventData | None = None) -> bool:
-        return self.calibration is not None and len(self.calibration.dirs) >= self.poses
-
-    def on_enter_guiding(self, event: EventData | None = None) -> None:
-        self._render()
-
-    def on_enter_calibrating(self, event: EventData | None = None) -> None:
-        self.ring.arm()
-        run = self.calibration
-        pose = len(run.dirs)
-        self.progress = (0.0, [f"pose {pose + 1}"])
-
-        def job(ctx: JobContext) -> Path:
-            self._require_camera()
-            session = new_pose_session(self.data_root, run.name, pose,
-                                       {"camera": self.camera.summary()})
-            return self._capture_into(session, ctx, f"pose {pose + 1}/{run.poses} ")
-
-        self.worker.start("pose", job, "pose_captured")
-        self._render()
-
-    def on_enter_gain_guide(self, event: EventData | None = None) -> None:
-        self._render()
-
-    def skip_gains(self, event: EventData | None = None) -> None:
-        self._toast_text("Gains skipped (all 1)")
-
-    def on_enter_gain_capture(self, event: EventData | None = None) -> None:
-        self.ring.arm()
-        run = self.calibration
-        self.progress = (0.0, ["white card"])
-
-        def job(ctx: JobContext) -> Path:
-            self._require_camera()
-            session = new_gain_session(self.data_root, run.name,
-                                       {"camera": self.camera.summary()})
-            return self._capture_into(session, ctx, "gains ")
-
-        self.worker.start("gains", job, "gains_captured")
-        self._render()
-
-    def on_enter_locating(self, event: EventData | None = None) -> None:
-        run = self.calibration
-        self.progress = (0.0, ["finding LEDs"])
-
-        def job(ctx: JobContext) -> Path:
-            return self.locator.locate(run.name, run.dirs, lambda f, m: ctx.progress(f, [m]),
-                                       ctx.cancel, gain_dir=run.gain_dir)
-
-        self.worker.start("locate", job, "calibrated")
-        self._render()
-
-    def on_enter_exporting(self, event: EventData | None = None) -> None:
-        mount = self.stick
-        self.progress = (0.0, ["checking space"])
-
-        def job(ctx: JobContext) -> ExportReport:
-            started = time.monotonic()
-
-            def progress(done: int, total: int, label: str) -> None:
-                elapsed = time.monotonic() - started
-                eta = (total - done) * elapsed / done if done else 0.0
-                ctx.progress(done / total if total else 1.0,
-                             [f"{done / 1e6:.1f}/{total / 1e6:.1f} MB", f"ETA {eta:.0f} s"])
-
-            try:
-                return self.exporter.run(self.store.sessions(), mount,
-                                         present=lambda: self.detector.present(mount),
-                                         progress=progress, cancel=ctx.cancel)
-            except BaseException:
-                self._export_failed = mount
-                raise
-
-        self.worker.start("export", job, "exported")
-        self._render()
-
-    def on_enter_error(self, event: EventData | None = None) -> None:
-        self.worker.cancel()
-        self.calibration = None
-        self._render()
 
     # -- the screen -----------------------------------------------------------------------
     def calibration_file(self) -> Path | None:
         path = latest_path(self.data_root)
         return path if path.is_file() else None
 
-    def _ready_info(self) -> pages.ReadyInfo:
+    def forget_info(self) -> None:
+        """Make the ready page re-read storage, calibration and stick on its next draw."""
+        self._info = None
+
+    def ready_info(self) -> pages.ReadyInfo:
         if self._info is None:
             calib = self.calibration_file()
             age = time.time() - calib.stat().st_mtime if calib is not None else None
@@ -512,52 +377,13 @@ class Controller:
 
     def current_page(self) -> pages.Page:
         """The page for the current state (what the OLED shows next)."""
-        state = self.state
-        fraction, rows = self.progress
-        if state == "starting":
-            page = pages.text_page("SMART FLASH", ["Starting...", "checking storage",
-                                                   "and camera"])
-        elif state == "idle":
-            page = self._idle_page()
-        elif state == "capturing":
-            page = pages.progress_page("CAPTURING", fraction, rows)
-        elif state == "solving" and self.preview is None:
-            page = pages.progress_page("SOLVING", fraction, [*rows[:1], "hold MODE: cancel"])
-        elif state == "solving":
-            page = pages.result_page(f"PREVIEW solving {fraction * 100:.0f}%",
-                                     self.preview.normal, self.preview.rows)
-        elif state == "guiding":
-            run = self.calibration
-            page = pages.guide_page(len(run.dirs) + 1 if run else 1, self.poses)
-        elif state == "calibrating":
-            page = pages.progress_page("CALIBRATING", fraction, rows)
-        elif state == "gain_guide":
-            page = pages.gain_guide_page()
-        elif state == "gain_capture":
-            page = pages.progress_page("CALIBRATING GAINS", fraction, rows)
-        elif state == "locating":
-            page = pages.progress_page("LOCATING LEDS", fraction, [*rows[:1],
-                                                                   "hold MODE: cancel"])
-        elif state == "exporting":
-            page = pages.progress_page("EXPORTING", fraction, rows)
-        else:
-            message, action = self.error or ("Unknown error", "Hold MODE: continue")
-            page = pages.error_page(message, action)
+        page = BY_NAME[self.state].page(self)
         if self._toast is not None:
             page = pages.with_toast(page, self._toast[0])
         return page
 
-    def _idle_page(self) -> pages.Page:
-        if self.page == "result" and self.result is not None:
-            return pages.result_page(f"RESULT {(self.result_session or '')[-6:]}",
-                                     self.result.normal, self.result.rows)
-        if self.page == "controls":
-            return pages.text_page("CONTROLS", ["SHUTTER: capture", "MODE: next page",
-                                                "Hold MODE: calibrate", "Hold MODE: cancel/OK",
-                                                "Stick: auto export"])
-        return pages.ready_page(self._ready_info())
-
-    def _render(self, throttle: bool = False) -> None:
+    def render(self, throttle: bool = False) -> None:
+        """Draw the current page (at most every MIN_FRAME_S when `throttle`)."""
         now = self._clock()
         if throttle and now - self._last["frame"] < MIN_FRAME_S:
             self._dirty = True

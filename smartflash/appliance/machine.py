@@ -1,21 +1,8 @@
-"""The appliance's states and its one transition table (pytransitions).
+"""The appliance's state machine (pytransitions), built from the states in `states.py`.
 
-    starting     self-test: storage writable, camera opened (or reported missing)
-    idle         ready page; shutter captures, a mode hold starts calibration, a stick exports
-    capturing    capture cycle in a worker; the LED ring is armed
-    solving      preview then full photometric solve in a worker; a mode hold cancels
-    guiding      calibration guide "pose k of K: tilt the mirror, press shutter"
-    calibrating  one mirror pose captured in a worker; the LED ring is armed
-    gain_guide   "lay the board flat, mirror covered (white card), press shutter"; a mode
-                 hold skips the gain step (gains stay 1)
-    gain_capture the white card lit by each LED, captured in a worker; the LED ring is armed
-    locating     LED positions (then gains, if captured) solved in a worker; a hold cancels
-    exporting    verified copy of new sessions onto the USB stick
-    error        a short message and what to do; a mode hold acknowledges
-
-The model (the controller) supplies `on_enter_<state>` callbacks, the `before` callbacks named
-in the table and the condition `poses_complete`; each receives the transitions `EventData`.
-The machine itself guarantees the LED safety step of DESIGN.md: before every
+Every state object there names its transitions; this module turns them into one table and
+adds the global `fail` edge to `error`. The model (the controller) gets `entered(state)` on
+every entry. The machine itself guarantees the LED safety step of DESIGN.md: before every
 state change the ring is disarmed and forced low, after every event (`finalize_event`) it is
 forced low again unless the state is one that may expose, and any exception raised by a
 callback (`on_exception`) forces it low and moves to `error`.
@@ -27,33 +14,25 @@ from typing import Any, Protocol
 
 from transitions import EventData, Machine
 
-STATES = ["starting", "idle", "capturing", "solving", "guiding", "calibrating", "gain_guide",
-          "gain_capture", "locating", "exporting", "error"]
-ARMED_STATES = frozenset({"capturing", "calibrating", "gain_capture"})
+from smartflash.appliance.states import ALL_STATES, BY_NAME, Go
 
-# trigger, source, dest[, conditions]: the whole behaviour of the appliance in one table.
+STATES = [state.name for state in ALL_STATES]
+ARMED_STATES = frozenset(state.name for state in ALL_STATES if state.armed)
+
+
+def _edge(source: str, go: Go) -> dict[str, Any]:
+    """One transitions table row for `go`; callbacks receive the controller."""
+    row: dict[str, Any] = {"trigger": go.trigger, "source": source, "dest": go.dest}
+    if go.before is not None:
+        row["before"] = lambda event, f=go.before: f(event.model)
+    if go.condition is not None:
+        row["conditions"] = lambda event, f=go.condition: f(event.model)
+    return row
+
+
 TRANSITIONS: list[dict[str, Any]] = [
-    {"trigger": "ready", "source": "starting", "dest": "idle"},
-    {"trigger": "shutter", "source": "idle", "dest": "capturing"},
-    {"trigger": "captured", "source": "capturing", "dest": "solving"},
-    {"trigger": "solved", "source": "solving", "dest": "idle"},
-    {"trigger": "mode_hold", "source": "solving", "dest": "idle", "before": "cancel_job"},
-    {"trigger": "mode_hold", "source": "idle", "dest": "guiding",
-     "before": "begin_calibration"},
-    {"trigger": "shutter", "source": "guiding", "dest": "calibrating"},
-    {"trigger": "mode_hold", "source": "guiding", "dest": "idle"},
-    {"trigger": "pose_captured", "source": "calibrating", "dest": "gain_guide",
-     "conditions": "poses_complete"},
-    {"trigger": "pose_captured", "source": "calibrating", "dest": "guiding"},
-    {"trigger": "shutter", "source": "gain_guide", "dest": "gain_capture"},
-    {"trigger": "mode_hold", "source": "gain_guide", "dest": "locating", "before": "skip_gains"},
-    {"trigger": "gains_captured", "source": "gain_capture", "dest": "locating"},
-    {"trigger": "calibrated", "source": "locating", "dest": "idle"},
-    {"trigger": "mode_hold", "source": "locating", "dest": "idle", "before": "cancel_job"},
-    {"trigger": "stick_inserted", "source": "idle", "dest": "exporting"},
-    {"trigger": "exported", "source": "exporting", "dest": "idle"},
+    *(_edge(state.name, go) for state in ALL_STATES for go in state.transitions),
     {"trigger": "fail", "source": "*", "dest": "error"},
-    {"trigger": "mode_hold", "source": "error", "dest": "idle", "before": "acknowledge"},
 ]
 
 
@@ -68,7 +47,8 @@ class LedSafety(Protocol):
 def build_machine(model: Any, ring: LedSafety, on_error: Any, *, graph: bool = False) -> Machine:
     """Attach the appliance machine to `model`; `on_error(event_data)` handles exceptions.
 
-    `graph=True` builds a GraphMachine (mermaid, no Graphviz needed) for the docs diagram.
+    `model.entered(state)` is called on entering each state. `graph=True` builds a
+    GraphMachine (mermaid, no Graphviz needed) for the docs diagram.
     """
     def leds_safe(event: EventData) -> None:
         ring.disarm()
@@ -81,8 +61,12 @@ def build_machine(model: Any, ring: LedSafety, on_error: Any, *, graph: bool = F
         ring.disarm()
         on_error(event)
 
+    def entered(event: EventData) -> None:
+        event.model.entered(BY_NAME[event.model.state])
+
+    states = [{"name": name, "on_enter": [entered]} for name in STATES]
     kwargs: dict[str, Any] = {
-        "states": STATES, "transitions": TRANSITIONS, "initial": "starting",
+        "states": states, "transitions": TRANSITIONS, "initial": "starting",
         "auto_transitions": False, "ignore_invalid_triggers": False,
         "before_state_change": [leds_safe], "finalize_event": [leds_check],
         "on_exception": [exception], "model_attribute": "state", "send_event": True}
@@ -96,23 +80,50 @@ def build_machine(model: Any, ring: LedSafety, on_error: Any, *, graph: bool = F
 
 def mermaid_diagram() -> str:
     """The state diagram as mermaid text, for docs/state-machine.md."""
-    class _Model:
-        def poses_complete(self, event: EventData) -> bool:
-            return False
-
-        def cancel_job(self, event: EventData) -> None: ...
-
-        def begin_calibration(self, event: EventData) -> None: ...
-
-        def skip_gains(self, event: EventData) -> None: ...
-
-        def acknowledge(self, event: EventData) -> None: ...
-
     class _Ring:
         def disarm(self) -> None: ...
 
         def all_off(self) -> None: ...
 
-    model = _Model()
+    model = type("Model", (), {})()
     build_machine(model, _Ring(), lambda event: None, graph=True)
     return model.get_graph().draw(None)
+
+
+def states_table() -> str:
+    """The states as a markdown table for docs/state-machine.md: what happens, what the OLED
+    shows, whether the LED ring is armed and what a refused press shows."""
+    rows = ["| state | what happens | the OLED shows | LED ring | a refused press shows |",
+            "|---|---|---|---|---|"]
+    for state in ALL_STATES:
+        rows.append(f"| {state.name} | {state.doc} | {state.shows} "
+                    f"| {'armed' if state.armed else 'off'} "
+                    f"| {state.hint or f'Busy: {state.name}'} |")
+    return "\n".join(rows)
+
+
+GENERATED = {"states": states_table, "diagram": lambda: f"```mermaid\n{mermaid_diagram()}\n```"}
+
+
+def with_generated_sections(doc: str) -> str:
+    """`doc` with each `<!-- generated: NAME -->` ... `<!-- end: NAME -->` block redrawn from
+    the state objects (docs/state-machine.md; a test checks that the file is current)."""
+    for name, draw in GENERATED.items():
+        start, end = f"<!-- generated: {name} -->", f"<!-- end: {name} -->"
+        head, found, rest = doc.partition(start)
+        if not found:
+            raise ValueError(f"no {start} marker")
+        _, found, tail = rest.partition(end)
+        if not found:
+            raise ValueError(f"no {end} marker")
+        doc = f"{head}{start}\n{draw().strip()}\n{end}{tail}"
+    return doc
+
+
+if __name__ == "__main__":  # python -m smartflash.appliance.machine docs/state-machine.md
+    import sys
+    from pathlib import Path
+
+    target = Path(sys.argv[1])
+    target.write_text(with_generated_sections(target.read_text(encoding="utf-8")),
+                      encoding="utf-8")

@@ -1,0 +1,394 @@
+"""The appliance's states, one object each: what a state shows, runs, hints and leads to.
+
+A state keeps its whole behaviour under its name, as pibooth's states keep their hooks:
+
+- `doc`, `shows` what happens and what the OLED shows, for the docs table;
+- `armed`        whether the LED ring may expose here (DESIGN.md invariant 1);
+- `hint`         what a refused button press shows on the OLED;
+- `transitions`  its outgoing edges (`Go(trigger, dest, ...)`); `fail` to `error` is global;
+- `enter(ctl)`   what happens on entry, before its job starts;
+- `job(ctl)`     the work it runs off the event thread (a function of a `JobContext`), whose
+                 result comes back as the event `done` and is handed to `finish(ctl, result)`
+                 before `done` is triggered;
+- `page(ctl)`    the OLED page while in it.
+
+Adding a state is adding one class here and listing it in `ALL_STATES`; the machine, the
+worker events, the page chain, the busy hints and the docs diagram are all derived from it.
+The controller is the model: it holds what states share (progress, the calibration run, the
+last result) and the devices.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from smartflash.appliance import pages
+from smartflash.appliance.locate import (
+    gains_measured,
+    new_gain_session,
+    new_pose_session,
+)
+from smartflash.core.session import read_manifest
+
+if TYPE_CHECKING:
+    from smartflash.appliance.controller import Controller
+    from smartflash.appliance.worker import JobContext
+
+JobFn = Callable[["JobContext"], Any]
+IDLE_PAGES = ("ready", "result", "controls")
+
+
+@dataclass(frozen=True)
+class Go:
+    """One outgoing transition: on `trigger` go to `dest`, calling `before(ctl)` first, when
+    `condition(ctl)` holds (transitions tries a state's edges for a trigger in order)."""
+
+    trigger: str
+    dest: str
+    before: Callable[[Controller], None] | None = None
+    condition: Callable[[Controller], bool] | None = None
+
+
+class State:
+    """A state with no job, no page of its own and no way out (the base of every state)."""
+
+    name = ""
+    doc = ""
+    shows = ""
+    armed = False
+    hint: str | None = None
+    done: str | None = None
+    transitions: tuple[Go, ...] = ()
+
+    def enter(self, ctl: Controller) -> None:
+        """Called on entry (after the machine forced the LEDs low), before the job starts."""
+
+    def job(self, ctl: Controller) -> JobFn | None:
+        """The work to run off the event thread, or None."""
+        return None
+
+    def finish(self, ctl: Controller, result: Any) -> None:
+        """Take the job's result, before `done` is triggered."""
+
+    def page(self, ctl: Controller) -> pages.Page:
+        return pages.text_page(self.name.upper(), [])
+
+    def mode_press(self, ctl: Controller) -> None:
+        """A short MODE press: refused with the hint, except where a state gives it meaning."""
+        ctl.busy("mode_press")
+
+
+def _cancel(ctl: Controller) -> None:
+    ctl.worker.cancel()
+    ctl.toast("Cancelled")
+
+
+class Starting(State):
+    name = "starting"
+    doc = ("self-test: data folder writable, camera opened (a camera held by another program "
+           "is an error; a missing one is reported on the ready page and retried every 5 s)")
+    shows = '"Starting..."'
+    transitions = (Go("ready", "idle"),)
+
+    def page(self, ctl: Controller) -> pages.Page:
+        return pages.text_page("SMART FLASH", ["Starting...", "checking storage", "and camera"])
+
+
+class Idle(State):
+    name = "idle"
+    doc = "waits for a button or a stick"
+    shows = ("ready page (calibration age, sessions and how many not yet exported, free space, "
+             "camera, stick); MODE cycles ready / last result / controls")
+    transitions = (
+        Go("shutter", "capturing"),
+        Go("mode_hold", "guiding", before=lambda ctl: ctl.begin_calibration()),
+        Go("stick_inserted", "exporting"),
+    )
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.forget_info()
+        if ctl.page == "result" and ctl.result is None:
+            ctl.page = "ready"
+        if ctl.stick is not None:
+            ctl.post("stick_inserted")
+
+    def mode_press(self, ctl: Controller) -> None:
+        options = [p for p in IDLE_PAGES if p != "result" or ctl.result is not None]
+        index = options.index(ctl.page) if ctl.page in options else -1
+        ctl.page = options[(index + 1) % len(options)]
+        ctl.render()
+
+    def page(self, ctl: Controller) -> pages.Page:
+        if ctl.page == "result" and ctl.result is not None:
+            return pages.result_page(f"RESULT {(ctl.result_session or '')[-6:]}",
+                                     ctl.result.normal, ctl.result.rows)
+        if ctl.page == "controls":
+            return pages.text_page("CONTROLS", ["SHUTTER: capture", "MODE: next page",
+                                                "Hold MODE: calibrate", "Hold MODE: cancel/OK",
+                                                "Stick: auto export"])
+        return pages.ready_page(ctl.ready_info())
+
+
+class Capturing(State):
+    name = "capturing"
+    doc = ("capture cycle in a worker: ambient + one frame per LED into "
+           "`<data_root>/sessions/<time>/`")
+    shows = "progress bar, frame k/9"
+    armed = True
+    done = "captured"
+    transitions = (Go("captured", "solving"),)
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.progress = (0.0, ["starting"])
+        ctl.preview = None
+
+    def job(self, ctl: Controller) -> JobFn:
+        def capture(ctx: JobContext) -> Path:
+            ctl.require_camera()
+            session = ctl.store.create(info={"config": ctl.config.to_dict(),
+                                             "camera": ctl.camera.summary()})
+            return ctl.capture_into(session, ctx, "")
+
+        return capture
+
+    def finish(self, ctl: Controller, result: Path) -> None:
+        ctl.session_path = result
+
+    def page(self, ctl: Controller) -> pages.Page:
+        return pages.progress_page("CAPTURING", *ctl.progress)
+
+
+class Solving(State):
+    name = "solving"
+    doc = ("worker: preview at 1/`solve.preview_scale`, then the full result into "
+           "`<session>/results/`; `lights.txt` written into the session; a MODE hold cancels")
+    shows = "progress %, then the dithered preview thumbnail"
+    hint = "Hold MODE to cancel"
+    done = "solved"
+    transitions = (Go("solved", "idle"), Go("mode_hold", "idle", before=_cancel))
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.progress = (0.0, ["preview first"])
+
+    def job(self, ctl: Controller) -> JobFn:
+        session = ctl.session_path
+        count = sum(1 for r in read_manifest(session)["images"] if r.get("led") is not None)
+
+        def solve(ctx: JobContext) -> Any:
+            return ctl.solver.solve(session, count, lambda f, m: ctx.progress(f, [m]),
+                                    ctx.cancel, lambda s: ctx.partial("preview", summary=s))
+
+        return solve
+
+    def finish(self, ctl: Controller, result: Any) -> None:
+        ctl.result, ctl.result_session = result, ctl.session_path.name
+        ctl.page = "result"
+
+    def page(self, ctl: Controller) -> pages.Page:
+        fraction, rows = ctl.progress
+        if ctl.preview is None:
+            return pages.progress_page("SOLVING", fraction, [*rows[:1], "hold MODE: cancel"])
+        return pages.result_page(f"PREVIEW solving {fraction * 100:.0f}%",
+                                 ctl.preview.normal, ctl.preview.rows)
+
+
+def _poses_complete(ctl: Controller) -> bool:
+    run = ctl.calibration
+    return run is not None and len(run.dirs) >= ctl.poses
+
+
+class Guiding(State):
+    name = "guiding"
+    doc = "calibration guide; a MODE hold abandons the calibration"
+    shows = '"CALIBRATE pose k/K: tilt the mirror, press SHUTTER"'
+    hint = "SHUTTER: capture pose"
+    transitions = (Go("shutter", "calibrating"), Go("mode_hold", "idle"))
+
+    def page(self, ctl: Controller) -> pages.Page:
+        run = ctl.calibration
+        return pages.guide_page(len(run.dirs) + 1 if run else 1, ctl.poses)
+
+
+class Calibrating(State):
+    name = "calibrating"
+    doc = ("one mirror pose captured in a worker into "
+           "`<data_root>/calibration-sessions/<name>/pose-<k>/` (ambient.jpg, 0.jpg ... 7.jpg)")
+    shows = "progress bar"
+    armed = True
+    done = "pose_captured"
+    transitions = (Go("pose_captured", "gain_guide", condition=_poses_complete),
+                   Go("pose_captured", "guiding"))
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.progress = (0.0, [f"pose {len(ctl.calibration.dirs) + 1}"])
+
+    def job(self, ctl: Controller) -> JobFn:
+        run = ctl.calibration
+        pose = len(run.dirs)
+
+        def capture_pose(ctx: JobContext) -> Path:
+            ctl.require_camera()
+            session = new_pose_session(ctl.data_root, run.name, pose,
+                                       {"camera": ctl.camera.summary()})
+            return ctl.capture_into(session, ctx, f"pose {pose + 1}/{run.poses} ")
+
+        return capture_pose
+
+    def finish(self, ctl: Controller, result: Path) -> None:
+        if ctl.calibration is not None:
+            ctl.calibration.dirs.append(result)
+
+    def page(self, ctl: Controller) -> pages.Page:
+        return pages.progress_page("CALIBRATING", *ctl.progress)
+
+
+class GainGuide(State):
+    name = "gain_guide"
+    doc = ("last calibration step: the board laid flat with a white card over the mirror; a "
+           "MODE hold skips the gain step (gains stay 1)")
+    shows = ('"CALIBRATE gains: lay the board flat, mirror covered with the white card, press '
+             'SHUTTER; hold MODE: skip"')
+    hint = "SHUTTER: capture card"
+    transitions = (Go("shutter", "gain_capture"),
+                   Go("mode_hold", "locating", before=lambda ctl: ctl.toast("Gains skipped "
+                                                                            "(all 1)")))
+
+    def page(self, ctl: Controller) -> pages.Page:
+        return pages.gain_guide_page()
+
+
+class GainCapture(State):
+    name = "gain_capture"
+    doc = ("the card captured in a worker, ambient + one frame per LED, into "
+           "`<data_root>/calibration-sessions/<name>/gains/`")
+    shows = "progress bar"
+    armed = True
+    done = "gains_captured"
+    transitions = (Go("gains_captured", "locating"),)
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.progress = (0.0, ["white card"])
+
+    def job(self, ctl: Controller) -> JobFn:
+        run = ctl.calibration
+
+        def capture_card(ctx: JobContext) -> Path:
+            ctl.require_camera()
+            session = new_gain_session(ctl.data_root, run.name, {"camera": ctl.camera.summary()})
+            return ctl.capture_into(session, ctx, "gains ")
+
+        return capture_card
+
+    def finish(self, ctl: Controller, result: Path) -> None:
+        if ctl.calibration is not None:
+            ctl.calibration.gain_dir = result
+
+    def page(self, ctl: Controller) -> pages.Page:
+        return pages.progress_page("CALIBRATING GAINS", *ctl.progress)
+
+
+class Locating(State):
+    name = "locating"
+    doc = ("worker: LED positions from the poses, then (if the card was captured) each LED's "
+           "relative gain from the white paper lit by it, saved as "
+           "`<data_root>/calibration/<name>.json` and `latest.json`; if only the gain "
+           "measurement fails, the positions are still saved (gains not measured) and the "
+           "error page says why; a MODE hold cancels")
+    shows = "progress bar"
+    hint = "Hold MODE to cancel"
+    done = "calibrated"
+    transitions = (Go("calibrated", "idle"), Go("mode_hold", "idle", before=_cancel))
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.progress = (0.0, ["finding LEDs"])
+
+    def job(self, ctl: Controller) -> JobFn:
+        run = ctl.calibration
+
+        def locate(ctx: JobContext) -> Path:
+            return ctl.locator.locate(run.name, run.dirs, lambda f, m: ctx.progress(f, [m]),
+                                      ctx.cancel, gain_dir=run.gain_dir)
+
+        return locate
+
+    def finish(self, ctl: Controller, result: Path) -> None:
+        ctl.toast(f"Saved {Path(result).name}" if gains_measured(Path(result))
+                  else "Saved; gains not measured")
+        ctl.calibration = None
+
+    def page(self, ctl: Controller) -> pages.Page:
+        fraction, rows = ctl.progress
+        return pages.progress_page("LOCATING LEDS", fraction, [*rows[:1], "hold MODE: cancel"])
+
+
+class Exporting(State):
+    name = "exporting"
+    doc = ("worker: verified copy of every complete session not yet exported to "
+           "`<stick>/smartflash/<session>/`")
+    shows = "MB done / total, ETA"
+    done = "exported"
+    transitions = (Go("exported", "idle"),)
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.progress = (0.0, ["checking space"])
+
+    def job(self, ctl: Controller) -> JobFn:
+        mount = ctl.stick
+
+        def export(ctx: JobContext) -> Any:
+            started = time.monotonic()
+
+            def progress(done: int, total: int, label: str) -> None:
+                elapsed = time.monotonic() - started
+                eta = (total - done) * elapsed / done if done else 0.0
+                ctx.progress(done / total if total else 1.0,
+                             [f"{done / 1e6:.1f}/{total / 1e6:.1f} MB", f"ETA {eta:.0f} s"])
+
+            try:
+                return ctl.exporter.run(ctl.store.sessions(), mount,
+                                        present=lambda: ctl.detector.present(mount),
+                                        progress=progress, cancel=ctx.cancel)
+            except BaseException:
+                ctl.export_failed(mount)
+                raise
+
+        return export
+
+    def finish(self, ctl: Controller, result: Any) -> None:
+        ctl.last_export = result
+        ctl.toast(f"Exported {len(result.sessions)} session(s)")
+
+    def page(self, ctl: Controller) -> pages.Page:
+        return pages.progress_page("EXPORTING", *ctl.progress)
+
+
+def _acknowledge(ctl: Controller) -> None:
+    ctl.error = None
+    ctl.ring.clear_fault()
+
+
+class Error(State):
+    name = "error"
+    doc = "a short message and what to do; a MODE hold acknowledges"
+    shows = 'the message, e.g. "Another program holds the camera."'
+    hint = "Hold MODE to continue"
+    transitions = (Go("mode_hold", "idle", before=_acknowledge),)
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.worker.cancel()
+        ctl.calibration = None
+
+    def page(self, ctl: Controller) -> pages.Page:
+        message, action = ctl.error or ("Unknown error", "Hold MODE: continue")
+        return pages.error_page(message, action)
+
+
+ALL_STATES: tuple[State, ...] = (Starting(), Idle(), Capturing(), Solving(), Guiding(),
+                                 Calibrating(), GainGuide(), GainCapture(), Locating(),
+                                 Exporting(), Error())
+BY_NAME: dict[str, State] = {state.name: state for state in ALL_STATES}
+BY_DONE_EVENT: dict[str, State] = {state.done: state for state in ALL_STATES if state.done}
