@@ -59,7 +59,7 @@ def _scenario_open_summary() -> dict[str, Any]:
 def _scenario_capture_download_delete(mode: str) -> dict[str, Any]:
     source = next(Path(os.environ["VCAMERADIR"]).glob("*.jpg")).read_bytes()
     with GPhotoCamera(capture_mode=mode) as camera:  # type: ignore[arg-type]
-        first = camera.capture()
+        first = camera.capture()[0]
         data = camera.download(first)
         camera.delete(first)
         try:
@@ -67,7 +67,7 @@ def _scenario_capture_download_delete(mode: str) -> dict[str, Any]:
             after_delete = "still there"
         except CameraError as err:
             after_delete = type(err).__name__
-        second = camera.capture()
+        second = camera.capture()[0]
         second_data = camera.download(second)
         camera.delete(second)
     return {"folder": first.folder, "name": first.name, "second": second.name,
@@ -94,7 +94,7 @@ def _scenario_store_full(mode: str) -> dict[str, Any]:
         count = 0
         try:
             while count < 200:
-                captured = camera.capture()
+                captured = camera.capture()[0]
                 camera.download(captured)
                 camera.delete(captured)
                 count += 1
@@ -102,7 +102,7 @@ def _scenario_store_full(mode: str) -> dict[str, Any]:
         except CameraStorageFullError as err:
             error = str(err)
         camera.reconnect()
-        again = camera.capture()
+        again = camera.capture()[0]
         camera.delete(again)
     return {"count": count, "error": error, "after_reconnect": again.name}
 
@@ -120,7 +120,7 @@ def _scenario_reconnect() -> dict[str, Any]:
         after_plain_open = camera.summary()["settings"]["shutter_speed"]
         warnings = camera.reconnect()
         after_reconnect = camera.summary()["settings"]["shutter_speed"]
-        captured = camera.capture()
+        captured = camera.capture()[0]
         size = len(camera.download(captured))
     return {"closed": closed, "after_plain_open": after_plain_open,
             "after_reconnect": after_reconnect, "warnings": warnings, "size": size}
@@ -134,7 +134,7 @@ def _scenario_threads() -> dict[str, Any]:
         def worker() -> None:
             try:
                 for _ in range(5):
-                    captured = camera.capture()
+                    captured = camera.capture()[0]
                     results.append(camera.download(captured) == source)
                     camera.delete(captured)
             except CameraError as err:  # pragma: no cover - reported to the test

@@ -41,7 +41,7 @@ class RecordingCamera:
     def summary(self) -> dict:
         return {"model": "recording double"}
 
-    def capture(self) -> CapturedFile:
+    def capture(self) -> tuple[CapturedFile, ...]:
         index = len(self.lit_at_exposure)
         if index == self.fail_capture_at:
             raise self.error
@@ -50,7 +50,7 @@ class RecordingCamera:
             time.sleep(self.hang_s)
         name = f"IMG_{index:04d}.JPG"
         self.store[name] = f"frame {index} lit {self.lit_at_exposure[-1]}".encode()
-        return CapturedFile("/store_00010001", name)
+        return (CapturedFile("/store_00010001", name),)
 
     def download(self, captured: CapturedFile) -> bytes:
         if len(self.lit_at_exposure) - 1 == self.fail_download_at:

@@ -39,7 +39,7 @@ CHILD = textwrap.dedent("""
             if SlowCamera.frames == 4:            # LED 2 is on now
                 print("EXPOSING", time.monotonic(), flush=True)
                 time.sleep(30)
-            return CapturedFile("/", f"IMG_{SlowCamera.frames}.JPG")
+            return (CapturedFile("/", f"IMG_{SlowCamera.frames}.JPG"),)
         def download(self, captured):
             return captured.name.encode()
         def delete(self, captured):

@@ -32,7 +32,7 @@ def make_camera(levels: list[float], rig: SimRig | None = None, **kwargs) -> Sim
 
 
 def grab(cam: SimulatedCamera) -> np.ndarray:
-    captured = cam.capture()
+    captured = cam.capture()[0]
     return decode_image(cam.download(captured))
 
 
@@ -93,20 +93,20 @@ def test_settings_change_brightness_like_a_camera():
 def test_configure_honours_formats_and_warns_for_the_rest():
     cam = make_camera([0.0] * 8)
     assert cam.configure(CameraSettings(image_format="raw", capture_target="card")) == []
-    assert cam.capture().name.endswith(".PNG") and cam.capture_target == "card"
+    assert cam.capture()[0].name.endswith(".PNG") and cam.capture_target == "card"
     warnings = cam.configure(CameraSettings(image_format="raw+jpeg", shutter_speed="fast",
                                             iso="auto"))
     assert len(warnings) == 3
     assert "raw+jpeg" in warnings[0] and "fast" in warnings[1] and "auto" in warnings[2]
     assert cam.image_format == "linear"
     cam.configure(CameraSettings(image_format="jpeg"))
-    captured = cam.capture()
+    captured = cam.capture()[0]
     assert captured.name.endswith(".JPG") and cam.download(captured)[:3] == b"\xff\xd8\xff"
 
 
 def test_files_download_delete_and_errors():
     cam = make_camera([0.0] * 8)
-    first, second = cam.capture(), cam.capture()
+    first, second = cam.capture()[0], cam.capture()[0]
     assert first != second and first.folder == second.folder
     assert cam.download(first) != cam.download(second)      # fresh noise per frame
     cam.delete(first)

@@ -71,7 +71,7 @@ def _scenario_many(folder: Path) -> dict[str, Any]:
     camera = _routed(source, folder)
     same, names = [], []
     for _ in range(60):  # beyond the virtual store's ~26 captures per session
-        captured = camera.capture()
+        captured = camera.capture()[0]
         same.append(camera.download(captured) == source.exposed[-1])
         camera.delete(captured)
         names.append(captured.name)
@@ -84,7 +84,7 @@ def _scenario_many(folder: Path) -> dict[str, Any]:
 def _scenario_interleaved(folder: Path) -> dict[str, Any]:
     source = StandIn()
     camera = _routed(source, folder)
-    first, second = camera.capture(), camera.capture()
+    first, second = camera.capture()[0], camera.capture()[0]
     data_first, data_second = camera.download(first), camera.download(second)
     try:
         camera.download(first)
@@ -101,13 +101,13 @@ def _scenario_interleaved(folder: Path) -> dict[str, Any]:
 def _scenario_oversize(folder: Path) -> dict[str, Any]:
     source = StandIn(big_at=1)
     camera = _routed(source, folder, slot_bytes=8 * 1024)
-    ok = camera.download(camera.capture()) == source.exposed[0]
+    ok = camera.download(camera.capture()[0]) == source.exposed[0]
     try:
         camera.capture()
         error = None
     except CameraError as err:
         error = str(err)
-    after = camera.download(camera.capture()) == source.exposed[2]
+    after = camera.download(camera.capture()[0]) == source.exposed[2]
     camera.close()
     return {"ok": ok, "error": error, "big": len(source.exposed[1]), "after": after}
 
@@ -118,7 +118,7 @@ def _scenario_png_after_import(folder: Path) -> dict[str, Any]:
     source = StandIn("PNG")
     camera = _routed(source, folder)
     warnings = camera.configure(CameraSettings(capture_target="sdram", iso="100"))
-    captured = camera.capture()
+    captured = camera.capture()[0]
     same = camera.download(captured) == source.exposed[0]
     target = camera.summary()["virtual_camera"]["settings"]["capture_target"]
     camera.close()

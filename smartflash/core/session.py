@@ -1,11 +1,18 @@
 """The session store: one folder per capture, a `session.json` manifest, atomic writes.
 
-Layout of a session folder (DESIGN.md; the solve command and the stick export read it):
+Layout of a session folder (DESIGN.md; the solve command and the stick export read it;
+the manifest's fields are in docs/session-format.md):
 
     <data_root>/sessions/<YYYYMMDD-HHMMSS>[-NN]/
-        ambient.jpg            all LEDs off
-        0.jpg ... 7.jpg        one image per LED, named by ring index
-        session.json           manifest: config, camera, per-image LED, timings, sha256, status
+        ambient.jpg            all LEDs off (ambient.cr2 beside it for RAW+JPEG)
+        0.jpg ... 7.jpg        one frame per LED, named by ring index (0.cr2 ... beside them);
+                               with several frames per LED 0-0.jpg, 0-1.jpg, ...
+        session.json           manifest: config, capture mode, exposure, per file its LED,
+                               frame, role (raw/jpeg/image), timings and sha256, status
+
+Format 2 (this version) lists every file in `images` with its `role` and `frame` (the
+repetition of its LED, from 0): the files of one exposure share LED and frame. Format 1 had
+one file per LED and neither field; `frames_of` reads both.
 
 Folder and file names are FAT32/exFAT-safe ASCII (no `:`). A session folder is created with an
 exclusive `mkdir` and an image is never written over an existing file, so nothing captured is
@@ -27,9 +34,10 @@ from typing import Any
 from smartflash import __version__
 from smartflash.core.atomic import atomic_write_json, sha256_bytes, sha256_file
 from smartflash.core.errors import CoreError
+from smartflash.core.imagefiles import ROLES, file_role
 
 MANIFEST = "session.json"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 STATUS_COMPLETE = "complete"
 STATUS_INCOMPLETE = "incomplete"
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -67,10 +75,16 @@ class Session:
         atomic_write_json(self.path / MANIFEST, self.manifest, sync_folder=sync_folder)
 
     def add_image(self, file_name: str, data: bytes, led: int | None,
-                  timings: dict[str, float] | None = None) -> dict[str, Any]:
-        """Store one image (never over an existing file) and record it in the manifest."""
+                  timings: dict[str, float] | None = None, *, frame: int = 0,
+                  role: str | None = None) -> dict[str, Any]:
+        """Store one image file (never over an existing file) and record it in the manifest:
+        file `frame` of LED `led` (None: ambient) in `role` (default: from the extension)."""
         if not is_fat_safe(file_name) or file_name == MANIFEST:
             raise SessionError(f"{self.path}: refusing unsafe image name {file_name!r}")
+        role = role or file_role(file_name)
+        if role not in ROLES:
+            raise SessionError(f"{self.path}: {file_name!r} is not an image file "
+                               f"(role {role!r}; expected one of {', '.join(ROLES)})")
         target = self.path / file_name
         # O_EXCL: an existing file is an error, never overwritten.
         fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
@@ -82,8 +96,9 @@ class Session:
         except BaseException:
             target.unlink(missing_ok=True)
             raise
-        record = {"file": file_name, "led": led, "bytes": len(data),
-                  "sha256": sha256_bytes(data), "timings": dict(timings or {})}
+        record = {"file": file_name, "led": led, "frame": int(frame), "role": role,
+                  "bytes": len(data), "sha256": sha256_bytes(data),
+                  "timings": dict(timings or {})}
         self.manifest["images"].append(record)
         # Image and manifest contents are fsynced; the folder entries are made durable by the
         # status change that ends every cycle (mark_complete / mark_incomplete): one folder
@@ -158,6 +173,45 @@ def read_manifest(session_dir: str | os.PathLike[str]) -> dict[str, Any]:
     if not isinstance(data, dict) or not isinstance(data.get("images"), list):
         raise SessionError(f"{path}: manifest lacks an 'images' list")
     return data
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One exposure: LED `led` (None: ambient), repetition `index`, its files by role."""
+
+    led: int | None
+    index: int
+    files: dict[str, str]
+
+    def file(self, preference: tuple[str, ...]) -> str | None:
+        """The file of the first role in `preference` that this frame has."""
+        return next((self.files[r] for r in preference if r in self.files), None)
+
+
+def frames_of(manifest: dict[str, Any]) -> list[Frame]:
+    """The manifest's frames in capture order (format 1 and 2). A record lacking `role` takes
+    it from its extension, one lacking `frame` is frame 0. Raises SessionError for a record
+    that is not a {file, led} object, or two files of one role in one frame."""
+    frames: dict[tuple[int | None, int], Frame] = {}
+    for i, record in enumerate(manifest.get("images", [])):
+        if not isinstance(record, dict) or not isinstance(record.get("file"), str):
+            raise SessionError(f"images[{i}] needs a 'file' name")
+        led, index = record.get("led"), record.get("frame", 0)
+        if not (led is None or (isinstance(led, int) and not isinstance(led, bool) and led >= 0)):
+            raise SessionError(f"images[{i}].led must be an LED index or null")
+        if not isinstance(index, int) or isinstance(index, bool) or index < 0:
+            raise SessionError(f"images[{i}].frame must be a whole number >= 0")
+        role = record.get("role") or file_role(record["file"])
+        if role not in ROLES:
+            raise SessionError(f"images[{i}]: {record['file']!r} has no image role "
+                               f"(role {role!r})")
+        frame = frames.setdefault((led, index), Frame(led, index, {}))
+        if role in frame.files:
+            what = "ambient" if led is None else f"LED {led}"
+            raise SessionError(f"images[{i}]: {what} frame {index} has two {role} files "
+                               f"({frame.files[role]}, {record['file']})")
+        frame.files[role] = record["file"]
+    return list(frames.values())
 
 
 def open_session(session_dir: str | os.PathLike[str]) -> Session:

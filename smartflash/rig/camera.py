@@ -231,7 +231,8 @@ class GPhotoCamera:
     def __init__(self, port: str | None = None, *,
                  capture_mode: Literal["trigger", "capture"] = "trigger",
                  margin_s: float = 10.0, unknown_exposure_s: float = 30.0,
-                 busy_retries: int = 4, busy_backoff_s: float = 0.2) -> None:
+                 busy_retries: int = 4, busy_backoff_s: float = 0.2,
+                 pair_wait_s: float = 1.0) -> None:
         if capture_mode not in ("trigger", "capture"):
             raise ValueError(f"capture_mode must be 'trigger' or 'capture', not {capture_mode!r}")
         self.port = port
@@ -240,6 +241,8 @@ class GPhotoCamera:
         self.unknown_exposure_s = unknown_exposure_s
         self.busy_retries = busy_retries
         self.busy_backoff_s = busy_backoff_s
+        self.pair_wait_s = pair_wait_s
+        self._expected_files: int | None = None
         self._lock = threading.RLock()
         self._gp: ModuleType | None = None
         self._camera: Any = None
@@ -271,7 +274,9 @@ class GPhotoCamera:
                 raise error from err
             self._camera = camera
             self._trigger = self.capture_mode == "trigger"
-            self._exposure_s = self._read_exposure(self._call("open", camera.get_config))
+            config = self._call("open", camera.get_config)
+            self._exposure_s = self._read_exposure(config)
+            self._expected_files = self._read_file_count(config)
             log.info("camera open: %s", self._abilities_model())
 
     def close(self) -> None:
@@ -325,6 +330,7 @@ class GPhotoCamera:
                     warnings.append(warning)
             self._settings = settings
             self._exposure_s = self._read_exposure(config)
+            self._expected_files = self._read_file_count(config)
             return warnings
 
     def _apply(self, config: Any, setting: _Setting, value: str) -> str | None:
@@ -378,6 +384,15 @@ class GPhotoCamera:
         current = self._current(config, shutter.names)
         return None if current is None else parse_seconds(current)
 
+    def _read_file_count(self, config: Any) -> int | None:
+        """Files per exposure its image format makes (2 for RAW+JPEG), None if unknown."""
+        fmt = next(s for s in _SETTINGS if s.field == "image_format")
+        current = self._current(config, fmt.names)
+        if current is None:
+            return None
+        has_raw, has_jpeg = _format_kind(current)
+        return (int(has_raw) + int(has_jpeg)) or None
+
     # -- capture -------------------------------------------------------------------------
 
     def capture_deadline_s(self) -> float:
@@ -385,8 +400,10 @@ class GPhotoCamera:
         exposure = self._exposure_s if self._exposure_s is not None else self.unknown_exposure_s
         return 2.0 * exposure + self.margin_s
 
-    def capture(self) -> CapturedFile:
-        """Expose one frame; returns once the exposure is over and the file is on the camera."""
+    def capture(self) -> tuple[CapturedFile, ...]:
+        """Expose one frame; returns, once the exposure is over and the files are on the
+        camera, every file the camera made of it (RAW+JPEG: both, RAW first as Canon
+        reports them)."""
         with self._lock:
             camera = self._require_open()
             gp = self._gp
@@ -401,24 +418,52 @@ class GPhotoCamera:
                     log.info("camera cannot trigger: using blocking capture")
                     self._trigger = False
                 else:
-                    return self._wait_for_file(time.monotonic() + self.capture_deadline_s())
+                    return self._wait_for_files(time.monotonic() + self.capture_deadline_s())
             path = self._call("capture", camera.capture, gp.GP_CAPTURE_IMAGE)
-            return CapturedFile(folder=path.folder, name=path.name)
+            first = CapturedFile(folder=path.folder, name=path.name)
+            # A blocking capture returns one file; a RAW+JPEG camera announces the other by
+            # FILE_ADDED afterwards (libgphoto2 issue 156).
+            if self._expected_files == 1:
+                return (first,)
+            return self._wait_for_files(time.monotonic() + self.capture_deadline_s(), [first])
 
-    def _wait_for_file(self, deadline: float) -> CapturedFile:
+    def _wait_for_files(self, deadline: float,
+                        found: list[CapturedFile] | None = None) -> tuple[CapturedFile, ...]:
+        """Collect FILE_ADDED events until the image format's file count is reached, or
+        CAPTURE_COMPLETE came (then 0.1 s more, as gphoto2's own CLI drains), or no file came
+        for `pair_wait_s` after the last one (a card target sends no CAPTURE_COMPLETE on
+        some Canons: libgphoto2 issue 929)."""
         gp = self._gp
         assert gp is not None
-        while (remaining := deadline - time.monotonic()) > 0:
-            timeout_ms = max(1, int(min(remaining, 0.5) * 1000))
+        found = list(found or [])
+        expected = self._expected_files
+        quiet_until = time.monotonic() + self.pair_wait_s if found else None
+        while True:
+            now = time.monotonic()
+            if expected is not None and len(found) >= expected:
+                return tuple(found)
+            if quiet_until is not None and now >= quiet_until:
+                if expected is not None and len(found) < expected:
+                    log.warning("camera made %d of the %d files its image format promises",
+                                len(found), expected)
+                return tuple(found)
+            if now >= deadline:
+                if found:
+                    return tuple(found)
+                raise CameraTimeoutError(
+                    f"no image from the camera within {self.capture_deadline_s():.1f} s of the "
+                    f"trigger (twice the exposure plus {self.margin_s:.1f} s): check the "
+                    "camera's focus mode (use manual focus) and that it is not showing a menu")
+            limit = min(deadline, quiet_until) if quiet_until is not None else deadline
+            timeout_ms = max(1, int(min(limit - now, 0.5) * 1000))
             event, data = self._call("capture", self._camera.wait_for_event, timeout_ms)
             if event == gp.GP_EVENT_FILE_ADDED:
-                return CapturedFile(folder=data.folder, name=data.name)
-            if event == gp.GP_EVENT_UNKNOWN and _STORE_FULL_EVENT.search(str(data)):
+                found.append(CapturedFile(folder=data.folder, name=data.name))
+                quiet_until = time.monotonic() + self.pair_wait_s
+            elif event == gp.GP_EVENT_CAPTURE_COMPLETE and found:
+                quiet_until = min(quiet_until or deadline, time.monotonic() + 0.1)
+            elif event == gp.GP_EVENT_UNKNOWN and _STORE_FULL_EVENT.search(str(data)):
                 raise CameraStorageFullError(MSG_STORE_FULL + f" (camera event: {data})")
-        raise CameraTimeoutError(
-            f"no image from the camera within {self.capture_deadline_s():.1f} s of the trigger "
-            f"(twice the exposure plus {self.margin_s:.1f} s): check the camera's focus mode "
-            "(use manual focus) and that it is not showing a menu")
 
     def _drain_events(self) -> None:
         """Consume queued events so a stale FILE_ADDED is not taken for this capture's file."""

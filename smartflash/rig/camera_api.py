@@ -3,7 +3,8 @@
 Implemented by the python-gphoto2 adapter (`smartflash.rig.camera`) on the Pi and by the
 simulated cameras of `smartflash.sim`. The cycle calls `capture()` while exactly one LED is on
 (the exposure happens inside it and is over when it returns), turns the LED off, then calls
-`download()` and, when configured, `delete()`.
+`download()` and, when configured, `delete()` for every file the exposure made (one, or two
+for RAW+JPEG).
 """
 
 from __future__ import annotations
@@ -91,8 +92,9 @@ class Camera(Protocol):
         """Apply what the camera offers; return one warning per setting it lacks."""
         ...
 
-    def capture(self) -> CapturedFile:
-        """Expose one frame; returns once the exposure is over and the file exists."""
+    def capture(self) -> tuple[CapturedFile, ...]:
+        """Expose one frame; returns, once the exposure is over and the files exist, every
+        file the camera made of it (RAW+JPEG: both)."""
         ...
 
     def download(self, captured: CapturedFile) -> bytes: ...

@@ -1,5 +1,10 @@
-"""One capture cycle: an ambient frame, then for each LED in ring order on -> settle ->
-capture -> off -> download, all written into a new session folder.
+"""One capture cycle: ambient frames, then for each chosen LED in ring order on -> settle ->
+capture -> off -> download, `frames_per_led` times, all written into a new session folder.
+
+Every file an exposure makes (RAW+JPEG: both) is stored and checksummed with its role; the
+manifest's `capture` records the mode, the LEDs and the frames per LED (session format 2,
+docs/session-format.md). The ambient frame is taken as often as each LED's, so averaging at
+load time lowers its noise as much as the lit frames'.
 
 The LED is switched off as soon as the exposure is over and before the (slow) download, so the
 LED on-time per frame is settle + exposure only. On any failure every LED is forced low, the
@@ -17,7 +22,7 @@ from typing import Any
 
 from smartflash.core.errors import RigError
 from smartflash.core.session import Session
-from smartflash.rig.camera_api import Camera, CapturedFile
+from smartflash.rig.camera_api import Camera, CameraError, CapturedFile
 from smartflash.rig.leds import LedRing
 
 log = logging.getLogger(__name__)
@@ -36,17 +41,30 @@ class CaptureError(RigError, RuntimeError):
 
 @dataclass(frozen=True)
 class CycleSettings:
+    """`leds`: the ring indices to fire (None: all); `mode`: the capture mode's name, only
+    recorded."""
+
     settle_s: float = 0.05
     delete_after_download: bool = True
+    leds: tuple[int, ...] | None = None
+    frames_per_led: int = 1
+    mode: str = "full"
 
 
 def _extension(captured: CapturedFile) -> str:
     return PurePosixPath(captured.name).suffix.lower() or ".jpg"
 
 
+def frame_stem(led: int | None, frame: int, frames_per_led: int) -> str:
+    """`3`, `ambient` (one frame per LED) or `3-0`, `ambient-2` (several)."""
+    base = AMBIENT if led is None else str(led)
+    return base if frames_per_led == 1 else f"{base}-{frame}"
+
+
 def _take_frame(ring: LedRing, camera: Camera, session: Session, led: int | None,
-                settings: CycleSettings) -> dict[str, Any]:
-    """Expose one frame (LED `led` on, or all off for None), then download and store it."""
+                settings: CycleSettings, frame: int = 0) -> list[dict[str, Any]]:
+    """Expose one frame (LED `led` on, or all off for None), then download and store each of
+    its files; returns their manifest records."""
     start = time.perf_counter()
     if led is None:
         ring.all_off()
@@ -61,35 +79,57 @@ def _take_frame(ring: LedRing, camera: Camera, session: Session, led: int | None
             captured = camera.capture()
             capture_s = time.perf_counter() - exposure_at
         led_on_s = time.perf_counter() - on_at
-    download_at = time.perf_counter()
-    data = camera.download(captured)
-    download_s = time.perf_counter() - download_at
-    name = (AMBIENT if led is None else str(led)) + _extension(captured)
-    timings = {"led_on_s": round(led_on_s, 6), "capture_s": round(capture_s, 6),
-               "download_s": round(download_s, 6)}
-    record = session.add_image(name, data, led, timings)
-    if settings.delete_after_download:
-        camera.delete(captured)
-    timings["total_s"] = round(time.perf_counter() - start, 6)
-    record["timings"] = timings
-    return record
+    if not captured:
+        raise CameraError("the camera reported no file for the exposure")
+    stem = frame_stem(led, frame, settings.frames_per_led)
+    records = []
+    for item in captured:
+        download_at = time.perf_counter()
+        data = camera.download(item)
+        timings = {"led_on_s": round(led_on_s, 6), "capture_s": round(capture_s, 6),
+                   "download_s": round(time.perf_counter() - download_at, 6)}
+        records.append(session.add_image(stem + _extension(item), data, led, timings,
+                                         frame=frame))
+        if settings.delete_after_download:
+            camera.delete(item)
+    records[-1]["timings"]["total_s"] = round(time.perf_counter() - start, 6)
+    return records
+
+
+def cycle_frames(count: int, settings: CycleSettings) -> list[tuple[int | None, int]]:
+    """(LED or None for ambient, repetition) of every exposure of a cycle, in order: the
+    ambient frames first, then each LED's frames one after another."""
+    leds = range(count) if settings.leds is None else settings.leds
+    bad = [k for k in leds if not 0 <= k < count]
+    if bad or settings.frames_per_led < 1:
+        raise ValueError(f"capture needs LEDs in 0..{count - 1} and frames_per_led >= 1, "
+                         f"got LEDs {list(leds)} and {settings.frames_per_led}")
+    reps = range(settings.frames_per_led)
+    return [(None, r) for r in reps] + [(k, r) for k in leds for r in reps]
 
 
 def run_capture_cycle(ring: LedRing, camera: Camera, session: Session,
                       settings: CycleSettings = CycleSettings(),
                       progress: Progress | None = None) -> Session:
-    """Capture the ambient frame and one frame per LED into `session`; mark it complete."""
-    frames: list[int | None] = [None, *range(len(ring))]
+    """Capture the ambient frames and `frames_per_led` frames per chosen LED into `session`;
+    mark it complete."""
+    frames = cycle_frames(len(ring), settings)
+    session.manifest["capture"] = {
+        "mode": settings.mode, "leds": sorted({k for k, _ in frames if k is not None}),
+        "frames_per_led": settings.frames_per_led, "ambient_frames": settings.frames_per_led}
+    done = 0
     try:
-        for done, led in enumerate(frames):
+        for done, (led, frame) in enumerate(frames):
             label = "ambient" if led is None else f"LED {led}"
+            if settings.frames_per_led > 1:
+                label += f" ({frame + 1}/{settings.frames_per_led})"
             if progress:
                 progress(done, len(frames), label)
-            record = _take_frame(ring, camera, session, led, settings)
-            log.debug("%s: %s", label, record["timings"])
+            records = _take_frame(ring, camera, session, led, settings, frame)
+            log.debug("%s: %s", label, records[-1]["timings"])
     except BaseException as err:
         ring.all_off()
-        message = f"capture stopped at frame {len(session.manifest['images'])} " \
+        message = f"capture stopped at frame {done} " \
                   f"of {len(frames)}: {err or type(err).__name__}"
         session.mark_incomplete(message)
         log.error("%s (partial session kept in %s)", message, session.path)

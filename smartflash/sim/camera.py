@@ -136,7 +136,7 @@ class SimulatedCamera:
             log.warning("simulated camera: %s", w)
         return warnings
 
-    def capture(self) -> CapturedFile:
+    def capture(self) -> tuple[CapturedFile, ...]:
         """Expose; the frame is rendered and encoded at download, after the shutter closed,
         so the LED is not kept on while the simulation computes (a real camera's LED time is
         its exposure, not our rendering)."""
@@ -146,7 +146,7 @@ class SimulatedCamera:
             ext = "JPG" if self.image_format == "jpeg" else "PNG"
             name = f"IMG_{self._counter:04d}.{ext}"
             self._files[name] = weights
-        return CapturedFile(FOLDER, name)
+        return (CapturedFile(FOLDER, name),)
 
     def download(self, captured: CapturedFile) -> bytes:
         self._require_open()

@@ -172,20 +172,22 @@ class RoutedCamera:
                 CameraSettings(capture_target=settings.capture_target))
             return warnings + [f"virtual camera: {w}" for w in transport]
 
-    def capture(self) -> CapturedFile:
-        """Expose (the source) and capture the frame through the virtual camera."""
+    def capture(self) -> tuple[CapturedFile, ...]:
+        """Expose (the source) and capture the frame through the virtual camera: one file
+        per capture, all the virtual camera can announce (RAW+JPEG pairs come from the
+        world camera)."""
         with self._lock:
             if not self.gphoto.is_open:
                 raise CameraError("camera is not open: call open() first")
             self._renew_if_due()
             data = self.source.expose()
             self._load(data)
-            carried = self.gphoto.capture()
+            (carried,) = self.gphoto.capture()
             self._session_captures += 1
             captured = CapturedFile(carried.folder, _public_name(carried.name, data))
             self._pending[captured] = (carried, data)
             self._in_slot = captured
-            return captured
+            return (captured,)
 
     def download(self, captured: CapturedFile) -> bytes:
         """The frame's bytes as python-gphoto2 downloads them (without the slot's padding)."""

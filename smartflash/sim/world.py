@@ -150,7 +150,7 @@ class WorldCamera:
         self._settings = settings
         return self.current.configure(settings)
 
-    def capture(self) -> CapturedFile:
+    def capture(self) -> tuple[CapturedFile, ...]:
         self._check()
         return self.current.capture()
 

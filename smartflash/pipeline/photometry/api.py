@@ -179,7 +179,7 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
     out = Path(out_dir) if out_dir is not None else inputs.folder / "results"
     lights = family.check(inputs, request)
     mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
-    stack = load_stack(inputs.images, inputs.ambient, request.scale, request.thresholds,
+    stack = load_stack(inputs.frames, inputs.ambient_frames, request.scale, request.thresholds,
                        _stage(progress, 0.0, 0.45), cancel,
                        keep_peak=mask_file is None and request.auto_mask_mode != "none")
     timings = {"decode_s": time.perf_counter() - t0}

@@ -2,23 +2,30 @@
 
 Plain layout: images named by light index, `0.JPG` ... `N-1.JPG` (any extension case, JPEG,
 PNG, TIFF or RAW), `lights.txt` (one direction per line, photometric frame), optional
-`mask.png` and optional `ambient.<ext>` (all lights off).
+`mask.png` and optional `ambient.<ext>` (all lights off). `0.dng` beside `0.jpg` is one frame
+in two files (DESIGN.md): one file per role (raw, jpeg, image) and index.
 
-Session folder: `session.json` with `"images": [{"file": ..., "led": k or null}, ...]`; the
-entry whose `led` is null is the ambient frame. Directions come from `--lights`, else the
+Session folder: `session.json` with `"images": [{"file": ..., "led": k or null, "frame": r,
+"role": ...}, ...]` (docs/session-format.md; format 1 without frame and role); the entries
+whose `led` is null are the ambient frames. Directions come from `--lights`, else the
 manifest's optional `"lights_file"` (a name inside the folder), else `lights.txt`. Light line k
 belongs to LED k. A manifest `"mask_file"` names an optional mask.
+
+Of the files of a frame one role is solved, the same for every frame of the folder: the first
+of `prefer` that every frame has (RAW first for the solve: DESIGN.md; JPEG first for quick
+previews). Several frames of one LED are all listed, to be averaged at load time.
 """
 
 from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
+from smartflash.core.imagefiles import IMAGE_SUFFIXES, SOLVE_PREFERENCE, file_role
+from smartflash.core.session import Frame, SessionError, frames_of
 from smartflash.pipeline.photometry.errors import SolveInputError
-from smartflash.pipeline.photometry.load import IMAGE_SUFFIXES
 
 MANIFEST = "session.json"
 LIGHTS_NAME = "lights.txt"
@@ -28,8 +35,10 @@ _INDEXED = re.compile(r"^(\d+)$")
 
 @dataclass
 class SolveInput:
-    """What a folder holds: lit images in light order, their LED numbers, optional ambient
-    frame, the lights file (if any) and the mask file (if any)."""
+    """What a folder holds: lit images in light order (the first frame of each LED), their
+    LED numbers, optional ambient frame, the lights file (if any) and the mask file (if any);
+    `frames` every frame of each LED and `ambient_frames` every ambient frame (in the chosen
+    `role`), to be averaged."""
 
     folder: Path
     images: list[Path]
@@ -38,44 +47,86 @@ class SolveInput:
     lights_file: Path | None
     mask_file: Path | None
     manifest: dict | None = None
+    frames: list[list[Path]] = field(default_factory=list)
+    ambient_frames: list[Path] = field(default_factory=list)
+    role: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.frames:
+            self.frames = [[p] for p in self.images]
+        if not self.ambient_frames and self.ambient is not None:
+            self.ambient_frames = [self.ambient]
 
 
 def _existing(path: Path) -> Path | None:
     return path if path.is_file() else None
 
 
-def _image_files(folder: Path) -> dict[str, list[Path]]:
-    found: dict[str, list[Path]] = {}
-    for entry in folder.iterdir():
-        if entry.is_file() and entry.suffix.lower() in IMAGE_SUFFIXES:
-            found.setdefault(entry.stem.lower(), []).append(entry)
-    return found
+def _plain_frames(folder: Path) -> list[Frame]:
+    """Frames of a plain folder: `k.<ext>` (LED k) and `ambient.<ext>`, one file per role."""
+    frames: dict[int | None, Frame] = {}
+    for entry in sorted(folder.iterdir()):
+        if not entry.is_file() or entry.suffix.lower() not in IMAGE_SUFFIXES:
+            continue
+        stem = entry.stem.lower()
+        if stem != "ambient" and not _INDEXED.match(stem):
+            continue
+        role = file_role(entry.name)
+        led = None if stem == "ambient" else int(stem)
+        frame = frames.setdefault(led, Frame(led, 0, {}))
+        if role in frame.files:
+            what = "the ambient frame" if frame.led is None else f"light {frame.led}"
+            raise SolveInputError(f"{folder}: several images for {what}: "
+                                  f"{frame.files[role]}, {entry.name}")
+        frame.files[role] = entry.name
+    return list(frames.values())
 
 
-def _plain(folder: Path) -> SolveInput:
-    files = _image_files(folder)
-    indexed: dict[int, Path] = {}
-    for stem, paths in files.items():
-        if _INDEXED.match(stem):
-            if len(paths) > 1:
-                names = ", ".join(sorted(p.name for p in paths))
-                raise SolveInputError(f"{folder}: several images for light {int(stem)}: {names}")
-            indexed[int(stem)] = paths[0]
-    if not indexed:
+def choose_role(frames: list[Frame], prefer: tuple[str, ...], where: Path) -> str:
+    """The first role of `prefer` that every frame has."""
+    for role in prefer:
+        if all(role in f.files for f in frames):
+            return role
+    kinds = sorted({"+".join(sorted(f.files)) for f in frames})
+    raise SolveInputError(f"{where}: the frames share no file type (they hold "
+                          f"{', '.join(kinds)}): keep the same files for every frame")
+
+
+def _from_frames(folder: Path, frames: list[Frame], prefer: tuple[str, ...], where: Path,
+                 manifest: dict | None) -> SolveInput:
+    """Lit frames by LED (all repetitions) and the ambient ones, in the chosen role."""
+    if not frames:
+        raise SolveInputError(f"{where}: no images named by light index (0.jpg, 1.jpg, ...)")
+    role = choose_role(frames, prefer, where)
+    lit: dict[int, list[Path]] = {}
+    ambient: list[Path] = []
+    for frame in sorted(frames, key=lambda f: f.index):
+        path = folder / frame.files[role]
+        (ambient if frame.led is None else lit.setdefault(frame.led, [])).append(path)
+    order = sorted(lit)
+    lists = [lit[k] for k in order]
+    return SolveInput(folder=folder, images=[f[0] for f in lists], leds=order,
+                      ambient=ambient[0] if ambient else None, lights_file=None,
+                      mask_file=None, manifest=manifest, frames=lists,
+                      ambient_frames=ambient, role=role)
+
+
+def _plain(folder: Path, prefer: tuple[str, ...]) -> SolveInput:
+    frames = _plain_frames(folder)
+    if not any(f.led is not None for f in frames):
         raise SolveInputError(f"{folder}: no images named by light index (0.jpg, 1.jpg, ...)")
+    result = _from_frames(folder, frames, prefer, folder, None)
+    indexed = result.leds
     missing = sorted(set(range(max(indexed) + 1)) - set(indexed))
     if missing:
         raise SolveInputError(f"{folder}: image for light {missing[0]} is missing "
                               f"(have {len(indexed)} images up to {max(indexed)})")
-    ambient = files.get("ambient")
-    order = sorted(indexed)
-    return SolveInput(folder=folder, images=[indexed[k] for k in order], leds=order,
-                      ambient=ambient[0] if ambient else None,
-                      lights_file=_existing(folder / LIGHTS_NAME),
-                      mask_file=_existing(folder / MASK_NAME))
+    result.lights_file = _existing(folder / LIGHTS_NAME)
+    result.mask_file = _existing(folder / MASK_NAME)
+    return result
 
 
-def _session(folder: Path) -> SolveInput:
+def _session(folder: Path, prefer: tuple[str, ...]) -> SolveInput:
     source = folder / MANIFEST
     try:
         manifest = json.loads(source.read_text(encoding="utf-8"))
@@ -84,39 +135,31 @@ def _session(folder: Path) -> SolveInput:
     records = manifest.get("images") if isinstance(manifest, dict) else None
     if not isinstance(records, list):
         raise SolveInputError(f"{source}: manifest lacks an 'images' list")
-    lit: dict[int, Path] = {}
-    ambient = None
-    for i, record in enumerate(records):
-        if not isinstance(record, dict) or not isinstance(record.get("file"), str):
-            raise SolveInputError(f"{source}: images[{i}] needs a 'file' name")
-        path = folder / record["file"]
-        led = record.get("led")
-        if led is None:
-            ambient = path
-        elif isinstance(led, int) and led >= 0:
-            if led in lit:
-                raise SolveInputError(f"{source}: LED {led} has two images")
-            lit[led] = path
-        else:
-            raise SolveInputError(f"{source}: images[{i}].led must be an LED index or null")
-    order = sorted(lit)
+    try:
+        frames = frames_of(manifest)
+    except SessionError as err:
+        raise SolveInputError(f"{source}: {err}") from None
+    if not any(f.led is not None for f in frames):
+        raise SolveInputError(f"{source}: no images of lit LEDs")
+    result = _from_frames(folder, frames, prefer, source, manifest)
     lights_name = manifest.get("lights_file")
     mask_name = manifest.get("mask_file")
-    return SolveInput(folder=folder, images=[lit[k] for k in order], leds=order, ambient=ambient,
-                      lights_file=(folder / lights_name if isinstance(lights_name, str)
-                                   else _existing(folder / LIGHTS_NAME)),
-                      mask_file=(folder / mask_name if isinstance(mask_name, str)
-                                 else _existing(folder / MASK_NAME)),
-                      manifest=manifest)
+    result.lights_file = (folder / lights_name if isinstance(lights_name, str)
+                          else _existing(folder / LIGHTS_NAME))
+    result.mask_file = (folder / mask_name if isinstance(mask_name, str)
+                        else _existing(folder / MASK_NAME))
+    return result
 
 
-def read_folder(folder: str | Path) -> SolveInput:
-    """Describe a solve input folder (session if it has session.json, else the plain layout)."""
+def read_folder(folder: str | Path, prefer: tuple[str, ...] = SOLVE_PREFERENCE) -> SolveInput:
+    """Describe a solve input folder (session if it has session.json, else the plain layout),
+    taking of each frame the file of the first role in `prefer` that every frame has."""
     folder = Path(folder)
     if not folder.is_dir():
         raise SolveInputError(f"{folder}: not a folder")
-    result = _session(folder) if (folder / MANIFEST).is_file() else _plain(folder)
-    for path in result.images:
+    result = (_session(folder, prefer) if (folder / MANIFEST).is_file()
+              else _plain(folder, prefer))
+    for path in [p for frames in result.frames for p in frames] + result.ambient_frames:
         if not path.is_file():
             raise SolveInputError(f"{path}: image file not found")
     if len(result.images) < 3:

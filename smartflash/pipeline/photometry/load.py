@@ -26,12 +26,13 @@ scaling (IMREAD_REDUCED_COLOR_*) and take the luma from it.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from smartflash.core.imagefiles import IMAGE_SUFFIXES, JPEG_SUFFIXES, RAW_SUFFIXES
 from smartflash.pipeline.photometry.errors import SolveInputError
 
 try:
@@ -40,9 +41,6 @@ except ImportError:  # a desktop without PyTurboJPEG: OpenCV decodes
     TurboJPEG = None
 
 FULL_SCALE = 65535
-RAW_SUFFIXES = frozenset({".cr2", ".cr3", ".dng", ".nef", ".arw", ".orf", ".rw2", ".raf"})
-IMAGE_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff"}) | RAW_SUFFIXES
-JPEG_SUFFIXES = frozenset({".jpg", ".jpeg"})
 _REDUCED_COLOUR = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
                    4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 # Luma weights in OpenCV's BGR order (BT.601, as JPEG's Y and cv2.COLOR_BGR2GRAY).
@@ -61,12 +59,17 @@ SRGB_LUT16 = np.round(srgb_to_linear(np.arange(256) / 255.0) * FULL_SCALE).astyp
 @dataclass
 class Decoded:
     """One decoded image in the file's code values: `grey` (H, W) luma at the solve size,
-    `colour` (h, w, 3) BGR at half that size (or the same size for 1/8 previews)."""
+    `colour` (h, w, 3) BGR at half that size (or the same size for 1/8 previews). 8-bit codes
+    (`is_srgb`) become linear through `lut` (256 uint16: the inverse sRGB curve, or a measured
+    camera response); `saturated` (H, W), where given, marks with 255 the pixels the sensor
+    clipped (RAW: from its white level; averaged frames: in any frame)."""
 
     path: Path
     grey: np.ndarray
     colour: np.ndarray
     is_srgb: bool
+    lut: np.ndarray = field(default_factory=lambda: SRGB_LUT16)
+    saturated: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -78,7 +81,7 @@ class Decoded:
 
     def linear(self, code: np.ndarray) -> np.ndarray:
         """Linear uint16 values of code values of this image."""
-        return cv2.LUT(code, SRGB_LUT16) if self.is_srgb else code
+        return cv2.LUT(code, self.lut) if self.is_srgb else code
 
 
 def _decode_raw(path: Path) -> np.ndarray:

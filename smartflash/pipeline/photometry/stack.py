@@ -10,6 +10,11 @@ divided by its luma is albedo_c / albedo_Y. The mean is accumulated in the files
 and linearised once at the end (for sRGB this keeps the chromaticity for the reason given in
 load.py), then the ambient frame's colour is subtracted. Images are decoded by two worker
 threads (OpenCV releases the GIL), so the transient memory is one decoded image per worker.
+
+A light with several frames (capture.frames_per_led) is averaged in linear space, each frame
+linearised first (the mean of a tone curve is not the tone curve of the mean), a pixel flagged
+saturated where any frame clipped; averaging N frames divides the shot and read noise's
+variance by N (EMVA 1288), which is what the fine capture mode is for.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import numpy as np
 
 from smartflash.core.errors import Cancelled
 from smartflash.pipeline.photometry.errors import SolveInputError
-from smartflash.pipeline.photometry.load import FULL_SCALE, SRGB_LUT16, Decoded, decode_image
+from smartflash.pipeline.photometry.load import FULL_SCALE, Decoded, decode_image
 from smartflash.pipeline.photometry.parallel import run_parallel
 
 MAX_IMAGES = 64
@@ -129,23 +134,56 @@ def flag_dtype(count: int) -> type[np.unsignedinteger]:
     raise ValueError(f"at most {MAX_IMAGES} images are supported, got {count}")
 
 
-def _check_like(decoded: Decoded, first: Decoded) -> None:
+def _check_like(decoded: Decoded, first: Decoded, same_kind: bool = True) -> None:
     if decoded.shape != first.shape:
         h, w = decoded.shape
         raise SolveInputError(f"{decoded.path}: size {w}x{h} differs from {first.path.name}'s "
                               f"{first.shape[1]}x{first.shape[0]}")
-    if decoded.is_srgb != first.is_srgb:
+    if same_kind and decoded.is_srgb != first.is_srgb:
         raise SolveInputError(f"{decoded.path}: mixes 8-bit and 16-bit/RAW images "
                               f"with {first.path.name}")
 
 
-def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 1,
+Frames = Path | Sequence[Path]
+
+
+def _group(item: Frames | str) -> list[Path]:
+    return [Path(item)] if isinstance(item, str | Path) else [Path(p) for p in item]
+
+
+def average_frames(paths: Sequence[Path], scale: int, saturated: float,
+                   decode: Callable[[Path, int], Decoded] = decode_image) -> Decoded:
+    """One light's frames decoded and averaged in linear space (a single frame as decoded);
+    `saturated` x full code in any frame flags the pixel."""
+    first = decode(paths[0], scale)
+    if len(paths) == 1:
+        return first
+    grey_sum = np.zeros(first.grey.shape, np.float32)
+    colour_sum = np.zeros(first.colour.shape, np.float32)
+    clipped = np.zeros(first.grey.shape, np.uint8)
+    for k, path in enumerate(paths):
+        frame = first if k == 0 else decode(path, scale)
+        _check_like(frame, first)
+        cv2.accumulate(frame.linear(frame.grey), grey_sum)
+        cv2.accumulate(frame.linear(frame.colour), colour_sum)
+        cv2.bitwise_or(clipped, _invalid(frame, saturated, None), dst=clipped)
+        del frame
+    inverse = 1.0 / len(paths)
+    grey = np.rint(cv2.multiply(grey_sum, inverse)).astype(np.uint16)
+    colour = np.rint(cv2.multiply(colour_sum, inverse)).astype(np.uint16)
+    return Decoded(first.path, grey, colour, is_srgb=False, saturated=clipped)
+
+
+def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: int = 1,
                thresholds: Thresholds = Thresholds(), progress: Progress | None = None,
                cancel: threading.Event | None = None, workers: int = 2,
                keep_peak: bool = True) -> Stack:
-    """Decode `paths` (one per light) and an optional ambient frame into a Stack; with
-    `keep_peak` the per-pixel maximum (for the automatic mask) is kept while decoding."""
-    paths = [Path(p) for p in paths]
+    """Decode `paths` (per light one file, or a list of its frames to average) and optional
+    ambient frames into a Stack; with `keep_peak` the per-pixel maximum (for the automatic
+    mask) is kept while decoding."""
+    groups = [_group(p) for p in paths]
+    ambient_group = _group(ambient) if ambient is not None and ambient != [] else None
+    paths = [g[0] for g in groups]
     if len(paths) < 3:
         raise SolveInputError(f"{paths[0].parent if paths else '.'}: need at least 3 images, "
                               f"got {len(paths)}")
@@ -163,9 +201,9 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
     def setup(first: Decoded) -> None:
         """Arrays sized from image 0, the ambient frame subtracted from every image."""
         st["first"] = first
-        if ambient is not None:
-            amb = decode_image(ambient, scale)
-            _check_like(amb, first)
+        if ambient_group is not None:
+            amb = average_frames(ambient_group, scale, thresholds.saturated)
+            _check_like(amb, first, same_kind=False)
             st["amb_grey"], st["amb_colour"] = amb.linear(amb.grey), amb.linear(amb.colour)
         shape = first.shape
         st["rows"] = rows = band_rows_for(shape[1])
@@ -187,7 +225,7 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
             dst = data[i, k, :min(rows, grey.shape[0] - r0)]
             src = grey[r0:r0 + dst.shape[0]]
             if decoded.is_srgb:
-                cv2.LUT(src, SRGB_LUT16, dst=dst)
+                cv2.LUT(src, decoded.lut, dst=dst)
             else:
                 dst[...] = src
             if amb is not None:
@@ -216,10 +254,11 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
             raise Cancelled("solve cancelled while decoding")
         if k == 0:
             try:
-                setup(decode_image(paths[0], scale))
+                setup(average_frames(groups[0], scale, thresholds.saturated))
             finally:
                 ready.set()  # on failure too: the others stop waiting, image 0's error shows
-        decoded = st["first"] if k == 0 else decode_image(paths[k], scale)
+        decoded = st["first"] if k == 0 else average_frames(groups[k], scale,
+                                                             thresholds.saturated)
         ready.wait()
         if "code_sum" not in st:
             return
@@ -234,7 +273,7 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
     run_parallel(job, n, workers)
     first, data, flags, buffer = st["first"], st["data"], st["flags"], st["buffer"]
     code_sum, amb_colour = st["code_sum"], st.get("amb_colour")
-    colour = _linear_mean(code_sum, n, first.is_srgb, amb_colour)
+    colour = _linear_mean(code_sum, n, first, amb_colour)
     peak = peaks[0] if peaks else None
     for other in peaks[1:]:
         cv2.max(peak, other, dst=peak)
@@ -244,11 +283,18 @@ def load_stack(paths: Sequence[Path], ambient: Path | None = None, scale: int = 
 def _invalid(decoded: Decoded, saturated: float, dark_code: int | None) -> np.ndarray:
     """(H, W) uint8, 255 where the sample is unusable: luma or any colour channel at or above
     `saturated` x full code, or (where `dark_code` is given: sRGB, no ambient frame) linear
-    luma below it, found by one look-up on the luma codes (the sRGB curve is monotonic)."""
+    luma below it, found by one look-up on the luma codes (the response curve is monotonic).
+    Where the decoder marked what the sensor clipped (`decoded.saturated`), that is used."""
     limit = max(1, int(np.ceil(saturated * decoded.full_code)))
+    if decoded.saturated is not None:
+        bad = decoded.saturated.copy()
+        if dark_code is not None:
+            cv2.bitwise_or(bad, cv2.compare(decoded.linear(decoded.grey), dark_code,
+                                            cv2.CMP_LT), dst=bad)
+        return bad
     if dark_code is not None:
         codes = np.arange(256)
-        table = np.where((codes >= limit) | (SRGB_LUT16 < dark_code), 255, 0).astype(np.uint8)
+        table = np.where((codes >= limit) | (decoded.lut < dark_code), 255, 0).astype(np.uint8)
         bad = cv2.LUT(decoded.grey, table)
     else:
         bad = cv2.compare(decoded.grey, limit, cv2.CMP_GE)
@@ -261,10 +307,10 @@ def _invalid(decoded: Decoded, saturated: float, dark_code: int | None) -> np.nd
     return cv2.bitwise_or(bad, hot, dst=bad)
 
 
-def _linear_mean(code_sum: np.ndarray, n: int, srgb: bool, ambient: np.ndarray | None
+def _linear_mean(code_sum: np.ndarray, n: int, first: Decoded, ambient: np.ndarray | None
                  ) -> np.ndarray:
-    """Linear mean colour from the accumulated codes (sum for sRGB, mean otherwise)."""
-    colour = cv2.LUT(cv2.convertScaleAbs(code_sum, alpha=1.0 / n), SRGB_LUT16) if srgb \
+    """Linear mean colour from the accumulated codes (sum for 8-bit codes, mean otherwise)."""
+    colour = first.linear(cv2.convertScaleAbs(code_sum, alpha=1.0 / n)) if first.is_srgb \
         else code_sum
     if ambient is not None:
         colour = cv2.subtract(colour, ambient)
