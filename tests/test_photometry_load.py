@@ -71,7 +71,7 @@ def test_unsupported_and_missing(tmp_path):
     (tmp_path / "x.bmp").write_bytes(b"BM")
     with pytest.raises(SolveInputError, match="unsupported image type"):
         decode_image(tmp_path / "x.bmp")
-    with pytest.raises(SolveInputError, match="cannot read"):
+    with pytest.raises(SolveInputError, match="image not found"):
         decode_image(tmp_path / "nope.jpg")
     (tmp_path / "e.png").write_bytes(b"")
     with pytest.raises(SolveInputError, match="e.png: empty file"):

@@ -13,12 +13,18 @@ import cv2
 import numpy as np
 
 from smartflash.pipeline.calibration.errors import CalibrationError
+from smartflash.pipeline.decode_guard import check_header, read_regular
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 
 
 def _read(path: Path) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    data = read_regular(path, CalibrationError, "image")
+    check_header(path, data, CalibrationError)
+    try:
+        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error as err:
+        raise CalibrationError(f"{path}: cannot be decoded ({err.err or err})") from None
     if image is None:
         raise CalibrationError(f"{path}: not a readable image")
     if image.ndim == 3:

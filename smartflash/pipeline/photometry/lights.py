@@ -13,9 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
+from smartflash.pipeline.decode_guard import read_regular
 from smartflash.pipeline.photometry.errors import SolveInputError
 
 MAX_CONDITION = 100.0
+MAX_LIGHTS_BYTES = 1 << 20  # a few thousand lights: far more than any rig
 
 
 def parse_lights(text: str, source: str) -> np.ndarray:
@@ -51,11 +53,10 @@ def parse_lights(text: str, source: str) -> np.ndarray:
 def read_lights(path: str | Path) -> np.ndarray:
     """Read a lights file into an (N, 3) array (not yet validated)."""
     path = Path(path)
+    data = read_regular(path, SolveInputError, "lights file", max_bytes=MAX_LIGHTS_BYTES)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SolveInputError(f"{path}: lights file not found") from None
-    except (OSError, UnicodeDecodeError) as err:
+        text = data.tobytes().decode("utf-8")
+    except UnicodeDecodeError as err:
         raise SolveInputError(f"{path}: cannot read lights file ({err})") from None
     return parse_lights(text, str(path))
 

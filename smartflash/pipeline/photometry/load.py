@@ -26,6 +26,7 @@ scaling (IMREAD_REDUCED_COLOR_*) and take the luma from it.
 from __future__ import annotations
 
 import functools
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,10 +34,16 @@ import cv2
 import numpy as np
 
 from smartflash.core.imagefiles import IMAGE_SUFFIXES, JPEG_SUFFIXES, RAW_SUFFIXES
+from smartflash.pipeline.decode_guard import (
+    check_header,
+    check_pixels,
+    jpeg_warning_is_corrupt,
+    read_regular,
+)
 from smartflash.pipeline.photometry.errors import SolveInputError
 
 try:
-    from turbojpeg import TurboJPEG
+    from turbojpeg import TJERR_WARNING, TurboJPEG
 except ImportError:  # a desktop without PyTurboJPEG: OpenCV decodes
     TurboJPEG = None
 
@@ -89,6 +96,7 @@ def _decode_raw(path: Path) -> np.ndarray:
 
     try:
         with rawpy.imread(str(path)) as raw:
+            check_pixels(path, raw.sizes.raw_width, raw.sizes.raw_height, SolveInputError)
             rgb = raw.postprocess(gamma=(1, 1), no_auto_bright=True, output_bps=16,
                                   use_camera_wb=True,
                                   demosaic_algorithm=rawpy.DemosaicAlgorithm.LINEAR)
@@ -117,10 +125,7 @@ def _check_jpeg_complete(path: Path, data: np.ndarray) -> None:
 
 
 def _read_bytes(path: Path) -> np.ndarray:
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except OSError as err:
-        raise SolveInputError(f"{path}: cannot read ({err.strerror or err})") from None
+    data = read_regular(path, SolveInputError, "image")
     if data.size == 0:
         raise SolveInputError(f"{path}: empty file")
     return data
@@ -150,24 +155,52 @@ def _from_full(path: Path, bgr: np.ndarray, scale: int) -> Decoded:
     return Decoded(path, grey, colour, is_srgb=bgr.dtype == np.uint8)
 
 
+if TurboJPEG is not None:
+    class WarningTurboJPEG(TurboJPEG):
+        """PyTurboJPEG, but a libjpeg warning is kept (per thread) for the caller to judge
+        instead of going to Python's warnings, where it would be lost and whose
+        `catch_warnings` is not thread-safe for the decode workers. The text is libjpeg's
+        first warning: its standard emit_message keeps only the first."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self._seen = threading.local()
+
+        def _TurboJPEG__report_error(self, handle) -> None:  # overrides PyTurboJPEG's private
+            message = self._TurboJPEG__get_error_string(handle)
+            code = self._TurboJPEG__get_error_code
+            if code is not None and code(handle) == TJERR_WARNING:
+                self._seen.warning = message
+                return
+            raise OSError(message)
+
+        def planes_and_warning(self, data: np.ndarray, scaling_factor=None
+                               ) -> tuple[list[np.ndarray], str | None]:
+            """decode_to_yuv_planes, and libjpeg's warning (None when it gave none)."""
+            self._seen.warning = None
+            planes = self.decode_to_yuv_planes(data, scaling_factor=scaling_factor)
+            return planes, self._seen.warning
+
+
 @functools.cache
 def turbo_decoder() -> TurboJPEG | None:
     """The system's libjpeg-turbo (libturbojpeg), or None where it is missing."""
     if TurboJPEG is None:
         return None
     try:
-        return TurboJPEG()
+        return WarningTurboJPEG()
     except (OSError, RuntimeError):  # library not found, or not one PyTurboJPEG supports
         return None
 
 
-def _from_planes(path: Path, planes: list[np.ndarray], shape: tuple[int, int]) -> Decoded:
-    """Luma and half-size BGR colour from a JPEG's Y (and Cb, Cr) planes, any subsampling.
-    OpenCV's YCrCb is JPEG's (JFIF, full-range BT.601)."""
+def _from_planes(path: Path, planes: list[np.ndarray], shape: tuple[int, int],
+                 colour_factor: int = 2) -> Decoded:
+    """Luma and BGR colour at 1/`colour_factor` of its size from a JPEG's Y (and Cb, Cr)
+    planes, any subsampling. OpenCV's YCrCb is JPEG's (JFIF, full-range BT.601)."""
     h, w = shape
     grey = planes[0][:h, :w]
-    half = (max(1, -(-w // 2)), max(1, -(-h // 2)))
-    y = cv2.resize(grey, half, interpolation=cv2.INTER_AREA)
+    half = (max(1, -(-w // colour_factor)), max(1, -(-h // colour_factor)))
+    y = cv2.resize(grey, half, interpolation=cv2.INTER_AREA) if colour_factor > 1 else grey
     if len(planes) == 1:
         return Decoded(path, grey, cv2.cvtColor(y, cv2.COLOR_GRAY2BGR), is_srgb=True)
     chroma = [p if p.shape[::-1] == half else cv2.resize(p, half, interpolation=cv2.INTER_AREA)
@@ -176,18 +209,23 @@ def _from_planes(path: Path, planes: list[np.ndarray], shape: tuple[int, int]) -
     return Decoded(path, grey, colour, is_srgb=True)
 
 
-def _decode_jpeg_planes(path: Path, data: np.ndarray) -> Decoded | None:
-    """The full-size decode by TurboJPEG's planes, or None (no TurboJPEG, or a file it does not
-    decode to planes, e.g. CMYK: OpenCV then decodes it or reports it)."""
+def _decode_jpeg_planes(path: Path, data: np.ndarray, scale: int = 1) -> Decoded | None:
+    """The decode at 1/`scale` by TurboJPEG's planes (libjpeg's DCT scaling), or None (no
+    TurboJPEG, or a file it does not decode to planes, e.g. CMYK: OpenCV then decodes it or
+    reports it). Corrupt data is a SolveInputError naming libjpeg's warning."""
     turbo = turbo_decoder()
     if turbo is None:
         return None
+    factor = None if scale == 1 else (1, scale)
     try:
         width, height, _, _ = turbo.decode_header(data)
-        planes = turbo.decode_to_yuv_planes(data)
+        planes, warning = turbo.planes_and_warning(data, scaling_factor=factor)
     except (OSError, ValueError):  # its own errors, and sizes from a broken header
         return None
-    return _from_planes(path, planes, (height, width))
+    if warning is not None and jpeg_warning_is_corrupt(warning, data):
+        raise SolveInputError(f"{path}: corrupt JPEG data ({warning})")
+    shape = (-(-height // scale), -(-width // scale))
+    return _from_planes(path, planes, shape, 2 if scale < 8 else 1)
 
 
 def decode_image(path: str | Path, scale: int = 1) -> Decoded:
@@ -203,17 +241,25 @@ def decode_image(path: str | Path, scale: int = 1) -> Decoded:
             raise SolveInputError(f"{path}: file not found")
         return _from_full(path, _decode_raw(path), scale)
     data = _read_bytes(path)
+    check_header(path, data, SolveInputError)
+    try:
+        return _decode_bytes(path, data, suffix, scale)
+    except cv2.error as err:  # OpenCV's own limits and codec failures
+        raise SolveInputError(f"{path}: cannot be decoded ({err.err or err})") from None
+
+
+def _decode_bytes(path: Path, data: np.ndarray, suffix: str, scale: int) -> Decoded:
     if suffix in JPEG_SUFFIXES:
         _check_jpeg_complete(path, data)
+        planar = _decode_jpeg_planes(path, data, scale)
+        if planar is not None:
+            return planar
         if scale > 1:
             # Entropy decoding costs the same at any scale: one colour decode, grey from it.
             colour = cv2.imdecode(data, _REDUCED_COLOUR[scale])
             if colour is None or colour.size == 0:
                 raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
             return _from_full(path, colour, 1)
-        planar = _decode_jpeg_planes(path, data)
-        if planar is not None:
-            return planar
         grey = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
         colour = cv2.imdecode(data, cv2.IMREAD_REDUCED_COLOR_2)
         if grey is None or colour is None or grey.size == 0:

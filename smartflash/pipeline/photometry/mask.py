@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from smartflash.pipeline.decode_guard import check_header, read_regular
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.stack import Stack
 
@@ -23,13 +24,13 @@ def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     """Boolean mask (non-zero = solve) from an image file, resized to `shape` if it is an
     integer multiple of it (a full-size mask used for a reduced preview)."""
     path = Path(path)
+    data = read_regular(path, SolveInputError, "mask file")
+    if data.size:
+        check_header(path, data, SolveInputError)
     try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except FileNotFoundError:
-        raise SolveInputError(f"{path}: mask file not found") from None
-    except OSError as err:
-        raise SolveInputError(f"{path}: cannot read mask ({err.strerror or err})") from None
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    except cv2.error as err:
+        raise SolveInputError(f"{path}: cannot decode the mask ({err.err or err})") from None
     if image is None:
         raise SolveInputError(f"{path}: corrupt or unreadable mask image")
     mask = image.any(axis=2) if image.ndim == 3 else image != 0

@@ -20,6 +20,7 @@ variance by N (EMVA 1288), which is what the fine capture mode is for.
 from __future__ import annotations
 
 import mmap
+import os
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ from smartflash.pipeline.photometry.load import FULL_SCALE, Decoded, decode_imag
 from smartflash.pipeline.photometry.parallel import run_parallel
 
 MAX_IMAGES = 64
+STACK_MEMORY_SHARE = 0.6  # the maps and the writers need the rest
 Progress = Callable[[float, str], None]
 
 
@@ -126,6 +128,27 @@ def band_rows_for(width: int, pixels: int = 1 << 16) -> int:
     return max(1, pixels // max(1, width))
 
 
+def memory_bytes() -> int:
+    """Physical memory of this machine (sysconf; 0 where it cannot say)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError):
+        return 0
+
+
+def _check_stack_memory(folder: Path, n: int, shape: tuple[int, int], scale: int) -> None:
+    """Refuse, before allocating it, a stack larger than STACK_MEMORY_SHARE of the memory:
+    each image passed its own pixel limit (decode_guard), but dozens of them still can ask
+    for more than the machine has (issue 12: eight 16000x16000 PNGs, a 4 GB stack)."""
+    need = n * shape[0] * shape[1] * 2
+    limit = int(STACK_MEMORY_SHARE * memory_bytes())
+    if limit and need > limit:
+        hint = "or " if scale >= 8 else f"with --preview-scale {scale * 2} or "
+        raise SolveInputError(f"{folder}: {n} images of {shape[1]}x{shape[0]} need a "
+                              f"{need / 1e9:.1f} GB stack, more than the {limit / 1e9:.1f} GB "
+                              f"this machine allows; solve {hint}on a bigger machine")
+
+
 def flag_dtype(count: int) -> type[np.unsignedinteger]:
     """Smallest unsigned type with one bit per image."""
     for dtype in (np.uint8, np.uint16, np.uint32, np.uint64):
@@ -206,6 +229,7 @@ def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: in
             _check_like(amb, first, same_kind=False)
             st["amb_grey"], st["amb_colour"] = amb.linear(amb.grey), amb.linear(amb.colour)
         shape = first.shape
+        _check_stack_memory(paths[0].parent, n, shape, scale)
         st["rows"] = rows = band_rows_for(shape[1])
         st["data"], st["buffer"] = _band_array(-(-shape[0] // rows), n, rows, shape[1])
         st["flags"] = np.zeros(shape, flag_dtype(n))
