@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from smartflash.core.exposure import saturation_luminance
 from smartflash.sim.calibration_scenes import (
     BoardPose,
     CalibrationScene,
@@ -15,10 +16,13 @@ from smartflash.sim.calibration_scenes import (
     PrintedBoard,
     mirror_poses,
 )
-from smartflash.sim.camera_model import CameraModel
+from smartflash.sim.camera_model import CameraModel, Exposure
 from smartflash.sim.simrig import SimRig
 
 SIZE = (640, 426)
+# Scenes render luminance; Look's levels are fractions of this (the shipped exposure's full scale).
+SHIPPED = Exposure.shipped()
+FULL_SCALE = saturation_luminance(SHIPPED.aperture, SHIPPED.iso, SHIPPED.shutter_s)
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +57,7 @@ def test_first_surface_spot_at_projection_of_mirrored_led(setup):
         diff = scene.render(led) - ambient
         expected = _mirrored_pixel(camera, rig.positions_mm[led], pose.R[:, 2], pose.t)
         assert np.linalg.norm(_centroid(diff) - expected) < 0.15
-        assert diff.max() > 0.5 * Look().led_value
+        assert diff.max() / FULL_SCALE > 0.5 * Look().led_value
 
 
 def test_second_surface_spot_shift(setup):
@@ -110,14 +114,14 @@ def test_lamp_reflection_in_every_frame(setup):
     scene = CalibrationScene(camera, board, pose, rig, Mirror(), Lamp(lamp_at, 30.0, 0.5))
     px = np.round(camera.project(point)).astype(int)
     for led in (None, 1):
-        assert scene.render(led)[px[1], px[0]] == pytest.approx(0.5 * 0.9, rel=0.02)
+        assert scene.render(led)[px[1], px[0]] / FULL_SCALE == pytest.approx(0.5 * 0.9, rel=0.02)
 
 
 def test_window_shows_the_room_and_the_paper_the_ambient_light(setup):
     camera, rig, board, _ = setup
     pose = BoardPose(np.eye(3), np.array([-130.0, -90.0, 520.0]))
     look = Look(blur_px=0.0)
-    image = CalibrationScene(camera, board, pose, rig, Mirror(), look=look).render()
+    image = CalibrationScene(camera, board, pose, rig, Mirror(), look=look).render() / FULL_SCALE
     assert image.max() <= look.paper * look.ambient + 1e-6
     centre = camera.project(pose.t + board.window_centre_mm + [40.0, 0.0, 0.0])
     assert image[int(centre[1]), int(centre[0])] == pytest.approx(look.room * 0.9, abs=1e-4)

@@ -14,8 +14,8 @@ from smartflash.core.session import SessionStore, read_manifest, verify_session
 from smartflash.rig.camera_api import CameraError, CameraSettings, CapturedFile
 from smartflash.rig.capture import CycleSettings, run_capture_cycle
 from smartflash.rig.leds import LedRing
-from smartflash.sim.camera import SimulatedCamera, build_simulated_camera, parse_shutter_speed
-from smartflash.sim.camera_model import CameraModel, Sensor, decode_image
+from smartflash.sim.camera import SimulatedCamera, build_simulated_camera
+from smartflash.sim.camera_model import CameraModel, Exposure, Sensor, decode_image
 from smartflash.sim.library import sphere
 from smartflash.sim.render import Renderer
 from smartflash.sim.simrig import SimRig
@@ -40,14 +40,16 @@ def test_frame_is_the_lit_led_with_sensor_noise():
     levels = [0.0] * 8
     levels[3] = 1.0
     sensor = Sensor(full_well_e=20000.0, read_noise_e=4.0)
-    cam = make_camera(levels, image_format="linear", sensor=sensor, ambient=0.0)
+    cam = make_camera(levels, image_format="linear", sensor=sensor, room_lux=0.0)
     frame = grab(cam)
     assert frame.shape == (64, 96, 3)
     assert cam.last_weights.tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
-    expected = Renderer(sphere(), SimRig.ring(), MODEL).led_image(3)
+    exposure = Exposure.shipped()             # f/5.6, ISO 200: 10000 e- fill full scale
+    expected = sensor.expose(Renderer(sphere(), SimRig.ring(), MODEL).led_image(3), exposure)
     mask = expected > 0.05
-    electrons = expected[mask] * 20000.0
-    sigma = np.sqrt(electrons + 16.0) / 20000.0
+    full_scale_e = 20000.0 * 100.0 / exposure.iso
+    electrons = expected[mask] * full_scale_e
+    sigma = np.sqrt(electrons + 16.0) / full_scale_e
     z = (frame[mask] - expected[mask][:, None]) / sigma[:, None]
     # Per pixel within noise; as a whole, unbiased with unit spread (shot + read noise).
     assert np.abs(z).max() < 5.5
@@ -56,7 +58,7 @@ def test_frame_is_the_lit_led_with_sensor_noise():
 
 def test_led_off_too_early_gives_a_dimmer_frame():
     levels = [0.0] * 8
-    cam = make_camera(levels, exposure_s=0.3, ambient=0.0, image_format="linear")
+    cam = make_camera(levels, exposure_s=0.3, room_lux=0.0, image_format="linear")
     levels[0] = 1.0
     full = grab(cam).mean()
     timer = threading.Timer(0.15, levels.__setitem__, (0, 0.0))
@@ -65,7 +67,7 @@ def test_led_off_too_early_gives_a_dimmer_frame():
     timer.join()
     assert cam.last_weights[0] == pytest.approx(0.5, abs=0.12)
     assert half.mean() / full == pytest.approx(cam.last_weights[0], abs=0.03)
-    dark = grab(cam)            # LED already off: only the (zero) ambient light
+    dark = grab(cam)            # LED already off: only the (zero) room light
     assert cam.last_weights.sum() == 0 and dark.max() < 0.01
 
 
@@ -78,8 +80,7 @@ def test_capture_really_takes_the_exposure_time_plus_latency():
 
 def test_settings_change_brightness_like_a_camera():
     levels = [1.0] + [0.0] * 7
-    dim = SimRig.ring(intensity=SimRig.ring().intensity * 0.2)    # x2.04 stays unsaturated
-    cam = make_camera(levels, dim, image_format="linear", ambient=0.0)
+    cam = make_camera(levels, image_format="linear", room_lux=0.0)
     assert cam.configure(CameraSettings(shutter_speed="1/60", iso="100", aperture="8")) == []
     base = grab(cam).mean()
     cam.configure(CameraSettings(shutter_speed="1/30"))
@@ -136,13 +137,6 @@ def test_renders_are_cached_per_distinct_weights():
     assert data[:3] == b"\xff\xd8\xff" and cam._files == {}
 
 
-def test_parse_shutter_speed():
-    assert parse_shutter_speed("1/60") == pytest.approx(1 / 60)
-    assert parse_shutter_speed('2"') == 2.0 and parse_shutter_speed("0.5") == 0.5
-    with pytest.raises(ValueError, match="1/60"):
-        parse_shutter_speed("fast")
-
-
 def test_capture_cycle_through_led_ring_on_mock_pins(mock_factory, tmp_path):
     config_file = tmp_path / "config.toml"
     config_file.write_text('[camera]\nimage_format = "raw"\n[rig]\nring_radius_mm = 60.0\n')
@@ -175,13 +169,14 @@ def test_capture_cycle_through_led_ring_on_mock_pins(mock_factory, tmp_path):
 
 
 def test_captured_sphere_pixels_match_hand_radiometry_within_noise():
-    # E * rho * cos(theta) / r^2 * cos^mu, by hand at a few pixels, against a real capture.
+    # By hand at a few pixels, against a real capture: E = I cos^mu / r^2 lux, the luminance
+    # rho E cos(theta) / pi, and full scale at 78 N^2 / (0.65 S t) cd/m^2 (ISO 12232).
     levels = [0.0] * 8
     levels[5] = 1.0
     rig = SimRig.ring(mu=2.0)
     sensor = Sensor(full_well_e=20000.0, read_noise_e=4.0)
     cam = SimulatedCamera(sphere(albedo=0.8), rig, lambda: levels, MODEL, sensor=sensor,
-                          ambient=0.0, image_format="linear", exposure_s=0.01, color=False)
+                          room_lux=0.0, image_format="linear", exposure_s=0.01, color=False)
     cam.open()
     frame = grab(cam)
     centre = np.array([0.0, 0.0, 300.0])
@@ -193,7 +188,8 @@ def test_captured_sphere_pixels_match_hand_radiometry_within_noise():
         n = (p - centre) / 40.0
         to_led = rig.positions_mm[5] - p
         r = np.linalg.norm(to_led)
-        expected = (rig.intensity * rig.gains[5] * 0.8 * (n @ to_led / r)
-                    * (rig.axes[5] @ (-to_led / r)) ** 2 / r ** 2)
-        sigma = np.sqrt(expected * 20000.0 + 16.0) / 20000.0
+        lux = rig.intensity_cd * rig.gains[5] * (rig.axes[5] @ (-to_led / r)) ** 2 / (r / 1e3) ** 2
+        luminance = 0.8 * lux * (n @ to_led / r) / np.pi
+        expected = luminance / (78.0 * 5.6 ** 2 / (0.65 * 200.0 / 30.0))
+        sigma = np.sqrt(expected * 10000.0 + 16.0) / 10000.0
         assert abs(frame[v, u] - expected) < 5 * sigma + 1 / 65535

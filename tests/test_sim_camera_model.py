@@ -9,6 +9,7 @@ import pytest
 
 from smartflash.sim.camera_model import (
     CameraModel,
+    Exposure,
     Sensor,
     decode_image,
     encode_image,
@@ -64,17 +65,43 @@ def test_project_rejects_points_behind_camera():
 
 
 def test_sensor_mean_noise_and_saturation():
-    sensor = Sensor(full_well_e=10000.0, read_noise_e=5.0, reference_exposure_s=0.01)
-    value = np.full(200_000, 0.25, np.float32)
-    out = sensor.expose(value, rng=np.random.default_rng(0))
-    electrons = 2500.0
+    """ISO 12232 by hand: at f/8, ISO 100, 1/60 s full scale is 78 * 64 / (0.65 * 100 / 60)
+    = 4608 cd/m^2, so a quarter of it gives a quarter of the full well."""
+    sensor = Sensor(full_well_e=10000.0, read_noise_e=5.0)
+    base = Exposure(aperture=8.0, iso=100.0, shutter_s=1 / 60)
+    value = np.full(200_000, 4608.0 / 4, np.float32)
+    out = sensor.expose(value, base, rng=np.random.default_rng(0))
     assert out.mean() == pytest.approx(0.25, abs=1e-3)
     # Shot noise sqrt(N) and read noise add in quadrature (EMVA 1288).
-    assert out.std() == pytest.approx(np.sqrt(electrons + 25.0) / 10000.0, rel=0.02)
-    # Twice the exposure doubles the signal; gain 4 at 0.3 saturates.
-    assert sensor.expose(np.float32(0.2), exposure_s=0.02) == pytest.approx(0.4, rel=1e-6)
-    assert sensor.expose(np.float32(0.3), gain=4.0) == 1.0
-    assert sensor.expose(np.float32(-1.0)) == 0.0
+    assert out.std() == pytest.approx(np.sqrt(2500.0 + 25.0) / 10000.0, rel=0.02)
+    # ISO 400 at a quarter of the time: the same signal from a quarter of the electrons.
+    fast = Exposure(aperture=8.0, iso=400.0, shutter_s=1 / 240)
+    out = sensor.expose(value, fast, rng=np.random.default_rng(1))
+    assert out.mean() == pytest.approx(0.25, abs=2e-3)
+    assert out.std() == pytest.approx(4 * np.sqrt(625.0 + 25.0) / 10000.0, rel=0.02)
+    # Twice the time doubles the signal, one stop wider halves the f-number squared.
+    assert sensor.expose(np.float32(921.6), Exposure(8.0, 100.0, 1 / 30)) == pytest.approx(
+        0.4, rel=1e-5)
+    assert sensor.expose(np.float32(921.6), Exposure(5.6, 100.0, 1 / 60)) == pytest.approx(
+        0.2 * 64 / 5.6 ** 2, rel=1e-5)
+    assert sensor.expose(np.float32(4608.0 * 0.3), Exposure(8.0, 400.0, 1 / 60)) == 1.0
+    assert sensor.expose(np.float32(-1.0), base) == 0.0
+
+
+def test_sensor_matches_the_platform_notes_example():
+    """PLATFORM-NOTES: R = 0.9, f/8, ISO 100, 1/60 s at 0.75 of saturation needs ~12,000 lux."""
+    luminance = 0.9 * 12000.0 / np.pi
+    level = Sensor().expose(np.float32(luminance), Exposure(8.0, 100.0, 1 / 60))
+    assert float(level) == pytest.approx(0.75, abs=0.01)
+
+
+def test_exposure_from_config_falls_back_to_the_shipped_settings():
+    shipped = Exposure.shipped()
+    assert (shipped.aperture, shipped.iso, shipped.shutter_s) == (5.6, 200.0, pytest.approx(1 / 30))
+    mixed = Exposure.from_camera_config({"shutter_speed": "1/125", "iso": "", "aperture": "8"})
+    assert mixed == Exposure(8.0, 200.0, 1 / 125)
+    with pytest.raises(ValueError, match="f-number"):
+        Exposure(0.0, 100.0, 0.01)
 
 
 def test_srgb_curve_matches_standard_values():

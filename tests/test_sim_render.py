@@ -44,7 +44,8 @@ def hand_lambert(p, n, rig: SimRig, k: int, albedo: float) -> float:
     r = np.linalg.norm(v)
     cos_theta = max(n @ v / r, 0.0)
     aniso = max(rig.axes[k] @ (-v / r), 0.0) ** rig.mu
-    return rig.intensity * rig.gains[k] * albedo * cos_theta * aniso / r ** 2
+    lux = rig.intensity_cd * rig.gains[k] * aniso / (r / 1000.0) ** 2     # I / d^2, d in m
+    return albedo * lux * cos_theta / np.pi                               # cd/m^2
 
 
 @pytest.mark.parametrize("mu", [1.0, 3.0])
@@ -65,7 +66,7 @@ def test_twice_as_far_quarters_the_irradiance():
     # One isotropic LED at the optical centre: scaling the scene by 2 keeps every angle and
     # doubles every distance, so each pixel must read exactly a quarter.
     rig = SimRig(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), np.ones(1), mu=0.0,
-                 intensity=5e4)
+                 intensity_cd=50.0)
     near = Renderer(sphere_scene(150.0, 30.0, 0.8, offset_mm=(10, 5, 0)), rig, CAM).render([1])
     far = Renderer(sphere_scene(300.0, 60.0, 0.8, offset_mm=(20, 10, 0)), rig, CAM).render([1])
     mask = near > 0
@@ -73,28 +74,30 @@ def test_twice_as_far_quarters_the_irradiance():
     np.testing.assert_allclose(far[mask] / near[mask], 0.25, rtol=1e-5)
 
 
-def test_weights_add_linearly_with_ambient():
+def test_weights_add_linearly_with_room_light():
     rig = SimRig.ring()
     scene = sphere_scene(albedo=0.5)
-    renderer = Renderer(scene, rig, CAM, ambient=0.05)
+    renderer = Renderer(scene, rig, CAM, room_lux=300.0)
     gt = ground_truth(scene, CAM)
     dark = renderer.render(np.zeros(8))
-    np.testing.assert_allclose(dark[gt.mask], 0.05 * 0.5, rtol=1e-6)
+    np.testing.assert_allclose(dark[gt.mask], 0.5 * 300.0 / np.pi, rtol=1e-6)   # rho E / pi
     assert np.all(dark[~gt.mask] == 0)
     w = np.array([0.5, 0, 1, 0, 0, 0, 0.25, 0])
     mixed = renderer.render(w)
     expected = dark + 0.5 * renderer.led_image(0) + renderer.led_image(2) \
         + 0.25 * renderer.led_image(6)
     np.testing.assert_allclose(mixed, expected, rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(render_scene(scene, rig, CAM, w, ambient=0.05), mixed, rtol=1e-6)
+    np.testing.assert_allclose(render_scene(scene, rig, CAM, w, room_lux=300.0), mixed,
+                               rtol=1e-6)
 
 
 def test_row_bands_equal_the_whole_frame():
     rig = SimRig.ring()
     scene = make_scene("blocks")
     w = np.eye(8)[3] + 0.5 * np.eye(8)[6]
-    whole = Renderer(scene, rig, CAM, ambient=0.01).render(w)
-    bands = Renderer(scene, rig, CAM, ambient=0.01, band_rows=7, basis_max_pixels=0).render(w)
+    whole = Renderer(scene, rig, CAM, room_lux=20.0).render(w)
+    bands = Renderer(scene, rig, CAM, room_lux=20.0, band_rows=7,
+                     basis_max_pixels=0).render(w)
     np.testing.assert_allclose(bands, whole, rtol=1e-6, atol=1e-7)
 
 
@@ -237,8 +240,8 @@ def test_distant_lights_light_a_plane_uniformly():
     r = np.linalg.norm(v)
     s, co = np.sin(np.radians(30)), np.cos(np.radians(30))
     n_left_cv = np.array([s, 0, -co])        # photometric (s, 0, c) -> camera frame
-    e = rig.intensity * (rig.axes[2] @ (-v / r)) / r ** 2
-    assert img[60, 50] == pytest.approx(e * 0.85 * (n_left_cv @ v / r), rel=1e-6)
+    e = rig.intensity_cd * (rig.axes[2] @ (-v / r)) / (r / 1000.0) ** 2
+    assert img[60, 50] == pytest.approx(e * 0.85 * (n_left_cv @ v / r) / np.pi, rel=1e-6)
     assert img[40, 45] == pytest.approx(img[60, 50], rel=1e-9)
 
 

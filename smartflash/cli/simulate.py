@@ -100,8 +100,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.add_argument("--poses", type=int, default=6, metavar="K",
                         help="mirror / chrome-sphere: number of poses (default 6)")
     render.add_argument("--seed", type=int, default=0, help="noise and LED-gain seed")
-    render.add_argument("--ambient", type=float, default=0.02,
-                        help="ambient light level (fraction of full scale at albedo 1)")
+    render.add_argument("--room-lux", type=float, default=20.0, metavar="LUX",
+                        help="room light on the object in every frame, lux (default 20: a "
+                             "dim room; an office is 300-500)")
     render.add_argument("--no-noise", action="store_true", help="write noise-free images")
     render.add_argument("--distortion", type=_distortion, default=(0.0, 0.0), metavar="K1,K2",
                         help="radial lens distortion (OpenCV k1, k2; default none); write "
@@ -164,7 +165,7 @@ def run_render(args: argparse.Namespace) -> int:
                               gain_spread=args.gain_spread, mu=args.mu, seed=args.seed)
             out = render_session(args.out, args.scene, size=args.size, rig=rig,
                                  image_format=args.image_format, seed=args.seed,
-                                 ambient=args.ambient, noise=not args.no_noise,
+                                 room_lux=args.room_lux, noise=not args.no_noise,
                                  light_model="distant" if args.distant else "near",
                                  scene_kwargs=kwargs, distortion=args.distortion,
                                  backdrop=args.backdrop,

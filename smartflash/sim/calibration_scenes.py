@@ -13,6 +13,12 @@ calibration solver's equations; the pose generator only checks that spots land i
 Board frame: origin at the outer top-left corner of the printed grid, x along columns, y along
 rows, z into the board; X_camera = R @ X_board + t (mm). The mirror's front surface is the
 board plane; a second-surface mirror reflects at z = thickness.
+
+Units: scenes render luminance (cd/m^2) for the exposure they are built for. The set-up's own
+light (room, lamp, the lit LED seen in the mirror, at the calibration drive) is given in `Look`
+as fractions of that exposure's full scale, as a person sets up a calibration to suit the
+camera; the LEDs' light on the paper (the gain card) is physical: their candela, inverse-square
+and Lambert's law, as in the object renderer.
 """
 
 from __future__ import annotations
@@ -27,7 +33,8 @@ import cv2
 import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes
-from smartflash.sim.camera_model import CameraModel, Sensor, encode_image, file_extension
+from smartflash.core.exposure import saturation_luminance
+from smartflash.sim.camera_model import CameraModel, Exposure, Sensor, encode_image, file_extension
 from smartflash.sim.simrig import SimRig
 
 DEFAULT_SIZE = (640, 426)
@@ -132,8 +139,8 @@ class Lamp:
 
 @dataclass(frozen=True)
 class Look:
-    """Radiometry of the calibration set-up, in scene values (1 = full scale at the reference
-    exposure of the Sensor)."""
+    """Radiometry of the calibration set-up, as fractions of full scale at the scene's exposure
+    (the LEDs' light on the paper is not here: it comes from their candela)."""
 
     ambient: float = 0.6          # room light on the paper (a white patch reads albedo * this)
     paper: float = 0.85
@@ -290,9 +297,10 @@ class CalibrationScene:
 
     def __init__(self, camera: CameraModel, board: PrintedBoard, pose: BoardPose, rig: SimRig,
                  mirror: Mirror | None = None, lamp: Lamp | None = None,
-                 look: Look | None = None) -> None:
+                 look: Look | None = None, exposure: Exposure | None = None) -> None:
         self.camera, self.board, self.pose, self.rig = camera, board, pose, rig
         self.mirror, self.lamp, self.look = mirror, lamp, look or Look()
+        self._full_scale = _full_scale_cd_m2(exposure)
         mm_per_px = float(np.linalg.norm(pose.t)) / camera.fx
         ppm = float(np.clip(1.5 * self.look.supersample / mm_per_px, 4.0, 24.0))
         self._ppm = max(1, round(ppm * board.square_mm)) / board.square_mm
@@ -321,7 +329,7 @@ class CalibrationScene:
         return self._traced
 
     def render(self, led: int | None = None, room_scale: float = 1.0) -> np.ndarray:
-        """Noise-free scene values (float32, H x W) with LED `led` lit (None: all off);
+        """Noise-free luminance (cd/m^2, float32, H x W) with LED `led` lit (None: all off);
         `room_scale` scales the room light (flicker between frames)."""
         if led is not None and not 0 <= led < self.rig.count:
             raise ValueError(f"LED index {led} outside 0..{self.rig.count - 1}")
@@ -337,11 +345,12 @@ class CalibrationScene:
         out = values.reshape(cam.height, s, cam.width, s).mean(axis=(1, 3))
         if self.look.blur_px > 0:
             out = cv2.GaussianBlur(out, (0, 0), self.look.blur_px, borderType=cv2.BORDER_REFLECT)
-        return out.astype(np.float32)
+        return (out * np.float32(self._full_scale)).astype(np.float32)
 
     def _light_paper(self, values: np.ndarray, led: int) -> None:
-        """Add LED `led`'s light on the matte paper: rho * I * gain * cos^mu(off-axis) *
-        cos(incidence) / r^2 (inverse-square and Lambert's cosine law)."""
+        """Add LED `led`'s light on the matte paper: the luminance rho * I * gain *
+        cos^mu(off-axis) * cos(incidence) / (pi r^2) (inverse-square and Lambert's cosine law,
+        I in cd, r in m), as a fraction of the scene's full-scale luminance."""
         assert self._paper is not None
         index, points, albedo = self._paper
         rig = self.rig
@@ -350,8 +359,9 @@ class CalibrationScene:
         ldir = to_led / np.sqrt(r2)[:, None]
         cos_in = np.clip(-(ldir @ self.pose.R[:, 2]), 0.0, None)
         emission = np.clip(-(ldir @ rig.axes[led]), 0.0, None) ** rig.mu
-        values[index] += (albedo * rig.intensity * rig.gains[led] * emission * cos_in
-                          / r2).astype(np.float32)
+        luminance = (albedo * rig.intensity_cd * rig.gains[led] * emission * cos_in
+                     / (np.pi * r2 * 1e-6))
+        values[index] += (luminance / self._full_scale).astype(np.float32)
 
     def _shade_room(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                      np.ndarray, tuple[np.ndarray, ...]]:
@@ -401,6 +411,12 @@ class CalibrationScene:
         lateral = inside - (inside @ n)[:, None] * n
         exit_points = front + 2.0 * depth[:, None] * lateral
         return self.board.in_window((exit_points - t) @ R), exit_points, reflected
+
+def _full_scale_cd_m2(exposure: Exposure | None) -> float:
+    """The luminance that fills full scale at `exposure` (default: the shipped config's)."""
+    e = exposure or Exposure.shipped()
+    return saturation_luminance(e.aperture, e.iso, e.shutter_s)
+
 
 def mirrored_led_pixels(camera: CameraModel, rig: SimRig, pose: BoardPose) -> np.ndarray:
     """Where each LED's image in a first-surface mirror projects (pose checks, tests)."""
@@ -506,6 +522,7 @@ class SessionSpec:
     mirror: Mirror = field(default_factory=Mirror)
     look: Look = field(default_factory=Look)
     sensor: Sensor = field(default_factory=Sensor)
+    exposure: Exposure = field(default_factory=Exposure.shipped)
     lamp: bool = False
     noise: bool = True
 
@@ -552,19 +569,19 @@ def render_mirror_session(out_dir: str | os.PathLike[str], poses: int = 6,
     view_list = view_poses(camera, spec.board, views, seed) if views else []
     for k, pose in enumerate(view_list):
         image = CalibrationScene(camera, spec.board, pose, spec.rig, spec.mirror,
-                                 look=spec.look).render()
+                                 look=spec.look, exposure=spec.exposure).render()
         _write(out / "views" / f"view-{k:02d}.{ext}",
-               spec.sensor.expose(image, rng=noise_rng), image_format)
+               spec.sensor.expose(image, spec.exposure, rng=noise_rng), image_format)
     mirror_list = mirror_poses(camera, spec.rig, spec.board, poses, seed)
     records = []
     for k, pose in enumerate(mirror_list):
         lamp_obj = _lamp_for(camera, spec, pose) if spec.lamp else None
         scene = CalibrationScene(camera, spec.board, pose, spec.rig, spec.mirror, lamp_obj,
-                                 spec.look)
+                                 spec.look, spec.exposure)
         folder = out / f"pose-{k}"
         for led in [None, *range(spec.rig.count)]:
             scale = 1.0 + spec.look.flicker * rng.uniform(-1.0, 1.0)
-            image = spec.sensor.expose(scene.render(led, scale), rng=noise_rng)
+            image = spec.sensor.expose(scene.render(led, scale), spec.exposure, rng=noise_rng)
             _write(folder / f"{'ambient' if led is None else led}.{ext}", image, image_format)
         records.append({"folder": folder.name, "board_to_camera": pose.to_json(),
                         "spots_px_first_surface": mirrored_led_pixels(camera, spec.rig,
@@ -595,11 +612,12 @@ def render_gain_session(out_dir: str | os.PathLike[str], size: tuple[int, int] =
     axis = np.array([np.sin(tilt) * np.cos(phi), np.sin(tilt) * np.sin(phi), np.cos(tilt)])
     centre = np.array([*np.array(spec.board.size_mm) / 2, 0.0])
     pose = _pose_facing(axis, rng.uniform(-0.1, 0.1), centre, np.array([0, 0, distance_mm]))
-    scene = CalibrationScene(spec.camera, spec.board, pose, spec.rig, look=look)  # white card
+    scene = CalibrationScene(spec.camera, spec.board, pose, spec.rig, look=look,  # white card
+                             exposure=spec.exposure)
     ext = file_extension(image_format)
     noise_rng = rng if spec.noise else None
     for led in [None, *range(spec.rig.count)]:
-        image = spec.sensor.expose(scene.render(led), rng=noise_rng)
+        image = spec.sensor.expose(scene.render(led), spec.exposure, rng=noise_rng)
         _write(out / f"{'ambient' if led is None else led}.{ext}", image, image_format)
     spec.rig.save(out / "rig.json", spec.camera, board=asdict(spec.board),
                   board_to_camera=pose.to_json(), paper_albedo=look.paper)
@@ -620,8 +638,10 @@ class ChromeSphereScene:
     """The rig seen in a chrome ball: each LED's highlight where the ball mirrors it."""
 
     def __init__(self, camera: CameraModel, rig: SimRig, ball: ChromeBall,
-                 look: Look | None = None, lamp: Lamp | None = None) -> None:
+                 look: Look | None = None, lamp: Lamp | None = None,
+                 exposure: Exposure | None = None) -> None:
         self.camera, self.rig, self.ball, self.look = camera, rig, ball, look or Look()
+        self._full_scale = _full_scale_cd_m2(exposure)
         self._world = _Surroundings(rig, self.look, lamp)
         rays = _subpixel_rays(camera, self.look.supersample).reshape(-1, 3).astype(float)
         c, r = np.asarray(ball.centre_mm, float), ball.radius_mm
@@ -640,7 +660,7 @@ class ChromeSphereScene:
                                                                              self._dirs)
 
     def render(self, led: int | None = None, room_scale: float = 1.0) -> np.ndarray:
-        """Noise-free scene values (float32, H x W) with LED `led` lit (None: all off)."""
+        """Noise-free luminance (cd/m^2, float32, H x W) with LED `led` lit (None: all off)."""
         values = self._base * np.float32(room_scale)
         if led is not None:
             unlit = values[self._index] / self.ball.reflectance
@@ -650,7 +670,7 @@ class ChromeSphereScene:
         out = values.reshape(cam.height, s, cam.width, s).mean(axis=(1, 3))
         if self.look.blur_px > 0:
             out = cv2.GaussianBlur(out, (0, 0), self.look.blur_px, borderType=cv2.BORDER_REFLECT)
-        return out.astype(np.float32)
+        return (out * np.float32(self._full_scale)).astype(np.float32)
 
 
 def render_sphere_session(out_dir: str | os.PathLike[str], poses: int = 1,
@@ -670,9 +690,9 @@ def render_sphere_session(out_dir: str | os.PathLike[str], poses: int = 1,
     for k in range(poses):
         centre = np.array([*rng.uniform(-40.0, 40.0, 2), rng.uniform(260.0, 340.0)])
         ball = ChromeBall(centre, radius_mm)
-        scene = ChromeSphereScene(spec.camera, spec.rig, ball, spec.look)
+        scene = ChromeSphereScene(spec.camera, spec.rig, ball, spec.look, exposure=spec.exposure)
         for led in [None, *range(spec.rig.count)]:
-            image = spec.sensor.expose(scene.render(led), rng=noise_rng)
+            image = spec.sensor.expose(scene.render(led), spec.exposure, rng=noise_rng)
             _write(out / f"pose-{k}" / f"{'ambient' if led is None else led}.{ext}", image,
                    image_format)
         balls.append({"folder": f"pose-{k}", "centre_mm": centre.tolist(),

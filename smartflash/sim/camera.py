@@ -3,9 +3,10 @@
 capture() really exposes: for `exposure_s` of wall time it samples which LEDs are on (the
 `led_levels` callable, wired to gpiozero mock pins in the simulation) and weights each LED by
 the fraction of the exposure it was on, so a capture cycle that switches its LED off too early
-gets a dark frame, exactly as the real shutter would. The frame is then rendered, passed
-through the sensor model (noise, saturation) and encoded as the camera's JPEG or as a 16-bit
-linear PNG standing in for RAW.
+gets a dark frame, exactly as the real shutter would. The frame is then rendered in luminance
+(cd/m^2, the LEDs in candela plus the room light in lux), passed through the sensor model at the
+configured f-number, ISO and shutter (ISO 12232 exposure, electrons, noise, saturation) and
+encoded as the camera's JPEG or as a 16-bit linear PNG standing in for RAW.
 """
 
 from __future__ import annotations
@@ -15,14 +16,15 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
-from fractions import Fraction
 from typing import Any
 
 import numpy as np
 
+from smartflash.core.exposure import parse_seconds
 from smartflash.rig.camera_api import CameraError, CameraSettings, CapturedFile
 from smartflash.sim.camera_model import (
     CameraModel,
+    Exposure,
     Sensor,
     encode_samples,
     file_extension,
@@ -36,22 +38,10 @@ from smartflash.sim.simrig import DEFAULT_WORKING_DISTANCE_MM, SimRig
 log = logging.getLogger(__name__)
 
 FOLDER = "/store_00020001/DCIM/100CANON"
-REFERENCE_APERTURE = 8.0
-REFERENCE_ISO = 100.0
+DEFAULT_ROOM_LUX = 20.0    # a dim room (IES: 20-50 lux for a dim living room)
 WEIGHT_STEPS = 50          # LED on-fractions are rounded to 1/50 of the exposure
 DEFAULT_CACHE_BYTES = 512 * 2 ** 20
 ENCODE_BAND_ROWS = 256
-
-
-def parse_shutter_speed(text: str) -> float:
-    """Seconds of a shutter speed as cameras spell it: "1/60", "0.5", "2", "2\"" ."""
-    try:
-        value = float(Fraction(text.strip().rstrip('"')))
-    except (ValueError, ZeroDivisionError):
-        raise ValueError(f"shutter speed {text!r} is not like '1/60' or '2'") from None
-    if value <= 0:
-        raise ValueError(f"shutter speed {text!r} must be positive")
-    return value
 
 
 class SimulatedCamera:
@@ -59,7 +49,8 @@ class SimulatedCamera:
 
     `exposure_s` is the wall-clock time a capture keeps the shutter open and samples the LED
     levels (every `sample_interval_s`); `latency_s` a shutter lag before it. The brightness
-    follows the configured shutter speed, ISO and aperture relative to 1/60 s, ISO 100, f/8.
+    follows the configured shutter speed, ISO and aperture (the shipped config's until
+    `configure` says otherwise); `room_lux` of room light falls on the scene in every frame.
     `last_weights` holds the on-fractions of the last exposure. `renderer` is anything with
     `render(weights) -> linear image`.
     """
@@ -67,7 +58,7 @@ class SimulatedCamera:
     def __init__(self, scene: Scene, rig: SimRig, led_levels: Callable[[], Sequence[float]],
                  camera_model: CameraModel | None = None, *, sensor: Sensor | None = None,
                  image_format: str = "jpeg", exposure_s: float = 0.02, latency_s: float = 0.0,
-                 ambient: float = 0.02, light_model: str = "near", seed: int = 0,
+                 room_lux: float = DEFAULT_ROOM_LUX, light_model: str = "near", seed: int = 0,
                  color: bool = True, jpeg_quality: int = 95, sample_interval_s: float = 0.001,
                  cache_bytes: int = DEFAULT_CACHE_BYTES) -> None:
         file_extension(image_format)  # validates
@@ -77,12 +68,13 @@ class SimulatedCamera:
         self.scene, self.rig, self.led_levels = scene, rig, led_levels
         self.model = camera_model or CameraModel.canon_1200d().scaled(648, 432)
         self.sensor = sensor or Sensor()
-        self.renderer = Renderer(scene, rig, self.model, ambient, light_model)
+        self.renderer = Renderer(scene, rig, self.model, room_lux, light_model)
         self.image_format, self.exposure_s, self.latency_s = image_format, exposure_s, latency_s
         self.color, self.jpeg_quality = color, jpeg_quality
         self.sample_interval_s = sample_interval_s
-        self.shutter_s = self.sensor.reference_exposure_s
-        self.iso, self.aperture, self.capture_target = REFERENCE_ISO, REFERENCE_APERTURE, "sdram"
+        shipped = Exposure.shipped()
+        self.shutter_s, self.iso, self.aperture = shipped.shutter_s, shipped.iso, shipped.aperture
+        self.capture_target = "sdram"
         self.last_weights: np.ndarray | None = None
         self._rng = np.random.default_rng(seed)
         self._cache: OrderedDict[tuple[float, ...], np.ndarray] = OrderedDict()
@@ -117,10 +109,12 @@ class SimulatedCamera:
                 warnings.append(f"image format {fmt!r} not simulated; keeping "
                                 f"{self.image_format!r} (use 'jpeg' or 'raw')")
         if settings.shutter_speed:
-            try:
-                self.shutter_s = parse_shutter_speed(settings.shutter_speed)
-            except ValueError as err:
-                warnings.append(str(err))
+            seconds = parse_seconds(settings.shutter_speed)
+            if seconds is None:
+                warnings.append(f"shutter speed {settings.shutter_speed!r} is not like '1/60' "
+                                f"or '2'; keeping {self.shutter_s:g} s")
+            else:
+                self.shutter_s = seconds
         if settings.iso:
             try:
                 self.iso = float(settings.iso)
@@ -234,16 +228,20 @@ class SimulatedCamera:
         dtype = np.uint8 if self.image_format == "jpeg" else np.uint16
         samples = np.empty((height, width, channels) if channels == 3 else (height, width),
                            dtype)
-        relative = np.float32((REFERENCE_APERTURE / self.aperture) ** 2)
-        gain = self.iso / REFERENCE_ISO
+        exposure = self.exposure
         with self._lock:
             for top in range(0, height, ENCODE_BAND_ROWS):
                 band = linear[top:top + ENCODE_BAND_ROWS]
                 if channels == 3 and band.ndim == 2:
                     band = np.repeat(band[..., None], 3, axis=2)
-                signal = self.sensor.expose(band * relative, self.shutter_s, gain, self._rng)
+                signal = self.sensor.expose(band, exposure, self._rng)
                 samples[top:top + ENCODE_BAND_ROWS] = quantise(signal, self.image_format)
         return encode_samples(samples, self.jpeg_quality)
+
+    @property
+    def exposure(self) -> Exposure:
+        """The configured f-number, ISO and shutter time."""
+        return Exposure(self.aperture, self.iso, self.shutter_s)
 
     def _require_open(self) -> None:
         if not self._open:
@@ -269,14 +267,16 @@ def build_simulated_camera(config: Any, led_levels: Callable[[], Sequence[float]
 
     The ring comes from `config.rig` and `config.leds.pins` (count), the scene sits at
     `config.rig.working_distance_mm`; the image format comes from
-    `config.camera.image_format` unless given ("raw" is written as 16-bit linear PNG).
-    `camera_kwargs` go to `SimulatedCamera` (exposure_s, latency_s, ambient, ...).
+    `config.camera.image_format` unless given ("raw" is written as 16-bit linear PNG); the
+    LEDs' intensity is `config.leds.intensity_cd`. `camera_kwargs` go to `SimulatedCamera`
+    (exposure_s, latency_s, room_lux, ...).
     """
     if rig is None:
         if config is None:
             rig = SimRig.ring(seed=seed)
         else:
-            rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed)
+            rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed,
+                                     intensity_cd=config.leds.intensity_cd)
     if image_format is None:
         configured = getattr(getattr(config, "camera", None), "image_format", "jpeg")
         image_format = "linear" if configured == "raw" else "jpeg"

@@ -5,20 +5,32 @@ Geometry follows OpenCV's model (Bradski & Kaehler, "Learning OpenCV", ch. 11; O
 x = X/Z, y = Y/Z, then x_d = x (1 + k1 r^2 + k2 r^4) with r^2 = x^2 + y^2, then
 u = fx x_d + cx, v = fy y_d + cy, pixel centres at integer coordinates.
 
-The sensor turns linear scene values into a linear signal as a CMOS sensor does (EMVA 1288
-model): electrons = value * full well * exposure / reference exposure, Poisson shot noise
-(normal approximation, exact for the counts met here), Gaussian read noise, analog gain, clip at
-full scale. Output is a float in [0, 1] (1 = saturation), written either as 16-bit linear PNG
-(standing in for RAW) or through the sRGB curve (IEC 61966-2-1) as an 8-bit JPEG, which is what
-the camera's own JPEG engine approximately does.
+The sensor turns scene luminance into a linear signal in physical units (EMVA 1288 model for
+the noise): the lens makes the image-plane exposure H = q L t / N^2 lux s of a scene of
+luminance L cd/m^2 at f-number N and shutter t (q = 0.65 on the axis; ISO 12232:2019 annex,
+ISO 2720), the pixel collects H * full_well * S0 / 78 electrons (its full well fills at the
+ISO 12232 saturation exposure H_sat = 78 / S0 lux s of the base ISO S0 = 100), Poisson shot
+noise (normal approximation, exact for the counts met here) and Gaussian read noise are
+added, the analog gain S / S0 of ISO S applies, and the output clips at full scale. With the
+1200D's 4.3 um pixels (18.5 um^2) that is 1,730 e- per lux s per um^2, i.e. an effective
+quantum efficiency of about 0.18 through the colour filters for white light (~9.4e15 photons
+per lumen at 300 lm/W), as an APS-C CMOS of 2014 has. Output is a float in [0, 1]
+(1 = saturation), written either as 16-bit linear PNG (standing in for RAW) or through the
+sRGB curve (IEC 61966-2-1) as an 8-bit JPEG, which is what the camera's own JPEG engine
+approximately does.
 """
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import dataclass, replace
+from typing import Any
 
 import cv2
 import numpy as np
+
+from smartflash.core.config import default_config_text
+from smartflash.core.exposure import ISO_SATURATION_LUX_S, Q_LENS, parse_seconds
 
 CANON_1200D_SIZE = (5184, 3456)
 CANON_1200D_PIXEL_MM = 0.0043
@@ -120,29 +132,64 @@ class CameraModel:
 
 
 @dataclass(frozen=True)
-class Sensor:
-    """Linear CMOS sensor (EMVA 1288): full well, read noise, analog gain, exposure scaling.
+class Exposure:
+    """The camera's exposure settings: f-number, ISO speed, shutter time (s)."""
 
-    A scene value of 1.0 fills the full well at `reference_exposure_s` and gain 1 (ISO 100).
-    Defaults are of the order of an APS-C sensor of the 1200D's generation.
+    aperture: float
+    iso: float
+    shutter_s: float
+
+    def __post_init__(self) -> None:
+        if self.aperture <= 0 or self.iso <= 0 or self.shutter_s <= 0:
+            raise ValueError(f"exposure needs f-number, ISO and shutter > 0, got "
+                             f"f/{self.aperture}, ISO {self.iso}, {self.shutter_s} s")
+
+    @classmethod
+    def from_camera_config(cls, camera: Any) -> Exposure:
+        """The exposure of a [camera] config section (an object or a mapping); a setting
+        left empty (the camera's own) counts as the shipped default."""
+        shipped = tomllib.loads(default_config_text())["camera"]
+
+        def get(key: str) -> str:
+            value = camera.get(key) if isinstance(camera, dict) else getattr(camera, key, "")
+            return str(value or shipped[key])
+
+        shutter = parse_seconds(get("shutter_speed")) or parse_seconds(shipped["shutter_speed"])
+        return cls(float(get("aperture")), float(get("iso")), float(shutter))
+
+    @classmethod
+    def shipped(cls) -> Exposure:
+        """The shipped config's exposure (what the twin renders at unless told otherwise)."""
+        return cls.from_camera_config({})
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Linear CMOS sensor (EMVA 1288) behind a lens (ISO 12232 exposure relation).
+
+    `full_well_e` electrons fill full scale at `base_iso`; `read_noise_e` is the read noise;
+    defaults are of the order of the 1200D's APS-C sensor (4.3 um pixels).
     """
 
     full_well_e: float = 25000.0
     read_noise_e: float = 3.0
-    reference_exposure_s: float = 1.0 / 60.0
+    base_iso: float = 100.0
+    pixel_um: float = CANON_1200D_PIXEL_MM * 1000.0
+    q: float = Q_LENS
 
-    def expose(self, value: np.ndarray, exposure_s: float | None = None, gain: float = 1.0,
+    def electrons_per_lux_s(self) -> float:
+        """Electrons a pixel collects per lux s of image-plane exposure."""
+        return self.full_well_e * self.base_iso / ISO_SATURATION_LUX_S
+
+    def expose(self, luminance: np.ndarray, exposure: Exposure,
                rng: np.random.Generator | None = None) -> np.ndarray:
-        """Linear signal in [0, 1] (float32) of an exposure of linear scene values `value`.
+        """Linear signal in [0, 1] (float32) of a frame of scene `luminance` (cd/m^2).
 
         With `rng=None` the result is noise-free (the mean signal), still clipped.
         """
-        exposure_s = self.reference_exposure_s if exposure_s is None else exposure_s
-        if exposure_s <= 0 or gain <= 0:
-            raise ValueError(f"exposure and gain must be positive, got {exposure_s}, {gain}")
-        scale = self.full_well_e * exposure_s / self.reference_exposure_s
-        electrons = np.array(value, dtype=np.float32)     # a fresh array, worked in place
-        electrons *= np.float32(scale)
+        lux_s = np.float32(self.q * exposure.shutter_s / exposure.aperture ** 2)
+        electrons = np.array(luminance, dtype=np.float32)   # a fresh array, worked in place
+        electrons *= lux_s * np.float32(self.electrons_per_lux_s())
         np.maximum(electrons, 0.0, out=electrons)
         if rng is not None:
             sigma = electrons + np.float32(self.read_noise_e ** 2)
@@ -150,7 +197,7 @@ class Sensor:
             noise = rng.standard_normal(electrons.shape, dtype=np.float32)
             noise *= sigma
             electrons += noise
-        electrons *= np.float32(gain / self.full_well_e)
+        electrons *= np.float32(exposure.iso / self.base_iso / self.full_well_e)
         return np.clip(electrons, 0.0, 1.0, out=electrons)
 
 

@@ -13,7 +13,8 @@ import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.sim.backdrop import WithBackdrop
-from smartflash.sim.camera_model import CameraModel, decode_image, srgb_encode
+from smartflash.sim.camera import DEFAULT_ROOM_LUX
+from smartflash.sim.camera_model import CameraModel, Exposure, Sensor, decode_image, srgb_encode
 from smartflash.sim.library import SCENES, make_scene
 from smartflash.sim.render import Renderer, ground_truth
 from smartflash.sim.simrig import SimRig
@@ -30,14 +31,18 @@ def _rgb8(linear: np.ndarray) -> np.ndarray:
     return np.round(srgb_encode(linear) * 255).astype(np.uint8)
 
 
-def scene_strip(name: str, camera: CameraModel, rig: SimRig, ambient: float = 0.02,
+def scene_strip(name: str, camera: CameraModel, rig: SimRig,
+                room_lux: float = DEFAULT_ROOM_LUX,
                 backdrop: float | None = None) -> np.ndarray:
-    """RGB uint8 strip: the scene under LEDs 0, 2, 4, 6, then its normal map and mask."""
+    """RGB uint8 strip: the scene under LEDs 0, 2, 4, 6 (noise-free, at the shipped config's
+    exposure), then its normal map and mask."""
     scene = make_scene(name)
     if backdrop is not None:
         scene = WithBackdrop(scene, albedo=backdrop)
-    renderer = Renderer(scene, rig, camera, ambient=ambient)
-    tiles = [_rgb8(renderer.render(np.eye(rig.count)[i % rig.count])) for i in GALLERY_LEDS]
+    renderer = Renderer(scene, rig, camera, room_lux=room_lux)
+    sensor, exposure = Sensor(), Exposure.shipped()
+    tiles = [_rgb8(sensor.expose(renderer.render(np.eye(rig.count)[i % rig.count]), exposure))
+             for i in GALLERY_LEDS]
     gt = ground_truth(scene, camera)
     normal = np.where(gt.mask[..., None], (gt.normal + 1) / 2, 0)
     tiles.append(np.round(normal * 255).astype(np.uint8))

@@ -1,14 +1,15 @@
 """Forward radiometric model of the rig: what each pixel sees when given LEDs are on.
 
-Written from first principles, independently of any solver. A near point light of radiant
-intensity I * gain * cos^mu(angle off its axis) at distance r produces the irradiance
-E = I * gain * cos^mu / r^2 on a surface patch facing it (inverse-square law) and
-E * cos(theta) on a patch whose normal makes the angle theta with the direction to the light
-(Lambert's cosine law); a Lambertian surface of albedo rho returns rho * E * cos(theta) (scene
-values are in units of full scale, the 1/pi of radiance folded into I), and a Blinn-Phong lobe
-adds ks * (n.h)^s * E * cos(theta). A light blocked by the geometry (a cast shadow, tested by
-marching from the surface point toward the light) contributes nothing. Ambient light adds
-ambient * rho everywhere on the object.
+Written from first principles, independently of any solver, in photometric units. A near
+point light of luminous intensity I * gain * cos^mu(angle off its axis) candela at distance r
+metres produces the illuminance E = I * gain * cos^mu / r^2 lux on a surface patch facing it
+(inverse-square law) and E * cos(theta) on a patch whose normal makes the angle theta with the
+direction to the light (Lambert's cosine law); a Lambertian surface of albedo rho then has the
+luminance rho * E * cos(theta) / pi cd/m^2, and a Blinn-Phong lobe adds
+ks * (n.h)^s * E * cos(theta) / pi. A light blocked by the geometry (a cast shadow, tested by
+marching from the surface point toward the light) contributes nothing. The room light, an
+illuminance of `room_lux` reaching every surface alike, adds rho * room_lux / pi everywhere on
+the object, in every frame. The camera (camera_model.Sensor) turns luminance into a signal.
 
 Light contributions add linearly, so the image of any LED drive pattern is the weighted sum of
 one image per LED: the renderer keeps those per-LED images for sizes up to a few megapixels and
@@ -31,6 +32,7 @@ LIGHT_MODELS = ("near", "distant")
 BASIS_MAX_PIXELS = 4_000_000
 DEFAULT_BAND_ROWS = 256
 DISTANT_RANGE_MM = 1e5
+MM2_TO_M2 = 1e-6
 
 
 @dataclass
@@ -104,7 +106,7 @@ class ShadingPoints:
         self.glossy = None if hit.foreground is None else hit.foreground[m]
 
     def shade(self, rig: SimRig, led: int, light_model: str = "near") -> np.ndarray:
-        """Linear values (n,) or (n, 3) of the masked hits under LED `led` at drive 1."""
+        """Luminance (cd/m^2; (n,) or (n, 3)) of the masked hits under LED `led` at drive 1."""
         if light_model not in LIGHT_MODELS:
             raise ValueError(f"light model must be one of {LIGHT_MODELS}, got {light_model!r}")
         p, n = self.points, self.normals
@@ -113,19 +115,19 @@ class ShadingPoints:
             v = led_pos - p
             r2 = np.einsum("ij,ij->i", v, v)
             ldir = v / np.sqrt(r2)[:, None]
-            e = rig.intensity * rig.gains[led] * rig.emission(led, -ldir) / r2
+            e = rig.intensity_cd * rig.gains[led] * rig.emission(led, -ldir) / (r2 * MM2_TO_M2)
             targets = led_pos
         else:
             v = led_pos - self.scene.centre_mm
             r2 = float(v @ v)
             ldir = np.broadcast_to(v / np.sqrt(r2), p.shape)
-            e = np.full(len(p), rig.intensity * rig.gains[led]
-                        * rig.emission(led, -ldir[:1])[0] / r2)
+            e = np.full(len(p), rig.intensity_cd * rig.gains[led]
+                        * rig.emission(led, -ldir[:1])[0] / (r2 * MM2_TO_M2))
             targets = p + ldir * DISTANT_RANGE_MM
         cos = np.clip(np.einsum("ij,ij->i", n, ldir), 0.0, None)
         lit = np.flatnonzero(cos > 0)
         cos[lit[self.tester(targets, lit)]] = 0.0        # cast shadows
-        irradiance = e * cos
+        irradiance = e * cos / np.pi        # the 1/pi of a Lambertian surface's luminance
         spec = None
         if self.view is not None and self.scene.specular is not None:
             half = ldir + self.view
@@ -143,17 +145,18 @@ class ShadingPoints:
 
 
 class Renderer:
-    """Renders `scene` under `rig` through `camera` for any vector of LED drive weights."""
+    """Renders `scene` under `rig` through `camera` for any vector of LED drive weights, as
+    luminance (cd/m^2), with `room_lux` of room light on every surface."""
 
-    def __init__(self, scene: Scene, rig: SimRig, camera: CameraModel, ambient: float = 0.0,
+    def __init__(self, scene: Scene, rig: SimRig, camera: CameraModel, room_lux: float = 0.0,
                  light_model: str = "near", band_rows: int = DEFAULT_BAND_ROWS,
                  basis_max_pixels: int = BASIS_MAX_PIXELS) -> None:
         if light_model not in LIGHT_MODELS:
             raise ValueError(f"light model must be one of {LIGHT_MODELS}, got {light_model!r}")
-        if ambient < 0:
-            raise ValueError(f"ambient must be >= 0, got {ambient}")
+        if room_lux < 0:
+            raise ValueError(f"room light must be >= 0 lux, got {room_lux}")
         self.scene, self.rig, self.camera = scene, rig, camera
-        self.ambient, self.light_model, self.band_rows = ambient, light_model, band_rows
+        self.room_lux, self.light_model, self.band_rows = room_lux, light_model, band_rows
         self._use_basis = camera.width * camera.height <= basis_max_pixels
         self._shading: ShadingPoints | None = None
         self._basis: dict[int, np.ndarray] = {}
@@ -177,6 +180,10 @@ class Renderer:
             self._basis[led] = out.reshape(self.shape)
         return self._basis[led]
 
+    def _room(self, albedo: np.ndarray) -> np.ndarray:
+        """Luminance of the room light alone: rho * room_lux / pi (float32)."""
+        return (albedo * (self.room_lux / np.pi)).astype(np.float32)
+
     def _check(self, weights: Sequence[float]) -> np.ndarray:
         w = np.asarray(weights, dtype=float)
         if w.shape != (self.rig.count,) or np.any(w < 0) or not np.all(np.isfinite(w)):
@@ -184,12 +191,13 @@ class Renderer:
         return w
 
     def render(self, weights: Sequence[float]) -> np.ndarray:
-        """Noise-free linear image (float32, H x W or H x W x 3) for the LED drive `weights`."""
+        """Noise-free luminance image (cd/m^2, float32, H x W or H x W x 3) for the LED drive
+        `weights`."""
         w = self._check(weights)
         if not self._use_basis:
             return self._render_bands(w)
         hit = self._points().hit
-        out = (self.ambient * hit.albedo).astype(np.float32).reshape(self.shape)
+        out = self._room(hit.albedo).reshape(self.shape)
         for led in np.flatnonzero(w):
             out += np.float32(w[led]) * self.led_image(int(led))
         return out
@@ -199,7 +207,7 @@ class Renderer:
         for top in range(0, self.camera.height, self.band_rows):
             rows = slice(top, min(top + self.band_rows, self.camera.height))
             hit = trace(self.scene, self.camera, rows)
-            band = (self.ambient * hit.albedo).astype(np.float32)
+            band = self._room(hit.albedo)
             pts = ShadingPoints(self.scene, hit)
             for led in np.flatnonzero(w):
                 band[hit.mask] += np.float32(w[led]) * pts.shade(self.rig, int(led),
@@ -209,6 +217,6 @@ class Renderer:
 
 
 def render_scene(scene: Scene, rig: SimRig, camera: CameraModel, led_weights: Sequence[float],
-                 ambient: float = 0.0, light_model: str = "near") -> np.ndarray:
-    """One noise-free linear render (see `Renderer` to render many weightings of one scene)."""
-    return Renderer(scene, rig, camera, ambient, light_model).render(led_weights)
+                 room_lux: float = 0.0, light_model: str = "near") -> np.ndarray:
+    """One noise-free luminance render (see `Renderer` to render many weightings of one scene)."""
+    return Renderer(scene, rig, camera, room_lux, light_model).render(led_weights)

@@ -21,7 +21,14 @@ import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.sim.backdrop import WithBackdrop
-from smartflash.sim.camera_model import CameraModel, Sensor, encode_image, file_extension
+from smartflash.sim.camera import DEFAULT_ROOM_LUX
+from smartflash.sim.camera_model import (
+    CameraModel,
+    Exposure,
+    Sensor,
+    encode_image,
+    file_extension,
+)
 from smartflash.sim.library import make_scene
 from smartflash.sim.render import Renderer, ground_truth, scene_light_directions
 from smartflash.sim.scenes import PosedScene, Specular
@@ -44,9 +51,10 @@ def _png_bytes(image: np.ndarray) -> bytes:
 def render_session(out_dir: str | os.PathLike[str],
                    scene: str | PosedScene | WithBackdrop = "sphere", *,
                    size: tuple[int, int] = (648, 432), image_format: str = "jpeg",
-                   seed: int = 0, ambient: float = 0.02, noise: bool = True,
+                   seed: int = 0, room_lux: float = DEFAULT_ROOM_LUX, noise: bool = True,
                    light_model: str = "near", rig: SimRig | None = None,
                    camera: CameraModel | None = None, sensor: Sensor | None = None,
+                   exposure: Exposure | None = None,
                    distortion: tuple[float, float] = (0.0, 0.0),
                    scene_kwargs: dict[str, Any] | None = None,
                    specular: Specular | None = None,
@@ -55,7 +63,8 @@ def render_session(out_dir: str | os.PathLike[str],
     each LED in turn and write the folder described in the module docstring; returns it.
     `specular` adds a Blinn-Phong lobe to the scene's surface; `backdrop` (an albedo) puts a
     matte wall behind the object to catch its shadows; `distortion` (k1, k2) bends the
-    default camera's lens."""
+    default camera's lens. The camera exposes at `exposure` (default: the shipped config's)
+    with `room_lux` of room light in every frame, the ambient one included."""
     ext = file_extension(image_format)
     obj = make_scene(scene, **(scene_kwargs or {})) if isinstance(scene, str) else scene
     if specular is not None:
@@ -65,6 +74,7 @@ def render_session(out_dir: str | os.PathLike[str],
     rig = rig or SimRig.ring(seed=seed)
     camera = camera or CameraModel.canon_1200d(k1=distortion[0], k2=distortion[1]).scaled(*size)
     sensor = sensor or Sensor()
+    exposure = exposure or Exposure.shipped()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     other = "png" if ext == "jpg" else "jpg"
@@ -74,12 +84,12 @@ def render_session(out_dir: str | os.PathLike[str],
         # The solver would see two images per LED: refuse rather than delete anything.
         raise ValueError(f"{out} already holds {', '.join(stale[:3])} in the other image "
                          f"format; render into an empty folder")
-    renderer = Renderer(obj, rig, camera, ambient=ambient, light_model=light_model)
+    renderer = Renderer(obj, rig, camera, room_lux=room_lux, light_model=light_model)
     rng = np.random.default_rng(seed) if noise else None
     frames = [("ambient", np.zeros(rig.count))] + [(str(i), np.eye(rig.count)[i])
                                                     for i in range(rig.count)]
     for name, weights in frames:
-        signal = sensor.expose(renderer.render(weights), rng=rng)
+        signal = sensor.expose(renderer.render(weights), exposure, rng=rng)
         atomic_write_bytes(out / f"{name}.{ext}", encode_image(signal, image_format))
     gt = ground_truth(obj, camera)
     atomic_write_bytes(out / "gt_normal.npy", _npy_bytes(gt.normal))
@@ -96,6 +106,8 @@ def render_session(out_dir: str | os.PathLike[str],
         scene_record["specular"] = {"model": "blinn-phong", "ks": obj.specular.ks,
                                     "shininess": obj.specular.shininess}
     rig.save(out / "rig.json", camera, scene=scene_record, image_size=list(camera.size),
-             light_model=light_model, ambient=ambient, image_format=image_format,
+             light_model=light_model, room_lux=room_lux, image_format=image_format,
+             exposure={"aperture": exposure.aperture, "iso": exposure.iso,
+                       "shutter_s": exposure.shutter_s},
              noise=noise, seed=seed)
     return out

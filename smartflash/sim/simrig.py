@@ -3,13 +3,16 @@
 Ring order and placement follow the shipped config ([leds] and [rig]): LED 0 at 12 o'clock,
 clockwise as seen from the subject (so counter-clockwise in the camera's own view), on a ring of
 `ring_radius_mm` around the optical axis, `ring_offset_mm` in front of the optical centre
-(camera frame, +z). Each LED emits I * gain * cos^mu(angle to its axis) per unit solid angle
-(the usual model of an LED's radiation pattern; mu = 1 is a Lambertian emitter), aimed at the
-working distance on the optical axis.
+(camera frame, +z). Each LED emits the luminous intensity I * gain * cos^mu(angle to its axis)
+candela (the usual model of an LED's radiation pattern; mu = 1 is a Lambertian emitter), aimed
+at the working distance on the optical axis. I is the on-axis intensity at the drive current,
+from the LED's datasheet; the default is the shipped config's `leds.intensity_cd` (the LED
+the hardware BOM lists; hardware/light-budget.md derives it from flux and beam angle).
 """
 
 from __future__ import annotations
 
+import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,26 +20,27 @@ from typing import Any
 
 import numpy as np
 
+from smartflash.core.config import default_config_text
 from smartflash.core.rigfile import Led, Rig, save_rig
 from smartflash.sim.camera_model import CameraModel
 
 DEFAULT_RADIUS_MM = 45.0
 DEFAULT_OFFSET_MM = 45.0
 DEFAULT_WORKING_DISTANCE_MM = 300.0
-# Radiant intensity in "scene value x mm^2": a Lambertian patch of albedo 1 facing an LED on
-# axis at the working distance reads 0.8 of full scale at the reference exposure.
-DEFAULT_INTENSITY = 0.8 * (DEFAULT_WORKING_DISTANCE_MM - DEFAULT_OFFSET_MM) ** 2
+# On-axis luminous intensity of the BOM's LED at its drive current, cd (the shipped config).
+DEFAULT_INTENSITY_CD = float(tomllib.loads(default_config_text())["leds"]["intensity_cd"])
 
 
 @dataclass(frozen=True)
 class SimRig:
-    """LED positions (N, 3) mm and unit axes (N, 3) in the camera frame, gains, mu, intensity."""
+    """LED positions (N, 3) mm and unit axes (N, 3) in the camera frame, gains, mu, and the
+    on-axis luminous intensity (cd) of an LED of gain 1."""
 
     positions_mm: np.ndarray
     axes: np.ndarray
     gains: np.ndarray
     mu: float = 1.0
-    intensity: float = DEFAULT_INTENSITY
+    intensity_cd: float = DEFAULT_INTENSITY_CD
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -54,7 +58,8 @@ class SimRig:
     def ring(cls, count: int = 8, radius_mm: float = DEFAULT_RADIUS_MM,
              offset_mm: float = DEFAULT_OFFSET_MM,
              working_distance_mm: float = DEFAULT_WORKING_DISTANCE_MM,
-             gain_spread: float = 0.1, mu: float = 1.0, intensity: float = DEFAULT_INTENSITY,
+             gain_spread: float = 0.1, mu: float = 1.0,
+             intensity_cd: float = DEFAULT_INTENSITY_CD,
              seed: int = 0) -> SimRig:
         """A ring of `count` LEDs; gains drawn uniformly in 1 +- `gain_spread` from `seed`."""
         if count < 1 or radius_mm < 0:
@@ -67,7 +72,7 @@ class SimRig:
         axes /= np.linalg.norm(axes, axis=1, keepdims=True)
         rng = np.random.default_rng(seed)
         gains = 1.0 + gain_spread * rng.uniform(-1.0, 1.0, count)
-        return cls(pos, axes, gains, float(mu), float(intensity))
+        return cls(pos, axes, gains, float(mu), float(intensity_cd))
 
     @classmethod
     def from_config(cls, rig_config: Any, count: int = 8, **kwargs: Any) -> SimRig:
@@ -92,7 +97,7 @@ class SimRig:
         keys (e.g. a board or mirror pose)."""
         leds = [Led(position_mm=p.copy(), gain=float(g), axis=a.copy(), mu=self.mu)
                 for p, a, g in zip(self.positions_mm, self.axes, self.gains, strict=True)]
-        meta = {"simulated": {"intensity": self.intensity, **self.extra}, **extra}
+        meta = {"simulated": {"intensity_cd": self.intensity_cd, **self.extra}, **extra}
         return Rig(K=camera.K, dist=camera.dist, leds=leds, extra=meta)
 
     def save(self, path: str | Path, camera: CameraModel, **extra: Any) -> Path:

@@ -46,6 +46,7 @@ from smartflash.sim.calibration_scenes import (
     mirror_poses,
 )
 from smartflash.sim.camera import SimulatedCamera, build_simulated_camera, mock_led_levels
+from smartflash.sim.camera_model import Exposure
 from smartflash.sim.render import ground_truth
 from smartflash.sim.simrig import SimRig
 
@@ -221,7 +222,8 @@ class SimWorld:
         self.out.mkdir(parents=True, exist_ok=True)
         self.factory = factory or MockFactory()
         self._led_levels = mock_led_levels(self.factory, config.leds)
-        self.rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed)
+        self.rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed,
+                                      intensity_cd=config.leds.intensity_cd)
         self.object_camera = build_simulated_camera(config, self.led_levels, scene=scene,
                                                     size=size, rig=self.rig, seed=seed,
                                                     **camera_kwargs)
@@ -284,7 +286,7 @@ class SimWorld:
             self._poses = mirror_poses(model, self.rig, self.board, self.poses_count, self.seed)
         self.pose = (self.pose + 1) % len(self._poses)
         scene = CalibrationScene(model, self.board, self._poses[self.pose], self.rig,
-                                 self.mirror, look=self.look)
+                                 self.mirror, look=self.look, exposure=self._exposure())
         self._view_board(scene, self.seed + 100 + self.pose)
         log.info("world: mirror tilted to pose %d", self.pose + 1)
         return self.pose
@@ -294,9 +296,13 @@ class SimWorld:
         step): matte paper lit by each LED."""
         scene = CalibrationScene(self.object_camera.model, self.board,
                                  card_pose(self.board, CARD_DISTANCE_MM, self.seed), self.rig,
-                                 look=replace(self.look, **CARD_LOOK))
+                                 look=replace(self.look, **CARD_LOOK), exposure=self._exposure())
         self._view_board(scene, self.seed + 99)
         log.info("world: board with the white card in front of the camera")
+
+    def _exposure(self) -> Exposure:
+        """The exposure the appliance sets the camera to (its config)."""
+        return Exposure.from_camera_config(self.config.camera)
 
     def _view_board(self, scene: CalibrationScene, seed: int) -> None:
         camera = SimulatedCamera(self.object_camera.scene, self.rig, self.led_levels,
