@@ -164,6 +164,21 @@ def test_free_space_and_calibration(config, tmp_path):
     assert finding.ok and "2026-12-01.json" in finding.detail
 
 
+def test_exposure_line_for_the_config(config, tmp_path):
+    finding = doctor.check_exposure(config, bare_env(tmp_path))
+    assert finding.ok and "0.74 of full scale" in finding.detail and "99 cd" in finding.detail
+    old = tmp_path / "old.toml"
+    old.write_text((REPO / "hardware" / "prototype-leds.toml").read_text())
+    dark = doctor.check_exposure(load_config(old), bare_env(tmp_path))
+    assert not dark.ok and "0.004 of full scale" in dark.detail
+    assert "smartflash exposure" in dark.line()
+    long = tmp_path / "long.toml"
+    long.write_text('[camera]\nshutter_speed = "4"\n')
+    refused = doctor.check_exposure(load_config(long), bare_env(tmp_path))
+    assert not refused.ok and "more than leds.max_on_s = 2 s" in refused.detail
+    assert "raise leds.max_on_s" in refused.fix
+
+
 def test_a_crashing_check_is_reported_not_raised(config, tmp_path, monkeypatch):
     def broken(_config, _env):
         raise RuntimeError("boom")

@@ -42,10 +42,11 @@ def parse_seconds(text: str) -> float | None:
 
 
 def shutter_text(seconds: float) -> str:
-    """A time as a photographer writes it: "1/30 s" below a second, "2.5 s" above."""
-    if seconds < 1.0:
-        return f"1/{1.0 / seconds:.0f} s" if 1.0 / seconds >= 10 else f"1/{1.0 / seconds:.1f} s"
-    return f"{seconds:.3g} s"
+    """A time as a photographer writes it: "1/30 s" below a third of a second, "0.75 s" or
+    "2.5 s" above."""
+    if seconds < 1.0 / 3.0:
+        return f"1/{1.0 / seconds:.0f} s"
+    return f"{seconds:.2g} s"
 
 
 def illuminance_lux(intensity_cd: float, distance_mm: float, cos_incidence: float = 1.0) -> float:
@@ -134,8 +135,11 @@ class LightBudget:
                 f"{self.led_lux:.0f} lux from one {self.intensity_cd:g} cd LED at "
                 f"{self.led_distance_mm:.0f} mm")
         if self.fraction is not None and self.shutter_s is not None:
+            digits = 2 if self.fraction >= 0.1 else 3
             head += (f"; {shutter_text(self.shutter_s)} at f/{self.aperture:g} ISO "
-                     f"{self.iso:g} puts it at {self.fraction:.2f} of full scale")
+                     f"{self.iso:g} puts it at {self.fraction:.{digits}f} of full scale")
+            if self.fraction >= 1.0:
+                head += " (saturated)"
         head += f"; {self.target:.2f} needs {shutter_text(self.needed_s)}"
         ratio = ("no room light" if math.isinf(self.led_to_room)
                  else f"LED light {self.led_to_room:.1f}x the room's {self.room_lux:g} lux")

@@ -27,6 +27,7 @@ from smartflash.deploy.pins import (
     read_pins,
 )
 
+EXPOSURE_OK = (0.3, 0.95)     # a white card's level of full scale that photometry can use
 MIN_FREE_BYTES = 1 << 30       # a RAW session of 8 frames plus results is about 300 MB
 INSTALL_CMD = "sudo ./firmware/install.sh"
 INSTALL_FIX = f"on the Pi, from the project checkout: {INSTALL_CMD}"
@@ -251,8 +252,25 @@ def check_calibration(config: Config, env: DoctorEnv) -> Finding:
     return Finding("calibration", True, f"{len(files)} file(s), newest {files[-1].name}")
 
 
+def check_exposure(config: Config, env: DoctorEnv) -> Finding:
+    """The light budget line of `smartflash exposure` for the config (a white card at the
+    working distance); fails when the LEDs cannot cover the exposure or the card would be
+    nearly black or saturated."""
+    from smartflash.rig.exposure_check import ExposureError, check_exposure, config_budget
+
+    fix = "run `smartflash exposure` and set camera.shutter_speed, iso and aperture to suit"
+    try:
+        budget = config_budget(config)
+        check_exposure(config)
+    except ExposureError as err:
+        return Finding("exposure", False, str(err), err.fix)
+    if budget.fraction is not None and not EXPOSURE_OK[0] <= budget.fraction <= EXPOSURE_OK[1]:
+        return Finding("exposure", False, budget.line(), fix)
+    return Finding("exposure", True, budget.line())
+
+
 CHECKS = (check_install, check_camera, check_oled, check_led_pins, check_firmware,
-          check_gvfs, check_free_space, check_calibration)
+          check_gvfs, check_free_space, check_calibration, check_exposure)
 
 
 def run_checks(config: Config, env: DoctorEnv | None = None) -> list[Finding]:
