@@ -54,6 +54,13 @@ GP_ERROR_FILE_NOT_FOUND = -108
 GP_ERROR_CAMERA_BUSY = -110
 GP_ERROR_NO_SPACE = -115
 
+# Canon EOS burst (libgphoto2 camlibs/ptp2/config.c): the drive mode widget and the remote
+# release, whose "Press Full" holds the shutter button down until "Release Full".
+DRIVE_WIDGETS = ("drivemode", "capturemode")
+RELEASE_WIDGET = "eosremoterelease"
+RELEASE_PRESS = "Press Full"
+RELEASE_LET_GO = "Release Full"
+
 _NOT_FOUND_AT_OPEN = {GP_ERROR_MODEL_NOT_FOUND, GP_ERROR_IO_USB_FIND, GP_ERROR_UNKNOWN_PORT,
                       GP_ERROR_FILE_NOT_FOUND}
 _DISCONNECTED = {GP_ERROR_IO, GP_ERROR_IO_USB_FIND, GP_ERROR_IO_READ, GP_ERROR_IO_WRITE}
@@ -182,6 +189,15 @@ def _format_kind(choice: str) -> tuple[bool, bool]:
     return has_raw, has_jpeg
 
 
+def match_continuous(choices: Sequence[str]) -> str | None:
+    """The drive mode for a burst: plain "Continuous" (the 1200D's only one), else the slowest
+    continuous mode (most time to switch LEDs between frames), never a self-timer one."""
+    continuous = [c for c in choices if "continuous" in c.lower() and "timer" not in c.lower()]
+    exact = [c for c in continuous if c.lower() == "continuous"]
+    low = [c for c in continuous if "low" in c.lower()]
+    return (exact or low or continuous or [None])[0]
+
+
 def match_image_format(value: str, choices: Sequence[str]) -> str | None:
     """The best choice for "jpeg", "raw" or "raw+jpeg": full-size raw, large fine JPEG."""
     if found := _exact(value, choices):
@@ -243,6 +259,7 @@ class GPhotoCamera:
         self.busy_backoff_s = busy_backoff_s
         self.pair_wait_s = pair_wait_s
         self._expected_files: int | None = None
+        self._drive_before: str | None = None   # the drive mode a burst changed
         self._lock = threading.RLock()
         self._gp: ModuleType | None = None
         self._camera: Any = None
@@ -475,6 +492,76 @@ class GPhotoCamera:
                 return
             if event == gp.GP_EVENT_FILE_ADDED:
                 log.warning("late image %s/%s left on the camera", data.folder, data.name)
+
+    # -- burst: continuous drive held by the remote release (Canon EOS) -------------------
+
+    def supports_burst(self) -> bool:
+        """The camera offers a continuous drive mode and a remote release to hold."""
+        with self._lock:
+            config = self._call("burst", self._require_open().get_config)
+            drive = self._find_widget(config, DRIVE_WIDGETS)
+            return (drive is not None and self._find_widget(config, (RELEASE_WIDGET,))
+                    is not None and match_continuous([str(c) for c in
+                                                      drive[1].get_choices()]) is not None)
+
+    def start_burst(self) -> None:
+        """Continuous drive, then the release held down (`eosremoterelease` "Press Full"):
+        the camera shoots at its own rate until `stop_burst`."""
+        with self._lock:
+            camera = self._require_open()
+            config = self._call("burst", camera.get_config)
+            drive = self._find_widget(config, DRIVE_WIDGETS)
+            release = self._find_widget(config, (RELEASE_WIDGET,))
+            choice = None if drive is None else match_continuous(
+                [str(c) for c in drive[1].get_choices()])
+            if release is None or choice is None:
+                raise CameraError("this camera offers no continuous drive with a remote "
+                                  f"release over USB ({RELEASE_WIDGET}, "
+                                  f"{' / '.join(DRIVE_WIDGETS)}): set capture.trigger = "
+                                  '"single", or wire the remote socket (hardware/wiring.md)')
+            name, widget = drive
+            self._drive_before = str(widget.get_value())
+            if choice != self._drive_before:
+                widget.set_value(choice)
+                self._call("burst", camera.set_single_config, name, widget)
+            self._drain_events()
+            release[1].set_value(RELEASE_PRESS)
+            self._call("burst", camera.set_single_config, RELEASE_WIDGET, release[1])
+
+    def stop_burst(self) -> None:
+        """Let go of the release and put the drive mode back as it was."""
+        with self._lock:
+            camera = self._require_open()
+            config = self._call("burst", camera.get_config)
+            release = self._find_widget(config, (RELEASE_WIDGET,))
+            if release is not None:
+                release[1].set_value(RELEASE_LET_GO)
+                self._call("burst", camera.set_single_config, RELEASE_WIDGET, release[1])
+            drive = self._find_widget(config, DRIVE_WIDGETS)
+            before, self._drive_before = self._drive_before, None
+            if drive is not None and before is not None and str(drive[1].get_value()) != before:
+                drive[1].set_value(before)
+                self._call("burst", camera.set_single_config, drive[0], drive[1])
+
+    def burst_files(self, expected: int, timeout_s: float) -> list[CapturedFile]:
+        """Every file of the burst in the order the camera announced them: `expected`
+        frames times the image format's files per frame, or what came until `pair_wait_s`
+        passed with no new file (or `timeout_s` in all)."""
+        with self._lock:
+            self._require_open()
+            gp = self._gp
+            assert gp is not None
+            want = expected * (self._expected_files or 1)
+            deadline = time.monotonic() + timeout_s
+            found: list[CapturedFile] = []
+            quiet_until = deadline
+            while len(found) < want and (now := time.monotonic()) < min(deadline, quiet_until):
+                timeout_ms = max(1, int(min(min(deadline, quiet_until) - now, 0.5) * 1000))
+                event, data = self._call("burst", self._camera.wait_for_event, timeout_ms)
+                if event == gp.GP_EVENT_FILE_ADDED:
+                    found.append(CapturedFile(folder=data.folder, name=data.name))
+                    quiet_until = time.monotonic() + self.pair_wait_s
+            return found
 
     def download(self, captured: CapturedFile) -> bytes:
         """The file's bytes, as the camera stores them."""

@@ -134,12 +134,16 @@ class SimulatedCamera:
         """Expose; the frame is rendered and encoded at download, after the shutter closed,
         so the LED is not kept on while the simulation computes (a real camera's LED time is
         its exposure, not our rendering)."""
-        weights = self._expose_weights()
+        return self.store_exposure(self._expose_weights())
+
+    def store_exposure(self, weights: np.ndarray) -> tuple[CapturedFile, ...]:
+        """Keep a frame exposed with LED on-fractions `weights` as the camera's next file(s);
+        developed at download (also the burst cameras' way of storing a frame)."""
         with self._lock:
             self._counter += 1
             ext = "JPG" if self.image_format == "jpeg" else "PNG"
             name = f"IMG_{self._counter:04d}.{ext}"
-            self._files[name] = weights
+            self._files[name] = np.asarray(weights, dtype=float)
         return (CapturedFile(FOLDER, name),)
 
     def download(self, captured: CapturedFile) -> bytes:
@@ -178,16 +182,18 @@ class SimulatedCamera:
         self._require_open()
         if self.latency_s:
             time.sleep(self.latency_s)
-        weights = self._integrate_levels()
+        weights = self.integrate_levels()
         self.last_weights = weights
         return weights
 
-    def _integrate_levels(self) -> np.ndarray:
-        """Fraction of the exposure each LED was on (sample-and-hold integration)."""
+    def integrate_levels(self, window_s: float | None = None) -> np.ndarray:
+        """Fraction of the exposure (`window_s`, default `exposure_s` of wall time) each LED
+        was on (sample-and-hold integration)."""
+        window_s = self.exposure_s if window_s is None else window_s
         start = last = time.monotonic()
-        end = start + self.exposure_s
+        end = start + window_s
         on = np.zeros(self.rig.count)
-        levels = self._levels()
+        levels = self.current_levels()
         while True:
             now = time.monotonic()
             on += levels * (min(now, end) - last)
@@ -195,10 +201,10 @@ class SimulatedCamera:
             if now >= end:
                 break
             time.sleep(min(self.sample_interval_s, end - now))
-            levels = self._levels()
-        return np.round(on / self.exposure_s * WEIGHT_STEPS) / WEIGHT_STEPS
+            levels = self.current_levels()
+        return np.round(on / window_s * WEIGHT_STEPS) / WEIGHT_STEPS
 
-    def _levels(self) -> np.ndarray:
+    def current_levels(self) -> np.ndarray:
         levels = np.clip(np.asarray(self.led_levels(), dtype=float), 0.0, 1.0)
         if levels.shape != (self.rig.count,):
             raise CameraError(f"led_levels() gave {levels.shape[0] if levels.ndim else 0} "
