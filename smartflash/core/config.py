@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 from smartflash.core.errors import CoreError
+from smartflash.core.safe_read import read_regular_text
 
 SYSTEM_CONFIG = Path("/etc/smartflash/config.toml")
 ENV_VAR = "SMARTFLASH_CONFIG"
@@ -179,12 +180,9 @@ def _default_text() -> str:
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
+    text = read_regular_text(path, ConfigError, "config file")
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: cannot read config file ({err})") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML ({err})") from None
 

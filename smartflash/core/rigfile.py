@@ -17,6 +17,7 @@ import numpy as np
 
 from smartflash.core.atomic import atomic_write_json
 from smartflash.core.errors import CoreError
+from smartflash.core.safe_read import read_regular_text
 
 RIG_FILE_VERSION = 1
 
@@ -113,11 +114,10 @@ def rig_from_json(data: dict[str, Any], source: str = "<rig>") -> Rig:
 def load_rig(path: str | os.PathLike[str]) -> Rig:
     """Read a rig/calibration JSON file."""
     source = str(path)
+    text = read_regular_text(path, RigFileError, "rig file")
     try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise RigFileError(f"{source}: file not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
         raise RigFileError(f"{source}: not readable JSON ({err})") from None
     if not isinstance(data, dict):
         raise RigFileError(f"{source}: top level must be a JSON object")

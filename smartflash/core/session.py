@@ -35,6 +35,7 @@ from smartflash import __version__
 from smartflash.core.atomic import atomic_write_json, sha256_bytes, sha256_file
 from smartflash.core.errors import CoreError
 from smartflash.core.imagefiles import ROLES, file_role
+from smartflash.core.safe_read import read_regular_text
 
 MANIFEST = "session.json"
 FORMAT_VERSION = 2
@@ -164,11 +165,12 @@ class SessionStore:
 def read_manifest(session_dir: str | os.PathLike[str]) -> dict[str, Any]:
     """Parse a session's manifest, with an error naming the file on failure."""
     path = Path(session_dir) / MANIFEST
+    if not os.path.lexists(path):
+        raise SessionError(f"{path}: no session manifest")
+    text = read_regular_text(path, SessionError, "manifest")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SessionError(f"{path}: no session manifest") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
         raise SessionError(f"{path}: unreadable manifest ({err})") from None
     if not isinstance(data, dict) or not isinstance(data.get("images"), list):
         raise SessionError(f"{path}: manifest lacks an 'images' list")

@@ -13,18 +13,14 @@ the rest with grey; a solve must not treat that as data. The warnings (jerror.h'
 texts) are sorted here into those that mean the pixels are wrong and those that real cameras
 and editors trigger on files whose pixels are fine. A warning not listed counts as corrupt.
 
-Every file a decode or a parse reads is first checked to be a regular file (read_regular).
+Every file a decode reads is first checked to be a regular file (core/safe_read.py).
 """
 
 from __future__ import annotations
 
-import os
 import re
-import stat
 import struct
 from pathlib import Path
-
-import numpy as np
 
 # The largest still cameras: 102 MP (medium format), 61 MP (full frame); 150 MP leaves room.
 MAX_PIXELS = 150_000_000
@@ -195,36 +191,3 @@ def check_header(path: Path, data: bytes | memoryview, error: type[Exception],
     check_pixels(path, *size, error, limit)
     return size
 
-
-def read_regular(path: Path, error: type[Exception], what: str = "file",
-                 max_bytes: int | None = None) -> np.ndarray:
-    """The bytes of `path` (uint8 array), which must be a regular file: a FIFO would block a
-    reader forever and a device such as /dev/zero never ends (issue 12). The file is opened
-    non-blocking, so not even the open waits for a FIFO's writer; `max_bytes` bounds what a
-    small text file may hold."""
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except FileNotFoundError:
-        raise error(f"{path}: {what} not found") from None
-    except OSError as err:
-        raise error(f"{path}: cannot read {what} ({err.strerror or err})") from None
-    with os.fdopen(fd, "rb", buffering=0) as handle:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise error(f"{path}: {what} is not a regular file "
-                        f"({_KINDS.get(stat.S_IFMT(info.st_mode), 'special file')})")
-        if max_bytes is not None and info.st_size > max_bytes:
-            raise error(f"{path}: {what} is {info.st_size} bytes, more than the "
-                        f"{max_bytes} such a file can need")
-        data = np.empty(info.st_size, np.uint8)
-        view, got = memoryview(data), 0
-        try:
-            while got < len(view) and (n := handle.readinto(view[got:])):
-                got += n
-        except OSError as err:
-            raise error(f"{path}: cannot read {what} ({err.strerror or err})") from None
-    return data[:got]
-
-
-_KINDS = {stat.S_IFIFO: "a FIFO", stat.S_IFCHR: "a character device",
-          stat.S_IFBLK: "a block device", stat.S_IFDIR: "a folder", stat.S_IFSOCK: "a socket"}

@@ -12,8 +12,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from smartflash.core.safe_read import read_regular
 from smartflash.pipeline.calibration.errors import CalibrationError
-from smartflash.pipeline.decode_guard import check_header, read_regular
+from smartflash.pipeline.decode_guard import check_header
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 

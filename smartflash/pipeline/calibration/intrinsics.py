@@ -21,6 +21,7 @@ import numpy as np
 from PIL import Image
 
 from smartflash.core.atomic import atomic_write_json
+from smartflash.core.safe_read import read_regular_text
 from smartflash.pipeline.calibration.board import BoardSpec
 from smartflash.pipeline.calibration.detect import BoardDetection, BoardDetector
 from smartflash.pipeline.calibration.errors import CalibrationError
@@ -71,8 +72,9 @@ class Intrinsics:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Intrinsics:
         """Read an intrinsics file, or any rig/calibration file with K and dist."""
+        text = read_regular_text(path, CalibrationError, "intrinsics file")
         try:
-            data = json.loads(Path(path).read_text(encoding="utf-8"))
+            data = json.loads(text)
             K = np.asarray(data["K"], float)
             dist = np.asarray(data.get("dist", [0.0] * 5), float).ravel()
         except FileNotFoundError:

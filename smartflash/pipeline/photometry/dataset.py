@@ -19,11 +19,16 @@ previews). Several frames of one LED are all listed, to be averaged at load time
 from __future__ import annotations
 
 import json
+import os
 import re
+import stat
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from smartflash.core.atomic import sha256_file
 from smartflash.core.imagefiles import IMAGE_SUFFIXES, SOLVE_PREFERENCE, file_role
+from smartflash.core.safe_read import read_regular_text
 from smartflash.core.session import Frame, SessionError, frames_of
 from smartflash.pipeline.photometry.errors import SolveInputError
 
@@ -128,9 +133,10 @@ def _plain(folder: Path, prefer: tuple[str, ...]) -> SolveInput:
 
 def _session(folder: Path, prefer: tuple[str, ...]) -> SolveInput:
     source = folder / MANIFEST
+    text = read_regular_text(source, SolveInputError, "manifest")
     try:
-        manifest = json.loads(source.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        manifest = json.loads(text)
+    except json.JSONDecodeError as err:
         raise SolveInputError(f"{source}: not readable JSON ({err})") from None
     records = manifest.get("images") if isinstance(manifest, dict) else None
     if not isinstance(records, list):
@@ -141,14 +147,61 @@ def _session(folder: Path, prefer: tuple[str, ...]) -> SolveInput:
         raise SolveInputError(f"{source}: {err}") from None
     if not any(f.led is not None for f in frames):
         raise SolveInputError(f"{source}: no images of lit LEDs")
+    for frame in frames:
+        for name in frame.files.values():
+            _inside(folder, name, source, "image")
     result = _from_frames(folder, frames, prefer, source, manifest)
     lights_name = manifest.get("lights_file")
     mask_name = manifest.get("mask_file")
-    result.lights_file = (folder / lights_name if isinstance(lights_name, str)
-                          else _existing(folder / LIGHTS_NAME))
-    result.mask_file = (folder / mask_name if isinstance(mask_name, str)
-                        else _existing(folder / MASK_NAME))
+    result.lights_file = (_inside(folder, lights_name, source, "lights_file")
+                          if isinstance(lights_name, str) else _existing(folder / LIGHTS_NAME))
+    result.mask_file = (_inside(folder, mask_name, source, "mask_file")
+                        if isinstance(mask_name, str) else _existing(folder / MASK_NAME))
+    _verify_checksums(result, records, source)
     return result
+
+
+def _inside(folder: Path, name: str, source: Path, what: str) -> Path:
+    """`name` from the manifest as a path inside `folder`; refused when it leads out of it
+    (absolute, `..`, a symlink pointing elsewhere) or is there but not a regular file (a FIFO
+    would hang the solve, /dev/zero fill the memory: issue 12)."""
+    path = folder / name
+    if not name or Path(name).is_absolute() or ".." in Path(name).parts:
+        raise SolveInputError(f"{source}: {what} {name!r} must be a file name inside the "
+                              "session folder")
+    try:
+        real = path.resolve(strict=True)
+    except FileNotFoundError:
+        return path  # reported as missing where it is needed
+    except (OSError, RuntimeError) as err:  # a symlink loop
+        raise SolveInputError(f"{source}: {what} {name!r} cannot be resolved ({err})") from None
+    if not real.is_relative_to(folder.resolve()):
+        raise SolveInputError(f"{source}: {what} {name!r} leads outside the session folder "
+                              f"(to {real})")
+    if not stat.S_ISREG(os.stat(real).st_mode):
+        raise SolveInputError(f"{path}: {what} is not a regular file")
+    return path
+
+
+def _name(folder: Path, path: Path) -> str:
+    return path.relative_to(folder).as_posix()
+
+
+def _verify_checksums(result: SolveInput, records: list, source: Path) -> None:
+    """Every file the solve will read must match the sha256 the capture recorded: a file
+    damaged on the card since would otherwise be solved as data. Two threads (hashlib
+    releases the GIL); the decode then reads the files from the page cache."""
+    expected = {r["file"]: r["sha256"] for r in records
+                if isinstance(r.get("sha256"), str)}
+    paths = [p for p in [*(q for frames in result.frames for q in frames),
+                         *result.ambient_frames]
+             if _name(result.folder, p) in expected and p.is_file()]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        digests = list(pool.map(sha256_file, paths))
+    for path, digest in zip(paths, digests, strict=True):
+        if digest != expected[_name(result.folder, path)]:
+            raise SolveInputError(f"{path}: sha256 does not match {source.name} (damaged or "
+                                  "changed since the capture)")
 
 
 def read_folder(folder: str | Path, prefer: tuple[str, ...] = SOLVE_PREFERENCE) -> SolveInput:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from smartflash.pipeline.decode_guard import read_regular
+from smartflash.core.safe_read import read_regular
 from smartflash.pipeline.photometry.errors import SolveInputError
 
 MAX_CONDITION = 100.0

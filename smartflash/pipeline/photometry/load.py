@@ -34,11 +34,11 @@ import cv2
 import numpy as np
 
 from smartflash.core.imagefiles import IMAGE_SUFFIXES, JPEG_SUFFIXES, RAW_SUFFIXES
+from smartflash.core.safe_read import read_regular
 from smartflash.pipeline.decode_guard import (
     check_header,
     check_pixels,
     jpeg_warning_is_corrupt,
-    read_regular,
 )
 from smartflash.pipeline.photometry.errors import SolveInputError
 

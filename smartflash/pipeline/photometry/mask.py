@@ -13,7 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from smartflash.pipeline.decode_guard import check_header, read_regular
+from smartflash.core.safe_read import read_regular
+from smartflash.pipeline.decode_guard import check_header
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.stack import Stack
 
