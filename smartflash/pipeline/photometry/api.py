@@ -3,14 +3,16 @@
 `solve_folder` runs three steps, so a new method plugs in at one place (FAMILIES):
 
 1. `prepare`: read the folder (dataset.py), check the method family's inputs before any
-   decoding, decode the images into a bounded stack (stack.py) and pick the mask (given, the
-   folder's mask.png, or automatic);
+   decoding, decode the images into a bounded stack (stack.py) while their sha256 are taken
+   and checked against session.json (provenance.py), and pick the mask (given, the folder's
+   mask.png, or automatic);
 2. the method family's solve: `distant` (ls, robust: solve.py tile by tile, the maps
    streaming into their files while later rows are still being solved, stream.py, so the
    timings' solve_s includes those writes) or `near` (near.py, LED positions from a
    calibration);
 3. `write_results`: the maps not yet written, depth and mesh if asked (integrate.py), and
-   result.json, each file atomically (export.py).
+   result.json with the provenance record (inputs' sha256, method, options, calibration
+   hash), each file atomically (export.py).
 
 `progress(fraction, message)` is called as work advances; `cancel` (anything with
 `is_set()`, e.g. threading.Event) is checked between images and tiles and raises
@@ -47,6 +49,7 @@ from smartflash.pipeline.photometry.near import (
     perspective_gradients,
     solve_near,
 )
+from smartflash.pipeline.photometry.provenance import provenance
 from smartflash.pipeline.photometry.solve import (
     METHODS,
     RobustOptions,
@@ -131,6 +134,7 @@ class Prepared:
     extra: Any
     timings: dict[str, float]
     started: float
+    provenance: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -179,9 +183,19 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
     out = Path(out_dir) if out_dir is not None else inputs.folder / "results"
     lights = family.check(inputs, request)
     mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
-    stack = load_stack(inputs.frames, inputs.ambient_frames, request.scale, request.thresholds,
-                       _stage(progress, 0.0, 0.45), cancel,
-                       keep_peak=mask_file is None and request.auto_mask_mode != "none")
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        # The inputs' sha256 (checked against session.json) while the images decode.
+        digests = pool.submit(provenance, inputs, request)
+        try:
+            stack = load_stack(inputs.frames, inputs.ambient_frames, request.scale,
+                               request.thresholds, _stage(progress, 0.0, 0.45), cancel,
+                               keep_peak=mask_file is None and request.auto_mask_mode != "none")
+        except BaseException:
+            digests.result()  # a file changed since capture explains a failed decode best
+            raise
+        record = digests.result()
+    # A result.json describes the maps beside it: an older one goes before any map changes.
+    (out / "result.json").unlink(missing_ok=True)
     timings = {"decode_s": time.perf_counter() - t0}
     with ThreadPoolExecutor(max_workers=1) as pool:
         side = (pool.submit(family.alongside_mask, stack, lights, request)
@@ -191,7 +205,7 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
         stack.peak = None  # only the mask needed it
         extra = side.result() if side is not None else None
     label = str(mask_file) if mask_file is not None else f"auto:{request.auto_mask_mode}"
-    return Prepared(inputs, out, stack, solve_mask, label, lights, extra, timings, t0)
+    return Prepared(inputs, out, stack, solve_mask, label, lights, extra, timings, t0, record)
 
 
 def _take_stack(prep: Prepared) -> Stack:
@@ -373,7 +387,8 @@ def write_results(prep: Prepared, solved: Solved, request: SolveRequest,
             "mask": prep.mask_label, "mask_pixels": int(prep.mask.sum()),
             "solved_pixels": int(ok.sum()), "width": w, "height": h,
             "preview_scale": request.scale, "depth_units": maker.units,
-            "timings": {k: round(v, 4) for k, v in timings.items()}, **solved.meta}
+            "timings": {k: round(v, 4) for k, v in timings.items()}, **prep.provenance,
+            **solved.meta}
     files["result"] = atomic_write_json(out / "result.json", meta)
     if progress is not None:
         progress(1.0, "done")
@@ -409,6 +424,15 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
     if cancel is not None and cancel.is_set():
         raise Cancelled("solve cancelled")
     return write_results(prep, solved, request, progress)
+
+
+def expected_provenance(input_dir: str | Path, method: str = "ls", preview_scale: int | None = None,
+                        **options: Any) -> dict[str, Any]:
+    """What `solve_folder(input_dir, method=method, preview_scale=..., **options)` would
+    record in result.json (provenance.py), without solving: reads the folder and hashes its
+    inputs (SolveInputError where one no longer matches session.json)."""
+    request = SolveRequest(method=method, scale=preview_scale or 1, **options)
+    return provenance(read_folder(input_dir), request)
 
 
 def _solve_streamed(out: Path, stack: Stack, unit: np.ndarray, mask: np.ndarray, white: float,

@@ -1,0 +1,115 @@
+"""What a result was computed from: recorded in result.json, so that re-processed results are
+told apart and a batch (`smartflash batch --resume`) skips the ones that are up to date.
+
+    "inputs":      {name: sha256} of every file the solve reads (lit frames, ambient frames,
+                   lights file, mask file); names relative to the input folder
+    "options":     the solve's settings that change its output
+    "calibration": {"file", "sha256"} of the rig file the method used, or null
+
+An appliance session's manifest records each image's sha256 as it was captured (core/session.py):
+a file that no longer matches it is refused here, before anything is solved, with one line
+naming the file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from smartflash.core.atomic import sha256_file
+from smartflash.pipeline.photometry.dataset import SolveInput
+from smartflash.pipeline.photometry.errors import SolveInputError
+
+KEYS = ("method", "inputs", "options", "calibration")
+
+
+def _name(folder: Path, path: Path) -> str:
+    """`path` relative to the input folder where it lies inside it, else absolute."""
+    path, folder = path.resolve(), folder.resolve()
+    return path.relative_to(folder).as_posix() if path.is_relative_to(folder) else str(path)
+
+
+def _recorded(inputs: SolveInput) -> dict[str, str]:
+    """name -> sha256 as the session's manifest recorded them (empty for the plain layout)."""
+    records = (inputs.manifest or {}).get("images", [])
+    return {r["file"]: r["sha256"] for r in records
+            if isinstance(r, dict) and isinstance(r.get("sha256"), str)}
+
+
+def input_digests(inputs: SolveInput, lights_file: Path | None,
+                  mask_file: Path | None) -> dict[str, str]:
+    """sha256 of the files solved (every frame of each LED and the ambient frames, in the
+    role the solve reads: the RAW where there is one) and of the lights and mask files;
+    images the manifest records are checked against it (SolveInputError on a mismatch)."""
+    recorded = _recorded(inputs)
+    files = [*(p for frames in inputs.frames for p in frames), *inputs.ambient_frames,
+             *(p for p in (lights_file, mask_file) if p is not None)]
+    digests: dict[str, str] = {}
+    for path in files:
+        name = _name(inputs.folder, path)
+        try:
+            digest = sha256_file(path)
+        except OSError as err:
+            raise SolveInputError(f"{path}: not readable ({err.strerror or err})") from None
+        expected = recorded.get(name)
+        if expected is not None and digest != expected:
+            raise SolveInputError(f"{path}: sha256 does not match {inputs.folder.name}/"
+                                  "session.json (the file changed after capture)")
+        digests[name] = digest
+    return digests
+
+
+def options_record(request: Any) -> dict[str, Any]:
+    """The settings of a solve request (api.SolveRequest) that change its output, as JSON
+    values (the near-light ones only for `near`; lights given as an array are recorded here,
+    a lights file among the inputs)."""
+    record: dict[str, Any] = {"auto_mask": request.auto_mask_mode,
+                              "preview_scale": request.scale,
+                              "depth": bool(request.depth or request.mesh
+                                            or request.method == "near"),
+                              "mesh": bool(request.mesh),
+                              "thresholds": asdict(request.thresholds),
+                              "robust": asdict(request.robust)}
+    if request.method == "near":
+        record.update(distance_mm=request.distance, fit_distance=request.fit_distance)
+    elif request.lights is not None and not isinstance(request.lights, str | Path):
+        record["lights"] = np.asarray(request.lights, float).round(9).tolist()
+    return record
+
+
+def calibration_record(calibration: str | Path | None) -> dict[str, str] | None:
+    """The rig file a near-light solve used and its sha256."""
+    if calibration is None:
+        return None
+    path = Path(calibration)
+    try:
+        return {"file": str(path), "sha256": sha256_file(path)}
+    except OSError as err:
+        raise SolveInputError(f"{path}: not readable ({err.strerror or err})") from None
+
+
+def provenance(inputs: SolveInput, request: Any) -> dict[str, Any]:
+    """The record result.json keeps (module docstring) for `request` (api.SolveRequest) on
+    `inputs`: the lights file counts for the distant methods, the calibration for near."""
+    lights_file = None
+    if request.method != "near":
+        lights_file = (Path(request.lights) if isinstance(request.lights, str | Path)
+                       else inputs.lights_file if request.lights is None else None)
+    mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
+    return {"method": request.method, "inputs": input_digests(inputs, lights_file, mask_file),
+            "options": options_record(request),
+            "calibration": (calibration_record(request.calibration)
+                            if request.method == "near" else None)}
+
+
+def same_provenance(result: dict[str, Any], current: dict[str, Any]) -> bool:
+    """True when a result.json records exactly `current`'s inputs, method, options and
+    calibration hash (the calibration file's name may differ)."""
+    def key(record: dict[str, Any]) -> tuple:
+        calibration = record.get("calibration")
+        return (record.get("method"), record.get("inputs"), record.get("options"),
+                calibration.get("sha256") if isinstance(calibration, dict) else calibration)
+    return all(k in result for k in KEYS) and key(result) == key(current)
