@@ -24,6 +24,7 @@ from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.config import RigConfig
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import load_rig
+from smartflash.pipeline.photometry.quality import quality_figures
 
 LIGHTS_FILE = "lights.txt"
 THUMB_WIDTH = 128
@@ -78,15 +79,10 @@ class SolveSummary:
 
 def quality_rows(result_dir: Path, meta: dict) -> list[str]:
     """"fit NN%" (solved / masked pixels) and "res N.N%" (median RMS residual / albedo)."""
-    masked = max(1, int(meta.get("mask_pixels", 0)))
-    solved = int(meta.get("solved_pixels", 0))
-    rows = [f"fit {100.0 * solved / masked:.0f}%"]
-    residual_file = result_dir / "residual.npy"
-    if residual_file.is_file() and solved:
-        residual = np.load(residual_file, mmap_mode="r")
-        used = residual[residual > 0]
-        if used.size:
-            rows.append(f"res {100.0 * float(np.median(used)):.1f}%")
+    figures = quality_figures(result_dir, meta)
+    rows = [f"fit {100.0 * (figures['coverage'] or 0.0):.0f}%"]
+    if figures["residual"] is not None:
+        rows.append(f"res {100.0 * figures['residual']:.1f}%")
     rows.append(f"{meta.get('width', '?')}x{meta.get('height', '?')}")
     return rows
 
