@@ -44,6 +44,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--lights", metavar="FILE",
                         help="light directions, one 'x y z' per line (photometric frame)")
     parser.add_argument("--mask", metavar="FILE", help="mask image, non-zero = solve")
+    add_method_options(parser)
+    parser.add_argument("--out", metavar="OUTDIR", help="output folder (default DIR/results)")
+    parser.add_argument("--preview", action="store_const", const=4, dest="preview",
+                        help="fast preview: decode and solve at 1/4 size")
+    parser.add_argument("--preview-scale", type=int, choices=(2, 4, 8), dest="preview",
+                        metavar="SCALE", help="preview at 1/SCALE size (2, 4 or 8)")
+    parser.set_defaults(func=run)
+
+
+def add_method_options(parser: argparse.ArgumentParser) -> None:
+    """The options that choose how a folder is solved: shared by solve and batch."""
     parser.add_argument("--method", default="ls", choices=METHODS,
                         help="solver (default ls)")
     parser.add_argument("--calibration", metavar="FILE",
@@ -53,17 +64,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--fixed-distance", action="store_true",
                         help="near: keep the geometric-mean depth at --distance instead of "
                              "fitting it")
-    parser.add_argument("--out", metavar="OUTDIR", help="output folder (default DIR/results)")
-    parser.add_argument("--preview", action="store_const", const=4, dest="preview",
-                        help="fast preview: decode and solve at 1/4 size")
-    parser.add_argument("--preview-scale", type=int, choices=(2, 4, 8), dest="preview",
-                        metavar="SCALE", help="preview at 1/SCALE size (2, 4 or 8)")
     parser.add_argument("--auto-mask", default="threshold", choices=AUTO_MASK_MODES,
                         help="mask when none is given: threshold the brightest image, keep the "
                              "largest component too, or none (every pixel); default threshold")
     parser.add_argument("--depth", action="store_true", help="integrate normals into depth.npy")
     parser.add_argument("--mesh", action="store_true", help="write mesh.ply (implies --depth)")
-    parser.set_defaults(func=run)
+
+
+def method_kwargs(args: argparse.Namespace) -> dict:
+    """solve_folder's keyword arguments for the options of add_method_options."""
+    return {"method": args.method, "calibration": args.calibration, "distance": args.distance,
+            "fit_distance": not args.fixed_distance, "auto_mask_mode": args.auto_mask,
+            "depth": args.depth or args.mesh, "mesh": args.mesh}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -72,11 +84,8 @@ def run(args: argparse.Namespace) -> int:
     from smartflash.pipeline.photometry.errors import SolveInputError
 
     try:
-        result = solve_folder(args.dir, args.out, method=args.method, lights=args.lights,
-                              mask=args.mask, auto_mask_mode=args.auto_mask,
-                              preview_scale=args.preview, depth=args.depth or args.mesh,
-                              mesh=args.mesh, calibration=args.calibration,
-                              distance=args.distance, fit_distance=not args.fixed_distance)
+        result = solve_folder(args.dir, args.out, lights=args.lights, mask=args.mask,
+                              preview_scale=args.preview, **method_kwargs(args))
     except (SolveInputError, RigFileError) as err:
         print(f"smartflash solve: error: {err}", file=sys.stderr)
         return 1
