@@ -1,0 +1,75 @@
+"""The Dask cluster a batch runs on: a LocalCluster by default, or an existing scheduler.
+
+Local workers are processes with one thread each: a solve holds the GIL in stretches and runs
+its own two threads (stack.py, solve.py), so tasks in threads of one process would contend;
+BLAS is kept to one thread (the solve's threads are its parallelism, api.py). The memory
+limit per worker is set with headroom over the solver's measured peak (WORKER_MEMORY): Dask
+pauses a worker at 80 % of its limit and restarts it at 95 % (distributed's
+worker.memory.pause / terminate), so the peak must stay under 80 %. Nothing is spilled to
+disk: a task keeps no data in the worker, its result is a small report row.
+
+A worker that dies (killed, out of memory, crashed) is replaced by its nanny, and the
+scheduler retries the tasks it was running on another worker: at most DEAD_WORKER_RETRIES
+times (distributed.scheduler.allowed-failures), then the task fails with KilledWorker and the
+batch reports the session. Against an existing scheduler (`--scheduler`) that cluster's own
+settings apply.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+from smartflash.batch.errors import BatchError
+
+# Peak RSS of a worker process solving 18 MP sessions (ls, 8 + ambient JPEGs) measured by
+# bench/bench_batch.py: 1.0 GB. 2 GiB puts it at 47 % of the limit, clear of the 80 % pause.
+WORKER_MEMORY = "2GiB"
+DEAD_WORKER_RETRIES = 2
+ONE_THREAD = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1,
+              "MALLOC_TRIM_THRESHOLD_": 65536}
+
+
+def default_workers(memory_limit_bytes: int) -> int:
+    """One worker per core, fewer where the memory would not hold each worker's limit."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError):
+        return max(1, cores or 1)
+    return max(1, min(cores or 1, memory // memory_limit_bytes))
+
+
+@contextlib.contextmanager
+def open_client(workers: int | None = None, scheduler: str | None = None,
+                memory_limit: str = WORKER_MEMORY) -> Iterator[object]:
+    """A distributed.Client: connected to `scheduler` (an address such as tcp://host:8786,
+    or the JSON file `dask scheduler --scheduler-file` writes), else to a new LocalCluster of
+    `workers` (default_workers) one-thread processes."""
+    import dask
+    from dask.utils import parse_bytes
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        where = ({"scheduler_file": scheduler} if Path(scheduler).is_file()
+                 else {"address": scheduler})
+        try:
+            client = Client(**where)
+        except (OSError, ValueError) as err:  # unreachable, refused, not a scheduler file
+            raise BatchError(f"{scheduler}: cannot connect to a Dask scheduler ({err})") \
+                from None
+        with client:
+            yield client
+        return
+    settings = {"distributed.scheduler.allowed-failures": DEAD_WORKER_RETRIES,
+                "distributed.worker.memory.target": False,
+                "distributed.worker.memory.spill": False,
+                "distributed.nanny.pre-spawn-environ": ONE_THREAD}
+    with dask.config.set(settings):
+        count = workers or default_workers(parse_bytes(memory_limit))
+        with LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
+                          memory_limit=memory_limit, dashboard_address="127.0.0.1:0") as cluster, \
+                Client(cluster) as client:
+            yield client

@@ -1,0 +1,116 @@
+"""One session as one task: what a batch worker runs.
+
+`run_job` solves the session with `solve_folder`, the code `smartflash solve` runs, with the
+same keyword arguments, into the job's output folder (written atomically, as by solve). With
+`resume`, a session whose result.json records the same inputs (sha256), method, options and
+calibration hash (provenance.py) is left as it is. It never raises for a bad session: the row
+it returns says "failed" with the one-line error, and the batch goes on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+SOLVED = "solved"
+UP_TO_DATE = "up-to-date"
+FAILED = "failed"
+RESULT = "result.json"
+
+
+@dataclass(frozen=True)
+class Job:
+    """A session folder, where its results go and `solve_folder`'s keyword arguments."""
+
+    session: Path
+    out_dir: Path
+    solve: dict[str, Any] = field(default_factory=dict)
+    resume: bool = False
+
+
+def engine_version() -> str:
+    """The smartflash version a worker runs (checked before a batch starts)."""
+    from smartflash import __version__
+
+    return __version__
+
+
+def one_line(err: BaseException) -> str:
+    """The error as one line: our errors already name the file; OSErrors get their file."""
+    from smartflash.core.errors import SmartFlashError
+
+    if isinstance(err, SmartFlashError):
+        text = str(err)
+    elif isinstance(err, OSError):
+        text = f"{err.filename or 'file'}: {err.strerror or err}"
+    elif isinstance(err, MemoryError):
+        text = "out of memory"
+    else:
+        text = f"{type(err).__name__}: {err}"
+    return " ".join(text.split())
+
+
+def _read_result(out_dir: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads((out_dir / RESULT).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _row(job: Job, status: str, started: float, meta: dict[str, Any] | None = None,
+         error: str | None = None) -> dict[str, Any]:
+    from smartflash.pipeline.photometry.quality import quality_figures
+
+    meta = meta or {}
+    figures = quality_figures(job.out_dir, meta) if meta else {"coverage": None,
+                                                               "residual": None}
+    return {"session": str(job.session), "status": status,
+            "seconds": round(time.perf_counter() - started, 3),
+            "method": meta.get("method", job.solve.get("method", "ls")), "error": error,
+            "residual": figures["residual"], "coverage": figures["coverage"],
+            "width": meta.get("width"), "height": meta.get("height"),
+            "out": str(job.out_dir), "worker": f"{socket.gethostname()}:{os.getpid()}",
+            "worker_peak_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)}
+
+
+def failed_row(job: Job, error: str) -> dict[str, Any]:
+    """The row of a session whose task could not report (its workers died): no figures."""
+    return {**_row(job, FAILED, time.perf_counter(), error=error), "seconds": None,
+            "worker": None, "worker_peak_mb": None}
+
+
+def up_to_date(job: Job) -> dict[str, Any] | None:
+    """The result.json of a finished result that records what a solve would now use, else
+    None (computes the inputs' sha256, checking them against session.json)."""
+    from smartflash.pipeline.photometry.api import expected_provenance
+    from smartflash.pipeline.photometry.provenance import same_provenance
+
+    result = _read_result(job.out_dir)
+    if result is None or not (job.out_dir / "normal.npy").is_file():
+        return None
+    return result if same_provenance(result, expected_provenance(job.session, **job.solve)) \
+        else None
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Solve one session (or find it up to date with `resume`); a report row, never raises
+    for a bad session."""
+    from smartflash.pipeline.photometry.api import solve_folder
+
+    started = time.perf_counter()
+    try:
+        if job.resume:
+            current = up_to_date(job)
+            if current is not None:
+                return _row(job, UP_TO_DATE, started, current)
+        result = solve_folder(job.session, job.out_dir, **job.solve)
+        return _row(job, SOLVED, started, result.meta)
+    except Exception as err:  # any failure of one session is its row's error, not the batch's
+        return _row(job, FAILED, started, error=one_line(err))

@@ -1,0 +1,85 @@
+"""`smartflash batch ROOT...`: solve every session under some folders on a Dask cluster."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from smartflash.cli.solve import METHOD_HELP, add_method_options, method_kwargs
+
+PROG = "smartflash batch"
+EPILOG = """Finds every session under the ROOTs (appliance session folders and the prototype
+layout; calibration pose folders are skipped) and solves each as one task with the code of
+`smartflash solve`, on a local cluster of --workers processes (one thread each; default one
+per core, as far as memory holds WORKER_MEMORY each) or on the Dask cluster at --scheduler.
+Results go to each session's results/ or to OUT/<root name>/<path below the root>/results/;
+result.json records the inputs' sha256, the method, the options and the calibration's sha256.
+--resume leaves alone the sessions whose result records exactly what this run would use and
+solves the rest (new, changed, failed before). A failed session is reported with its error
+and the batch goes on; the exit status is 1 when any session failed.
+Report: FILE.csv and FILE.json, a row per session (default batch-report in OUT, else in the
+first ROOT). The worker memory limit has headroom over the solver's peak: see the README.
+
+""" + METHOD_HELP
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from smartflash.batch.cluster import WORKER_MEMORY
+
+    parser = subparsers.add_parser(
+        "batch", help="re-process every session under some folders on a Dask cluster",
+        description="Batch photometric stereo on Dask (pip install 'smartflash[batch]').",
+        epilog=EPILOG.replace("WORKER_MEMORY", WORKER_MEMORY),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("roots", nargs="+", metavar="ROOT", help="folder to search for sessions")
+    add_method_options(parser)
+    parser.add_argument("--out", metavar="DIR", type=Path,
+                        help="results into a mirrored tree under DIR (default: each session's "
+                             "results/)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N",
+                       help="local worker processes (default: one per core)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="use the Dask cluster at ADDRESS (tcp://host:8786, or the file "
+                            "of dask scheduler --scheduler-file)")
+    parser.add_argument("--memory-limit", default=WORKER_MEMORY, metavar="SIZE",
+                        help=f"memory limit per local worker (default {WORKER_MEMORY})")
+    parser.add_argument("--resume", action="store_true",
+                        help="skip sessions whose result is up to date; retry failed ones")
+    parser.add_argument("--report", metavar="FILE", type=Path,
+                        help="report path without suffix (writes FILE.csv and FILE.json)")
+    parser.set_defaults(func=run)
+
+
+def _fail(message: str) -> int:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return 1
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        import distributed  # noqa: F401 - only to tell a missing extra apart
+    except ImportError:
+        return _fail("needs dask.distributed: pip install 'smartflash[batch]'")
+    from smartflash.batch.errors import BatchError
+    from smartflash.batch.run import run_batch
+
+    # Dask's scheduler and nannies log every connection at INFO: keep their warnings (a
+    # worker that died, memory pressure) unless -v.
+    logging.getLogger("distributed").setLevel(logging.INFO if args.verbose else logging.WARNING)
+    if args.workers is not None and args.workers < 1:
+        return _fail("--workers must be at least 1")
+    solve = method_kwargs(args)
+    try:
+        outcome = run_batch([Path(r) for r in args.roots], solve, out=args.out,
+                            workers=args.workers, scheduler=args.scheduler,
+                            memory_limit=args.memory_limit, resume=args.resume,
+                            report=args.report, stream=sys.stderr)
+    except BatchError as err:
+        return _fail(str(err))
+    for row in outcome.failed:
+        print(f"{PROG}: failed: {row['session']}: {row['error']}", file=sys.stderr)
+    print(outcome.summary_line(), file=sys.stderr)
+    return 1 if outcome.failed else 0
