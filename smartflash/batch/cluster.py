@@ -24,8 +24,10 @@ from pathlib import Path
 
 from smartflash.batch.errors import BatchError
 
-# Peak RSS of a worker process solving 18 MP sessions (ls, 8 + ambient JPEGs) measured by
-# bench/bench_batch.py: 1.0 GB. 2 GiB puts it at 47 % of the limit, clear of the 80 % pause.
+# A worker process solving 18 MP sessions (ls, 8 JPEGs) peaked at 778 MB RSS, Dask and the
+# imports included (bench/bench_batch.py); the solver's own target is at most 1.0 GB, which
+# with the worker's ~170 MB makes 1.2 GB: 2 GiB puts that at 56 % of the limit, clear of the
+# 80 % pause, and the measured peak at 36 %.
 WORKER_MEMORY = "2GiB"
 DEAD_WORKER_RETRIES = 2
 ONE_THREAD = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1,
