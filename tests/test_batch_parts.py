@@ -95,8 +95,8 @@ def test_job_reports_a_corrupt_session_in_one_line(tree, tmp_path):
     session = kinds["corrupt"][0]
     row = run_job(Job(session, tmp_path / "out", {"method": "ls"}))
     assert row["status"] == FAILED
-    assert row["error"] == (f"{session / '3.jpg'}: sha256 does not match {session.name}/"
-                            "session.json (the file changed after capture)")
+    assert row["error"] == (f"{session / '3.jpg'}: sha256 does not match "
+                            "session.json (damaged or changed since the capture)")
     assert row["coverage"] is None and not (tmp_path / "out" / "result.json").exists()
 
 

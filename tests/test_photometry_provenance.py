@@ -40,8 +40,8 @@ def test_session_result_records_the_manifests_checksums(rendered, tmp_path):
     corrupt(session / "5.jpg")
     with pytest.raises(SolveInputError) as err:
         solve_folder(session)
-    assert str(err.value) == (f"{session / '5.jpg'}: sha256 does not match {session.name}/"
-                              "session.json (the file changed after capture)")
+    assert str(err.value) == (f"{session / '5.jpg'}: sha256 does not match "
+                              "session.json (damaged or changed since the capture)")
     # refused before anything was written: the earlier result still stands
     assert json.loads(result.files["result"].read_text()) == meta
 

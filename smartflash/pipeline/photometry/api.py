@@ -3,9 +3,8 @@
 `solve_folder` runs three steps, so a new method plugs in at one place (FAMILIES):
 
 1. `prepare`: read the folder (dataset.py), check the method family's inputs before any
-   decoding, decode the images into a bounded stack (stack.py) while their sha256 are taken
-   and checked against session.json (provenance.py), and pick the mask (given, the folder's
-   mask.png, or automatic);
+   decoding, decode the images into a bounded stack (stack.py) while the inputs' sha256 are
+   recorded (provenance.py), and pick the mask (given, the folder's mask.png, or automatic);
 2. the method family's solve: `distant` (ls, robust: solve.py tile by tile, the maps
    streaming into their files while later rows are still being solved, stream.py, so the
    timings' solve_s includes those writes) or `near` (near.py, LED positions from a
@@ -184,15 +183,11 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
     lights = family.check(inputs, request)
     mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
     with ThreadPoolExecutor(max_workers=1) as pool:
-        # The inputs' sha256 (checked against session.json) while the images decode.
+        # result.json's record of the inputs (provenance.py) while the images decode.
         digests = pool.submit(provenance, inputs, request)
-        try:
-            stack = load_stack(inputs.frames, inputs.ambient_frames, request.scale,
-                               request.thresholds, _stage(progress, 0.0, 0.45), cancel,
-                               keep_peak=mask_file is None and request.auto_mask_mode != "none")
-        except BaseException:
-            digests.result()  # a file changed since capture explains a failed decode best
-            raise
+        stack = load_stack(inputs.frames, inputs.ambient_frames, request.scale,
+                           request.thresholds, _stage(progress, 0.0, 0.45), cancel,
+                           keep_peak=mask_file is None and request.auto_mask_mode != "none")
         record = digests.result()
     # A result.json describes the maps beside it: an older one goes before any map changes.
     (out / "result.json").unlink(missing_ok=True)

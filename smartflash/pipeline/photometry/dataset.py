@@ -55,6 +55,7 @@ class SolveInput:
     frames: list[list[Path]] = field(default_factory=list)
     ambient_frames: list[Path] = field(default_factory=list)
     role: str | None = None
+    digests: dict[str, str] = field(default_factory=dict)  # verified sha256 by file name
 
     def __post_init__(self) -> None:
         if not self.frames:
@@ -202,6 +203,7 @@ def _verify_checksums(result: SolveInput, records: list, source: Path) -> None:
         if digest != expected[_name(result.folder, path)]:
             raise SolveInputError(f"{path}: sha256 does not match {source.name} (damaged or "
                                   "changed since the capture)")
+    result.digests = {_name(result.folder, p): d for p, d in zip(paths, digests, strict=True)}
 
 
 def read_folder(folder: str | Path, prefer: tuple[str, ...] = SOLVE_PREFERENCE) -> SolveInput:

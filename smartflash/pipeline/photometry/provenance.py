@@ -6,9 +6,8 @@ told apart and a batch (`smartflash batch --resume`) skips the ones that are up 
     "options":     the solve's settings that change its output
     "calibration": {"file", "sha256"} of the rig file the method used, or null
 
-An appliance session's manifest records each image's sha256 as it was captured (core/session.py):
-a file that no longer matches it is refused here, before anything is solved, with one line
-naming the file.
+The images of an appliance session are verified against the sha256 its manifest recorded at
+capture (dataset.read_folder, before anything is decoded); those digests are reused here.
 """
 
 from __future__ import annotations
@@ -32,33 +31,20 @@ def _name(folder: Path, path: Path) -> str:
     return path.relative_to(folder).as_posix() if path.is_relative_to(folder) else str(path)
 
 
-def _recorded(inputs: SolveInput) -> dict[str, str]:
-    """name -> sha256 as the session's manifest recorded them (empty for the plain layout)."""
-    records = (inputs.manifest or {}).get("images", [])
-    return {r["file"]: r["sha256"] for r in records
-            if isinstance(r, dict) and isinstance(r.get("sha256"), str)}
-
-
 def input_digests(inputs: SolveInput, lights_file: Path | None,
                   mask_file: Path | None) -> dict[str, str]:
     """sha256 of the files solved (every frame of each LED and the ambient frames, in the
-    role the solve reads: the RAW where there is one) and of the lights and mask files;
-    images the manifest records are checked against it (SolveInputError on a mismatch)."""
-    recorded = _recorded(inputs)
+    role the solve reads: the RAW where there is one) and of the lights and mask files; those
+    read_folder verified against session.json are not read again."""
     files = [*(p for frames in inputs.frames for p in frames), *inputs.ambient_frames,
              *(p for p in (lights_file, mask_file) if p is not None)]
     digests: dict[str, str] = {}
     for path in files:
         name = _name(inputs.folder, path)
         try:
-            digest = sha256_file(path)
+            digests[name] = inputs.digests.get(name) or sha256_file(path)
         except OSError as err:
             raise SolveInputError(f"{path}: not readable ({err.strerror or err})") from None
-        expected = recorded.get(name)
-        if expected is not None and digest != expected:
-            raise SolveInputError(f"{path}: sha256 does not match {inputs.folder.name}/"
-                                  "session.json (the file changed after capture)")
-        digests[name] = digest
     return digests
 
 
