@@ -16,7 +16,7 @@ def test_render_writes_the_solve_layout_with_truth(tmp_path, capsys):
     out = tmp_path / "v"
     assert main(["simulate", "render", "--scene", "paper-v", "--out", str(out),
                  "--size", "80x60", "--format", "linear", "--pose", "0,10,0,5,0,0",
-                 "--gloss", "0.4,50", "--distortion=-0.1,0.02", "--ring-radius", "60",
+                 "--gloss", "0.4,0.25", "--distortion=-0.1,0.02", "--ring-radius", "60",
                  "--ring-offset", "30", "--gain-spread", "0", "--mu", "2"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
     names = {p.name for p in out.iterdir()}

@@ -214,21 +214,66 @@ def test_colour_scene_shading_is_grey_times_albedo():
     assert np.ptp(gt.albedo[gt.mask], axis=0).max() > 0.5     # a colourful label
 
 
-def test_glossy_lobe_adds_blinn_phong():
-    rig = SimRig.ring(gain_spread=0.0)
-    scene = glossy_sphere(300.0, 40.0)
+def hand_ggx(n, l_dir, view, alpha: float, f0: float) -> float:
+    """pi f_s (n.l) per unit irradiance from the textbook formulas, term by term."""
+    h = (l_dir + view) / np.linalg.norm(l_dir + view)
+    nh, nl, nv, vh = n @ h, n @ l_dir, n @ view, view @ h
+    d = alpha ** 2 / (np.pi * (nh ** 2 * (alpha ** 2 - 1) + 1) ** 2)
+    g1 = [2 * c / (c + np.sqrt(alpha ** 2 + (1 - alpha ** 2) * c ** 2)) for c in (nl, nv)]
+    fresnel = f0 + (1 - f0) * (1 - vh) ** 5
+    return np.pi * d * g1[0] * g1[1] * fresnel / (4 * nl * nv) * nl
+
+
+@pytest.mark.parametrize("polarised", [False, True])
+def test_glossy_lobe_adds_ggx_smith_schlick(polarised):
+    from smartflash.sim.brdf import Polariser
+
+    kit = Polariser(0.03, 0.4) if polarised else None
+    rig = SimRig.ring(gain_spread=0.0, polariser=kit)
+    scene = glossy_sphere(300.0, 40.0, ks=0.4, roughness=0.25)
     img = Renderer(scene, rig, CAM).led_image(0)
     centre = np.array([0, 0, 300.0])
-    for u, v in [(80, 60), (80, 52), (74, 57)]:
+    for u, v in [(80, 60), (80, 52), (74, 57), (95, 70)]:
         p = hand_sphere_hit(hand_ray(u, v), centre, 40.0)
         n = (p - centre) / 40.0
         l_dir = rig.positions_mm[0] - p
-        l_dir /= np.linalg.norm(l_dir)
-        h = l_dir - p / np.linalg.norm(p)
-        h /= np.linalg.norm(h)
+        r2 = l_dir @ l_dir
+        l_dir /= np.sqrt(r2)
+        e = rig.intensity * (rig.axes[0] @ -l_dir) / r2
         diffuse = hand_lambert(p, n, rig, 0, 0.6)
-        expected = diffuse + diffuse / 0.6 * 0.5 * max(n @ h, 0) ** 80
-        assert img[v, u] == pytest.approx(expected, rel=1e-5)
+        spec = 0.4 * hand_ggx(n, l_dir, -p / np.linalg.norm(p), 0.25 ** 2, 0.04) * e
+        if kit is not None:
+            diffuse, spec = diffuse * 0.4 ** 2, spec * 0.03 * 0.4 ** 2
+        assert img[v, u] == pytest.approx(diffuse + spec, rel=1e-5)
+
+
+def test_ggx_lobe_is_normalised_reciprocal_and_tinted_for_metals():
+    from smartflash.sim.brdf import Specular
+
+    # The GGX distribution integrates to one over the projected hemisphere of normals:
+    # int D(h) (n.h) dw = 1 (Walter et al. 2007 eq. 4), checked by quadrature in theta.
+    theta = np.linspace(0, np.pi / 2, 200001)
+    for r in (0.05, 0.3, 0.6):
+        a2 = r ** 4
+        d = a2 / (np.pi * (np.cos(theta) ** 2 * (a2 - 1) + 1) ** 2)
+        assert np.trapezoid(d * np.cos(theta) * np.sin(theta) * 2 * np.pi, theta) == \
+            pytest.approx(1.0, rel=1e-3)
+    lobe = Specular(0.7, 0.3)
+    rng = np.random.default_rng(0)
+    n = np.tile([0.0, 0.0, 1.0], (50, 1))
+    a, b = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
+    a[:, 2], b[:, 2] = np.abs(a[:, 2]), np.abs(b[:, 2])
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    # f_s(l, v) = factor / (n.l) is symmetric in l and v (Helmholtz reciprocity).
+    np.testing.assert_allclose(lobe.factor(n, a, b) / a[:, 2], lobe.factor(n, b, a) / b[:, 2],
+                               rtol=1e-9)
+    gold = Specular(1.0, 0.3, (1.0, 0.71, 0.29))
+    head_on = np.tile([0.0, 0.0, 1.0], (1, 1))
+    rgb = gold.factor(head_on, head_on, head_on, channels=3)[0]
+    np.testing.assert_allclose(rgb / rgb[0], [1.0, 0.71, 0.29], rtol=1e-9)
+    # Below the horizon there is no highlight.
+    assert gold.factor(head_on, -head_on, head_on)[0] == 0.0
 
 
 def test_distant_lights_light_a_plane_uniformly():

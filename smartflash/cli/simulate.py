@@ -57,9 +57,11 @@ def _gloss(text: str) -> tuple[float, float]:
         values = [float(v) for v in text.split(",")]
     except ValueError:
         values = []
-    if len(values) not in (1, 2) or values[0] < 0 or (len(values) == 2 and values[1] <= 0):
-        raise argparse.ArgumentTypeError(f"gloss {text!r} is not KS[,SHININESS], e.g. 0.3,60")
-    return values[0], values[1] if len(values) == 2 else 60.0
+    if len(values) not in (1, 2) or not 0 <= values[0] <= 1 or \
+            (len(values) == 2 and not 0.01 <= values[1] <= 1):
+        raise argparse.ArgumentTypeError(f"gloss {text!r} is not KS[,ROUGHNESS] with KS in "
+                                         f"[0, 1] and ROUGHNESS in [0.01, 1], e.g. 0.3,0.2")
+    return values[0], values[1] if len(values) == 2 else 0.3
 
 
 def _distortion(text: str) -> tuple[float, float]:
@@ -115,8 +117,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="LED intensities drawn in 1 +- F (default 0.1)")
     render.add_argument("--mu", type=float, default=1.0,
                         help="LED emission cos^mu about its axis (default 1)")
-    render.add_argument("--gloss", type=_gloss, metavar="KS[,SHININESS]",
-                        help="add a Blinn-Phong highlight to the object (e.g. 0.3,60)")
+    render.add_argument("--gloss", type=_gloss, metavar="KS[,ROUGHNESS]",
+                        help="add a GGX highlight (dielectric, F0 0.04) of strength KS and "
+                             "roughness (GGX alpha = ROUGHNESS^2, default 0.3), e.g. 0.3,0.2")
+    render.add_argument("--cross-polarised", type=float, nargs="?", const=0.02,
+                        metavar="FRACTION",
+                        help="polariser film on the LEDs and a crossed one on the lens: keeps "
+                             "FRACTION of the specular light (default 0.02) and 0.42^2 of the "
+                             "diffuse")
     render.add_argument("--backdrop", type=float, metavar="ALBEDO",
                         help="a matte wall 60 mm behind the sphere or can, catching its "
                              "shadows (left out of mask.png)")
@@ -148,7 +156,7 @@ def _render_calibration(args: argparse.Namespace) -> Path:
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from smartflash.sim.scenes import Specular
+    from smartflash.sim.brdf import Polariser, Specular
     from smartflash.sim.session import render_session
     from smartflash.sim.simrig import SimRig
 
@@ -162,7 +170,9 @@ def run_render(args: argparse.Namespace) -> int:
             if args.distance is not None:
                 kwargs["distance_mm"] = args.distance
             rig = SimRig.ring(radius_mm=args.ring_radius, offset_mm=args.ring_offset,
-                              gain_spread=args.gain_spread, mu=args.mu, seed=args.seed)
+                              gain_spread=args.gain_spread, mu=args.mu, seed=args.seed,
+                              polariser=None if args.cross_polarised is None
+                              else Polariser(args.cross_polarised))
             out = render_session(args.out, args.scene, size=args.size, rig=rig,
                                  image_format=args.image_format, seed=args.seed,
                                  room_lux=args.room_lux, noise=not args.no_noise,

@@ -14,12 +14,22 @@ from typing import Any
 import cv2
 import numpy as np
 
+from smartflash.sim.brdf import Specular
 from smartflash.sim.heightfield import GridField, HeightFieldScene, Surface, sample_bilinear
-from smartflash.sim.scenes import CylinderScene, Pose, PosedScene, Specular, SphereScene
+from smartflash.sim.scenes import CylinderScene, Pose, PosedScene, SphereScene
 from smartflash.sim.simrig import DEFAULT_WORKING_DISTANCE_MM
 
 Rotation = tuple[float, float, float]
 Offset = tuple[float, float, float]
+DEFAULT_ROUGHNESS = 0.3
+
+
+def _gloss(scene: PosedScene, ks: float, roughness: float) -> PosedScene:
+    """A GGX lobe of strength `ks` and roughness `roughness` (sim/brdf.py) on `scene`;
+    ks = 0 leaves it matte."""
+    if ks > 0:
+        scene.specular = Specular(ks, roughness)
+    return scene
 
 
 def _pose(distance_mm: float, rotation_deg: Rotation, offset_mm: Offset) -> Pose:
@@ -48,18 +58,19 @@ class Texture:
 
 def sphere(distance_mm: float = DEFAULT_WORKING_DISTANCE_MM, radius_mm: float = 40.0,
            albedo: float = 0.8, rotation_deg: Rotation = (0, 0, 0),
-           offset_mm: Offset = (0, 0, 0)) -> PosedScene:
-    """A matte sphere; its centre at `distance_mm` on the optical axis."""
-    return SphereScene(_pose(distance_mm, rotation_deg, offset_mm), "sphere",
-                       radius_mm=radius_mm, albedo=albedo)
+           offset_mm: Offset = (0, 0, 0), ks: float = 0.0,
+           roughness: float = DEFAULT_ROUGHNESS) -> PosedScene:
+    """A sphere (matte unless `ks` > 0); its centre at `distance_mm` on the optical axis."""
+    return _gloss(SphereScene(_pose(distance_mm, rotation_deg, offset_mm), "sphere",
+                              radius_mm=radius_mm, albedo=albedo), ks, roughness)
 
 
 def glossy_sphere(distance_mm: float = DEFAULT_WORKING_DISTANCE_MM, radius_mm: float = 40.0,
-                  rotation_deg: Rotation = (0, 0, 0),
-                  offset_mm: Offset = (0, 0, 0)) -> PosedScene:
-    """The sphere with a Blinn-Phong highlight."""
-    return SphereScene(_pose(distance_mm, rotation_deg, offset_mm), "glossy-sphere",
-                       specular=Specular(0.5, 80.0), radius_mm=radius_mm, albedo=0.6)
+                  rotation_deg: Rotation = (0, 0, 0), offset_mm: Offset = (0, 0, 0),
+                  ks: float = 0.4, roughness: float = 0.2) -> PosedScene:
+    """A glazed sphere: albedo 0.6 and a GGX highlight (dielectric, F0 = 0.04)."""
+    return _gloss(SphereScene(_pose(distance_mm, rotation_deg, offset_mm), "glossy-sphere",
+                              radius_mm=radius_mm, albedo=0.6), ks, roughness)
 
 
 def _v_fold(name: str, fold: str, valley: bool, distance_mm: float, fold_deg: float,
@@ -126,13 +137,14 @@ def _label_image() -> np.ndarray:
 
 
 def labelled_can(distance_mm: float = DEFAULT_WORKING_DISTANCE_MM, radius_mm: float = 35.0,
-                 rotation_deg: Rotation = (0, 0, 0),
-                 offset_mm: Offset = (0, 0, 0)) -> PosedScene:
-    """An upright cylinder (a can, 100 mm tall) with a printed colour label around its front;
-    its axis passes through `distance_mm` on the optical axis."""
+                 rotation_deg: Rotation = (0, 0, 0), offset_mm: Offset = (0, 0, 0),
+                 ks: float = 0.0, roughness: float = DEFAULT_ROUGHNESS) -> PosedScene:
+    """An upright cylinder (a can, 100 mm tall) with a printed colour label around its front
+    (varnished if `ks` > 0); its axis passes through `distance_mm` on the optical axis."""
     label = Texture(_label_image(), (-1.3, 1.3), (-32.0, 32.0), (0.6, 0.6, 0.62))
-    return CylinderScene(_pose(distance_mm, rotation_deg, offset_mm), "can", channels=3,
-                         radius_mm=radius_mm, height_mm=100.0, label=label)
+    return _gloss(CylinderScene(_pose(distance_mm, rotation_deg, offset_mm), "can",
+                                channels=3, radius_mm=radius_mm, height_mm=100.0,
+                                label=label), ks, roughness)
 
 
 def _smooth_step(x: np.ndarray) -> np.ndarray:
@@ -157,16 +169,17 @@ def _engraving(cell_mm: float, half: tuple[float, float], depth_mm: float) -> np
 
 def relief_plate(distance_mm: float = DEFAULT_WORKING_DISTANCE_MM, depth_mm: float = 0.6,
                  cell_mm: float = 0.1, rotation_deg: Rotation = (0, 0, 0),
-                 offset_mm: Offset = (0, 0, 0)) -> PosedScene:
+                 offset_mm: Offset = (0, 0, 0), ks: float = 0.0,
+                 roughness: float = DEFAULT_ROUGHNESS) -> PosedScene:
     """A flat 120 x 80 mm plate with an engraving (lettering, a ring, a line) `depth_mm`
-    deep (under 1 mm, like the prototype's third test)."""
+    deep (under 1 mm, like the prototype's third test); glossy (a coin) if `ks` > 0."""
     half = (60.0, 40.0)
     grid = GridField(_engraving(cell_mm, half, depth_mm), *half)
     surface = grid.surface(lambda x, y: np.full(len(x), 0.7))
     scene = HeightFieldScene(_pose(distance_mm, rotation_deg, offset_mm), "relief",
                              surface=surface)
     scene.truth = {"engraving_depth_mm": depth_mm}
-    return scene
+    return _gloss(scene, ks, roughness)
 
 
 def _blocks(cell_mm: float, half: tuple[float, float]) -> np.ndarray:
@@ -182,9 +195,10 @@ def _blocks(cell_mm: float, half: tuple[float, float]) -> np.ndarray:
 
 
 def heightfield_blocks(distance_mm: float = DEFAULT_WORKING_DISTANCE_MM, cell_mm: float = 0.2,
-                       rotation_deg: Rotation = (0, 0, 0),
-                       offset_mm: Offset = (0, 0, 0)) -> PosedScene:
-    """A 120 x 80 mm plate with a 22 mm tower, a 12 mm wall and bumps: long cast shadows."""
+                       rotation_deg: Rotation = (0, 0, 0), offset_mm: Offset = (0, 0, 0),
+                       ks: float = 0.0, roughness: float = DEFAULT_ROUGHNESS) -> PosedScene:
+    """A 120 x 80 mm plate with a 22 mm tower, a 12 mm wall and bumps: long cast shadows
+    (glossy if `ks` > 0)."""
     half = (60.0, 40.0)
     grid = GridField(_blocks(cell_mm, half), *half)
 
@@ -193,12 +207,12 @@ def heightfield_blocks(distance_mm: float = DEFAULT_WORKING_DISTANCE_MM, cell_mm
 
     scene = HeightFieldScene(_pose(distance_mm, rotation_deg, offset_mm), "blocks",
                              surface=grid.surface(albedo))
-    return scene
+    return _gloss(scene, ks, roughness)
 
 
 SCENES: dict[str, tuple[Callable[..., PosedScene], str]] = {
     "sphere": (sphere, "matte sphere, r = 40 mm"),
-    "glossy-sphere": (glossy_sphere, "sphere with a Blinn-Phong highlight"),
+    "glossy-sphere": (glossy_sphere, "glazed sphere: GGX highlight, roughness 0.2, k_s 0.4"),
     "paper-v": (paper_v, "folded paper V, vertical fold, opening toward the camera"),
     "paper-v-horizontal": (paper_v_horizontal, "folded paper V, horizontal fold"),
     "paper-ridge": (paper_ridge, "folded paper, vertical ridge toward the camera"),

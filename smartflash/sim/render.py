@@ -5,11 +5,14 @@ point light of luminous intensity I * gain * cos^mu(angle off its axis) candela 
 metres produces the illuminance E = I * gain * cos^mu / r^2 lux on a surface patch facing it
 (inverse-square law) and E * cos(theta) on a patch whose normal makes the angle theta with the
 direction to the light (Lambert's cosine law); a Lambertian surface of albedo rho then has the
-luminance rho * E * cos(theta) / pi cd/m^2, and a Blinn-Phong lobe adds
-ks * (n.h)^s * E * cos(theta) / pi. A light blocked by the geometry (a cast shadow, tested by
+luminance rho * E * cos(theta) / pi cd/m^2, and a glossy surface adds its microfacet lobe
+f_s E cos(theta) (GGX, Smith, Schlick: sim/brdf.py). A light blocked by the geometry (a cast shadow, tested by
 marching from the surface point toward the light) contributes nothing. The room light, an
 illuminance of `room_lux` reaching every surface alike, adds rho * room_lux / pi everywhere on
 the object, in every frame. The camera (camera_model.Sensor) turns luminance into a signal.
+A rig with a cross-polarised kit (sim/brdf.py `Polariser`) passes transmission^2 of the
+diffuse light, the depolarised fraction of that of the specular light, and transmission of
+the room light.
 
 Light contributions add linearly, so the image of any LED drive pattern is the weighted sum of
 one image per LED: the renderer keeps those per-LED images for sizes up to a few megapixels and
@@ -130,16 +133,23 @@ class ShadingPoints:
         irradiance = e * cos / np.pi        # the 1/pi of a Lambertian surface's luminance
         spec = None
         if self.view is not None and self.scene.specular is not None:
-            half = ldir + self.view
-            half /= np.linalg.norm(half, axis=1, keepdims=True)
-            lobe = np.power(np.clip(np.einsum("ij,ij->i", n, half), 0.0, None),
-                            self.scene.specular.shininess)
-            spec = self.scene.specular.ks * lobe * irradiance
+            lit_e = e * (cos > 0)
+            channels = 3 if self.albedo.ndim == 2 else 1
+            factor = self.scene.specular.factor(n, np.ascontiguousarray(ldir), self.view,
+                                                channels)
+            lit_e /= np.pi                  # factor is pi f_s (n.l): luminance f_s E (n.l)
+            spec = factor * (lit_e if factor.ndim == 1 else lit_e[:, None])
             if self.glossy is not None:
-                spec = spec * self.glossy
+                spec = spec * (self.glossy if spec.ndim == 1 else self.glossy[:, None])
+        kit = rig.polariser
+        if kit is not None:
+            irradiance = irradiance * kit.diffuse
+            spec = None if spec is None else spec * kit.specular
         if self.albedo.ndim == 2:
             value = self.albedo * irradiance[:, None]
-            return value if spec is None else value + spec[:, None]
+            if spec is None:
+                return value
+            return value + (spec if spec.ndim == 2 else spec[:, None])
         value = self.albedo * irradiance
         return value if spec is None else value + spec
 
@@ -181,8 +191,11 @@ class Renderer:
         return self._basis[led]
 
     def _room(self, albedo: np.ndarray) -> np.ndarray:
-        """Luminance of the room light alone: rho * room_lux / pi (float32)."""
-        return (albedo * (self.room_lux / np.pi)).astype(np.float32)
+        """Luminance of the room light alone: rho * room_lux / pi (float32), through the lens
+        film only if there is a cross-polarised kit."""
+        kit = self.rig.polariser
+        lux = self.room_lux * (kit.transmission if kit is not None else 1.0)
+        return (albedo * (lux / np.pi)).astype(np.float32)
 
     def _check(self, weights: Sequence[float]) -> np.ndarray:
         w = np.asarray(weights, dtype=float)

@@ -18,6 +18,8 @@ from typing import Protocol
 
 import numpy as np
 
+from smartflash.sim.brdf import Specular
+
 SHADOW_EPS_MM = 1e-3
 # Object frame -> camera frame at the default pose: Y up becomes -y, Z toward the camera -z.
 _FACING_CAMERA = np.diag([1.0, -1.0, -1.0])
@@ -75,14 +77,6 @@ class Hit:
         return self.mask if self.foreground is None else self.mask & self.foreground
 
 
-@dataclass(frozen=True)
-class Specular:
-    """Blinn-Phong lobe (Blinn 1977): ks * (n.h)^shininess, added to the Lambertian term."""
-
-    ks: float = 0.3
-    shininess: float = 60.0
-
-
 ShadowTester = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -91,7 +85,7 @@ class Scene(Protocol):
 
     name: str
     channels: int                 # 1 (grey albedo) or 3 (RGB albedo)
-    specular: Specular | None
+    specular: Specular | None     # a GGX lobe (sim/brdf.py) or matte
 
     @property
     def centre_mm(self) -> np.ndarray: ...

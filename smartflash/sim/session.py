@@ -61,7 +61,7 @@ def render_session(out_dir: str | os.PathLike[str],
                    backdrop: float | None = None) -> Path:
     """Render `scene` (a name of `smartflash.sim.library.SCENES` or a scene object) lit by
     each LED in turn and write the folder described in the module docstring; returns it.
-    `specular` adds a Blinn-Phong lobe to the scene's surface; `backdrop` (an albedo) puts a
+    `specular` adds a GGX lobe (sim/brdf.py) to the scene's surface; `backdrop` (an albedo) puts a
     matte wall behind the object to catch its shadows; `distortion` (k1, k2) bends the
     default camera's lens. The camera exposes at `exposure` (default: the shipped config's)
     with `room_lux` of room light in every frame, the ambient one included."""
@@ -103,8 +103,7 @@ def render_session(out_dir: str | os.PathLike[str],
     scene_record = {"name": obj.name, "object_to_camera": obj.pose.to_json(),
                     "centre_mm": obj.centre_mm.tolist(), **obj.truth}
     if obj.specular is not None:
-        scene_record["specular"] = {"model": "blinn-phong", "ks": obj.specular.ks,
-                                    "shininess": obj.specular.shininess}
+        scene_record["specular"] = obj.specular.to_json()
     rig.save(out / "rig.json", camera, scene=scene_record, image_size=list(camera.size),
              light_model=light_model, room_lux=room_lux, image_format=image_format,
              exposure={"aperture": exposure.aperture, "iso": exposure.iso,

@@ -22,6 +22,7 @@ import numpy as np
 
 from smartflash.core.config import default_config_text
 from smartflash.core.rigfile import Led, Rig, save_rig
+from smartflash.sim.brdf import Polariser
 from smartflash.sim.camera_model import CameraModel
 
 DEFAULT_RADIUS_MM = 45.0
@@ -42,6 +43,7 @@ class SimRig:
     mu: float = 1.0
     intensity_cd: float = DEFAULT_INTENSITY_CD
     extra: dict[str, Any] = field(default_factory=dict)
+    polariser: Polariser | None = None   # cross-polarised kit (film on LEDs and lens)
 
     def __post_init__(self) -> None:
         n = len(self.positions_mm)
@@ -60,7 +62,7 @@ class SimRig:
              working_distance_mm: float = DEFAULT_WORKING_DISTANCE_MM,
              gain_spread: float = 0.1, mu: float = 1.0,
              intensity_cd: float = DEFAULT_INTENSITY_CD,
-             seed: int = 0) -> SimRig:
+             seed: int = 0, polariser: Polariser | None = None) -> SimRig:
         """A ring of `count` LEDs; gains drawn uniformly in 1 +- `gain_spread` from `seed`."""
         if count < 1 or radius_mm < 0:
             raise ValueError(f"need count >= 1 and radius >= 0, got {count}, {radius_mm}")
@@ -72,7 +74,21 @@ class SimRig:
         axes /= np.linalg.norm(axes, axis=1, keepdims=True)
         rng = np.random.default_rng(seed)
         gains = 1.0 + gain_spread * rng.uniform(-1.0, 1.0, count)
-        return cls(pos, axes, gains, float(mu), float(intensity_cd))
+        return cls(pos, axes, gains, float(mu), float(intensity_cd),
+                   polariser=polariser)
+
+    @classmethod
+    def off_axis(cls, angle_deg: float, count: int = 8,
+                 working_distance_mm: float = DEFAULT_WORKING_DISTANCE_MM,
+                 offset_mm: float = 0.0, **kwargs: Any) -> SimRig:
+        """A ring whose LEDs are `angle_deg` off the optical axis seen from the working
+        distance (the lens ring: about 10 deg; test geometries and desktop domes: 16, 30 deg
+        are radii 86 and 173 mm in the camera's plane). Other arguments as `ring`."""
+        if not 0.0 < angle_deg < 80.0:
+            raise ValueError(f"off-axis angle must be within (0, 80) deg, got {angle_deg}")
+        radius = (working_distance_mm - offset_mm) * np.tan(np.radians(angle_deg))
+        return cls.ring(count=count, radius_mm=float(radius), offset_mm=offset_mm,
+                        working_distance_mm=working_distance_mm, **kwargs)
 
     @classmethod
     def from_config(cls, rig_config: Any, count: int = 8, **kwargs: Any) -> SimRig:
@@ -97,7 +113,10 @@ class SimRig:
         keys (e.g. a board or mirror pose)."""
         leds = [Led(position_mm=p.copy(), gain=float(g), axis=a.copy(), mu=self.mu)
                 for p, a, g in zip(self.positions_mm, self.axes, self.gains, strict=True)]
-        meta = {"simulated": {"intensity_cd": self.intensity_cd, **self.extra}, **extra}
+        simulated = {"intensity_cd": self.intensity_cd, **self.extra}
+        if self.polariser is not None:
+            simulated["cross_polarised"] = self.polariser.to_json()
+        meta = {"simulated": simulated, **extra}
         return Rig(K=camera.K, dist=camera.dist, leds=leds, extra=meta)
 
     def save(self, path: str | Path, camera: CameraModel, **extra: Any) -> Path:
