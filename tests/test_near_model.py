@@ -11,12 +11,11 @@ from smartflash.pipeline.photometry.integrate import integrate
 from smartflash.pipeline.photometry.near import (
     Camera,
     LedModel,
-    _solve3,
     light_vectors,
     near_fit,
     perspective_gradients,
 )
-from smartflash.pipeline.photometry.solve import RobustOptions
+from smartflash.pipeline.photometry.robust import RobustOptions, solve3
 
 
 def _leds(mu=0.0):
@@ -44,7 +43,7 @@ def test_batched_3x3_solve_matches_numpy():
     a = m @ m.transpose(0, 2, 1) + 0.1 * np.eye(3)
     b = rng.normal(size=(20, 3))
     packed = np.stack([a[:, 0, 0], a[:, 1, 1], a[:, 2, 2], a[:, 0, 1], a[:, 0, 2], a[:, 1, 2]])
-    g, ok = _solve3(packed, b.T)
+    g, ok = solve3(packed, b.T)
     assert ok.all()
     assert np.allclose(g.T, np.linalg.solve(a, b[..., None])[..., 0], atol=1e-8)
 

@@ -10,7 +10,8 @@ from test_photometry_scenes import angular_error_deg, render, ring_lights, spher
 
 from smartflash.core.errors import Cancelled
 from smartflash.pipeline.photometry.api import solve_folder
-from smartflash.pipeline.photometry.solve import PatternSolver, RobustOptions, robust_trim
+from smartflash.pipeline.photometry.robust import RobustOptions
+from smartflash.pipeline.photometry.solve import PatternSolver, fit_samples
 
 SIZE = 160
 
@@ -71,19 +72,27 @@ def test_robust_halves_ls_error_with_highlights_and_cast_shadows(tmp_path):
     assert np.load(res_rb.files["inliers"])[valid].min() >= 3
 
 
-def test_robust_trim_drops_exactly_the_outlier():
+@pytest.mark.parametrize("lobe", [[3], [2, 3, 4], [1, 2, 3]])
+def test_robust_drops_a_broad_highlight_and_a_cast_shadow(lobe):
+    """Up to three of eight samples raised at once (a broad lobe), and a fourth in shadow."""
     lights = ring_lights(8, 45.0)
     n = np.array([0.2, -0.1, 1.0])
     n /= np.linalg.norm(n)
     clean = 0.6 * lights @ n
     corrupted = clean.copy()
-    corrupted[3] += 0.4
-    samples = np.stack([clean, corrupted], axis=1).astype(np.float32)
-    codes = np.full(2, 255, np.uint8)
-    g, rss, kept = robust_trim(samples, codes, PatternSolver(lights), RobustOptions())
-    assert kept.tolist() == [255, 255 & ~(1 << 3)]
-    assert np.allclose(g[:, 1], 0.6 * n, atol=1e-5)
-    assert np.all(rss < 1e-6)  # float32 normal-equation residual of an exact fit
+    corrupted[lobe] += np.linspace(0.4, 0.15, len(lobe))
+    shadowed = corrupted.copy()
+    shadowed[6] = 0.03 * clean[6]
+    samples = np.stack([clean, corrupted, shadowed], axis=1)
+    lum = np.round(samples * 65535).astype(np.uint16)
+    codes = np.full(3, 255, np.uint8)
+    g, rss, kept, _ = fit_samples(lum, codes, "robust", PatternSolver(lights),
+                                  RobustOptions(), 0.05)
+    dropped = sum(1 << k for k in lobe)
+    assert kept.tolist() == [255, 255 & ~dropped, 255 & ~dropped & ~(1 << 6)]
+    assert np.allclose(g, 0.6 * n[:, None], atol=2e-4)
+    g_ls, *_ = fit_samples(lum, codes, "ls", PatternSolver(lights), RobustOptions(), 0.05)
+    assert np.degrees(np.arccos(g_ls[:, 2] @ n / np.linalg.norm(g_ls[:, 2]))) > 2.0
 
 
 def test_pattern_solver_matches_per_pixel_lstsq():

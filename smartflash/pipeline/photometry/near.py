@@ -10,8 +10,8 @@ toward the LED at P_k and r_k = |P_k - X|. Writing s_k = gain_k (axis_k . -l_k)^
 (d0 / r_k)^2 l_k (d0 = working distance, so the numbers stay near 1) makes the model linear in
 g = rho n: I_k = s_k . g, a least-squares problem per pixel with its own 3 x 3 normal
 equations; samples flagged saturated, too dark or attached-shadowed are left out, and
-`robust` drops outliers by leave-one-out as the distant solver does (rank-one downdates of
-the normal equations).
+`robust` refits the pixels the plain fit does not explain with the sign-aware reweighted fit
+of robust.py (the distant solver's too), under each pixel's own light vectors.
 
 The depth X = z m (m = K^-1 [u, v, 1]) enters only through s_k, which varies slowly with z.
 So the depth is found on a reduced copy of the images (about 0.06 MP): with the geometric-mean
@@ -42,9 +42,15 @@ from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.integrate import integrate
 from smartflash.pipeline.photometry.load import FULL_SCALE
 from smartflash.pipeline.photometry.parallel import run_parallel
-from smartflash.pipeline.photometry.solve import (
+from smartflash.pipeline.photometry.robust import (
     DEFAULT_ROBUST,
+    PAIRS,
     RobustOptions,
+    inconsistent,
+    refit,
+    solve3,
+)
+from smartflash.pipeline.photometry.solve import (
     Solution,
     _valid_mask,
     each_masked_band,
@@ -163,102 +169,67 @@ def light_vectors(points: np.ndarray, leds: LedModel, d0: float) -> np.ndarray:
     return s
 
 
-def _solve3(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Batched symmetric 3 x 3 solve; a = (6, M) [xx, yy, zz, xy, xz, yz], b = (3, M).
-    Returns g (3, M) and a mask of well-conditioned pixels."""
-    xx, yy, zz, xy, xz, yz = a
-    c0 = yy * zz - yz * yz
-    c1 = xz * yz - xy * zz
-    c2 = xy * yz - xz * yy
-    det = xx * c0 + xy * c1 + xz * c2
-    scale = (xx + yy + zz) ** 3
-    ok = np.abs(det) > 1e-6 * np.maximum(scale, 1e-30)
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    c3 = xx * zz - xz * xz
-    c4 = xy * xz - xx * yz
-    c5 = xx * yy - xy * xy
-    g = np.stack([c0 * b[0] + c1 * b[1] + c2 * b[2],
-                  c1 * b[0] + c3 * b[1] + c4 * b[2],
-                  c2 * b[0] + c4 * b[1] + c5 * b[2]]) * inv
-    return g, ok
-
-
-_PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
-
-
 def _normal_equations(s: np.ndarray, intensities: np.ndarray, weights: np.ndarray | None):
     """A (6, M) packed, b (3, M) and sum of weighted squares (M,) of the per-pixel system;
     `weights` None means every sample counts."""
     ws = s if weights is None else s * weights[:, None, :]
     wi = intensities if weights is None else intensities * weights
     # einsum sums the products without the (N, M) temporaries: half the time.
-    a = np.stack([np.einsum("km,km->m", ws[:, i], s[:, j]) for i, j in _PAIRS])
+    a = np.stack([np.einsum("km,km->m", ws[:, i], s[:, j]) for i, j in PAIRS])
     b = np.stack([np.einsum("km,km->m", ws[:, i], intensities) for i in range(3)])
     sq = np.einsum("km,km->m", wi, intensities)
     return a, b, sq
 
 
 def _fit(a, b, sq, count, min_samples: int = 3):
-    g, ok = _solve3(a, b)
+    g, ok = solve3(a, b)
     ok &= count >= min_samples
     g *= ok
     rss = np.maximum(sq - np.einsum("im,im->m", g, b), 0.0) * ok
     return g, rss
 
 
-def _outer6(v: np.ndarray) -> np.ndarray:
-    """(6, M) [xx, yy, zz, xy, xz, yz] of vectors v (3, M)."""
-    return np.stack([v[0] * v[0], v[1] * v[1], v[2] * v[2], v[0] * v[1], v[0] * v[2],
-                     v[1] * v[2]])
+class NearDesign:
+    """Per-pixel light vectors s (N, 3, M) as a robust.py design."""
+
+    def __init__(self, s: np.ndarray) -> None:
+        self.s = s
+
+    def predict(self, g: np.ndarray, which: np.ndarray | slice) -> np.ndarray:
+        s = self.s[:, :, which]
+        return np.einsum("kjm,jm->km", s, g)
+
+    def fit(self, intensities: np.ndarray, weights: np.ndarray, which: np.ndarray | slice
+            ) -> np.ndarray:
+        a, b, sq = _normal_equations(self.s[:, :, which], intensities, weights)
+        g, _ = _fit(a, b, sq, weights.sum(axis=0))
+        return g
 
 
 def near_fit(intensities: np.ndarray, codes: np.ndarray, s: np.ndarray, method: str,
              robust: RobustOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-pixel least squares under per-pixel lights s (N, 3, M); returns g, rss, codes."""
+    """Per-pixel least squares under per-pixel lights s (N, 3, M), refitted robustly
+    (robust.py) where `method` is "robust"; returns g, rss, codes."""
     n = intensities.shape[0]
     full = codes.dtype.type((1 << n) - 1)
     everything = bool(np.all(codes == full))
-    weights = _valid_mask(codes, n).astype(np.float32)
+    valid = _valid_mask(codes, n)
+    weights = valid.astype(np.float32)
     a, b, sq = _normal_equations(s, intensities, None if everything else weights)
     g, rss = _fit(a, b, sq, popcount(codes))
     if method != "robust":
         return g, rss, codes
-    keep_at_least = max(4, robust.min_inliers)
-    active = np.arange(codes.size)
-    ia, sa, ga, wa = intensities, s, g, weights
-    for _ in range(max(0, n - keep_at_least)):
-        resid = ia - sa[:, 0] * ga[0]
-        resid -= sa[:, 1] * ga[1]
-        resid -= sa[:, 2] * ga[2]
-        np.abs(resid, out=resid)
-        resid *= wa
-        limit = robust.abs_tol + robust.rel_tol * np.sqrt(ga[0] ** 2 + ga[1] ** 2 + ga[2] ** 2)
-        bad = (resid.max(axis=0) > limit) & (wa.sum(axis=0) > keep_at_least)
-        if not bad.any():
-            break
-        active = active[bad]
-        ia, sa, wa = ia[:, bad], sa[:, :, bad], wa[:, bad]
-        aa, ba, sqa = a[:, active], b[:, active], sq[active]
-        count = wa.sum(axis=0) - 1
-        best_rss = np.full(active.size, np.inf, np.float32)
-        best_g = np.zeros((3, active.size), np.float32)
-        drop = np.zeros(active.size, np.intp)
-        for k in range(n):
-            # Leave sample k out by a rank-one downdate of the normal equations.
-            sk = sa[k]
-            gk, rk = _fit(aa - _outer6(sk), ba - sk * ia[k], sqa - ia[k] ** 2, count)
-            better = (wa[k] > 0) & (rk < best_rss)
-            best_rss = np.where(better, rk, best_rss)
-            best_g = np.where(better, gk, best_g)
-            drop = np.where(better, k, drop)
-        weights[drop, active] = 0.0
-        sk = s[drop, :, active].T
-        a[:, active] -= _outer6(sk)
-        b[:, active] -= sk * intensities[drop, active]
-        sq[active] -= intensities[drop, active] ** 2
-        g[:, active], rss[active] = best_g, best_rss
-        ia, sa, ga, wa = intensities[:, active], s[:, :, active], best_g, weights[:, active]
-    codes = pack_codes(weights > 0, codes.dtype.type)
+    design = NearDesign(s)
+    bad = np.flatnonzero(inconsistent(intensities, valid, g, design, robust))
+    if bad.size:
+        sub = intensities[:, bad]
+        g_bad, inliers = refit(sub, valid[:, bad], g[:, bad], design, robust, bad)
+        e = sub - design.predict(g_bad, bad)
+        e *= inliers
+        g[:, bad] = g_bad
+        rss[bad] = np.einsum("km,km->m", e, e)
+        codes = codes.copy()
+        codes[bad] = pack_codes(inliers, codes.dtype.type)
     return g, rss, codes
 
 

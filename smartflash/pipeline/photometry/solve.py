@@ -8,12 +8,8 @@ and keeping it bends the normal away from that light. Pixels are grouped by thei
 valid samples (a bit pattern), and each group is solved with one precomputed pseudo-inverse,
 so the whole solve is a few matrix products per tile.
 
-`robust` starts from that fit; while a pixel's largest absolute residual exceeds
-`abs_tol + rel_tol x albedo` and it has more than `min_inliers` samples, it refits with each
-sample left out in turn and drops the one whose removal leaves the smallest residual
-(leave-one-out trimming). A specular highlight lies far above the Lambertian prediction and a
-cast shadow far below it, so both are dropped; pixels whose fit is already consistent are
-never touched again.
+`robust` starts from that fit and refits the pixels it does not explain within the noise
+(a highlight, a cast shadow) with the sign-aware reweighted fit of robust.py.
 """
 
 from __future__ import annotations
@@ -29,20 +25,17 @@ from threadpoolctl import threadpool_limits
 from smartflash.core.errors import Cancelled
 from smartflash.pipeline.photometry.load import FULL_SCALE
 from smartflash.pipeline.photometry.parallel import run_parallel
+from smartflash.pipeline.photometry.robust import (
+    DEFAULT_ROBUST,
+    DistantDesign,
+    RobustOptions,
+    inconsistent,
+    refit,
+)
 from smartflash.pipeline.photometry.stack import Stack
 
 METHODS = ("ls", "robust")
 MAX_SUBSET_CONDITION = 1e4
-
-
-@dataclass(frozen=True)
-class RobustOptions:
-    """Trimming threshold (linear intensity) and the fewest samples a pixel keeps (at least 4:
-    with 3 left every fit is exact and an outlier can no longer be told apart)."""
-
-    abs_tol: float = 0.01
-    rel_tol: float = 0.05
-    min_inliers: int = 4
 
 
 @dataclass
@@ -94,9 +87,6 @@ def apply(matrix: np.ndarray, samples: np.ndarray) -> np.ndarray:
     return np.matmul(matrix, samples)
 
 
-DEFAULT_ROBUST = RobustOptions()
-
-
 def popcount(codes: np.ndarray) -> np.ndarray:
     """Number of set bits of each element of an unsigned integer array."""
     return np.bitwise_count(codes).astype(np.uint8)
@@ -111,6 +101,7 @@ class PatternSolver:
     def __init__(self, lights: np.ndarray, min_samples: int = 3) -> None:
         self.lights = np.asarray(lights, dtype=np.float32)
         self.n = self.lights.shape[0]
+        self.design = DistantDesign(self.lights)  # for the robust refit
         self.min_samples = max(3, min_samples)
         self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
         self._lock = threading.Lock()
@@ -187,49 +178,6 @@ def _valid_mask(codes: np.ndarray, n: int) -> np.ndarray:
     return ((codes[None, :] >> bits) & 1).astype(bool)
 
 
-def robust_trim(intensities: np.ndarray, codes: np.ndarray, solver: PatternSolver,
-                options: RobustOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Leave-one-out trimming; returns g (3, M), residual sum of squares and the final codes.
-
-    A pixel is inconsistent while its largest absolute residual exceeds the tolerance; for
-    each inconsistent pixel every one of its samples is left out in turn, and the sample whose
-    removal leaves the smallest residual is dropped. That test needs a residual after the drop,
-    so a pixel keeps at least `min_inliers` (>= 4) samples.
-    """
-    codes = codes.copy()
-    g, rss = solver.solve(intensities, codes)
-    lights = solver.lights
-    n = solver.n
-    keep_at_least = max(4, options.min_inliers)
-    active = np.arange(codes.size)
-    one = codes.dtype.type(1)
-    for _ in range(max(0, n - keep_at_least)):
-        ia, ga, ca = intensities[:, active], g[:, active], codes[active]
-        resid = np.abs(ia - apply(lights, ga)) * _valid_mask(ca, n)
-        limit = options.abs_tol + options.rel_tol * np.sqrt(np.einsum("ij,ij->j", ga, ga))
-        bad = (resid.max(axis=0) > limit) & (popcount(ca) > keep_at_least)
-        if not bad.any():
-            break
-        active, ia, ca = active[bad], ia[:, bad], ca[bad]
-        best_rss = np.full(active.size, np.inf, np.float32)
-        best_g = np.zeros((3, active.size), np.float32)
-        best_codes = ca.copy()
-        for k in range(n):
-            has = (ca >> codes.dtype.type(k)) & one == one
-            if not has.any():
-                continue
-            trial = ca[has] & ~(one << codes.dtype.type(k))
-            g_k, rss_k = solver.solve(ia[:, has], trial)
-            better = np.zeros(active.size, bool)
-            better[has] = rss_k < best_rss[has]
-            take = better[has]
-            best_rss[better] = rss_k[take]
-            best_g[:, better] = g_k[:, take]
-            best_codes[better] = trial[take]
-        codes[active], g[:, active], rss[active] = best_codes, best_g, best_rss
-    return g, rss, codes
-
-
 def pack_codes(keep: np.ndarray, dtype: type[np.unsignedinteger]) -> np.ndarray:
     """(N, M) booleans -> (M,) codes with bit k = row k (one shift-or pass per row: several
     times faster than packbits along the short axis and its transposed copy)."""
@@ -272,17 +220,28 @@ def fit_samples(lum: np.ndarray, codes: np.ndarray, method: str, solver: Pattern
     if method == "robust":
         intensities = lum.astype(np.float32)
         intensities *= np.float32(1.0 / FULL_SCALE)
-        g, rss, codes = robust_trim(intensities, codes, solver, robust)
+        g, rss = solver.solve(intensities, codes)
+        valid = _valid_mask(codes, solver.n)
+        bad = np.flatnonzero(inconsistent(intensities, valid, g, solver.design, robust))
+        if bad.size:
+            sub = intensities[:, bad]
+            g_bad, inliers = refit(sub, valid[:, bad], g[:, bad], solver.design, robust, bad)
+            e = sub - apply(solver.lights, g_bad)
+            e *= inliers
+            g[:, bad] = g_bad
+            rss[bad] = np.einsum("km,km->m", e, e)
+            codes = codes.copy()
+            codes[bad] = pack_codes(inliers, codes.dtype.type)
         return g, rss, codes, 1.0
     g, rss = solver.solve(lum.astype(np.float32), codes)
     return g, rss, codes, 1.0 / FULL_SCALE
 
 
 def solver_for(lights: np.ndarray, method: str, robust: RobustOptions) -> PatternSolver:
-    """The pattern solver `method` uses (robust keeps at least robust.min_inliers)."""
+    """The pattern solver `method` starts from (`robust` refits some pixels after it)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
-    return PatternSolver(lights, robust.min_inliers if method == "robust" else 3)
+    return PatternSolver(lights)
 
 
 def grid_albedo(stack: Stack, lights: np.ndarray, method: str = "ls",

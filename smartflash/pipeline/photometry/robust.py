@@ -1,0 +1,190 @@
+"""A robust Lambertian fit for glossy and shadowed pixels: one-sided trimming, a sign-aware
+reweighted polish, then an inlier refit.
+
+Model: I_k = l_k . g + s_k + noise, g = albedo x normal, with the specular part s_k >= 0 (a
+highlight only ever adds light; broad lobes raise several samples at once) and cast shadows
+reading far below l_k . g. Highlights are one-sided outliers: a symmetric robust loss lets the
+fit sit in the middle of the lobe, and the leave-one-out trimming this replaced dropped the
+clean samples on the far side of a tilted fit as readily as the highlight. The error model is
+the sparse non-negative one of Ikehata, Wipf, Matsushita & Aizawa (CVPR 2012, "Robust
+photometric stereo using sparse regression"); the estimator is an M-estimator solved by
+iteratively reweighted least squares (Holland & Welsch 1977; Huber 1981, "Robust
+Statistics"), started from a trimmed fit so that the one-sided loss cannot fall onto three
+samples lying below the others (a plane through three samples fits them exactly):
+
+1. residual e_k = I_k - l_k . g, noise scale sigma = abs_tol + rel_tol x |g| (linear units:
+   about two standard deviations of a raw sensor's shot noise at mid-grey); a sample scores
+   e_k / sigma if above the fit, |e_k| / sigma if it reads under `shadow` x its prediction
+   (a cast shadow), infinity where the prediction is not positive (an attached shadow: the
+   linear model does not hold there), 0 otherwise: a sample below the fit but not dark is
+   what the fit's tilt does to a clean sample, not an outlier;
+2. trimming: while a pixel's top score exceeds `final` and it keeps more than `min_inliers`
+   samples, drop its worst-scoring sample (the n / 16 worst for many lights) and refit;
+3. polish: `polish` reweighted solves with the Cauchy weight 1 / (1 + (e_k / sigma)^2) on
+   samples above the fit and 1 below (noise is symmetric, specular light is not), on the
+   samples the trimming kept: a broad lobe's tails lose their pull;
+4. the kept samples within `final` x sigma of the polished fit are the inliers, and g is
+   their ordinary least-squares fit (unbiased, and what residual.npy and inliers.npy report);
+   with fewer than `min_inliers` of them the pixel keeps its trimmed fit's samples.
+
+Only pixels that fail the consistency test (a sample more than `final` x sigma from the plain
+least-squares fit) are refitted: a matte pixel keeps its least-squares result exactly. Every
+step is a few array operations over all flagged pixels of a band at once (per-pixel 3 x 3
+normal equations solved in closed form), for any number of lights and for per-pixel light
+vectors (the near-light model) alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RobustOptions:
+    """The noise scale sigma = abs_tol + rel_tol x |g| (linear [0, 1] units), the inlier band
+    `final` x sigma, the cast-shadow ratio, the number of reweighted polish solves and the
+    fewest samples a refitted pixel keeps (at least 4: with 3 every fit is exact)."""
+
+    abs_tol: float = 0.003
+    rel_tol: float = 0.01
+    final: float = 2.0
+    shadow: float = 0.5
+    polish: int = 3
+    min_inliers: int = 4
+
+    def __post_init__(self) -> None:
+        if not (self.abs_tol > 0 and self.rel_tol >= 0 and self.final > 0):
+            raise ValueError("robust tolerances must be positive")
+        if not 0.0 <= self.shadow < 1.0:
+            raise ValueError(f"shadow ratio must be within [0, 1), got {self.shadow}")
+        if self.polish < 0 or self.min_inliers < 4:
+            raise ValueError("need polish >= 0 and at least 4 inliers")
+
+
+DEFAULT_ROBUST = RobustOptions()
+
+
+class Design(Protocol):
+    """The lights of a set of pixels: distant (one N x 3 matrix) or per pixel (near)."""
+
+    def predict(self, g: np.ndarray, which: np.ndarray | slice) -> np.ndarray:
+        """(N, m) l_k . g for the pixels `which` and their g (3, m)."""
+        ...
+
+    def fit(self, intensities: np.ndarray, weights: np.ndarray, which: np.ndarray | slice
+            ) -> np.ndarray:
+        """Weighted least-squares g (3, m) of the pixels `which`; zero where degenerate."""
+        ...
+
+
+PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def solve3(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched symmetric 3 x 3 solve by the adjugate; a = (6, M) [xx, yy, zz, xy, xz, yz],
+    b = (3, M). Returns g (3, M) and a mask of well-conditioned pixels."""
+    xx, yy, zz, xy, xz, yz = a
+    c0 = yy * zz - yz * yz
+    c1 = xz * yz - xy * zz
+    c2 = xy * yz - xz * yy
+    det = xx * c0 + xy * c1 + xz * c2
+    scale = (xx + yy + zz) ** 3
+    ok = np.abs(det) > 1e-6 * np.maximum(scale, 1e-30)
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    c3 = xx * zz - xz * xz
+    c4 = xy * xz - xx * yz
+    c5 = xx * yy - xy * xy
+    g = np.stack([c0 * b[0] + c1 * b[1] + c2 * b[2],
+                  c1 * b[0] + c3 * b[1] + c4 * b[2],
+                  c2 * b[0] + c4 * b[1] + c5 * b[2]]) * inv
+    return g, ok
+
+
+class DistantDesign:
+    """Every pixel sees the same unit lights L (N, 3)."""
+
+    def __init__(self, lights: np.ndarray) -> None:
+        self.lights = np.asarray(lights, np.float32)
+        self.outer = np.stack([self.lights[:, i] * self.lights[:, j] for i, j in PAIRS])
+
+    def predict(self, g: np.ndarray, which: np.ndarray | slice) -> np.ndarray:
+        return np.matmul(self.lights, g)
+
+    def fit(self, intensities: np.ndarray, weights: np.ndarray, which: np.ndarray | slice
+            ) -> np.ndarray:
+        a = np.matmul(self.outer, weights)
+        b = np.matmul(self.lights.T, weights * intensities)
+        g, ok = solve3(a, b)
+        g *= ok
+        return g.astype(np.float32, copy=False)
+
+
+def residual_scale(g: np.ndarray, options: RobustOptions) -> np.ndarray:
+    """sigma (m,) of pixels with fits g (3, m)."""
+    rho = np.sqrt(np.einsum("ij,ij->j", g, g))
+    return np.float32(options.abs_tol) + np.float32(options.rel_tol) * rho
+
+
+def inconsistent(intensities: np.ndarray, valid: np.ndarray, g: np.ndarray, design: Design,
+                 options: RobustOptions) -> np.ndarray:
+    """Pixels (m,) with a used sample more than `final` x sigma from their fit g."""
+    e = intensities - design.predict(g, slice(None))
+    np.abs(e, out=e)
+    e *= valid
+    return e.max(axis=0) > np.float32(options.final) * residual_scale(g, options)
+
+
+def _scores(intensities: np.ndarray, p: np.ndarray, keep: np.ndarray, sigma: np.ndarray,
+            shadow: np.float32) -> np.ndarray:
+    """Outlier score of each kept sample (step 1 of the module docstring); 0 if not kept."""
+    e = intensities - p
+    score = np.where(e > 0, e, np.where(intensities < shadow * p, -e, 0.0))
+    score /= sigma
+    score[p <= 0] = np.inf
+    score *= keep
+    return np.nan_to_num(score, nan=0.0, posinf=np.float32(1e30))
+
+
+def refit(intensities: np.ndarray, valid: np.ndarray, g: np.ndarray, design: Design,
+          options: RobustOptions, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The robust fit (module docstring) of the pixels `which`, started from their plain fit
+    g (3, m); intensities and valid (N, m) are theirs. Returns g (3, m) and the inliers
+    (N, m) bool."""
+    n, m = intensities.shape
+    shadow, final = np.float32(options.shadow), np.float32(options.final)
+    keep = valid.astype(np.float32)
+    g = g.copy()
+    per_step = max(1, n // 16)
+    active = np.arange(m)
+    for _ in range(-(-(n - options.min_inliers) // per_step)):
+        sub = which[active]
+        ka, ga = keep[:, active], g[:, active]
+        score = _scores(intensities[:, active], design.predict(ga, sub), ka,
+                        residual_scale(ga, options), shadow)
+        worst = (np.argmax(score, axis=0)[None] if per_step == 1 else
+                 np.argpartition(-score, per_step - 1, axis=0)[:per_step])
+        top = np.take_along_axis(score, worst, axis=0)
+        drop = (top > final) & (ka.sum(axis=0) - np.arange(1, worst.shape[0] + 1)[:, None]
+                                >= options.min_inliers)
+        go = drop[0]
+        if not go.any():
+            break
+        cols = np.broadcast_to(active, worst.shape)
+        keep[worst[drop], cols[drop]] = 0.0
+        active = active[go]
+        g[:, active] = design.fit(intensities[:, active], keep[:, active], which[active])
+    for _ in range(options.polish):
+        e = intensities - design.predict(g, which)
+        ratio = e / residual_scale(g, options)
+        weights = np.where(e > 0, 1.0 / (1.0 + ratio * ratio), 1.0).astype(np.float32)
+        weights *= keep
+        g = design.fit(intensities, weights, which)
+    p = design.predict(g, which)
+    inliers = (np.abs(intensities - p) <= final * residual_scale(g, options)) & (p > 0)
+    inliers &= keep > 0
+    enough = inliers.sum(axis=0) >= options.min_inliers
+    inliers[:, ~enough] = keep[:, ~enough] > 0
+    return design.fit(intensities, inliers.astype(np.float32), which), inliers
