@@ -1,0 +1,96 @@
+"""Glossy objects on the twin (GGX lobes, sim/brdf.py): the robust estimator's accuracy targets.
+
+Renders are small (324 x 216) with distant lights and equal LED gains, so that what is measured
+is the gloss and the sensor noise, not the near-field or an uncalibrated LED gain. The ratio
+targets are checked on noise-free renders (with the sensor's shot noise the least-squares error
+of the matte sphere, 0.6 deg at the 30 deg ring, is already larger than 0.4 x the glossy one);
+the absolute ones with noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from smartflash.pipeline.photometry.api import solve_folder
+from smartflash.sim.brdf import Polariser
+from smartflash.sim.session import render_session
+from smartflash.sim.simrig import DEFAULT_INTENSITY, SimRig
+
+SIZE = (324, 216)
+
+
+def _render(tmp_path_factory, scene: str, angle: float | None, ks: float, roughness: float,
+            noise: bool = True, polariser: Polariser | None = None,
+            image_format: str = "linear"):
+    if angle is None:  # today's lens ring: 45 mm radius, 45 mm in front of the lens
+        rig = SimRig.ring(gain_spread=0.0, seed=1, polariser=polariser,
+                          intensity=DEFAULT_INTENSITY / (polariser.diffuse if polariser else 1))
+    else:
+        rig = SimRig.off_axis(angle, gain_spread=0.0, seed=1)
+    folder = tmp_path_factory.mktemp(f"{scene}-{angle}-{ks}-{roughness}")
+    return render_session(folder, scene, size=SIZE, image_format=image_format, seed=1,
+                          rig=rig, light_model="distant", noise=noise,
+                          scene_kwargs={"ks": ks, "roughness": roughness})
+
+
+def _errors(folder, methods=("ls", "robust")) -> dict[str, float]:
+    gt = np.load(folder / "gt_normal.npy")
+    inside = np.any(gt != 0, axis=2)
+    out = {}
+    for method in methods:
+        result = solve_folder(folder, folder / method, method=method)
+        est = np.load(result.files["normal"])
+        ok = inside & (np.load(result.files["inliers"]) >= 3)
+        assert ok.sum() >= 0.99 * inside.sum()
+        out[method] = float(np.degrees(np.arccos(np.clip(np.sum(est * gt, -1), -1, 1)))[ok]
+                            .mean())
+    return out
+
+
+@pytest.mark.parametrize("angle,ks,roughness", [(30, 0.5, 0.1), (30, 0.5, 0.2), (30, 0.5, 0.3),
+                                                (16, 0.5, 0.2), (16, 0.5, 0.3)])
+def test_robust_error_is_under_0_4_of_ls_on_a_glossy_sphere(tmp_path_factory, angle, ks,
+                                                            roughness):
+    errors = _errors(_render(tmp_path_factory, "sphere", angle, ks, roughness, noise=False))
+    assert errors["ls"] > 0.2, errors                     # the gloss matters
+    assert errors["robust"] <= 0.4 * errors["ls"], errors
+
+
+@pytest.mark.parametrize("ks,roughness", [(0.2, 0.3), (0.5, 0.3), (0.5, 0.2)])
+def test_robust_is_under_3_degrees_at_the_30_degree_ring_with_noise(tmp_path_factory, ks,
+                                                                    roughness):
+    errors = _errors(_render(tmp_path_factory, "sphere", 30, ks, roughness))
+    assert errors["robust"] <= 3.0 and errors["robust"] < errors["ls"], errors
+
+
+@pytest.mark.parametrize("angle", [16, 30])
+def test_glossy_relief_plate_more_than_halves_the_error(tmp_path_factory, angle):
+    """A flat plate sees every LED's lobe over most of its area (2-8 samples raised at once):
+    the 0.4 target of the sphere is missed here (0.32 at 16 deg, 0.45 at 30 deg measured)."""
+    errors = _errors(_render(tmp_path_factory, "relief", angle, 0.5, 0.2, noise=False))
+    assert errors["ls"] > 0.5 and errors["robust"] <= 0.5 * errors["ls"], errors
+
+
+@pytest.fixture(scope="module")
+def crossed_matte(tmp_path_factory):
+    kit = Polariser(0.02)
+    return _errors(_render(tmp_path_factory, "sphere", None, 0.0, 0.3, polariser=kit))
+
+
+@pytest.mark.parametrize("roughness", [0.2, 0.3, 0.5])
+def test_cross_polarised_lens_ring_is_within_a_degree_of_matte(tmp_path_factory,
+                                                               crossed_matte, roughness):
+    """Today's ring (10 deg off axis): its highlights overlap and no estimator separates
+    them; crossed polarisers (2 % depolarised, exposure raised by 1 / 0.42^2) remove them."""
+    glossy = _errors(_render(tmp_path_factory, "sphere", None, 0.5, roughness,
+                             polariser=Polariser(0.02)))
+    assert glossy["robust"] <= crossed_matte["robust"] + 1.0, (glossy, crossed_matte)
+
+
+@pytest.mark.parametrize("image_format", ["linear", "jpeg"])
+def test_robust_equals_ls_on_matte_scenes(tmp_path_factory, image_format):
+    for scene, angle in (("sphere", None), ("sphere", 30), ("can", 16)):
+        errors = _errors(_render(tmp_path_factory, scene, angle, 0.0, 0.3,
+                                 image_format=image_format))
+        assert abs(errors["robust"] - errors["ls"]) <= 0.1, (scene, angle, errors)
