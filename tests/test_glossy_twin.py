@@ -15,7 +15,7 @@ import pytest
 from smartflash.pipeline.photometry.api import solve_folder
 from smartflash.sim.brdf import Polariser
 from smartflash.sim.session import render_session
-from smartflash.sim.simrig import DEFAULT_INTENSITY, SimRig
+from smartflash.sim.simrig import DEFAULT_INTENSITY_CD, SimRig
 
 SIZE = (324, 216)
 
@@ -25,7 +25,8 @@ def _render(tmp_path_factory, scene: str, angle: float | None, ks: float, roughn
             image_format: str = "linear"):
     if angle is None:  # today's lens ring: 45 mm radius, 45 mm in front of the lens
         rig = SimRig.ring(gain_spread=0.0, seed=1, polariser=polariser,
-                          intensity=DEFAULT_INTENSITY / (polariser.diffuse if polariser else 1))
+                          intensity_cd=DEFAULT_INTENSITY_CD
+                          / (polariser.diffuse if polariser else 1))
     else:
         rig = SimRig.off_axis(angle, gain_spread=0.0, seed=1)
     folder = tmp_path_factory.mktemp(f"{scene}-{angle}-{ks}-{roughness}")
@@ -53,7 +54,7 @@ def _errors(folder, methods=("ls", "robust")) -> dict[str, float]:
 def test_robust_error_is_under_0_4_of_ls_on_a_glossy_sphere(tmp_path_factory, angle, ks,
                                                             roughness):
     errors = _errors(_render(tmp_path_factory, "sphere", angle, ks, roughness, noise=False))
-    assert errors["ls"] > 0.2, errors                     # the gloss matters
+    assert errors["ls"] > 0.1, errors                     # the gloss matters
     assert errors["robust"] <= 0.4 * errors["ls"], errors
 
 

@@ -1,17 +1,17 @@
 """Forward radiometric model of the rig: what each pixel sees when given LEDs are on.
 
-Written from first principles, independently of any solver, in photometric units. A near
-point light of luminous intensity I * gain * cos^mu(angle off its axis) candela at distance r
-metres produces the illuminance E = I * gain * cos^mu / r^2 lux on a surface patch facing it
-(inverse-square law) and E * cos(theta) on a patch whose normal makes the angle theta with the
-direction to the light (Lambert's cosine law); a Lambertian surface of albedo rho then has the
-luminance rho * E * cos(theta) / pi cd/m^2, and a glossy surface adds its microfacet lobe
-f_s E cos(theta) (GGX, Smith, Schlick: sim/brdf.py). A light blocked by the geometry (a cast shadow, tested by
-marching from the surface point toward the light) contributes nothing. The room light, an
-illuminance of `room_lux` reaching every surface alike, adds rho * room_lux / pi everywhere on
-the object, in every frame. The camera (camera_model.Sensor) turns luminance into a signal.
-A rig with a cross-polarised kit (sim/brdf.py `Polariser`) passes transmission^2 of the
-diffuse light, the depolarised fraction of that of the specular light, and transmission of
+Written from first principles, independently of any solver, in photometric units. A near point
+light of luminous intensity I * gain * cos^mu(angle off its axis) candela at distance r metres
+produces the illuminance E = I * gain * cos^mu / r^2 lux on a surface patch facing it (inverse-
+square law) and E * cos(theta) on a patch whose normal makes the angle theta with the direction
+to the light (Lambert's cosine law); a Lambertian surface of albedo rho then has the luminance
+rho * E * cos(theta) / pi cd/m^2, and a glossy surface adds its microfacet lobe f_s E
+cos(theta) (GGX, Smith, Schlick: sim/brdf.py). A light blocked by the geometry (a cast shadow,
+tested by marching from the surface point toward the light) contributes nothing. The room
+light, an illuminance of `room_lux` reaching every surface alike, adds rho * room_lux / pi
+everywhere on the object, in every frame. The camera (camera_model.Sensor) turns luminance into
+a signal. A rig with a cross-polarised kit (sim/brdf.py `Polariser`) passes transmission^2 of
+the diffuse light, the depolarised fraction of that of the specular light, and transmission of
 the room light.
 
 Light contributions add linearly, so the image of any LED drive pattern is the weighted sum of
