@@ -14,9 +14,14 @@ import pytest
 from smartflash.cli import main
 from smartflash.core.rigfile import load_rig
 from smartflash.pipeline.calibration.board import BoardSpec
-from smartflash.pipeline.calibration.errors import CalibrationError
-from smartflash.pipeline.calibration.images import read_linear
-from smartflash.pipeline.calibration.intrinsics import Intrinsics, calibrate_intrinsics
+from smartflash.pipeline.calibration.detect import BoardDetector
+from smartflash.pipeline.calibration.errors import CalibrationError, LedNotSeenError
+from smartflash.pipeline.calibration.images import read_grey8, read_linear
+from smartflash.pipeline.calibration.intrinsics import (
+    DEFAULT_FLAGS,
+    Intrinsics,
+    calibrate_intrinsics,
+)
 from smartflash.pipeline.calibration.lights import calibrate_lights
 from smartflash.sim.calibration_scenes import Look, SessionSpec, render_mirror_session
 from smartflash.sim.camera_model import CameraModel, encode_png16
@@ -170,11 +175,29 @@ def test_same_pose_twice_is_refused(session, intrinsics):
         calibrate_lights([pose, pose], intrinsics, BoardSpec())
 
 
-def test_missing_spot_names_led_and_pose(session, intrinsics, tmp_path):
+def test_led_missing_in_one_pose_comes_from_the_others(session, intrinsics, tmp_path):
+    _, truth = session
+    dirs = _copy_poses(session, tmp_path, ["pose-0", "pose-1", "pose-2"])
+    shutil.copy(dirs[1] / "ambient.jpg", dirs[1] / "3.jpg")
+    result = calibrate_lights(dirs, intrinsics, BoardSpec())
+    assert "3" not in result.poses[1]["spots_px"]
+    assert result.poses[1]["unused"]["3"].startswith("no spot")
+    error = np.linalg.norm(result.positions_mm - _true_positions(truth), axis=1)
+    assert error[3] < 3.0 and error.max() < 3.0
+
+
+def test_led_seen_in_one_pose_names_led_and_pose_to_retake(session, intrinsics, tmp_path):
     dirs = _copy_poses(session, tmp_path, ["pose-0", "pose-1"])
     shutil.copy(dirs[1] / "ambient.jpg", dirs[1] / "3.jpg")
-    with pytest.raises(CalibrationError, match=r"LED 3: no spot in .*pose-1.3\.jpg"):
+    with pytest.raises(LedNotSeenError,
+                       match=r"LED 3: usable in 1 of 2 .*pose-1.3\.jpg: no spot.*retake pose 2$"
+                       ) as caught:
         calibrate_lights(dirs, intrinsics, BoardSpec())
+    assert caught.value.led == 3 and caught.value.retake == [1]
+    shutil.copy(dirs[0] / "ambient.jpg", dirs[0] / "3.jpg")
+    with pytest.raises(LedNotSeenError, match="retake pose 1 and pose 2$") as caught:
+        calibrate_lights(dirs, intrinsics, BoardSpec())
+    assert caught.value.retake == [0, 1]
 
 
 def _paste_second_spot(folder: Path, led: int, truth_px: np.ndarray, centre_px: np.ndarray,
@@ -276,3 +299,56 @@ def test_intrinsics_of_another_image_size_refused(session, intrinsics):
     other = Intrinsics(intrinsics.K, intrinsics.dist, (1280, 852))
     with pytest.raises(CalibrationError, match="intrinsics were calibrated at 1280x852"):
         calibrate_lights([session[0] / "pose-0", session[0] / "pose-1"], other, BoardSpec())
+
+
+def test_intrinsics_covariance_matches_opencv_and_the_truth(session, intrinsics):
+    _, truth = session
+    assert intrinsics.params == ("fx", "fy", "cx", "cy", "k1", "k2")
+    used = [Path(v.path) for v in intrinsics.views if v.rejected is None]
+    detector = BoardDetector(BoardSpec())
+    dets = [detector.detect(read_grey8(p)) for p in used]
+    *_, std, _, _ = cv2.calibrateCameraExtended(
+        [d.object_points.astype(np.float32) for d in dets],
+        [d.image_points.astype(np.float32) for d in dets], intrinsics.image_size, None, None,
+        flags=DEFAULT_FLAGS)
+    opencv = std.ravel()[[0, 1, 2, 3, 4, 5]]          # fx fy cx cy k1 k2
+    assert np.allclose(intrinsics.sigma, opencv, rtol=0.05)
+    K, dist = np.array(truth["K"]), np.array(truth["dist"]).ravel()
+    true = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], dist[0], dist[1]])
+    found = np.array([*intrinsics.K[[0, 1, 0, 1], [0, 1, 2, 2]], *intrinsics.dist[:2]])
+    assert np.all(np.abs(found - true) < 3.0 * intrinsics.sigma)
+
+
+def test_led_uncertainty_includes_the_intrinsics(session, lights, tmp_path):
+    _, truth = session
+    result, _ = lights
+    assert result.intrinsics_in_uncertainty
+    assert np.all(result.uncertainty_mm > result.fit_uncertainty_mm)
+    error = result.positions_mm - _true_positions(truth)
+    z = error / result.uncertainty_mm
+    assert np.all(np.abs(z) < 3.0)
+    assert np.sqrt(np.mean(z ** 2)) < 1.6         # per-axis error / reported sigma
+    saved = json.loads(result.save(tmp_path / "cal.json").read_text())
+    assert saved["uncertainty"]["includes_intrinsics"] is True
+
+
+def test_propagated_intrinsics_error_matches_a_refit(session, intrinsics):
+    """The intrinsics' share of the LED sigma is the position shift a 1-sigma change of the
+    focal length really causes (both fx and fy moved: one focal-length parameter)."""
+    out, _ = session
+    poses = sorted(out.glob("pose-*"))[:4]
+    step = 3.0
+    exact = Intrinsics(intrinsics.K, intrinsics.dist, intrinsics.image_size)
+    base = calibrate_lights(poses, exact, BoardSpec())
+    one = Intrinsics(intrinsics.K, intrinsics.dist, intrinsics.image_size, params=("fx", "fy"),
+                     covariance=np.full((2, 2), step ** 2))
+    spread = calibrate_lights(poses, one, BoardSpec())
+    share = np.sqrt(spread.uncertainty_mm ** 2 - spread.fit_uncertainty_mm ** 2)
+    K = intrinsics.K.copy()
+    K[0, 0] += step
+    K[1, 1] += step
+    moved = calibrate_lights(poses, Intrinsics(K, intrinsics.dist, intrinsics.image_size),
+                             BoardSpec())
+    shift = np.abs(moved.positions_mm - base.positions_mm)
+    assert np.allclose(share, shift, rtol=0.1, atol=0.01)
+    assert shift.max() > 0.5                       # a change that matters

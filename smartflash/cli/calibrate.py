@@ -85,6 +85,8 @@ def run_intrinsics(args: argparse.Namespace) -> int:
           f"f = {result.K[0, 0]:.2f} / {result.K[1, 1]:.2f} px, "
           f"c = ({result.K[0, 2]:.1f}, {result.K[1, 2]:.1f}), dist = "
           + " ".join(f"{v:.4f}" for v in result.dist))
+    print("  1-sigma: " + ", ".join(f"{name} {value:.3g}" for name, value in
+                                    zip(result.params, result.sigma, strict=True)))
     for view in result.views:
         if view.rejected:
             print(f"  skipped {view.path}: {view.rejected}")

@@ -418,11 +418,31 @@ def _full_scale_cd_m2(exposure: Exposure | None) -> float:
     return saturation_luminance(e.aperture, e.iso, e.shutter_s)
 
 
+def _mirrored(rig: SimRig, pose: BoardPose) -> np.ndarray:
+    """The LEDs' virtual images (N, 3) in the board plane as a first-surface mirror."""
+    n, t = pose.normal, pose.t
+    return rig.positions_mm - 2.0 * ((rig.positions_mm - t) @ n)[:, None] * n
+
+
+def reflections_on_board(rig: SimRig, pose: BoardPose) -> np.ndarray:
+    """Board-frame points (N, 3) where the camera's rays to the virtual images cross the plane."""
+    mirrored = _mirrored(rig, pose)
+    on_plane = mirrored * ((pose.t @ pose.normal) / (mirrored @ pose.normal))[:, None]
+    return (on_plane - pose.t) @ pose.R
+
+
 def mirrored_led_pixels(camera: CameraModel, rig: SimRig, pose: BoardPose) -> np.ndarray:
     """Where each LED's image in a first-surface mirror projects (pose checks, tests)."""
-    n, t = pose.normal, pose.t
-    mirrored = rig.positions_mm - 2.0 * ((rig.positions_mm - t) @ n)[:, None] * n
-    return camera.project(mirrored)
+    return camera.project(_mirrored(rig, pose))
+
+
+def slide_board(rig: SimRig, pose: BoardPose, led: int, board_xy: tuple[float, float]
+                ) -> BoardPose:
+    """The same mirror plane with the board slid within it so that LED `led`'s reflection falls
+    at board (x, y) mm: on the paper (the user's thumb or the print covering it) or across the
+    window edge. The other reflections move with it."""
+    shift = reflections_on_board(rig, pose)[led, :2] - np.asarray(board_xy, float)
+    return BoardPose(pose.R, pose.t + pose.R @ np.array([*shift, 0.0]))
 
 
 def _pose_facing(axis_z: np.ndarray, roll: float, anchor_board: np.ndarray,
@@ -474,14 +494,12 @@ def mirror_poses(camera: CameraModel, rig: SimRig, board: PrintedBoard, count: i
 
 def _mirror_pose_ok(camera: CameraModel, rig: SimRig, board: PrintedBoard,
                     pose: BoardPose) -> bool:
-    n, t = pose.normal, pose.t
-    mirrored = rig.positions_mm - 2.0 * ((rig.positions_mm - t) @ n)[:, None] * n
-    on_plane = mirrored * ((t @ n) / (mirrored @ n))[:, None]
-    b = (on_plane - t) @ pose.R
+    t = pose.t
+    b = reflections_on_board(rig, pose)
     corners = np.array([[x, y, 0.0] for x in board.window_mm[::2] for y in board.window_mm[1::2]])
     window_px = camera.project(corners @ pose.R.T + t)
     return bool(np.all(board.in_window(b, 8.0))
-                and np.all(_in_image(camera, camera.project(mirrored), 10.0))
+                and np.all(_in_image(camera, mirrored_led_pixels(camera, rig, pose), 10.0))
                 and np.all(_in_image(camera, window_px, 2.0))
                 and _visible_fraction(camera, board, pose) > 0.5)
 
@@ -545,13 +563,15 @@ def render_mirror_session(out_dir: str | os.PathLike[str], poses: int = 6,
                           size: tuple[int, int] = DEFAULT_SIZE, image_format: str = "jpeg",
                           seed: int = 0, views: int = 12, spec: SessionSpec | None = None,
                           lamp: bool | None = None, glow: float | None = None,
-                          mirror_thickness_mm: float | None = None) -> Path:
+                          mirror_thickness_mm: float | None = None,
+                          mirror_list: list[BoardPose] | None = None) -> Path:
     """Write a full calibration session: DIR/views/view-NN.*, DIR/pose-K/{ambient,0..N-1}.*
     and DIR/rig.json (true K, dist, LEDs, board and mirror poses).
 
     Defaults: the 1200D with a 35 mm lens scaled to `size`, mild barrel distortion, the twin's
     default LED ring, a first-surface mirror; `lamp`, `glow` and `mirror_thickness_mm` switch
-    on the distractors and a second-surface mirror.
+    on the distractors and a second-surface mirror. `mirror_list` replaces the generated
+    mirror poses (e.g. with `slide_board` to hide a reflection or cut it at the window edge).
     """
     out = Path(out_dir)
     ext = file_extension(image_format)
@@ -572,7 +592,8 @@ def render_mirror_session(out_dir: str | os.PathLike[str], poses: int = 6,
                                  look=spec.look, exposure=spec.exposure).render()
         _write(out / "views" / f"view-{k:02d}.{ext}",
                spec.sensor.expose(image, spec.exposure, rng=noise_rng), image_format)
-    mirror_list = mirror_poses(camera, spec.rig, spec.board, poses, seed)
+    if mirror_list is None:
+        mirror_list = mirror_poses(camera, spec.rig, spec.board, poses, seed)
     records = []
     for k, pose in enumerate(mirror_list):
         lamp_obj = _lamp_for(camera, spec, pose) if spec.lamp else None

@@ -3,7 +3,10 @@
 Views with too few corners are skipped, views whose reprojection error stands out are rejected
 and the calibration is redone; too few views or corners that leave parts of the frame empty are
 refused with a message saying what to shoot next. The result carries the camera/lens/focal
-metadata, because a change of focus or zoom invalidates it.
+metadata, because a change of focus or zoom invalidates it, and the covariance of its free
+parameters, sigma^2 (J^T J)^-1 of the reprojection fit over the intrinsics and every view's
+pose, marginalised to the intrinsics (Hartley & Zisserman, "Multiple View Geometry", 2nd ed.,
+5.2), which the light calibration propagates into its LED uncertainties.
 """
 
 from __future__ import annotations
@@ -32,6 +35,13 @@ MIN_CORNERS = 12
 COVERAGE_GRID = (4, 3)
 # k1, k2 only: the model of a DSLR prime; tangential terms trade off against the principal point.
 DEFAULT_FLAGS = cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
+# The parameters in cv2.projectPoints' Jacobian order after rvec and tvec (columns 6..14), and
+# the calibrateCamera flag that holds each fixed.
+PARAMS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+_FIXED_BY = {"fx": cv2.CALIB_FIX_FOCAL_LENGTH, "fy": cv2.CALIB_FIX_FOCAL_LENGTH,
+             "cx": cv2.CALIB_FIX_PRINCIPAL_POINT, "cy": cv2.CALIB_FIX_PRINCIPAL_POINT,
+             "k1": cv2.CALIB_FIX_K1, "k2": cv2.CALIB_FIX_K2, "p1": cv2.CALIB_ZERO_TANGENT_DIST,
+             "p2": cv2.CALIB_ZERO_TANGENT_DIST, "k3": cv2.CALIB_FIX_K3}
 
 
 @dataclass
@@ -57,14 +67,42 @@ class Intrinsics:
     views: list[ViewResult] = field(default_factory=list)
     camera: dict[str, Any] = field(default_factory=dict)
     date: str = ""
+    params: tuple[str, ...] = ()
+    covariance: np.ndarray | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {"version": INTRINSICS_VERSION, "kind": "intrinsics",
-                "K": np.asarray(self.K, float).tolist(),
-                "dist": np.asarray(self.dist, float).ravel().tolist(),
-                "image_size": list(self.image_size), "rms_px": self.rms_px,
-                "camera": self.camera, "date": self.date,
-                "views": [vars(v) for v in self.views]}
+        out = {"version": INTRINSICS_VERSION, "kind": "intrinsics",
+               "K": np.asarray(self.K, float).tolist(),
+               "dist": np.asarray(self.dist, float).ravel().tolist(),
+               "image_size": list(self.image_size), "rms_px": self.rms_px,
+               "camera": self.camera, "date": self.date,
+               "views": [vars(v) for v in self.views]}
+        if self.covariance is not None:
+            out["covariance"] = {"params": list(self.params),
+                                 "matrix": np.asarray(self.covariance, float).tolist()}
+            out["sigma"] = dict(zip(self.params, self.sigma.tolist(), strict=True))
+        return out
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """1-sigma of each free parameter (in `params` order); empty without a covariance."""
+        if self.covariance is None:
+            return np.zeros(0)
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+    def shifted(self, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(K, dist) with the free parameters moved by `delta` (in `params` order)."""
+        values = np.zeros(len(PARAMS))
+        dist = np.zeros(max(5, len(np.ravel(self.dist))))
+        dist[:len(np.ravel(self.dist))] = np.ravel(self.dist)
+        values[:4] = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+        values[4:] = dist[[0, 1, 2, 3, 4]]
+        for name, d in zip(self.params, delta, strict=True):
+            values[PARAMS.index(name)] += d
+        K = np.array(self.K, float)
+        K[0, 0], K[1, 1], K[0, 2], K[1, 2] = values[:4]
+        dist[:5] = values[4:]
+        return K, dist
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         return atomic_write_json(path, self.to_json())
@@ -84,9 +122,56 @@ class Intrinsics:
         if K.shape != (3, 3) or not np.all(np.isfinite(K)) or not np.all(np.isfinite(dist)):
             raise CalibrationError(f"{path}: K must be 3x3 and K/dist finite")
         size = data.get("image_size") or [0, 0]
+        params, cov = _covariance_from(path, data.get("covariance"))
         return cls(K=K, dist=dist, image_size=(int(size[0]), int(size[1])),
                    rms_px=float(data.get("rms_px", 0.0)), camera=dict(data.get("camera", {})),
-                   date=str(data.get("date", "")))
+                   date=str(data.get("date", "")), params=params, covariance=cov)
+
+
+def _covariance_from(path: str | os.PathLike[str], record: Any
+                     ) -> tuple[tuple[str, ...], np.ndarray | None]:
+    """The (params, matrix) of a file's "covariance" entry; none when the file has none."""
+    if record is None:
+        return (), None
+    try:
+        params = tuple(str(p) for p in record["params"])
+        matrix = np.asarray(record["matrix"], float)
+    except (KeyError, TypeError, ValueError) as err:
+        raise CalibrationError(f"{path}: covariance is not params + matrix ({err})") from None
+    if (any(p not in PARAMS for p in params) or len(set(params)) != len(params)
+            or matrix.shape != (len(params), len(params)) or not np.all(np.isfinite(matrix))):
+        raise CalibrationError(f"{path}: covariance must be a finite square matrix over "
+                               f"distinct parameters of {', '.join(PARAMS)}")
+    return params, matrix
+
+
+def free_params(flags: int) -> tuple[str, ...]:
+    """The intrinsic parameters cv2.calibrateCamera estimates under `flags`."""
+    if flags & cv2.CALIB_FIX_ASPECT_RATIO:
+        raise ValueError("CALIB_FIX_ASPECT_RATIO couples fx and fy: no covariance model for it")
+    return tuple(p for p in PARAMS if not flags & _FIXED_BY[p])
+
+
+def intrinsics_covariance(detections: Sequence[BoardDetection], rvecs: Sequence[np.ndarray],
+                          tvecs: Sequence[np.ndarray], K: np.ndarray, dist: np.ndarray,
+                          params: tuple[str, ...]) -> np.ndarray:
+    """Covariance of the free intrinsics (`params`): sigma^2 (J^T J)^-1 over the intrinsics
+    and all view poses (cv2.projectPoints' analytic Jacobian), intrinsics block, sigma^2 the
+    residual variance per coordinate."""
+    cols = [6 + PARAMS.index(p) for p in params]
+    n_int, n_view = len(params), len(detections)
+    blocks, residuals = [], []
+    for v, (det, rvec, tvec) in enumerate(zip(detections, rvecs, tvecs, strict=True)):
+        proj, jac = cv2.projectPoints(det.object_points.astype(np.float64), rvec, tvec, K, dist)
+        rows = np.zeros((len(jac), n_int + 6 * n_view))
+        rows[:, :n_int] = jac[:, cols]
+        rows[:, n_int + 6 * v:n_int + 6 * v + 6] = jac[:, :6]
+        blocks.append(rows)
+        residuals.append((proj.reshape(-1, 2) - det.image_points).ravel())
+    J, r = np.concatenate(blocks), np.concatenate(residuals)
+    dof = max(len(r) - J.shape[1], 1)
+    cov = np.linalg.pinv(J.T @ J) * float(r @ r) / dof
+    return cov[:n_int, :n_int]
 
 
 def camera_metadata(path: Path) -> dict[str, Any]:
@@ -189,5 +274,8 @@ def calibrate_intrinsics(image_paths: Sequence[str | os.PathLike[str]], board: B
                                 tvec=[float(v) for v in tvec.ravel()]))
     meta = camera_metadata(used[0][0])
     meta.update(camera or {})
+    params = free_params(flags)
+    cov = intrinsics_covariance([d for _, d in active], rvecs, tvecs, K, dist, params)
     return Intrinsics(K=K, dist=dist.ravel(), image_size=size, rms_px=float(rms), views=views,
-                      camera=meta, date=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"))
+                      camera=meta, date=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+                      params=params, covariance=cov)

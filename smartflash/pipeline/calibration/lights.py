@@ -5,10 +5,13 @@ pose (IPPE + LM) from the ambient frame; per LED the spot in (LED - ambient) ins
 window, validated (compact, of the expected size, absent from the other LEDs' frames; where
 two blobs qualify, the one that agrees with the LED's other poses); the camera ray through the
 spot is reflected by the mirror (second-surface traced exactly). A spot whose ray disagrees
-with the LED's other rays is replaced by the blob where they predict it, or dropped. Every LED
-is the least-squares intersection of its reflected rays, then all LEDs and board poses are
-refined together (refine.py). The per-LED uncertainty is the 1-sigma of that fit; it does not
-include the uncertainty of the intrinsics, which are held fixed.
+with the LED's other rays is replaced by the blob where they predict it, or dropped. An LED
+hidden in a pose (under the print, a thumb) or cut by the window edge is triangulated from the
+poses that show it; only an LED usable in fewer than two poses is an error, naming the pose to
+retake. Every LED is the least-squares intersection of its reflected rays, then all LEDs and
+board poses are refined together (refine.py). The per-LED uncertainty is the 1-sigma of that
+fit plus, where the intrinsics file carries its covariance, the intrinsics' error propagated
+through the same fit.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import Led, Rig
 from smartflash.pipeline.calibration.board import BoardSpec
 from smartflash.pipeline.calibration.detect import BoardDetection, BoardDetector
-from smartflash.pipeline.calibration.errors import CalibrationError
+from smartflash.pipeline.calibration.errors import CalibrationError, LedNotSeenError
 from smartflash.pipeline.calibration.geometry import (
     PlanePose,
     board_pose,
@@ -53,7 +56,13 @@ CALIBRATION_VERSION = 1
 SATURATED = 0.98
 MIN_RAY_SPREAD_DEG = 2.0
 CONSISTENT_PX = 1.0        # rms miss of an LED's reflected rays that still counts as agreement
+MIN_POSES_PER_LED = 2
+NO_SPOT = ("no spot (nothing compact, of the expected size and only in this LED's frame inside "
+           "the mirror window: covered, or outside the window?)")
+CUT_SPOT = "spot cut by the window edge"
+STRAY_SPOT = "spot far from where the other poses put it"
 Progress = Callable[[float, str], None]
+Gaps = dict[tuple[int, int], str]       # (pose, LED) -> why that pose has no usable spot
 
 
 @dataclass
@@ -93,6 +102,8 @@ class LightCalibration:
     camera: dict[str, Any] = field(default_factory=dict)
     image_size: tuple[int, int] = (0, 0)
     date: str = ""
+    fit_uncertainty_mm: np.ndarray | None = None
+    intrinsics_in_uncertainty: bool = False
 
     @property
     def count(self) -> int:
@@ -121,7 +132,11 @@ class LightCalibration:
         return {"kind": "light-calibration", "calibration_version": CALIBRATION_VERSION,
                 "date": self.date, "camera": self.camera, "image_size": list(self.image_size),
                 "board": None if self.board is None else self.board.to_dict(),
-                "gains_measured": self.gains is not None, "poses": self.poses}
+                "gains_measured": self.gains is not None, "poses": self.poses,
+                "uncertainty": {
+                    "includes_intrinsics": self.intrinsics_in_uncertainty,
+                    "fit_only_mm": (None if self.fit_uncertainty_mm is None
+                                    else np.asarray(self.fit_uncertainty_mm).tolist())}}
 
     def to_json(self) -> dict[str, Any]:
         if self.positions_mm is not None:
@@ -235,18 +250,18 @@ def _predicted_px(led_mm: np.ndarray, pose: PlanePose, K: np.ndarray,
 
 
 def _select_spots(poses: list[_Pose], K: np.ndarray, dist: np.ndarray,
-                  board: BoardSpec) -> list[Observation]:
+                  board: BoardSpec, gaps: Gaps) -> list[Observation]:
     """One spot per (pose, LED): the clear winner where there is one; otherwise the candidate
     that agrees best with the LED's other poses (nearest its predicted spot once two clear
-    poses give a first estimate, else the most consistent combination of candidates)."""
+    poses give a first estimate, else the most consistent combination of candidates). A
+    (pose, LED) with no spot, or only one cut by the window edge, goes into `gaps`."""
     chosen: dict[tuple[int, int], SpotCandidate] = {}
     deferred: dict[int, list[int]] = {}
     for k, p in enumerate(poses):
         for led, cands in enumerate(p.candidates):
             if not cands:
-                raise CalibrationError(f"LED {led}: no spot in {p.led_paths[led]} (nothing "
-                                       "compact, of the expected size and only in this LED's "
-                                       "frame inside the mirror window)")
+                gaps[(k, led)] = NO_SPOT
+                continue
             usable = sorted(cands, key=lambda c: -c.peak)
             if len(usable) == 1 or usable[1].peak < 0.5 * usable[0].peak:
                 chosen[(k, led)] = usable[0]
@@ -262,9 +277,11 @@ def _select_spots(poses: list[_Pose], K: np.ndarray, dist: np.ndarray,
                  if len(fixed) >= 2 else
                  _pick_by_consistency(poses, fixed, pose_ids, led, K, dist, board))
         chosen.update({(k, led): c for k, c in picks.items()})
+        gaps.update({(k, led): STRAY_SPOT for k in pose_ids if k not in picks})
     obs = []
     for (k, led), c in sorted(chosen.items()):
         if c.clipped:
+            gaps[(k, led)] = CUT_SPOT
             continue
         obs.append(Observation(k, led, c.xy, str(poses[k].led_paths[led]), c.peak))
     return obs
@@ -293,7 +310,9 @@ def _pick_by_prediction(poses: list[_Pose], fixed: dict[int, SpotCandidate], pos
         guess = _predicted_px(estimate, p.pose, K, dist)
         tol = max(4.0 * p.expected_radius_px, 8.0)
         near = [c for c in p.candidates[led] if np.linalg.norm(c.xy - guess) < tol]
-        if len(near) != 1:
+        if not near:
+            continue                # only blobs elsewhere: the real spot is hidden
+        if len(near) > 1:
             raise CalibrationError(f"LED {led}: ambiguous spot in {p.led_paths[led]} "
                                    f"({len(near)} blobs near the predicted position "
                                    f"{guess.round(1).tolist()})")
@@ -321,10 +340,10 @@ def _pick_by_consistency(poses: list[_Pose], fixed: dict[int, SpotCandidate],
 
 
 def _recheck_spots(poses: list[_Pose], obs: list[Observation], K: np.ndarray,
-                   dist: np.ndarray, board: BoardSpec) -> list[Observation]:
+                   dist: np.ndarray, board: BoardSpec, gaps: Gaps) -> list[Observation]:
     """For an LED with three or more spots whose reflected rays do not meet (rms miss above
     CONSISTENT_PX): the spot without which the others meet best is replaced by the candidate
-    found where the others predict it, or dropped; repeated while that helps."""
+    found where the others predict it, or dropped (into `gaps`); repeated while that helps."""
     kept = []
     for led in sorted({o.led for o in obs}):
         mine = [o for o in obs if o.led == led]
@@ -346,6 +365,8 @@ def _recheck_spots(poses: list[_Pose], obs: list[Observation], K: np.ndarray,
             if len(near) == 1 and bad.pose not in replaced:
                 replaced.add(bad.pose)
                 mine.append(Observation(bad.pose, led, near[0].xy, bad.path, near[0].peak))
+            else:
+                gaps[(bad.pose, led)] = STRAY_SPOT
         kept.extend(mine)
     return sorted(kept, key=lambda o: (o.pose, o.led))
 
@@ -366,6 +387,23 @@ def _rays_for(poses: list[_Pose], obs: list[Observation], K: np.ndarray, dist: n
     return front, exits, dirs
 
 
+def _require_poses(poses: list[_Pose], obs: list[Observation], gaps: Gaps, n_led: int,
+                   need: int) -> None:
+    """Every LED must have a usable spot in at least `need` poses; otherwise a LedNotSeenError
+    naming the LED, why each other pose failed and the poses to retake."""
+    for led in range(n_led):
+        seen = sorted({o.pose for o in obs if o.led == led})
+        if len(seen) >= need:
+            continue
+        lost = [k for k in range(len(poses)) if k not in seen]
+        retake = lost[:need - len(seen)]
+        why = "; ".join(f"{poses[k].led_paths[led]}: {gaps.get((k, led), NO_SPOT)}"
+                        for k in lost)
+        raise LedNotSeenError(
+            f"LED {led}: usable in {len(seen)} of {len(poses)} pose(s), need {need} ({why}); "
+            "retake " + " and ".join(f"pose {k + 1}" for k in retake), led, retake, len(seen))
+
+
 def _intersect_all(poses: list[_Pose], obs: list[Observation], K: np.ndarray, dist: np.ndarray,
                    board: BoardSpec) -> dict[int, np.ndarray]:
     _, exits, dirs = _rays_for(poses, obs, K, dist, board)
@@ -373,9 +411,6 @@ def _intersect_all(poses: list[_Pose], obs: list[Observation], K: np.ndarray, di
     out = {}
     for led in leds:
         sel = np.array([o.led == led for o in obs])
-        if sel.sum() < 2:
-            raise CalibrationError(f"LED {led}: a usable spot in only {sel.sum()} pose(s); "
-                                   "need 2 (spot cut by the window edge elsewhere?)")
         spread = ray_spread_deg(dirs[sel])
         if spread < MIN_RAY_SPREAD_DEG:
             raise CalibrationError(
@@ -416,43 +451,42 @@ def calibrate_lights(pose_dirs: Sequence[str | os.PathLike[str]], intrinsics: In
         raise CalibrationError(f"{poses[0].folder}: images are {size[0]}x{size[1]} but the "
                                f"intrinsics were calibrated at {intrinsics.image_size[0]}x"
                                f"{intrinsics.image_size[1]}")
-    obs = _select_spots(poses, K, dist, board)
+    gaps: Gaps = {}
+    obs = _select_spots(poses, K, dist, board, gaps)
     date = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
     common: dict[str, Any] = {"board": board, "camera": dict(intrinsics.camera),
                               "image_size": poses[0].detection.image_size, "date": date}
     if len(poses) == 1:
         report(0.9, "one pose: directions only")
+        _require_poses(poses, obs, gaps, n_led, 1)
         _, _, dirs = _rays_for(poses, obs, K, dist, board)
         by_led = {o.led: d for o, d in zip(obs, dirs, strict=True)}
-        missing = [led for led in range(n_led) if led not in by_led]
-        if missing:
-            raise CalibrationError(f"LED {missing[0]}: spot cut by the window edge in "
-                                   f"{poses[0].led_paths[missing[0]]}")
         return LightCalibration(K, dist, None, None, np.zeros(n_led),
                                 directions=np.array([by_led[i] for i in range(n_led)]),
-                                poses=[_pose_record(poses[0], poses[0].pose, obs, None)],
+                                poses=[_pose_record(poses[0], poses[0].pose, obs, None, gaps,
+                                                    0)],
                                 **common)
     report(0.8, "intersecting reflected rays")
-    obs = _recheck_spots(poses, obs, K, dist, board)
+    obs = _recheck_spots(poses, obs, K, dist, board, gaps)
+    _require_poses(poses, obs, gaps, n_led, MIN_POSES_PER_LED)
     first = _intersect_all(poses, obs, K, dist, board)
-    missing = [led for led in range(n_led) if led not in first]
-    if missing:
-        raise CalibrationError(f"LED {missing[0]}: no usable spot in any pose")
     report(0.85, "joint refinement")
     fit = refine(RefineInput(
         object_points=[p.detection.object_points for p in poses],
         image_points=[p.detection.image_points for p in poses],
         poses=[p.pose for p in poses], obs_pose=np.array([o.pose for o in obs]),
-        obs_led=np.array([o.led for o in obs]), rays=pixel_rays(np.array([o.xy for o in obs]),
-                                                                K, dist),
+        obs_led=np.array([o.led for o in obs]), pixels=np.array([o.xy for o in obs]),
         leds=np.array([first[i] for i in range(n_led)]), thickness_mm=board.mirror_thickness_mm,
-        index=board.mirror_index), K, dist, coplanar=coplanar)
+        index=board.mirror_index), intrinsics, coplanar=coplanar)
     refined, positions, sigma, spot_res = (fit.poses, fit.positions_mm, fit.sigma_mm,
                                            fit.spot_residuals_px)
+    common.update(fit_uncertainty_mm=fit.fit_sigma_mm,
+                  intrinsics_in_uncertainty=fit.intrinsics_included)
     residual = np.array([np.sqrt(np.mean(np.sum(spot_res[[o.led == i for o in obs]] ** 2, 1)))
                          for i in range(n_led)])
     records = [_pose_record(p, refined[k], [o for o in obs if o.pose == k],
-                            spot_res[[o.pose == k for o in obs]]) for k, p in enumerate(poses)]
+                            spot_res[[o.pose == k for o in obs]], gaps, k)
+               for k, p in enumerate(poses)]
     report(1.0, "done")
     return LightCalibration(K, dist, positions, sigma, residual, poses=records, **common)
 
@@ -467,12 +501,14 @@ def _check_same_lens(intrinsics: Intrinsics, image: Path) -> None:
 
 
 def _pose_record(p: _Pose, pose: PlanePose, obs: list[Observation],
-                 residuals: np.ndarray | None) -> dict[str, Any]:
+                 residuals: np.ndarray | None, gaps: Gaps, k: int) -> dict[str, Any]:
     spots = {str(o.led): [float(v) for v in o.xy] for o in obs}
     out: dict[str, Any] = {"folder": str(p.folder), "rvec": [float(v) for v in pose.rvec],
                            "tvec_mm": [float(v) for v in pose.tvec],
                            "corners": len(p.detection), "corner_rms_px": p.pose.rms_px,
-                           "spots_px": spots}
+                           "spots_px": spots,
+                           "unused": {str(led): why for (pose_k, led), why in sorted(gaps.items())
+                                      if pose_k == k and str(led) not in spots}}
     if residuals is not None:
         out["spot_residual_px"] = {str(o.led): float(np.hypot(*r))
                                    for o, r in zip(obs, residuals, strict=True)}
