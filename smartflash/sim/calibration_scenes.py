@@ -412,6 +412,7 @@ class CalibrationScene:
         exit_points = front + 2.0 * depth[:, None] * lateral
         return self.board.in_window((exit_points - t) @ R), exit_points, reflected
 
+
 def _full_scale_cd_m2(exposure: Exposure | None) -> float:
     """The luminance that fills full scale at `exposure` (default: the shipped config's)."""
     e = exposure or Exposure.shipped()
