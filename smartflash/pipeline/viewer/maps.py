@@ -1,0 +1,133 @@
+"""Small pictures of a result for the viewer page: pure functions over arrays.
+
+Every picture is reduced by area averaging (OpenCV INTER_AREA) to the viewer's size; colour
+images come back in OpenCV's channel order (BGR, BGRA) for `encode`. Colours are averaged in
+linear light and encoded with the sRGB curve (IEC 61966-2-1), the tone mapping the page uses
+too: shaded = linear albedo x max(0, n . l), then sRGB (`relight`, the thumbnail, follows the
+page's formula so that a test can predict what the page draws).
+"""
+
+from __future__ import annotations
+
+import base64
+
+import cv2
+import numpy as np
+
+from smartflash.pipeline.photometry.load import FULL_SCALE, SRGB_LUT16
+
+# linear 16-bit -> 8-bit sRGB code, for the reduced colour pictures
+_LINEAR16_TO_SRGB8 = np.round(255 * np.where(
+    (x := np.arange(FULL_SCALE + 1) / FULL_SCALE) <= 0.0031308, 12.92 * x,
+    1.055 * x ** (1 / 2.4) - 0.055)).astype(np.uint8)
+del x
+MIN_SOLVED = 3  # inliers a pixel needs to count as solved (as in normal.png)
+
+
+def viewer_size(width: int, height: int, long_side: int) -> tuple[int, int]:
+    """(w, h) with the long side at most `long_side`, aspect kept, never enlarged."""
+    factor = min(1.0, long_side / max(width, height))
+    return max(1, round(width * factor)), max(1, round(height * factor))
+
+
+def linear_to_srgb8(linear: np.ndarray) -> np.ndarray:
+    """sRGB codes (uint8) of linear values in [0, 1] (clipped)."""
+    codes = np.clip(np.asarray(linear, np.float32) * FULL_SCALE + 0.5, 0, FULL_SCALE)
+    return _LINEAR16_TO_SRGB8[codes.astype(np.uint16)]
+
+
+def srgb8_to_linear(codes: np.ndarray) -> np.ndarray:
+    """Linear values in [0, 1] (float32) of 8-bit sRGB codes."""
+    return SRGB_LUT16[codes].astype(np.float32) / FULL_SCALE
+
+
+def reduce_normal(normal: np.ndarray, solved: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(h, w, 4) uint8 BGRA: normals averaged over each output pixel's footprint and made unit
+    again, coded (n + 1) / 2 like normal.png; alpha 255 where at least half the footprint was
+    solved, else 0 (the page draws no surface there)."""
+    w, h = size
+    small = cv2.resize(np.asarray(normal, np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    share = cv2.resize(solved.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    length = np.linalg.norm(small, axis=2, keepdims=True)
+    keep = (share >= 0.5) & (length[..., 0] > 1e-6)
+    unit = np.where(keep[..., None], small / np.maximum(length, 1e-6), 0.0)
+    rgb = np.round((unit + 1.0) * 127.5).clip(0, 255).astype(np.uint8)
+    rgb[~keep] = 0
+    alpha = np.where(keep, 255, 0).astype(np.uint8)
+    return cv2.merge([rgb[..., 2], rgb[..., 1], rgb[..., 0], alpha])
+
+
+def decode_normal(bgra: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (h, w, 3, photometric frame) and the solved mask of a `reduce_normal`
+    picture, as the page decodes them."""
+    rgb = bgra[..., 2::-1].astype(np.float32) / 255.0 * 2.0 - 1.0
+    length = np.maximum(np.linalg.norm(rgb, axis=2, keepdims=True), 1e-6)
+    return rgb / length, bgra[..., 3] >= 128
+
+
+def reduce_srgb(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """An 8-bit sRGB picture reduced to `size`, averaged in linear light."""
+    if image.shape[1] == size[0] and image.shape[0] == size[1]:
+        return image
+    linear = cv2.LUT(image, SRGB_LUT16) if image.dtype == np.uint8 else image
+    return _LINEAR16_TO_SRGB8[cv2.resize(linear, size, interpolation=cv2.INTER_AREA)]
+
+
+def relight(normal_bgra: np.ndarray, albedo_bgr: np.ndarray, light: np.ndarray) -> np.ndarray:
+    """The page's Lambertian relighting: sRGB(linear albedo x max(0, n . l)), black where
+    unsolved. `light` is a unit direction (photometric frame)."""
+    normal, solved = decode_normal(normal_bgra)
+    shade = np.maximum(normal @ np.asarray(light, np.float32), 0.0) * solved
+    return linear_to_srgb8(srgb8_to_linear(albedo_bgr) * shade[..., None])
+
+
+def shaded_depth(depth: np.ndarray, valid: np.ndarray, size: tuple[int, int],
+                 spacing: float) -> np.ndarray:
+    """Hill shading of a depth map (camera z, larger = farther) lit from the upper left, in
+    BGR; `spacing` is one output pixel's width in the depth's units, so slopes are true."""
+    w, h = size
+    z = cv2.resize(np.where(valid, depth, 0).astype(np.float32), (w, h),
+                   interpolation=cv2.INTER_AREA)
+    share = cv2.resize(valid.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    keep = share > 0.99
+    z = np.where(keep, z / np.maximum(share, 1e-6), 0.0)
+    dz_dv, dz_du = np.gradient(z, spacing)
+    # height = -z (toward the camera); image v grows downward, photometric y upward
+    n = np.dstack([dz_du, -dz_dv, np.ones_like(z)])
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    light = np.array([-0.45, 0.55, 0.70])
+    light /= np.linalg.norm(light)
+    shade = np.clip(n @ light, 0.0, 1.0) * keep
+    grey = linear_to_srgb8(0.04 + 0.96 * shade) * keep
+    return cv2.merge([grey, grey, grey])
+
+
+def colour_map(values: np.ndarray, valid: np.ndarray, size: tuple[int, int], top: float,
+               colormap: int = cv2.COLORMAP_VIRIDIS) -> np.ndarray:
+    """`values` from 0 to `top` through an OpenCV colour map, black where not valid."""
+    w, h = size
+    share = cv2.resize(valid.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    mean = cv2.resize(np.where(valid, values, 0).astype(np.float32), (w, h),
+                      interpolation=cv2.INTER_AREA)
+    keep = share >= 0.5
+    scaled = np.clip(mean / np.maximum(share, 1e-6) / max(top, 1e-12), 0.0, 1.0)
+    out = cv2.applyColorMap(np.round(scaled * 255).astype(np.uint8), colormap)
+    out[~keep] = 0
+    return out
+
+
+def encode(image: np.ndarray, kind: str, quality: int = 90) -> bytes:
+    """PNG (lossless, fast deflate) or JPEG bytes of an OpenCV-order image."""
+    if kind == "png":
+        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    else:
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError(f"OpenCV could not encode a {kind} picture")
+    return buf.tobytes()
+
+
+def data_uri(data: bytes, kind: str) -> str:
+    """`data` as a data: URI (RFC 2397) of image/png or image/jpeg."""
+    mime = "image/png" if kind == "png" else "image/jpeg"
+    return f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"

@@ -1,0 +1,308 @@
+"""Write a session's viewer: `results/viewer/` with index.html, viewer.js, viewer.css, the
+generated data.js and thumb.jpg (the collection page's picture).
+
+data.js sets `window.SMARTFLASH_VIEWER` to everything the page shows: the maps (normal as
+RGBA PNG, albedo, shaded depth, residual and coverage) and the captured frames as data URIs,
+the light directions, the LED positions with their uncertainty from the calibration, the
+quality figures and the session's metadata. A page opened from file:// may show sibling
+images but not read their pixels (each file is its own origin), and relighting needs the
+pixels: data URIs are same-origin. The pictures are reduced to `long_side` pixels (2048 by
+default) so a session's viewer stays within a few MB; the full-size maps remain the result's
+own files. Strings from the session reach the page as JSON and are shown as text, never as
+markup.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from smartflash.core.atomic import atomic_write_bytes
+from smartflash.core.rigfile import RigFileError, load_rig
+from smartflash.core.session import SessionError, read_manifest
+from smartflash.pipeline.photometry.load import JPEG_SUFFIXES
+from smartflash.pipeline.viewer import maps
+
+VIEWER_DIR = "viewer"
+DATA_FILE = "data.js"
+THUMB_FILE = "thumb.jpg"
+STATIC_FILES = ("index.html", "viewer.js", "viewer.css")
+DEFAULT_LONG_SIDE = 2048
+FRAME_LONG_SIDE = 320      # the captured frames strip
+THUMB_LONG_SIDE = 256      # the collection page
+THUMB_LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
+
+
+class ViewerError(RuntimeError):
+    """The viewer cannot be written (no result to show); the message names the file."""
+
+
+@dataclass
+class ViewerFiles:
+    """What was written: the folder, its files, their total size and the time it took."""
+
+    folder: Path
+    files: list[Path]
+    bytes: int
+    seconds: float
+
+
+def write_viewer(results_dir: str | Path, session_dir: str | Path | None = None,
+                 calibration: str | Path | None = None,
+                 long_side: int = DEFAULT_LONG_SIDE) -> ViewerFiles:
+    """Write `results_dir/viewer/` for the result in `results_dir` (result.json and the maps
+    `smartflash solve` writes) of the capture in `session_dir` (default: the folder holding
+    `results_dir`). `calibration` is the rig or calibration file the LEDs were taken from
+    (default: the one a near-light solve names)."""
+    t0 = time.perf_counter()
+    results = Path(results_dir)
+    meta = _read_json(results / "result.json", "solve the session first")
+    session = Path(session_dir) if session_dir is not None else results.parent
+    if calibration is None and meta.get("method") == "near":
+        calibration = meta.get("lights_source")
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        frames = pool.submit(_frames, session, meta, results / VIEWER_DIR)
+        pictures, thumb, legends = _maps(results, meta, long_side, calibration)
+        data = {"version": 1, "session": _session_info(session, meta),
+                "size": [int(v) for v in pictures.pop("size")],
+                "full_size": [meta.get("width"), meta.get("height")],
+                "maps": pictures, "legends": legends, "lights": meta.get("lights", []),
+                "leds": _leds(calibration, meta), "quality": quality(meta, legends),
+                "frames": frames.result()}
+    folder = results / VIEWER_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    script = ("window.SMARTFLASH_VIEWER = " + json.dumps(data, separators=(",", ":"))
+              + ";\n").encode("utf-8")
+    written = [atomic_write_bytes(folder / THUMB_FILE, thumb),
+               atomic_write_bytes(folder / DATA_FILE, script)]
+    static = resources.files("smartflash.pipeline.viewer").joinpath("static")
+    for name in STATIC_FILES:
+        written.append(atomic_write_bytes(folder / name, static.joinpath(name).read_bytes()))
+    size = sum(path.stat().st_size for path in written)
+    return ViewerFiles(folder, written, size, time.perf_counter() - t0)
+
+
+def _read_json(path: Path, hint: str) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ViewerError(f"{path}: not found; {hint}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ViewerError(f"{path}: unreadable ({err})") from None
+    if not isinstance(data, dict):
+        raise ViewerError(f"{path}: not a JSON object")
+    return data
+
+
+def _load(path: Path) -> np.ndarray:
+    try:
+        return np.load(path, mmap_mode="r", allow_pickle=False)
+    except FileNotFoundError:
+        raise ViewerError(f"{path}: not found; solve the session again") from None
+    except (OSError, ValueError) as err:
+        raise ViewerError(f"{path}: unreadable ({err})") from None
+
+
+def _maps(results: Path, meta: dict[str, Any], long_side: int, calibration
+          ) -> tuple[dict[str, Any], bytes, dict[str, Any]]:
+    """The pictures as data URIs (plus "size"), the thumbnail JPEG and the legends' ranges."""
+    normal = _load(results / "normal.npy")
+    if normal.ndim != 3 or normal.shape[2] != 3:
+        raise ViewerError(f"{results / 'normal.npy'}: not an H x W x 3 normal map")
+    height, width = normal.shape[:2]
+    inliers = _load(results / "inliers.npy") if (results / "inliers.npy").is_file() else None
+    solved = (np.asarray(inliers) >= maps.MIN_SOLVED if inliers is not None
+              else np.linalg.norm(normal, axis=2) > 0.5)
+    size = maps.viewer_size(width, height, long_side)
+    normal_px = maps.reduce_normal(normal, solved, size)
+    albedo_file = results / "albedo.png"
+    albedo_full = cv2.imread(str(albedo_file), cv2.IMREAD_COLOR)
+    if albedo_full is None or albedo_full.shape[:2] != (height, width):
+        raise ViewerError(f"{albedo_file}: missing, unreadable or not {width}x{height}")
+    albedo_px = maps.reduce_srgb(albedo_full, size)
+    del albedo_full
+    out: dict[str, Any] = {"size": size,
+                           "normal": maps.data_uri(maps.encode(normal_px, "png"), "png"),
+                           "albedo": maps.data_uri(maps.encode(albedo_px, "jpg", 92), "jpg")}
+    legends: dict[str, Any] = {}
+    residual_file = results / "residual.npy"
+    if residual_file.is_file() and solved.any():
+        residual = _load(residual_file)
+        used = np.asarray(residual[::4, ::4])[solved[::4, ::4]]
+        top = float(np.percentile(used, 99)) if used.size else 1.0
+        legends["residual"] = {"top": top, "median": float(np.median(used)) if used.size
+                               else None, "p90": float(np.percentile(used, 90)) if used.size
+                               else None}
+        out["residual"] = maps.data_uri(maps.encode(
+            maps.colour_map(residual, solved, size, top, cv2.COLORMAP_INFERNO), "png"), "png")
+    if inliers is not None:
+        count = len(meta.get("images", [])) or int(np.max(inliers))
+        legends["coverage"] = {"top": count}
+        out["coverage"] = maps.data_uri(maps.encode(
+            maps.colour_map(inliers, np.ones(solved.shape, bool), size, count), "png"), "png")
+    depth_file = results / "depth.npy"
+    if depth_file.is_file():
+        depth = _load(depth_file)
+        valid = solved & np.isfinite(depth) & (depth != 0)
+        spacing = _depth_spacing(meta, calibration, depth, valid, width / size[0])
+        out["depth"] = maps.data_uri(maps.encode(
+            maps.shaded_depth(depth, valid, size, spacing), "png"), "png")
+        legends["depth"] = {"units": meta.get("depth_units", "")}
+    thumb_size = maps.viewer_size(size[0], size[1], THUMB_LONG_SIDE)
+    thumb = maps.relight(cv2.resize(normal_px, thumb_size, interpolation=cv2.INTER_NEAREST),
+                         maps.reduce_srgb(albedo_px, thumb_size), THUMB_LIGHT)
+    return out, maps.encode(thumb, "jpg", 85), legends
+
+
+def _depth_spacing(meta: dict[str, Any], calibration, depth: np.ndarray, valid: np.ndarray,
+                   reduction: float) -> float:
+    """One viewer pixel's width in the depth's units: full-resolution pixel widths for the
+    distant-light methods; mm at the median depth for near (z / fx, fx from the calibration
+    scaled to these images), or, without it, as if the field of view were 50 degrees."""
+    scale = float(meta.get("preview_scale") or 1)
+    if meta.get("method") != "near":
+        return reduction * scale
+    full_width = float(meta.get("width", depth.shape[1])) * scale
+    fx = full_width / (2 * math.tan(math.radians(25)))
+    try:
+        rig = load_rig(calibration) if calibration else None
+    except RigFileError:
+        rig = None
+    if rig is not None:
+        image_size = rig.extra.get("image_size")
+        ratio = full_width / image_size[0] if isinstance(image_size, list) and image_size \
+            else 1.0
+        fx = float(rig.K[0][0]) * ratio
+    z = float(np.median(np.asarray(depth[::8, ::8])[valid[::8, ::8]])) if valid.any() else 1.0
+    return z / fx * reduction * scale
+
+
+def _frame_picture(path: Path) -> np.ndarray | None:
+    """A small sRGB picture of one captured frame (JPEG decoded at 1/2-1/8 by libjpeg's
+    DCT scaling; 16-bit PNG/TIFF are linear and get the sRGB curve), None if unreadable."""
+    if path.suffix.lower() in JPEG_SUFFIXES:
+        width = _jpeg_width(path)
+        flag = cv2.IMREAD_COLOR
+        for factor, reduced in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
+                                (2, cv2.IMREAD_REDUCED_COLOR_2)):
+            if width and width / factor >= FRAME_LONG_SIDE:
+                flag = reduced
+                break
+        image = cv2.imread(str(path), flag)
+    else:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is not None and image.ndim == 2:
+            image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+        if image is not None and image.ndim == 3 and image.shape[2] == 4:
+            image = image[..., :3]
+    if image is None or image.dtype not in (np.uint8, np.uint16):
+        return None
+    size = maps.viewer_size(image.shape[1], image.shape[0], FRAME_LONG_SIDE)
+    if image.dtype == np.uint16:   # linear: average, then the sRGB curve
+        small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        return maps.linear_to_srgb8(small.astype(np.float32) / 65535.0)
+    return maps.reduce_srgb(image, size)
+
+
+def _jpeg_width(path: Path) -> int | None:
+    """Image width from the JPEG's start-of-frame marker (ITU T.81 B.2.2), without decoding."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(1 << 16)
+    except OSError:
+        return None
+    i = 2
+    while i + 9 < len(head):
+        if head[i] != 0xFF:
+            return None
+        marker = head[i + 1]
+        length = int.from_bytes(head[i + 2:i + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            return int.from_bytes(head[i + 7:i + 9], "big")
+        i += 2 + length
+    return None
+
+
+def _frames(session: Path, meta: dict[str, Any], viewer: Path) -> list[dict[str, Any]]:
+    """The ambient frame and one frame per light: name, LED, direction, picture, link."""
+    lights = meta.get("lights") or []
+    leds = meta.get("leds") or []
+    entries = []
+    if meta.get("ambient"):
+        entries.append((meta["ambient"], None, None))
+    for k, name in enumerate(meta.get("images", [])):
+        entries.append((name, leds[k] if k < len(leds) else k,
+                        lights[k] if k < len(lights) else None))
+    out = []
+    for name, led, light in entries:
+        path = session / name
+        picture = _frame_picture(path) if path.is_file() else None
+        out.append({"name": name, "led": led, "light": light,
+                    "href": Path(_relative(path, viewer)).as_posix(),
+                    "uri": None if picture is None
+                    else maps.data_uri(maps.encode(picture, "jpg", 80), "jpg")})
+    return out
+
+
+def _relative(path: Path, folder: Path) -> str:
+    return os.path.relpath(path.resolve(), folder.resolve())
+
+
+def _leds(calibration, meta: dict[str, Any]) -> dict[str, Any]:
+    """The LEDs as calibrated (positions in mm, camera frame, 1-sigma per axis, gains), or
+    only the directions the solve used when there is no calibration file."""
+    if calibration:
+        try:
+            rig = load_rig(calibration)
+        except RigFileError as err:
+            return {"kind": "directions", "source": str(meta.get("lights_source", "")),
+                    "note": str(err)}
+        return {"kind": "positions", "source": Path(calibration).name,
+                "date": rig.extra.get("date", ""),
+                "gains_measured": rig.extra.get("gains_measured"),
+                "positions_mm": rig.positions_mm.round(3).tolist(),
+                "uncertainty_mm": [led.extra.get("uncertainty_mm") for led in rig.leds],
+                "residual_px": [led.extra.get("residual_px") for led in rig.leds],
+                "gains": rig.gains.round(4).tolist()}
+    return {"kind": "directions", "source": Path(str(meta.get("lights_source", ""))).name}
+
+
+def quality(meta: dict[str, Any], legends: dict[str, Any]) -> dict[str, Any]:
+    """The figures that say whether the capture was good, from result.json and the maps."""
+    masked = int(meta.get("mask_pixels") or 0)
+    solved = int(meta.get("solved_pixels") or 0)
+    near = meta.get("near") or {}
+    residual = legends.get("residual", {})
+    return {"method": meta.get("method"), "coverage": solved / masked if masked else None,
+            "solved_pixels": solved, "mask_pixels": masked,
+            "residual_median": residual.get("median"), "residual_p90": residual.get("p90"),
+            "distance_mm": near.get("distance_mm"), "distance_converged": near.get("converged"),
+            "flagged_share": meta.get("flagged_share"),
+            "flagged_share_per_image": meta.get("flagged_share_per_image"),
+            "light_condition_number": meta.get("light_condition_number"),
+            "preview_scale": meta.get("preview_scale")}
+
+
+def _session_info(session: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """Name, time, camera and exposure from session.json (a prototype folder has none)."""
+    try:
+        manifest = read_manifest(session)
+    except SessionError:
+        manifest = {}
+    camera = manifest.get("camera") or {}
+    return {"name": manifest.get("session") or session.name,
+            "created": manifest.get("created"), "status": manifest.get("status"),
+            "software": manifest.get("software"), "camera": camera,
+            "solved": meta.get("timings", {}), "mask": meta.get("mask"),
+            "lights_source": Path(str(meta.get("lights_source", ""))).name,
+            "depth_units": meta.get("depth_units")}

@@ -1,0 +1,159 @@
+"""The viewer page in a real browser: headless Chromium opens it from file://, WebGL and the 2D
+fallback draw the relit object, and the picture matches what normal . light predicts.
+
+The prediction is made here from the full-size result files (normal.npy, albedo.png), with the
+page's fixed tone mapping (linear albedo x max(0, n . l), then sRGB), and compared per
+quadrant with the canvas as the browser shows it (a screenshot of the element).
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from browser import WEBGL_FLAGS, chromium, console_errors, output_folder, wait_until
+
+from smartflash.pipeline.photometry.api import solve_folder
+from smartflash.pipeline.viewer.page import write_viewer
+from smartflash.sim.session import render_session
+
+LONG_SIDE = 512  # below the 648 px of the session, so the reduction is exercised too
+MODES = {  # name: (browser flags, URL query, renderer the page must pick)
+    "webgl": (WEBGL_FLAGS, "", "webgl"),
+    "2d-forced": (WEBGL_FLAGS, "?renderer=2d", "2d"),
+    "2d-no-webgl": (("--disable-webgl", "--disable-gpu"), "", "2d"),
+}
+LIGHTS = ((-0.55, 0.45), (0.6, -0.3))  # (x, y) of the light, set by dragging
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    folder = render_session(tmp_path_factory.mktemp("viewer") / "sphere", "sphere")
+    solve_folder(folder, method="ls", depth=True)
+    write_viewer(folder / "results", calibration=folder / "rig.json", long_side=LONG_SIDE)
+    return folder
+
+
+def _srgb(linear: np.ndarray) -> np.ndarray:
+    x = np.clip(linear, 0.0, 1.0)
+    return 255.0 * np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+
+
+def _linear(codes: np.ndarray) -> np.ndarray:
+    v = codes / 255.0
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+
+def predicted_quadrants(results, light) -> np.ndarray:
+    """Mean grey (0-255) of each quadrant (TL, TR, BL, BR) of the relit full-size result."""
+    normal = np.load(results / "normal.npy")
+    solved = np.load(results / "inliers.npy") >= 3
+    albedo = _linear(cv2.imread(str(results / "albedo.png"))[..., ::-1].astype(float))
+    shade = np.clip(normal @ np.asarray(light), 0.0, None) * solved
+    return quadrants(_srgb(albedo * shade[..., None]).mean(axis=2))
+
+
+def quadrants(grey: np.ndarray) -> np.ndarray:
+    h, w = grey.shape
+    return np.array([grey[:h // 2, :w // 2].mean(), grey[:h // 2, w // 2:].mean(),
+                     grey[h // 2:, :w // 2].mean(), grey[h // 2:, w // 2:].mean()])
+
+
+def canvas_picture(canvas) -> np.ndarray:
+    image = cv2.imdecode(np.frombuffer(canvas.screenshot_as_png, np.uint8), cv2.IMREAD_COLOR)
+    return image[..., ::-1].astype(float)
+
+
+def drag_light(driver, canvas, x: float, y: float) -> list[float]:
+    """Drag from the centre to where the light (x, y) is, as the page maps the pointer."""
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    rect = driver.execute_script("return arguments[0].getBoundingClientRect();", canvas)
+    half = min(rect["width"], rect["height"]) / 2
+    frames = driver.execute_script("return window.smartflashViewer.frames;")
+    (ActionChains(driver).move_to_element(canvas).click_and_hold()
+     .move_by_offset(round(x * half / 2), round(-y * half / 2))
+     .move_by_offset(round(x * half) - round(x * half / 2), round(-y * half) - round(-y * half / 2))
+     .release().perform())
+    wait_until(driver, f"window.smartflashViewer.frames > {frames}")
+    driver.execute_script("return new Promise(r => requestAnimationFrame(() => r()));")
+    return driver.execute_script("return window.smartflashViewer.light;")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", sorted(MODES))
+def test_relit_canvas_matches_normal_dot_light(session, mode):
+    flags, query, renderer = MODES[mode]
+    results = session / "results"
+    out = output_folder("viewer")
+    driver = chromium(*flags)
+    try:
+        driver.get((results / "viewer" / "index.html").as_uri() + query)
+        assert wait_until(driver, "window.smartflashViewer.ready") is True
+        assert driver.execute_script("return window.smartflashViewer.renderer.name;") == renderer
+        canvas = driver.find_element("id", "relight")
+        assert (canvas.size["width"], canvas.size["height"]) == (512, 341)
+        first = canvas_picture(canvas)
+        assert first.max() > 100, "relit canvas is blank"
+        driver.save_screenshot(str(out / f"viewer-{mode}-camera-light.png"))
+        pictures = [first]
+        for x, y in LIGHTS:
+            light = drag_light(driver, canvas, x, y)
+            z = np.sqrt(1 - x * x - y * y)
+            assert np.allclose(light, [x, y, z], atol=0.01), light
+            picture = canvas_picture(canvas)
+            pictures.append(picture)
+            measured = quadrants(picture.mean(axis=2))
+            expected = predicted_quadrants(results, light)
+            np.testing.assert_allclose(measured, expected, atol=0.75,
+                                       err_msg=f"light {light}: quadrants differ")
+            driver.save_screenshot(str(out / f"viewer-{mode}-light-{x:+.2f}{y:+.2f}.png"))
+        # a drag changes the image, and the two lights light opposite sides
+        for a, b in zip(pictures, pictures[1:], strict=False):
+            assert np.abs(a - b).mean() > 3.0
+        tl, _, _, br = quadrants(pictures[1].mean(axis=2))
+        assert tl > br
+        resources = driver.execute_script(  # every script, style sheet and picture is local
+            "return Array.from(document.querySelectorAll('script[src], link[href], img[src]'))"
+            ".map(e => e.src || e.href);")
+        assert len(resources) > 3, resources
+        assert all(r.startswith(("file:", "data:")) for r in resources), resources
+        assert console_errors(driver) == []
+    finally:
+        driver.quit()
+
+
+@pytest.mark.slow
+def test_views_panels_and_frames(session):
+    """Every map view shows its picture, the panels carry the result's figures and the strip
+    holds the ambient frame and one frame per LED, linked to the captured files."""
+    results = session / "results"
+    meta = json.loads((results / "result.json").read_text())
+    driver = chromium(*WEBGL_FLAGS)
+    try:
+        driver.get((results / "viewer" / "index.html").as_uri())
+        wait_until(driver, "window.smartflashViewer.ready")
+        for view in ("normal", "albedo", "depth", "residual", "coverage"):
+            driver.find_element("css selector", f"button[data-view={view}]").click()
+            image = driver.find_element("id", "map")
+            assert image.is_displayed()
+            assert wait_until(driver, "document.getElementById('map').complete && "
+                                      "document.getElementById('map').naturalWidth") == 512
+        driver.find_element("css selector", "button[data-view=relight]").click()
+        quality = driver.find_element("id", "quality").text
+        coverage = meta["solved_pixels"] / meta["mask_pixels"]
+        assert f"{100 * coverage:.1f} %" in quality
+        assert "method ls" in quality
+        frames = driver.find_elements("css selector", "#frames figure")
+        assert len(frames) == 1 + len(meta["images"])
+        assert frames[0].text.startswith("ambient")
+        links = [f.find_element("tag name", "a").get_attribute("href") for f in frames]
+        assert links[1] == (session / meta["images"][0]).as_uri()
+        leds = driver.find_elements("css selector", "#leds circle")
+        assert len(leds) >= len(meta["images"])
+        driver.save_screenshot(str(output_folder("viewer") / "viewer-page.png"))
+        assert console_errors(driver) == []
+    finally:
+        driver.quit()
