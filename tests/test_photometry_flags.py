@@ -6,7 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from smartflash.pipeline.photometry.stack import Thresholds, load_stack
+from smartflash.pipeline.photometry.stack import Thresholds, flagged_shares, load_stack
 
 
 def _write(folder, name, image):
@@ -47,3 +47,27 @@ def test_flags_after_ambient_subtraction(tmp_path):
     # Every sample equal to the ambient frame is dark after subtraction, except at (0, 0).
     assert flags[0, 0] == 0 and flags[2, 4] == 7 and flags[7, 0] == 7
     assert flags[5, 5] == 7
+
+
+def test_flagged_shares_count_each_image_inside_the_mask_only():
+    rng = np.random.default_rng(3)
+    for count, dtype in ((3, np.uint8), (12, np.uint16), (20, np.uint32)):
+        flags = rng.integers(0, 1 << count, (40, 30), dtype=np.uint64).astype(dtype)
+        mask = rng.random((40, 30)) < 0.4
+        expected = [((flags[mask] >> k) & 1).sum() / mask.sum() for k in range(count)]
+        assert np.allclose(flagged_shares(flags, mask, count), expected, atol=1e-6), dtype
+    assert flagged_shares(np.full((4, 4), 7, np.uint8), np.zeros((4, 4), bool), 3) == [0.0] * 3
+
+
+def test_result_json_records_the_flagged_share(tmp_path):
+    from smartflash.pipeline.photometry.api import solve_folder
+
+    folder = tmp_path / "in"
+    for k in range(3):
+        img = np.full((16, 16, 3), 120, np.uint8)
+        img[:4 * (k + 1), :8] = 255  # image k: its top 4(k+1) rows of the left half saturated
+        _write(folder, f"{k}.png", img)
+    (folder / "lights.txt").write_text("0 0 1\n0.5 0 0.866\n0 0.5 0.866\n")
+    meta = solve_folder(folder, method="ls", auto_mask_mode="none").meta
+    assert meta["flagged_share_per_image"] == [0.125, 0.25, 0.375]
+    assert meta["flagged_share"] == 0.25

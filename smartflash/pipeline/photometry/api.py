@@ -57,7 +57,7 @@ from smartflash.pipeline.photometry.solve import (
     grid_albedo,
     solve_stack,
 )
-from smartflash.pipeline.photometry.stack import Stack, Thresholds, load_stack
+from smartflash.pipeline.photometry.stack import Stack, Thresholds, flagged_shares, load_stack
 from smartflash.pipeline.photometry.stream import RowWatermark
 
 MESH_MAX_VERTICES = 1_000_000
@@ -134,6 +134,7 @@ class Prepared:
     timings: dict[str, float]
     started: float
     provenance: dict[str, Any] = field(default_factory=dict)
+    flagged: list[float] = field(default_factory=list)  # per image, stack.flagged_shares
 
 
 @dataclass
@@ -200,7 +201,9 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
         stack.peak = None  # only the mask needed it
         extra = side.result() if side is not None else None
     label = str(mask_file) if mask_file is not None else f"auto:{request.auto_mask_mode}"
-    return Prepared(inputs, out, stack, solve_mask, label, lights, extra, timings, t0, record)
+    flagged = flagged_shares(stack.flags, solve_mask, stack.count)
+    return Prepared(inputs, out, stack, solve_mask, label, lights, extra, timings, t0, record,
+                    flagged)
 
 
 def _take_stack(prep: Prepared) -> Stack:
@@ -382,6 +385,8 @@ def write_results(prep: Prepared, solved: Solved, request: SolveRequest,
             "mask": prep.mask_label, "mask_pixels": int(prep.mask.sum()),
             "solved_pixels": int(ok.sum()), "width": w, "height": h,
             "preview_scale": request.scale, "depth_units": maker.units,
+            "flagged_share": round(float(np.mean(prep.flagged)), 6) if prep.flagged else None,
+            "flagged_share_per_image": prep.flagged,
             "timings": {k: round(v, 4) for k, v in timings.items()}, **prep.provenance,
             **solved.meta}
     files["result"] = atomic_write_json(out / "result.json", meta)

@@ -157,6 +157,24 @@ def flag_dtype(count: int) -> type[np.unsignedinteger]:
     raise ValueError(f"at most {MAX_IMAGES} images are supported, got {count}")
 
 
+def flagged_shares(flags: np.ndarray, mask: np.ndarray, count: int) -> list[float]:
+    """Per image, the share of the pixels in `mask` whose sample is flagged (saturated or too
+    dark, so no solver uses it): the capture's exposure at a glance (result.json)."""
+    inside = cv2.countNonZero(mask.view(np.uint8))
+    if not inside:
+        return [0.0] * count
+    if flags.dtype.itemsize <= 2:  # what OpenCV's bitwise operations take
+        hits, out = [], np.empty_like(flags)
+        for k in range(count):
+            out.fill(0)
+            cv2.bitwise_and(flags, 1 << k, dst=out, mask=mask.view(np.uint8))
+            hits.append(cv2.countNonZero(out))
+    else:
+        hits = [int(np.count_nonzero((flags >> flags.dtype.type(k)) & 1 & mask))
+                for k in range(count)]
+    return [round(hit / inside, 6) for hit in hits]
+
+
 def _check_like(decoded: Decoded, first: Decoded, same_kind: bool = True) -> None:
     if decoded.shape != first.shape:
         h, w = decoded.shape
