@@ -19,6 +19,8 @@ FAT32/exFAT-safe, and free space, rounded up to whole clusters, is checked befor
 byte is written. A damaged session (a file missing, unreadable or not matching its sha256) is
 left out and named in the report; the others are exported. Originals are deleted only when
 asked, after the whole session verified and every copy was read back from the stick again.
+After every export the stick's `smartflash/index.html` lists the sessions on the stick
+(viewer/collection.py), each linking to the viewer its results carry.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ from smartflash.core.session import (
     open_session,
     read_manifest,
 )
+from smartflash.pipeline.viewer.collection import COLLECTION_FILE, collection_page
 
 log = logging.getLogger(__name__)
 
@@ -348,6 +351,7 @@ class Exporter:
                 if self.delete_after_export:
                     self._delete_verified(root_fd, root, folder, items)
                     report.deleted.append(folder.name)
+            _write_collection(root_fd, root)
         finally:
             os.close(root_fd)
         if progress:
@@ -508,6 +512,35 @@ class Exporter:
             "stick": stick.source, "path": f"{EXPORT_FOLDER}/{folder.name}",
             "files": files, "verified": True})
         session.save()
+
+
+def _write_collection(root_fd: int, root: Path) -> None:
+    """Rebuild the stick's smartflash/index.html (viewer/collection.py) from the sessions on
+    the stick now: written as .part, synced, read back and checked like every copied file."""
+    data = collection_page(root / EXPORT_FOLDER)
+    part = COLLECTION_FILE + PART
+    folder = _open_folder(root_fd, root, Path(EXPORT_FOLDER), create=True)
+    try:
+        dst = os.open(part, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644,
+                      dir_fd=folder)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(dst, view):]
+            os.fsync(dst)
+        finally:
+            os.close(dst)
+        if _sha256_uncached(part, dir_fd=folder) != hashlib.sha256(data).hexdigest():
+            os.unlink(part, dir_fd=folder)
+            raise ExportError(f"{root / EXPORT_FOLDER / COLLECTION_FILE}: does not verify "
+                              "(bad stick?)")
+        os.replace(part, COLLECTION_FILE, src_dir_fd=folder, dst_dir_fd=folder)
+        os.fsync(folder)
+    except OSError as err:
+        raise ExportError(f"{root / EXPORT_FOLDER / COLLECTION_FILE}: "
+                          f"{err.strerror or err}") from err
+    finally:
+        os.close(folder)
 
 
 def _source_sha(path: Path) -> str:

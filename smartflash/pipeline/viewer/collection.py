@@ -1,0 +1,133 @@
+"""The collection page: one static index.html listing every session in a folder (the stick's
+`smartflash/`), newest first, each with its thumbnail, time, quality figures and a link to
+its viewer.
+
+The list is read from the folder itself (every sub-folder holding a session.json), so it shows
+exactly the sessions that are there, whoever exported them. Symlinks are never followed.
+Every string from a session is HTML-escaped; the page has no script and loads only the
+sessions' own thumbnails (an <img> may show a sibling file from file://; only reading its
+pixels is refused).
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+from smartflash.pipeline.viewer.page import THUMB_FILE, VIEWER_DIR
+
+COLLECTION_FILE = "index.html"
+MANIFEST = "session.json"
+
+
+@dataclass
+class Entry:
+    """One session as the collection shows it."""
+
+    name: str
+    created: str
+    camera: str
+    result: dict[str, Any] | None
+    viewer: bool
+    thumb: bool
+
+
+def _json(path: Path) -> dict[str, Any] | None:
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+        with open(fd, encoding="utf-8") as handle:
+            data = json.load(handle)
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _regular(path: Path) -> bool:
+    return path.is_file() and not path.is_symlink()
+
+
+def scan_sessions(folder: Path) -> list[Entry]:
+    """The sessions in `folder` (sub-folders with a session.json), newest first."""
+    entries = []
+    try:
+        listing = sorted(os.scandir(folder), key=lambda e: e.name)
+    except OSError:
+        return []
+    for item in listing:
+        if item.name.startswith(".") or not item.is_dir(follow_symlinks=False):
+            continue
+        session = Path(item.path)
+        manifest = _json(session / MANIFEST)
+        if manifest is None:
+            continue
+        results = session / "results"
+        viewer = results / VIEWER_DIR
+        camera = manifest.get("camera") if isinstance(manifest.get("camera"), dict) else {}
+        entries.append(Entry(name=item.name, created=str(manifest.get("created") or ""),
+                             camera=str(camera.get("model") or ""),
+                             result=_json(results / "result.json"),
+                             viewer=_regular(viewer / "index.html"),
+                             thumb=_regular(viewer / THUMB_FILE)))
+    entries.sort(key=lambda e: (e.created, e.name), reverse=True)
+    return entries
+
+
+def _figures(result: dict[str, Any] | None) -> str:
+    if result is None:
+        return "not solved"
+    parts = [str(result.get("method", "?"))]
+    masked, solved = result.get("mask_pixels"), result.get("solved_pixels")
+    if masked:
+        parts.append(f"coverage {100.0 * (solved or 0) / masked:.1f}\u00a0%")
+    if result.get("flagged_share") is not None:
+        parts.append(f"saturated or dark {100.0 * result['flagged_share']:.1f}\u00a0%")
+    near = result.get("near")
+    if isinstance(near, dict) and near.get("distance_mm") is not None:
+        parts.append(f"distance {float(near['distance_mm']):.1f} mm")
+    if result.get("width"):
+        parts.append(f"{result['width']}\u00d7{result.get('height')}")
+    return " \u00b7 ".join(parts)
+
+
+STYLE = """body{margin:0;padding:14px 20px;background:#16181c;color:#e6e6e6;
+font:14px/1.4 system-ui,sans-serif}h1{font-size:20px;margin:0 0 4px}p{color:#9aa0a8;margin:0 0 12px}
+a{color:#f0b429}ul{list-style:none;padding:0;display:flex;flex-wrap:wrap;gap:14px}
+li{background:#1f2228;border-radius:6px;padding:8px;width:276px}
+li img,li .none{display:block;width:256px;height:171px;object-fit:contain;background:#000}
+li .none{display:flex;align-items:center;justify-content:center;color:#9aa0a8}
+li b{display:block;margin-top:6px}li span{display:block;color:#9aa0a8;font-size:12px}"""
+
+
+def collection_html(entries: list[Entry]) -> bytes:
+    """The page for `entries` (already in the order to show)."""
+    items = []
+    for e in entries:
+        base = quote(e.name)
+        href = (f"{base}/results/{VIEWER_DIR}/index.html?from=collection" if e.viewer
+                else f"{base}/")
+        picture = (f'<img src="{base}/results/{VIEWER_DIR}/{THUMB_FILE}" alt="">' if e.thumb
+                   else '<div class="none">no picture</div>')
+        when = e.created.replace("T", " ")[:19]
+        items.append(f'<li class="session" data-session="{html.escape(e.name)}">'
+                     f'<a href="{html.escape(href)}">{picture}<b>{html.escape(e.name)}</b></a>'
+                     f'<span class="time">{html.escape(when)}</span>'
+                     f'<span class="quality">{html.escape(_figures(e.result))}</span>'
+                     f'<span>{html.escape(e.camera)}</span></li>')
+    count = f"{len(entries)} session{'s' if len(entries) != 1 else ''}, newest first"
+    page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
+            "<title>Smart Flash sessions</title><link rel=\"icon\" href=\"data:,\">"
+            f"<style>{STYLE}</style></head><body><h1>Smart Flash sessions</h1>"
+            f"<p>{count}. Open one to relight it.</p><ul>{''.join(items)}</ul>"
+            "</body></html>\n")
+    return page.encode("utf-8")
+
+
+def collection_page(folder: Path) -> bytes:
+    """The collection page of the sessions now in `folder`."""
+    return collection_html(scan_sessions(folder))
