@@ -33,6 +33,21 @@ def check_export(tmp_path, session) -> None:
         sha256_file(session / "results" / "normal.npy")
     assert not list(copy.rglob("*.part"))
     assert read_manifest(session)["exports"][0]["verified"]
+    # the solve worker wrote the viewer; it travelled with the rest and the stick's
+    # collection page links it
+    for name in ("index.html", "viewer.js", "viewer.css", "data.js", "thumb.jpg"):
+        assert sha256_file(copy / "results" / "viewer" / name) == \
+            sha256_file(session / "results" / "viewer" / name)
+    index = (copy.parent / "index.html").read_text()
+    assert f'data-session="{session.name}"' in index
+    assert f'href="{session.name}/results/viewer/index.html?from=collection"' in index
+
+
+def viewer_data(results) -> dict:
+    text = (results / "viewer" / "data.js").read_text()
+    prefix = "window.SMARTFLASH_VIEWER = "
+    assert text.startswith(prefix) and text.endswith(";\n")
+    return json.loads(text[len(prefix):-2])
 
 
 def test_capture_solve_export_with_the_real_engine(tmp_path, capsys):
@@ -108,6 +123,12 @@ def test_with_a_calibration_the_session_is_solved_with_near_lights(tmp_path):
     (session,) = (tmp_path / "data" / "sessions").iterdir()
     result = json.loads((session / "results" / "result.json").read_text())
     assert result["method"] == "near" and result["solved_pixels"] > 0
+    data = viewer_data(session / "results")
+    assert data["leds"]["kind"] == "positions" and data["leds"]["source"] == "latest.json"
+    assert np.allclose(data["leds"]["positions_mm"], rig.positions_mm, atol=1e-3)
+    assert data["quality"]["distance_mm"] == result["near"]["distance_mm"]
+    assert data["maps"]["depth"].startswith("data:image/png;base64,")
+    assert len(data["frames"]) == 9 and data["frames"][0]["led"] is None
     lights = np.loadtxt(session / "lights.txt")
     v = rig.positions_mm - np.array([0.0, 0.0, config.rig.working_distance_mm])
     expected = v / np.linalg.norm(v, axis=1, keepdims=True) * np.array([1, -1, -1])

@@ -84,8 +84,9 @@ class Controller:
         self.ring, self.camera, self.display, self.detector = ring, camera, display, detector
         self.data_root = Path(data_root) if data_root is not None else config.storage.root
         self.store = SessionStore(self.data_root)
-        self.solver = solver or SessionSolver(config.solve.method, config.solve.preview_scale,
-                                              config.rig, self.calibration_file)
+        self.solver = solver or SessionSolver(
+            config.solve.method, config.solve.preview_scale, config.rig, self.calibration_file,
+            config.solve.viewer_long_side_px if config.solve.viewer else None)
         self.locator = locator or LightLocator(self.data_root, config)
         self.exporter = exporter or Exporter(config.export.delete_after_export)
         self.notifier = notifier or Notifier()

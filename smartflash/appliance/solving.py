@@ -7,11 +7,14 @@ DESIGN.md frames) and are written into the session as `lights.txt`, so `smartfla
 the exported session gives the same result. The preview is solved at 1/preview_scale first and
 shown on the OLED; the full-resolution result goes to `<session>/results/`. With a calibration
 and an engine that offers it, the near-light method (LED positions, gains and axes from the
-rig file) is used instead of the configured distant-light method.
+rig file) is used instead of the configured distant-light method. With `viewer_long_side`
+the full result gets its viewer page too (`results/viewer/`, pipeline/viewer), which the
+export carries to the stick with the rest.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -25,6 +28,8 @@ from smartflash.core.config import RigConfig
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import load_rig
 from smartflash.pipeline.photometry.quality import quality_figures
+
+log = logging.getLogger(__name__)
 
 LIGHTS_FILE = "lights.txt"
 THUMB_WIDTH = 128
@@ -91,11 +96,13 @@ class SessionSolver:
     """Preview then full solve of a session folder with the photometric engine."""
 
     def __init__(self, method: str, preview_scale: int, rig: RigConfig,
-                 calibration: Callable[[], Path | None]) -> None:
+                 calibration: Callable[[], Path | None],
+                 viewer_long_side: int | None = None) -> None:
         self.method = method
         self.preview_scale = preview_scale
         self.rig = rig
         self.calibration = calibration
+        self.viewer_long_side = viewer_long_side  # None: no viewer page
 
     def solve(self, session_dir: Path, count: int, progress: Progress,
               cancel: threading.Event,
@@ -124,4 +131,20 @@ class SessionSolver:
         rows = [*quality_rows(full.out_dir, full.meta), label]
         if label == "near" and not gains_measured(calibration):
             rows.append("no gains")
+        if self.viewer_long_side is not None and not cancel.is_set():
+            progress(1.0, "writing the viewer")
+            self._viewer(full.out_dir, session_dir, calibration if source != "nominal"
+                         else None)
         return SolveSummary(full.out_dir, small_normal(full.files["normal"]), rows)
+
+    def _viewer(self, results: Path, session_dir: Path, calibration: Path | None) -> None:
+        """results/viewer/ for the stick (a failure is logged: the result itself stands)."""
+        from smartflash.pipeline.viewer.page import ViewerError, write_viewer
+
+        try:
+            written = write_viewer(results, session_dir, calibration, self.viewer_long_side)
+        except (ViewerError, OSError) as err:
+            log.error("no viewer for %s: %s", session_dir.name, err)
+            return
+        log.info("viewer %s: %.1f MB in %.2f s", written.folder, written.bytes / 1e6,
+                 written.seconds)

@@ -50,6 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="fast preview: decode and solve at 1/4 size")
     parser.add_argument("--preview-scale", type=int, choices=(2, 4, 8), dest="preview",
                         metavar="SCALE", help="preview at 1/SCALE size (2, 4 or 8)")
+    parser.add_argument("--viewer", action="store_true",
+                        help="also write OUTDIR/viewer/index.html: relight the result in a "
+                             "browser (as `smartflash report DIR` does)")
     parser.set_defaults(func=run)
 
 
@@ -102,4 +105,8 @@ def run(args: argparse.Namespace) -> int:
     log.info("solved %dx%d (%s) in %.2f s: decode %.2f, solve %.2f, write %.2f -> %s",
              result.shape[1], result.shape[0], result.method, t["total_s"], t["decode_s"],
              t["solve_s"], t["write_s"], result.out_dir)
+    if args.viewer:
+        from smartflash.cli.report import write_report
+
+        return write_report("solve", result.out_dir, args.dir, args.calibration)
     return 0

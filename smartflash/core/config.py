@@ -89,6 +89,8 @@ class StorageConfig:
 class SolveConfig:
     method: str
     preview_scale: int
+    viewer: bool
+    viewer_long_side_px: int
 
 
 @dataclass(frozen=True)
@@ -158,7 +160,7 @@ _RANGES: dict[str, tuple[float, float]] = {
     "oled.i2c_port": (0, 10), "oled.i2c_address": (0x03, 0x77), "oled.rotate": (0, 3),
     "camera.capture_timeout_s": (0.5, 3600.0),
     "rig.ring_radius_mm": (1.0, 500.0), "rig.ring_offset_mm": (-200.0, 500.0),
-    "rig.working_distance_mm": (20.0, 5000.0),
+    "rig.working_distance_mm": (20.0, 5000.0), "solve.viewer_long_side_px": (64, 8192),
     "calibration.poses": (2, 20), "calibration.led_radius_mm": (0.1, 20.0),
     "calibration.board.squares_x": (3, 100), "calibration.board.squares_y": (3, 100),
     "calibration.board.square_mm": (1.0, 500.0), "calibration.board.marker_mm": (0.5, 500.0),

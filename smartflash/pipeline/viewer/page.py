@@ -109,8 +109,10 @@ def _load(path: Path) -> np.ndarray:
         return np.load(path, mmap_mode="r", allow_pickle=False)
     except FileNotFoundError:
         raise ViewerError(f"{path}: not found; solve the session again") from None
-    except (OSError, ValueError) as err:
-        raise ViewerError(f"{path}: unreadable ({err})") from None
+    except OSError as err:
+        raise ViewerError(f"{path}: unreadable ({err.strerror or err})") from None
+    except ValueError:
+        raise ViewerError(f"{path}: not a .npy array; solve the session again") from None
 
 
 def _maps(results: Path, meta: dict[str, Any], long_side: int, calibration

@@ -33,7 +33,7 @@
     return node;
   }
   function fixed(v, digits) { return v === null || v === undefined ? "-" : Number(v).toFixed(digits); }
-  function percent(v, digits) { return v === null || v === undefined ? "-" : (100 * v).toFixed(digits) + " %"; }
+  function percent(v, digits) { return v === null || v === undefined ? "-" : (100 * v).toFixed(digits) + "\u00a0%"; }
 
   function loadImage(uri) {
     return new Promise(function (resolve, reject) {

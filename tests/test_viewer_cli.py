@@ -1,0 +1,61 @@
+"""`smartflash solve --viewer` and `smartflash report SESSION`: the viewer of the current
+result, its size limit, and one clear line on bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from smartflash.cli import main
+from smartflash.sim.session import render_session
+
+
+def viewer_data(results) -> dict:
+    text = (results / "viewer" / "data.js").read_text()
+    return json.loads(text[len("window.SMARTFLASH_VIEWER = "):-2])
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    return render_session(tmp_path_factory.mktemp("cli") / "sphere", "sphere")
+
+
+def test_solve_viewer_then_report_shows_the_current_result(rendered, tmp_path):
+    out = tmp_path / "res"
+    assert main(["solve", str(rendered), "--out", str(out), "--viewer"]) == 0
+    first = viewer_data(out)
+    assert first["quality"]["method"] == "ls" and first["size"] == [648, 432]
+    assert "depth" not in first["maps"]
+    for name in ("index.html", "viewer.js", "viewer.css", "thumb.jpg"):
+        assert (out / "viewer" / name).stat().st_size > 0
+    # solved again (another method, with depth): the report shows the new result
+    assert main(["solve", str(rendered), "--out", str(out), "--method", "robust",
+                 "--depth"]) == 0
+    assert main(["report", str(rendered), "--results", str(out), "--long-side", "300"]) == 0
+    second = viewer_data(out)
+    assert second["quality"]["method"] == "robust" and second["size"] == [300, 200]
+    assert second["maps"]["depth"].startswith("data:image/png;base64,")
+    assert [f["name"] for f in second["frames"]] == ["ambient.jpg"] + \
+        [f"{k}.jpg" for k in range(8)]
+    assert all(f["uri"].startswith("data:image/jpeg;base64,") for f in second["frames"])
+
+
+def test_report_errors_are_one_line(rendered, tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["report", str(empty)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "result.json" in err and "solve the session first" in err
+    out = tmp_path / "res"
+    assert main(["solve", str(rendered), "--out", str(out)]) == 0
+    (out / "normal.npy").write_bytes(b"not an array")
+    capsys.readouterr()
+    assert main(["report", str(rendered), "--results", str(out)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "normal.npy" in err and "Traceback" not in err
+    np.save(out / "normal.npy", np.zeros((4, 4), np.float32))
+    assert main(["report", str(rendered), "--results", str(out)]) == 1
+    assert "not an H x W x 3 normal map" in capsys.readouterr().err
+    assert main(["report", str(rendered), "--long-side", "10"]) == 2

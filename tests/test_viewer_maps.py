@@ -1,0 +1,69 @@
+"""The viewer's pictures: sizes, normals reduced and coded, colours averaged in linear light,
+the thumbnail's relighting formula, shaded depth lit from the upper left."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from smartflash.pipeline.viewer import maps
+
+
+def test_viewer_size_keeps_the_aspect_and_never_enlarges():
+    assert maps.viewer_size(5184, 3456, 2048) == (2048, 1365)
+    assert maps.viewer_size(3456, 5184, 2048) == (1365, 2048)
+    assert maps.viewer_size(648, 432, 2048) == (648, 432)
+
+
+def test_reduced_normals_are_unit_and_unsolved_pixels_transparent():
+    h, w = 60, 90
+    v, u = np.mgrid[0:h, 0:w]
+    normal = np.dstack([(u - w / 2) / w, (h / 2 - v) / h, np.ones((h, w))]).astype(np.float32)
+    normal /= np.linalg.norm(normal, axis=2, keepdims=True)
+    solved = np.ones((h, w), bool)
+    solved[:, :30] = False       # left third unsolved
+    normal[~solved] = 0
+    bgra = maps.reduce_normal(normal, solved, (30, 20))
+    decoded, mask = maps.decode_normal(bgra)
+    assert not mask[:, :10].any() and mask[:, 10:].all()
+    assert (bgra[..., 3][~mask] == 0).all()
+    expected = cv2.resize(normal, (30, 20), interpolation=cv2.INTER_AREA)
+    expected /= np.maximum(np.linalg.norm(expected, axis=2, keepdims=True), 1e-9)
+    angle = np.degrees(np.arccos(np.clip(np.sum(decoded * expected, axis=2), -1, 1)))[mask]
+    assert angle.max() < 0.5     # 8-bit coding: within half a degree
+
+
+def test_colours_are_averaged_in_linear_light():
+    checker = np.zeros((4, 4, 3), np.uint8)
+    checker[::2, ::2] = checker[1::2, 1::2] = 255
+    small = maps.reduce_srgb(checker, (1, 1))
+    # half of the light is linear 0.5: sRGB code 188, not the 128 of averaging codes
+    assert small[0, 0].tolist() == [188, 188, 188]
+    assert maps.linear_to_srgb8(np.array([0.0, 0.0031308, 0.5, 1.0, 2.0])).tolist() == \
+        [0, 10, 188, 255, 255]
+    codes = np.arange(256, dtype=np.uint8)
+    assert np.array_equal(maps.linear_to_srgb8(maps.srgb8_to_linear(codes)), codes)
+
+
+def test_relight_is_linear_albedo_times_n_dot_l_then_srgb():
+    normal = np.zeros((1, 3, 3), np.float32)
+    normal[0, 0] = [0, 0, 1]
+    normal[0, 1] = [np.sin(np.radians(60)), 0, np.cos(np.radians(60))]
+    normal[0, 2] = [-1, 0, 0]    # faces away from the light
+    bgra = maps.reduce_normal(normal, np.ones((1, 3), bool), (3, 1))
+    albedo = np.full((1, 3, 3), 188, np.uint8)          # linear 0.5
+    out = maps.relight(bgra, albedo, np.array([0.0, 0.0, 1.0]))
+    linear = maps.srgb8_to_linear(out[0, :, 0])
+    assert np.allclose(linear, [0.5, 0.25, 0.0], atol=0.004)
+
+
+def test_shaded_depth_is_bright_where_the_surface_faces_the_upper_left():
+    h, w = 80, 80
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    r2 = (u - 40) ** 2 + (v - 40) ** 2
+    valid = r2 < 35 ** 2
+    depth = np.where(valid, 100 - np.sqrt(np.maximum(35 ** 2 - r2, 0)), 0)  # a dome
+    grey = maps.shaded_depth(depth, valid, (40, 40), spacing=2.0)[..., 0].astype(float)
+    upper_left, lower_right = grey[8:16, 8:16].mean(), grey[24:32, 24:32].mean()
+    assert upper_left > lower_right + 60
+    assert grey[0, 0] == 0
