@@ -3,8 +3,10 @@
 On the Pi (the systemd service) it runs on the configured pins, camera and OLED until SIGTERM.
 With --simulate it runs the same appliance in the simulated world: buttons pressed on mock pins
 by a script (--script) or by keys on the terminal, every OLED frame saved under OUT/oled/ and
-as OUT/oled.gif; at the end the last result's normal map is compared with the simulated
-object's true normals (OUT/quality.json) and the true rig is left as OUT/rig-true.json.
+as OUT/oled.gif (pressed by keys on a terminal, the OLED is also drawn live at the top of the
+terminal, with the log below it and in OUT/run.log); at the end the last result's normal map
+is compared with the simulated object's true normals (OUT/quality.json) and the true rig is
+left as OUT/rig-true.json.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from smartflash.appliance.locate import gains_measured
@@ -131,6 +134,7 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
                                 detector=StickDetector(world.mountinfo, [world.media]),
                                 poses=args.poses)
     controller = appliance.controller
+    restore = _terminal_display(world, out) if actions is None else None
     stop = threading.Event()
     thread = appliance.start_thread(stop)
     started = time.monotonic()
@@ -140,7 +144,7 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
             for verb, arg in actions:
                 perform(world, controller, verb, arg, args.timeout)
         else:
-            _keyboard(world, controller)
+            _keyboard(world, controller, restore is not None)
     except ScriptError as err:
         log.error("%s", err)
         code = 1
@@ -152,6 +156,8 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
         appliance.close()
         gif = world.oled.save_gif(out / "oled.gif") if world.oled.frames else None
         world.close()
+        if restore is not None:
+            restore()
     _summary(world, controller, gif, time.monotonic() - started)
     _quality(world, controller, out)
     return code
@@ -175,10 +181,40 @@ def _quality(world, controller, out: Path) -> None:
           f"({out / 'quality.json'})")
 
 
-def _keyboard(world, controller) -> None:
+def _terminal_display(world, out: Path) -> Callable[[], None] | None:
+    """On a terminal: the OLED drawn live at its top (sim/terminal.py), the log below it and
+    in OUT/run.log; returns what gives the terminal and the log back. None when standard
+    output is not a terminal."""
+    if not sys.stdout.isatty():
+        return None
+    from smartflash.sim.terminal import TerminalOled
+
+    screen = TerminalOled(sys.stdout)
+    below = screen.handler()
+    below.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    to_file = logging.FileHandler(out / "run.log", encoding="utf-8")
+    to_file.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    saved = list(root.handlers)
+    root.handlers[:] = [below, to_file]
+    world.oled.listeners.append(screen.show)
+
+    def restore() -> None:
+        world.oled.listeners.remove(screen.show)
+        root.handlers[:] = saved
+        to_file.close()
+        screen.close()
+
+    return restore
+
+
+def _keyboard(world, controller, on_screen: bool = False) -> None:
     from smartflash.sim.world import perform
 
-    print(KEY_HELP, file=sys.stderr)
+    if on_screen:
+        log.info("%s; the log is also in run.log", KEY_HELP)
+    else:
+        print(KEY_HELP, file=sys.stderr)
     for key in _keys():
         if key == "q":
             return

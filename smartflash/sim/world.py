@@ -17,7 +17,7 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
@@ -168,12 +168,14 @@ class WorldCamera:
 
 
 class RecordingOled(dummy):
-    """luma's dummy device that also keeps every frame (and when it came) and can break."""
+    """luma's dummy device that also keeps every frame (and when it came) and can break;
+    each frame is also handed to every function in `listeners` (the terminal display)."""
 
     def __init__(self, frames_dir: Path | None = None, **kwargs: Any) -> None:
         super().__init__(width=128, height=64, mode="1", **kwargs)
         self.frames_dir = frames_dir
         self.frames: list[tuple[float, Image.Image]] = []
+        self.listeners: list[Callable[[Image.Image], None]] = []
         self.broken = False
         self._lock = threading.Lock()
         if frames_dir is not None:
@@ -190,6 +192,8 @@ class RecordingOled(dummy):
             self.frames.append((time.monotonic(), frame))
             if self.frames_dir is not None:
                 frame.convert("L").save(self.frames_dir / f"frame-{len(self.frames) - 1:04d}.png")
+        for listener in self.listeners:
+            listener(frame)
 
     def save_gif(self, path: Path, scale: int = 2, max_frame_s: float = 3.0) -> Path:
         """All frames as an animated GIF, each shown as long as it was on the screen."""

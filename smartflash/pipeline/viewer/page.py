@@ -30,7 +30,7 @@ import numpy as np
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.rigfile import RigFileError, load_rig
 from smartflash.core.session import SessionError, read_manifest
-from smartflash.pipeline.photometry.load import JPEG_SUFFIXES
+from smartflash.pipeline.photometry.load import JPEG_SUFFIXES, RAW_SUFFIXES
 from smartflash.pipeline.viewer import maps
 
 VIEWER_DIR = "viewer"
@@ -248,7 +248,10 @@ def _frames(session: Path, meta: dict[str, Any], viewer: Path) -> list[dict[str,
     out = []
     for name, led, light in entries:
         path = session / name
-        picture = _frame_picture(path) if path.is_file() else None
+        # a RAW frame is shown by the camera's JPEG of the same exposure where there is one
+        shown = next((p for p in (path.with_suffix(".jpg"), path.with_suffix(".JPG"))
+                      if path.suffix.lower() in RAW_SUFFIXES and p.is_file()), path)
+        picture = _frame_picture(shown) if shown.is_file() else None
         out.append({"name": name, "led": led, "light": light,
                     "href": Path(_relative(path, viewer)).as_posix(),
                     "uri": None if picture is None
