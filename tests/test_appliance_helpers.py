@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -87,10 +88,13 @@ def fake_gains(calls: list):
 
 def make_rig(tmp_path: Path, factory, *, poses: int | None = 2, solver=None, calibrate=None,
              measure_gains=None, exporter=None, size=SIZE, notifier=None,
-             config=None) -> tuple[SimWorld, Appliance]:
+             config=None, trigger: str = "single") -> tuple[SimWorld, Appliance]:
+    """The appliance on the simulated rig; `trigger` is capture.trigger ("single" for the
+    flows that count or break single captures; tests/test_burst.py runs "auto")."""
     from smartflash.appliance.locate import LightLocator
 
     config = config or load_config()
+    config = replace(config, capture=replace(config.capture, trigger=trigger))
     world = SimWorld(config, tmp_path / "sim", size=size,
                      poses=poses or config.calibration.poses, factory=factory,
                      record_frames=False, exposure_s=0.004)

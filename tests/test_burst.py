@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from ledcheck import max_simultaneous_on
+from ledcheck import all_low, max_simultaneous_on, on_intervals
+from test_appliance_helpers import make_rig, pump
 
-from smartflash.appliance.solving import nominal_positions
 from smartflash.core.config import load_config
-from smartflash.core.session import SessionStore, verify_session
+from smartflash.core.rigfile import nominal_positions
+from smartflash.core.session import SessionStore, read_manifest, verify_session
 from smartflash.pipeline.photometry.sync_check import check_frames
 from smartflash.rig.assembly import build_ring, cycle_settings
 from smartflash.rig.burst import BurstError, BurstTiming, run_burst_cycle
@@ -24,7 +25,7 @@ from smartflash.sim.camera import build_simulated_camera, mock_led_levels
 CONFIG = load_config(None)
 POSITIONS = nominal_positions(CONFIG.rig, len(CONFIG.leds.pins))
 AZIMUTHS = np.arctan2(POSITIONS[:, 1], POSITIONS[:, 0])
-SHUTTER = "1/30"
+PINS = list(CONFIG.leds.pins)
 
 
 @pytest.fixture
@@ -202,3 +203,60 @@ def test_a_real_time_burst_through_the_mock_sync_pin(rig, mock_factory):
     assert max_simultaneous_on(mock_factory, list(CONFIG.leds.pins)) == 1
     assert ring.states() == [False] * 8
     sync.close()
+
+
+def test_the_appliance_bursts_where_the_camera_offers_it(tmp_path, mock_factory):
+    world, appliance = make_rig(tmp_path, mock_factory, trigger="auto")
+    ctl = appliance.controller
+    try:
+        ctl.start()
+        pump(ctl)
+        ctl.post("shutter")
+        pump(ctl, timeout_s=60)
+        assert ctl.state == "idle"
+        (session,) = ctl.store.sessions()
+        manifest = read_manifest(session)
+        assert manifest["status"] == "complete", manifest.get("error")
+        assert manifest["capture"]["trigger"] == "burst"
+        assert manifest["burst"]["sync_pulses"] == manifest["burst"]["frames"] >= 9
+        assert verify_session(session) == []
+        assert (session / "results" / "result.json").is_file()
+        assert max_simultaneous_on(world.factory, PINS) == 1
+        assert max(on for pin in PINS for on in on_intervals(world.factory, pin)) < 0.45
+        assert all_low(world.factory, PINS) and not ctl.ring.armed
+    finally:
+        ctl.shutdown()
+        appliance.close()
+
+
+def test_a_camera_unplugged_mid_burst_keeps_the_session_incomplete(tmp_path, mock_factory):
+    world, appliance = make_rig(tmp_path, mock_factory, trigger="burst")
+    ctl = appliance.controller
+    try:
+        ctl.start()
+        pump(ctl)
+        drive_sync = world.camera.sync
+        pulses = [0]
+
+        def sync(closed):
+            pulses[0] += closed
+            if pulses[0] > 4:
+                world.camera.unplugged = True      # no more frames, no more pulses
+                world.camera.stop_burst()
+                return
+            drive_sync(closed)
+
+        world.camera.sync = sync
+        ctl.post("shutter")
+        pump(ctl, timeout_s=60)
+        assert ctl.state == "error"
+        (session,) = ctl.store.sessions()
+        manifest = read_manifest(session)
+        assert manifest["status"] == "incomplete"
+        assert "no sync pulse for frame 4" in manifest["error"]
+        assert verify_session(session) == []
+        assert all_low(world.factory, PINS) and not ctl.ring.armed
+    finally:
+        world.camera.unplugged = False
+        ctl.shutdown()
+        appliance.close()

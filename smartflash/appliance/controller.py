@@ -44,10 +44,12 @@ from smartflash.appliance.states import BY_DONE_EVENT, BY_NAME, State
 from smartflash.appliance.worker import JobContext, Worker
 from smartflash.core.config import Config
 from smartflash.core.session import SessionStore
-from smartflash.rig.assembly import camera_settings, cycle_settings
+from smartflash.rig.assembly import burst_timing, camera_settings, cycle_settings, ring_azimuths
+from smartflash.rig.burst import run_burst_cycle
 from smartflash.rig.camera_api import Camera, CameraClaimedError, CameraError
 from smartflash.rig.capture import CaptureError, run_capture_cycle
 from smartflash.rig.leds import LedRing
+from smartflash.rig.sync import XSync
 
 log = logging.getLogger(__name__)
 
@@ -76,12 +78,13 @@ class Controller:
     state: str
 
     def __init__(self, config: Config, ring: LedRing, camera: Camera, display: Display,
-                 detector: StickDetector, *, data_root: Path | None = None,
+                 detector: StickDetector, sync: XSync, *, data_root: Path | None = None,
                  solver: SessionSolver | None = None, locator: LightLocator | None = None,
                  exporter: Exporter | None = None, notifier: Notifier | None = None,
                  poses: int | None = None, clock: Callable[[], float] = time.monotonic) -> None:
         self.config = config
         self.ring, self.camera, self.display, self.detector = ring, camera, display, detector
+        self.sync = sync
         self.data_root = Path(data_root) if data_root is not None else config.storage.root
         self.store = SessionStore(self.data_root)
         self.solver = solver or SessionSolver(
@@ -332,17 +335,33 @@ class Controller:
         self.camera_status = "connected"
         return None
 
-    def capture_into(self, session: Any, ctx: JobContext, label: str) -> Path:
-        """Run one capture cycle into `session`, progress rows prefixed by `label`."""
+    def capture_into(self, session: Any, ctx: JobContext, label: str, *,
+                     burst: bool = False) -> Path:
+        """Run one capture cycle into `session`, progress rows prefixed by `label`; as one
+        burst paced by the X-sync pulses where `burst` is asked and `capture.trigger` allows
+        (calibration poses are always single frames)."""
+        def progress(k: int, n: int, what: str) -> None:
+            ctx.progress(k / n, [f"{label}frame {min(k + 1, n)}/{n}", what])
+
         try:
-            run_capture_cycle(self.ring, self.camera, session, cycle_settings(self.config),
-                              progress=lambda k, n, what: ctx.progress(
-                                  k / n, [f"{label}frame {min(k + 1, n)}/{n}", what]))
-        except CaptureError as err:
-            if isinstance(err.__cause__, CameraError):
+            if burst and self._bursts():
+                self.sync.clear()
+                run_burst_cycle(self.ring, self.camera, self.sync, session,
+                                burst_timing(self.config), cycle_settings(self.config),
+                                ring_azimuths(self.config), progress=progress)
+            else:
+                run_capture_cycle(self.ring, self.camera, session, cycle_settings(self.config),
+                                  progress=progress)
+        except (CaptureError, CameraError) as err:
+            if isinstance(err, CameraError) or isinstance(err.__cause__, CameraError):
                 self.camera_status = "not connected"
             raise
         return session.path
+
+    def _bursts(self) -> bool:
+        """`capture.trigger`: "burst" always, "auto" when the camera offers it over USB."""
+        trigger = self.config.capture.trigger
+        return trigger == "burst" or (trigger == "auto" and self.camera.supports_burst())
 
     def require_camera(self) -> None:
         """Reconnect the camera if it is not connected; raise its error if that fails."""

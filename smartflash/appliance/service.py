@@ -21,7 +21,7 @@ from smartflash.appliance.export import StickDetector
 from smartflash.appliance.notify import Notifier
 from smartflash.core.config import Config
 from smartflash.rig import safety
-from smartflash.rig.assembly import build_ring
+from smartflash.rig.assembly import build_ring, build_sync
 from smartflash.rig.buttons import Buttons
 from smartflash.rig.camera_api import Camera
 
@@ -50,6 +50,7 @@ class Appliance:
     def close(self) -> None:
         self.buttons.close()
         self.controller.ring.close()
+        self.controller.sync.close()
 
 
 def build_appliance(config: Config, camera: Camera, *, pin_factory: Factory | None = None,
@@ -60,14 +61,18 @@ def build_appliance(config: Config, camera: Camera, *, pin_factory: Factory | No
     """LED ring (with the process-wide safety hooks), buttons, display and controller."""
     ring = build_ring(config, pin_factory)
     safety.install(ring)
+    sync = None
     try:
+        sync = build_sync(config, pin_factory)
         controller = Controller(config, ring, camera, Display(oled, reopen=oled_reopen),
-                                detector or StickDetector(), data_root=data_root,
+                                detector or StickDetector(), sync, data_root=data_root,
                                 notifier=notifier, poses=poses, **controller_kwargs)
         buttons = Buttons(config.buttons.shutter_pin, config.buttons.mode_pin,
                           controller.post, hold_s=config.buttons.hold_s,
                           bounce_s=config.buttons.bounce_s, pin_factory=pin_factory)
     except BaseException:
         ring.close()
+        if sync is not None:
+            sync.close()
         raise
     return Appliance(controller, buttons)

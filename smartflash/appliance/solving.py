@@ -26,7 +26,7 @@ from smartflash.appliance.locate import gains_measured
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.config import RigConfig
 from smartflash.core.frames import cv_to_photometric
-from smartflash.core.rigfile import load_rig
+from smartflash.core.rigfile import load_rig, nominal_positions
 from smartflash.pipeline.photometry.quality import quality_figures
 
 log = logging.getLogger(__name__)
@@ -35,15 +35,6 @@ LIGHTS_FILE = "lights.txt"
 THUMB_WIDTH = 128
 
 Progress = Callable[[float, str], None]
-
-
-def nominal_positions(rig: RigConfig, count: int) -> np.ndarray:
-    """(count, 3) LED positions in mm (camera frame) of the configured ring: LED 0 at 12
-    o'clock (-y), clockwise as seen from the subject (toward -x), `ring_offset_mm` forward."""
-    phi = np.arange(count) * (2.0 * np.pi / count)
-    r = rig.ring_radius_mm
-    return np.stack([-r * np.sin(phi), -r * np.cos(phi),
-                     np.full(count, rig.ring_offset_mm)], axis=1)
 
 
 def light_directions(positions_mm: np.ndarray, working_distance_mm: float) -> np.ndarray:

@@ -151,7 +151,7 @@ class Capturing(State):
             ctl.require_camera()
             session = ctl.store.create(info={"config": ctl.config.to_dict(),
                                              "camera": ctl.camera.summary()})
-            return ctl.capture_into(session, ctx, "")
+            return ctl.capture_into(session, ctx, "", burst=True)
 
         return capture
 

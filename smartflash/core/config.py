@@ -69,6 +69,15 @@ class CameraConfig:
 
 
 @dataclass(frozen=True)
+class CaptureConfig:
+    trigger: str
+    xsync_pin: int
+    burst_frame_rate: float
+    sync_margin_s: float
+    sync_jitter_s: float
+
+
+@dataclass(frozen=True)
 class RigConfig:
     ring_radius_mm: float
     ring_offset_mm: float
@@ -127,6 +136,7 @@ class Config:
     buttons: ButtonConfig
     oled: OledConfig
     camera: CameraConfig
+    capture: CaptureConfig
     rig: RigConfig
     storage: StorageConfig
     solve: SolveConfig
@@ -159,6 +169,8 @@ _RANGES: dict[str, tuple[float, float]] = {
     "buttons.hold_s": (0.3, 10.0), "buttons.bounce_s": (0.0, 1.0),
     "oled.i2c_port": (0, 10), "oled.i2c_address": (0x03, 0x77), "oled.rotate": (0, 3),
     "camera.capture_timeout_s": (0.5, 3600.0),
+    "capture.xsync_pin": (0, BCM_MAX), "capture.burst_frame_rate": (0.2, 30.0),
+    "capture.sync_margin_s": (0.0, 1.0), "capture.sync_jitter_s": (0.0, 1.0),
     "rig.ring_radius_mm": (1.0, 500.0), "rig.ring_offset_mm": (-200.0, 500.0),
     "rig.working_distance_mm": (20.0, 5000.0), "solve.viewer_long_side_px": (64, 8192),
     "calibration.poses": (2, 20), "calibration.led_radius_mm": (0.1, 20.0),
@@ -172,6 +184,7 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "oled.driver": ("ssd1306", "sh1106"),
     "camera.capture_target": ("sdram", "card"),
     "camera.image_format": ("jpeg", "raw", "raw+jpeg"),
+    "capture.trigger": ("auto", "single", "burst"),
     "solve.method": ("ls", "robust"),
     "solve.preview_scale": (1, 2, 4, 8),
 }
@@ -257,7 +270,8 @@ def _check_pins(config: Config, source: str) -> None:
     used: dict[int, str] = {}
     named = [(f"leds.pins[{i}]", pin) for i, pin in enumerate(config.leds.pins)]
     named += [("buttons.shutter_pin", config.buttons.shutter_pin),
-              ("buttons.mode_pin", config.buttons.mode_pin)]
+              ("buttons.mode_pin", config.buttons.mode_pin),
+              ("capture.xsync_pin", config.capture.xsync_pin)]
     if not config.leds.pins:
         raise ConfigError(f"{source}: leds.pins is empty; list the BCM pin of each LED")
     for key, pin in named:

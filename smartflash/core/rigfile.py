@@ -16,10 +16,21 @@ from typing import Any
 import numpy as np
 
 from smartflash.core.atomic import atomic_write_json
+from smartflash.core.config import RigConfig
 from smartflash.core.errors import CoreError
 from smartflash.core.safe_read import read_regular_text
 
 RIG_FILE_VERSION = 1
+
+
+def nominal_positions(rig: RigConfig, count: int) -> np.ndarray:
+    """(count, 3) LED positions in mm (camera frame) of the ring configured in `rig` (the
+    config's [rig]): LED 0 at 12 o'clock (-y), clockwise as seen from the subject (toward -x),
+    `ring_offset_mm` forward."""
+    phi = np.arange(count) * (2.0 * np.pi / count)
+    r = rig.ring_radius_mm
+    return np.stack([-r * np.sin(phi), -r * np.cos(phi),
+                     np.full(count, rig.ring_offset_mm)], axis=1)
 
 
 class RigFileError(CoreError, ValueError):

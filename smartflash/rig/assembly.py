@@ -7,13 +7,17 @@ one place that maps config sections to device arguments, for the CLI and the app
 
 from __future__ import annotations
 
+import numpy as np
 from gpiozero.pins import Factory
 
 from smartflash.core.config import Config
-from smartflash.rig.camera import GPhotoCamera
+from smartflash.core.rigfile import nominal_positions
+from smartflash.rig.burst import BurstError, BurstTiming
+from smartflash.rig.camera import GPhotoCamera, parse_seconds
 from smartflash.rig.camera_api import CameraSettings
 from smartflash.rig.capture import CycleSettings
 from smartflash.rig.leds import LedRing
+from smartflash.rig.sync import XSync
 
 
 def build_ring(config: Config, pin_factory: Factory | None = None) -> LedRing:
@@ -35,6 +39,29 @@ def camera_settings(config: Config) -> CameraSettings:
 def cycle_settings(config: Config) -> CycleSettings:
     return CycleSettings(settle_s=config.leds.settle_s,
                          delete_after_download=config.camera.delete_after_download)
+
+
+def build_sync(config: Config, pin_factory: Factory | None = None) -> XSync:
+    """The hot shoe's X-sync contact on its configured pin."""
+    return XSync(config.capture.xsync_pin, pin_factory=pin_factory)
+
+
+def burst_timing(config: Config) -> BurstTiming:
+    """The burst's rhythm from the config; the shutter time must be set, not the camera's."""
+    exposure = parse_seconds(config.camera.shutter_speed) if config.camera.shutter_speed \
+        else None
+    if exposure is None:
+        raise BurstError(f"{config.source}: a burst needs camera.shutter_speed set (the LEDs "
+                         "switch after each exposure), not the camera's own")
+    cap = config.capture
+    return BurstTiming(frame_rate=cap.burst_frame_rate, exposure_s=exposure,
+                       margin_s=cap.sync_margin_s, jitter_s=cap.sync_jitter_s)
+
+
+def ring_azimuths(config: Config) -> np.ndarray:
+    """Each LED's direction around the lens in image coordinates (the burst's image check)."""
+    positions = nominal_positions(config.rig, len(config.leds.pins))
+    return np.arctan2(positions[:, 1], positions[:, 0])
 
 
 def build_camera(config: Config) -> GPhotoCamera:

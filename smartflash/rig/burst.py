@@ -129,8 +129,14 @@ class BurstTiming:
 
     @property
     def led_on_s(self) -> float:
-        """The longest an LED stays on: one interval plus the lateness allowed both ends."""
-        return self.interval_s + 2 * self.jitter_s + self.margin_s
+        """The longest an LED stays on in a burst that keeps its rhythm: one interval plus the
+        lateness allowed at both ends."""
+        return self.interval_s + 2 * self.jitter_s
+
+    @property
+    def led_on_max_s(self) -> float:
+        """The longest an LED can stay on at all: until a missing pulse is given up on."""
+        return self.pulse_timeout_s
 
     def problems(self, max_on_s: float) -> list[str]:
         """Why these timings cannot work with the LED watchdog's `max_on_s`."""
@@ -140,10 +146,11 @@ class BurstTiming:
                          f"callback jitter 2 x {self.jitter_s:g} s leaves no time to switch "
                          f"LEDs between frames at {self.frame_rate:g} frames/s: shorten the "
                          "exposure or use capture.trigger = \"single\"")
-        if self.led_on_s >= max_on_s:
-            found.append(f"an LED stays on up to {self.led_on_s:.2f} s between frames, past "
-                         f"leds.max_on_s = {max_on_s:g} s: raise max_on_s (within the LED's "
-                         "pulse rating) or the frame rate")
+        if self.led_on_max_s >= max_on_s:
+            found.append(f"an LED may stay on up to {self.led_on_max_s:.2f} s in a burst (one "
+                         "frame interval, or until a missing pulse is given up on), past the "
+                         f"LED watchdog's {max_on_s:g} s: raise leds.max_on_s (within the "
+                         "LED's pulse rating) or the frame rate")
         return found
 
 

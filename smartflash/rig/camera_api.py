@@ -99,6 +99,11 @@ class Camera(Protocol):
 
     def download(self, captured: CapturedFile) -> bytes: ...
 
+    def supports_burst(self) -> bool:
+        """Whether it shoots a burst in continuous drive held by a release over USB; such a
+        camera is also a `smartflash.rig.burst.BurstCamera`."""
+        ...
+
     def delete(self, captured: CapturedFile) -> None: ...
 
     def summary(self) -> dict[str, Any]:

@@ -159,6 +159,10 @@ class SimulatedCamera:
                 self._files[captured.name] = frame
         return frame
 
+    def supports_burst(self) -> bool:
+        """On its own it shoots single frames; `sim.burst` puts it in continuous drive."""
+        return False
+
     def delete(self, captured: CapturedFile) -> None:
         self._require_open()
         if self._files.pop(captured.name, None) is None:

@@ -172,6 +172,11 @@ class RoutedCamera:
                 CameraSettings(capture_target=settings.capture_target))
             return warnings + [f"virtual camera: {w}" for w in transport]
 
+    def supports_burst(self) -> bool:
+        """What the virtual camera's config offers (no `eosremoterelease`: False)."""
+        with self._lock:
+            return self.gphoto.supports_burst()
+
     def capture(self) -> tuple[CapturedFile, ...]:
         """Expose (the source) and capture the frame through the virtual camera: one file
         per capture, all the virtual camera can announce (RAW+JPEG pairs come from the

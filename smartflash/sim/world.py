@@ -33,10 +33,12 @@ from smartflash.core.config import Config
 from smartflash.rig.camera_api import (
     CameraClaimedError,
     CameraDisconnectedError,
+    CameraError,
     CameraNotFoundError,
     CameraSettings,
     CapturedFile,
 )
+from smartflash.sim.burst import ContinuousDrive
 from smartflash.sim.calibration_scenes import (
     BoardPose,
     CalibrationScene,
@@ -113,8 +115,11 @@ class WorldCamera:
     """The camera on the rig (Camera protocol): the twin's camera for whatever is in front
     of it now, plus the cable (unplugged, or claimed by another program)."""
 
-    def __init__(self, current: SimulatedCamera) -> None:
+    def __init__(self, current: SimulatedCamera, sync: Callable[[bool], None] | None = None,
+                 frame_rate: float = 3.0) -> None:
         self.current = current
+        self.sync, self.frame_rate = sync, frame_rate
+        self._drive: ContinuousDrive | None = None
         self.unplugged = False
         self.claimed = False
         self._settings: CameraSettings | None = None
@@ -165,6 +170,27 @@ class WorldCamera:
 
     def summary(self) -> dict[str, Any]:
         return self.current.summary()
+
+    # -- continuous drive: X-sync on the hot shoe's mock pin --------------------------------
+    def supports_burst(self) -> bool:
+        return self.sync is not None
+
+    def start_burst(self) -> None:
+        self._check()
+        if self.sync is None:
+            raise CameraError("this simulated camera has no X-sync wiring")
+        self._drive = ContinuousDrive(self.current, self.sync, self.frame_rate)
+        self._drive.start_burst()
+
+    def stop_burst(self) -> None:
+        if self._drive is not None:
+            self._drive.stop_burst()
+
+    def burst_files(self, expected: int, timeout_s: float) -> list[CapturedFile]:
+        self._check()
+        if self._drive is None:
+            raise CameraError("no burst was started")
+        return self._drive.burst_files(expected, timeout_s)
 
 
 class RecordingOled(dummy):
@@ -232,7 +258,11 @@ class SimWorld:
                                                     size=size, rig=self.rig, seed=seed,
                                                     **camera_kwargs)
         self._camera_kwargs = camera_kwargs
-        self.camera = WorldCamera(self.object_camera)
+        sync_pin = self.factory.pin(config.capture.xsync_pin)
+        self.camera = WorldCamera(self.object_camera,
+                                  lambda closed: sync_pin.drive_low() if closed
+                                  else sync_pin.drive_high(),
+                                  frame_rate=config.capture.burst_frame_rate)
         self.oled = RecordingOled(self.out / "oled" if record_frames else None)
         self.data_root = self.out / "data"
         self.media = self.out / "media"
