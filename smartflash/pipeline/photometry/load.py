@@ -1,9 +1,11 @@
 """Decode one image into what the solvers need: a luminance-like channel and a colour image.
 
 Intensities must be linear in scene radiance (DESIGN.md "Conventions"): 8-bit JPEG/PNG/TIFF
-pass through the inverse sRGB curve (IEC 61966-2-1) by a look-up table; 16-bit PNG/TIFF are
-already linear; float TIFF is linear in [0, 1]; camera RAW (CR2, DNG, ...) is demosaiced
-linearly by LibRaw (rawpy) with gamma (1, 1), no auto-brightening, 16 bits.
+pass through the inverse of the camera's measured response curve where the calibration has one
+(response.py), else the inverse sRGB curve (IEC 61966-2-1), by a look-up table; 16-bit
+PNG/TIFF are already linear; float TIFF is linear in [0, 1]; camera RAW (CR2, DNG, ...) is read
+by LibRaw (rawpy) and scaled linearly with headroom and one white balance per session, its
+clipped photosites flagged from the raw white level (raw.py).
 
 The channel the normals are solved from is the image's luma Y' = 0.299 R' + 0.587 G' +
 0.114 B' in the file's own code values, linearised afterwards. For sRGB that is exactly
@@ -29,6 +31,7 @@ import functools
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -37,10 +40,10 @@ from smartflash.core.imagefiles import IMAGE_SUFFIXES, JPEG_SUFFIXES, RAW_SUFFIX
 from smartflash.core.safe_read import read_regular
 from smartflash.pipeline.decode_guard import (
     check_header,
-    check_pixels,
     jpeg_warning_is_corrupt,
 )
 from smartflash.pipeline.photometry.errors import SolveInputError
+from smartflash.pipeline.photometry.raw import as_shot_white_balance, decode_raw
 
 try:
     from turbojpeg import TJERR_WARNING, TurboJPEG
@@ -77,6 +80,7 @@ class Decoded:
     is_srgb: bool
     lut: np.ndarray = field(default_factory=lambda: SRGB_LUT16)
     saturated: np.ndarray | None = None
+    colour_lut: np.ndarray | None = None   # (1, 256, 3) per BGR channel; None: `lut`
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -87,22 +91,38 @@ class Decoded:
         return 255 if self.is_srgb else FULL_SCALE
 
     def linear(self, code: np.ndarray) -> np.ndarray:
-        """Linear uint16 values of code values of this image."""
-        return cv2.LUT(code, self.lut) if self.is_srgb else code
+        """Linear uint16 values of code values of this image (grey or colour)."""
+        if not self.is_srgb:
+            return code
+        if code.ndim == 3 and self.colour_lut is not None:
+            return cv2.LUT(code, self.colour_lut)
+        return cv2.LUT(code, self.lut)
 
 
-def _decode_raw(path: Path) -> np.ndarray:
-    import rawpy  # imported lazily: LibRaw is only needed for RAW files
+@dataclass(frozen=True)
+class DecodeOptions:
+    """How to linearise: `response` replaces the inverse sRGB curve for 8-bit files (a
+    camera's measured curve, response.py); `white_balance` (R, G, B) is the one fixed white
+    balance of a session's RAW frames (None: each file's as-shot value)."""
 
-    try:
-        with rawpy.imread(str(path)) as raw:
-            check_pixels(path, raw.sizes.raw_width, raw.sizes.raw_height, SolveInputError)
-            rgb = raw.postprocess(gamma=(1, 1), no_auto_bright=True, output_bps=16,
-                                  use_camera_wb=True,
-                                  demosaic_algorithm=rawpy.DemosaicAlgorithm.LINEAR)
-    except (rawpy.LibRawError, OSError, ValueError) as err:
-        raise SolveInputError(f"{path}: not a readable RAW image ({err})") from None
-    return np.ascontiguousarray(rgb[..., ::-1])
+    response: Any = None
+    white_balance: tuple[float, float, float] | None = None
+
+    def apply(self, decoded: Decoded) -> Decoded:
+        """`decoded` with the response's tables, where it holds 8-bit codes."""
+        if self.response is None or not decoded.is_srgb:
+            return decoded
+        decoded.lut, decoded.colour_lut = self.response.luma_lut, self.response.colour_lut
+        return decoded
+
+
+DEFAULT_OPTIONS = DecodeOptions()
+
+
+def _decode_raw(path: Path, scale: int, options: DecodeOptions) -> Decoded:
+    wb = options.white_balance or as_shot_white_balance(path)
+    image = decode_raw(path, scale, wb)
+    return Decoded(path, image.grey, image.colour, is_srgb=False, saturated=image.saturated)
 
 
 def _shrink(image: np.ndarray, factor: int) -> np.ndarray:
@@ -228,8 +248,13 @@ def _decode_jpeg_planes(path: Path, data: np.ndarray, scale: int = 1) -> Decoded
     return _from_planes(path, planes, shape, 2 if scale < 8 else 1)
 
 
-def decode_image(path: str | Path, scale: int = 1) -> Decoded:
-    """Decode `path` at 1/`scale` size (scale in 1, 2, 4, 8)."""
+def decode_image(path: str | Path, scale: int = 1,
+                 options: DecodeOptions = DEFAULT_OPTIONS) -> Decoded:
+    """Decode `path` at 1/`scale` size (scale in 1, 2, 4, 8), linearised as `options` say."""
+    return options.apply(_decode(Path(path), scale, options))
+
+
+def _decode(path: Path, scale: int, options: DecodeOptions) -> Decoded:
     path = Path(path)
     if scale not in (1, 2, 4, 8):
         raise ValueError(f"preview scale must be 1, 2, 4 or 8, got {scale}")
@@ -237,9 +262,7 @@ def decode_image(path: str | Path, scale: int = 1) -> Decoded:
     if suffix not in IMAGE_SUFFIXES:
         raise SolveInputError(f"{path}: unsupported image type {path.suffix!r}")
     if suffix in RAW_SUFFIXES:
-        if not path.is_file():
-            raise SolveInputError(f"{path}: file not found")
-        return _from_full(path, _decode_raw(path), scale)
+        return _decode_raw(path, scale, options)
     data = _read_bytes(path)
     check_header(path, data, SolveInputError)
     try:

@@ -23,16 +23,24 @@ import mmap
 import os
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from smartflash.core.errors import Cancelled
+from smartflash.core.imagefiles import ROLE_RAW, file_role
 from smartflash.pipeline.photometry.errors import SolveInputError
-from smartflash.pipeline.photometry.load import FULL_SCALE, Decoded, decode_image
+from smartflash.pipeline.photometry.load import (
+    DEFAULT_OPTIONS,
+    FULL_SCALE,
+    Decoded,
+    DecodeOptions,
+    decode_image,
+)
 from smartflash.pipeline.photometry.parallel import run_parallel
+from smartflash.pipeline.photometry.raw import as_shot_white_balance
 
 MAX_IMAGES = 64
 STACK_MEMORY_SHARE = 0.6  # the maps and the writers need the rest
@@ -215,14 +223,28 @@ def average_frames(paths: Sequence[Path], scale: int, saturated: float,
     return Decoded(first.path, grey, colour, is_srgb=False, saturated=clipped)
 
 
+def session_options(first: Path, options: DecodeOptions) -> DecodeOptions:
+    """`options` with the white balance fixed for all frames: for RAW without one given, the
+    as-shot value of the first lit frame (DESIGN.md: one white balance per session)."""
+    if options.white_balance is not None or file_role(first) != ROLE_RAW:
+        return options
+    return replace(options, white_balance=as_shot_white_balance(first))
+
+
 def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: int = 1,
                thresholds: Thresholds = Thresholds(), progress: Progress | None = None,
                cancel: threading.Event | None = None, workers: int = 2,
-               keep_peak: bool = True) -> Stack:
+               keep_peak: bool = True, options: DecodeOptions = DEFAULT_OPTIONS) -> Stack:
     """Decode `paths` (per light one file, or a list of its frames to average) and optional
-    ambient frames into a Stack; with `keep_peak` the per-pixel maximum (for the automatic
-    mask) is kept while decoding."""
+    ambient frames into a Stack, linearised as `options` say; with `keep_peak` the per-pixel
+    maximum (for the automatic mask) is kept while decoding."""
     groups = [_group(p) for p in paths]
+    if groups and groups[0]:
+        options = session_options(groups[0][0], options)
+
+    def decode(path: Path, size: int) -> Decoded:
+        return decode_image(path, size, options)
+
     ambient_group = _group(ambient) if ambient is not None and ambient != [] else None
     paths = [g[0] for g in groups]
     if len(paths) < 3:
@@ -243,7 +265,7 @@ def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: in
         """Arrays sized from image 0, the ambient frame subtracted from every image."""
         st["first"] = first
         if ambient_group is not None:
-            amb = average_frames(ambient_group, scale, thresholds.saturated)
+            amb = average_frames(ambient_group, scale, thresholds.saturated, decode)
             _check_like(amb, first, same_kind=False)
             st["amb_grey"], st["amb_colour"] = amb.linear(amb.grey), amb.linear(amb.colour)
         shape = first.shape
@@ -296,11 +318,11 @@ def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: in
             raise Cancelled("solve cancelled while decoding")
         if k == 0:
             try:
-                setup(average_frames(groups[0], scale, thresholds.saturated))
+                setup(average_frames(groups[0], scale, thresholds.saturated, decode))
             finally:
                 ready.set()  # on failure too: the others stop waiting, image 0's error shows
         decoded = st["first"] if k == 0 else average_frames(groups[k], scale,
-                                                             thresholds.saturated)
+                                                             thresholds.saturated, decode)
         ready.wait()
         if "code_sum" not in st:
             return
