@@ -14,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+import types
 from pathlib import Path
 from typing import Any
 
@@ -207,6 +208,123 @@ def _scenario_deadline() -> dict[str, Any]:
     return {"deadline": deadline, "elapsed": time.monotonic() - started, "error": error}
 
 
+class _CanonRawJpeg:
+    """Wraps the gphoto2 camera and replays what libgphoto2's ptp2 driver reports for a Canon
+    EOS in RAW + Large Fine JPEG (libgphoto2 issues 156 and 929; gphoto2 --wait-event logs):
+    property-change noise, FILE_ADDED for the CR2, then for the JPG, then CAPTURE_COMPLETE
+    (camera memory) or nothing more (card). A blocking capture returns the CR2 and announces
+    the JPG by a FILE_ADDED afterwards."""
+
+    def __init__(self, camera: Any, target: str) -> None:
+        import gphoto2 as gp
+
+        self._camera, self._gp, self.target = camera, gp, target
+        self.events: list[tuple[int, Any]] = []
+        self.shots = 0
+        self.files: dict[str, bytes] = {}
+        self.deleted: list[str] = []
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._camera, name)
+
+    def _path(self, name: str) -> Any:
+        """What libgphoto2's CameraFilePath carries (it cannot be made from Python)."""
+        folder = "/" if self.target == "sdram" else "/store_00020001/DCIM/100CANON"
+        return types.SimpleNamespace(folder=folder, name=name)
+
+    def _names(self) -> tuple[str, str]:
+        n = self.shots
+        self.shots += 1
+        if self.target == "sdram":
+            return f"capt{2 * n:04d}.cr2", f"capt{2 * n + 1:04d}.jpg"
+        return f"IMG_{n + 1:04d}.CR2", f"IMG_{n + 1:04d}.JPG"
+
+    def trigger_capture(self) -> None:
+        gp = self._gp
+        raw, jpg = self._names()
+        self.files.update({raw: b"CR2 " + raw.encode(), jpg: b"JPG " + jpg.encode()})
+        self.events = [(gp.GP_EVENT_UNKNOWN, "PTP Property d1d9 changed"),
+                       (gp.GP_EVENT_UNKNOWN, "Button 4"),
+                       (gp.GP_EVENT_FILE_ADDED, self._path(raw)),
+                       (gp.GP_EVENT_UNKNOWN, "PTP Property d11b changed"),
+                       (gp.GP_EVENT_FILE_ADDED, self._path(jpg))]
+        if self.target == "sdram":
+            self.events.append((gp.GP_EVENT_CAPTURE_COMPLETE, None))
+
+    def capture(self, kind: int) -> Any:
+        self.trigger_capture()
+        del self.events[:3]             # the blocking call consumed up to the CR2
+        return self._path(next(n for n in self.files if n.lower().endswith("cr2")
+                               and n not in self.deleted))
+
+    def wait_for_event(self, timeout_ms: int) -> tuple[int, Any]:
+        if self.events:
+            return self.events.pop(0)
+        time.sleep(timeout_ms / 1000)
+        return self._gp.GP_EVENT_TIMEOUT, None
+
+    def file_get(self, folder: str, name: str, kind: int) -> Any:
+        data = self.files[name]
+
+        class _File:
+            def get_data_and_size(self) -> bytes:
+                return data
+        return _File()
+
+    def file_delete(self, folder: str, name: str) -> None:
+        self.deleted.append(name)
+        del self.files[name]
+
+
+def _scenario_canon_raw_jpeg() -> dict[str, Any]:
+    from smartflash.core.session import SessionStore, read_manifest
+    from smartflash.rig.capture import CycleSettings, run_capture_cycle
+
+    out: dict[str, Any] = {}
+    for label, mode, target, expected in (("trigger_known", "trigger", "sdram", 2),
+                                          ("trigger_complete", "trigger", "sdram", None),
+                                          ("trigger_card_quiet", "trigger", "card", None),
+                                          ("blocking_known", "capture", "sdram", 2)):
+        camera = GPhotoCamera(capture_mode=mode, pair_wait_s=0.3)  # type: ignore[arg-type]
+        camera.open()
+        camera._camera = stream = _CanonRawJpeg(camera._camera, target)
+        camera._expected_files = expected
+        started = time.monotonic()
+        files = camera.capture()
+        elapsed = time.monotonic() - started
+        data = [camera.download(f).decode() for f in files]
+        out[label] = {"files": [[f.folder, f.name] for f in files], "data": data,
+                      "elapsed": elapsed}
+        camera._camera = stream._camera
+        camera.close()
+    camera = GPhotoCamera(pair_wait_s=0.3)
+    camera.open()
+    camera._camera = stream = _CanonRawJpeg(camera._camera, "card")
+    camera._expected_files = 2
+
+    class _Ring:  # the cycle needs only these of an LED ring for this check
+        def __len__(self) -> int:
+            return 2
+
+        def all_off(self) -> None: ...
+
+        def exposure(self, led: int) -> Any:
+            import contextlib
+            return contextlib.nullcontext()
+
+    import tempfile
+    with tempfile.TemporaryDirectory() as root:
+        session = run_capture_cycle(_Ring(), camera, SessionStore(root).create(),  # type: ignore[arg-type]
+                                    CycleSettings(settle_s=0.0))
+        manifest = read_manifest(session.path)
+    out["cycle"] = {"files": [[r["file"], r["role"], r["led"], r["frame"]]
+                              for r in manifest["images"]],
+                    "left_on_camera": sorted(stream.files), "deleted": stream.deleted}
+    camera._camera = stream._camera
+    camera.close()
+    return out
+
+
 def _scenario_missing() -> dict[str, Any]:
     import gphoto2 as gp
 
@@ -241,6 +359,7 @@ SCENARIOS = {
     "deadline": _scenario_deadline,
     "missing": _scenario_missing,
     "bad_port": _scenario_bad_port,
+    "canon_raw_jpeg": _scenario_canon_raw_jpeg,
 }
 
 # ---------------------------------------------------------------- test side
@@ -343,6 +462,27 @@ def test_capture_deadline_raises_timeout(vcamera_dir: Path) -> None:
     assert out["deadline"] == pytest.approx(2 * 0.01 + 0.3)
     assert out["error"] is not None and "within 0.3 s" in out["error"]
     assert out["deadline"] - 0.01 <= out["elapsed"] < out["deadline"] + 0.5
+
+
+def test_canon_raw_jpeg_capture_returns_both_files(vcamera_dir: Path) -> None:
+    """A scripted Canon RAW+JPEG event stream: every file of a capture comes back, RAW first,
+    however the camera ends the capture; the cycle stores both with their roles."""
+    out = run_scenario("canon_raw_jpeg", vcamera_dir)
+    sdram = [["/", "capt0000.cr2"], ["/", "capt0001.jpg"]]
+    for label in ("trigger_known", "trigger_complete", "blocking_known"):
+        assert out[label]["files"] == sdram, label
+        assert out[label]["data"] == ["CR2 capt0000.cr2", "JPG capt0001.jpg"]
+    card = "/store_00020001/DCIM/100CANON"
+    assert out["trigger_card_quiet"]["files"] == [[card, "IMG_0001.CR2"], [card, "IMG_0001.JPG"]]
+    # Known format: done at the second file; CAPTURE_COMPLETE: 0.1 s later; card: quiet 0.3 s.
+    assert out["trigger_known"]["elapsed"] < 0.1
+    assert 0.09 <= out["trigger_complete"]["elapsed"] < 0.3
+    assert 0.29 <= out["trigger_card_quiet"]["elapsed"] < 0.6
+    assert out["cycle"]["files"] == [
+        ["ambient.cr2", "raw", None, 0], ["ambient.jpg", "jpeg", None, 0],
+        ["0.cr2", "raw", 0, 0], ["0.jpg", "jpeg", 0, 0],
+        ["1.cr2", "raw", 1, 0], ["1.jpg", "jpeg", 1, 0]]
+    assert out["cycle"]["left_on_camera"] == [] and len(out["cycle"]["deleted"]) == 6
 
 
 def test_missing_camera() -> None:

@@ -11,11 +11,13 @@ import pytest
 
 from smartflash.core.config import load_config
 from smartflash.core.session import SessionStore, read_manifest, verify_session
+from smartflash.pipeline.photometry.load import decode_image as decode_linear
 from smartflash.rig.camera_api import CameraError, CameraSettings, CapturedFile
 from smartflash.rig.capture import CycleSettings, run_capture_cycle
 from smartflash.rig.leds import LedRing
 from smartflash.sim.camera import SimulatedCamera, build_simulated_camera
 from smartflash.sim.camera_model import CameraModel, Exposure, Sensor, decode_image
+from smartflash.sim.dng import RawFormat
 from smartflash.sim.library import sphere
 from smartflash.sim.render import Renderer
 from smartflash.sim.simrig import SimRig
@@ -47,10 +49,13 @@ def test_frame_is_the_lit_led_with_sensor_noise():
     exposure = Exposure.shipped()             # f/5.6, ISO 100, 1/15 s
     expected = sensor.expose(Renderer(sphere(), SimRig.ring(), MODEL).led_image(3), exposure)
     mask = expected > 0.05
+    # Each raw channel collects its sensitivity's share of the light (red and blue fewer
+    # electrons than green); the white-balanced value has that channel's noise.
+    sens = np.asarray(RawFormat().sensitivity)
     full_scale_e = 20000.0 * 100.0 / exposure.iso
-    electrons = expected[mask] * full_scale_e
-    sigma = np.sqrt(electrons + 16.0) / full_scale_e
-    z = (frame[mask] - expected[mask][:, None]) / sigma[:, None]
+    electrons = expected[mask][:, None] * full_scale_e * sens
+    sigma = np.sqrt(electrons + 16.0) / (full_scale_e * sens)
+    z = (frame[mask] - expected[mask][:, None]) / sigma
     # Per pixel within noise; as a whole, unbiased with unit spread (shot + read noise).
     assert np.abs(z).max() < 5.5
     assert abs(z.mean()) < 0.1 and z.std() == pytest.approx(1.0, abs=0.08)
@@ -94,12 +99,14 @@ def test_settings_change_brightness_like_a_camera():
 def test_configure_honours_formats_and_warns_for_the_rest():
     cam = make_camera([0.0] * 8)
     assert cam.configure(CameraSettings(image_format="raw", capture_target="card")) == []
-    assert cam.capture()[0].name.endswith(".PNG") and cam.capture_target == "card"
-    warnings = cam.configure(CameraSettings(image_format="raw+jpeg", shutter_speed="fast",
+    (raw,) = cam.capture()
+    assert raw.name.endswith(".DNG") and cam.capture_target == "card"
+    assert cam.download(raw)[:4] == b"II*\x00"
+    warnings = cam.configure(CameraSettings(image_format="tiff", shutter_speed="fast",
                                             iso="auto"))
     assert len(warnings) == 3
-    assert "raw+jpeg" in warnings[0] and "fast" in warnings[1] and "auto" in warnings[2]
-    assert cam.image_format == "linear"
+    assert "tiff" in warnings[0] and "fast" in warnings[1] and "auto" in warnings[2]
+    assert cam.image_format == "raw"
     cam.configure(CameraSettings(image_format="jpeg"))
     captured = cam.capture()[0]
     assert captured.name.endswith(".JPG") and cam.download(captured)[:3] == b"\xff\xd8\xff"
@@ -139,7 +146,7 @@ def test_renders_are_cached_per_distinct_weights():
 
 def test_capture_cycle_through_led_ring_on_mock_pins(mock_factory, tmp_path):
     config_file = tmp_path / "config.toml"
-    config_file.write_text('[camera]\nimage_format = "raw"\n[rig]\nring_radius_mm = 60.0\n')
+    config_file.write_text('[camera]\nimage_format = "raw+jpeg"\n[rig]\nring_radius_mm = 60.0\n')
     config = load_config(config_file)
     pins = list(config.leds.pins)
     ring = LedRing(pins, pin_factory=mock_factory, max_on_s=1.0)
@@ -147,7 +154,7 @@ def test_capture_cycle_through_led_ring_on_mock_pins(mock_factory, tmp_path):
     camera = build_simulated_camera(
         config, lambda: [float(mock_factory.pin(p).state) for p in pins], size=SIZE,
         exposure_s=0.01)
-    assert camera.image_format == "linear"
+    assert camera.image_format == "raw+jpeg"
     assert np.hypot(*camera.rig.positions_mm[0, :2]) == pytest.approx(60.0)
     camera.open()
     session = run_capture_cycle(ring, camera, SessionStore(tmp_path / "data").create(),
@@ -155,17 +162,20 @@ def test_capture_cycle_through_led_ring_on_mock_pins(mock_factory, tmp_path):
     ring.close()
     manifest = read_manifest(session.path)
     assert manifest["status"] == "complete" and verify_session(session.path) == []
-    assert [r["file"] for r in manifest["images"]] == ["ambient.png"] + \
-        [f"{i}.png" for i in range(8)]
-    frames = [decode_image((session.path / r["file"]).read_bytes()).mean(axis=2)
-              for r in manifest["images"]]
+    stems = ["ambient"] + [str(i) for i in range(8)]
+    assert [r["file"] for r in manifest["images"]] == [f"{s}.{e}" for s in stems
+                                                       for e in ("dng", "jpg")]
+    jpegs = [decode_image((session.path / f"{s}.jpg").read_bytes()).mean(axis=2)
+             for s in stems]
+    raws = [decode_linear(session.path / f"{s}.dng").grey.astype(float) for s in stems]
     renderer = Renderer(camera.scene, camera.rig, MODEL)
     for led in range(8):
-        # Each frame correlates best with the render of its own LED.
-        scores = [np.corrcoef(frames[led + 1].ravel(), renderer.led_image(k).ravel())[0, 1]
-                  for k in range(8)]
-        assert int(np.argmax(scores)) == led
-        assert frames[led + 1].mean() > 3 * frames[0].mean()
+        renders = [renderer.led_image(k).ravel() for k in range(8)]
+        for frames in (jpegs, raws):
+            # Each frame correlates best with the render of its own LED.
+            scores = [np.corrcoef(frames[led + 1].ravel(), r)[0, 1] for r in renders]
+            assert int(np.argmax(scores)) == led
+            assert frames[led + 1].mean() > 3 * frames[0].mean()
 
 
 def test_captured_sphere_pixels_match_hand_radiometry_within_noise():

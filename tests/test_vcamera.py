@@ -159,6 +159,33 @@ def _scenario_cycle(folder: Path) -> dict[str, Any]:
             "driver": session.manifest["camera"]["virtual_camera"]["driver_model"]}
 
 
+def _scenario_raw_cycle(folder: Path) -> dict[str, Any]:
+    """A lone raw file per capture (the twin's DNG) through the virtual camera."""
+    from gpiozero.pins.mock import MockFactory
+
+    from smartflash.core.session import SessionStore, verify_session
+    from smartflash.pipeline.photometry.load import decode_image
+    from smartflash.rig.capture import CycleSettings, run_capture_cycle
+    from smartflash.rig.leds import LedRing
+    from smartflash.sim.camera import build_simulated_camera, mock_led_levels
+
+    factory = MockFactory()
+    ring = LedRing(PINS, pin_factory=factory, max_on_s=2.0)
+    levels = mock_led_levels(factory, type("Leds", (), {"pins": PINS, "active_high": True}))
+    source = build_simulated_camera(None, levels, size=(96, 64), image_format="raw")
+    camera = RoutedCamera(source, prepare_vcamera_dir(folder / "vcam", slot_bytes_for(96, 64)))
+    camera.open()
+    session = SessionStore(folder / "data").create()
+    ring.arm()
+    run_capture_cycle(ring, camera, session, CycleSettings(settle_s=0.01, leds=(0, 4)))
+    ring.close()
+    camera.close()
+    return {"files": [(r["file"], r["role"]) for r in session.manifest["images"]],
+            "means": [float(decode_image(session.path / r["file"]).grey.mean())
+                      for r in session.manifest["images"]],
+            "problems": verify_session(session.path)}
+
+
 def _scenario_stand_in(folder: Path) -> dict[str, Any]:
     """Three checks in one interpreter (each a fresh folder and session): start-up is the cost."""
     return {"many": _scenario_many(folder / "many"),
@@ -170,6 +197,7 @@ SCENARIOS = {
     "stand_in": _scenario_stand_in,
     "png_after_import": _scenario_png_after_import,
     "cycle": _scenario_cycle,
+    "raw_cycle": _scenario_raw_cycle,
 }
 
 # ---------------------------------------------------------------- test side
@@ -228,6 +256,14 @@ def test_capture_cycle_through_the_virtual_camera(tmp_path: Path) -> None:
                              "7.jpg", "ambient.jpg"]
     ambient = means.pop("ambient.jpg")
     assert min(means.values()) > ambient + 20  # each LED lit its frame; ambient stayed dark
+
+
+def test_a_lone_raw_file_per_capture_through_the_virtual_camera(tmp_path: Path) -> None:
+    out = run_scenario("raw_cycle", tmp_path)
+    assert out["problems"] == []
+    assert out["files"] == [["ambient.dng", "raw"], ["0.dng", "raw"], ["4.dng", "raw"]]
+    ambient, *lit = out["means"]
+    assert min(lit) > 5 * ambient      # LibRaw read each carried DNG; each LED lit its frame
 
 
 def test_prepare_vcamera_dir_writes_a_fixed_size_jpeg_slot(

@@ -5,8 +5,11 @@ capture() really exposes: for `exposure_s` of wall time it samples which LEDs ar
 the fraction of the exposure it was on, so a capture cycle that switches its LED off too early
 gets a dark frame, exactly as the real shutter would. The frame is then rendered in luminance
 (cd/m^2, the LEDs in candela plus the room light in lux), passed through the sensor model at the
-configured f-number, ISO and shutter (ISO 12232 exposure, electrons, noise, saturation) and
-encoded as the camera's JPEG or as a 16-bit linear PNG standing in for RAW.
+configured f-number, ISO and shutter (ISO 12232 exposure, electrons, raw channel
+sensitivities, noise, saturation) and developed by the camera's image engine (engine.py) into
+what a DSLR writes: a Bayer DNG for "raw", a JPEG through the profile's tone curve for "jpeg",
+both for "raw+jpeg" (two files per capture, RAW first), or a 16-bit linear PNG ("linear", the
+twin's older stand-in for RAW).
 """
 
 from __future__ import annotations
@@ -22,14 +25,9 @@ import numpy as np
 
 from smartflash.core.exposure import parse_seconds
 from smartflash.rig.camera_api import CameraError, CameraSettings, CapturedFile
-from smartflash.sim.camera_model import (
-    CameraModel,
-    Exposure,
-    Sensor,
-    encode_samples,
-    file_extension,
-    quantise,
-)
+from smartflash.sim.camera_model import CameraModel, Exposure, Sensor, encode_samples
+from smartflash.sim.dng import RawFormat
+from smartflash.sim.engine import Development, files_of
 from smartflash.sim.library import make_scene
 from smartflash.sim.render import Renderer
 from smartflash.sim.scenes import Scene
@@ -52,7 +50,8 @@ class SimulatedCamera:
     follows the configured shutter speed, ISO and aperture (the shipped config's until
     `configure` says otherwise); `room_lux` of room light falls on the scene in every frame.
     `last_weights` holds the on-fractions of the last exposure. `renderer` is anything with
-    `render(weights) -> linear image`.
+    `render(weights) -> linear image`. `profile` is the JPEG tone curve (engine.TONE_PROFILES)
+    and `raw_format` the raw encoding and channel sensitivities.
     """
 
     def __init__(self, scene: Scene, rig: SimRig, led_levels: Callable[[], Sequence[float]],
@@ -60,8 +59,9 @@ class SimulatedCamera:
                  image_format: str = "jpeg", exposure_s: float = 0.02, latency_s: float = 0.0,
                  room_lux: float = DEFAULT_ROOM_LUX, light_model: str = "near", seed: int = 0,
                  color: bool = True, jpeg_quality: int = 95, sample_interval_s: float = 0.001,
-                 cache_bytes: int = DEFAULT_CACHE_BYTES) -> None:
-        file_extension(image_format)  # validates
+                 cache_bytes: int = DEFAULT_CACHE_BYTES, profile: str = "neutral",
+                 raw_format: RawFormat | None = None) -> None:
+        Development((2, 2), image_format, profile, RawFormat())  # validates both
         if exposure_s <= 0 or latency_s < 0:
             raise ValueError(f"need exposure_s > 0 and latency_s >= 0, got {exposure_s}, "
                              f"{latency_s}")
@@ -71,6 +71,7 @@ class SimulatedCamera:
         self.renderer = Renderer(scene, rig, self.model, room_lux, light_model)
         self.image_format, self.exposure_s, self.latency_s = image_format, exposure_s, latency_s
         self.color, self.jpeg_quality = color, jpeg_quality
+        self.profile, self.raw_format = profile, raw_format or RawFormat()
         self.sample_interval_s = sample_interval_s
         shipped = Exposure.shipped()
         self.shutter_s, self.iso, self.aperture = shipped.shutter_s, shipped.iso, shipped.aperture
@@ -79,7 +80,8 @@ class SimulatedCamera:
         self._rng = np.random.default_rng(seed)
         self._cache: OrderedDict[tuple[float, ...], np.ndarray] = OrderedDict()
         self._cache_bytes = cache_bytes
-        self._files: dict[str, bytes | np.ndarray] = {}  # bytes once developed
+        # name -> bytes once developed; before that the frame's LED weights and its names
+        self._files: dict[str, bytes | tuple[np.ndarray, tuple[str, ...]]] = {}
         self._counter = 0
         self._open = False
         self._lock = threading.Lock()
@@ -101,13 +103,11 @@ class SimulatedCamera:
                                 f"keeping {self.capture_target!r}")
         if settings.image_format is not None:
             fmt = settings.image_format
-            if fmt == "jpeg":
-                self.image_format = "jpeg"
-            elif fmt == "raw":
-                self.image_format = "linear"
+            if fmt in ("jpeg", "raw", "raw+jpeg"):
+                self.image_format = fmt
             else:
                 warnings.append(f"image format {fmt!r} not simulated; keeping "
-                                f"{self.image_format!r} (use 'jpeg' or 'raw')")
+                                f"{self.image_format!r} (use 'jpeg', 'raw' or 'raw+jpeg')")
         if settings.shutter_speed:
             seconds = parse_seconds(settings.shutter_speed)
             if seconds is None:
@@ -141,10 +141,10 @@ class SimulatedCamera:
         developed at download (also the burst cameras' way of storing a frame)."""
         with self._lock:
             self._counter += 1
-            ext = "JPG" if self.image_format == "jpeg" else "PNG"
-            name = f"IMG_{self._counter:04d}.{ext}"
-            self._files[name] = np.asarray(weights, dtype=float)
-        return (CapturedFile(FOLDER, name),)
+            names = tuple(f"IMG_{self._counter:04d}.{ext}" for ext in files_of(self.image_format))
+            for name in names:
+                self._files[name] = (np.asarray(weights, dtype=float), names)
+        return tuple(CapturedFile(FOLDER, name) for name in names)
 
     def download(self, captured: CapturedFile) -> bytes:
         self._require_open()
@@ -153,10 +153,14 @@ class SimulatedCamera:
         except KeyError:
             raise CameraError(f"simulated camera has no file {captured.folder}/"
                               f"{captured.name}") from None
-        if isinstance(frame, np.ndarray):   # not developed yet: only its LED weights
-            frame = self.encode(self.render_linear(frame))
+        if isinstance(frame, tuple):   # not developed yet: its LED weights and file names
+            weights, names = frame
+            developed = dict(self.develop(self.render_linear(weights)))
             with self._lock:
-                self._files[captured.name] = frame
+                for name in names:
+                    if name in self._files:    # not deleted meanwhile
+                        self._files[name] = developed[name.rsplit(".", 1)[1]]
+            return developed[captured.name.rsplit(".", 1)[1]]
         return frame
 
     def supports_burst(self) -> bool:
@@ -173,12 +177,17 @@ class SimulatedCamera:
                 "serial": "SIM-0001", "lens": "simulated pinhole",
                 "size": [self.model.width, self.model.height],
                 "scene": self.scene.name, "image_format": self.image_format,
+                "tone_profile": self.profile,
                 "shutter_speed_s": self.shutter_s, "iso": self.iso, "aperture": self.aperture,
                 "capture_target": self.capture_target}
 
     # -- exposure --------------------------------------------------------------------------
     def expose(self) -> bytes:
-        """Expose one frame in real time and return its encoded bytes (not stored)."""
+        """Expose one frame in real time and return its encoded bytes (not stored): one file,
+        what the virtual gphoto2 camera can carry."""
+        if len(files_of(self.image_format)) != 1:
+            raise CameraError(f"image format {self.image_format!r} makes two files per capture; "
+                              "libgphoto2's virtual camera carries one: use 'jpeg' or 'raw'")
         return self.encode(self.render_linear(self._expose_weights()))
 
     def _expose_weights(self) -> np.ndarray:
@@ -230,23 +239,29 @@ class SimulatedCamera:
                 self._cache.popitem(last=False)
         return image
 
-    def encode(self, linear: np.ndarray) -> bytes:
-        """Sensor (noise, exposure, ISO, aperture, saturation) then the configured encoder,
-        in row bands so that a full 18 MP frame needs little more than its own size."""
+    def develop(self, linear: np.ndarray) -> list[tuple[str, bytes]]:
+        """Sensor (channel sensitivities, noise, exposure, ISO, aperture, saturation), then the
+        image engine: (extension, bytes) of every file of the configured format, in row bands
+        so that a full 18 MP frame needs little more than its own size."""
         height, width = linear.shape[:2]
         channels = 3 if (self.color or linear.ndim == 3) else 1
-        dtype = np.uint8 if self.image_format == "jpeg" else np.uint16
-        samples = np.empty((height, width, channels) if channels == 3 else (height, width),
-                           dtype)
+        shape = (height, width, channels) if channels == 3 else (height, width)
+        development = Development(shape, self.image_format, self.profile, self.raw_format)
         exposure = self.exposure
+        sensitivity = np.asarray(self.raw_format.sensitivity, np.float32)
         with self._lock:
             for top in range(0, height, ENCODE_BAND_ROWS):
                 band = linear[top:top + ENCODE_BAND_ROWS]
                 if channels == 3 and band.ndim == 2:
                     band = np.repeat(band[..., None], 3, axis=2)
-                signal = self.sensor.expose(band, exposure, self._rng)
-                samples[top:top + ENCODE_BAND_ROWS] = quantise(signal, self.image_format)
-        return encode_samples(samples, self.jpeg_quality)
+                scene = band * sensitivity if channels == 3 else band
+                development.band(top, self.sensor.expose(scene, exposure, self._rng))
+        return development.files(encode_samples, self.jpeg_quality)
+
+    def encode(self, linear: np.ndarray) -> bytes:
+        """The one file of a single-file format (`develop` for RAW+JPEG)."""
+        (only,) = self.develop(linear)
+        return only[1]
 
     @property
     def exposure(self) -> Exposure:
@@ -277,8 +292,8 @@ def build_simulated_camera(config: Any, led_levels: Callable[[], Sequence[float]
 
     The ring comes from `config.rig` and `config.leds.pins` (count), the scene sits at
     `config.rig.working_distance_mm`; the image format comes from
-    `config.camera.image_format` unless given ("raw" is written as 16-bit linear PNG); the
-    LEDs' intensity is `config.leds.intensity_cd`. `camera_kwargs` go to `SimulatedCamera`
+    `config.camera.image_format` unless given ("raw" is a Bayer DNG, "raw+jpeg" both files);
+    the LEDs' intensity is `config.leds.intensity_cd`. `camera_kwargs` go to `SimulatedCamera`
     (exposure_s, latency_s, room_lux, ...).
     """
     if rig is None:
@@ -288,8 +303,7 @@ def build_simulated_camera(config: Any, led_levels: Callable[[], Sequence[float]
             rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed,
                                      intensity_cd=config.leds.intensity_cd)
     if image_format is None:
-        configured = getattr(getattr(config, "camera", None), "image_format", "jpeg")
-        image_format = "linear" if configured == "raw" else "jpeg"
+        image_format = getattr(getattr(config, "camera", None), "image_format", "jpeg")
     model = CameraModel.canon_1200d().scaled(*size)
     distance = float(getattr(getattr(config, "rig", None), "working_distance_mm",
                              DEFAULT_WORKING_DISTANCE_MM))

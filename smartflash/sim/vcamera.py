@@ -24,6 +24,7 @@ import importlib.util
 import io
 import os
 import shutil
+import struct
 import sys
 import tempfile
 import threading
@@ -114,9 +115,24 @@ def prepare_vcamera_dir(folder: str | os.PathLike[str] | None = None,
     return target
 
 
+def _is_dng(data: bytes) -> bool:
+    """A TIFF whose first IFD carries DNGVersion (tag 50706): a DNG (TIFF 6.0 section 2)."""
+    order = {b"II": "<", b"MM": ">"}.get(data[:2])
+    if order is None or len(data) < 8:
+        return False
+    (offset,) = struct.unpack(order + "I", data[4:8])
+    if offset + 2 > len(data):
+        return False
+    (count,) = struct.unpack(order + "H", data[offset:offset + 2])
+    tags = data[offset + 2:offset + 2 + 12 * count]
+    return any(struct.unpack(order + "H", tags[i:i + 2])[0] == 50706
+               for i in range(0, len(tags) - 1, 12))
+
+
 def _public_name(vcamera_name: str, data: bytes) -> str:
     """The virtual camera names every file .JPG; name it after what it holds."""
-    suffix = next((ext for magic, ext in _SIGNATURES if data.startswith(magic)), None)
+    suffix = ".DNG" if _is_dng(data) else next(
+        (ext for magic, ext in _SIGNATURES if data.startswith(magic)), None)
     path = PurePosixPath(vcamera_name)
     return path.name if suffix is None else path.stem + suffix
 
