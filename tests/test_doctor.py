@@ -186,3 +186,24 @@ def test_a_crashing_check_is_reported_not_raised(config, tmp_path, monkeypatch):
     monkeypatch.setattr(doctor, "CHECKS", (broken,))
     (finding,) = run_checks(config, bare_env(tmp_path))
     assert not finding.ok and "boom" in finding.detail and finding.fix
+
+
+def test_xsync_idle_high_passes_an_unwired_low_pin_fails(config, tmp_path):
+    pinned = {"which": lambda n: f"/usr/bin/{n}"}
+    env = bare_env(tmp_path, **pinned, run=fake_pinctrl("24: ip    pu | hi // GPIO24 = input"))
+    finding = doctor.check_xsync(config, env)
+    assert finding.ok and finding.detail == "BCM 24 idle high; bursts at 3 frames/s"
+    env = bare_env(tmp_path, **pinned, run=fake_pinctrl("24: ip    pd | lo // GPIO24 = input"))
+    finding = doctor.check_xsync(config, env)
+    assert not finding.ok and "not wired" in finding.detail
+    assert 'capture.trigger = "single"' in finding.fix
+    assert not doctor.check_xsync(config, bare_env(tmp_path)).ok     # no pinctrl
+
+
+def test_xsync_checks_the_burst_timing_and_is_quiet_for_single_triggers(tmp_path):
+    path = tmp_path / "config.toml"
+    path.write_text('[camera]\nshutter_speed = "1/4"\n')
+    finding = doctor.check_xsync(load_config(path), bare_env(tmp_path))
+    assert not finding.ok and "leaves no time to switch" in finding.detail
+    path.write_text('[capture]\ntrigger = "single"\n')
+    assert doctor.check_xsync(load_config(path), bare_env(tmp_path)).ok

@@ -269,8 +269,45 @@ def check_exposure(config: Config, env: DoctorEnv) -> Finding:
     return Finding("exposure", True, budget.line())
 
 
+def check_xsync(config: Config, env: DoctorEnv) -> Finding:
+    """The hot shoe's X-sync input for bursts: timings that work with the LED watchdog, and an
+    idle line that reads high (the optocoupler's 10 kohm pull-up, hardware/wiring.md); an
+    unwired pin reads low by the Pi's default pull-down (BCM 9-27)."""
+    from smartflash.rig.assembly import burst_timing
+    from smartflash.rig.burst import BurstError
+
+    capture = config.capture
+    if capture.trigger == "single":
+        return Finding("x-sync", True, 'capture.trigger = "single": bursts off')
+    single = 'or set capture.trigger = "single"'
+    try:
+        problems = burst_timing(config).problems(config.leds.max_on_s)
+    except BurstError as err:
+        return Finding("x-sync", False, str(err), f"set camera.shutter_speed, {single}")
+    if problems:
+        return Finding("x-sync", False, "; ".join(problems), f"see the message, {single}")
+    if env.which("pinctrl") is None:
+        return Finding("x-sync", False, "not found: no pinctrl to read the X-sync pin",
+                       "on Raspberry Pi OS Bookworm or later: sudo apt install raspi-utils")
+    pin = capture.xsync_pin
+    try:
+        state = read_pins([pin], which=env.which, run=env.run)[pin]
+    except PinError as err:
+        return Finding("x-sync", False, str(err), "run doctor as root: sudo smartflash doctor")
+    if state.alternate:
+        return Finding("x-sync", False, f"BCM {pin} is taken by {state.name or state.function}",
+                       f"free BCM {pin} or move capture.xsync_pin")
+    if state.level != "hi":
+        return Finding("x-sync", False, f"BCM {pin} reads low with the shutter closed: the "
+                       "X-sync optocoupler is not wired (its pull-up keeps an idle line high) "
+                       "or the hot-shoe contact is stuck closed",
+                       f"wire the X-sync input (hardware/wiring.md, \"X-sync input\") {single}")
+    return Finding("x-sync", True, f"BCM {pin} idle high; bursts at "
+                   f"{capture.burst_frame_rate:g} frames/s")
+
+
 CHECKS = (check_install, check_camera, check_oled, check_led_pins, check_firmware,
-          check_gvfs, check_free_space, check_calibration, check_exposure)
+          check_gvfs, check_free_space, check_calibration, check_exposure, check_xsync)
 
 
 def run_checks(config: Config, env: DoctorEnv | None = None) -> list[Finding]:

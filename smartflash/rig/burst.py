@@ -214,6 +214,11 @@ def _sequence(ring: LedRing, clock: SyncClock, plan: Sequence[int | None],
             deadline = (start + timing.first_frame_s if previous is None
                         else previous + timing.pulse_timeout_s)
             edge = clock.next_edge(deadline)
+            if edge is None and previous is None:
+                raise BurstError(f"no X-sync pulse within {timing.first_frame_s:g} s of the "
+                                 "release: check the hot-shoe X-sync wiring (smartflash "
+                                 "doctor) and that the camera shoots in continuous drive, or "
+                                 'set capture.trigger = "single"')
             if edge is None:
                 raise BurstError(f"no sync pulse for frame {k} of {len(plan)} within "
                                  f"{deadline - (previous or start):.2f} s: a dropped pulse or "
