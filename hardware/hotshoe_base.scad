@@ -25,17 +25,31 @@ module openings() {
 
 module base() {
     difference() {
-        rounded_block(outer, corner_r);
-        translate([0, 0, floor_t]) rounded_block([inner.x, inner.y, inner.z + 1], corner_r - wall / 2);
-        openings();
+        union() {
+            difference() {
+                rounded_block(outer, corner_r);
+                translate([0, 0, floor_t]) rounded_block([inner.x, inner.y, inner.z + 1], corner_r - wall / 2);
+                openings();
+            }
+            // ledges carrying the deck along both long walls
+            for (side = [-1, 1])
+                translate([-inner.x / 2, side > 0 ? inner.y / 2 - 3 : -inner.y / 2, deck_z - 3])
+                    cube([inner.x, 3, 3]);
+            // hot-shoe foot below the floor
+            translate([-shoe_neck.x / 2, -shoe_neck.y / 2, -shoe_neck.z]) cube(shoe_neck);
+            translate([-shoe_foot.x / 2, -shoe_foot.y / 2, -shoe_neck.z - shoe_foot.z]) cube(shoe_foot);
+        }
+        xsync_bore();
     }
-    // ledges carrying the deck along both long walls
-    for (side = [-1, 1])
-        translate([-inner.x / 2, side > 0 ? inner.y / 2 - 3 : -inner.y / 2, deck_z - 3])
-            cube([inner.x, 3, 3]);
-    // hot-shoe foot below the floor
-    translate([-shoe_neck.x / 2, -shoe_neck.y / 2, -shoe_neck.z]) cube(shoe_neck);
-    translate([-shoe_foot.x / 2, -shoe_foot.y / 2, -shoe_neck.z - shoe_foot.z]) cube(shoe_foot);
+}
+
+// The X-sync spring pin's bore through the foot, neck and floor at the shoe's centre, so its
+// its tip stands proud of the foot (pin length xsync_pin_len) and its wire comes up inside the box.
+module xsync_bore() {
+    if (xsync_pin) {
+        z0 = -shoe_neck.z - shoe_foot.z - 0.01;
+        translate([0, 0, z0]) cylinder(d = xsync_pin_d, h = shoe_neck.z + shoe_foot.z + floor_t + 0.02);
+    }
 }
 
 base();

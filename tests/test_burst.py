@@ -176,8 +176,8 @@ def test_the_image_check_flags_a_lit_ambient_and_a_half_lit_frame(rig):
 
 
 def test_xsync_queues_falling_edges_of_the_optocoupler_line(mock_factory):
-    sync = XSync(24, pin_factory=mock_factory)
-    pin = mock_factory.pin(24)
+    sync = XSync(CONFIG.capture.xsync_pin, pin_factory=mock_factory)
+    pin = mock_factory.pin(CONFIG.capture.xsync_pin)
     assert not sync.closed_now
     for _ in range(3):
         pin.drive_low()
@@ -190,8 +190,8 @@ def test_xsync_queues_falling_edges_of_the_optocoupler_line(mock_factory):
 
 def test_a_real_time_burst_through_the_mock_sync_pin(rig, mock_factory):
     ring, camera, store = rig
-    sync = XSync(24, pin_factory=mock_factory)
-    pin = mock_factory.pin(24)
+    sync = XSync(CONFIG.capture.xsync_pin, pin_factory=mock_factory)
+    pin = mock_factory.pin(CONFIG.capture.xsync_pin)
     drive = ContinuousDrive(camera, lambda closed: pin.drive_low() if closed else
                             pin.drive_high(), frame_rate=8.0, shutter_lag_s=0.05)
     camera.shutter_s = 0.02

@@ -140,3 +140,14 @@ def test_wiring_tables_match_the_configs(title, config, monkeypatch):
     assert [int(r[0]) for r in rows] == list(range(len(pins)))
     assert [int(r[1]) for r in rows] == list(pins)
     assert [int(r[2]) for r in rows] == [BCM_TO_HEADER[p] for p in pins]
+
+
+def test_the_xsync_wiring_names_the_configured_pin_and_its_header_pin():
+    pin = load_config(None).capture.xsync_pin
+    section = (HARDWARE / "wiring.md").read_text().split("## X-sync input", 1)[1]
+    section = section.split("\n## ", 1)[0]
+    assert f"| XSYNC | J1.{BCM_TO_HEADER[pin]} (BCM {pin})," in section
+    assert "xsync_pin_d" in (HARDWARE / "lib" / "hotshoe_box.scad").read_text()
+    for config in (None, HARDWARE / "new-build.toml", HARDWARE / "prototype-leds.toml"):
+        loaded = load_config(config)
+        assert loaded.capture.xsync_pin not in loaded.leds.pins

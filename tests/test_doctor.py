@@ -190,10 +190,10 @@ def test_a_crashing_check_is_reported_not_raised(config, tmp_path, monkeypatch):
 
 def test_xsync_idle_high_passes_an_unwired_low_pin_fails(config, tmp_path):
     pinned = {"which": lambda n: f"/usr/bin/{n}"}
-    env = bare_env(tmp_path, **pinned, run=fake_pinctrl("24: ip    pu | hi // GPIO24 = input"))
+    env = bare_env(tmp_path, **pinned, run=fake_pinctrl("20: ip    pu | hi // GPIO20 = input"))
     finding = doctor.check_xsync(config, env)
-    assert finding.ok and finding.detail == "BCM 24 idle high; bursts at 3 frames/s"
-    env = bare_env(tmp_path, **pinned, run=fake_pinctrl("24: ip    pd | lo // GPIO24 = input"))
+    assert finding.ok and finding.detail == "BCM 20 idle high; bursts at 3 frames/s"
+    env = bare_env(tmp_path, **pinned, run=fake_pinctrl("20: ip    pd | lo // GPIO20 = input"))
     finding = doctor.check_xsync(config, env)
     assert not finding.ok and "not wired" in finding.detail
     assert 'capture.trigger = "single"' in finding.fix

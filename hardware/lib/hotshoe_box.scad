@@ -33,6 +33,12 @@ deck_z = floor_t + battery.z + 1;        // underside of the deck, on the ledges
 // ISO 518 hot-shoe foot: 18 mm wide plate sliding under the shoe's rails, on a neck.
 shoe_foot = [18, 18.0, 2.0];
 shoe_neck = [16, 11.5, 3.5];
+// X-sync: a spring (pogo) pin through the centre of the foot touches the shoe's centre
+// contact (hardware/wiring.md, "X-sync input"): barrel hole diameter and pin length; set
+// xsync_pin = false for a box without burst capture.
+xsync_pin = true;
+xsync_pin_d = 2.6;
+xsync_pin_len = 10;
 
 // 0.96" 128x64 OLED module: visible window and the module's mounting holes.
 oled_window = [24, 13];
