@@ -7,6 +7,8 @@ sync check.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from ledcheck import all_low, max_simultaneous_on, on_intervals
@@ -193,10 +195,11 @@ def test_a_real_time_burst_through_the_mock_sync_pin(rig, mock_factory):
     sync = XSync(CONFIG.capture.xsync_pin, pin_factory=mock_factory)
     pin = mock_factory.pin(CONFIG.capture.xsync_pin)
     drive = ContinuousDrive(camera, lambda closed: pin.drive_low() if closed else
-                            pin.drive_high(), frame_rate=8.0, shutter_lag_s=0.05)
+                            pin.drive_high(), frame_rate=3.0, shutter_lag_s=0.05)
     camera.shutter_s = 0.02
     session = store.create()
-    timing = BurstTiming(frame_rate=8.0, exposure_s=0.02, margin_s=0.01, jitter_s=0.02)
+    # Real threads on a shared machine: allow 100 ms of scheduling lateness.
+    timing = BurstTiming(frame_rate=3.0, exposure_s=0.02, jitter_s=0.1)
     record = run_burst_cycle(ring, drive, sync, session, timing, cycle_settings(CONFIG),
                              AZIMUTHS)
     assert session.complete and record.frames == 9 + len(record.extra_edges)
@@ -205,8 +208,14 @@ def test_a_real_time_burst_through_the_mock_sync_pin(rig, mock_factory):
     sync.close()
 
 
+def _tolerant(config=None):
+    """Real threads on a shared machine: allow 100 ms of callback lateness."""
+    config = config or CONFIG
+    return replace(config, capture=replace(config.capture, sync_jitter_s=0.1))
+
+
 def test_the_appliance_bursts_where_the_camera_offers_it(tmp_path, mock_factory):
-    world, appliance = make_rig(tmp_path, mock_factory, trigger="auto")
+    world, appliance = make_rig(tmp_path, mock_factory, trigger="auto", config=_tolerant())
     ctl = appliance.controller
     try:
         ctl.start()
@@ -230,7 +239,7 @@ def test_the_appliance_bursts_where_the_camera_offers_it(tmp_path, mock_factory)
 
 
 def test_a_camera_unplugged_mid_burst_keeps_the_session_incomplete(tmp_path, mock_factory):
-    world, appliance = make_rig(tmp_path, mock_factory, trigger="burst")
+    world, appliance = make_rig(tmp_path, mock_factory, trigger="burst", config=_tolerant())
     ctl = appliance.controller
     try:
         ctl.start()

@@ -44,8 +44,7 @@ from smartflash.appliance.states import BY_DONE_EVENT, BY_NAME, State
 from smartflash.appliance.worker import JobContext, Worker
 from smartflash.core.config import Config
 from smartflash.core.session import SessionStore
-from smartflash.rig.assembly import burst_timing, camera_settings, cycle_settings, ring_azimuths
-from smartflash.rig.burst import run_burst_cycle
+from smartflash.rig.assembly import camera_settings, cycle_settings, run_cycle
 from smartflash.rig.camera_api import Camera, CameraClaimedError, CameraError
 from smartflash.rig.capture import CaptureError, run_capture_cycle
 from smartflash.rig.leds import LedRing
@@ -344,11 +343,8 @@ class Controller:
             ctx.progress(k / n, [f"{label}frame {min(k + 1, n)}/{n}", what])
 
         try:
-            if burst and self._bursts():
-                self.sync.clear()
-                run_burst_cycle(self.ring, self.camera, self.sync, session,
-                                burst_timing(self.config), cycle_settings(self.config),
-                                ring_azimuths(self.config), progress=progress)
+            if burst:
+                run_cycle(self.config, self.ring, self.camera, session, self.sync, progress)
             else:
                 run_capture_cycle(self.ring, self.camera, session, cycle_settings(self.config),
                                   progress=progress)
@@ -357,11 +353,6 @@ class Controller:
                 self.camera_status = "not connected"
             raise
         return session.path
-
-    def _bursts(self) -> bool:
-        """`capture.trigger`: "burst" always, "auto" when the camera offers it over USB."""
-        trigger = self.config.capture.trigger
-        return trigger == "burst" or (trigger == "auto" and self.camera.supports_burst())
 
     def require_camera(self) -> None:
         """Reconnect the camera if it is not connected; raise its error if that fails."""

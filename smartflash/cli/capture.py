@@ -11,10 +11,18 @@ from gpiozero.pins import Factory
 from smartflash.core.config import ConfigError, load_config
 from smartflash.core.session import SessionStore
 from smartflash.rig import safety
-from smartflash.rig.assembly import build_camera, build_ring, camera_settings, cycle_settings
+from smartflash.rig.assembly import (
+    build_camera,
+    build_ring,
+    build_sync,
+    camera_settings,
+    run_cycle,
+)
+from smartflash.rig.burst import BurstError
 from smartflash.rig.camera_api import Camera, CameraError
-from smartflash.rig.capture import CaptureError, run_capture_cycle
+from smartflash.rig.capture import CaptureError
 from smartflash.rig.leds import LedRing
+from smartflash.rig.sync import XSync
 
 log = logging.getLogger("smartflash.capture")
 
@@ -75,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         factory, camera = None, build_camera(config)
     root = Path(args.out) if args.out else config.storage.root
     ring: LedRing | None = None
+    sync: XSync | None = None     # the simulated camera here shoots single frames only
     try:
         ring = build_ring(config, factory)
         safety.install(ring)
@@ -83,14 +92,18 @@ def run(args: argparse.Namespace) -> int:
             log.warning("camera: %s", warning)
         session = SessionStore(root).create(info={"config": config.to_dict(),
                                                   "camera": camera.summary()})
+        if not args.simulate:
+            sync = build_sync(config, factory)
         ring.arm()
-        run_capture_cycle(ring, camera, session, cycle_settings(config), progress=_log_frame)
-    except (CameraError, CaptureError) as err:
+        run_cycle(config, ring, camera, session, sync, progress=_log_frame)
+    except (CameraError, CaptureError, BurstError) as err:
         log.error("%s", err)
         return 1
     finally:
         if ring is not None:
             ring.close()
+        if sync is not None:
+            sync.close()
         camera.close()
     print(session.path)
     return 0

@@ -7,15 +7,18 @@ one place that maps config sections to device arguments, for the CLI and the app
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from gpiozero.pins import Factory
 
 from smartflash.core.config import Config
 from smartflash.core.rigfile import nominal_positions
-from smartflash.rig.burst import BurstError, BurstTiming
+from smartflash.core.session import Session
+from smartflash.rig.burst import BurstCamera, BurstError, BurstTiming, run_burst_cycle
 from smartflash.rig.camera import GPhotoCamera, parse_seconds
-from smartflash.rig.camera_api import CameraSettings
-from smartflash.rig.capture import CycleSettings
+from smartflash.rig.camera_api import Camera, CameraSettings
+from smartflash.rig.capture import CycleSettings, Progress, run_capture_cycle
 from smartflash.rig.leds import LedRing
 from smartflash.rig.sync import XSync
 
@@ -62,6 +65,23 @@ def ring_azimuths(config: Config) -> np.ndarray:
     """Each LED's direction around the lens in image coordinates (the burst's image check)."""
     positions = nominal_positions(config.rig, len(config.leds.pins))
     return np.arctan2(positions[:, 1], positions[:, 0])
+
+
+def run_cycle(config: Config, ring: LedRing, camera: Camera, session: Session,
+              sync: XSync | None, progress: Progress | None = None) -> None:
+    """One capture cycle into `session`, as `capture.trigger` says: a burst paced by the
+    X-sync pulses ("burst", or "auto" where the camera offers continuous drive over USB),
+    else one trigger per frame."""
+    trigger = config.capture.trigger
+    if trigger == "burst" or (trigger == "auto" and camera.supports_burst()):
+        if sync is None:
+            raise BurstError('capture.trigger asks for a burst but this rig has no X-sync '
+                             'input: set capture.trigger = "single"')
+        sync.clear()
+        run_burst_cycle(ring, cast(BurstCamera, camera), sync, session, burst_timing(config),
+                        cycle_settings(config), ring_azimuths(config), progress=progress)
+    else:
+        run_capture_cycle(ring, camera, session, cycle_settings(config), progress=progress)
 
 
 def build_camera(config: Config) -> GPhotoCamera:
