@@ -136,7 +136,8 @@ class Idle(State):
 class Capturing(State):
     name = "capturing"
     doc = ("capture cycle in a worker: ambient + one frame per LED into "
-           "`<data_root>/sessions/<time>/`")
+           "`<data_root>/sessions/<time>/`, as one burst paced by the hot shoe's X-sync "
+           "where `capture.trigger` allows (README \"Burst capture\")")
     shows = "progress bar, frame k/9"
     armed = True
     done = "captured"
