@@ -158,3 +158,20 @@ def test_the_virtual_camera_offers_no_burst(tmp_path: Path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1]) == {"burst": False}
+
+
+def test_a_wired_release_holds_the_shutter_where_usb_offers_none(mock_factory):
+    from smartflash.rig.release import WiredRelease
+
+    release = WiredRelease(19, pin_factory=mock_factory)
+    eos = ScriptedEos(["Single", "Continuous"])
+    del eos.widgets["eosremoterelease"]
+    camera = adapter(eos)
+    camera._wired_release = release
+    assert camera.supports_burst() and not release.pressed
+    camera.start_burst()
+    assert release.pressed and eos.applied == [("drivemode", "Continuous")]
+    camera.stop_burst()
+    assert not release.pressed and eos.applied[1:] == [("drivemode", "Single")]
+    release.close()
+    assert mock_factory.pin(19).state == 0

@@ -72,6 +72,7 @@ class CameraConfig:
 class CaptureConfig:
     trigger: str
     xsync_pin: int
+    release_pin: int
     burst_frame_rate: float
     sync_margin_s: float
     sync_jitter_s: float
@@ -169,7 +170,8 @@ _RANGES: dict[str, tuple[float, float]] = {
     "buttons.hold_s": (0.3, 10.0), "buttons.bounce_s": (0.0, 1.0),
     "oled.i2c_port": (0, 10), "oled.i2c_address": (0x03, 0x77), "oled.rotate": (0, 3),
     "camera.capture_timeout_s": (0.5, 3600.0),
-    "capture.xsync_pin": (0, BCM_MAX), "capture.burst_frame_rate": (0.2, 30.0),
+    "capture.xsync_pin": (0, BCM_MAX), "capture.release_pin": (-1, BCM_MAX),
+    "capture.burst_frame_rate": (0.2, 30.0),
     "capture.sync_margin_s": (0.0, 1.0), "capture.sync_jitter_s": (0.0, 1.0),
     "rig.ring_radius_mm": (1.0, 500.0), "rig.ring_offset_mm": (-200.0, 500.0),
     "rig.working_distance_mm": (20.0, 5000.0), "solve.viewer_long_side_px": (64, 8192),
@@ -272,6 +274,8 @@ def _check_pins(config: Config, source: str) -> None:
     named += [("buttons.shutter_pin", config.buttons.shutter_pin),
               ("buttons.mode_pin", config.buttons.mode_pin),
               ("capture.xsync_pin", config.capture.xsync_pin)]
+    if config.capture.release_pin >= 0:
+        named.append(("capture.release_pin", config.capture.release_pin))
     if not config.leds.pins:
         raise ConfigError(f"{source}: leds.pins is empty; list the BCM pin of each LED")
     for key, pin in named:

@@ -20,6 +20,7 @@ from smartflash.rig.camera import GPhotoCamera, parse_seconds
 from smartflash.rig.camera_api import Camera, CameraSettings
 from smartflash.rig.capture import CycleSettings, Progress, run_capture_cycle
 from smartflash.rig.leds import LedRing
+from smartflash.rig.release import WiredRelease
 from smartflash.rig.sync import XSync
 
 
@@ -84,6 +85,9 @@ def run_cycle(config: Config, ring: LedRing, camera: Camera, session: Session,
         run_capture_cycle(ring, camera, session, cycle_settings(config), progress=progress)
 
 
-def build_camera(config: Config) -> GPhotoCamera:
-    """The USB camera through python-gphoto2 (not opened yet)."""
-    return GPhotoCamera(margin_s=config.camera.capture_timeout_s)
+def build_camera(config: Config, pin_factory: Factory | None = None) -> GPhotoCamera:
+    """The USB camera through python-gphoto2 (not opened yet), with the wired remote release
+    where `capture.release_pin` says one is fitted."""
+    pin = config.capture.release_pin
+    wired = WiredRelease(pin, pin_factory=pin_factory) if pin >= 0 else None
+    return GPhotoCamera(margin_s=config.camera.capture_timeout_s, wired_release=wired)

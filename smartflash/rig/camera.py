@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import ModuleType, TracebackType
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal, Protocol, TypeVar
 
 from smartflash.rig.camera_api import (
     CameraBusyError,
@@ -36,6 +36,14 @@ from smartflash.rig.camera_api import (
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
+
+
+class Release(Protocol):
+    """A wired remote release (`smartflash.rig.release.WiredRelease`)."""
+
+    def press(self) -> None: ...
+
+    def let_go(self) -> None: ...
 
 # libgphoto2 result codes (gphoto2-result.h, gphoto2-port-result.h)
 GP_ERROR = -1
@@ -248,7 +256,7 @@ class GPhotoCamera:
                  capture_mode: Literal["trigger", "capture"] = "trigger",
                  margin_s: float = 10.0, unknown_exposure_s: float = 30.0,
                  busy_retries: int = 4, busy_backoff_s: float = 0.2,
-                 pair_wait_s: float = 1.0) -> None:
+                 pair_wait_s: float = 1.0, wired_release: Release | None = None) -> None:
         if capture_mode not in ("trigger", "capture"):
             raise ValueError(f"capture_mode must be 'trigger' or 'capture', not {capture_mode!r}")
         self.port = port
@@ -260,6 +268,7 @@ class GPhotoCamera:
         self.pair_wait_s = pair_wait_s
         self._expected_files: int | None = None
         self._drive_before: str | None = None   # the drive mode a burst changed
+        self._wired_release = wired_release
         self._lock = threading.RLock()
         self._gp: ModuleType | None = None
         self._camera: Any = None
@@ -496,17 +505,21 @@ class GPhotoCamera:
     # -- burst: continuous drive held by the remote release (Canon EOS) -------------------
 
     def supports_burst(self) -> bool:
-        """The camera offers a continuous drive mode and a remote release to hold."""
+        """The camera offers a continuous drive mode and a release to hold: the remote
+        release over USB, or the wired one (`wired_release`; the drive mode is then set over
+        USB where the camera offers it, else on the camera by hand)."""
         with self._lock:
             config = self._call("burst", self._require_open().get_config)
+            if self._wired_release is not None:
+                return True
             drive = self._find_widget(config, DRIVE_WIDGETS)
             return (drive is not None and self._find_widget(config, (RELEASE_WIDGET,))
                     is not None and match_continuous([str(c) for c in
                                                       drive[1].get_choices()]) is not None)
 
     def start_burst(self) -> None:
-        """Continuous drive, then the release held down (`eosremoterelease` "Press Full"):
-        the camera shoots at its own rate until `stop_burst`."""
+        """Continuous drive, then the release held down (`eosremoterelease` "Press Full", or
+        the wired release): the camera shoots at its own rate until `stop_burst`."""
         with self._lock:
             camera = self._require_open()
             config = self._call("burst", camera.get_config)
@@ -514,27 +527,35 @@ class GPhotoCamera:
             release = self._find_widget(config, (RELEASE_WIDGET,))
             choice = None if drive is None else match_continuous(
                 [str(c) for c in drive[1].get_choices()])
-            if release is None or choice is None:
+            wired = self._wired_release
+            if wired is None and (release is None or choice is None):
                 raise CameraError("this camera offers no continuous drive with a remote "
                                   f"release over USB ({RELEASE_WIDGET}, "
                                   f"{' / '.join(DRIVE_WIDGETS)}): set capture.trigger = "
-                                  '"single", or wire the remote socket (hardware/wiring.md)')
-            name, widget = drive
-            self._drive_before = str(widget.get_value())
-            if choice != self._drive_before:
-                widget.set_value(choice)
-                self._call("burst", camera.set_single_config, name, widget)
+                                  '"single", or wire the remote socket (capture.release_pin, '
+                                  "hardware/wiring.md)")
+            if drive is not None and choice is not None:
+                name, widget = drive
+                self._drive_before = str(widget.get_value())
+                if choice != self._drive_before:
+                    widget.set_value(choice)
+                    self._call("burst", camera.set_single_config, name, widget)
             self._drain_events()
+            if wired is not None:
+                wired.press()
+                return
             release[1].set_value(RELEASE_PRESS)
             self._call("burst", camera.set_single_config, RELEASE_WIDGET, release[1])
 
     def stop_burst(self) -> None:
         """Let go of the release and put the drive mode back as it was."""
         with self._lock:
+            if self._wired_release is not None:
+                self._wired_release.let_go()
             camera = self._require_open()
             config = self._call("burst", camera.get_config)
             release = self._find_widget(config, (RELEASE_WIDGET,))
-            if release is not None:
+            if release is not None and self._wired_release is None:
                 release[1].set_value(RELEASE_LET_GO)
                 self._call("burst", camera.set_single_config, RELEASE_WIDGET, release[1])
             drive = self._find_widget(config, DRIVE_WIDGETS)
