@@ -208,64 +208,64 @@ def test_a_real_time_burst_through_the_mock_sync_pin(rig, mock_factory):
     sync.close()
 
 
-def _tolerant(config=None):
-    """Real threads on a shared machine: allow 100 ms of callback lateness."""
-    config = config or CONFIG
-    return replace(config, capture=replace(config.capture, sync_jitter_s=0.1))
+@pytest.fixture
+def appliance(tmp_path, mock_factory):
+    """The appliance on the simulated rig with `capture.trigger` = `trigger`, started; real
+    threads on a shared machine, so 100 ms of callback lateness are allowed."""
+    made = []
 
+    def build(trigger):
+        config = replace(CONFIG, capture=replace(CONFIG.capture, sync_jitter_s=0.1))
+        world, built = make_rig(tmp_path, mock_factory, trigger=trigger, config=config)
+        made.append((world, built))
+        built.controller.start()
+        pump(built.controller)
+        return world, built.controller
 
-def test_the_appliance_bursts_where_the_camera_offers_it(tmp_path, mock_factory):
-    world, appliance = make_rig(tmp_path, mock_factory, trigger="auto", config=_tolerant())
-    ctl = appliance.controller
-    try:
-        ctl.start()
-        pump(ctl)
-        ctl.post("shutter")
-        pump(ctl, timeout_s=60)
-        assert ctl.state == "idle"
-        (session,) = ctl.store.sessions()
-        manifest = read_manifest(session)
-        assert manifest["status"] == "complete", manifest.get("error")
-        assert manifest["capture"]["trigger"] == "burst"
-        assert manifest["burst"]["sync_pulses"] == manifest["burst"]["frames"] >= 9
-        assert verify_session(session) == []
-        assert (session / "results" / "result.json").is_file()
-        assert max_simultaneous_on(world.factory, PINS) == 1
-        assert max(on for pin in PINS for on in on_intervals(world.factory, pin)) < 0.45
-        assert all_low(world.factory, PINS) and not ctl.ring.armed
-    finally:
-        ctl.shutdown()
-        appliance.close()
-
-
-def test_a_camera_unplugged_mid_burst_keeps_the_session_incomplete(tmp_path, mock_factory):
-    world, appliance = make_rig(tmp_path, mock_factory, trigger="burst", config=_tolerant())
-    ctl = appliance.controller
-    try:
-        ctl.start()
-        pump(ctl)
-        drive_sync = world.camera.sync
-        pulses = [0]
-
-        def sync(closed):
-            pulses[0] += closed
-            if pulses[0] > 4:
-                world.camera.unplugged = True      # no more frames, no more pulses
-                world.camera.stop_burst()
-                return
-            drive_sync(closed)
-
-        world.camera.sync = sync
-        ctl.post("shutter")
-        pump(ctl, timeout_s=60)
-        assert ctl.state == "error"
-        (session,) = ctl.store.sessions()
-        manifest = read_manifest(session)
-        assert manifest["status"] == "incomplete"
-        assert "no sync pulse for frame 4" in manifest["error"]
-        assert verify_session(session) == []
-        assert all_low(world.factory, PINS) and not ctl.ring.armed
-    finally:
+    yield build
+    for world, built in made:
         world.camera.unplugged = False
-        ctl.shutdown()
-        appliance.close()
+        built.controller.shutdown()
+        built.close()
+
+
+def test_the_appliance_bursts_where_the_camera_offers_it(appliance):
+    world, ctl = appliance("auto")
+    ctl.post("shutter")
+    pump(ctl, timeout_s=60)
+    assert ctl.state == "idle"
+    (session,) = ctl.store.sessions()
+    manifest = read_manifest(session)
+    assert manifest["status"] == "complete", manifest.get("error")
+    assert manifest["capture"]["trigger"] == "burst"
+    assert manifest["burst"]["sync_pulses"] == manifest["burst"]["frames"] >= 9
+    assert verify_session(session) == []
+    assert (session / "results" / "result.json").is_file()
+    assert max_simultaneous_on(world.factory, PINS) == 1
+    assert max(on for pin in PINS for on in on_intervals(world.factory, pin)) < 0.45
+    assert all_low(world.factory, PINS) and not ctl.ring.armed
+
+
+def test_a_camera_unplugged_mid_burst_keeps_the_session_incomplete(appliance):
+    world, ctl = appliance("burst")
+    drive_sync = world.camera.sync
+    pulses = [0]
+
+    def sync(closed):
+        pulses[0] += closed
+        if pulses[0] > 4:
+            world.camera.unplugged = True      # no more frames, no more pulses
+            world.camera.stop_burst()
+            return
+        drive_sync(closed)
+
+    world.camera.sync = sync
+    ctl.post("shutter")
+    pump(ctl, timeout_s=60)
+    assert ctl.state == "error"
+    (session,) = ctl.store.sessions()
+    manifest = read_manifest(session)
+    assert manifest["status"] == "incomplete"
+    assert "no sync pulse for frame 4" in manifest["error"]
+    assert verify_session(session) == []
+    assert all_low(world.factory, PINS) and not ctl.ring.armed
