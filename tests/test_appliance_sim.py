@@ -82,6 +82,8 @@ def test_capture_solve_export_with_the_real_engine(tmp_path, capsys):
     gif = Image.open(tmp_path / "oled.gif")
     assert gif.n_frames == len(frames) >= 8
     assert f"results:        {session / 'results'}" in out
+    assert f"viewer:         {session / 'results' / 'viewer' / 'index.html'}" in out
+    assert "stick's index:  " in out
     assert f"OLED animation: {tmp_path / 'oled.gif'}" in out
 
 
@@ -127,7 +129,7 @@ def test_with_a_calibration_the_session_is_solved_with_near_lights(tmp_path):
     assert data["leds"]["kind"] == "positions" and data["leds"]["source"] == "latest.json"
     assert np.allclose(data["leds"]["positions_mm"], rig.positions_mm, atol=1e-3)
     assert data["quality"]["distance_mm"] == result["near"]["distance_mm"]
-    assert data["maps"]["depth"].startswith("data:image/png;base64,")
+    assert data["maps"]["depth"].startswith("data:image/jpeg;base64,")
     assert len(data["frames"]) == 9 and data["frames"][0]["led"] is None
     lights = np.loadtxt(session / "lights.txt")
     v = rig.positions_mm - np.array([0.0, 0.0, config.rig.working_distance_mm])

@@ -94,7 +94,7 @@ def test_relit_canvas_matches_normal_dot_light(session, mode):
         assert wait_until(driver, "window.smartflashViewer.ready") is True
         assert driver.execute_script("return window.smartflashViewer.renderer.name;") == renderer
         canvas = driver.find_element("id", "relight")
-        assert (canvas.size["width"], canvas.size["height"]) == (512, 341)
+        assert (canvas.size["width"], canvas.size["height"]) == (324, 216)  # 648x432 / 2
         first = canvas_picture(canvas)
         assert first.max() > 100, "relit canvas is blank"
         driver.save_screenshot(str(out / f"viewer-{mode}-camera-light.png"))
@@ -140,7 +140,7 @@ def test_views_panels_and_frames(session):
             image = driver.find_element("id", "map")
             assert image.is_displayed()
             assert wait_until(driver, "document.getElementById('map').complete && "
-                                      "document.getElementById('map').naturalWidth") == 512
+                                      "document.getElementById('map').naturalWidth") == 324
         driver.find_element("css selector", "button[data-view=relight]").click()
         quality = driver.find_element("id", "quality").text
         coverage = meta["solved_pixels"] / meta["mask_pixels"]

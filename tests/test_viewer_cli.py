@@ -35,8 +35,8 @@ def test_solve_viewer_then_report_shows_the_current_result(rendered, tmp_path):
                  "--depth"]) == 0
     assert main(["report", str(rendered), "--results", str(out), "--long-side", "300"]) == 0
     second = viewer_data(out)
-    assert second["quality"]["method"] == "robust" and second["size"] == [300, 200]
-    assert second["maps"]["depth"].startswith("data:image/png;base64,")
+    assert second["quality"]["method"] == "robust" and second["size"] == [216, 144]  # 648x432 / 3
+    assert second["maps"]["depth"].startswith("data:image/jpeg;base64,")
     assert [f["name"] for f in second["frames"]] == ["ambient.jpg"] + \
         [f"{k}.jpg" for k in range(8)]
     assert all(f["uri"].startswith("data:image/jpeg;base64,") for f in second["frames"])

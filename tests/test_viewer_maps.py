@@ -9,9 +9,11 @@ import numpy as np
 from smartflash.pipeline.viewer import maps
 
 
-def test_viewer_size_keeps_the_aspect_and_never_enlarges():
-    assert maps.viewer_size(5184, 3456, 2048) == (2048, 1365)
-    assert maps.viewer_size(3456, 5184, 2048) == (1365, 2048)
+def test_viewer_size_reduces_by_a_whole_factor_and_never_enlarges():
+    assert maps.viewer_size(5184, 3456, 2048) == (1728, 1152)     # 1/3
+    assert maps.viewer_size(3456, 5184, 2048) == (1152, 1728)
+    assert maps.viewer_size(6000, 4000, 2048) == (2000, 1333)
+    assert maps.viewer_size(4096, 2000, 2048) == (2048, 1000)
     assert maps.viewer_size(648, 432, 2048) == (648, 432)
 
 
@@ -23,7 +25,8 @@ def test_reduced_normals_are_unit_and_unsolved_pixels_transparent():
     solved = np.ones((h, w), bool)
     solved[:, :30] = False       # left third unsolved
     normal[~solved] = 0
-    bgra = maps.reduce_normal(normal, solved, (30, 20))
+    share = maps.solved_share(np.where(solved, 8, 0).astype(np.uint8), (30, 20))
+    bgra = maps.reduce_normal(normal, share)
     decoded, mask = maps.decode_normal(bgra)
     assert not mask[:, :10].any() and mask[:, 10:].all()
     assert (bgra[..., 3][~mask] == 0).all()
@@ -50,7 +53,7 @@ def test_relight_is_linear_albedo_times_n_dot_l_then_srgb():
     normal[0, 0] = [0, 0, 1]
     normal[0, 1] = [np.sin(np.radians(60)), 0, np.cos(np.radians(60))]
     normal[0, 2] = [-1, 0, 0]    # faces away from the light
-    bgra = maps.reduce_normal(normal, np.ones((1, 3), bool), (3, 1))
+    bgra = maps.reduce_normal(normal, np.ones((1, 3), np.float32))
     albedo = np.full((1, 3, 3), 188, np.uint8)          # linear 0.5
     out = maps.relight(bgra, albedo, np.array([0.0, 0.0, 1.0]))
     linear = maps.srgb8_to_linear(out[0, :, 0])
@@ -63,7 +66,8 @@ def test_shaded_depth_is_bright_where_the_surface_faces_the_upper_left():
     r2 = (u - 40) ** 2 + (v - 40) ** 2
     valid = r2 < 35 ** 2
     depth = np.where(valid, 100 - np.sqrt(np.maximum(35 ** 2 - r2, 0)), 0)  # a dome
-    grey = maps.shaded_depth(depth, valid, (40, 40), spacing=2.0)[..., 0].astype(float)
+    share = maps.solved_share(np.where(valid, 8, 0).astype(np.uint8), (40, 40))
+    grey = maps.shaded_depth(np.where(valid, depth, 0), share, spacing=2.0)[..., 0].astype(float)
     upper_left, lower_right = grey[8:16, 8:16].mean(), grey[24:32, 24:32].mean()
     assert upper_left > lower_right + 60
     assert grey[0, 0] == 0

@@ -247,12 +247,17 @@ def _summary(world, controller, gif: Path | None, seconds: float) -> None:
     print(f"simulated run finished in {seconds:.0f} s; appliance state: {controller.state}")
     if solved:
         print(f"results:        {solved[-1] / 'results'}")
+        viewer = solved[-1] / "results" / "viewer" / "index.html"
+        if viewer.is_file():
+            print(f"viewer:         {viewer}  (open it in a browser)")
     calibration = controller.calibration_file()
     if calibration is not None:
         print(f"calibration:    {calibration}")
     exported = world.stick_files() / "smartflash"
     if exported.is_dir():
         print(f"on the stick:   {exported}")
+        if (exported / "index.html").is_file():
+            print(f"stick's index:  {exported / 'index.html'}")
     if gif is not None:
         print(f"OLED animation: {gif} ({len(world.oled.frames)} frames in "
               f"{world.oled.frames_dir})")

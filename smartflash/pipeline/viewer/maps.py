@@ -1,7 +1,10 @@
 """Small pictures of a result for the viewer page: pure functions over arrays.
 
-Every picture is reduced by area averaging (OpenCV INTER_AREA) to the viewer's size; colour
-images come back in OpenCV's channel order (BGR, BGRA) for `encode`. Colours are averaged in
+Every picture is reduced by an integer factor with area averaging (OpenCV INTER_AREA, whose
+integer-factor path is one pass) to the viewer's size; `solved_share` (the reduced share of
+solved pixels, `solved_share()`) is computed once at full size and weights every map, whose
+values the solver leaves at 0 outside the solved pixels. Colour images come back in OpenCV's
+channel order (BGR, BGRA) for `encode`. Colours are averaged in
 linear light and encoded with the sRGB curve (IEC 61966-2-1), the tone mapping the page uses
 too: shaded = linear albedo x max(0, n . l), then sRGB (`relight`, the thumbnail, follows the
 page's formula so that a test can predict what the page draws).
@@ -25,9 +28,17 @@ MIN_SOLVED = 3  # inliers a pixel needs to count as solved (as in normal.png)
 
 
 def viewer_size(width: int, height: int, long_side: int) -> tuple[int, int]:
-    """(w, h) with the long side at most `long_side`, aspect kept, never enlarged."""
-    factor = min(1.0, long_side / max(width, height))
-    return max(1, round(width * factor)), max(1, round(height * factor))
+    """(w, h): the size reduced by the smallest whole factor that brings the long side to at
+    most `long_side` (never enlarged)."""
+    factor = max(1, -(-max(width, height) // long_side))
+    return max(1, round(width / factor)), max(1, round(height / factor))
+
+
+def solved_share(inliers: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(h, w) float32: the share of each output pixel's footprint that was solved (at least
+    MIN_SOLVED samples used)."""
+    solved = cv2.compare(np.asarray(inliers), MIN_SOLVED, cv2.CMP_GE)
+    return cv2.resize(solved, size, interpolation=cv2.INTER_AREA).astype(np.float32) / 255
 
 
 def linear_to_srgb8(linear: np.ndarray) -> np.ndarray:
@@ -41,13 +52,12 @@ def srgb8_to_linear(codes: np.ndarray) -> np.ndarray:
     return SRGB_LUT16[codes].astype(np.float32) / FULL_SCALE
 
 
-def reduce_normal(normal: np.ndarray, solved: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+def reduce_normal(normal: np.ndarray, share: np.ndarray) -> np.ndarray:
     """(h, w, 4) uint8 BGRA: normals averaged over each output pixel's footprint and made unit
     again, coded (n + 1) / 2 like normal.png; alpha 255 where at least half the footprint was
-    solved, else 0 (the page draws no surface there)."""
-    w, h = size
+    solved (`share`), else 0 (the page draws no surface there)."""
+    h, w = share.shape
     small = cv2.resize(np.asarray(normal, np.float32), (w, h), interpolation=cv2.INTER_AREA)
-    share = cv2.resize(solved.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
     length = np.linalg.norm(small, axis=2, keepdims=True)
     keep = (share >= 0.5) & (length[..., 0] > 1e-6)
     unit = np.where(keep[..., None], small / np.maximum(length, 1e-6), 0.0)
@@ -81,15 +91,13 @@ def relight(normal_bgra: np.ndarray, albedo_bgr: np.ndarray, light: np.ndarray) 
     return linear_to_srgb8(srgb8_to_linear(albedo_bgr) * shade[..., None])
 
 
-def shaded_depth(depth: np.ndarray, valid: np.ndarray, size: tuple[int, int],
-                 spacing: float) -> np.ndarray:
+def shaded_depth(depth: np.ndarray, share: np.ndarray, spacing: float) -> np.ndarray:
     """Hill shading of a depth map (camera z, larger = farther) lit from the upper left, in
-    BGR; `spacing` is one output pixel's width in the depth's units, so slopes are true."""
-    w, h = size
-    z = cv2.resize(np.where(valid, depth, 0).astype(np.float32), (w, h),
-                   interpolation=cv2.INTER_AREA)
-    share = cv2.resize(valid.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
-    keep = share > 0.99
+    BGR, where the whole footprint was solved; `spacing` is one output pixel's width in the
+    depth's units, so slopes are true."""
+    h, w = share.shape
+    z = cv2.resize(np.asarray(depth, np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    keep = (share > 0.99) & np.isfinite(z)
     z = np.where(keep, z / np.maximum(share, 1e-6), 0.0)
     dz_dv, dz_du = np.gradient(z, spacing)
     # height = -z (toward the camera); image v grows downward, photometric y upward
@@ -102,13 +110,14 @@ def shaded_depth(depth: np.ndarray, valid: np.ndarray, size: tuple[int, int],
     return cv2.merge([grey, grey, grey])
 
 
-def colour_map(values: np.ndarray, valid: np.ndarray, size: tuple[int, int], top: float,
-               colormap: int = cv2.COLORMAP_VIRIDIS) -> np.ndarray:
-    """`values` from 0 to `top` through an OpenCV colour map, black where not valid."""
-    w, h = size
-    share = cv2.resize(valid.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
-    mean = cv2.resize(np.where(valid, values, 0).astype(np.float32), (w, h),
-                      interpolation=cv2.INTER_AREA)
+def colour_map(values: np.ndarray, share: np.ndarray | None, size: tuple[int, int],
+               top: float, colormap: int = cv2.COLORMAP_VIRIDIS) -> np.ndarray:
+    """`values` (0 where not solved) from 0 to `top` through an OpenCV colour map: the mean
+    over the solved part of each footprint, black where less than half was solved; with
+    `share` None every pixel counts."""
+    mean = cv2.resize(np.asarray(values, np.float32), size, interpolation=cv2.INTER_AREA)
+    if share is None:
+        share = np.ones(mean.shape, np.float32)
     keep = share >= 0.5
     scaled = np.clip(mean / np.maximum(share, 1e-6) / max(top, 1e-12), 0.0, 1.0)
     out = cv2.applyColorMap(np.round(scaled * 255).astype(np.uint8), colormap)

@@ -31,6 +31,7 @@ from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.rigfile import RigFileError, load_rig
 from smartflash.core.session import SessionError, read_manifest
 from smartflash.pipeline.photometry.load import JPEG_SUFFIXES, RAW_SUFFIXES
+from smartflash.pipeline.photometry.quality import quality_figures
 from smartflash.pipeline.viewer import maps
 
 VIEWER_DIR = "viewer"
@@ -40,6 +41,7 @@ STATIC_FILES = ("index.html", "viewer.js", "viewer.css")
 DEFAULT_LONG_SIDE = 2048
 FRAME_LONG_SIDE = 320      # the captured frames strip
 THUMB_LONG_SIDE = 256      # the collection page
+STEP = 8                   # every STEP-th pixel of every STEP-th row sets a map's range
 THUMB_LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
 
 
@@ -77,7 +79,7 @@ def write_viewer(results_dir: str | Path, session_dir: str | Path | None = None,
                 "size": [int(v) for v in pictures.pop("size")],
                 "full_size": [meta.get("width"), meta.get("height")],
                 "maps": pictures, "legends": legends, "lights": meta.get("lights", []),
-                "leds": _leds(calibration, meta), "quality": quality(meta, legends),
+                "leds": _leds(calibration, meta), "quality": quality(results, meta, legends),
                 "frames": frames.result()}
     folder = results / VIEWER_DIR
     folder.mkdir(parents=True, exist_ok=True)
@@ -117,56 +119,68 @@ def _load(path: Path) -> np.ndarray:
 
 def _maps(results: Path, meta: dict[str, Any], long_side: int, calibration
           ) -> tuple[dict[str, Any], bytes, dict[str, Any]]:
-    """The pictures as data URIs (plus "size"), the thumbnail JPEG and the legends' ranges."""
+    """The pictures as data URIs (plus "size"), the thumbnail JPEG and the legends' ranges;
+    each map is reduced and encoded on its own thread (OpenCV and zlib release the GIL)."""
     normal = _load(results / "normal.npy")
     if normal.ndim != 3 or normal.shape[2] != 3:
         raise ViewerError(f"{results / 'normal.npy'}: not an H x W x 3 normal map")
     height, width = normal.shape[:2]
-    inliers = _load(results / "inliers.npy") if (results / "inliers.npy").is_file() else None
-    solved = (np.asarray(inliers) >= maps.MIN_SOLVED if inliers is not None
-              else np.linalg.norm(normal, axis=2) > 0.5)
+    inliers = _load(results / "inliers.npy")
+    if inliers.shape != (height, width):
+        raise ViewerError(f"{results / 'inliers.npy'}: not {width}x{height} like normal.npy")
     size = maps.viewer_size(width, height, long_side)
-    normal_px = maps.reduce_normal(normal, solved, size)
-    albedo_file = results / "albedo.png"
-    albedo_full = cv2.imread(str(albedo_file), cv2.IMREAD_COLOR)
-    if albedo_full is None or albedo_full.shape[:2] != (height, width):
-        raise ViewerError(f"{albedo_file}: missing, unreadable or not {width}x{height}")
-    albedo_px = maps.reduce_srgb(albedo_full, size)
-    del albedo_full
-    out: dict[str, Any] = {"size": size,
-                           "normal": maps.data_uri(maps.encode(normal_px, "png"), "png"),
-                           "albedo": maps.data_uri(maps.encode(albedo_px, "jpg", 92), "jpg")}
-    legends: dict[str, Any] = {}
+    share = maps.solved_share(inliers, size)
+    sample = np.asarray(inliers[::STEP, ::STEP]) >= maps.MIN_SOLVED  # for the maps' ranges
+    legends: dict[str, Any] = {"coverage": {"top": len(meta.get("images", []))
+                                            or int(np.max(inliers))}}
+    jobs: dict[str, Any] = {
+        "normal": lambda: maps.reduce_normal(normal, share),
+        "albedo": lambda: _albedo(results / "albedo.png", (width, height), size),
+        "coverage": lambda: maps.colour_map(inliers, None, size, legends["coverage"]["top"])}
     residual_file = results / "residual.npy"
-    if residual_file.is_file() and solved.any():
+    if residual_file.is_file() and sample.any():
         residual = _load(residual_file)
-        used = np.asarray(residual[::4, ::4])[solved[::4, ::4]]
-        top = float(np.percentile(used, 99)) if used.size else 1.0
-        legends["residual"] = {"top": top, "median": float(np.median(used)) if used.size
-                               else None, "p90": float(np.percentile(used, 90)) if used.size
-                               else None}
-        out["residual"] = maps.data_uri(maps.encode(
-            maps.colour_map(residual, solved, size, top, cv2.COLORMAP_INFERNO), "png"), "png")
-    if inliers is not None:
-        count = len(meta.get("images", [])) or int(np.max(inliers))
-        legends["coverage"] = {"top": count}
-        out["coverage"] = maps.data_uri(maps.encode(
-            maps.colour_map(inliers, np.ones(solved.shape, bool), size, count), "png"), "png")
+        median, p90, top = np.percentile(np.asarray(residual[::STEP, ::STEP])[sample],
+                                         [50, 90, 99])
+        legends["residual"] = {"top": float(top), "median": float(median), "p90": float(p90)}
+        jobs["residual"] = lambda: maps.colour_map(residual, share, size,
+                                                   legends["residual"]["top"],
+                                                   cv2.COLORMAP_INFERNO)
     depth_file = results / "depth.npy"
     if depth_file.is_file():
         depth = _load(depth_file)
-        valid = solved & np.isfinite(depth) & (depth != 0)
-        spacing = _depth_spacing(meta, calibration, depth, valid, width / size[0])
-        out["depth"] = maps.data_uri(maps.encode(
-            maps.shaded_depth(depth, valid, size, spacing), "png"), "png")
+        spacing = _depth_spacing(meta, calibration, depth, sample, width / size[0])
+        jobs["depth"] = lambda: maps.shaded_depth(depth, share, spacing)
         legends["depth"] = {"units": meta.get("depth_units", "")}
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pictures = dict(zip(jobs, pool.map(lambda job: job(), jobs.values()), strict=True))
+        uris = dict(zip(pictures, pool.map(_uri, pictures.items()), strict=True))
     thumb_size = maps.viewer_size(size[0], size[1], THUMB_LONG_SIDE)
-    thumb = maps.relight(cv2.resize(normal_px, thumb_size, interpolation=cv2.INTER_NEAREST),
-                         maps.reduce_srgb(albedo_px, thumb_size), THUMB_LIGHT)
-    return out, maps.encode(thumb, "jpg", 85), legends
+    thumb = maps.relight(cv2.resize(pictures["normal"], thumb_size,
+                                    interpolation=cv2.INTER_NEAREST),
+                         maps.reduce_srgb(pictures["albedo"], thumb_size), THUMB_LIGHT)
+    return {"size": size, **uris}, maps.encode(thumb, "jpg", 85), legends
 
 
-def _depth_spacing(meta: dict[str, Any], calibration, depth: np.ndarray, valid: np.ndarray,
+# The normals stay lossless (the page computes with them); the other maps are for the eye.
+ENCODING = {"normal": ("png", 0), "albedo": ("jpg", 92)}
+OTHER_MAPS = ("jpg", 88)
+
+
+def _uri(item: tuple[str, np.ndarray]) -> str:
+    kind, quality = ENCODING.get(item[0], OTHER_MAPS)
+    return maps.data_uri(maps.encode(item[1], kind, quality), kind)
+
+
+def _albedo(path: Path, full: tuple[int, int], size: tuple[int, int]) -> np.ndarray:
+    """albedo.png reduced to the viewer's size."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None or (image.shape[1], image.shape[0]) != full:
+        raise ViewerError(f"{path}: missing, unreadable or not {full[0]}x{full[1]}")
+    return maps.reduce_srgb(image, size)
+
+
+def _depth_spacing(meta: dict[str, Any], calibration, depth: np.ndarray, sample: np.ndarray,
                    reduction: float) -> float:
     """One viewer pixel's width in the depth's units: full-resolution pixel widths for the
     distant-light methods; mm at the median depth for near (z / fx, fx from the calibration
@@ -185,7 +199,7 @@ def _depth_spacing(meta: dict[str, Any], calibration, depth: np.ndarray, valid: 
         ratio = full_width / image_size[0] if isinstance(image_size, list) and image_size \
             else 1.0
         fx = float(rig.K[0][0]) * ratio
-    z = float(np.median(np.asarray(depth[::8, ::8])[valid[::8, ::8]])) if valid.any() else 1.0
+    z = float(np.median(np.asarray(depth[::STEP, ::STEP])[sample])) if sample.any() else 1.0
     return z / fx * reduction * scale
 
 
@@ -282,15 +296,17 @@ def _leds(calibration, meta: dict[str, Any]) -> dict[str, Any]:
     return {"kind": "directions", "source": Path(str(meta.get("lights_source", ""))).name}
 
 
-def quality(meta: dict[str, Any], legends: dict[str, Any]) -> dict[str, Any]:
-    """The figures that say whether the capture was good, from result.json and the maps."""
-    masked = int(meta.get("mask_pixels") or 0)
-    solved = int(meta.get("solved_pixels") or 0)
+def quality(results: Path, meta: dict[str, Any], legends: dict[str, Any]) -> dict[str, Any]:
+    """The figures that say whether the capture was good: coverage and median residual as
+    the OLED shows them (photometry/quality.py), the residual's 90th percentile, the fitted
+    distance, the share of saturated or dark samples and the lights' spread."""
+    figures = quality_figures(results, meta)
     near = meta.get("near") or {}
-    residual = legends.get("residual", {})
-    return {"method": meta.get("method"), "coverage": solved / masked if masked else None,
-            "solved_pixels": solved, "mask_pixels": masked,
-            "residual_median": residual.get("median"), "residual_p90": residual.get("p90"),
+    return {"method": meta.get("method"), "coverage": figures["coverage"],
+            "solved_pixels": int(meta.get("solved_pixels") or 0),
+            "mask_pixels": int(meta.get("mask_pixels") or 0),
+            "residual_median": figures["residual"],
+            "residual_p90": legends.get("residual", {}).get("p90"),
             "distance_mm": near.get("distance_mm"), "distance_converged": near.get("converged"),
             "flagged_share": meta.get("flagged_share"),
             "flagged_share_per_image": meta.get("flagged_share_per_image"),
@@ -308,6 +324,7 @@ def _session_info(session: Path, meta: dict[str, Any]) -> dict[str, Any]:
     return {"name": manifest.get("session") or session.name,
             "created": manifest.get("created"), "status": manifest.get("status"),
             "software": manifest.get("software"), "camera": camera,
-            "solved": meta.get("timings", {}), "mask": meta.get("mask"),
+            "solved": meta.get("timings", {}),
+            "mask": Path(str(meta.get("mask"))).name if meta.get("mask") else None,
             "lights_source": Path(str(meta.get("lights_source", ""))).name,
             "depth_units": meta.get("depth_units")}

@@ -288,8 +288,8 @@
     },
     residual: function () {
       var r = (D.legends || {}).residual || {};
-      return "RMS residual per pixel, black = 0 to yellow = " + percent(r.top, 2) +
-        " of full scale (median " + percent(r.median, 2) + ").";
+      return "RMS fit residual per pixel relative to its albedo, black = 0 to yellow = " +
+        percent(r.top, 1) + " (median " + percent(r.median, 1) + ").";
     },
     coverage: function () {
       var c = (D.legends || {}).coverage || {};
@@ -338,8 +338,8 @@
       ["method", q.method],
       ["coverage", q.coverage === null ? null : percent(q.coverage, 1) + " of the mask (" +
         q.solved_pixels + " of " + q.mask_pixels + " pixels)", q.coverage !== null && q.coverage < 0.9 ? "bad" : "ok"],
-      ["residual", q.residual_median === null ? null : "median " + percent(q.residual_median, 2) +
-        ", 90 % below " + percent(q.residual_p90, 2) + " of full scale"],
+      ["residual", q.residual_median === null ? null : "median " + percent(q.residual_median, 1) +
+        ", 90\u00a0% below " + percent(q.residual_p90, 1) + " (RMS, relative to the albedo)"],
       ["fitted distance", q.distance_mm === null ? null : fixed(q.distance_mm, 1) + " mm" +
         (q.distance_converged ? " (converged)" : " (not converged)"), q.distance_converged === false ? "bad" : null],
       ["saturated or dark", q.flagged_share === null || q.flagged_share === undefined ? null :
