@@ -1,5 +1,5 @@
 // Smart Flash hot-shoe box, base: foot for the camera's hot shoe, battery bay, ledges for the
-// deck, openings for the Pi's ports, the LED cable and the power bank's charging port.
+// deck, openings for the Pi's ports, the LED cable and the UPS board's charging input.
 // Print upright (foot down) in matte black, 0.2 mm layers, supports only under the foot's
 // overhang. Dimensions: lib/hotshoe_box.scad.
 //
@@ -16,7 +16,7 @@ module openings() {
     // side (-y): USB-C power and micro-HDMI of the Pi
     translate([-inner.x / 2 + 4, -outer.y / 2 - 1, deck_z + deck_t + standoff_h - 1])
         cube([44, wall + 2, 10]);
-    // front end (+x): LED cable to the lens ring, and the power bank's charging port
+    // front end (+x): LED cable to the lens ring, and the UPS board's charging input
     translate([outer.x / 2 - wall - 1, 0, deck_z + deck_t + standoff_h + 12])
         rotate([0, 90, 0]) cylinder(d = 8, h = wall + 2);
     translate([outer.x / 2 - wall - 1, -12, floor_t + 3])

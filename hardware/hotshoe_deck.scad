@@ -1,6 +1,6 @@
-// Smart Flash hot-shoe box, deck: the plate on the base's ledges above the power bank,
+// Smart Flash hot-shoe box, deck: the plate on the base's ledges above the UPS board,
 // carrying the Raspberry Pi 4 or 5 on four M2.5 standoffs (self-tapping holes), with a slot
-// for the power cable from the bank. Print flat in matte black. Dimensions:
+// for the UPS board's 5 V and I2C wires. Print flat in matte black. Dimensions:
 // lib/hotshoe_box.scad.
 //
 // Render: openscad -o hotshoe_deck.stl hotshoe_deck.scad
@@ -13,7 +13,7 @@ module deck() {
     size = [inner.x - 0.6, inner.y - 0.6, deck_t];
     difference() {
         rounded_block(size, corner_r - wall / 2);
-        // power cable from the bank up to the Pi's USB-C
+        // the UPS board's 5 V, GND and I2C wires up to the header
         translate([-size.x / 2 + 6, -size.y / 2 + 4, -1]) cube([30, 8, deck_t + 2]);
     }
     for (dx = [0, pi_holes.x], dy = [0, pi_holes.y])

@@ -19,6 +19,7 @@ from test_appliance_helpers import (
     pump,
 )
 
+from smartflash.appliance.locate import gains_measured
 from smartflash.appliance.machine import ARMED_STATES, with_generated_sections
 from smartflash.appliance.notify import Notifier
 from smartflash.appliance.states import ALL_STATES
@@ -212,13 +213,19 @@ def test_a_calibration_says_whether_its_gains_were_measured(tmp_path, extra, gai
     assert gains_measured(path) is False
 
 
-def test_a_failed_gain_measurement_keeps_the_positions_and_says_why(rig):
+def test_a_failed_gain_measurement_keeps_the_positions_and_resumes_at_the_card(rig):
     from smartflash.pipeline.calibration.errors import CalibrationError
 
-    def no_board(folder, *args, **kwargs):
-        raise CalibrationError(f"{folder}/ambient.jpg: board not found")
+    calls, gain_calls = [], []
+    measure = fake_gains(gain_calls)
 
-    world, ctl = rig(calibrate=fake_calibrate([]), measure_gains=no_board)
+    def no_board_first(folder, *args, **kwargs):
+        if not gain_calls:
+            gain_calls.append("failed")
+            raise CalibrationError(f"{folder}/ambient.jpg: board not found")
+        return measure(folder, *args, **kwargs)
+
+    world, ctl = rig(calibrate=fake_calibrate(calls), measure_gains=no_board_first)
     _capture_poses(world, ctl)
     ctl.post("shutter")
     pump(ctl)
@@ -228,7 +235,84 @@ def test_a_failed_gain_measurement_keeps_the_positions_and_says_why(rig):
     assert not saved.extra.get("gains_measured")
     ctl.post("mode_hold")
     pump(ctl)
-    assert ctl.state == "idle" and ctl.last_page.lines[1].endswith("no gains")
+    assert ctl.state == "gain_guide"                 # the card again, not pose 1
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "idle" and gains_measured(ctl.calibration_file())
+    assert len(calls) == 2 and calls[0] == calls[1]   # the same two poses both times
+    folders = sorted(p.name for p in calls[0][0].parent.iterdir())
+    assert folders == ["gains", "gains-retake1", "pose-0", "pose-1"]
+
+
+def test_a_fault_during_the_gain_capture_resumes_at_the_gain_step(rig):
+    calls = []
+    world, ctl = rig(calibrate=fake_calibrate(calls), measure_gains=fake_gains([]))
+    _capture_poses(world, ctl)
+    world.camera.unplugged = True
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "error" and all_low(world.factory, PINS)
+    world.camera.unplugged = False
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "gain_guide" and len(ctl.calibration.dirs) == 2
+    world.place_card()
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "idle" and gains_measured(ctl.calibration_file())
+    assert [d.name for d in calls[0]] == ["pose-0", "pose-1"]
+
+
+def test_a_fault_during_a_pose_resumes_at_that_pose(rig):
+    world, ctl = rig(calibrate=fake_calibrate([]), measure_gains=fake_gains([]))
+    ctl.post("mode_hold")
+    pump(ctl)
+    ctl.post("shutter")
+    pump(ctl)
+    world.camera.unplugged = True
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "error"
+    world.camera.unplugged = False
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "guiding" and ctl.last_page.lines[0] == "CALIBRATE pose 2/2"
+    assert [d.name for d in ctl.calibration.dirs] == ["pose-0"]
+
+
+def test_an_led_seen_too_rarely_names_the_pose_to_retake_and_resumes_there(rig):
+    from smartflash.pipeline.calibration.errors import LedNotSeenError
+
+    calls = []
+    ok = fake_calibrate(calls)
+
+    def led_3_once(pose_dirs, intrinsics, board, progress, *, led_radius_mm):
+        if not calls:
+            calls.append(list(pose_dirs))
+            raise LedNotSeenError(f"LED 3: usable in 1 of 2 pose(s), need 2 ({pose_dirs[1]}/"
+                                  "3.jpg: no spot); retake pose 2", 3, [1], 1)
+        return ok(pose_dirs, intrinsics, board, progress, led_radius_mm=led_radius_mm)
+
+    gain_calls = []
+    world, ctl = rig(calibrate=led_3_once, measure_gains=fake_gains(gain_calls))
+    _capture_poses(world, ctl)
+    world.place_card()
+    ctl.post("shutter")
+    pump(ctl)
+    assert ctl.state == "error"
+    assert "LED 3 seen in 1 pose(s): retake pose 2" in " ".join(ctl.last_page.lines[1:4])
+    assert ctl.last_page.lines[-1] == "Hold MODE: retake"
+    ctl.post("mode_hold")
+    pump(ctl)
+    assert ctl.state == "guiding" and ctl.last_page.lines[0] == "RETAKE pose 2/2"
+    assert "Tilt so LED 3's spot" in ctl.last_page.lines
+    world.tilt_mirror()
+    ctl.post("shutter")
+    pump(ctl)                                         # straight on to locating: card kept
+    assert ctl.state == "idle" and gains_measured(ctl.calibration_file())
+    assert [d.name for d in calls[1]] == ["pose-0", "pose-1-retake1"]
+    assert calls[0][1].is_dir()                       # the first pose-1 is kept, not reused
+    assert len(gain_calls) == 1 and all_low(world.factory, PINS)
 
 
 def test_calibration_uses_the_configured_board_and_poses(rig, tmp_path):

@@ -111,7 +111,8 @@ def make_rig(tmp_path: Path, factory, *, poses: int | None = 2, solver=None, cal
                                 data_root=world.data_root,
                                 detector=StickDetector(world.mountinfo, [world.media]),
                                 poses=poses, solver=solver or QuickSolver(),
-                                notifier=notifier, **kwargs)
+                                notifier=notifier, battery_bus=world.i2c,
+                                power_off=world.power_off, **kwargs)
     return world, appliance
 
 

@@ -69,8 +69,10 @@ def test_install_lays_out_every_file(pi_root):
         installed = under(pi_root, layout.UNIT_DIR / unit)
         assert installed.read_bytes() == (REPO / "systemd" / unit).read_bytes()
         assert installed.stat().st_mode & 0o777 == 0o644
-    rule = under(pi_root, layout.UDEV_RULE)
-    assert rule.read_bytes() == (REPO / "systemd" / rule.name).read_bytes()
+    for target in (layout.UDEV_RULE, layout.POLKIT_RULE):
+        rule = under(pi_root, target)
+        assert rule.read_bytes() == (REPO / "systemd" / rule.name).read_bytes()
+        assert rule.stat().st_mode & 0o777 == 0o644
     script = under(pi_root, layout.LEDS_OFF_SCRIPT)
     assert script.read_text() == leds_off_script(config)
     assert script.stat().st_mode & 0o777 == 0o755
@@ -157,8 +159,8 @@ def test_uninstall_restores_the_boot_files_and_removes_what_install_added(pi_roo
     assert (boot / "config.txt").read_text() == CONFIG_TXT
     assert (boot / "cmdline.txt").read_text() == CMDLINE
     for target in (*(layout.UNIT_DIR / u for u in layout.UNITS), layout.UDEV_RULE,
-                   layout.LEDS_OFF_SCRIPT, layout.MODULES_LOAD, layout.GVFS_MASK,
-                   layout.CLI_LINK):
+                   layout.POLKIT_RULE, layout.LEDS_OFF_SCRIPT, layout.MODULES_LOAD,
+                   layout.GVFS_MASK, layout.CLI_LINK):
         assert not os.path.lexists(under(pi_root, target)), target
     # kept: the config and the backups; nothing else of the original changed
     assert under(pi_root, layout.CONFIG_FILE).is_file()

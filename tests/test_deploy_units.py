@@ -241,3 +241,72 @@ def test_service_hardening_keeps_exposure_low(tmp_path):
         pytest.skip("this systemd-analyze cannot score units offline")
     assert match, result.stdout + result.stderr
     assert float(match.group(1)) <= 2.5     # 1.7 as written; 10 is an unconfined service
+
+
+POLKIT_RULE = REPO / "systemd" / layout.POLKIT_RULE.name
+SERVICE = REPO / "systemd" / "smartflash.service"
+# What the rule is asked when logind decides on a request (systemd's org.freedesktop.login1
+# policy): the plain power-off, with other users logged in, past an inhibitor, and its
+# neighbours that must stay refused.
+GRANTED = ("org.freedesktop.login1.power-off",
+           "org.freedesktop.login1.power-off-multiple-sessions")
+REFUSED = ("org.freedesktop.login1.power-off-ignore-inhibit", "org.freedesktop.login1.reboot",
+           "org.freedesktop.login1.suspend", "org.freedesktop.login1.halt",
+           "org.freedesktop.systemd1.manage-units", "org.freedesktop.login1.set-wall-message")
+
+POLKIT_HARNESS = """
+const fs = require("fs");
+const rules = [];
+const polkit = {Result: {YES: "yes", NO: "no", NOT_HANDLED: "not-handled"},
+                addRule: (f) => rules.push(f)};
+eval(fs.readFileSync(process.argv[2], "utf8"));
+const out = {};
+for (const id of JSON.parse(process.argv[3])) {
+  for (const user of JSON.parse(process.argv[4])) {
+    const subject = {user: user, local: false, active: false, isInGroup: () => false};
+    let answer = "not-handled";
+    for (const rule of rules) {
+      const r = rule({id: id}, subject);
+      if (r !== undefined && r !== "not-handled") { answer = r; break; }
+    }
+    out[id + " " + user] = answer;
+  }
+}
+console.log(JSON.stringify(out));
+"""
+
+
+def test_power_off_is_the_least_privilege_the_hardened_unit_needs():
+    """The service keeps no capabilities and cannot gain any; it powers off by asking logind
+    over D-Bus (an AF_UNIX socket the unit allows), and polkit grants exactly that."""
+    assert values(SERVICE, "Service", "CapabilityBoundingSet") == [""]
+    assert values(SERVICE, "Service", "NoNewPrivileges") == ["yes"]
+    assert "AF_UNIX" in values(SERVICE, "Service", "RestrictAddressFamilies")[0].split()
+    assert values(SERVICE, "Service", "User") == [layout.SERVICE_USER]
+    from smartflash.appliance.power import POWER_OFF
+
+    assert POWER_OFF[:2] == ("systemctl", "poweroff")        # through logind, not reboot(2)
+    text = POLKIT_RULE.read_text()
+    code = "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("//"))
+    assert set(re.findall(r'"(org\.freedesktop\.[\w.-]+)"', code)) == set(GRANTED)
+    assert re.findall(r'subject\.user == "([^"]+)"', code) == [layout.SERVICE_USER]
+    assert "isInGroup" not in code and "indexOf" not in code and "startsWith" not in code
+    assert "polkitd" in layout.APT_PACKAGES
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node missing (CI installs nodejs)")
+def test_polkit_rule_grants_power_off_to_the_service_user_only(tmp_path):
+    import json
+
+    harness = tmp_path / "harness.js"
+    harness.write_text(POLKIT_HARNESS)
+    users = [layout.SERVICE_USER, "pi", "root", "nobody"]
+    result = subprocess.run(["node", str(harness), str(POLKIT_RULE),
+                             json.dumps([*GRANTED, *REFUSED]), json.dumps(users)],
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 0, result.stderr
+    answers = json.loads(result.stdout)
+    for key, answer in answers.items():
+        action, user = key.split(" ")
+        expected = "yes" if action in GRANTED and user == layout.SERVICE_USER else "not-handled"
+        assert answer == expected, key

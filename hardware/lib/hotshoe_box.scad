@@ -2,7 +2,7 @@
 // Included by hotshoe_base.scad, hotshoe_deck.scad and hotshoe_lid.scad: change a value here
 // and all three parts follow.
 //
-// Stack, bottom to top: hot-shoe foot, floor, battery (a slim USB power bank), deck on two
+// Stack, bottom to top: hot-shoe foot, floor, battery (the UPS board and its cells), deck on two
 // ledges, Raspberry Pi 4 or 5 on standoffs with the LED driver board on its 40-pin header,
 // lid with OLED window and two buttons. The long axis runs along the lens (x forward).
 
@@ -14,8 +14,9 @@ pi_hole_inset = 3.5;
 pi_stack_h = 30;
 standoff_h = 5;
 
-// Power bank lying flat on the floor: length, width, height.
-battery = [92, 62, 16];
+// The UPS board with its two 18650 cells, lying flat on the floor: length, width, height
+// (Waveshare UPS HAT (B): 85 x 56 mm board, cells in holders on it; measure yours).
+battery = [90, 60, 26];
 
 wall = 2.4;
 floor_t = 2.4;

@@ -10,6 +10,7 @@ Pi and the simulation run this same code.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import shutil
 import threading
@@ -39,12 +40,14 @@ from smartflash.appliance.locate import (
 from smartflash.appliance.machine import build_machine
 from smartflash.appliance.messages import describe
 from smartflash.appliance.notify import Notifier
+from smartflash.appliance.power import PowerMonitor, systemd_power_off
 from smartflash.appliance.solving import SessionSolver, SolveSummary
 from smartflash.appliance.states import BY_DONE_EVENT, BY_NAME, State
 from smartflash.appliance.worker import JobContext, Worker
 from smartflash.core.config import Config
 from smartflash.core.session import SessionStore
 from smartflash.rig.assembly import camera_settings, cycle_settings, run_cycle
+from smartflash.rig.battery import Gauge
 from smartflash.rig.camera_api import Camera, CameraClaimedError, CameraError
 from smartflash.rig.capture import CaptureError, run_capture_cycle
 from smartflash.rig.leds import LedRing
@@ -58,17 +61,26 @@ CAMERA_RETRY_S = 5.0
 INFO_REFRESH_S = 5.0
 MIN_FRAME_S = 0.2
 TOAST_S = 1.5
+POWER_OFF_WAIT_S = 20.0      # longest wait for a stopping job before powering off anyway
+LOW_BATTERY = "Battery low: charge"
 
 
 @dataclass
 class CalibrationRun:
     """The calibration being captured: its name, how many poses, the folders so far and the
-    white-card folder of the gain step (None until captured, or when skipped)."""
+    white-card folder of the gain step (None until captured, or when skipped). After a fault
+    it is kept where it can go on: `resume` is the state a MODE hold on the error page goes
+    back to, `retake` the poses (0-based) to capture again for `retake_led`, and `locate_next`
+    says that the gain step is behind it (the retakes lead straight to locating)."""
 
     name: str
     poses: int
     dirs: list[Path] = field(default_factory=list)
     gain_dir: Path | None = None
+    resume: str | None = None
+    retake: list[int] = field(default_factory=list)
+    retake_led: int | None = None
+    locate_next: bool = False
 
 
 class Controller:
@@ -80,7 +92,9 @@ class Controller:
                  detector: StickDetector, sync: XSync, *, data_root: Path | None = None,
                  solver: SessionSolver | None = None, locator: LightLocator | None = None,
                  exporter: Exporter | None = None, notifier: Notifier | None = None,
-                 poses: int | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+                 poses: int | None = None, clock: Callable[[], float] = time.monotonic,
+                 gauge: Gauge | None = None,
+                 power_off: Callable[[], None] = systemd_power_off) -> None:
         self.config = config
         self.ring, self.camera, self.display, self.detector = ring, camera, display, detector
         self.sync = sync
@@ -94,6 +108,9 @@ class Controller:
         self.notifier = notifier or Notifier()
         self.poses = poses if poses is not None else config.calibration.poses
         self._clock = clock
+        self.power = PowerMonitor(gauge, config.battery, clock)
+        self._power_off = power_off
+        self._off_deadline: float | None = None
         self.queue: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
         self.worker = Worker(self.post)
         self.machine = build_machine(self, ring, self._on_exception)
@@ -101,6 +118,7 @@ class Controller:
         self.camera_open = False
         self.stick: Mount | None = None
         self.error: tuple[str, str] | None = None
+        self.failure: tuple[str, BaseException] | None = None     # state it happened in, error
         self.progress: tuple[float, list[str]] = (0.0, [])
         self.preview: SolveSummary | None = None
         self.result: SolveSummary | None = None
@@ -232,8 +250,12 @@ class Controller:
         self.render()
 
     def busy(self, name: str) -> None:
-        """A press the current state refuses: its hint on the OLED."""
-        self.toast(BY_NAME[self.state].hint or f"Busy: {self.state}")
+        """A press the current state refuses: its hint on the OLED (or, where only the charge
+        stands in the way, that the battery is low)."""
+        hint = BY_NAME[self.state].hint or f"Busy: {self.state}"
+        if self.power.low() and any(go.trigger == name for go in BY_NAME[self.state].transitions):
+            hint = LOW_BATTERY
+        self.toast(hint)
         log.info("%s ignored in %s", name, self.state)
 
     def toast(self, text: str) -> None:
@@ -242,6 +264,13 @@ class Controller:
         self.render()
 
     def _tick(self, now: float) -> None:
+        if self.power.poll():
+            self.render(throttle=True)
+        if self.power.critical() and self.state not in ("starting", "powering_off"):
+            log.warning("battery at %.0f%%: stopping and powering off", self.power.percent)
+            self.battery_critical()
+        if self._off_deadline is not None:
+            self._finish_power_off(now)
         if now - self._last["stick"] >= STICK_POLL_S:
             self._last["stick"] = now
             self._poll_stick()
@@ -274,8 +303,27 @@ class Controller:
         self.stick = mount
         self.render()
 
+    def power_off_when_idle(self) -> None:
+        """Power off once the job has stopped (at most POWER_OFF_WAIT_S from now)."""
+        self._off_deadline = self._clock() + POWER_OFF_WAIT_S
+
+    def _finish_power_off(self, now: float) -> None:
+        if self.worker.busy and now < self._off_deadline:
+            return
+        self._off_deadline = None
+        self.ring.disarm()
+        self.notifier.stopping()
+        self.render()
+        log.warning("powering off (battery %.0f%%)", self.power.percent or 0.0)
+        os.sync()
+        self._power_off()
+
     def _export_wanted(self, fresh: bool) -> bool:
         if self.stick is None or self.stick == self._export_failed:
+            return False
+        if self.power.low():
+            if fresh:
+                self.toast(LOW_BATTERY)
             return False
         if not pending_sessions(self.store.sessions()):
             if fresh:
@@ -299,6 +347,7 @@ class Controller:
             return
         self._handling_error = True
         try:
+            self.failure = (self.state, err)
             self.error = describe(err)
             log.error("error: %s (%s)", self.error[0], err)
             self.fail()
@@ -389,6 +438,9 @@ class Controller:
     def current_page(self) -> pages.Page:
         """The page for the current state (what the OLED shows next)."""
         page = BY_NAME[self.state].page(self)
+        charge = self.power.label()
+        if charge is not None:
+            page = pages.with_battery(page, charge)
         if self._toast is not None:
             page = pages.with_toast(page, self._toast[0])
         return page

@@ -2,6 +2,8 @@
 
     <data_root>/calibration-sessions/<name>/pose-<k>/ambient.jpg, 0.jpg ... 7.jpg
     <data_root>/calibration-sessions/<name>/gains/ambient.jpg, 0.jpg ... (white card)
+    <data_root>/calibration-sessions/<name>/pose-<k>-retake<n>/, gains-retake<n>/ (captured
+                                                 again after a fault; the first is kept)
     <data_root>/calibration/intrinsics.json      camera intrinsics (`smartflash calibrate`)
     <data_root>/calibration/<name>.json          LED positions (and gains) found from those
     <data_root>/calibration/latest.json          a copy of the newest, read by the solver
@@ -44,12 +46,26 @@ def calibration_name(when: float | None = None) -> str:
     return time.strftime("calib-%Y%m%d-%H%M%S", time.localtime(when))
 
 
-def pose_dir(data_root: Path, name: str, pose: int) -> Path:
-    return data_root / CALIBRATION_SESSIONS / name / f"pose-{pose}"
+def pose_dir(data_root: Path, name: str, pose: int, attempt: int = 0) -> Path:
+    """The folder of mirror pose `pose` (0-based); a retake (`attempt` >= 1) gets its own."""
+    return _attempt(data_root / CALIBRATION_SESSIONS / name / f"pose-{pose}", attempt)
 
 
-def gains_dir(data_root: Path, name: str) -> Path:
-    return data_root / CALIBRATION_SESSIONS / name / GAINS
+def gains_dir(data_root: Path, name: str, attempt: int = 0) -> Path:
+    return _attempt(data_root / CALIBRATION_SESSIONS / name / GAINS, attempt)
+
+
+def _attempt(path: Path, attempt: int) -> Path:
+    return path.with_name(f"{path.name}-retake{attempt}") if attempt else path
+
+
+def _first_free(folder: Callable[[int], Path]) -> tuple[Path, int]:
+    """The first of folder(0), folder(1), ... that does not exist: a capture retaken after a
+    fault or a failed step never reuses (or overwrites) the earlier one."""
+    attempt = 0
+    while folder(attempt).exists():
+        attempt += 1
+    return folder(attempt), attempt
 
 
 def _new_session(path: Path, name: str, kind: dict[str, Any],
@@ -69,15 +85,22 @@ def _new_session(path: Path, name: str, kind: dict[str, Any],
 
 def new_pose_session(data_root: Path, name: str, pose: int,
                      info: dict[str, Any] | None = None) -> Session:
-    """A fresh session folder for one mirror pose."""
-    return _new_session(pose_dir(data_root, name, pose), name,
-                        {"kind": "calibration-pose", "pose": pose}, info)
+    """A fresh session folder for one mirror pose (a retake gets the next free name)."""
+    path, attempt = _first_free(lambda n: pose_dir(data_root, name, pose, n))
+    return _new_session(path, name, {"kind": "calibration-pose", "pose": pose,
+                                     "attempt": attempt}, info)
 
 
 def new_gain_session(data_root: Path, name: str,
                      info: dict[str, Any] | None = None) -> Session:
     """A fresh session folder for the white card lit by each LED (the gain step)."""
-    return _new_session(gains_dir(data_root, name), name, {"kind": "calibration-gains"}, info)
+    path, attempt = _first_free(lambda n: gains_dir(data_root, name, n))
+    return _new_session(path, name, {"kind": "calibration-gains", "attempt": attempt}, info)
+
+
+def calibration_saved(data_root: Path, name: str) -> bool:
+    """Whether the LED positions of calibration `name` have been saved."""
+    return (data_root / CALIBRATION / f"{name}.json").is_file()
 
 
 def latest_path(data_root: Path) -> Path:

@@ -1,7 +1,8 @@
 """The appliance's state machine (pytransitions), built from the states in `states.py`.
 
 Every state object there names its transitions; this module turns them into one table and
-adds the global `fail` edge to `error`. The model (the controller) gets `entered(state)` on
+adds the global edges (`fail` to `error`, `battery_critical` to `powering_off`). The model
+(the controller) gets `entered(state)` on
 every entry. The machine itself guarantees the LED safety step of DESIGN.md: before every
 state change the ring is disarmed and forced low, after every event (`finalize_event`) it is
 forced low again unless the state is one that may expose, and any exception raised by a
@@ -14,7 +15,7 @@ from typing import Any, Protocol
 
 from transitions import EventData, Machine
 
-from smartflash.appliance.states import ALL_STATES, BY_NAME, Go
+from smartflash.appliance.states import ALL_STATES, BY_NAME, GLOBAL_EDGES, Go
 
 STATES = [state.name for state in ALL_STATES]
 ARMED_STATES = frozenset(state.name for state in ALL_STATES if state.armed)
@@ -32,7 +33,7 @@ def _edge(source: str, go: Go) -> dict[str, Any]:
 
 TRANSITIONS: list[dict[str, Any]] = [
     *(_edge(state.name, go) for state in ALL_STATES for go in state.transitions),
-    {"trigger": "fail", "source": "*", "dest": "error"},
+    *(_edge("*", go) for go in GLOBAL_EDGES),
 ]
 
 

@@ -157,8 +157,13 @@ def result_page(title: str, normal: np.ndarray | None, rows: list[str]) -> Page:
     return Page(image, lines)
 
 
-def guide_page(pose: int, total: int) -> Page:
-    """Calibration guide for pose `pose` (1-based) of `total`."""
+def guide_page(pose: int, total: int, retake: int | None = None) -> Page:
+    """Calibration guide for pose `pose` (1-based) of `total`; `retake` names an LED that
+    pose must show this time (a retake after the LED was seen too rarely)."""
+    if retake is not None:
+        return text_page(f"RETAKE pose {pose}/{total}",
+                         [f"Tilt so LED {retake}'s spot", "is inside the mirror,",
+                          "then press SHUTTER.", "", "Hold MODE: abandon"])
     return text_page(f"CALIBRATE pose {pose}/{total}",
                      ["Tilt the mirror so", "the LED spots show,", "then press SHUTTER.",
                       "", "Hold MODE: abandon"])
@@ -194,3 +199,17 @@ def with_toast(page: Page, text: str) -> Page:
     text = _fit(text)
     draw.text((1, top), text, font=FONT, fill=0)
     return Page(image, [*page.lines, text])
+
+
+def with_battery(page: Page, label: str) -> Page:
+    """`page` with the battery's charge (`label`, e.g. "87%") at the right of its title bar;
+    the title is cut to leave room for it."""
+    image = page.image.copy()
+    draw = ImageDraw.Draw(image)
+    draw.rectangle((0, 0, WIDTH - 1, TITLE_H - 1), fill=1)
+    room = CHARS - len(label) - 1
+    title = _fit(page.lines[0] if page.lines else "", room)
+    draw.text((1, 0), title, font=FONT, fill=0)
+    width = int(draw.textlength(label, font=FONT))
+    draw.text((WIDTH - 1 - width, 0), label, font=FONT, fill=0)
+    return Page(image, [f"{title} {label}", *page.lines[1:]])

@@ -28,11 +28,13 @@ from typing import TYPE_CHECKING, Any
 
 from smartflash.appliance import pages
 from smartflash.appliance.locate import (
+    calibration_saved,
     gains_measured,
     new_gain_session,
     new_pose_session,
 )
 from smartflash.core.session import read_manifest
+from smartflash.pipeline.calibration.errors import LedNotSeenError
 
 if TYPE_CHECKING:
     from smartflash.appliance.controller import Controller
@@ -87,6 +89,11 @@ def _cancel(ctl: Controller) -> None:
     ctl.toast("Cancelled")
 
 
+def _charged(ctl: Controller) -> bool:
+    """Enough charge to start a capture, calibration or export."""
+    return not ctl.power.low()
+
+
 class Starting(State):
     name = "starting"
     doc = ("self-test: data folder writable, camera opened (a camera held by another program "
@@ -104,9 +111,10 @@ class Idle(State):
     shows = ("ready page (calibration age, sessions and how many not yet exported, free space, "
              "camera, stick); MODE cycles ready / last result / controls")
     transitions = (
-        Go("shutter", "capturing"),
-        Go("mode_hold", "guiding", before=lambda ctl: ctl.begin_calibration()),
-        Go("stick_inserted", "exporting"),
+        Go("shutter", "capturing", condition=_charged),
+        Go("mode_hold", "guiding", before=lambda ctl: ctl.begin_calibration(),
+           condition=_charged),
+        Go("stick_inserted", "exporting", condition=_charged),
     )
 
     def enter(self, ctl: Controller) -> None:
@@ -207,11 +215,18 @@ class Guiding(State):
     doc = "calibration guide; a MODE hold abandons the calibration"
     shows = '"CALIBRATE pose k/K: tilt the mirror, press SHUTTER"'
     hint = "SHUTTER: capture pose"
-    transitions = (Go("shutter", "calibrating"), Go("mode_hold", "idle"))
+    transitions = (Go("shutter", "calibrating", condition=_charged), Go("mode_hold", "idle"))
 
     def page(self, ctl: Controller) -> pages.Page:
         run = ctl.calibration
+        if run is not None and run.retake:
+            return pages.guide_page(run.retake[0] + 1, ctl.poses, retake=run.retake_led)
         return pages.guide_page(len(run.dirs) + 1 if run else 1, ctl.poses)
+
+
+def _next_pose(run: Any) -> int:
+    """The pose (0-based) the next capture is for: a retake first, else the next new one."""
+    return run.retake[0] if run.retake else len(run.dirs)
 
 
 class Calibrating(State):
@@ -221,15 +236,19 @@ class Calibrating(State):
     shows = "progress bar"
     armed = True
     done = "pose_captured"
-    transitions = (Go("pose_captured", "gain_guide", condition=_poses_complete),
+    transitions = (Go("pose_captured", "guiding", condition=lambda ctl: bool(
+                       ctl.calibration and ctl.calibration.retake)),
+                   Go("pose_captured", "locating", condition=lambda ctl: bool(
+                       ctl.calibration and ctl.calibration.locate_next)),
+                   Go("pose_captured", "gain_guide", condition=_poses_complete),
                    Go("pose_captured", "guiding"))
 
     def enter(self, ctl: Controller) -> None:
-        ctl.progress = (0.0, [f"pose {len(ctl.calibration.dirs) + 1}"])
+        ctl.progress = (0.0, [f"pose {_next_pose(ctl.calibration) + 1}"])
 
     def job(self, ctl: Controller) -> JobFn:
         run = ctl.calibration
-        pose = len(run.dirs)
+        pose = _next_pose(run)
 
         def capture_pose(ctx: JobContext) -> Path:
             ctl.require_camera()
@@ -240,8 +259,13 @@ class Calibrating(State):
         return capture_pose
 
     def finish(self, ctl: Controller, result: Path) -> None:
-        if ctl.calibration is not None:
-            ctl.calibration.dirs.append(result)
+        run = ctl.calibration
+        if run is None:
+            return
+        if run.retake:
+            run.dirs[run.retake.pop(0)] = result      # the retake replaces that pose
+        else:
+            run.dirs.append(result)
 
     def page(self, ctl: Controller) -> pages.Page:
         return pages.progress_page("CALIBRATING", *ctl.progress)
@@ -254,7 +278,7 @@ class GainGuide(State):
     shows = ('"CALIBRATE gains: lay the board flat, mirror covered with the white card, press '
              'SHUTTER; hold MODE: skip"')
     hint = "SHUTTER: capture card"
-    transitions = (Go("shutter", "gain_capture"),
+    transitions = (Go("shutter", "gain_capture", condition=_charged),
                    Go("mode_hold", "locating", before=lambda ctl: ctl.toast("Gains skipped "
                                                                             "(all 1)")))
 
@@ -370,26 +394,86 @@ class Exporting(State):
 def _acknowledge(ctl: Controller) -> None:
     ctl.error = None
     ctl.ring.clear_fault()
+    if ctl.calibration is not None:
+        ctl.calibration.resume = None
+
+
+def _resume_point(ctl: Controller) -> str | None:
+    """Where a calibration interrupted by the error goes on (None: it is abandoned): a pose
+    capture at the same pose, the gain step at the card, an LED seen in too few poses at the
+    poses to retake; set up the run for it."""
+    run, failure = ctl.calibration, ctl.failure
+    if run is None or failure is None:
+        return None
+    state, err = failure
+    if state in ("guiding", "calibrating"):
+        return "guiding"
+    if state in ("gain_guide", "gain_capture"):
+        return "gain_guide"
+    if state == "locating" and isinstance(err, LedNotSeenError):
+        run.retake, run.retake_led, run.locate_next = list(err.retake), err.led, True
+        return "guiding"
+    if state == "locating" and run.gain_dir is not None and calibration_saved(ctl.data_root,
+                                                                              run.name):
+        run.gain_dir = None             # the positions are saved: only the card again
+        return "gain_guide"
+    return None
+
+
+def _resuming_at(dest: str) -> Callable[[Controller], bool]:
+    """Condition: the interrupted calibration goes on at `dest`."""
+    return lambda ctl: ctl.calibration is not None and ctl.calibration.resume == dest
 
 
 class Error(State):
     name = "error"
-    doc = "a short message and what to do; a MODE hold acknowledges"
+    doc = ("a short message and what to do; a MODE hold acknowledges; a calibration "
+           "interrupted here goes on where it stopped: a failed pose capture at that pose, a "
+           "fault in the gain step at the card (not pose 1), an LED seen in fewer than two "
+           "poses at the pose the page names for a retake")
     shows = 'the message, e.g. "Another program holds the camera."'
     hint = "Hold MODE to continue"
-    transitions = (Go("mode_hold", "idle", before=_acknowledge),)
+    transitions = (Go("mode_hold", "guiding", before=_acknowledge,
+                      condition=_resuming_at("guiding")),
+                   Go("mode_hold", "gain_guide", before=_acknowledge,
+                      condition=_resuming_at("gain_guide")),
+                   Go("mode_hold", "idle", before=_acknowledge))
 
     def enter(self, ctl: Controller) -> None:
         ctl.worker.cancel()
-        ctl.calibration = None
+        resume = _resume_point(ctl)
+        if resume is None:
+            ctl.calibration = None
+        else:
+            ctl.calibration.resume = resume
 
     def page(self, ctl: Controller) -> pages.Page:
         message, action = ctl.error or ("Unknown error", "Hold MODE: continue")
         return pages.error_page(message, action)
 
 
+class PoweringOff(State):
+    name = "powering_off"
+    doc = ("battery below `battery.critical_percent` (from any state): the job is asked to "
+           "stop (a capture finishes its frame and is kept incomplete, solve and export stop "
+           "with nothing half written), LEDs forced low, then sync and power off through "
+           "systemd")
+    shows = '"BATTERY EMPTY: stopping safely, powering off"'
+    hint = "Battery empty"
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.worker.cancel()
+        ctl.power_off_when_idle()
+
+    def page(self, ctl: Controller) -> pages.Page:
+        return pages.text_page("BATTERY EMPTY", ["Stopping safely...", "LEDs off, data synced",
+                                                 "Powering off.", "Charge the battery."])
+
+
 ALL_STATES: tuple[State, ...] = (Starting(), Idle(), Capturing(), Solving(), Guiding(),
                                  Calibrating(), GainGuide(), GainCapture(), Locating(),
-                                 Exporting(), Error())
+                                 Exporting(), Error(), PoweringOff())
+# Edges from every state: a fault to the error page, an empty battery to powering off.
+GLOBAL_EDGES = (Go("fail", "error"), Go("battery_critical", "powering_off"))
 BY_NAME: dict[str, State] = {state.name: state for state in ALL_STATES}
 BY_DONE_EVENT: dict[str, State] = {state.done: state for state in ALL_STATES if state.done}

@@ -132,7 +132,8 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
     appliance = build_appliance(config, world.camera, pin_factory=world.factory,
                                 oled=world.oled, data_root=world.data_root,
                                 detector=StickDetector(world.mountinfo, [world.media]),
-                                poses=args.poses)
+                                poses=args.poses, battery_bus=world.i2c,
+                                power_off=world.power_off)
     controller = appliance.controller
     restore = _terminal_display(world, out) if actions is None else None
     stop = threading.Event()

@@ -132,6 +132,21 @@ class CalibrationConfig:
 
 
 @dataclass(frozen=True)
+class BatteryConfig:
+    """The battery's fuel gauge (rig.battery) and what the appliance does as it runs down."""
+
+    chip: str
+    i2c_port: int
+    i2c_address: int
+    cells: int
+    shunt_ohm: float
+    internal_ohm: float
+    poll_s: float
+    low_percent: float
+    critical_percent: float
+
+
+@dataclass(frozen=True)
 class Config:
     leds: LedConfig
     buttons: ButtonConfig
@@ -143,6 +158,7 @@ class Config:
     solve: SolveConfig
     export: ExportConfig
     calibration: CalibrationConfig
+    battery: BatteryConfig
     source: str = "<defaults>"
 
     def to_dict(self) -> dict[str, Any]:
@@ -181,6 +197,10 @@ _RANGES: dict[str, tuple[float, float]] = {
     "calibration.board.window_squares_x": (0, 98), "calibration.board.window_squares_y": (0, 98),
     "calibration.board.mirror_thickness_mm": (0.0, 50.0),
     "calibration.board.mirror_index": (1.0, 3.0),
+    "battery.i2c_port": (0, 10), "battery.i2c_address": (0x03, 0x77), "battery.cells": (1, 8),
+    "battery.shunt_ohm": (0.0001, 10.0), "battery.internal_ohm": (0.0, 1.0),
+    "battery.poll_s": (0.5, 600.0), "battery.low_percent": (0.0, 100.0),
+    "battery.critical_percent": (0.0, 100.0),
 }
 _CHOICES: dict[str, tuple[Any, ...]] = {
     "oled.driver": ("ssd1306", "sh1106"),
@@ -189,6 +209,7 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "capture.trigger": ("auto", "single", "burst"),
     "solve.method": ("ls", "robust"),
     "solve.preview_scale": (1, 2, 4, 8),
+    "battery.chip": ("none", "max17048", "ina219"),
 }
 
 
@@ -309,7 +330,20 @@ def _build(merged: dict[str, Any], source: str) -> Config:
                 for name, hint in get_type_hints(Config).items() if name != "source"}
     config = Config(**sections, source=source)
     _check_pins(config, source)
+    _check_battery(config, source)
     return config
+
+
+def _check_battery(config: Config, source: str) -> None:
+    """The critical level below the low one; the gauge not at the OLED's I2C address."""
+    battery = config.battery
+    if battery.critical_percent >= battery.low_percent:
+        raise ConfigError(f"{source}: battery.critical_percent = {battery.critical_percent:g} "
+                          f"must be below battery.low_percent = {battery.low_percent:g}")
+    if (battery.chip != "none" and battery.i2c_port == config.oled.i2c_port
+            and battery.i2c_address == config.oled.i2c_address):
+        raise ConfigError(f"{source}: battery.i2c_address = {battery.i2c_address:#04x} is the "
+                          "OLED's address; MAX17048 gauges answer at 0x36, INA219s at 0x40-0x4F")
 
 
 def config_path(explicit: str | os.PathLike[str] | None = None) -> Path | None:

@@ -91,11 +91,11 @@ class DoctorEnv:
 
 def check_install(config: Config, env: DoctorEnv) -> Finding:
     missing = [str(p) for p in (*(layout.UNIT_DIR / u for u in layout.UNITS),
-                                layout.LEDS_OFF_SCRIPT, layout.UDEV_RULE)
+                                layout.LEDS_OFF_SCRIPT, layout.UDEV_RULE, layout.POLKIT_RULE)
                if not under(env.root, p).is_file()]
     if missing:
         return Finding("install", False, f"not found: {', '.join(missing)}", INSTALL_FIX)
-    return Finding("install", True, "units, udev rule and LED-off script in place")
+    return Finding("install", True, "units, udev and polkit rules and LED-off script in place")
 
 
 def check_camera(config: Config, env: DoctorEnv) -> Finding:

@@ -156,8 +156,8 @@ class Installer:
         self._link(layout.CLI_LINK, str(layout.VENV / "bin" / "smartflash"))
         for unit in layout.UNITS:
             self._write(layout.UNIT_DIR / unit, (self.source / "systemd" / unit).read_bytes())
-        self._write(layout.UDEV_RULE,
-                    (self.source / "systemd" / layout.UDEV_RULE.name).read_bytes())
+        for rule in (layout.UDEV_RULE, layout.POLKIT_RULE):
+            self._write(rule, (self.source / "systemd" / rule.name).read_bytes())
         self._write(layout.MODULES_LOAD, b"# /dev/i2c-1 for the Smart Flash OLED\ni2c-dev\n")
         self.path(layout.STICK_MOUNTS).mkdir(parents=True, exist_ok=True)
         self._mask_gvfs()
@@ -182,7 +182,7 @@ class Installer:
 
     def _check_source(self) -> None:
         needed = ["pyproject.toml", *(f"systemd/{u}" for u in layout.UNITS),
-                  f"systemd/{layout.UDEV_RULE.name}"]
+                  f"systemd/{layout.UDEV_RULE.name}", f"systemd/{layout.POLKIT_RULE.name}"]
         missing = [n for n in needed if not (self.source / n).is_file()]
         if missing:
             raise InstallError(f"{self.source} is not a Smart Flash checkout (missing "
@@ -245,8 +245,8 @@ class Installer:
         self.run(["systemctl", "disable", "--now", *layout.UNITS])
         for unit in layout.UNITS:
             self._remove(layout.UNIT_DIR / unit)
-        for target in (layout.UDEV_RULE, layout.LEDS_OFF_SCRIPT, layout.MODULES_LOAD,
-                       layout.CLI_LINK):
+        for target in (layout.UDEV_RULE, layout.POLKIT_RULE, layout.LEDS_OFF_SCRIPT,
+                       layout.MODULES_LOAD, layout.CLI_LINK):
             self._remove(target)
         if os.path.islink(self.path(layout.GVFS_MASK)):
             self._remove(layout.GVFS_MASK)

@@ -13,7 +13,8 @@ SERVICE_USER = "smartflash"
 SERVICE_GROUPS = ("gpio", "i2c", "plugdev")
 # Raspberry Pi OS packages: the venv module, lgpio (no aarch64 wheel on PyPI), i2cdetect, and
 # libturbojpeg (the solver decodes JPEGs to planes with it: half the time of OpenCV's decode).
-APT_PACKAGES = ("python3-venv", "python3-lgpio", "i2c-tools", "libturbojpeg0")
+# polkitd: the rule that lets the service user (and only it) power off on a critical battery.
+APT_PACKAGES = ("python3-venv", "python3-lgpio", "i2c-tools", "libturbojpeg0", "polkitd")
 
 PREFIX = PurePosixPath("/opt/smartflash")
 VENV = PREFIX / "venv"
@@ -22,6 +23,7 @@ CONFIG_FILE = PurePosixPath("/etc/smartflash/config.toml")
 UNIT_DIR = PurePosixPath("/etc/systemd/system")
 UNITS = ("smartflash.service", "smartflash-leds-off.service")
 UDEV_RULE = PurePosixPath("/etc/udev/rules.d/90-smartflash.rules")
+POLKIT_RULE = PurePosixPath("/etc/polkit-1/rules.d/50-smartflash-poweroff.rules")
 LEDS_OFF_SCRIPT = PurePosixPath("/usr/local/sbin/smartflash-leds-off")
 CLI_LINK = PurePosixPath("/usr/local/bin/smartflash")    # `smartflash doctor` on the PATH
 DATA_ROOT = STATE_DIR / "data"                           # storage.data_root of the installed config

@@ -8,7 +8,9 @@ tilted it to, or that board lying flat with a white card over its mirror), luma'
 OLED that saves every frame it is sent, and a folder standing in for the USB stick that is
 "mounted" by writing a line into a mountinfo table the appliance's ordinary stick detector
 reads. Faults a user or the hardware can cause are world actions too: unplug the camera,
-another program claiming it, a broken OLED, pulling the stick.
+another program claiming it, a broken OLED, pulling the stick. The battery is a Li-ion pack
+(sim.battery) that the box's load drains as time passes, read through a simulated I2C bus by
+the appliance's own gauge code; systemd's power-off is the world's too: the box goes dark.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from smartflash.rig.camera_api import (
     CameraSettings,
     CapturedFile,
 )
+from smartflash.sim.battery import Pack, SimI2CBus
 from smartflash.sim.burst import ContinuousDrive
 from smartflash.sim.calibration_scenes import (
     BoardPose,
@@ -55,6 +58,11 @@ from smartflash.sim.simrig import SimRig
 log = logging.getLogger(__name__)
 
 STICK_LABEL = "SMARTSTICK"
+# The box's load on its battery: a Pi 4 busy at about 0.6 A and the OLED at 5 V, and one
+# 20 mA LED on the 5 V rail (its resistor included); drained every DRAIN_STEP_S.
+PI_LOAD_W = 3.0
+LED_LOAD_W = 0.1
+DRAIN_STEP_S = 0.25
 PRESS_S = 0.08
 CARD_DISTANCE_MM = 320.0
 # The gain step's lighting: the LEDs light the paper at full drive, a dim room (as in the
@@ -246,7 +254,7 @@ class SimWorld:
     def __init__(self, config: Config, out_dir: str | os.PathLike[str], *,
                  size: tuple[int, int] = (648, 432), scene: str = "sphere", poses: int = 6,
                  seed: int = 0, record_frames: bool = True, factory: MockFactory | None = None,
-                 **camera_kwargs: Any) -> None:
+                 battery_speed: float = 1.0, **camera_kwargs: Any) -> None:
         self.config = config
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -278,6 +286,35 @@ class SimWorld:
         self.media.mkdir(exist_ok=True)
         self._unplugged_dir.mkdir(exist_ok=True)
         self._write_mountinfo(stick=False)
+        battery = config.battery
+        self.pack = Pack(cells=battery.cells)
+        self.i2c = SimI2CBus(self.pack, battery.chip, battery.i2c_address, battery.shunt_ohm)
+        self.battery_speed = battery_speed
+        self.powered_off = threading.Event()
+        self._drain_stop = threading.Event()
+        self._drain = threading.Thread(target=self._drain_loop, name="world-battery",
+                                       daemon=True)
+        self._drain.start()
+
+    # -- the battery --------------------------------------------------------------------------
+    def load_w(self) -> float:
+        """Power the box draws from its 5 V rail now: the Pi and OLED, plus each lit LED."""
+        return PI_LOAD_W + LED_LOAD_W * sum(self.led_levels())
+
+    def _drain_loop(self) -> None:
+        while not self._drain_stop.wait(DRAIN_STEP_S):
+            if not self.powered_off.is_set():
+                self.pack.drain(self.load_w(), DRAIN_STEP_S * self.battery_speed)
+
+    def set_charge(self, percent: float) -> None:
+        """The pack at `percent` (the box has been running a while, or was charged)."""
+        self.pack.set_percent(percent)
+        log.info("world: battery at %.0f%%", percent)
+
+    def power_off(self) -> None:
+        """What systemd's power-off does to the box: it goes dark (recorded for the tests)."""
+        self.powered_off.set()
+        log.info("world: the box powered off")
 
     # -- the rig's wiring -----------------------------------------------------------------
     def led_levels(self) -> list[float]:
@@ -413,6 +450,7 @@ class SimWorld:
         return self.stick_dir if self.stick_present else self._unplugged_dir / STICK_LABEL
 
     def close(self) -> None:
+        self._drain_stop.set()
         self.factory.reset()
 
 
@@ -420,7 +458,7 @@ class SimWorld:
 ACTIONS = {
     "press": ("shutter", "mode"), "hold": ("mode", "shutter"), "wait": None,
     "insert": ("stick",), "remove": ("stick",), "tilt": ("mirror",), "place": ("object", "card"),
-    "sleep": None, "unplug": ("camera",), "plug": ("camera",),
+    "sleep": None, "unplug": ("camera",), "plug": ("camera",), "battery": None,
 }
 
 
@@ -441,11 +479,12 @@ def parse_script(text: str) -> list[tuple[str, str]]:
         allowed = ACTIONS[verb]
         if allowed is not None and arg not in allowed:
             raise ScriptError(f"script: {item!r}: {verb} takes one of {', '.join(allowed)}")
-        if verb == "sleep":
+        if verb in ("sleep", "battery"):
             try:
                 float(arg)
             except ValueError:
-                raise ScriptError(f"script: {item!r}: sleep takes seconds") from None
+                raise ScriptError(f"script: {item!r}: {verb} takes a number (seconds, "
+                                  "percent)") from None
         actions.append((verb, arg))
     return actions
 
@@ -511,3 +550,5 @@ def perform(world: SimWorld, controller: Any, verb: str, arg: str,
         world.camera.unplugged = False
     elif verb == "sleep":
         time.sleep(float(arg))
+    elif verb == "battery":
+        world.set_charge(float(arg))

@@ -17,7 +17,7 @@ class LedNotSeenError(CalibrationError):
 
     def __init__(self, message: str, led: int, retake: list[int], seen: int) -> None:
         poses = " and ".join(str(k + 1) for k in retake)
-        super().__init__(message, oled=f"LED {led} seen in {seen} pose(s)",
-                         fix=f"Hold MODE: retake {poses}")
+        super().__init__(message, oled=f"LED {led} seen in {seen} pose(s): retake pose {poses}",
+                         fix="Hold MODE: retake")
         self.led = led
         self.retake = retake
