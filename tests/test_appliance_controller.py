@@ -360,17 +360,21 @@ def test_inserting_a_stick_exports_new_sessions(rig):
     copied = world.stick_files() / "smartflash" / session.name
     assert (copied / "0.jpg").read_bytes() == (session / "0.jpg").read_bytes()
     assert "Exported 1 session(s)" in ctl.last_page.lines
+    calibration = world.stick_files() / "smartflash" / "calibration" / "intrinsics.json"
+    assert calibration.read_bytes() == (ctl.data_root / "calibration" /
+                                        "intrinsics.json").read_bytes()
 
 
 def test_stick_pulled_mid_copy_is_an_error_and_resumes(rig, tmp_path):
     from smartflash.appliance.export import Exporter
 
     class SlowExporter(Exporter):
-        def run(self, dirs, stick, *, present, progress, cancel):
+        def run(self, dirs, stick, *, present, progress, cancel, calibration):
             def slow(done, total, label):
                 time.sleep(0.05)
                 progress(done, total, label)
-            return super().run(dirs, stick, present=present, progress=slow, cancel=cancel)
+            return super().run(dirs, stick, present=present, progress=slow, cancel=cancel,
+                               calibration=calibration)
 
     world, ctl = rig(exporter=SlowExporter(chunk_bytes=512))
     ctl.post("shutter")

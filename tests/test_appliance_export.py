@@ -248,3 +248,51 @@ def test_delete_after_export_removes_only_verified_sessions(tmp_path, stick):
     assert report.deleted == [folder.name] and not folder.exists()
     copied = stick.mount_point / "smartflash" / folder.name
     assert json.loads((copied / "session.json").read_text())["status"] == "complete"
+
+
+def test_calibration_files_go_to_the_stick_with_the_sessions_verified(tmp_path, stick):
+    data = tmp_path / "data"
+    make_session(data)
+    calibration = data / "calibration"
+    calibration.mkdir()
+    files = {"intrinsics.json": b'{"K": [[1000, 0, 320], [0, 1000, 213], [0, 0, 1]]}',
+             "calib-20261217-101500.json": b'{"leds": []}', "latest.json": b'{"leds": []}'}
+    for name, data_bytes in files.items():
+        (calibration / name).write_bytes(data_bytes)
+    (calibration / "elsewhere.json").symlink_to(tmp_path / "stick")     # never followed
+    (calibration / ".latest.json.tmp").write_bytes(b"{")                # a temp file: left out
+    store = SessionStore(data)
+    report = Exporter().run(store.sessions(), stick, calibration=calibration)
+    assert report.calibration_files == 3 and len(report.sessions) == 1
+    on_stick = stick.mount_point / "smartflash" / "calibration"
+    assert sorted(p.name for p in on_stick.iterdir()) == sorted(files)
+    for name, data_bytes in files.items():
+        assert (on_stick / name).read_bytes() == data_bytes
+    # a second insert copies nothing; a new calibration copies only what changed
+    again = Exporter().run(store.sessions(), stick, calibration=calibration)
+    assert again.calibration_files == 0 and again.files_copied == 0
+    (calibration / "latest.json").write_bytes(b'{"leds": [1]}')
+    make_session(data)
+    third = Exporter().run(store.sessions(), stick, calibration=calibration)
+    assert third.calibration_files == 1
+    assert (on_stick / "latest.json").read_bytes() == b'{"leds": [1]}'
+    assert not list(stick.mount_point.rglob("*.part"))
+
+
+def test_a_calibration_copy_that_does_not_read_back_fails_the_export(tmp_path, stick,
+                                                                     monkeypatch):
+    data = tmp_path / "data"
+    make_session(data)
+    (data / "calibration").mkdir()
+    (data / "calibration" / "latest.json").write_bytes(b'{"leds": []}')
+    real = export._sha256_uncached
+
+    def bad_stick(name, dir_fd=None):
+        digest = real(name, dir_fd=dir_fd)
+        return "0" * 64 if str(name).startswith("latest.json") else digest
+
+    monkeypatch.setattr(export, "_sha256_uncached", bad_stick)
+    with pytest.raises(ExportError, match=r"calibration/latest.json: copy on the stick does "
+                                          r"not verify"):
+        Exporter().run(SessionStore(data).sessions(), stick, calibration=data / "calibration")
+    assert not (stick.mount_point / "smartflash" / "calibration" / "latest.json").exists()

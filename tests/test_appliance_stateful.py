@@ -41,13 +41,14 @@ class PullingExporter(Exporter):
         self.world = None
         self.pull = False
 
-    def run(self, dirs, stick, *, present, progress, cancel):
+    def run(self, dirs, stick, *, present, progress, cancel, calibration=None):
         def maybe_pull(done, total, label):
             if self.pull and done > 0:
                 self.pull = False
                 self.world.remove_stick()
             progress(done, total, label)
-        return super().run(dirs, stick, present=present, progress=maybe_pull, cancel=cancel)
+        return super().run(dirs, stick, present=present, progress=maybe_pull, cancel=cancel,
+                           calibration=calibration)
 
 
 class Appliance(RuleBasedStateMachine):
@@ -238,6 +239,11 @@ class Appliance(RuleBasedStateMachine):
                 continue
             relative = path.relative_to(root)
             source = self.ctl.store.folder / relative
+            if len(relative.parts) == 1:            # the stick's index.html
+                continue
+            if relative.parts[0] == "calibration":  # whole and as read from the SD card then
+                json.loads(path.read_text())
+                continue
             if relative.name == "session.json" and len(relative.parts) == 2:
                 assert json.loads(path.read_text())["status"] == "complete"
                 continue

@@ -56,6 +56,7 @@ MOUNT_ROOTS = (Path("/media"), Path("/run/media"), Path("/mnt"))
 STICK_FSTYPES = frozenset({"vfat", "exfat", "msdos", "ntfs", "ntfs3", "fuseblk", "ext4",
                            "ext3", "ext2"})
 EXPORT_FOLDER = "smartflash"
+CALIBRATION_FOLDER = "calibration"     # the calibration files, under EXPORT_FOLDER
 PART = ".part"
 CHUNK = 1 << 20
 FAT32_MAX_FILE = 2 ** 32 - 1
@@ -174,6 +175,7 @@ class ExportReport:
     bytes_copied: int = 0
     deleted: list[str] = field(default_factory=list)
     skipped: dict[str, str] = field(default_factory=dict)
+    calibration_files: int = 0
 
     def summary(self) -> list[str]:
         """OLED lines (21 columns): how many went to the stick and, each on its own line, the
@@ -249,6 +251,18 @@ def plan_session(folder: Path) -> list[FileCopy]:
     return plan
 
 
+def plan_calibration(folder: Path) -> list[FileCopy]:
+    """The device's calibration files (every file under DATA_ROOT/calibration: intrinsics,
+    LED positions with their gains, latest.json, response curves) for
+    smartflash/calibration/ on the stick; checked against what is read from the SD card."""
+    if not folder.is_dir():
+        return []
+    return [FileCopy(path, Path(EXPORT_FOLDER, CALIBRATION_FOLDER,
+                                *(fat_safe_name(p) for p in path.relative_to(folder).parts)),
+                     path.stat(follow_symlinks=False).st_size, None)
+            for path in _walk(folder)]
+
+
 def _sha256_uncached(name: str | Path, dir_fd: int | None = None) -> str:
     """sha256 of a file as stored: the page cache is dropped first so the stick is re-read."""
     fd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW, dir_fd=dir_fd)
@@ -315,9 +329,11 @@ class Exporter:
 
     def run(self, session_dirs: Sequence[Path], stick: Mount, *,
             present: Callable[[], bool] = lambda: True, progress: Progress | None = None,
-            cancel: threading.Event | None = None) -> ExportReport:
+            cancel: threading.Event | None = None,
+            calibration: Path | None = None) -> ExportReport:
         """Export every pending session in `session_dirs` to `stick`, leaving out (and
-        naming in the report) each damaged one; raise ExportError when the stick fails."""
+        naming in the report) each damaged one, then the calibration files in `calibration`
+        that the stick does not hold yet; raise ExportError when the stick fails."""
         report = ExportReport()
         root = stick.mount_point
         try:
@@ -334,9 +350,13 @@ class Exporter:
                     continue
                 todo.append((folder, [(item, self._verified(root_fd, root, item))
                                       for item in plan]))
-            self._check_space(stick, [item for _, items in todo for item, done in items
-                                      if not done])
-            total = sum(item.size for _, items in todo for item, done in items if not done)
+            calibration_items = [(item, self._verified(root_fd, root, item))
+                                 for item in plan_calibration(calibration)] \
+                if calibration is not None else []
+            self._check_space(stick, [item for _, items in [*todo, (None, calibration_items)]
+                                      for item, done in items if not done])
+            total = sum(item.size for _, items in [*todo, (None, calibration_items)]
+                        for item, done in items if not done)
             done_bytes = 0
             for folder, items in todo:
                 try:
@@ -351,6 +371,12 @@ class Exporter:
                 if self.delete_after_export:
                     self._delete_verified(root_fd, root, folder, items)
                     report.deleted.append(folder.name)
+            if calibration_items:
+                copied = report.files_copied
+                done_bytes = self._export_session(root_fd, root, calibration, calibration_items,
+                                                  report, present, progress, cancel,
+                                                  done_bytes, total)
+                report.calibration_files = report.files_copied - copied
             _write_collection(root_fd, root)
         finally:
             os.close(root_fd)

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 from smartflash.appliance import pages
 from smartflash.appliance.locate import (
+    CALIBRATION,
     calibration_saved,
     gains_measured,
     new_gain_session,
@@ -353,7 +354,9 @@ class Locating(State):
 class Exporting(State):
     name = "exporting"
     doc = ("worker: verified copy of every complete session not yet exported to "
-           "`<stick>/smartflash/<session>/`")
+           "`<stick>/smartflash/<session>/`, then of the calibration files (intrinsics, LED "
+           "positions and gains, latest.json) the stick lacks to `<stick>/smartflash/"
+           "calibration/`")
     shows = "MB done / total, ETA"
     done = "exported"
     transitions = (Go("exported", "idle"),)
@@ -376,7 +379,8 @@ class Exporting(State):
             try:
                 return ctl.exporter.run(ctl.store.sessions(), mount,
                                         present=lambda: ctl.detector.present(mount),
-                                        progress=progress, cancel=ctx.cancel)
+                                        progress=progress, cancel=ctx.cancel,
+                                        calibration=ctl.data_root / CALIBRATION)
             except BaseException:
                 ctl.export_failed(mount)
                 raise
