@@ -54,9 +54,10 @@ CHILD = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 128 + signal.SIGTERM),
-                                          (signal.SIGINT, None)])
-def test_signal_mid_cycle_turns_leds_off_and_keeps_session(tmp_path, signum, code):
+@pytest.mark.parametrize("signum, code, reason", [
+    (signal.SIGTERM, 128 + signal.SIGTERM, "stopped by SIGTERM"),
+    (signal.SIGINT, None, "interrupted (SIGINT)")])
+def test_signal_mid_cycle_turns_leds_off_and_keeps_session(tmp_path, signum, code, reason):
     script = tmp_path / "child.py"
     script.write_text(CHILD)
     dump = tmp_path / "pins.json"
@@ -81,4 +82,29 @@ def test_signal_mid_cycle_turns_leds_off_and_keeps_session(tmp_path, signum, cod
     assert led2[1][0] - sent_at < 0.5            # off right after the signal arrived
     manifest = json.loads((Path(session_line[1]) / "session.json").read_text())
     assert manifest["status"] == "incomplete"
+    assert manifest["error"] == f"capture stopped at frame 3 of 9: {reason}"
     assert [r["file"] for r in manifest["images"]] == ["ambient.jpg", "0.jpg", "1.jpg"]
+
+
+def test_capture_command_on_sigint_exits_130_with_one_line(tmp_path):
+    """`smartflash capture` interrupted mid-cycle: exit 128 + SIGINT, one line on stderr
+    after the log, no traceback, the partial session marked with the reason."""
+    child = subprocess.Popen([sys.executable, "-m", "smartflash", "capture", "--simulate",
+                              "--out", str(tmp_path), "--size", "1296x864"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    while True:
+        line = child.stderr.readline()
+        assert line, "".join(lines)
+        lines.append(line)
+        if "frame 3/9" in line:
+            break
+    child.send_signal(signal.SIGINT)
+    _, rest = child.communicate(timeout=60)
+    assert child.returncode == 128 + signal.SIGINT, rest
+    assert "Traceback" not in rest and rest.strip().splitlines()[-1] == \
+        "smartflash capture: interrupted"
+    (folder,) = (tmp_path / "sessions").iterdir()
+    manifest = json.loads((folder / "session.json").read_text())
+    assert manifest["status"] == "incomplete"
+    assert manifest["error"].endswith(": interrupted (SIGINT)")

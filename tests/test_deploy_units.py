@@ -115,6 +115,8 @@ def test_service_contract():
     assert one("Type") == "notify"
     assert 0 < int(one("WatchdogSec")) <= 30
     assert one("Restart") == "on-failure"
+    # SIGTERM (systemctl stop) exits 128 + 15 after the clean shutdown: not "failed"
+    assert one("SuccessExitStatus").split() == ["143"]
     assert one("User") == layout.SERVICE_USER
     assert one("SupplementaryGroups").split() == list(layout.SERVICE_GROUPS)
     assert one("ExecStart").startswith(str(layout.VENV / "bin" / "smartflash") + " run")

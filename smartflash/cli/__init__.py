@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import pkgutil
+import signal
 import sys
 from collections.abc import Sequence
 
 from smartflash import __version__
+from smartflash.core.errors import SmartFlashError
 from smartflash.core.logging import setup_logging
 
 
@@ -52,7 +55,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    return int(args.func(args) or 0)
+    return run_command(args)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Run the chosen subcommand; whatever it does not handle itself ends as one line on
+    stderr and an exit code, never a traceback (the traceback goes to the debug log): 1 for
+    an explained error or an OS error (naming the file), 130 for Ctrl-C (128 + SIGINT)."""
+    name = f"smartflash {args.command}"
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted", file=sys.stderr)
+        return 128 + signal.SIGINT
+    except SmartFlashError as err:
+        logging.getLogger(__name__).debug("%s failed", name, exc_info=True)
+        print(f"{name}: error: {err}", file=sys.stderr)
+        return 1
+    except OSError as err:
+        logging.getLogger(__name__).debug("%s failed", name, exc_info=True)
+        print(f"{name}: error: {os_error_text(err)}", file=sys.stderr)
+        return 1
+
+
+def os_error_text(err: OSError) -> str:
+    """'<file>: <reason>' (both files for a rename), as one line."""
+    reason = err.strerror or str(err)
+    if err.filename is None:
+        return reason
+    if err.filename2 is not None:
+        return f"{err.filename} -> {err.filename2}: {reason}"
+    return f"{err.filename}: {reason}"
 
 
 if __name__ == "__main__":

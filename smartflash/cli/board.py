@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from smartflash.core.config import ConfigError, load_config
+from smartflash.core.outpath import check_output_file
 from smartflash.pipeline.calibration.board import spec_from_config
 from smartflash.pipeline.calibration.errors import CalibrationError
 from smartflash.pipeline.calibration.printable import PAPER_MM, save_printable
@@ -26,6 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
+        check_output_file(args.out, CalibrationError)
         spec = spec_from_config(load_config(args.config))
         path = save_printable(args.out, spec, paper=args.paper, dpi=args.dpi)
     except (ConfigError, CalibrationError) as err:

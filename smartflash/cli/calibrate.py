@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from smartflash.core.config import ConfigError, load_config
+from smartflash.core.outpath import check_output_file
 from smartflash.pipeline.calibration.board import spec_from_config
 from smartflash.pipeline.calibration.errors import CalibrationError
 from smartflash.pipeline.calibration.images import IMAGE_SUFFIXES, list_images
@@ -74,6 +76,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     camera = {k: v for k, v in (("model", args.camera), ("lens", args.lens),
                                 ("focal_length_mm", args.focal_mm)) if v is not None}
     try:
+        check_output_file(args.out, CalibrationError)
         spec = spec_from_config(load_config(args.config))
         result = calibrate_intrinsics(_images(args.inputs), spec, camera=camera)
         result.save(args.out)
@@ -99,6 +102,13 @@ def run_lights(args: argparse.Namespace) -> int:
     from smartflash.pipeline.calibration.lights import calibrate_lights
 
     try:
+        check_output_file(args.out, CalibrationError)
+        lights_txt = Path(args.lights_txt) if args.lights_txt else (
+            Path(args.out).parent / "lights.txt")
+        if not args.lights_txt and os.path.lexists(lights_txt):
+            raise CalibrationError(f"{lights_txt}: exists and would be replaced; give "
+                                   "--lights-txt FILE to name the file to write")
+        check_output_file(lights_txt, CalibrationError)
         config = load_config(args.config)
         spec = spec_from_config(config)
         intrinsics = Intrinsics.load(args.intrinsics)
@@ -110,8 +120,6 @@ def run_lights(args: argparse.Namespace) -> int:
                 raise CalibrationError("--gains needs LED positions: give two or more poses")
             result.gains = calibrate_gains(args.gains, result.positions_mm, intrinsics, spec,
                                            aim_mm=(0.0, 0.0, config.rig.working_distance_mm))
-        lights_txt = Path(args.lights_txt) if args.lights_txt else (
-            Path(args.out).parent / "lights.txt")
         result.save(args.out)
         result.save_lights_txt(lights_txt, target)
     except (ConfigError, CalibrationError) as err:

@@ -9,7 +9,8 @@ from pathlib import Path
 from gpiozero.pins import Factory
 
 from smartflash.core.config import ConfigError, load_config
-from smartflash.core.session import SessionStore
+from smartflash.core.outpath import check_output_folder
+from smartflash.core.session import SessionError, SessionStore
 from smartflash.rig import safety
 from smartflash.rig.assembly import (
     build_camera,
@@ -52,10 +53,10 @@ def _simulated_devices(config, scene: str, size: str,
     """MockFactory pins and the twin's camera, which sees whichever LED pins are high."""
     from gpiozero.pins.mock import MockFactory
 
-    from smartflash.sim.camera import build_simulated_camera, mock_led_levels
+    from smartflash.sim.camera import build_simulated_camera, mock_led_levels, parse_sensor_size
     from smartflash.sim.vcamera import RoutedCamera, prepare_vcamera_dir, slot_bytes_for
 
-    width, height = (int(v) for v in size.lower().split("x"))
+    width, height = parse_sensor_size(size)
     factory = MockFactory()
     camera = build_simulated_camera(config, mock_led_levels(factory, config.leds), scene=scene,
                                     size=(width, height))
@@ -77,11 +78,20 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", err)
         return 2
     if args.simulate:
-        factory, camera = _simulated_devices(config, args.scene, args.size,
-                                             args.via_gphoto2)
+        try:
+            factory, camera = _simulated_devices(config, args.scene, args.size,
+                                                 args.via_gphoto2)
+        except ValueError as err:
+            log.error("%s", err)
+            return 2
     else:
         factory, camera = None, build_camera(config)
     root = Path(args.out) if args.out else config.storage.root
+    try:
+        check_output_folder(root, SessionError)
+    except SessionError as err:
+        log.error("%s", err)
+        return 1
     ring: LedRing | None = None
     sync: XSync | None = None     # the simulated camera here shoots single frames only
     try:

@@ -22,9 +22,13 @@ def run(args: argparse.Namespace) -> int:
     if args.check is None:
         sys.stdout.write(default_config_text())
         return 0
+    from smartflash.appliance.config_check import check_combinations
+    from smartflash.core.errors import SmartFlashError
+
     try:
         config = load_config(args.check or None)
-    except ConfigError as err:
+        check_combinations(config)
+    except (ConfigError, SmartFlashError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"{config.source}: OK")

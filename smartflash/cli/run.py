@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 import threading
 import time
@@ -68,9 +69,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     logging.getLogger("transitions").setLevel(logging.WARNING)  # one line per callback
+    from smartflash.appliance.config_check import check_combinations
+    from smartflash.core.errors import SmartFlashError
+
     try:
         config = load_config(args.config)
-    except ConfigError as err:
+        check_combinations(config)
+    except (ConfigError, SmartFlashError) as err:
         log.error("%s", err)
         return 2
     if args.poses is None:
@@ -102,23 +107,14 @@ def _hardware(config: Config, args: argparse.Namespace) -> int:
     return 0
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"--size {text!r} is not WIDTHxHEIGHT, e.g. 648x432") from None
-    if not (16 <= width <= 6000 and 16 <= height <= 4000):
-        raise ValueError(f"--size {text!r} is out of range (16x16 to 6000x4000)")
-    return width, height
-
-
 def _simulate(config: Config, args: argparse.Namespace) -> int:
     from smartflash.appliance.export import StickDetector
     from smartflash.appliance.service import build_appliance
+    from smartflash.sim.camera import parse_sensor_size
     from smartflash.sim.world import ScriptError, SimWorld, demo_script, parse_script, perform
 
     try:
-        size = _size(args.size)
+        size = parse_sensor_size(args.size)
         script = args.script
         actions = parse_script(demo_script(args.poses) if script == "demo" else script) \
             if script else None
@@ -151,6 +147,7 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
         code = 1
     except KeyboardInterrupt:
         log.info("interrupted")
+        code = 128 + signal.SIGINT
     finally:
         stop.set()
         thread.join(timeout=30)

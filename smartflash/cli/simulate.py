@@ -13,8 +13,11 @@ import os
 import sys
 from pathlib import Path
 
+from smartflash.core.outpath import check_output_folder
 from smartflash.sim.library import SCENES
 from smartflash.sim.simrig import DEFAULT_OFFSET_MM, DEFAULT_RADIUS_MM
+
+RENDER_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff", ".dng"})
 
 # Calibration scenes come from smartflash.sim.calibration_scenes (imported when asked for):
 # name -> (its function, whether it takes --poses, description).
@@ -155,12 +158,31 @@ def _render_calibration(args: argparse.Namespace) -> Path:
                   **extra)
 
 
+def _refuse_captures(out: Path) -> None:
+    """A render writes 0.jpg ... over what the folder holds: never into a captured session
+    (its session.json) nor over images that no render wrote (no gt_normal.npy beside them);
+    re-rendering a render's own folder is fine."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder")
+    if not out.is_dir():
+        return
+    if os.path.lexists(out / "session.json"):
+        raise ValueError(f"{out}: folder holds a captured session (session.json); a render "
+                         "never writes over captured images: choose a new or empty folder")
+    images = [p.name for p in out.iterdir() if p.suffix.lower() in RENDER_SUFFIXES]
+    if images and not (out / "gt_normal.npy").is_file():
+        raise ValueError(f"{out}: folder holds images that are not a render ({images[0]}, "
+                         "...): choose a new or empty folder")
+
+
 def run_render(args: argparse.Namespace) -> int:
     from smartflash.sim.brdf import Polariser, Specular
     from smartflash.sim.session import render_session
     from smartflash.sim.simrig import SimRig
 
     try:
+        _refuse_captures(Path(args.out))
+        check_output_folder(args.out, ValueError)
         if args.scene in CALIBRATION_SCENES:
             out = _render_calibration(args)
         else:

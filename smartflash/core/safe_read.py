@@ -27,11 +27,12 @@ def read_regular(path: Path, error: type[Exception], what: str = "file",
         raise error(f"{path}: {what} not found") from None
     except OSError as err:
         raise error(f"{path}: cannot read {what} ({err.strerror or err})") from None
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode):
+        os.close(fd)
+        raise error(f"{path}: {what} is not a regular file "
+                    f"({_KINDS.get(stat.S_IFMT(info.st_mode), 'special file')})")
     with os.fdopen(fd, "rb", buffering=0) as handle:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise error(f"{path}: {what} is not a regular file "
-                        f"({_KINDS.get(stat.S_IFMT(info.st_mode), 'special file')})")
         if max_bytes is not None and info.st_size > max_bytes:
             raise error(f"{path}: {what} is {info.st_size} bytes, more than the "
                         f"{max_bytes} such a file can need")

@@ -14,6 +14,7 @@ partial session is kept and marked incomplete, and a `CaptureError` names the se
 from __future__ import annotations
 
 import logging
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -108,6 +109,22 @@ def cycle_frames(count: int, settings: CycleSettings) -> list[tuple[int | None, 
     return [(None, r) for r in reps] + [(k, r) for k in leds for r in reps]
 
 
+def stop_reason(err: BaseException) -> str:
+    """Why a cycle stopped, in words: the signal's name for Ctrl-C and `systemctl stop`
+    (KeyboardInterrupt and SystemExit(128 + signal) from rig/safety.py carry no message)."""
+    if isinstance(err, KeyboardInterrupt):
+        return "interrupted (SIGINT)"
+    if isinstance(err, SystemExit):
+        code = err.code if isinstance(err.code, int) else None
+        if code is not None and code > 128:
+            try:
+                return f"stopped by {signal.Signals(code - 128).name}"
+            except ValueError:
+                pass
+        return f"stopped (exit {err.code})"
+    return str(err) or type(err).__name__
+
+
 def run_capture_cycle(ring: LedRing, camera: Camera, session: Session,
                       settings: CycleSettings = CycleSettings(),
                       progress: Progress | None = None) -> Session:
@@ -129,8 +146,7 @@ def run_capture_cycle(ring: LedRing, camera: Camera, session: Session,
             log.debug("%s: %s", label, records[-1]["timings"])
     except BaseException as err:
         ring.all_off()
-        message = f"capture stopped at frame {done} " \
-                  f"of {len(frames)}: {err or type(err).__name__}"
+        message = f"capture stopped at frame {done} of {len(frames)}: {stop_reason(err)}"
         session.mark_incomplete(message)
         log.error("%s (partial session kept in %s)", message, session.path)
         if isinstance(err, Exception):

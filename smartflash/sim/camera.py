@@ -310,3 +310,14 @@ def build_simulated_camera(config: Any, led_levels: Callable[[], Sequence[float]
     scene_obj = make_scene(scene, distance_mm=distance) if isinstance(scene, str) else scene
     return SimulatedCamera(scene_obj, rig, led_levels, model, image_format=image_format,
                            seed=seed, **camera_kwargs)
+
+
+def parse_sensor_size(text: str) -> tuple[int, int]:
+    """(width, height) from "WxH" (the --size option of run and capture)."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size {text!r} is not WIDTHxHEIGHT, e.g. 648x432") from None
+    if not (16 <= width <= 6000 and 16 <= height <= 4000):
+        raise ValueError(f"--size {text!r} is out of range (16x16 to 6000x4000)")
+    return width, height

@@ -47,8 +47,16 @@ class BoardSpec:
         if not 0 < self.marker_mm < self.square_mm:
             raise CalibrationError(f"board: marker_mm ({self.marker_mm}) must be between 0 and "
                                    f"square_mm ({self.square_mm})")
-        if not hasattr(cv2.aruco, self.dictionary):
-            raise CalibrationError(f"board: unknown ArUco dictionary {self.dictionary!r}")
+        if not self.dictionary.startswith("DICT_") or not hasattr(cv2.aruco, self.dictionary):
+            raise CalibrationError(f"board: unknown ArUco dictionary {self.dictionary!r} "
+                                   "(e.g. DICT_5X5_100, DICT_6X6_250)")
+        markers = self.squares_x * self.squares_y // 2
+        available = cv2.aruco.getPredefinedDictionary(
+            getattr(cv2.aruco, self.dictionary)).bytesList.shape[0]
+        if markers > available:
+            raise CalibrationError(f"board: {self.squares_x} x {self.squares_y} squares need "
+                                   f"{markers} markers, {self.dictionary} has {available}; "
+                                   "choose a larger dictionary (e.g. DICT_5X5_250)")
         for name, win, full in (("x", self.window_squares_x, self.squares_x),
                                 ("y", self.window_squares_y, self.squares_y)):
             if win < 0 or win > full - 2 or (full - win) % 2:

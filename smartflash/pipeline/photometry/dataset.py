@@ -65,7 +65,13 @@ class SolveInput:
 
 
 def _existing(path: Path) -> Path | None:
-    return path if path.is_file() else None
+    """`path` when it exists; an error when it exists but is no regular file (a FIFO or a
+    device named mask.png must not be silently skipped, nor read)."""
+    if not os.path.lexists(path):
+        return None
+    if not path.is_file():
+        raise SolveInputError(f"{path}: is not a regular file")
+    return path
 
 
 def _plain_frames(folder: Path) -> list[Frame]:

@@ -46,7 +46,14 @@ from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.raw import as_shot_white_balance, decode_raw
 
 try:
-    from turbojpeg import TJERR_WARNING, TurboJPEG
+    from turbojpeg import (
+        TJCS_CMYK,
+        TJCS_YCCK,
+        TJERR_WARNING,
+        TJPF_GRAY,
+        TJSAMP_GRAY,
+        TurboJPEG,
+    )
 except ImportError:  # a desktop without PyTurboJPEG: OpenCV decodes
     TurboJPEG = None
 
@@ -194,11 +201,17 @@ if TurboJPEG is not None:
                 return
             raise OSError(message)
 
-        def planes_and_warning(self, data: np.ndarray, scaling_factor=None
+        def planes_and_warning(self, data: np.ndarray, subsample: int, scaling_factor=None
                                ) -> tuple[list[np.ndarray], str | None]:
-            """decode_to_yuv_planes, and libjpeg's warning (None when it gave none)."""
+            """decode_to_yuv_planes (a grey JPEG: its one plane by a grey decode, which
+            PyTurboJPEG's plane decode does not size right), and libjpeg's warning (None
+            when it gave none)."""
             self._seen.warning = None
-            planes = self.decode_to_yuv_planes(data, scaling_factor=scaling_factor)
+            if subsample == TJSAMP_GRAY:
+                grey = self.decode(data, pixel_format=TJPF_GRAY, scaling_factor=scaling_factor)
+                planes = [grey.reshape(grey.shape[:2])]
+            else:
+                planes = self.decode_to_yuv_planes(data, scaling_factor=scaling_factor)
             return planes, self._seen.warning
 
 
@@ -238,10 +251,15 @@ def _decode_jpeg_planes(path: Path, data: np.ndarray, scale: int = 1) -> Decoded
         return None
     factor = None if scale == 1 else (1, scale)
     try:
-        width, height, _, _ = turbo.decode_header(data)
-        planes, warning = turbo.planes_and_warning(data, scaling_factor=factor)
-    except (OSError, ValueError):  # its own errors, and sizes from a broken header
+        width, height, subsample, colourspace = turbo.decode_header(data)
+    except (OSError, ValueError):  # a header it cannot read: OpenCV reports it
         return None
+    if colourspace in (TJCS_CMYK, TJCS_YCCK) or subsample < 0:  # no YUV planes to give
+        return None
+    try:
+        planes, warning = turbo.planes_and_warning(data, subsample, scaling_factor=factor)
+    except (OSError, ValueError) as err:  # a readable header, then data it cannot decode
+        raise SolveInputError(f"{path}: corrupt JPEG data ({err})") from None
     if warning is not None and jpeg_warning_is_corrupt(warning, data):
         raise SolveInputError(f"{path}: corrupt JPEG data ({warning})")
     shape = (-(-height // scale), -(-width // scale))

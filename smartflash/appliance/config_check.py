@@ -1,0 +1,31 @@
+"""Configuration combinations that pass each key's own range but cannot work together.
+
+`load_config` checks every key alone (core/config.py). Some values only fail in combination,
+and used to be found when the hardware was already moving (issue 12): an LED held on for
+`leds.settle_s` before an exposure that the watchdog cuts at `leds.max_on_s` trips it on
+every frame (the exposure arithmetic is rig/exposure_check.py's), and a board whose markers
+are larger than its squares, whose mirror window is wider than the board or whose ArUco
+dictionary is unknown or too small for its markers fails only at calibration
+(pipeline/calibration/board.py). `smartflash config --check` and the appliance's start run
+these checks, so such a file is refused before anything moves.
+"""
+
+from __future__ import annotations
+
+from smartflash.core.config import Config, ConfigError
+from smartflash.pipeline.calibration.board import spec_from_config
+from smartflash.pipeline.calibration.errors import CalibrationError
+from smartflash.rig.exposure_check import check_exposure, exposure_s
+
+
+def check_combinations(config: Config) -> None:
+    """Raise a SmartFlashError naming the file and the keys when values cannot work
+    together: the LED on-time against the watchdog, the board's geometry and dictionary."""
+    # Without a configured shutter time the camera keeps its own: even a zero exposure must
+    # then fit between settle_s, on_margin_s and the watchdog.
+    check_exposure(config, None if exposure_s(config) is not None else 0.0)
+    try:
+        spec_from_config(config)
+    except CalibrationError as err:
+        message = str(err).removeprefix("board: ")
+        raise ConfigError(f"{config.source}: [calibration.board] {message}") from None
