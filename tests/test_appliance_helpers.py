@@ -66,10 +66,10 @@ class FakeCalibration:
 
 def fake_calibrate(calls: list, seen: dict | None = None):
     """calibrate_lights' double; `seen` receives the board and LED radius it was given."""
-    def calibrate(pose_dirs, intrinsics, board, progress, *, led_radius_mm):
+    def calibrate(pose_dirs, intrinsics, board, progress, *, led_radius_mm, cancel=None):
         calls.append(list(pose_dirs))
         if seen is not None:
-            seen.update(board=board, led_radius_mm=led_radius_mm)
+            seen.update(board=board, led_radius_mm=led_radius_mm, cancel=cancel)
         progress(0.5, "half way")
         return FakeCalibration(pose_dirs, intrinsics)
     return calibrate
@@ -80,7 +80,7 @@ FAKE_GAINS = np.array([1.1, 0.9, 1.05, 0.95, 1.0, 1.02, 0.98, 1.0])
 
 def fake_gains(calls: list):
     """calibrate_gains' double (the tests' tiny images hold no detectable board)."""
-    def measure(folder, positions_mm, intrinsics, board, *, axes, mu, aim_mm):
+    def measure(folder, positions_mm, intrinsics, board, *, axes, mu, aim_mm, cancel=None):
         calls.append({"folder": Path(folder), "positions_mm": positions_mm, "aim_mm": aim_mm})
         return FAKE_GAINS.copy()
     return measure

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import struct
 import zlib
 from collections.abc import Callable
@@ -32,7 +33,7 @@ class Case:
 
     setup: Callable[[Path], list[str]]
     expect: str
-    code: int | None = None
+    regex: bool = False
 
 
 def _plain(tmp: Path) -> Path:
@@ -132,11 +133,11 @@ SOLVE = {
     "solve: no lights file": Case(_with(_plain, lambda f: (f / "lights.txt").unlink()),
                                   "no lights file"),
     "solve: --lights /dev/zero": Case(_with(_plain, lambda f: None, "--lights", "/dev/zero"),
-                                      "/dev/zero: lights file is not a regular file"),
+                                      r"/dev/zero: .*not a regular file", True),
     "solve: --lights FIFO": Case(_with(_plain, lambda f: _fifo(f / "l.txt"), "--lights",
-                                       "{dir}/l.txt"), "l.txt: lights file is not a regular"),
+                                       "{dir}/l.txt"), r"l\.txt: .*not a regular file", True),
     "solve: --lights a folder": Case(_with(_plain, lambda f: None, "--lights", "{tmp}"),
-                                     "lights file is not a regular file (a folder)"),
+                                     "not a regular file"),
     "solve: lights text garbage": Case(_with(_plain, lambda f: _file(f / "lights.txt", "a b c")),
                                        "lights.txt: line 1: not a number"),
     "solve: lights binary": Case(_with(_plain, lambda f: _file(f / "lights.txt", b"\xff\xfe\0")),
@@ -149,7 +150,7 @@ SOLVE = {
                                                              "0 0 1\n" * 300_000)),
                                "more than the 1048576"),
     "solve: --mask FIFO": Case(_with(_plain, lambda f: _fifo(f / "m.png"), "--mask",
-                                     "{dir}/m.png"), "m.png: mask file is not a regular file"),
+                                     "{dir}/m.png"), r"m\.png: .*not a regular file", True),
     "solve: --mask lying header": Case(_with(_plain, lambda f: _file(f / "m.png", _lying_png()),
                                              "--mask", "{dir}/m.png"), "3600 MP"),
     "solve: --mask wrong size": Case(_with(_plain, lambda f: cv2.imwrite(
@@ -216,17 +217,17 @@ SOLVE = {
                                             "--method near needs --calibration"),
     "solve: --calibration /dev/zero": Case(_with(_plain, lambda f: None, "--method", "near",
                                                  "--calibration", "/dev/zero"),
-                                           "/dev/zero: rig file is not a regular file"),
+                                           r"/dev/zero: .*not a regular file", True),
     "solve: --calibration bad JSON": Case(_with(_plain, lambda f: _file(f / "r.json", "{"),
                                                 "--method", "near", "--calibration",
                                                 "{dir}/r.json"), "r.json: not readable JSON"),
     "solve: --calibration missing": Case(_with(_plain, lambda f: None, "--method", "near",
                                                "--calibration", "{tmp}/none.json"),
-                                         "none.json: rig file not found"),
+                                         r"none\.json: .*(not found|No such file)", True),
     "solve: --out under a file": Case(_with(_plain, lambda f: _file(f / "afile"), "--out",
                                             "{dir}/afile/results"), "afile"),
     "solve: --out read-only": Case(_with(_plain, lambda f: None, "--out", str(READ_ONLY)),
-                                   str(READ_ONLY)),
+                                   f"{READ_ONLY}: cannot write the results"),
 }
 
 CALIBRATE = {
@@ -387,7 +388,8 @@ def test_hostile_command_line_input(tmp_path, capsys, name):
     assert "Traceback" not in out + err, err
     lines = [line for line in err.splitlines() if line.strip()]
     assert lines, name
-    assert case.expect in lines[-1], (name, lines[-1])
+    found = re.search(case.expect, lines[-1]) if case.regex else case.expect in lines[-1]
+    assert found, (name, lines[-1])
 
 
 # -- the export: what a stick and the sessions on the card can hold ----------------------

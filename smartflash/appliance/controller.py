@@ -63,6 +63,7 @@ MIN_FRAME_S = 0.2
 TOAST_S = 1.5
 POWER_OFF_WAIT_S = 20.0      # longest wait for a stopping job before powering off anyway
 LOW_BATTERY = "Battery low: charge"
+JOB_STOP_WAIT_S = 10.0  # a cancelled job stops at its next step (a pose, a tile, a file)
 
 
 @dataclass
@@ -246,7 +247,7 @@ class Controller:
         state.enter(self)
         job = state.job(self)
         if job is not None:
-            self.worker.start(state.name, job, state.done)
+            self.worker.start(state.name, job, state.done, wait_s=JOB_STOP_WAIT_S)
         self.render()
 
     def busy(self, name: str) -> None:
@@ -363,12 +364,9 @@ class Controller:
         """Open (or reconnect) the camera and apply the settings; the error, if any."""
         self._last["camera"] = self._clock()
         try:
-            reconnect = getattr(self.camera, "reconnect", None)
-            if self.camera_open and reconnect is not None:
-                reconnect()
+            if self.camera_open:
+                self.camera.reconnect()
             else:
-                if self.camera_open:
-                    self.camera.close()
                 self.camera.open()
             self.camera_open = True
             for warning in self.camera.configure(camera_settings(self.config)):

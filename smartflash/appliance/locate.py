@@ -28,7 +28,7 @@ import numpy as np
 from smartflash import __version__
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.config import Config
-from smartflash.core.errors import Cancelled
+from smartflash.core.errors import check_cancel
 from smartflash.core.rigfile import load_rig, save_rig
 from smartflash.core.session import FORMAT_VERSION, STATUS_INCOMPLETE, Session
 
@@ -146,9 +146,8 @@ class LightLocator:
         share = 0.85 if gain_dir is not None else 1.0
         result = calibrate(list(pose_dirs), intrinsics, board,
                            lambda f, m: progress(share * f, m),
-                           led_radius_mm=self.config.calibration.led_radius_mm)
-        if cancel.is_set():
-            raise Cancelled("calibration cancelled")
+                           led_radius_mm=self.config.calibration.led_radius_mm, cancel=cancel)
+        check_cancel(cancel, "calibration")
         folder = self.data_root / CALIBRATION
         folder.mkdir(parents=True, exist_ok=True)
         target = folder / f"{name}.json"
@@ -156,17 +155,17 @@ class LightLocator:
         if gain_dir is not None:
             progress(share, "measuring LED gains")
             try:
-                self._store_gains(target, gain_dir, intrinsics, board)
+                self._store_gains(target, gain_dir, intrinsics, board, cancel)
             except Exception:
                 # the positions are good: keep them (gains not measured), then report why
                 atomic_write_bytes(folder / LATEST, target.read_bytes())
                 raise
-            if cancel.is_set():
-                raise Cancelled("calibration cancelled")
+            check_cancel(cancel, "calibration")
         atomic_write_bytes(folder / LATEST, target.read_bytes())
         return target
 
-    def _store_gains(self, target: Path, gain_dir: Path, intrinsics: Any, board: Any) -> None:
+    def _store_gains(self, target: Path, gain_dir: Path, intrinsics: Any, board: Any,
+                     cancel: threading.Event) -> None:
         """Measure the gains with the positions just saved and write them into `target`."""
         measure = self._measure_gains or _pipeline_gains()
         rig = load_rig(target)
@@ -183,7 +182,7 @@ class LightLocator:
             mu = 1.0
             rig.extra["emission"] = {"assumed": True, "aim_mm": list(aim), "mu": mu}
         gains = measure(gain_dir, rig.positions_mm, intrinsics, board, axes=axes, mu=mu,
-                        aim_mm=aim)
+                        aim_mm=aim, cancel=cancel)
         if len(gains) != len(rig.leds):
             raise ValueError(f"{gain_dir}: {len(gains)} gains for {len(rig.leds)} LEDs")
         for led, gain, axis in zip(rig.leds, gains, axes, strict=True):

@@ -14,6 +14,8 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
+from smartflash.core.errors import ApplianceError
+
 log = logging.getLogger(__name__)
 
 Post = Callable[..., None]
@@ -34,6 +36,13 @@ class JobContext:
         self._post(name, token=self.token, **data)
 
 
+class JobStillRunning(ApplianceError, RuntimeError):
+    """A job was asked to start while the previous one had not stopped."""
+
+    oled = "The last job did not stop."
+    fix = "Hold MODE; restart if it stays"
+
+
 class Worker:
     """Runs one job at a time on a daemon thread and posts `done_event` or `job_failed`."""
 
@@ -42,6 +51,7 @@ class Worker:
         self._tokens = itertools.count(1)
         self._current: JobContext | None = None
         self._thread: threading.Thread | None = None
+        self._name = ""
 
     @property
     def token(self) -> int | None:
@@ -52,7 +62,18 @@ class Worker:
     def busy(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def start(self, name: str, job: Callable[[JobContext], Any], done_event: str) -> int:
+    def start(self, name: str, job: Callable[[JobContext], Any], done_event: str,
+              wait_s: float = 0.0) -> int:
+        """Run `job` on a new thread. One job at a time: a cancelled job still winding down
+        is waited for up to `wait_s` (every long job checks its cancel flag between steps),
+        and if it is still alive then, JobStillRunning is raised and nothing starts; two jobs
+        would otherwise share the camera and the LEDs, and `busy` would see only one."""
+        if self.busy:
+            self.join(wait_s)
+            if self.busy:
+                raise JobStillRunning(f"job {self._name}: still running after {wait_s:g} s; "
+                                      f"not starting {name}")
+        self._name = name
         ctx = JobContext(next(self._tokens), self._post)
         self._current = ctx
 

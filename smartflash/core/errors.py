@@ -14,6 +14,8 @@ that its caller asked it to stop: it is not an error and carries no fix.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 ACK = "Hold MODE: continue"
 
 
@@ -69,3 +71,15 @@ class DeployError(SmartFlashError):
 class Cancelled(Exception):
     """The caller asked a long job to stop; what it had finished is kept, nothing is half
     written."""
+
+
+class CancelFlag(Protocol):
+    """What a long job checks: anything with is_set(), e.g. threading.Event."""
+
+    def is_set(self) -> bool: ...
+
+
+def check_cancel(cancel: CancelFlag | None, what: str) -> None:
+    """Raise Cancelled("<what> cancelled") when `cancel` is set."""
+    if cancel is not None and cancel.is_set():
+        raise Cancelled(f"{what} cancelled")

@@ -88,6 +88,11 @@ class Camera(Protocol):
 
     def close(self) -> None: ...
 
+    def reconnect(self) -> list[str]:
+        """Close and re-open the session (after a disconnect or sleep) and re-apply the last
+        settings; returns the warnings of re-applying them."""
+        ...
+
     def configure(self, settings: CameraSettings) -> list[str]:
         """Apply what the camera offers; return one warning per setting it lacks."""
         ...

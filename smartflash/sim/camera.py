@@ -93,6 +93,12 @@ class SimulatedCamera:
     def close(self) -> None:
         self._open = False
 
+    def reconnect(self) -> list[str]:
+        """A new session; the twin keeps its settings, as the real adapter re-applies them."""
+        self.close()
+        self.open()
+        return []
+
     def configure(self, settings: CameraSettings) -> list[str]:
         warnings: list[str] = []
         if settings.capture_target is not None:

@@ -159,6 +159,12 @@ class WorldCamera:
         self.current.close()
         self._open = False
 
+    def reconnect(self) -> list[str]:
+        """Close, re-open (the cable's state decides) and re-apply the last settings."""
+        self.close()
+        self.open()
+        return self.configure(self._settings) if self._settings is not None else []
+
     def configure(self, settings: CameraSettings) -> list[str]:
         self._check()
         self._settings = settings

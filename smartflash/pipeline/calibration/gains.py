@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from smartflash.core.errors import CancelFlag, check_cancel
 from smartflash.pipeline.calibration.board import BoardSpec, board_image
 from smartflash.pipeline.calibration.detect import BoardDetector
 from smartflash.pipeline.calibration.errors import CalibrationError
@@ -46,12 +47,14 @@ def _white_paper(board: BoardSpec, points_board: np.ndarray) -> np.ndarray:
 def calibrate_gains(folder: str | os.PathLike[str], positions_mm: np.ndarray,
                     intrinsics: Intrinsics, board: BoardSpec, *,
                     axes: np.ndarray | None = None, mu: float = 1.0,
-                    aim_mm: Sequence[float] = (0.0, 0.0, 300.0)) -> np.ndarray:
+                    aim_mm: Sequence[float] = (0.0, 0.0, 300.0),
+                    cancel: CancelFlag | None = None) -> np.ndarray:
     """Relative gains (N,), mean 1, from `folder` (ambient.* and one image per LED by index).
 
     `axes` (N, 3) are the LEDs' emission axes; by default each LED is taken to aim at
-    `aim_mm`, with a cos^`mu` pattern.
+    `aim_mm`, with a cos^`mu` pattern. A set `cancel` raises Cancelled between LEDs.
     """
+    check_cancel(cancel, "gain measurement")
     folder = Path(folder)
     positions = np.asarray(positions_mm, float)
     K, dist = np.asarray(intrinsics.K, float), np.asarray(intrinsics.dist, float)
@@ -74,6 +77,7 @@ def calibrate_gains(folder: str | os.PathLike[str], positions_mm: np.ndarray,
         axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     gains = []
     for led, position in enumerate(positions):
+        check_cancel(cancel, "gain measurement")
         path = find_frame(folder, str(led))
         frame = read_linear(path)
         if frame.shape != ambient.shape:

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes, atomic_write_json
+from smartflash.core.errors import CancelFlag, check_cancel
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import Led, Rig
 from smartflash.pipeline.calibration.board import BoardSpec
@@ -423,17 +424,23 @@ def _intersect_all(poses: list[_Pose], obs: list[Observation], K: np.ndarray, di
 
 def calibrate_lights(pose_dirs: Sequence[str | os.PathLike[str]], intrinsics: Intrinsics,
                      board: BoardSpec, progress: Progress | None = None, *,
-                     led_radius_mm: float = 2.5, coplanar: bool = False) -> LightCalibration:
+                     led_radius_mm: float = 2.5, coplanar: bool = False,
+                     cancel: CancelFlag | None = None) -> LightCalibration:
     """Calibrate the LEDs from mirror pose folders (each: ambient.* and one image per LED).
 
     Two or more poses give positions (mm, camera frame) with uncertainties; one pose gives the
     prototype's directions only. `coplanar` holds the LEDs in one plane in the joint
-    refinement. `progress(fraction, message)` is called as the work goes on. Raises
-    CalibrationError naming the pose, file or LED at fault.
+    refinement. `progress(fraction, message)` is called as the work goes on; at each of
+    those steps a set `cancel` raises Cancelled. Raises CalibrationError naming the pose, file
+    or LED at fault.
     """
     if not pose_dirs:
         raise CalibrationError("lights: no pose folders given")
-    report = progress or (lambda fraction, message: None)
+
+    def report(fraction: float, message: str) -> None:
+        check_cancel(cancel, "calibration")
+        if progress is not None:
+            progress(fraction, message)
     K, dist = np.asarray(intrinsics.K, float), np.asarray(intrinsics.dist, float)
     detector = BoardDetector(board)
     poses: list[_Pose] = []

@@ -35,7 +35,7 @@ from smartflash.core.atomic import atomic_write_json, fsync_folder
 from smartflash.core.errors import Cancelled
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import load_rig
-from smartflash.pipeline.photometry import export
+from smartflash.pipeline.photometry import export, staging
 from smartflash.pipeline.photometry.dataset import SolveInput, read_folder
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
@@ -190,8 +190,6 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
                            request.thresholds, _stage(progress, 0.0, 0.45), cancel,
                            keep_peak=mask_file is None and request.auto_mask_mode != "none")
         record = digests.result()
-    # A result.json describes the maps beside it: an older one goes before any map changes.
-    (out / "result.json").unlink(missing_ok=True)
     timings = {"decode_s": time.perf_counter() - t0}
     with ThreadPoolExecutor(max_workers=1) as pool:
         side = (pool.submit(family.alongside_mask, stack, lights, request)
@@ -417,13 +415,28 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
     request = SolveRequest(method, lights, mask, auto_mask_mode, preview_scale or 1, depth,
                            mesh, thresholds, robust, calibration, distance, fit_distance)
     prep = prepare(input_dir, out_dir, family, request, progress, cancel)
-    t1 = time.perf_counter()
-    solved = family.solve(prep, request, _stage(progress, 0.45, 0.8), cancel)
-    prep.timings["solve_s"] = time.perf_counter() - t1
-    gc.collect()  # the stack is gone: give its memory back before the writes
-    if cancel is not None and cancel.is_set():
-        raise Cancelled("solve cancelled")
-    return write_results(prep, solved, request, progress)
+    # Everything is written aside and replaces the previous results only once complete.
+    final, prep.out = prep.out, staging.open_staging(prep.out)
+    try:
+        t1 = time.perf_counter()
+        solved = family.solve(prep, request, _stage(progress, 0.45, 0.8), cancel)
+        prep.timings["solve_s"] = time.perf_counter() - t1
+        gc.collect()  # the stack is gone: give its memory back before the writes
+        if cancel is not None and cancel.is_set():
+            raise Cancelled("solve cancelled")
+        result = write_results(prep, solved, request, progress)
+    except OSError as err:
+        staging.discard(final)
+        raise staging.output_error(err, final) from err
+    except BaseException:
+        staging.discard(final)
+        raise
+    try:
+        result.files = staging.publish(final, result.files)
+    except OSError as err:
+        raise staging.output_error(err, final) from err
+    result.out_dir = final
+    return result
 
 
 def expected_provenance(input_dir: str | Path, method: str = "ls", preview_scale: int | None = None,
