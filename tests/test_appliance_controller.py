@@ -286,12 +286,13 @@ def test_an_led_seen_too_rarely_names_the_pose_to_retake_and_resumes_there(rig):
     calls = []
     ok = fake_calibrate(calls)
 
-    def led_3_once(pose_dirs, intrinsics, board, progress, *, led_radius_mm):
+    def led_3_once(pose_dirs, intrinsics, board, progress, *, led_radius_mm, cancel=None):
         if not calls:
             calls.append(list(pose_dirs))
             raise LedNotSeenError(f"LED 3: usable in 1 of 2 pose(s), need 2 ({pose_dirs[1]}/"
                                   "3.jpg: no spot); retake pose 2", 3, [1], 1)
-        return ok(pose_dirs, intrinsics, board, progress, led_radius_mm=led_radius_mm)
+        return ok(pose_dirs, intrinsics, board, progress, led_radius_mm=led_radius_mm,
+                  cancel=cancel)
 
     gain_calls = []
     world, ctl = rig(calibrate=led_3_once, measure_gains=fake_gains(gain_calls))

@@ -69,7 +69,7 @@ def fake_calibrate(calls: list, seen: dict | None = None):
     def calibrate(pose_dirs, intrinsics, board, progress, *, led_radius_mm, cancel=None):
         calls.append(list(pose_dirs))
         if seen is not None:
-            seen.update(board=board, led_radius_mm=led_radius_mm, cancel=cancel)
+            seen.update(board=board, led_radius_mm=led_radius_mm)
         progress(0.5, "half way")
         return FakeCalibration(pose_dirs, intrinsics)
     return calibrate

@@ -143,6 +143,9 @@ def test_a_raw_file_is_checked_on_libraw_sizes_before_demosaicing(tmp_path, monk
         def __exit__(self, *exc):
             return False
 
+        def close(self):
+            pass
+
         def postprocess(self, **kwargs):
             raise AssertionError("demosaiced a 3600 MP raw")
 

@@ -53,7 +53,8 @@ def test_every_error_class_is_in_the_family_of_its_layer():
             if cls.__name__ == "StreamAborted":  # internal signal between solver and writers
                 continue
             assert issubclass(cls, SmartFlashError), cls
-            assert issubclass(cls, layer), (cls, layer)
+            if layer is not None:  # the layers of DESIGN.md (batch is a tool above them)
+                assert issubclass(cls, layer), (cls, layer)
             assert cls.fix, cls
             seen += 1
     assert seen >= 20

@@ -24,6 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from smartflash.core.config import BatteryConfig
+from smartflash.core.errors import RigError
 
 CHIPS = ("none", "max17048", "ina219")
 # Open-circuit voltage of one Li-ion (NMC/LCO) cell at rest against its state of charge:
@@ -32,7 +33,7 @@ OCV_V = (3.00, 3.30, 3.50, 3.60, 3.68, 3.73, 3.77, 3.80, 3.84, 3.90, 3.97, 4.06,
 OCV_PERCENT = (0, 2, 5, 10, 20, 30, 40, 50, 60, 70, 80, 90, 100)
 
 
-class BatteryError(RuntimeError):
+class BatteryError(RigError, RuntimeError):
     """The gauge cannot be opened or read (no bus, nothing at the address, a wrong chip)."""
 
 

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes
+from smartflash.core.errors import PipelineError
 from smartflash.core.rigfile import RigFileError, load_rig
 from smartflash.core.session import SessionError, read_manifest
 from smartflash.pipeline.photometry.load import JPEG_SUFFIXES, RAW_SUFFIXES
@@ -45,7 +46,7 @@ STEP = 8                   # every STEP-th pixel of every STEP-th row sets a map
 THUMB_LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
 
 
-class ViewerError(RuntimeError):
+class ViewerError(PipelineError, RuntimeError):
     """The viewer cannot be written (no result to show); the message names the file."""
 
 
