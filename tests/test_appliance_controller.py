@@ -387,13 +387,38 @@ def test_stick_pulled_mid_copy_is_an_error_and_resumes(rig, tmp_path):
     assert ctl.state == "error" and ctl.error[1] == "Re-insert to resume"
     names = [p.name for p in world.stick_files().rglob("*") if p.is_file()]
     assert any(n.endswith(".part") for n in names)
-    ctl.post("mode_hold")
-    pump(ctl)
-    world.insert_stick()
+    world.insert_stick()                 # no MODE hold: re-inserting the stick resumes
     pump(ctl)
     assert ctl.state == "idle"
     names = [p.name for p in world.stick_files().rglob("*") if p.is_file()]
     assert not any(n.endswith(".part") for n in names)
+    (session,) = ctl.store.sessions()
+    assert read_manifest(session)["exports"][0]["verified"]
+
+
+def test_a_damaged_session_is_named_on_the_oled_and_the_rest_exported(rig):
+    world, ctl = rig()
+    for _ in range(2):
+        ctl.post("shutter")
+        pump(ctl)
+    damaged, good = ctl.store.sessions()
+    data = bytearray((damaged / "4.jpg").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (damaged / "4.jpg").write_bytes(bytes(data))
+    world.insert_stick()
+    pump(ctl)
+    assert ctl.state == "idle"
+    assert read_manifest(good)["exports"] and not read_manifest(damaged)["exports"]
+    lines = ctl.last_page.lines
+    assert lines[:4] == ["EXPORT", "Exported 1 session(s)", "Skipped 1 damaged:", damaged.name]
+    assert all(len(line) <= 21 for line in lines)
+    # settled: the damaged session is not offered again and again while the stick stays
+    exports = len(list(world.stick_files().rglob("session.json")))
+    pump(ctl)
+    assert len(list(world.stick_files().rglob("session.json"))) == exports
+    ctl.post("mode_press")
+    pump(ctl)
+    assert ctl.last_page.lines[0] == "CONTROLS"
 
 
 def test_broken_display_never_stops_the_appliance(rig):

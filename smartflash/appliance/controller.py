@@ -29,6 +29,7 @@ from smartflash.appliance.export import (
     ExportReport,
     Mount,
     StickDetector,
+    StickRemovedError,
     pending_sessions,
 )
 from smartflash.appliance.locate import (
@@ -131,6 +132,9 @@ class Controller:
         self.last_page: pages.Page | None = None
         self._toast: tuple[str, float] | None = None
         self._export_failed: Mount | None = None
+        # damaged sessions the last export on this stick left out: not offered again
+        # until the stick is re-inserted (they would be exported, and skipped, forever)
+        self.export_skipped: set[str] = set()
         self._info: pages.ReadyInfo | None = None
         self._last = {"tick": -1e9, "stick": -1e9, "camera": -1e9, "info": -1e9, "frame": -1e9}
         self._dirty = False
@@ -229,7 +233,10 @@ class Controller:
         elif name == "mode_press":
             BY_NAME[self.state].mode_press(self)
         elif name == "stick_inserted":
-            if self.state == "idle" and self._export_wanted(data.get("fresh", False)):
+            if self.state == "error" and self._export_interrupted() and data.get("fresh"):
+                log.info("stick back after a pull: resuming the export")
+                self.trigger("mode_hold")   # acknowledge; idle sees the stick and exports
+            elif self.state == "idle" and self._export_wanted(data.get("fresh", False)):
                 self.stick_inserted()
         elif name in ("shutter", "mode_hold"):
             if getattr(self, f"may_{name}")():
@@ -297,6 +304,7 @@ class Controller:
         self.forget_info()
         if mount is None:
             self._export_failed = None
+            self.export_skipped = set()
             log.info("stick removed")
         else:
             log.info("stick at %s (%s)", mount.mount_point, mount.fstype)
@@ -326,11 +334,17 @@ class Controller:
             if fresh:
                 self.toast(LOW_BATTERY)
             return False
-        if not pending_sessions(self.store.sessions()):
+        pending = [s for s in pending_sessions(self.store.sessions())
+                   if s.name not in self.export_skipped]
+        if not pending:
             if fresh:
                 self.toast("Stick: all exported")
             return False
         return True
+
+    def _export_interrupted(self) -> bool:
+        """The error page is a stick pulled mid-export: re-inserting it resumes."""
+        return self.failure is not None and isinstance(self.failure[1], StickRemovedError)
 
     def export_failed(self, mount: Mount | None) -> None:
         """Remember a stick whose export failed: no retry until it is re-inserted."""

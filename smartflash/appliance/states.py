@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from smartflash.appliance.worker import JobContext
 
 JobFn = Callable[["JobContext"], Any]
-IDLE_PAGES = ("ready", "result", "controls")
+IDLE_PAGES = ("ready", "result", "export", "controls")
 
 
 @dataclass(frozen=True)
@@ -106,11 +106,17 @@ class Starting(State):
         return pages.text_page("SMART FLASH", ["Starting...", "checking storage", "and camera"])
 
 
+def _skipped(ctl: Controller) -> bool:
+    """The last export left out damaged sessions (the export page names them)."""
+    return ctl.last_export is not None and bool(ctl.last_export.skipped)
+
+
 class Idle(State):
     name = "idle"
     doc = "waits for a button or a stick"
     shows = ("ready page (calibration age, sessions and how many not yet exported, free space, "
-             "camera, stick); MODE cycles ready / last result / controls")
+             "camera, stick); MODE cycles ready / last result / export (the damaged "
+             "sessions the last export left out, named) / controls")
     transitions = (
         Go("shutter", "capturing", condition=_charged),
         Go("mode_hold", "guiding", before=lambda ctl: ctl.begin_calibration(),
@@ -126,7 +132,8 @@ class Idle(State):
             ctl.post("stick_inserted")
 
     def mode_press(self, ctl: Controller) -> None:
-        options = [p for p in IDLE_PAGES if p != "result" or ctl.result is not None]
+        options = [p for p in IDLE_PAGES if (p != "result" or ctl.result is not None)
+                   and (p != "export" or _skipped(ctl))]
         index = options.index(ctl.page) if ctl.page in options else -1
         ctl.page = options[(index + 1) % len(options)]
         ctl.render()
@@ -135,6 +142,8 @@ class Idle(State):
         if ctl.page == "result" and ctl.result is not None:
             return pages.result_page(f"RESULT {(ctl.result_session or '')[-6:]}",
                                      ctl.result.normal, ctl.result.rows)
+        if ctl.page == "export" and _skipped(ctl):
+            return pages.text_page("EXPORT", ctl.last_export.summary()[:5])
         if ctl.page == "controls":
             return pages.text_page("CONTROLS", ["SHUTTER: capture", "MODE: next page",
                                                 "Hold MODE: calibrate", "Hold MODE: cancel/OK",
@@ -389,7 +398,12 @@ class Exporting(State):
 
     def finish(self, ctl: Controller, result: Any) -> None:
         ctl.last_export = result
-        ctl.toast(f"Exported {len(result.sessions)} session(s)")
+        ctl.export_skipped = set(result.skipped)
+        if result.skipped:
+            ctl.page = "export"           # names the damaged sessions (MODE: next page)
+            ctl.toast("Damaged: not exported")
+        else:
+            ctl.toast(f"Exported {len(result.sessions)} session(s)")
 
     def page(self, ctl: Controller) -> pages.Page:
         return pages.progress_page("EXPORTING", *ctl.progress)
