@@ -13,6 +13,7 @@ from smartflash.cli import main
 from smartflash.core.atomic import sha256_file
 from smartflash.core.config import load_config
 from smartflash.core.session import read_manifest, verify_session
+from smartflash.pipeline.photometry.export import read_normal_map
 from smartflash.sim.camera_model import CameraModel
 from smartflash.sim.library import make_scene
 from smartflash.sim.render import ground_truth
@@ -29,8 +30,8 @@ def check_export(tmp_path, session) -> None:
     copy = tmp_path / "media" / "SMARTSTICK" / "smartflash" / session.name
     for record in read_manifest(session)["images"]:
         assert sha256_file(copy / record["file"]) == record["sha256"]
-    assert sha256_file(copy / "results" / "normal.npy") == \
-        sha256_file(session / "results" / "normal.npy")
+    assert sha256_file(copy / "results" / "normal.png") == \
+        sha256_file(session / "results" / "normal.png")
     assert not list(copy.rglob("*.part"))
     assert read_manifest(session)["exports"][0]["verified"]
     # the solve worker wrote the viewer; it travelled with the rest and the stick's
@@ -56,7 +57,15 @@ def test_capture_solve_export_with_the_real_engine(tmp_path, capsys):
     assert code == 0
     (session,) = (tmp_path / "data" / "sessions").iterdir()
     assert verify_session(session) == []
-    normal = np.load(session / "results" / "normal.npy")
+    manifest = read_manifest(session)
+    assert manifest["cross_polarised"] is False
+    assert manifest["config"]["capture"]["cross_polarised"] is False
+    results = session / "results"
+    # The device writes the compact results by default: PNGs, no float maps.
+    assert not list(results.glob("*.npy"))
+    assert {"normal.png", "albedo.png", "residual.png", "lights.lp", "result.json"} <= {
+        p.name for p in results.iterdir()}
+    normal, _ = read_normal_map(results)
     assert normal.shape == (64, 96, 3)
     truth = ground_truth(make_scene("sphere", distance_mm=load_config().rig.working_distance_mm),
                          CameraModel.canon_1200d().scaled(96, 64))
@@ -74,7 +83,7 @@ def test_capture_solve_export_with_the_real_engine(tmp_path, capsys):
     assert f"median {quality['median_deg']:.2f} deg" in out
     for axis in (0, 1):
         assert np.corrcoef(normal[m][:, axis], truth.normal[m][:, axis])[0, 1] > 0.9
-    preview = np.load(session / "results" / "preview" / "normal.npy")
+    preview, _ = read_normal_map(results / "preview")
     assert preview.shape == (16, 24, 3)
     assert len((session / "lights.txt").read_text().splitlines()) == 8
     check_export(tmp_path, session)

@@ -23,6 +23,12 @@ def test_defaults_are_the_prototype_wiring(monkeypatch):
     assert config.camera.image_format == "jpeg"
 
 
+def test_solve_and_capture_defaults_keep_the_device_results_compact():
+    config = load_config(None)
+    assert config.solve.near_method == "robust" and config.solve.full_maps is False
+    assert config.capture.cross_polarised is False
+
+
 def test_user_file_overrides_key_by_key(tmp_path):
     config = load_config(write(tmp_path, "[leds]\nmax_on_s = 1\n[oled]\ndriver = 'sh1106'\n"))
     assert config.leds.max_on_s == 1.0 and isinstance(config.leds.max_on_s, float)
@@ -62,6 +68,8 @@ def test_explicit_path_beats_environment(tmp_path, monkeypatch):
     ("[calibration]\nboard = 3\n", "'calibration.board' must be a table"),
     ("[calibration.board]\nsquares_x = 2\n", "calibration.board.squares_x = 2 is out of range"),
     ("[leds]\nmax_on_s = {a = 1}\n", "leds.max_on_s must be a value, not a table"),
+    ("[solve]\nnear_method = 'near'\n", "solve.near_method = 'near' is not allowed"),
+    ("[capture]\ncross_polarised = 1\n", "capture.cross_polarised must be true or false"),
 ])
 def test_bad_values_name_the_file_and_key(tmp_path, text, expected):
     path = write(tmp_path, text)

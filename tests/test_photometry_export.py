@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 from test_photometry_scenes import render, ring_lights, sphere, write_folder
 
+from smartflash.pipeline.photometry import export
 from smartflash.pipeline.photometry.api import solve_folder
 from smartflash.pipeline.photometry.png import write_png
 
 
-@pytest.mark.parametrize("level", [0, 6])
+@pytest.mark.parametrize("level", [0, 1, 6])
 @pytest.mark.parametrize("shape,dtype", [((300, 7, 3), np.uint16), ((129, 33), np.uint8),
                                          ((5, 4, 4), np.uint8),
                                          ((260, 400, 3), np.uint16)])  # > 64 KiB a band
@@ -90,3 +91,41 @@ def test_preview_is_reduced(tmp_path):
     result = solve_folder(folder, preview_scale=4, out_dir=tmp_path / "p")
     assert np.load(result.files["normal"]).shape == (32, 32, 3)
     assert result.meta["preview_scale"] == 4
+
+
+@pytest.mark.parametrize("method", ["ls", "robust"])
+def test_compact_results_hold_the_maps_in_a_fraction_of_the_bytes(tmp_path, method):
+    normal, inside, _ = sphere(160)
+    lights = ring_lights(8, 45.0)
+    folder = write_folder(tmp_path / "in", render(normal, inside, lights, albedo=0.6,
+                                                  noise=0.004), lights)
+    full = solve_folder(folder, tmp_path / "full", method=method, depth=True)
+    compact = solve_folder(folder, tmp_path / "compact", method=method, depth=True,
+                           full_maps=False)
+    names = {p.name for p in compact.out_dir.iterdir()}
+    assert names == {"normal.png", "albedo.png", "residual.png", "inliers.png", "depth.png",
+                     "lights.lp", "result.json"}
+    assert np.array_equal(cv2.imread(str(compact.out_dir / "inliers.png"), cv2.IMREAD_UNCHANGED),
+                          np.load(full.files["inliers"]))
+    assert compact.meta["full_maps"] is False and full.meta["full_maps"] is True
+    est = np.load(full.files["normal"])
+    back, source = export.read_normal_map(compact.out_dir)
+    assert source.name == "normal.png"
+    assert np.abs(back - est).max() < 1e-4 and np.all(back[~np.any(est != 0, axis=2)] == 0)
+    residual = np.load(full.files["residual"])
+    solved = np.load(full.files["inliers"]) >= 3
+    coded = export.read_residual_png(compact.out_dir / "residual.png")
+    assert np.all(np.isnan(coded[~solved]))
+    small = solved & (residual < 0.25)
+    assert np.abs(coded[small] - residual[small]).max() <= 0.0005 + 1e-6
+    info = compact.meta["depth_png"]
+    code = cv2.imread(str(compact.out_dir / "depth.png"), cv2.IMREAD_UNCHANGED)
+    z = info["offset"] + (code.astype(float) - 1) * info["step"]
+    truth = np.load(full.files["depth"])
+    assert np.all(code[~solved] == 0)
+    assert np.abs(z[solved] - truth[solved]).max() <= info["step"]
+    assert compact.meta["residual_median"] == pytest.approx(abs=1e-6, expected=
+        float(np.median(residual[::4, ::4][solved[::4, ::4] & (residual[::4, ::4] > 0)])))
+    size = lambda out: sum(p.stat().st_size for p in out.iterdir())  # noqa: E731
+    assert size(compact.out_dir) < 0.4 * size(full.out_dir)
+    assert compact.thumbnail.shape == (160, 160, 3)

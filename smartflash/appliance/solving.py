@@ -57,13 +57,6 @@ def write_lights(session_dir: Path, directions: np.ndarray) -> Path:
     return atomic_write_bytes(session_dir / LIGHTS_FILE, text.encode("ascii"))
 
 
-def small_normal(path: Path, width: int = THUMB_WIDTH) -> np.ndarray:
-    """normal.npy read by striding down to about `width` columns (for the OLED thumbnail)."""
-    normal = np.load(path, mmap_mode="r")
-    step = max(1, normal.shape[1] // width)
-    return np.array(normal[::step, ::step], dtype=np.float32)
-
-
 @dataclass
 class SolveSummary:
     """The result shown on the OLED: a small normal map and quality figures."""
@@ -88,12 +81,15 @@ class SessionSolver:
 
     def __init__(self, method: str, preview_scale: int, rig: RigConfig,
                  calibration: Callable[[], Path | None],
-                 viewer_long_side: int | None = None) -> None:
+                 viewer_long_side: int | None = None, near_method: str = "robust",
+                 full_maps: bool = False) -> None:
         self.method = method
         self.preview_scale = preview_scale
         self.rig = rig
         self.calibration = calibration
         self.viewer_long_side = viewer_long_side  # None: no viewer page
+        self.near_method = near_method
+        self.full_maps = full_maps
 
     def solve(self, session_dir: Path, count: int, progress: Progress,
               cancel: threading.Event,
@@ -103,11 +99,12 @@ class SessionSolver:
         calibration = self.calibration()
         directions, source = lights_for(self.rig, count, calibration)
         write_lights(session_dir, directions)
-        options: dict = {"method": self.method}
+        options: dict = {"method": self.method, "full_maps": self.full_maps}
         if calibration is not None and source != "nominal" and "near" in ALL_METHODS:
             # near lights with the calibrated LED positions, gains and emission axes
             options = {"method": "near", "calibration": calibration,
-                       "distance": self.rig.working_distance_mm}
+                       "distance": self.rig.working_distance_mm,
+                       "near_method": self.near_method, "full_maps": self.full_maps}
         label = "near" if options["method"] == "near" else (
             "calib" if source != "nominal" else "nominal")
         results = session_dir / "results"
@@ -115,7 +112,7 @@ class SessionSolver:
             preview = solve_folder(session_dir, results / "preview",
                                    preview_scale=self.preview_scale, cancel=cancel,
                                    progress=lambda f, m: progress(0.2 * f, m), **options)
-            on_preview(SolveSummary(preview.out_dir, small_normal(preview.files["normal"]),
+            on_preview(SolveSummary(preview.out_dir, preview.thumbnail,
                                     ["preview", *quality_rows(preview.out_dir, preview.meta)]))
         full = solve_folder(session_dir, results, cancel=cancel,
                             progress=lambda f, m: progress(0.2 + 0.8 * f, m), **options)
@@ -126,7 +123,7 @@ class SessionSolver:
             progress(1.0, "writing the viewer")
             self._viewer(full.out_dir, session_dir, calibration if source != "nominal"
                          else None)
-        return SolveSummary(full.out_dir, small_normal(full.files["normal"]), rows)
+        return SolveSummary(full.out_dir, full.thumbnail, rows)
 
     def _viewer(self, results: Path, session_dir: Path, calibration: Path | None) -> None:
         """results/viewer/ for the stick (a failure is logged: the result itself stands)."""

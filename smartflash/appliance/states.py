@@ -169,7 +169,9 @@ class Capturing(State):
         def capture(ctx: JobContext) -> Path:
             ctl.require_camera()
             session = ctl.store.create(info={"config": ctl.config.to_dict(),
-                                             "camera": ctl.camera.summary()})
+                                             "camera": ctl.camera.summary(),
+                                             "cross_polarised":
+                                                 ctl.config.capture.cross_polarised})
             return ctl.capture_into(session, ctx, "", burst=True)
 
         return capture

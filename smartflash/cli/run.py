@@ -163,11 +163,14 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
 
 def _quality(world, controller, out: Path) -> None:
     """Angular error of the last full-size result against the simulated object's truth."""
-    solved = [s for s in controller.store.sessions() if (s / "results" / "normal.npy").is_file()]
+    from smartflash.pipeline.photometry.export import read_normal_map
+
+    solved = [s for s in controller.store.sessions() if (s / "results" / "normal.png").is_file()]
     if not solved:
         return
     results = solved[-1] / "results"
-    quality = world.normal_error(results / "normal.npy")
+    normal, source = read_normal_map(results)
+    quality = world.normal_error(normal, source)
     meta = results / "result.json"
     quality["method"] = json.loads(meta.read_text()).get("method") if meta.is_file() else None
     calibration = controller.calibration_file()
@@ -241,7 +244,7 @@ def _keys():
 
 
 def _summary(world, controller, gif: Path | None, seconds: float) -> None:
-    solved = [s for s in controller.store.sessions() if (s / "results" / "normal.npy").is_file()]
+    solved = [s for s in controller.store.sessions() if (s / "results" / "normal.png").is_file()]
     print(f"simulated run finished in {seconds:.0f} s; appliance state: {controller.state}")
     if solved:
         print(f"results:        {solved[-1] / 'results'}")

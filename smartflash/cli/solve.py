@@ -17,22 +17,30 @@ METHOD_HELP = """methods:
   ls      Woodham's least squares per pixel over the samples that are not saturated, not
           too dark and not below 5% of the pixel's brightest sample (attached shadow); needs
           3 such samples, fewer leaves the pixel unsolved.
-  robust  starts from ls; while a pixel's largest residual exceeds 0.01 + 5% of its albedo
-          (linear units) and it keeps more than 4 samples, refits with each sample left out
-          in turn and drops the one whose removal fits best (leave-one-out trimming):
-          rejects specular highlights and cast shadows.
+  robust  starts from ls and refits the pixels it does not explain within the noise
+          (0.003 + 1% of the albedo, linear units; a sample off by more than twice that):
+          drops, one by one, the sample furthest above the fit (a highlight only adds light)
+          or far below it in shadow, then downweights what stays above the fit (Cauchy
+          weights: a broad highlight's tails) and refits the samples within the band; keeps
+          at least 4 samples. Matte pixels keep their ls result. See
+          pipeline/photometry/robust.py.
   near    near-light model from a calibration file (--calibration): each pixel sees each
           LED from its own direction and distance (inverse square, LED gain, cos^mu about
           the LED axis). Alternates normals and perspective depth (mm) from a plane at the
           working distance (--distance, else the file's working_distance_mm, else 300) on a
           reduced copy until the depth settles, fitting the distance too unless
-          --fixed-distance, then solves full size; outliers rejected as in robust. Always
-          writes depth.npy (mm); iterations and residuals go to result.json.
+          --fixed-distance, then solves full size; each pixel fitted as --near-method says
+          (robust, default, or ls). Always writes depth (mm); iterations and residuals go to
+          result.json.
 
 DIR is a session folder (session.json) or a folder of images named 0.jpg ... N-1.jpg (any
-case; JPEG, PNG, TIFF or RAW) with lights.txt, optional mask.png and ambient.jpg.
+case; JPEG, PNG, TIFF or RAW) with lights.txt, optional mask.png and ambient.jpg. --lights
+also takes an RTI .lp file (first line N, then "file x y z" per line; the names, relative to
+DIR, may contain spaces and pick the images and their order). Up to 1000 images.
 Writes normal.npy/png, albedo.npy/png, residual.npy, inliers.npy, lights.lp, result.json and,
-if asked, depth.npy and mesh.ply into OUTDIR (default DIR/results)."""
+if asked, depth.npy and mesh.ply into OUTDIR (default DIR/results). With --compact: only
+normal.png (16-bit), albedo.png, residual.png (8-bit), depth.png (16-bit, scale in
+result.json), deflated: about a fifth of the bytes."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -70,6 +78,13 @@ def add_method_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--auto-mask", default="threshold", choices=AUTO_MASK_MODES,
                         help="mask when none is given: threshold the brightest image, keep the "
                              "largest component too, or none (every pixel); default threshold")
+    parser.add_argument("--near-method", default="robust", choices=("robust", "ls"),
+                        help="near: per-pixel fit (default robust)")
+    maps = parser.add_mutually_exclusive_group()
+    maps.add_argument("--full-maps", dest="full_maps", action="store_true", default=True,
+                      help="write the float maps (.npy) beside the PNGs (the default)")
+    maps.add_argument("--compact", dest="full_maps", action="store_false",
+                      help="only the compressed PNGs (the device's default)")
     parser.add_argument("--depth", action="store_true", help="integrate normals into depth.npy")
     parser.add_argument("--mesh", action="store_true", help="write mesh.ply (implies --depth)")
 
@@ -78,7 +93,8 @@ def method_kwargs(args: argparse.Namespace) -> dict:
     """solve_folder's keyword arguments for the options of add_method_options."""
     return {"method": args.method, "calibration": args.calibration, "distance": args.distance,
             "fit_distance": not args.fixed_distance, "auto_mask_mode": args.auto_mask,
-            "depth": args.depth or args.mesh, "mesh": args.mesh}
+            "depth": args.depth or args.mesh, "mesh": args.mesh,
+            "full_maps": args.full_maps, "near_method": args.near_method}
 
 
 def run(args: argparse.Namespace) -> int:

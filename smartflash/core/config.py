@@ -76,6 +76,7 @@ class CaptureConfig:
     burst_frame_rate: float
     sync_margin_s: float
     sync_jitter_s: float
+    cross_polarised: bool
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,8 @@ class StorageConfig:
 @dataclass(frozen=True)
 class SolveConfig:
     method: str
+    near_method: str
+    full_maps: bool
     preview_scale: int
     viewer: bool
     viewer_long_side_px: int
@@ -208,6 +211,7 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "camera.image_format": ("jpeg", "raw", "raw+jpeg"),
     "capture.trigger": ("auto", "single", "burst"),
     "solve.method": ("ls", "robust"),
+    "solve.near_method": ("ls", "robust"),
     "solve.preview_scale": (1, 2, 4, 8),
     "battery.chip": ("none", "max17048", "ina219"),
 }

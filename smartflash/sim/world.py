@@ -400,10 +400,10 @@ class SimWorld:
         comparing an on-device calibration or solving with the truth."""
         return self.rig.save(self.out / "rig-true.json", self.object_camera.model)
 
-    def normal_error(self, normal_file: Path) -> dict[str, Any]:
-        """Angular error (degrees) of a solved normal map against the object's true normals,
-        within the object's mask where the solver gave a normal."""
-        normal = np.load(normal_file)
+    def normal_error(self, normal: np.ndarray, normal_file: Path) -> dict[str, Any]:
+        """Angular error (degrees) of a solved normal map (H, W, 3, read from `normal_file`)
+        against the object's true normals, within the object's mask where the solver gave a
+        normal."""
         truth = ground_truth(self.object_camera.scene, self.object_camera.model)
         if normal.shape != truth.normal.shape:
             raise ValueError(f"{normal_file}: {normal.shape[1]}x{normal.shape[0]} but the "

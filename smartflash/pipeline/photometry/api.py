@@ -61,6 +61,7 @@ from smartflash.pipeline.photometry.stack import Stack, Thresholds, flagged_shar
 from smartflash.pipeline.photometry.stream import RowWatermark
 
 MESH_MAX_VERTICES = 1_000_000
+THUMB_WIDTH = 128
 DEFAULT_DISTANCE_MM = 300.0
 NEAR_TOL_MM = 0.02
 DEFAULT_THRESHOLDS = Thresholds()
@@ -81,6 +82,7 @@ class SolveResult:
     method: str
     timings: dict[str, float]
     meta: dict[str, Any] = field(default_factory=dict)
+    thumbnail: np.ndarray | None = None  # normals strided to about THUMB_WIDTH columns
 
 
 Progress = Callable[[float, str], None]
@@ -108,6 +110,8 @@ class SolveRequest:
     calibration: str | Path | None = None
     distance: float | None = None
     fit_distance: bool = True
+    full_maps: bool = True
+    near_method: str = "robust"
 
 
 @dataclass
@@ -242,7 +246,7 @@ def _distant_solve(prep: Prepared, request: SolveRequest, progress: Progress | N
     white = export.albedo_scale(prep.extra[prep.mask[::4, ::4]])
     solution, files = _solve_streamed(prep.out, stack, lights.unit, prep.mask, white,
                                       request.method, request.robust, progress, cancel,
-                                      prep.inputs.images)
+                                      prep.inputs.images, request.full_maps)
     scale = request.scale
 
     def make(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
@@ -305,8 +309,9 @@ def _near_solve(prep: Prepared, request: SolveRequest, progress: Progress | None
                 cancel: CancelFlag | None) -> Solved:
     stack = _take_stack(prep)
     leds, camera, start, lights = _near_setup(prep.inputs, request, stack.shape)
-    result = solve_near(stack, camera, leds, prep.mask, start, "robust", request.robust,
-                        progress=progress, cancel=cancel, fit_scale=request.fit_distance)
+    result = solve_near(stack, camera, leds, prep.mask, start, request.near_method,
+                        request.robust, progress=progress, cancel=cancel,
+                        fit_scale=request.fit_distance)
     colour = stack.colour
     del stack
     history = result.history
@@ -353,19 +358,30 @@ def write_results(prep: Prepared, solved: Solved, request: SolveRequest,
     files = dict(solved.files)
     if not files:
         files = _write_maps(out, solved.solution, solved.colour, prep.mask, prep.inputs.images,
-                            solved.lights.unit)
+                            solved.lights.unit, request.full_maps)
     solved.colour = np.empty((0, 0, 3), np.uint16)  # albedo.png is written: free the colour
     if report:
         report(0.6, "wrote maps and images")
     solution = solved.solution
     h, w = solution.albedo.shape
     ok = prep.mask & (solution.inliers >= 3)
+    step = max(1, w // THUMB_WIDTH)
+    thumbnail = np.array(solution.normal[::step, ::step])
+    sample = solution.residual[::4, ::4][ok[::4, ::4]]
+    sample = sample[sample > 0]
+    extra: dict[str, Any] = {
+        "full_maps": request.full_maps,
+        "residual_median": round(float(np.median(sample)), 6) if sample.size else None}
     maker = solved.depth
     if (request.depth or request.mesh or maker.always) and (ok.any() or maker.always):
         normal = solution.normal
         solved.solution = solution = None  # residual and inliers are written: free them
         z = maker.make(normal, ok)
-        files["depth"] = export.write_npy(out / "depth.npy", z)
+        if request.full_maps:
+            files["depth"] = export.write_npy(out / "depth.npy", z)
+        else:
+            files["depth_png"], extra["depth_png"] = export.write_depth_png(
+                out / "depth.png", z, ok)
         if request.mesh:
             files["mesh"] = maker.mesh(out / "mesh.ply", normal, z, ok)
         del normal, z
@@ -385,13 +401,14 @@ def write_results(prep: Prepared, solved: Solved, request: SolveRequest,
             "preview_scale": request.scale, "depth_units": maker.units,
             "flagged_share": round(float(np.mean(prep.flagged)), 6) if prep.flagged else None,
             "flagged_share_per_image": prep.flagged,
-            "timings": {k: round(v, 4) for k, v in timings.items()}, **prep.provenance,
+            "timings": {k: round(v, 4) for k, v in timings.items()}, **extra,
+            **prep.provenance,
             **solved.meta}
     files["result"] = atomic_write_json(out / "result.json", meta)
     if progress is not None:
         progress(1.0, "done")
     return SolveResult(out_dir=out, files=files, shape=(h, w), method=request.method,
-                       timings=timings, meta=meta)
+                       timings=timings, meta=meta, thumbnail=thumbnail)
 
 
 # Our threads are the parallelism: BLAS threads woken by any product on the way would spin
@@ -404,16 +421,23 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                  progress: Progress | None = None,
                  cancel: CancelFlag | None = None, thresholds: Thresholds = DEFAULT_THRESHOLDS,
                  robust: RobustOptions = DEFAULT_ROBUST, calibration: str | Path | None = None,
-                 distance: float | None = None, fit_distance: bool = True) -> SolveResult:
+                 distance: float | None = None, fit_distance: bool = True,
+                 full_maps: bool = True, near_method: str = "robust") -> SolveResult:
     """Solve `input_dir` with `method` ("ls", "robust" or "near") and write into `out_dir`
     (default input_dir/results); `preview_scale` 2, 4 or 8 decodes at reduced size. `near`
     needs `calibration` (a rig file) and starts at `distance` mm (default: the rig file's
-    working_distance_mm, else 300); it always writes depth.npy."""
+    working_distance_mm, else 300), fits each pixel by `near_method` ("ls" or "robust") and
+    always writes depth. `full_maps` False writes the compact results (export.py) instead of
+    the float maps."""
     family = FAMILIES.get(method)
     if family is None:
         raise ValueError(f"unknown method {method!r}; choose from {', '.join(ALL_METHODS)}")
+    if near_method not in METHODS:
+        raise ValueError(f"unknown near-light estimator {near_method!r}; choose from "
+                         f"{', '.join(METHODS)}")
     request = SolveRequest(method, lights, mask, auto_mask_mode, preview_scale or 1, depth,
-                           mesh, thresholds, robust, calibration, distance, fit_distance)
+                           mesh, thresholds, robust, calibration, distance, fit_distance,
+                           full_maps, near_method)
     prep = prepare(input_dir, out_dir, family, request, progress, cancel)
     # Everything is written aside and replaces the previous results only once complete.
     final, prep.out = prep.out, staging.open_staging(prep.out)
@@ -450,7 +474,8 @@ def expected_provenance(input_dir: str | Path, method: str = "ls", preview_scale
 
 def _solve_streamed(out: Path, stack: Stack, unit: np.ndarray, mask: np.ndarray, white: float,
                     method: str, robust: RobustOptions, progress: Progress | None,
-                    cancel: CancelFlag | None, images) -> tuple[Solution, dict[str, Path]]:
+                    cancel: CancelFlag | None, images, full_maps: bool
+                    ) -> tuple[Solution, dict[str, Path]]:
     """solve_stack with the maps streamed into their files as their rows are solved
     (stream.py), so the writes overlap the solve; albedo.png streams too, its white level
     `white` taken beforehand from a 1/16 sample fitted the same way (grid_albedo). Each file
@@ -460,21 +485,8 @@ def _solve_streamed(out: Path, stack: Stack, unit: np.ndarray, mask: np.ndarray,
     them behind."""
     solution = empty_solution(stack.shape)
     rows = RowWatermark(stack.band_rows, stack.shape[0])
-    jobs = {"normal": lambda: export.write_npy(out / "normal.npy", solution.normal, rows.wait,
-                                               stage=True),
-            "normal_png": lambda: export.write_normal_png(out / "normal.png", solution.normal,
-                                                          solution.inliers, rows.wait,
-                                                          stage=True),
-            "albedo": lambda: export.write_npy(out / "albedo.npy", solution.albedo, rows.wait,
-                                               stage=True),
-            "residual": lambda: export.write_npy(out / "residual.npy", solution.residual,
-                                                 rows.wait, stage=True),
-            "inliers": lambda: export.write_npy(out / "inliers.npy", solution.inliers,
-                                                rows.wait, stage=True),
-            "albedo_png": lambda: export.write_albedo_png(out / "albedo.png", solution.albedo,
-                                                          stack.colour, mask, rows.wait,
-                                                          white, stage=True),
-            "lp": lambda: export.write_lp(out / "lights.lp", images, unit, stage=True)}
+    jobs = _map_jobs(out, solution, stack.colour, mask, images, unit, full_maps, rows.wait,
+                     white)
     with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
         futures = {name: pool.submit(job) for name, job in jobs.items()}
         try:
@@ -496,22 +508,45 @@ def _solve_streamed(out: Path, stack: Stack, unit: np.ndarray, mask: np.ndarray,
     return solution, files
 
 
-def _write_maps(out: Path, solution, colour: np.ndarray, mask: np.ndarray, images, unit
-                ) -> dict[str, Path]:
-    """The maps, their PNGs and the .lp file, in two balanced groups on two threads (file I/O
-    and zlib release the GIL)."""
-    groups = [
-        {"normal": lambda: export.write_npy(out / "normal.npy", solution.normal),
-         "normal_png": lambda: export.write_normal_png(out / "normal.png", solution.normal,
-                                                       solution.inliers)},
-        {"albedo": lambda: export.write_npy(out / "albedo.npy", solution.albedo),
-         "residual": lambda: export.write_npy(out / "residual.npy", solution.residual),
-         "inliers": lambda: export.write_npy(out / "inliers.npy", solution.inliers),
-         "albedo_png": lambda: export.write_albedo_png(out / "albedo.png", solution.albedo,
-                                                       colour, mask),
-         "lp": lambda: export.write_lp(out / "lights.lp", images, unit)}]
+def _map_jobs(out: Path, solution: Solution, colour: np.ndarray, mask: np.ndarray, images,
+              unit: np.ndarray, full_maps: bool, ready=None, white: float | None = None
+              ) -> dict[str, Callable[[], Any]]:
+    """One writer per result file. Full results: the float maps as .npy and stored PNGs;
+    compact ones (the device's default, about a fifth of the bytes): deflated normal.png,
+    albedo.png, residual.png and inliers.png. With `ready` the writers stream rows as they
+    are solved and leave staged files for the caller to commit."""
+    stage = ready is not None
+    compress = not full_maps
+    jobs: dict[str, Callable[[], Any]] = {
+        "normal_png": lambda: export.write_normal_png(out / "normal.png", solution.normal,
+                                                      solution.inliers, ready, stage,
+                                                      compress),
+        "albedo_png": lambda: export.write_albedo_png(out / "albedo.png", solution.albedo,
+                                                      colour, mask, ready, white, stage,
+                                                      compress),
+        "lp": lambda: export.write_lp(out / "lights.lp", images, unit, stage=stage)}
+    if not full_maps:
+        jobs["residual_png"] = lambda: export.write_residual_png(
+            out / "residual.png", solution.residual, solution.inliers, ready, stage)
+        jobs["inliers_png"] = lambda: export.write_inliers_png(
+            out / "inliers.png", solution.inliers, ready, stage)
+        return jobs
+    for name in ("normal", "albedo", "residual", "inliers"):
+        jobs[name] = (lambda name=name: export.write_npy(out / f"{name}.npy",
+                                                         getattr(solution, name), ready,
+                                                         stage=stage))
+    return jobs
+
+
+def _write_maps(out: Path, solution: Solution, colour: np.ndarray, mask: np.ndarray, images,
+                unit: np.ndarray, full_maps: bool) -> dict[str, Path]:
+    """The maps, their PNGs and the .lp file on two threads (file I/O and zlib release the
+    GIL), the normal map's files on one, the rest on the other."""
+    jobs = _map_jobs(out, solution, colour, mask, images, unit, full_maps)
+    first = {k: jobs.pop(k) for k in ("normal", "normal_png") if k in jobs}
     with ThreadPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(lambda group: {k: job() for k, job in group.items()}, groups))
+        results = list(pool.map(lambda group: {k: job() for k, job in group.items()},
+                                [first, jobs]))
     return {k: v for part in results for k, v in part.items()}
 
 

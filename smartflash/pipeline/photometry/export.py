@@ -4,6 +4,14 @@ mesh and the light-position file of RTI tools.
 - normal.png: 16-bit RGB = (n + 1) / 2, green up (DESIGN.md); zero normals (unsolved) stay 0.
 - albedo.png: 8-bit sRGB colour, linear albedo scaled so the 99.5th percentile inside the mask is
   white (for viewing; albedo.npy keeps the linear luminance albedo).
+- residual.png (compact results): 8-bit, 0 = unsolved, else 1 + the RMS residual relative to
+  the albedo in steps of 0.1 % (255: 25.4 % or more).
+- inliers.png (compact results): the number of samples each pixel's fit used (8-bit, 16-bit
+  above 255 images).
+- depth.png (compact results): 16-bit, 0 = unsolved, else z = offset + (code - 1) x step, the
+  two numbers in result.json's "depth_png".
+- Compact PNGs are deflated (level 1, Sub filter: png.py); the full results store them, and
+  keep the float maps as .npy beside them.
 - mesh.ply: binary little-endian PLY, one vertex (x, y, z, nx, ny, nz) per kept pixel and two
   triangles per grid square inside the mask (what MeshLab and Blender import).
 - lights.lp: the light file of RTIBuilder and Relight: the image count on the first line, then
@@ -73,15 +81,16 @@ def encode_normal_band(normal: np.ndarray, inliers: np.ndarray) -> np.ndarray:
     return cv2.bitwise_and(coded, coded, mask=solved)
 
 
-def _png_level(shape: tuple[int, ...]) -> int:
-    return 0 if int(np.prod(shape)) > STORE_ABOVE else 1
+def _png_level(shape: tuple[int, ...], compress: bool = False) -> int:
+    return 1 if compress or int(np.prod(shape)) <= STORE_ABOVE else 0
 
 
 def write_normal_png(path: Path, normal: np.ndarray, inliers: np.ndarray,
-                     ready: Ready | None = None, stage: bool = False) -> Path | Staged:
+                     ready: Ready | None = None, stage: bool = False,
+                     compress: bool = False) -> Path | Staged:
     """normal.png, encoded band by band while it is written; pixels with fewer than 3 inliers
     are unsolved (black). With `ready`, each band waits until its rows are solved."""
-    level = _png_level(normal.shape)
+    level = _png_level(normal.shape, compress)
 
     def band(r0: int, r1: int) -> np.ndarray:
         if ready is not None:
@@ -143,14 +152,14 @@ def albedo_srgb_band(albedo: np.ndarray, colour: np.ndarray, r0: int, full_heigh
 
 def write_albedo_png(path: Path, albedo: np.ndarray, colour: np.ndarray, mask: np.ndarray,
                      ready: Ready | None = None, scale: float | None = None,
-                     stage: bool = False) -> Path | Staged:
+                     stage: bool = False, compress: bool = False) -> Path | Staged:
     """albedo.png, 8-bit sRGB colour scaled so `scale` (default: albedo_scale of every 4th
     pixel of every 4th row in the mask) is white. With `ready` (and a `scale` known in
     advance), each band waits until its rows are solved."""
     if scale is None:
         scale = albedo_scale(albedo[::4, ::4][mask[::4, ::4]])
     shape = (*albedo.shape, 3)
-    level = _png_level(shape)
+    level = _png_level(shape, compress)
 
     def band(r0: int, r1: int) -> np.ndarray:
         if ready is not None:
@@ -159,6 +168,92 @@ def write_albedo_png(path: Path, albedo: np.ndarray, colour: np.ndarray, mask: n
 
     return _save(path, lambda handle: write_png_bands(handle, shape, np.uint8, band, level),
                  stage)
+
+
+RESIDUAL_STEP = 0.001  # residual.png: relative residual per code
+
+
+def write_residual_png(path: Path, residual: np.ndarray, inliers: np.ndarray,
+                       ready: Ready | None = None, stage: bool = False) -> Path | Staged:
+    """residual.png (module docstring), deflated; with `ready`, streamed as rows are solved."""
+
+    def band(r0: int, r1: int) -> np.ndarray:
+        if ready is not None:
+            ready(r1)
+        coded = cv2.convertScaleAbs(residual[r0:r1], alpha=1.0 / RESIDUAL_STEP, beta=1.0)
+        return cv2.bitwise_and(coded, cv2.compare(inliers[r0:r1], 3, cv2.CMP_GE))
+
+    return _save(path, lambda handle: write_png_bands(handle, residual.shape, np.uint8, band,
+                                                      1), stage)
+
+
+def write_inliers_png(path: Path, inliers: np.ndarray, ready: Ready | None = None,
+                      stage: bool = False) -> Path | Staged:
+    """inliers.png (module docstring), deflated; with `ready`, streamed as rows are solved."""
+
+    def band(r0: int, r1: int) -> np.ndarray:
+        if ready is not None:
+            ready(r1)
+        return inliers[r0:r1]
+
+    return _save(path, lambda handle: write_png_bands(handle, inliers.shape, inliers.dtype,
+                                                      band, 1), stage)
+
+
+def read_residual_png(path: Path) -> np.ndarray:
+    """residual.png back as relative residuals (float32; nan where unsolved)."""
+    code = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if code is None:
+        raise ValueError(f"{path}: not a readable PNG")
+    out = (code.astype(np.float32) - 1.0) * np.float32(RESIDUAL_STEP)
+    out[code == 0] = np.nan
+    return out
+
+
+def write_depth_png(path: Path, depth: np.ndarray, solved: np.ndarray
+                    ) -> tuple[Path, dict[str, float]]:
+    """depth.png (module docstring): the solved range in 65534 steps; returns the file and
+    {"offset": ..., "step": ...} for result.json."""
+    values = depth[solved]
+    low = float(values.min()) if values.size else 0.0
+    high = float(values.max()) if values.size else 0.0
+    step = (high - low) / 65534.0 if high > low else 1.0
+    coded = np.zeros(depth.shape, np.uint16)
+    coded[solved] = np.round((values - low) / step).astype(np.uint16) + 1
+    written = atomic_write_with(path, lambda handle: write_png_bands(
+        handle, depth.shape, np.uint16, lambda r0, r1: coded[r0:r1], 1))
+    return written, {"offset": low, "step": step}
+
+
+def read_depth_png(path: Path, info: dict[str, float]) -> np.ndarray:
+    """depth.png back as float32 depth (0 where unsolved), with result.json's "depth_png"."""
+    code = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if code is None or code.dtype != np.uint16 or code.ndim != 2:
+        raise ValueError(f"{path}: not a 16-bit one-channel depth map")
+    depth = info["offset"] + (code.astype(np.float32) - 1.0) * np.float32(info["step"])
+    depth[code == 0] = 0.0
+    return depth
+
+
+def read_normal_png(path: Path) -> np.ndarray:
+    """normal.png back as float32 unit normals (H, W, 3), zeros where unsolved."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if bgr is None or bgr.ndim != 3 or bgr.dtype != np.uint16:
+        raise ValueError(f"{path}: not a 16-bit RGB normal map")
+    rgb = np.ascontiguousarray(bgr[..., ::-1])
+    normal = rgb.astype(np.float32) / np.float32(32767.5) - np.float32(1.0)
+    normal[~np.any(rgb, axis=2)] = 0.0
+    return normal
+
+
+def read_normal_map(results: Path) -> tuple[np.ndarray, Path]:
+    """A result folder's normals: normal.npy where the full maps were written, else
+    normal.png; returns them and the file read."""
+    path = Path(results) / "normal.npy"
+    if path.is_file():
+        return np.load(path), path
+    path = path.with_suffix(".png")
+    return read_normal_png(path), path
 
 
 def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, mask: np.ndarray) -> Path:

@@ -1,4 +1,4 @@
-"""A minimal fast PNG encoder for large 8/16-bit images (ISO/IEC 15948, filter type 0).
+"""A minimal fast PNG encoder for large 8/16-bit images (ISO/IEC 15948, filter types 0 and 1).
 
 OpenCV's encoder needs 2-4 s for an 18 MP 16-bit RGB normal map. Here row bands are made on
 demand (the caller converts them from its float maps), packed
@@ -7,7 +7,9 @@ the GIL); every band but the last ends on a byte boundary with a sync flush, so 
 pieces concatenate into one zlib stream, written as consecutive IDAT chunks, and the Adler-32
 of the whole is combined from the bands' (zlib's adler32_combine). `level` 0 stores the rows
 uncompressed, as stored deflate blocks made here without copying the data: for noisy 16-bit
-maps deflate saves only 10-30 % and costs seconds per 18 MP.
+maps deflate saves only 10-30 % and costs seconds per 18 MP. Compressed (`level` >= 1), every
+row is Sub-filtered (type 1: each byte minus the byte one pixel to its left, modulo 256), which
+turns a smooth map into small differences deflate packs to a third or less at level 1.
 """
 
 from __future__ import annotations
@@ -83,9 +85,13 @@ def write_png_bands(handle: BinaryIO, shape: tuple[int, ...], dtype: np.dtype,
     def pack(r0: int) -> tuple[list[tuple[bytes, memoryview, int]], int, int]:
         rows_in = band(r0, min(r0 + BAND_ROWS, h))
         rows = np.empty((rows_in.shape[0], 1 + w * channels * dtype.itemsize), np.uint8)
-        rows[:, 0] = 0  # filter type 0 (none) on every row
+        rows[:, 0] = 0 if level == 0 else 1  # filter type: 0 (none) stored, 1 (Sub) deflated
         # One pass: the byte swap to PNG's big-endian order is the copy into the rows.
         rows[:, 1:].view(big_endian)[...] = rows_in.reshape(rows_in.shape[0], -1)
+        if level > 0:
+            bpp = channels * dtype.itemsize
+            body = rows[:, 1:]
+            np.subtract(body[:, bpp:], body[:, :-bpp], out=body[:, bpp:])  # right to left
         raw = memoryview(rows).cast("B")
         last = r0 == starts[-1]
         if level == 0:

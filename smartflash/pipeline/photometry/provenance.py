@@ -58,9 +58,11 @@ def options_record(request: Any) -> dict[str, Any]:
                                             or request.method == "near"),
                               "mesh": bool(request.mesh),
                               "thresholds": asdict(request.thresholds),
-                              "robust": asdict(request.robust)}
+                              "robust": asdict(request.robust),
+                              "full_maps": bool(request.full_maps)}
     if request.method == "near":
-        record.update(distance_mm=request.distance, fit_distance=request.fit_distance)
+        record.update(distance_mm=request.distance, fit_distance=request.fit_distance,
+                      near_method=request.near_method)
     elif request.lights is not None and not isinstance(request.lights, str | Path):
         record["lights"] = np.asarray(request.lights, float).round(9).tolist()
     return record

@@ -31,6 +31,7 @@ from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.errors import PipelineError
 from smartflash.core.rigfile import RigFileError, load_rig
 from smartflash.core.session import SessionError, read_manifest
+from smartflash.pipeline.photometry import export
 from smartflash.pipeline.photometry.load import JPEG_SUFFIXES, RAW_SUFFIXES
 from smartflash.pipeline.photometry.quality import quality_figures
 from smartflash.pipeline.viewer import maps
@@ -118,17 +119,62 @@ def _load(path: Path) -> np.ndarray:
         raise ViewerError(f"{path}: not a .npy array; solve the session again") from None
 
 
+def _normals(results: Path) -> np.ndarray:
+    """normal.npy (full results) or normal.png (compact ones, the device's default)."""
+    if (results / "normal.npy").is_file():
+        normal = _load(results / "normal.npy")
+        if normal.ndim != 3 or normal.shape[2] != 3:
+            raise ViewerError(f"{results / 'normal.npy'}: not an H x W x 3 normal map")
+        return normal
+    try:
+        return export.read_normal_png(results / "normal.png")
+    except ValueError as err:
+        raise ViewerError(f"{err}; solve the session again") from None
+
+
+def _inliers(results: Path) -> np.ndarray:
+    if (results / "inliers.npy").is_file():
+        return _load(results / "inliers.npy")
+    image = cv2.imread(str(results / "inliers.png"), cv2.IMREAD_UNCHANGED)
+    if image is None or image.ndim != 2:
+        raise ViewerError(f"{results / 'inliers.png'}: missing or unreadable; solve the "
+                          "session again")
+    return image
+
+
+def _residual(results: Path) -> np.ndarray | None:
+    if (results / "residual.npy").is_file():
+        return _load(results / "residual.npy")
+    if not (results / "residual.png").is_file():
+        return None
+    try:
+        return np.nan_to_num(export.read_residual_png(results / "residual.png"), nan=0.0)
+    except ValueError as err:
+        raise ViewerError(str(err)) from None
+
+
+def _depth(results: Path, meta: dict[str, Any]) -> np.ndarray | None:
+    if (results / "depth.npy").is_file():
+        return _load(results / "depth.npy")
+    info = meta.get("depth_png")
+    if not (results / "depth.png").is_file() or not isinstance(info, dict):
+        return None
+    try:
+        return export.read_depth_png(results / "depth.png", info)
+    except (ValueError, KeyError, TypeError) as err:
+        raise ViewerError(f"{results / 'depth.png'}: {err}") from None
+
+
 def _maps(results: Path, meta: dict[str, Any], long_side: int, calibration
           ) -> tuple[dict[str, Any], bytes, dict[str, Any]]:
     """The pictures as data URIs (plus "size"), the thumbnail JPEG and the legends' ranges;
     each map is reduced and encoded on its own thread (OpenCV and zlib release the GIL)."""
-    normal = _load(results / "normal.npy")
-    if normal.ndim != 3 or normal.shape[2] != 3:
-        raise ViewerError(f"{results / 'normal.npy'}: not an H x W x 3 normal map")
+    normal = _normals(results)
     height, width = normal.shape[:2]
-    inliers = _load(results / "inliers.npy")
+    inliers = _inliers(results)
     if inliers.shape != (height, width):
-        raise ViewerError(f"{results / 'inliers.npy'}: not {width}x{height} like normal.npy")
+        raise ViewerError(f"{results}: the inliers map is not {width}x{height} like the "
+                          "normal map")
     size = maps.viewer_size(width, height, long_side)
     share = maps.solved_share(inliers, size)
     sample = np.asarray(inliers[::STEP, ::STEP]) >= maps.MIN_SOLVED  # for the maps' ranges
@@ -138,18 +184,16 @@ def _maps(results: Path, meta: dict[str, Any], long_side: int, calibration
         "normal": lambda: maps.reduce_normal(normal, share),
         "albedo": lambda: _albedo(results / "albedo.png", (width, height), size),
         "coverage": lambda: maps.colour_map(inliers, None, size, legends["coverage"]["top"])}
-    residual_file = results / "residual.npy"
-    if residual_file.is_file() and sample.any():
-        residual = _load(residual_file)
+    residual = _residual(results)
+    if residual is not None and sample.any():
         median, p90, top = np.percentile(np.asarray(residual[::STEP, ::STEP])[sample],
                                          [50, 90, 99])
         legends["residual"] = {"top": float(top), "median": float(median), "p90": float(p90)}
         jobs["residual"] = lambda: maps.colour_map(residual, share, size,
                                                    legends["residual"]["top"],
                                                    cv2.COLORMAP_INFERNO)
-    depth_file = results / "depth.npy"
-    if depth_file.is_file():
-        depth = _load(depth_file)
+    depth = _depth(results, meta)
+    if depth is not None:
         spacing = _depth_spacing(meta, calibration, depth, sample, width / size[0])
         jobs["depth"] = lambda: maps.shaded_depth(depth, share, spacing)
         legends["depth"] = {"units": meta.get("depth_units", "")}
