@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import os
 import stat
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 TEXT_MAX_BYTES = 16 << 20  # a manifest, config or rig file: far below this
 def read_regular(path: Path, error: type[Exception], what: str = "file",
@@ -21,6 +24,14 @@ def read_regular(path: Path, error: type[Exception], what: str = "file",
     reader forever and a device such as /dev/zero never ends (issue 12). The file is opened
     non-blocking, so not even the open waits for a FIFO's writer; `max_bytes` bounds what a
     small text file may hold."""
+    import numpy as np  # here, not above: config loading must stay stdlib-only (the installer)
+
+    return _read_into(path, error, what, max_bytes, lambda size: np.empty(size, np.uint8))
+
+
+def _read_into(path: Path, error: type[Exception], what: str, max_bytes: int | None,
+               allocate: Callable[[int], Any]) -> Any:
+    """`read_regular`'s checks, then the file read into `allocate(size)`, cut to what came."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except FileNotFoundError:
@@ -36,7 +47,7 @@ def read_regular(path: Path, error: type[Exception], what: str = "file",
         if max_bytes is not None and info.st_size > max_bytes:
             raise error(f"{path}: {what} is {info.st_size} bytes, more than the "
                         f"{max_bytes} such a file can need")
-        data = np.empty(info.st_size, np.uint8)
+        data = allocate(info.st_size)
         view, got = memoryview(data), 0
         try:
             while got < len(view) and (n := handle.readinto(view[got:])):
@@ -53,9 +64,9 @@ _KINDS = {stat.S_IFIFO: "a FIFO", stat.S_IFCHR: "a character device",
 def read_regular_text(path: str | os.PathLike[str], error: type[Exception],
                       what: str = "file", max_bytes: int = TEXT_MAX_BYTES) -> str:
     """The UTF-8 text of a regular file of at most `max_bytes` (`error` otherwise)."""
-    data = read_regular(Path(path), error, what, max_bytes)
+    data = _read_into(Path(path), error, what, max_bytes, bytearray)
     try:
-        return data.tobytes().decode("utf-8")
+        return bytes(data).decode("utf-8")
     except UnicodeDecodeError as err:
         raise error(f"{path}: {what} is not UTF-8 text ({err.reason} at byte "
                     f"{err.start})") from None
