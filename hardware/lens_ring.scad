@@ -1,16 +1,20 @@
-// Smart Flash lens ring: 8 LED seats at 45 degrees on a ring that screws into the lens's
+// Smart Flash lens ring: 8 power-LED seats at 45 degrees on a ring that screws into the lens's
 // filter thread.
 //
-// Print in MATTE BLACK (PETG or PLA): white PLA glows when the LEDs fire and its glow moved
-// the calibration spots. Print front face down (the flat side on the bed, thread up),
-// 0.1-0.15 mm layers for the thread, 4 perimeters, no supports.
+// Print in MATTE BLACK PETG (PLA softens near 60 C; the LED stars run warm, see
+// hardware/wiring.md "Heat"): white plastic glows when the LEDs fire and its glow moved the
+// calibration spots. Print front face down (the flat side on the bed, thread up), 0.1-0.15 mm
+// layers for the thread, 4 perimeters, no supports.
 //
-// LEDs: 5 mm through-hole LEDs pushed in from the back until the rim seats on the shoulder;
-// the dome ends just below the front face, so no LED light reaches the lens directly.
+// LEDs: 3 W white power LEDs on 20 mm star boards (LZ1-10NW05, hardware/bom.csv), each under
+// a 20 mm 60 degree optic in its holder. A star drops into its pocket from the front and is
+// glued to the pocket floor with thermal adhesive; its two wires leave through the floor into
+// the cable channel on the back face. Each seat leans toward the optical axis so the LED aims
+// at the working distance (`aim_distance`), as the software's nominal LED axes assume.
 // LED 0 sits at 12 o'clock; the index goes clockwise as seen from the subject (looking into
 // the lens), as in the Smart Flash config. A notch in the rim marks LED 0.
 //
-// Render: openscad -o lens_ring.stl -D filter_thread_d=67 lens_ring.scad
+// Render: openscad -o lens_ring.stl -D filter_thread_d=58 lens_ring.scad
 
 /* [Lens] */
 // Filter-thread diameter of the lens in mm (52, 55, 58, 62, 67, 72, 77, 82 ...).
@@ -28,16 +32,26 @@ thread_start_deg = 0;
 // Radius of the LED circle in mm: set rig.ring_radius_mm in the config to the same value.
 led_circle_r = 45;
 led_count = 8;
-// Hole for the LED body (5 mm LED) and the counterbore for its rim.
-led_hole_d = 5.2;
-led_rim_d = 6.2;
-led_rim_depth = 1.3;
+// Star board (MCPCB) diameter and thickness, and the pocket's clearance around it.
+star_d = 20.0;
+star_t = 1.6;
+star_clearance = 0.2;
+// Height of the optic in its holder above the star, and how far it may stand proud of the
+// front face.
+optic_h = 11.0;
+optic_proud = 4.0;
+// Distance from the ring to the point on the axis the LEDs aim at (working distance minus
+// rig.ring_offset_mm); 0 points every LED straight ahead.
+aim_distance = 255;
+// Wire holes through the pocket floor, at the star's two solder pads.
+wire_hole_d = 2.5;
+wire_pitch = 15.0;
 
 /* [Ring] */
-// Front-to-back thickness: about the LED's height above its rim (8.6 mm LED: 7.3 mm).
-plate_t = 8.0;
-// Radial width of material outside the LED circle, mm.
-rim_margin = 6.0;
+// Material behind each star (the pocket floor).
+floor_t = 3.0;
+// Radial width of material outside the pockets, mm.
+rim_margin = 3.0;
 // Cable channel on the back face along the LED circle, and its exit at the top.
 channel_w = 4.0;
 channel_depth = 2.5;
@@ -48,10 +62,18 @@ $fn = 120;
 thread_d = filter_thread_d - 2 * thread_clearance;
 thread_depth = 0.6 * thread_pitch;          // ISO external thread: 0.613 P
 bore_d = filter_thread_d - 2 * (thread_depth + 1.2);
-outer_r = led_circle_r + led_rim_d / 2 + rim_margin;
+pocket_d = star_d + 2 * star_clearance;
+seat_depth = star_t + optic_h - optic_proud;  // front face to the pocket floor
+plate_t = seat_depth + floor_t;
+outer_r = led_circle_r + pocket_d / 2 + rim_margin;
+tilt = aim_distance > 0 ? atan(led_circle_r / aim_distance) : 0;
 
-assert(led_circle_r - led_rim_d / 2 - channel_w / 2 > filter_thread_d / 2 + 1,
+assert(led_circle_r - pocket_d / 2 - 1 > filter_thread_d / 2 + 1,
        "led_circle_r too small for this filter thread: the LEDs would cut into the thread");
+assert(2 * led_circle_r * sin(180 / led_count) > pocket_d + 2,
+       "led_circle_r too small for this many stars: neighbouring pockets would merge");
+assert(floor_t - pocket_d / 2 * sin(tilt) > 0.8,
+       "floor_t too thin for this tilt: the pocket would break through the back face");
 
 // Position of LED i: 12 o'clock is +y; seen from the subject (from -z, the front) clockwise
 // runs towards -x.
@@ -73,14 +95,22 @@ module thread(d, pitch, length, depth) {
         }
 }
 
+// Seat of LED i in its own frame: x radially outward, y along the ring, origin at the centre
+// of the pocket floor; the pocket opens toward the front face (-z), leaning inward by `tilt`.
+module seat() {
+    rotate([0, tilt, 0]) {
+        translate([0, 0, -seat_depth - 2]) cylinder(d = pocket_d, h = seat_depth + 2);
+        for (side = [-1, 1]) translate([0, side * wire_pitch / 2, -1])
+            cylinder(d = wire_hole_d, h = floor_t + 3);
+    }
+}
+
 module ring() {
     difference() {
         cylinder(r = outer_r, h = plate_t);
         translate([0, 0, -1]) cylinder(d = bore_d, h = plate_t + 2);
-        for (i = [0 : led_count - 1]) translate(led_xy(i)) {
-            translate([0, 0, -1]) cylinder(d = led_hole_d, h = plate_t + 2);
-            translate([0, 0, plate_t - led_rim_depth]) cylinder(d = led_rim_d, h = 2);
-        }
+        for (i = [0 : led_count - 1])
+            translate([each led_xy(i), seat_depth]) rotate(90 + i * 360 / led_count) seat();
         // cable channel: a groove on the back face joining the seats ...
         translate([0, 0, plate_t - channel_depth])
             difference() {

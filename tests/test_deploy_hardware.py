@@ -9,6 +9,7 @@ import subprocess
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from smartflash.core.config import load_config
@@ -80,12 +81,32 @@ def test_lens_ring_follows_its_parameters(tmp_path):
                     "thread_length=4")
     assert result.returncode == 0, result.stderr
     tris = triangles(stl)
-    # outer radius: LED circle + rim of the seat (6.2/2) + margin (6); thickness 8 + thread 4
-    assert extent(tris, 0) == pytest.approx(2 * (52 + 3.1 + 6), rel=1e-3)
-    assert extent(tris, 2) == pytest.approx(12.0, abs=0.05)
+    # outer radius: LED circle + the star's pocket (20.4/2) + margin (3); thickness: the
+    # pocket (star 1.6 + optic 11 - 4 proud) + floor 3 = 11.6, plus the thread's 4
+    assert extent(tris, 0) == pytest.approx(2 * (52 + 10.2 + 3), rel=1e-3)
+    assert extent(tris, 2) == pytest.approx(15.6, abs=0.05)
     # the thread's crest sits at the thread diameter less the clearance
-    crest = max(float(x) ** 2 + float(y) ** 2 for t in tris for x, y, z in t if float(z) > 8.5)
+    crest = max(float(x) ** 2 + float(y) ** 2 for t in tris for x, y, z in t if float(z) > 12.1)
     assert crest ** 0.5 == pytest.approx(77 / 2 - 0.15, abs=0.05)
+
+
+@needs_openscad
+def test_lens_ring_seats_lean_toward_the_axis(tmp_path):
+    """LED 0's pocket (12 o'clock, +y) leans with the LED's aim, atan(45 / 255) = 10 deg: its
+    floor's inner edge lies deeper (toward the lens) than its outer edge by the pocket's
+    width times sin(10 deg); with aim_distance=0 the floor is flat."""
+    def floor_edges(*defines):
+        stl = tmp_path / "seat.stl"
+        assert render(HARDWARE / "lens_ring.scad", stl, *defines).returncode == 0
+        points = {(float(x), float(y), float(z)) for t in triangles(stl) for x, y, z in t}
+        inner = [z for x, y, z in points if abs(x) < 0.5 and 30 < y < 38 and 5 < z < 11]
+        outer = [z for x, y, z in points if abs(x) < 0.5 and 52 < y < 57 and 5 < z < 11]
+        return float(np.mean(inner)), float(np.mean(outer))
+
+    inner, outer = floor_edges()
+    assert inner - outer == pytest.approx(20.4 * np.sin(np.arctan(45 / 255)), abs=0.3)
+    inner, outer = floor_edges("aim_distance=0")
+    assert inner == pytest.approx(outer, abs=0.01) == pytest.approx(8.6, abs=0.01)
 
 
 @needs_openscad
@@ -107,7 +128,8 @@ def test_bom_totals_add_up():
                                                   abs=0.01)
     by_part = {r["part"]: int(r["quantity"]) for r in items}
     leds = len(load_config(HARDWARE / "new-build.toml").leds.pins)
-    for needed in ("LED resistor", "base resistor", "base pull-down", "NPN transistor"):
+    for needed in ("white power LED", "optic", "LED driver", "R_SET resistor", "EN resistor",
+                   "EN pull-down"):
         (quantity,) = [q for p, q in by_part.items() if p.startswith(needed)]
         assert quantity == leds, needed
 
