@@ -88,16 +88,18 @@ def fake_gains(calls: list):
 
 def make_rig(tmp_path: Path, factory, *, poses: int | None = 2, solver=None, calibrate=None,
              measure_gains=None, exporter=None, size=SIZE, notifier=None,
-             config=None, trigger: str = "single") -> tuple[SimWorld, Appliance]:
+             config=None, trigger: str = "single",
+             room_lux: float = 20.0) -> tuple[SimWorld, Appliance]:
     """The appliance on the simulated rig; `trigger` is capture.trigger ("single" for the
-    flows that count or break single captures; tests/test_burst.py runs "auto")."""
+    flows that count or break single captures; tests/test_burst.py runs "auto"), `room_lux`
+    the room light on the object."""
     from smartflash.appliance.locate import LightLocator
 
     config = config or load_config()
     config = replace(config, capture=replace(config.capture, trigger=trigger))
     world = SimWorld(config, tmp_path / "sim", size=size,
                      poses=poses or config.calibration.poses, factory=factory,
-                     record_frames=False, exposure_s=0.004)
+                     record_frames=False, exposure_s=0.004, room_lux=room_lux)
     world.write_intrinsics()
     from smartflash.appliance.export import StickDetector
 

@@ -166,7 +166,7 @@ def test_free_space_and_calibration(config, tmp_path):
 
 def test_exposure_line_for_the_config(config, tmp_path):
     finding = doctor.check_exposure(config, bare_env(tmp_path))
-    assert finding.ok and "0.74 of full scale" in finding.detail and "99 cd" in finding.detail
+    assert finding.ok and "0.67 of full scale" in finding.detail and "150 cd" in finding.detail
     old = tmp_path / "old.toml"
     old.write_text((REPO / "hardware" / "prototype-leds.toml").read_text())
     dark = doctor.check_exposure(load_config(old), bare_env(tmp_path))

@@ -46,7 +46,7 @@ def test_frame_is_the_lit_led_with_sensor_noise():
     frame = grab(cam)
     assert frame.shape == (64, 96, 3)
     assert cam.last_weights.tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
-    exposure = Exposure.shipped()             # f/5.6, ISO 100, 1/15 s
+    exposure = Exposure.shipped()             # f/5.6, ISO 100, 1/25 s
     expected = sensor.expose(Renderer(sphere(), SimRig.ring(), MODEL).led_image(3), exposure)
     mask = expected > 0.05
     # Each raw channel collects its sensitivity's share of the light (red and blue fewer
@@ -200,6 +200,6 @@ def test_captured_sphere_pixels_match_hand_radiometry_within_noise():
         r = np.linalg.norm(to_led)
         lux = rig.intensity_cd * rig.gains[5] * (rig.axes[5] @ (-to_led / r)) ** 2 / (r / 1e3) ** 2
         luminance = 0.8 * lux * (n @ to_led / r) / np.pi
-        expected = luminance / (78.0 * 5.6 ** 2 / (0.65 * 100.0 / 15.0))
+        expected = luminance / (78.0 * 5.6 ** 2 / (0.65 * 100.0 / 25.0))
         sigma = np.sqrt(expected * 20000.0 + 16.0) / 20000.0
         assert abs(frame[v, u] - expected) < 5 * sigma + 1 / 65535

@@ -97,7 +97,7 @@ def test_sensor_matches_the_platform_notes_example():
 
 def test_exposure_from_config_falls_back_to_the_shipped_settings():
     shipped = Exposure.shipped()
-    assert (shipped.aperture, shipped.iso, shipped.shutter_s) == (5.6, 100.0, pytest.approx(1 / 15))
+    assert (shipped.aperture, shipped.iso, shipped.shutter_s) == (5.6, 100.0, pytest.approx(1 / 25))
     mixed = Exposure.from_camera_config({"shutter_speed": "1/125", "iso": "", "aperture": "8"})
     assert mixed == Exposure(8.0, 100.0, 1 / 125)
     with pytest.raises(ValueError, match="f-number"):

@@ -67,7 +67,7 @@ def test_from_config_and_rig_file_round_trip(tmp_path):
     assert [led.mu for led in saved.leds] == [1.5] * 8
     np.testing.assert_allclose([led.axis for led in saved.leds], rig.axes)
     assert saved.extra["scene"] == {"name": "x"}
-    assert saved.extra["simulated"]["intensity_cd"] == pytest.approx(rig.intensity_cd) == 99.0
+    assert saved.extra["simulated"]["intensity_cd"] == pytest.approx(rig.intensity_cd) == 150.0
 
 
 def test_bad_rigs_are_refused():

@@ -50,8 +50,9 @@ from smartflash.core.session import SessionStore
 from smartflash.rig.assembly import camera_settings, cycle_settings, run_cycle
 from smartflash.rig.battery import Gauge
 from smartflash.rig.camera_api import Camera, CameraClaimedError, CameraError
-from smartflash.rig.capture import CaptureError, run_capture_cycle
+from smartflash.rig.capture import CaptureError, CycleSettings, run_capture_cycle
 from smartflash.rig.leds import LedRing
+from smartflash.rig.light_check import LightMeasure
 from smartflash.rig.sync import XSync
 
 log = logging.getLogger(__name__)
@@ -124,6 +125,7 @@ class Controller:
         self.failure: tuple[str, BaseException] | None = None     # state it happened in, error
         self.progress: tuple[float, list[str]] = (0.0, [])
         self.preview: SolveSummary | None = None
+        self.light: tuple[list[str], str] | None = None   # the last capture's light warning
         self.result: SolveSummary | None = None
         self.result_session: str | None = None
         self.session_path: Path | None = None
@@ -223,6 +225,9 @@ class Controller:
             self.render(throttle=True)
         elif name == "preview":
             self.preview = data["summary"]
+            self.render()
+        elif name == "light":
+            self.light = (data["rows"], data["short"])
             self.render()
         elif name == "job_failed":
             self.worker.cancel()
@@ -397,19 +402,27 @@ class Controller:
         return None
 
     def capture_into(self, session: Any, ctx: JobContext, label: str, *,
-                     burst: bool = False) -> Path:
+                     burst: bool = False, settings: CycleSettings | None = None) -> Path:
         """Run one capture cycle into `session`, progress rows prefixed by `label`; as one
         burst paced by the X-sync pulses where `burst` is asked and `capture.trigger` allows
-        (calibration poses are always single frames)."""
+        (calibration poses are always single frames). A light warning of the cycle (where
+        `settings` asks for the light check) reaches the page as a `light` event."""
+        settings = settings or cycle_settings(self.config)
+        minimum = settings.min_led_to_room or 0.0
+
         def progress(k: int, n: int, what: str) -> None:
             ctx.progress(k / n, [f"{label}frame {min(k + 1, n)}/{n}", what])
 
+        def on_light(light: LightMeasure) -> None:
+            ctx.partial("light", rows=light.oled_rows(minimum), short=light.short(minimum))
+
         try:
             if burst:
-                run_cycle(self.config, self.ring, self.camera, session, self.sync, progress)
+                run_cycle(self.config, self.ring, self.camera, session, self.sync, progress,
+                          settings=settings, on_light=on_light)
             else:
-                run_capture_cycle(self.ring, self.camera, session, cycle_settings(self.config),
-                                  progress=progress)
+                run_capture_cycle(self.ring, self.camera, session, settings,
+                                  progress=progress, on_light=on_light)
         except (CaptureError, CameraError) as err:
             if isinstance(err, CameraError) or isinstance(err.__cause__, CameraError):
                 self.camera_status = "not connected"

@@ -36,6 +36,7 @@ from smartflash.appliance.locate import (
 )
 from smartflash.core.session import read_manifest
 from smartflash.pipeline.calibration.errors import LedNotSeenError
+from smartflash.rig.assembly import cycle_settings
 
 if TYPE_CHECKING:
     from smartflash.appliance.controller import Controller
@@ -156,7 +157,8 @@ class Capturing(State):
     doc = ("capture cycle in a worker: ambient + one frame per LED into "
            "`<data_root>/sessions/<time>/`, as one burst paced by the hot shoe's X-sync "
            "where `capture.trigger` allows (README \"Burst capture\")")
-    shows = "progress bar, frame k/9"
+    shows = ("progress bar, frame k/9; from the first LED frame on, a light warning instead "
+             "when the room is too bright or the frames nearly black")
     armed = True
     done = "captured"
     transitions = (Go("captured", "solving"),)
@@ -164,15 +166,17 @@ class Capturing(State):
     def enter(self, ctl: Controller) -> None:
         ctl.progress = (0.0, ["starting"])
         ctl.preview = None
+        ctl.light = None
 
     def job(self, ctl: Controller) -> JobFn:
         def capture(ctx: JobContext) -> Path:
+            settings = cycle_settings(ctl.config, light_check=True)   # refuses first
             ctl.require_camera()
             session = ctl.store.create(info={"config": ctl.config.to_dict(),
                                              "camera": ctl.camera.summary(),
                                              "cross_polarised":
                                                  ctl.config.capture.cross_polarised})
-            return ctl.capture_into(session, ctx, "", burst=True)
+            return ctl.capture_into(session, ctx, "", burst=True, settings=settings)
 
         return capture
 
@@ -180,7 +184,8 @@ class Capturing(State):
         ctl.session_path = result
 
     def page(self, ctl: Controller) -> pages.Page:
-        return pages.progress_page("CAPTURING", *ctl.progress)
+        fraction, rows = ctl.progress
+        return pages.progress_page("CAPTURING", fraction, ctl.light[0] if ctl.light else rows)
 
 
 class Solving(State):
@@ -206,13 +211,17 @@ class Solving(State):
         return solve
 
     def finish(self, ctl: Controller, result: Any) -> None:
+        if ctl.light:       # the capture's light warning stays beside its result
+            result.rows.append(ctl.light[1])
         ctl.result, ctl.result_session = result, ctl.session_path.name
         ctl.page = "result"
 
     def page(self, ctl: Controller) -> pages.Page:
         fraction, rows = ctl.progress
         if ctl.preview is None:
-            return pages.progress_page("SOLVING", fraction, [*rows[:1], "hold MODE: cancel"])
+            return pages.progress_page("SOLVING", fraction,
+                                       ctl.light[0] if ctl.light else
+                                       [*rows[:1], "hold MODE: cancel"])
         return pages.result_page(f"PREVIEW solving {fraction * 100:.0f}%",
                                  ctl.preview.normal, ctl.preview.rows)
 

@@ -17,11 +17,13 @@ from smartflash.rig.assembly import (
     build_ring,
     build_sync,
     camera_settings,
+    cycle_settings,
     run_cycle,
 )
 from smartflash.rig.burst import BurstError
 from smartflash.rig.camera_api import Camera, CameraError
 from smartflash.rig.capture import CaptureError
+from smartflash.rig.exposure_check import ExposureError
 from smartflash.rig.leds import LedRing
 from smartflash.rig.sync import XSync
 
@@ -45,11 +47,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--via-gphoto2", action="store_true",
                         help="with --simulate: carry every frame through libgphoto2's virtual "
                              "camera, so the real python-gphoto2 path runs end to end")
+    parser.add_argument("--room-lux", type=float, default=20.0, metavar="LUX",
+                        help="with --simulate: room light on the object in every frame, lux "
+                             "(default 20: a dim room; an office is 300-500)")
     parser.set_defaults(func=run)
 
 
-def _simulated_devices(config, scene: str, size: str,
-                       via_gphoto2: bool) -> tuple[Factory, Camera]:
+def _simulated_devices(config, scene: str, size: str, via_gphoto2: bool,
+                       room_lux: float) -> tuple[Factory, Camera]:
     """MockFactory pins and the twin's camera, which sees whichever LED pins are high."""
     from gpiozero.pins.mock import MockFactory
 
@@ -59,7 +64,7 @@ def _simulated_devices(config, scene: str, size: str,
     width, height = parse_sensor_size(size)
     factory = MockFactory()
     camera = build_simulated_camera(config, mock_led_levels(factory, config.leds), scene=scene,
-                                    size=(width, height))
+                                    size=(width, height), room_lux=room_lux)
     if via_gphoto2:
         folder = prepare_vcamera_dir(slot_bytes=slot_bytes_for(width, height))
         return factory, RoutedCamera(camera, folder)
@@ -80,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     if args.simulate:
         try:
             factory, camera = _simulated_devices(config, args.scene, args.size,
-                                                 args.via_gphoto2)
+                                                 args.via_gphoto2, args.room_lux)
         except ValueError as err:
             log.error("%s", err)
             return 2
@@ -95,6 +100,11 @@ def run(args: argparse.Namespace) -> int:
     ring: LedRing | None = None
     sync: XSync | None = None     # the simulated camera here shoots single frames only
     try:
+        settings = cycle_settings(config, light_check=True)   # refuses before any LED is on
+    except ExposureError as err:
+        log.error("%s", err)
+        return 2
+    try:
         ring = build_ring(config, factory)
         safety.install(ring)
         camera.open()
@@ -105,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.simulate:
             sync = build_sync(config, factory)
         ring.arm()
-        run_cycle(config, ring, camera, session, sync, progress=_log_frame)
+        run_cycle(config, ring, camera, session, sync, progress=_log_frame, settings=settings)
     except (CameraError, CaptureError, BurstError) as err:
         log.error("%s", err)
         return 1

@@ -62,6 +62,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--poses", type=int, default=None,
                         help="mirror poses per light calibration (default: config "
                              "calibration.poses)")
+    parser.add_argument("--room-lux", type=float, default=20.0, metavar="LUX",
+                        help="with --simulate: room light on the object in every frame, lux "
+                             "(default 20: a dim room; an office is 300-500)")
     parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
                         help="with --script: longest wait for one state (default: %(default)s)")
     parser.set_defaults(func=run)
@@ -122,7 +125,8 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
         log.error("%s", err)
         return 2
     out = Path(args.out)
-    world = SimWorld(config, out, size=size, scene=args.scene, poses=args.poses)
+    world = SimWorld(config, out, size=size, scene=args.scene, poses=args.poses,
+                     room_lux=args.room_lux)
     world.write_intrinsics()
     world.write_true_rig()
     appliance = build_appliance(config, world.camera, pin_factory=world.factory,

@@ -142,7 +142,8 @@ class LightBudget:
                 head += " (saturated)"
         head += f"; {self.target:.2f} needs {shutter_text(self.needed_s)}"
         ratio = ("no room light" if math.isinf(self.led_to_room)
-                 else f"LED light {self.led_to_room:.1f}x the room's {self.room_lux:g} lux")
+                 else f"LED light {self.led_to_room:.{1 if self.led_to_room < 10 else 0}f}x "
+                      f"the room's {self.room_lux:g} lux")
         noise = "" if self.noise_pct is None else f"; noise {self.noise_pct:.1f} % per pixel"
         return f"{head}; {ratio}{noise}"
 

@@ -18,17 +18,26 @@ from smartflash.core.session import Session
 from smartflash.rig.burst import BurstCamera, BurstError, BurstTiming, run_burst_cycle
 from smartflash.rig.camera import GPhotoCamera, parse_seconds
 from smartflash.rig.camera_api import Camera, CameraSettings
-from smartflash.rig.capture import CycleSettings, Progress, run_capture_cycle
+from smartflash.rig.capture import (
+    CycleSettings,
+    OnLight,
+    Progress,
+    measure_light,
+    run_capture_cycle,
+)
+from smartflash.rig.exposure_check import check_exposure, watchdog_limit_s
 from smartflash.rig.leds import LedRing
 from smartflash.rig.release import WiredRelease
 from smartflash.rig.sync import XSync
 
 
 def build_ring(config: Config, pin_factory: Factory | None = None) -> LedRing:
-    """The LED ring on the configured pins, every LED created low."""
+    """The LED ring on the configured pins, every LED created low; its watchdog's limit
+    follows the exposure (settle + exposure + margin), capped by max_on_s and the LED's
+    pulse rating (rig.exposure_check)."""
     leds = config.leds
     return LedRing(leds.pins, pin_factory=pin_factory, active_high=leds.active_high,
-                   max_on_s=leds.max_on_s, max_simultaneous=leds.max_simultaneous)
+                   max_on_s=watchdog_limit_s(config), max_simultaneous=leds.max_simultaneous)
 
 
 def camera_settings(config: Config) -> CameraSettings:
@@ -40,9 +49,15 @@ def camera_settings(config: Config) -> CameraSettings:
                           iso=cam.iso or None, aperture=cam.aperture or None)
 
 
-def cycle_settings(config: Config) -> CycleSettings:
+def cycle_settings(config: Config, light_check: bool = False) -> CycleSettings:
+    """The capture cycle for the config; ExposureError (saying what to change) when the LEDs
+    cannot cover the exposure, so no cycle starts that the watchdog would cut short.
+    `light_check`: measure LED against room light after the first LED frame (object
+    captures; a mirror pose's spots are too small to measure)."""
+    check_exposure(config)
     return CycleSettings(settle_s=config.leds.settle_s,
-                         delete_after_download=config.camera.delete_after_download)
+                         delete_after_download=config.camera.delete_after_download,
+                         min_led_to_room=config.leds.min_led_to_room if light_check else None)
 
 
 def build_sync(config: Config, pin_factory: Factory | None = None) -> XSync:
@@ -69,10 +84,14 @@ def ring_azimuths(config: Config) -> np.ndarray:
 
 
 def run_cycle(config: Config, ring: LedRing, camera: Camera, session: Session,
-              sync: XSync | None, progress: Progress | None = None) -> None:
+              sync: XSync | None, progress: Progress | None = None, *,
+              settings: CycleSettings | None = None, on_light: OnLight | None = None) -> None:
     """One capture cycle into `session`, as `capture.trigger` says: a burst paced by the
     X-sync pulses ("burst", or "auto" where the camera offers continuous drive over USB),
-    else one trigger per frame."""
+    else one trigger per frame. `settings` default to `cycle_settings(config)`; where they ask
+    for the light check, `on_light` hears a warning (during a single-frame cycle, after a
+    burst)."""
+    settings = settings or cycle_settings(config)
     trigger = config.capture.trigger
     if trigger == "burst" or (trigger == "auto" and camera.supports_burst()):
         if sync is None:
@@ -80,9 +99,15 @@ def run_cycle(config: Config, ring: LedRing, camera: Camera, session: Session,
                              'input: set capture.trigger = "single"')
         sync.clear()
         run_burst_cycle(ring, cast(BurstCamera, camera), sync, session, burst_timing(config),
-                        cycle_settings(config), ring_azimuths(config), progress=progress)
+                        settings, ring_azimuths(config), progress=progress)
+        minimum = settings.min_led_to_room
+        light = measure_light(session, minimum) if minimum is not None else None
+        if light is not None:
+            session.save()
+            if on_light and light.warnings(minimum):
+                on_light(light)
     else:
-        run_capture_cycle(ring, camera, session, cycle_settings(config), progress=progress)
+        run_capture_cycle(ring, camera, session, settings, progress=progress, on_light=on_light)
 
 
 def build_camera(config: Config, pin_factory: Factory | None = None) -> GPhotoCamera:

@@ -9,6 +9,10 @@ load time lowers its noise as much as the lit frames'.
 The LED is switched off as soon as the exposure is over and before the (slow) download, so the
 LED on-time per frame is settle + exposure only. On any failure every LED is forced low, the
 partial session is kept and marked incomplete, and a `CaptureError` names the session folder.
+
+With `CycleSettings.min_led_to_room` set, the first LED frame is compared with the ambient
+one (rig.light_check): the LED-to-room ratio and the LED frame's level go into the manifest's
+`light` record, and a room too bright or frames nearly black are reported to `on_light`.
 """
 
 from __future__ import annotations
@@ -21,15 +25,17 @@ from dataclasses import dataclass
 from pathlib import PurePosixPath
 from typing import Any
 
-from smartflash.core.errors import RigError
-from smartflash.core.session import Session
+from smartflash.core.errors import RigError, SmartFlashError
+from smartflash.core.session import Session, frames_of
 from smartflash.rig.camera_api import Camera, CameraError, CapturedFile
 from smartflash.rig.leds import LedRing
+from smartflash.rig.light_check import MEASURABLE, LightMeasure, measure_files
 
 log = logging.getLogger(__name__)
 
 AMBIENT = "ambient"
 Progress = Callable[[int, int, str], None]
+OnLight = Callable[[LightMeasure], None]
 
 
 class CaptureError(RigError, RuntimeError):
@@ -43,13 +49,15 @@ class CaptureError(RigError, RuntimeError):
 @dataclass(frozen=True)
 class CycleSettings:
     """`leds`: the ring indices to fire (None: all); `mode`: the capture mode's name, only
-    recorded."""
+    recorded; `min_led_to_room`: measure the light after the first LED frame and warn below
+    this LED-to-room ratio (None: no measurement)."""
 
     settle_s: float = 0.05
     delete_after_download: bool = True
     leds: tuple[int, ...] | None = None
     frames_per_led: int = 1
     mode: str = "full"
+    min_led_to_room: float | None = None
 
 
 def _extension(captured: CapturedFile) -> str:
@@ -125,16 +133,44 @@ def stop_reason(err: BaseException) -> str:
     return str(err) or type(err).__name__
 
 
+def measure_light(session: Session, minimum: float) -> LightMeasure | None:
+    """Compare the session's first LED frame with its first ambient frame (their JPEG or
+    16-bit image; a RAW-only frame is left to the solver) and record the result as the
+    manifest's `light` (saved with the manifest's next write). None when there is nothing
+    to measure."""
+    frames = frames_of(session.manifest)
+    ambient = next((f for f in frames if f.led is None), None)
+    lit = next((f for f in frames if f.led is not None), None)
+    files = [None if f is None else f.file(("jpeg", "image")) for f in (ambient, lit)]
+    if None in files or not all(PurePosixPath(n).suffix.lower() in MEASURABLE for n in files):
+        log.info("light check skipped: no JPEG or PNG frame to measure")
+        return None
+    try:
+        light = measure_files(*(session.path / n for n in files))
+    except SmartFlashError as err:     # a check, not the capture: the frames are kept
+        log.warning("light check skipped: %s", err)
+        return None
+    warnings = light.warnings(minimum)
+    session.manifest["light"] = {"led_level": round(light.led_level, 4),
+                                 "led_to_room": round(min(light.led_to_room, 1e6), 3),
+                                 "warnings": warnings}
+    for warning in warnings:
+        log.warning("light: %s", warning)
+    return light
+
+
 def run_capture_cycle(ring: LedRing, camera: Camera, session: Session,
                       settings: CycleSettings = CycleSettings(),
-                      progress: Progress | None = None) -> Session:
+                      progress: Progress | None = None,
+                      on_light: OnLight | None = None) -> Session:
     """Capture the ambient frames and `frames_per_led` frames per chosen LED into `session`;
-    mark it complete."""
+    mark it complete. `on_light` hears the light measurement when it warns."""
     frames = cycle_frames(len(ring), settings)
     session.manifest["capture"] = {
         "mode": settings.mode, "leds": sorted({k for k, _ in frames if k is not None}),
         "frames_per_led": settings.frames_per_led, "ambient_frames": settings.frames_per_led}
     done = 0
+    measured = settings.min_led_to_room is None
     try:
         for done, (led, frame) in enumerate(frames):
             label = "ambient" if led is None else f"LED {led}"
@@ -144,6 +180,11 @@ def run_capture_cycle(ring: LedRing, camera: Camera, session: Session,
                 progress(done, len(frames), label)
             records = _take_frame(ring, camera, session, led, settings, frame)
             log.debug("%s: %s", label, records[-1]["timings"])
+            if led is not None and not measured:
+                measured = True
+                light = measure_light(session, settings.min_led_to_room)
+                if light is not None and on_light and light.warnings(settings.min_led_to_room):
+                    on_light(light)
     except BaseException as err:
         ring.all_off()
         message = f"capture stopped at frame {done} of {len(frames)}: {stop_reason(err)}"

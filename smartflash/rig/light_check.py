@@ -14,13 +14,22 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
 
-from smartflash.pipeline.calibration.images import read_linear
+from smartflash.core.errors import RigError
+from smartflash.pipeline.calibration.images import read_linear, srgb_to_linear
 
 DARK_LEVEL = 0.1        # an LED frame whose bright end stays below this is "nearly black"
 LIT_SHARE = 0.25        # pixels lit to at least this share of the LED frame's bright end
+REDUCE = 4              # measured on a quarter-size decode: a full 18 MP frame is not needed
+MEASURABLE = (".jpg", ".jpeg", ".png", ".tif", ".tiff")   # RAW files are left to the solver
+
+
+class LightCheckError(RigError, ValueError):
+    """A frame to measure cannot be read."""
 
 
 @dataclass(frozen=True)
@@ -34,11 +43,35 @@ class LightMeasure:
         """Short lines for the OLED and the log; empty when the light is fine."""
         out = []
         if self.led_level < DARK_LEVEL:
-            out.append(f"LED frames nearly black ({100 * self.led_level:.0f} % of full "
+            out.append(f"LED frames nearly black ({100 * self.led_level:.2g} % of full "
                        "scale): lengthen the exposure or fit brighter LEDs")
         if self.led_to_room < min_led_to_room:
             out.append(f"dim the room: LED light is {self.led_to_room:.1f}x the room light")
         return out
+
+    def short(self, min_led_to_room: float) -> str:
+        """The first warning in at most 10 characters (a result page's row); "" when fine."""
+        if self.led_level < DARK_LEVEL:
+            return "LEDs dark"
+        return f"room {self.led_to_room:.1f}x" if self.led_to_room < min_led_to_room else ""
+
+    def oled_rows(self, min_led_to_room: float) -> list[str]:
+        """The first warning in two rows of at most 21 characters; empty when fine."""
+        if self.led_level < DARK_LEVEL:
+            return ["LED frames too dark", f"({100 * self.led_level:.1g}%): expose longer"]
+        if self.led_to_room < min_led_to_room:
+            return ["Dim the room: LED", f"light {self.led_to_room:.1f}x the room"]
+        return []
+
+
+def _read(path: Path) -> np.ndarray:
+    """Linear grey at 1/REDUCE size (JPEG decoded reduced, others subsampled)."""
+    if path.suffix.lower() in (".jpg", ".jpeg"):
+        codes = cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_4)
+        if codes is None:
+            raise LightCheckError(f"{path}: not a readable JPEG")
+        return srgb_to_linear(codes / 255.0)
+    return read_linear(path)[::REDUCE, ::REDUCE]
 
 
 def measure(ambient: np.ndarray, lit: np.ndarray) -> LightMeasure:
@@ -57,4 +90,4 @@ def measure(ambient: np.ndarray, lit: np.ndarray) -> LightMeasure:
 
 def measure_files(ambient: str | os.PathLike[str], lit: str | os.PathLike[str]) -> LightMeasure:
     """LightMeasure of two image files (JPEG through the inverse sRGB curve, 16-bit linear)."""
-    return measure(read_linear(ambient), read_linear(lit))
+    return measure(_read(Path(ambient)), _read(Path(lit)))
