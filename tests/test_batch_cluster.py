@@ -89,6 +89,7 @@ def test_worker_killed_mid_batch_still_completes(tree, client):
     for session in kinds["sound"]:
         result = json.loads((session / "results" / "result.json").read_text())
         assert result["method"] == "ls" and result["inputs"]
+        assert not list((session / "results").glob(".*.tmp"))  # nothing half written left
     report = json.loads(outcome.report[1].read_text())
     assert report["summary"]["solved"] == 5 and report["summary"]["failed"] == 1
     assert outcome.report[0] == root / "batch-report.csv"
@@ -136,17 +137,32 @@ def test_command_line(tree, tmp_path, capsys):
     plain = kinds["sound"][3].parent  # prototype/: a, b and the calib/pose-0 folder
     out = tmp_path / "out"
     args = ["batch", str(plain), "--workers", "1", "--out", str(out), "--report",
-            str(tmp_path / "report")]
+            str(tmp_path / "report"), "--viewer"]
     assert main(args) == 0
     err = capsys.readouterr().err
     assert "2 sessions in" in err and "2 solved, 0 up to date, 0 failed" in err
     assert "[########################] 2/2: done 2, failed 0, remaining 0" in err
+    assert f"collection page {tmp_path / 'collection.html'}" in err
+    viewers = []
     for name in ("a", "b"):
-        assert (out / "prototype" / name / "results" / "normal.npy").is_file()
+        results = out / "prototype" / name / "results"
+        assert (results / "normal.npy").is_file()
+        viewers.append(results / "viewer" / "data.js")
     assert not (out / "prototype" / "calib").exists()
     assert (tmp_path / "report.csv").is_file() and (tmp_path / "report.json").is_file()
+    # the collection page beside the report links each session's viewer and thumbnail
+    page = (tmp_path / "collection.html").read_text()
+    for name in ("a", "b"):
+        link = f"out/prototype/{name}/results/viewer/"
+        back = "../../../../../collection.html"  # the viewer's "all sessions" link
+        assert f'href="{link}index.html?from=collection&amp;back={back}"' in page
+        assert (tmp_path / link / back).resolve() == tmp_path / "collection.html"
+        assert f'src="{link}thumb.jpg"' in page and (tmp_path / link / "thumb.jpg").is_file()
+    assert page.count('class="session"') == 2 and "ls \u00b7 coverage" in page
+    stamps = [v.stat().st_mtime_ns for v in viewers]
     assert main([*args, "--resume"]) == 0
     assert "0 solved, 2 up to date, 0 failed" in capsys.readouterr().err
+    assert [v.stat().st_mtime_ns for v in viewers] == stamps  # computes nothing
 
 
 def test_command_line_errors(tmp_path, capsys):

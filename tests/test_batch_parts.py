@@ -59,7 +59,12 @@ def test_job_solves_reports_and_resumes(tree, tmp_path):
     _, kinds = tree
     session = kinds["sound"][0]
     job = Job(session, tmp_path / "out", {"method": "ls"}, resume=True)
+    job.out_dir.mkdir()
+    (job.out_dir / ".normal.npy.k1ll3d.tmp").write_bytes(b"half")  # a killed worker's
+    keep = job.out_dir / "notes.tmp"
+    keep.write_text("a person's file")
     first = run_job(job)
+    assert not (job.out_dir / ".normal.npy.k1ll3d.tmp").exists() and keep.exists()
     assert first["status"] == SOLVED, first["error"]
     assert first["width"] == 324 and first["height"] == 216 and first["method"] == "ls"
     assert 0.9 < first["coverage"] <= 1.0

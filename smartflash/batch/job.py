@@ -26,12 +26,14 @@ RESULT = "result.json"
 
 @dataclass(frozen=True)
 class Job:
-    """A session folder, where its results go and `solve_folder`'s keyword arguments."""
+    """A session folder, where its results go, `solve_folder`'s keyword arguments, whether
+    an up-to-date result is left alone and whether the session gets its viewer page."""
 
     session: Path
     out_dir: Path
     solve: dict[str, Any] = field(default_factory=dict)
     resume: bool = False
+    viewer: bool = False
 
 
 def engine_version() -> str:
@@ -64,7 +66,13 @@ def _read_result(out_dir: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
-def _row(job: Job, status: str, started: float, meta: dict[str, Any] | None = None,
+def _now() -> tuple[float, float]:
+    """Wall and process CPU time (every thread of the worker: the solve runs its own)."""
+    return time.perf_counter(), time.process_time()
+
+
+def _row(job: Job, status: str, started: tuple[float, float],
+         meta: dict[str, Any] | None = None,
          error: str | None = None) -> dict[str, Any]:
     from smartflash.pipeline.photometry.quality import quality_figures
 
@@ -72,7 +80,8 @@ def _row(job: Job, status: str, started: float, meta: dict[str, Any] | None = No
     figures = quality_figures(job.out_dir, meta) if meta else {"coverage": None,
                                                                "residual": None}
     return {"session": str(job.session), "status": status,
-            "seconds": round(time.perf_counter() - started, 3),
+            "seconds": round(time.perf_counter() - started[0], 3),
+            "cpu_seconds": round(time.process_time() - started[1], 3),
             "method": meta.get("method", job.solve.get("method", "ls")), "error": error,
             "residual": figures["residual"], "coverage": figures["coverage"],
             "width": meta.get("width"), "height": meta.get("height"),
@@ -82,7 +91,7 @@ def _row(job: Job, status: str, started: float, meta: dict[str, Any] | None = No
 
 def failed_row(job: Job, error: str) -> dict[str, Any]:
     """The row of a session whose task could not report (its workers died): no figures."""
-    return {**_row(job, FAILED, time.perf_counter(), error=error), "seconds": None,
+    return {**_row(job, FAILED, _now(), error=error), "seconds": None, "cpu_seconds": None,
             "worker": None, "worker_peak_mb": None}
 
 
@@ -99,18 +108,42 @@ def up_to_date(job: Job) -> dict[str, Any] | None:
         else None
 
 
+def write_viewer_page(job: Job, fresh: bool) -> str | None:
+    """The session's viewer page (pipeline/viewer/page.py, as `smartflash solve --viewer`
+    writes it) when the job asks for one: after a solve, or where the page is missing or
+    older than the result. Returns the one-line error of a page that could not be written
+    (the result itself stands)."""
+    from smartflash.pipeline.viewer.page import DATA_FILE, VIEWER_DIR, write_viewer
+
+    if not job.viewer:
+        return None
+    data = job.out_dir / VIEWER_DIR / DATA_FILE
+    if not fresh and data.is_file() and \
+            data.stat().st_mtime_ns >= (job.out_dir / RESULT).stat().st_mtime_ns:
+        return None
+    try:
+        write_viewer(job.out_dir, job.session)
+    except Exception as err:  # the page is an extra: report it, keep the result
+        return f"viewer: {one_line(err)}"
+    return None
+
+
 def run_job(job: Job) -> dict[str, Any]:
-    """Solve one session (or find it up to date with `resume`); a report row, never raises
-    for a bad session."""
+    """Solve one session (or find it up to date with `resume`), and write its viewer page if
+    asked; a report row, never raises for a bad session."""
+    from smartflash.core.atomic import remove_stale_temps
     from smartflash.pipeline.photometry.api import solve_folder
 
-    started = time.perf_counter()
+    started = _now()
     try:
         if job.resume:
             current = up_to_date(job)
             if current is not None:
-                return _row(job, UP_TO_DATE, started, current)
+                return _row(job, UP_TO_DATE, started, current, write_viewer_page(job, False))
+        # A worker killed mid-solve (a retried task) left its unfinished files: one task
+        # writes a result folder at a time.
+        remove_stale_temps(job.out_dir)
         result = solve_folder(job.session, job.out_dir, **job.solve)
-        return _row(job, SOLVED, started, result.meta)
+        return _row(job, SOLVED, started, result.meta, write_viewer_page(job, True))
     except Exception as err:  # any failure of one session is its row's error, not the batch's
         return _row(job, FAILED, started, error=one_line(err))

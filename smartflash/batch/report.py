@@ -1,10 +1,11 @@
 """The batch report: one row per session, as CSV (for a spreadsheet) and JSON (for tools).
 
-Columns: session, status (solved, up-to-date, failed), seconds (the task's wall time on its
-worker), method, error (one line), residual and coverage (pipeline/photometry/quality.py),
-width, height, out (the result folder), worker (host:pid) and worker_peak_mb (the worker
-process's peak RSS so far). The JSON adds a summary: counts, wall time, options, cluster.
-Both files are written atomically.
+Columns: session, status (solved, up-to-date, failed), seconds and cpu_seconds (the task's
+wall and CPU time on its worker: CPU over wall is the cores one solve kept busy), method,
+error (one line), residual and coverage (pipeline/photometry/quality.py), width, height, out
+(the result folder), worker (host:pid) and worker_peak_mb (the worker process's peak RSS so
+far). The JSON adds a summary: counts, wall time, options, cluster. Both files are written
+atomically.
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ from typing import Any
 
 from smartflash.core.atomic import atomic_write_bytes, atomic_write_json
 
-COLUMNS = ("session", "status", "seconds", "method", "error", "residual", "coverage", "width",
-           "height", "out", "worker", "worker_peak_mb")
+COLUMNS = ("session", "status", "seconds", "cpu_seconds", "method", "error", "residual",
+           "coverage", "width", "height", "out", "worker", "worker_peak_mb")
 
 
 def report_paths(path: Path) -> tuple[Path, Path]:

@@ -31,6 +31,7 @@ class Outcome:
     rows: list[dict[str, Any]]
     report: tuple[Path, Path]
     seconds: float
+    collection: Path | None = None
 
     def count(self, status: str) -> int:
         return sum(row["status"] == status for row in self.rows)
@@ -40,9 +41,10 @@ class Outcome:
         return [row for row in self.rows if row["status"] == FAILED]
 
     def summary_line(self) -> str:
-        return (f"{len(self.rows)} sessions in {duration(self.seconds)}: "
+        line = (f"{len(self.rows)} sessions in {duration(self.seconds)}: "
                 f"{self.count(SOLVED)} solved, {self.count(UP_TO_DATE)} up to date, "
                 f"{self.count(FAILED)} failed; report {self.report[0]} and {self.report[1]}")
+        return line + (f"; collection page {self.collection}" if self.collection else "")
 
 
 def _check(roots: list[Path], solve: dict[str, Any], out: Path | None) -> dict[str, Any]:
@@ -107,19 +109,20 @@ class Collector:
 def run_batch(roots: list[Path], solve: dict[str, Any], out: Path | None = None,
               workers: int | None = None, scheduler: str | None = None,
               memory_limit: str = WORKER_MEMORY, resume: bool = False,
-              report: Path | None = None, stream: TextIO | None = None,
-              client: Any = None) -> Outcome:
+              report: Path | None = None, viewer: bool = False,
+              stream: TextIO | None = None, client: Any = None) -> Outcome:
     """Solve every session under `roots` with `solve_folder(**solve)` on `client` (default:
     open_client(workers, scheduler, memory_limit)); progress on `stream`; the report at
     `report` (default OUT or the first root / batch-report), written again as rows come in
-    and, if the batch is interrupted, with what was done."""
+    and, if the batch is interrupted, with what was done; with `viewer`, a viewer page per
+    session and the collection page beside the report (collection.py)."""
     roots = [Path(root).resolve() for root in roots]
     out = Path(out).resolve() if out is not None else None
     solve = _check(roots, solve, out)
     sessions = find_sessions(roots, exclude=out)
     if not sessions:
         raise BatchError(f"no sessions found under {', '.join(str(r) for r in roots)}")
-    jobs = [Job(found.path, found.out_dir(out), solve, resume) for found in sessions]
+    jobs = [Job(found.path, found.out_dir(out), solve, resume, viewer) for found in sessions]
     summary = {"started": datetime.now(UTC).isoformat(timespec="seconds"),
                "roots": [str(r) for r in roots], "out": str(out) if out else None,
                "resume": resume, "solve": solve, "scheduler": scheduler,
@@ -138,4 +141,9 @@ def run_batch(roots: list[Path], solve: dict[str, Any], out: Path | None = None,
     finally:
         if collect.rows or finished:
             paths = collect.write(finished)
-    return Outcome(rows, paths, time.perf_counter() - collect.t0)
+    page = None
+    if viewer:
+        from smartflash.batch.collection import write_collection
+
+        page = write_collection(collect.path.parent, rows)
+    return Outcome(rows, paths, time.perf_counter() - collect.t0, page)

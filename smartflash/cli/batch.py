@@ -50,6 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="skip sessions whose result is up to date; retry failed ones")
     parser.add_argument("--report", metavar="FILE", type=Path,
                         help="report path without suffix (writes FILE.csv and FILE.json)")
+    parser.add_argument("--viewer", action="store_true",
+                        help="a viewer page per session (as solve --viewer) and "
+                             "collection.html over them beside the report")
     parser.set_defaults(func=run)
 
 
@@ -76,10 +79,12 @@ def run(args: argparse.Namespace) -> int:
         outcome = run_batch([Path(r) for r in args.roots], solve, out=args.out,
                             workers=args.workers, scheduler=args.scheduler,
                             memory_limit=args.memory_limit, resume=args.resume,
-                            report=args.report, stream=sys.stderr)
+                            report=args.report, viewer=args.viewer, stream=sys.stderr)
     except BatchError as err:
         return _fail(str(err))
-    for row in outcome.failed:
-        print(f"{PROG}: failed: {row['session']}: {row['error']}", file=sys.stderr)
+    for row in outcome.rows:
+        if row["error"]:
+            what = "failed" if row in outcome.failed else "warning"
+            print(f"{PROG}: {what}: {row['session']}: {row['error']}", file=sys.stderr)
     print(outcome.summary_line(), file=sys.stderr)
     return 1 if outcome.failed else 0

@@ -27,7 +27,8 @@ MANIFEST = "session.json"
 
 @dataclass
 class Entry:
-    """One session as the collection shows it."""
+    """One session as the collection shows it; `back`: the page's path from the viewer's
+    folder where it is not the stick's ../../../index.html (a batch's collection page)."""
 
     name: str
     created: str
@@ -35,6 +36,7 @@ class Entry:
     result: dict[str, Any] | None
     viewer: bool
     thumb: bool
+    back: str | None = None
 
 
 def _json(path: Path) -> dict[str, Any] | None:
@@ -108,7 +110,8 @@ def collection_html(entries: list[Entry]) -> bytes:
     items = []
     for e in entries:
         base = quote(e.name)
-        href = (f"{base}/results/{VIEWER_DIR}/index.html?from=collection" if e.viewer
+        query = "?from=collection" + (f"&back={quote(e.back)}" if e.back else "")
+        href = (f"{base}/results/{VIEWER_DIR}/index.html{query}" if e.viewer
                 else f"{base}/")
         picture = (f'<img src="{base}/results/{VIEWER_DIR}/{THUMB_FILE}" alt="">' if e.thumb
                    else '<div class="none">no picture</div>')

@@ -491,7 +491,13 @@
 
   function start() {
     if (!D) { fail("data.js is missing or unreadable (keep it beside index.html)"); return; }
-    if (params.get("from") === "collection") { el("collection-link").hidden = false; }
+    if (params.get("from") === "collection") {
+      // A collection page elsewhere than the stick's (a batch's) names itself by a relative
+      // path: only "../" steps to an .html file are taken, nothing that could run.
+      var back = params.get("back");
+      if (back && /^(\.\.\/)+[\w.-]+\.html$/.test(back)) { el("collection-link").href = back; }
+      el("collection-link").hidden = false;
+    }
     metaPanel();
     qualityPanel();
     ledsPanel();
