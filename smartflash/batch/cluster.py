@@ -24,10 +24,10 @@ from pathlib import Path
 
 from smartflash.batch.errors import BatchError
 
-# A worker process solving 18 MP sessions (ls, 8 JPEGs) peaked at 778 MB RSS, Dask and the
-# imports included (bench/bench_batch.py); the solver's own target is at most 1.0 GB, which
-# with the worker's ~170 MB makes 1.2 GB: 2 GiB puts that at 56 % of the limit, clear of the
-# 80 % pause, and the measured peak at 36 %.
+# A worker process solving 18 MP sessions (8 JPEGs) peaked at 651-778 MB RSS with ls and
+# 646 MB with robust, Dask and the imports included; it holds 100 MB before any solve
+# (bench/bench_batch.py). The solver's own ceiling is 1.0 GB: with the worker's 100 MB that
+# is 1.1 GB, 51 % of 2 GiB, clear of the 80 % pause; the largest measured peak is 36 %.
 WORKER_MEMORY = "2GiB"
 DEAD_WORKER_RETRIES = 2
 ONE_THREAD = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1,
