@@ -165,6 +165,20 @@ def test_command_line(tree, tmp_path, capsys):
     assert [v.stat().st_mtime_ns for v in viewers] == stamps  # computes nothing
 
 
+def test_command_line_on_an_existing_cluster(tree, client, tmp_path, capsys):
+    """--scheduler: by address, and by the file `dask scheduler --scheduler-file` writes."""
+    _, kinds = tree
+    plain = kinds["sound"][3].parent
+    address = client.scheduler.address
+    assert main(["batch", str(plain), "--scheduler", address, "--out", str(tmp_path / "a")]) == 0
+    assert "2 solved, 0 up to date, 0 failed" in capsys.readouterr().err
+    scheduler_file = tmp_path / "scheduler.json"  # what dask scheduler --scheduler-file writes
+    scheduler_file.write_text(json.dumps({"type": "Scheduler", "address": address}))
+    assert main(["batch", str(plain), "--scheduler", str(scheduler_file), "--out",
+                 str(tmp_path / "a"), "--resume"]) == 0
+    assert "0 solved, 2 up to date, 0 failed" in capsys.readouterr().err
+
+
 def test_command_line_errors(tmp_path, capsys):
     assert main(["batch", str(tmp_path / "missing")]) == 1
     assert capsys.readouterr().err.strip() == \

@@ -30,7 +30,8 @@ from smartflash.rig.camera_api import CameraClaimedError, CameraError
 from smartflash.rig.leds import LedWatchdogError
 
 LAYERS = {"core": CoreError, "pipeline": PipelineError, "rig": RigError,
-          "appliance": ApplianceError, "deploy": DeployError}
+          "appliance": ApplianceError, "deploy": DeployError,
+          "batch": PipelineError}  # the batch drives the pipeline on a cluster
 
 
 def _modules():

@@ -30,6 +30,7 @@ from smartflash.batch.errors import BatchError
 # is 1.1 GB, 51 % of 2 GiB, clear of the 80 % pause; the largest measured peak is 36 %.
 WORKER_MEMORY = "2GiB"
 DEAD_WORKER_RETRIES = 2
+LOST_WORKER_TIMEOUT = "10 minutes"
 ONE_THREAD = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1,
               "MALLOC_TRIM_THRESHOLD_": 65536}
 
@@ -66,6 +67,11 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
             yield client
         return
     settings = {"distributed.scheduler.allowed-failures": DEAD_WORKER_RETRIES,
+                # A nanny restarts its dead worker; the cluster hard-closes a worker not back
+                # within this time, and a timer of an earlier death can fire during a later
+                # restart (seen at 15 s, dask's default, on a loaded machine): the pool would
+                # shrink for good.
+                "distributed.deploy.lost-worker-timeout": LOST_WORKER_TIMEOUT,
                 "distributed.worker.memory.target": False,
                 "distributed.worker.memory.spill": False,
                 "distributed.nanny.pre-spawn-environ": ONE_THREAD}
