@@ -89,7 +89,7 @@ def test_worker_killed_mid_batch_still_completes(tree, client):
     for session in kinds["sound"]:
         result = json.loads((session / "results" / "result.json").read_text())
         assert result["method"] == "ls" and result["inputs"]
-        assert not list((session / "results").glob(".*.tmp"))  # nothing half written left
+        assert not (session / ".results.staging").exists()  # nothing half written left
     report = json.loads(outcome.report[1].read_text())
     assert report["summary"]["solved"] == 5 and report["summary"]["failed"] == 1
     assert outcome.report[0] == root / "batch-report.csv"

@@ -59,12 +59,7 @@ def test_job_solves_reports_and_resumes(tree, tmp_path):
     _, kinds = tree
     session = kinds["sound"][0]
     job = Job(session, tmp_path / "out", {"method": "ls"}, resume=True)
-    job.out_dir.mkdir()
-    (job.out_dir / ".normal.npy.k1ll3d.tmp").write_bytes(b"half")  # a killed worker's
-    keep = job.out_dir / "notes.tmp"
-    keep.write_text("a person's file")
     first = run_job(job)
-    assert not (job.out_dir / ".normal.npy.k1ll3d.tmp").exists() and keep.exists()
     assert first["status"] == SOLVED, first["error"]
     assert first["width"] == 324 and first["height"] == 216 and first["method"] == "ls"
     assert 0.9 < first["coverage"] <= 1.0
@@ -82,6 +77,11 @@ def test_job_solves_reports_and_resumes(tree, tmp_path):
     assert again["coverage"] == first["coverage"] and again["residual"] == first["residual"]
     assert np.array_equal(np.load(job.out_dir / "normal.npy"), normal)
 
+    # compact results (no .npy maps) are found up to date as well
+    compact = Job(session, tmp_path / "compact", {"method": "ls", "full_maps": False}, True)
+    assert run_job(compact)["status"] == SOLVED
+    assert not (compact.out_dir / "normal.npy").exists()
+    assert run_job(compact)["status"] == UP_TO_DATE
     # another option, or changed lights, is not up to date
     other = Job(session, job.out_dir, {"method": "ls", "auto_mask_mode": "none"}, resume=True)
     assert run_job(other)["status"] == SOLVED

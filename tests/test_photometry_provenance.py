@@ -37,6 +37,7 @@ def test_session_result_records_the_manifests_checksums(rendered, tmp_path):
     assert same_provenance(meta, expected_provenance(session))
     assert not same_provenance(meta, expected_provenance(session, depth=True))
     assert not same_provenance(meta, expected_provenance(session, method="robust"))
+    assert not same_provenance(meta, expected_provenance(session, full_maps=False))
     corrupt(session / "5.jpg")
     with pytest.raises(SolveInputError) as err:
         solve_folder(session)
@@ -71,14 +72,14 @@ def test_near_records_the_calibration_hash(rendered, tmp_path):
                                                            calibration=moved))
 
 
-def test_no_stale_result_json_beside_changed_maps(rendered, tmp_path):
+def test_a_failed_solve_leaves_the_result_json_of_the_maps_beside_it(rendered, tmp_path):
     folder = shutil.copytree(rendered, tmp_path / "plain")
     out = tmp_path / "out"
     solve_folder(folder, out)
-    assert (out / "result.json").is_file()
+    before = (out / "result.json").read_bytes(), np.load(out / "normal.npy")
     background = tmp_path / "background.png"
     cv2.imwrite(str(background), 255 - cv2.imread(str(folder / "mask.png"), 0))
     with pytest.raises(SolveInputError, match="no pixel could be solved"):
         solve_folder(folder, out, mask=background, depth=True)  # fails after the maps
-    assert not (out / "result.json").exists()
-    assert not np.load(out / "normal.npy").any()
+    assert (out / "result.json").read_bytes() == before[0]  # --resume trusts it
+    assert np.array_equal(np.load(out / "normal.npy"), before[1])

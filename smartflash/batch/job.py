@@ -102,7 +102,7 @@ def up_to_date(job: Job) -> dict[str, Any] | None:
     from smartflash.pipeline.photometry.provenance import same_provenance
 
     result = _read_result(job.out_dir)
-    if result is None or not (job.out_dir / "normal.npy").is_file():
+    if result is None or not (job.out_dir / "normal.png").is_file():  # full or compact maps
         return None
     return result if same_provenance(result, expected_provenance(job.session, **job.solve)) \
         else None
@@ -131,7 +131,6 @@ def write_viewer_page(job: Job, fresh: bool) -> str | None:
 def run_job(job: Job) -> dict[str, Any]:
     """Solve one session (or find it up to date with `resume`), and write its viewer page if
     asked; a report row, never raises for a bad session."""
-    from smartflash.core.atomic import remove_stale_temps
     from smartflash.pipeline.photometry.api import solve_folder
 
     started = _now()
@@ -140,9 +139,6 @@ def run_job(job: Job) -> dict[str, Any]:
             current = up_to_date(job)
             if current is not None:
                 return _row(job, UP_TO_DATE, started, current, write_viewer_page(job, False))
-        # A worker killed mid-solve (a retried task) left its unfinished files: one task
-        # writes a result folder at a time.
-        remove_stale_temps(job.out_dir)
         result = solve_folder(job.session, job.out_dir, **job.solve)
         return _row(job, SOLVED, started, result.meta, write_viewer_page(job, True))
     except Exception as err:  # any failure of one session is its row's error, not the batch's

@@ -103,19 +103,6 @@ def stage_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
     return Staged(Path(tmp_name), target)
 
 
-def remove_stale_temps(folder: str | os.PathLike[str]) -> list[Path]:
-    """Delete the temporary files (stage_with's `.<name>.<random>.tmp`) that a writer killed
-    mid-write left in `folder`; for a caller that knows no other writer is at work there.
-    Returns what was removed."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        return []
-    stale = [p for p in folder.glob(".*.tmp") if p.is_file() and not p.is_symlink()]
-    for path in stale:
-        path.unlink(missing_ok=True)
-    return stale
-
-
 def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
                       mode: int = 0o644, sync_folder: bool = True) -> Path:
     """Write `path` atomically with permissions `mode`; `writer` gets the open temp file.
