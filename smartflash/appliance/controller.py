@@ -71,7 +71,8 @@ JOB_STOP_WAIT_S = 10.0  # a cancelled job stops at its next step (a pose, a tile
 @dataclass
 class CalibrationRun:
     """The calibration being captured: its name, how many poses, the folders so far and the
-    white-card folder of the gain step (None until captured, or when skipped). After a fault
+    white-card folder of the gain step (None until captured, or when skipped), and the board
+    views of the intrinsics step (`view_total` of them) when it runs first. After a fault
     it is kept where it can go on: `resume` is the state a MODE hold on the error page goes
     back to, `retake` the poses (0-based) to capture again for `retake_led`, and `locate_next`
     says that the gain step is behind it (the retakes lead straight to locating)."""
@@ -84,6 +85,8 @@ class CalibrationRun:
     retake: list[int] = field(default_factory=list)
     retake_led: int | None = None
     locate_next: bool = False
+    views: list[Path] = field(default_factory=list)
+    view_total: int = 0
 
 
 class Controller:
@@ -357,7 +360,8 @@ class Controller:
         self._export_failed = mount
 
     def begin_calibration(self) -> None:
-        self.calibration = CalibrationRun(calibration_name(), self.poses)
+        self.calibration = CalibrationRun(calibration_name(), self.poses,
+                                          view_total=self.config.calibration.intrinsics_views)
 
     # -- errors ---------------------------------------------------------------------------
     def _fail(self, err: BaseException) -> None:

@@ -4,7 +4,9 @@
     <data_root>/calibration-sessions/<name>/gains/ambient.jpg, 0.jpg ... (white card)
     <data_root>/calibration-sessions/<name>/pose-<k>-retake<n>/, gains-retake<n>/ (captured
                                                  again after a fault; the first is kept)
-    <data_root>/calibration/intrinsics.json      camera intrinsics (`smartflash calibrate`)
+    <data_root>/calibration-sessions/<name>/view-<k>/ambient.jpg  board views (intrinsics)
+    <data_root>/calibration/intrinsics.json      camera intrinsics (the guided step on the
+                                                 device, or `smartflash calibrate intrinsics`)
     <data_root>/calibration/<name>.json          LED positions (and gains) found from those
     <data_root>/calibration/latest.json          a copy of the newest, read by the solver
 
@@ -31,6 +33,7 @@ from smartflash.core.config import Config
 from smartflash.core.errors import check_cancel
 from smartflash.core.rigfile import load_rig, save_rig
 from smartflash.core.session import FORMAT_VERSION, STATUS_INCOMPLETE, Session
+from smartflash.rig.capture import AMBIENT
 
 CALIBRATION_SESSIONS = "calibration-sessions"
 CALIBRATION = "calibration"
@@ -91,11 +94,28 @@ def new_pose_session(data_root: Path, name: str, pose: int,
                                      "attempt": attempt}, info)
 
 
+def view_dir(data_root: Path, name: str, view: int, attempt: int = 0) -> Path:
+    """The folder of board view `view` (0-based) of the intrinsics step."""
+    return _attempt(data_root / CALIBRATION_SESSIONS / name / f"view-{view}", attempt)
+
+
+def new_view_session(data_root: Path, name: str, view: int,
+                     info: dict[str, Any] | None = None) -> Session:
+    """A fresh session folder for one board view of the intrinsics step (ambient.jpg only)."""
+    path, attempt = _first_free(lambda n: view_dir(data_root, name, view, n))
+    return _new_session(path, name, {"kind": "intrinsics-view", "view": view,
+                                     "attempt": attempt}, info)
+
+
 def new_gain_session(data_root: Path, name: str,
                      info: dict[str, Any] | None = None) -> Session:
     """A fresh session folder for the white card lit by each LED (the gain step)."""
     path, attempt = _first_free(lambda n: gains_dir(data_root, name, n))
     return _new_session(path, name, {"kind": "calibration-gains", "attempt": attempt}, info)
+
+
+def intrinsics_path(data_root: Path) -> Path:
+    return data_root / CALIBRATION / INTRINSICS
 
 
 def calibration_saved(data_root: Path, name: str) -> bool:
@@ -163,6 +183,39 @@ class LightLocator:
             check_cancel(cancel, "calibration")
         atomic_write_bytes(folder / LATEST, target.read_bytes())
         return target
+
+    def check_view(self, folder: Path, view: int) -> int:
+        """The board's corners found in a view's ambient frame; a CalibrationError (the page
+        names the view to retake) when too few for the intrinsics."""
+        from smartflash.pipeline.calibration.board import spec_from_config
+        from smartflash.pipeline.calibration.detect import BoardDetector
+        from smartflash.pipeline.calibration.errors import CalibrationError
+        from smartflash.pipeline.calibration.images import find_frame, read_grey8
+        from smartflash.pipeline.calibration.intrinsics import MIN_CORNERS
+
+        path = find_frame(folder, AMBIENT)
+        found = len(BoardDetector(spec_from_config(self.config)).detect(read_grey8(path)))
+        if found < MIN_CORNERS:
+            raise CalibrationError(f"{path}: {found} board corners, need {MIN_CORNERS}: keep "
+                                   "the whole board in view, sharp and evenly lit",
+                                   oled=f"Board not found in view {view + 1}",
+                                   fix="Hold MODE: retake")
+        return found
+
+    def intrinsics(self, view_dirs: Sequence[Path], progress: Progress,
+                   cancel: threading.Event) -> Path:
+        """Camera intrinsics from the board views (each folder's ambient frame), saved as
+        intrinsics.json; a CalibrationError says which views to shoot again."""
+        from smartflash.pipeline.calibration.board import spec_from_config
+        from smartflash.pipeline.calibration.images import find_frame
+        from smartflash.pipeline.calibration.intrinsics import calibrate_intrinsics
+
+        progress(0.1, "finding the board")
+        images = [find_frame(folder, AMBIENT) for folder in view_dirs]
+        result = calibrate_intrinsics(images, spec_from_config(self.config))
+        check_cancel(cancel, "intrinsics")
+        progress(0.9, f"rms {result.rms_px:.2f} px")
+        return result.save(intrinsics_path(self.data_root))
 
     def _store_gains(self, target: Path, gain_dir: Path, intrinsics: Any, board: Any,
                      cancel: threading.Event) -> None:

@@ -157,16 +157,44 @@ def result_page(title: str, normal: np.ndarray | None, rows: list[str]) -> Page:
     return Page(image, lines)
 
 
-def guide_page(pose: int, total: int, retake: int | None = None) -> Page:
+def guide_page(pose: int, total: int, retake: int | None = None,
+               lens_option: bool = False) -> Page:
     """Calibration guide for pose `pose` (1-based) of `total`; `retake` names an LED that
-    pose must show this time (a retake after the LED was seen too rarely)."""
+    pose must show this time (a retake after the LED was seen too rarely); `lens_option`
+    offers the intrinsics step first."""
     if retake is not None:
         return text_page(f"RETAKE pose {pose}/{total}",
                          [f"Tilt so LED {retake}'s spot", "is inside the mirror,",
                           "then press SHUTTER.", "", "Hold MODE: abandon"])
     return text_page(f"CALIBRATE pose {pose}/{total}",
                      ["Tilt the mirror so", "the LED spots show,", "then press SHUTTER.",
-                      "", "Hold MODE: abandon"])
+                      "MODE: lens first" if lens_option else "", "Hold MODE: abandon"])
+
+
+# How to hold the board for each view of the intrinsics step: tilts in every direction and the
+# board in every part of the frame (Zhang's method needs both; calibrate_intrinsics refuses
+# frontal-only views and empty frame regions).
+INTRINSICS_PLAN = (
+    ("Tilt its top away", "~30 deg, centred"),
+    ("Tilt its bottom away", "~30 deg, centred"),
+    ("Tilt its left side", "away ~30 deg, centred"),
+    ("Tilt its right side", "away ~30 deg, centred"),
+    ("Tilt top away ~20 deg", "board in top left"),
+    ("Tilt left away ~20", "board in top right"),
+    ("Tilt right away ~20", "board in bottom left"),
+    ("Tilt bottom away ~20", "board in bottom right"),
+    ("Turn it ~45 deg, tilt", "~30, fill the frame"),
+    ("Tilt top away ~40 deg", "board farther away"),
+)
+
+
+def intrinsics_guide_page(view: int, total: int) -> Page:
+    """Intrinsics step: how to hold the board for view `view` (1-based) of `total`."""
+    first, second = INTRINSICS_PLAN[(view - 1) % len(INTRINSICS_PLAN)]
+    left = total - view + 1
+    return text_page(f"LENS view {view}/{total}",
+                     [first, second, "whole board in view,", f"SHUTTER ({left} to go)",
+                      "Hold MODE: abandon"])
 
 
 def gain_guide_page() -> Page:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -31,8 +31,10 @@ from smartflash.appliance.locate import (
     CALIBRATION,
     calibration_saved,
     gains_measured,
+    intrinsics_path,
     new_gain_session,
     new_pose_session,
+    new_view_session,
 )
 from smartflash.core.session import read_manifest
 from smartflash.pipeline.calibration.errors import LedNotSeenError
@@ -96,6 +98,10 @@ def _charged(ctl: Controller) -> bool:
     return not ctl.power.low()
 
 
+def _has_intrinsics(ctl: Controller) -> bool:
+    return intrinsics_path(ctl.data_root).is_file()
+
+
 class Starting(State):
     name = "starting"
     doc = ("self-test: data folder writable, camera opened (a camera held by another program "
@@ -120,6 +126,8 @@ class Idle(State):
              "sessions the last export left out, named) / controls")
     transitions = (
         Go("shutter", "capturing", condition=_charged),
+        Go("mode_hold", "intrinsics_guide", before=lambda ctl: ctl.begin_calibration(),
+           condition=lambda ctl: _charged(ctl) and not _has_intrinsics(ctl)),
         Go("mode_hold", "guiding", before=lambda ctl: ctl.begin_calibration(),
            condition=_charged),
         Go("stick_inserted", "exporting", condition=_charged),
@@ -226,6 +234,93 @@ class Solving(State):
                                  ctl.preview.normal, ctl.preview.rows)
 
 
+def _views_complete(ctl: Controller) -> bool:
+    run = ctl.calibration
+    return run is not None and len(run.views) >= run.view_total
+
+
+class IntrinsicsGuide(State):
+    name = "intrinsics_guide"
+    doc = ("first step of a calibration when the device has no intrinsics (or on a MODE press "
+           "at the first mirror pose): the board held at `calibration.intrinsics_views` "
+           "angles; a MODE hold abandons")
+    shows = '"LENS view k/K": how to tilt the board and where to hold it, views to go'
+    hint = "SHUTTER: capture view"
+    transitions = (Go("shutter", "intrinsics_capture", condition=_charged),
+                   Go("mode_hold", "idle"))
+
+    def page(self, ctl: Controller) -> pages.Page:
+        run = ctl.calibration
+        return pages.intrinsics_guide_page(len(run.views) + 1, run.view_total)
+
+
+class IntrinsicsCapture(State):
+    name = "intrinsics_capture"
+    doc = ("one board view (a single frame, LEDs off) captured in a worker into "
+           "`<data_root>/calibration-sessions/<name>/view-<k>/` and checked for the board's "
+           "corners")
+    shows = "progress bar"
+    done = "view_captured"
+    transitions = (Go("view_captured", "intrinsics_solving", condition=_views_complete),
+                   Go("view_captured", "intrinsics_guide"))
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.progress = (0.0, [f"view {len(ctl.calibration.views) + 1}"])
+
+    def job(self, ctl: Controller) -> JobFn:
+        run = ctl.calibration
+        view = len(run.views)
+
+        def capture_view(ctx: JobContext) -> tuple[Path, int]:
+            ctl.require_camera()
+            session = new_view_session(ctl.data_root, run.name, view,
+                                       {"camera": ctl.camera.summary()})
+            path = ctl.capture_into(session, ctx, f"view {view + 1}/{run.view_total} ",
+                                    settings=replace(cycle_settings(ctl.config), leds=(),
+                                                     mode="lens-view"))
+            return path, ctl.locator.check_view(path, view)
+
+        return capture_view
+
+    def finish(self, ctl: Controller, result: tuple[Path, int]) -> None:
+        path, corners = result
+        if ctl.calibration is not None:
+            ctl.calibration.views.append(path)
+        ctl.toast(f"{corners} corners found")
+
+    def page(self, ctl: Controller) -> pages.Page:
+        return pages.progress_page("LENS VIEW", *ctl.progress)
+
+
+class IntrinsicsSolving(State):
+    name = "intrinsics_solving"
+    doc = ("worker: intrinsics (K, distortion and their covariance) from the views, saved as "
+           "`<data_root>/calibration/intrinsics.json`; then the mirror poses follow; a view "
+           "set that cannot be solved (too frontal, corners missing in part of the frame) "
+           "shows what to shoot, and a MODE hold adds two views")
+    shows = "progress bar"
+    hint = "Hold MODE to cancel"
+    done = "intrinsics_saved"
+    transitions = (Go("intrinsics_saved", "guiding"), Go("mode_hold", "idle", before=_cancel))
+
+    def enter(self, ctl: Controller) -> None:
+        ctl.progress = (0.0, ["solving the lens"])
+
+    def job(self, ctl: Controller) -> JobFn:
+        views = list(ctl.calibration.views)
+
+        def solve_lens(ctx: JobContext) -> Path:
+            return ctl.locator.intrinsics(views, lambda f, m: ctx.progress(f, [m]), ctx.cancel)
+
+        return solve_lens
+
+    def finish(self, ctl: Controller, result: Path) -> None:
+        ctl.toast("Lens calibrated")
+
+    def page(self, ctl: Controller) -> pages.Page:
+        return pages.progress_page("LENS", *ctl.progress)
+
+
 def _poses_complete(ctl: Controller) -> bool:
     run = ctl.calibration
     return run is not None and len(run.dirs) >= ctl.poses
@@ -236,13 +331,24 @@ class Guiding(State):
     doc = "calibration guide; a MODE hold abandons the calibration"
     shows = '"CALIBRATE pose k/K: tilt the mirror, press SHUTTER"'
     hint = "SHUTTER: capture pose"
-    transitions = (Go("shutter", "calibrating", condition=_charged), Go("mode_hold", "idle"))
+    transitions = (Go("shutter", "calibrating", condition=_charged), Go("mode_hold", "idle"),
+                   Go("lens", "intrinsics_guide"))
+
+    def mode_press(self, ctl: Controller) -> None:
+        """Before the first pose a MODE press calibrates the lens (intrinsics) first."""
+        run = ctl.calibration
+        if run is not None and not run.dirs and not run.retake:
+            run.views = []
+            ctl.trigger("lens")
+        else:
+            ctl.busy("mode_press")
 
     def page(self, ctl: Controller) -> pages.Page:
         run = ctl.calibration
         if run is not None and run.retake:
             return pages.guide_page(run.retake[0] + 1, ctl.poses, retake=run.retake_led)
-        return pages.guide_page(len(run.dirs) + 1 if run else 1, ctl.poses)
+        pose = len(run.dirs) + 1 if run else 1
+        return pages.guide_page(pose, ctl.poses, lens_option=pose == 1)
 
 
 def _next_pose(run: Any) -> int:
@@ -435,6 +541,11 @@ def _resume_point(ctl: Controller) -> str | None:
     if run is None or failure is None:
         return None
     state, err = failure
+    if state in ("intrinsics_guide", "intrinsics_capture"):
+        return "intrinsics_guide"
+    if state == "intrinsics_solving":
+        run.view_total = len(run.views) + 2     # two more views where the message says
+        return "intrinsics_guide"
     if state in ("guiding", "calibrating"):
         return "guiding"
     if state in ("gain_guide", "gain_capture"):
@@ -462,7 +573,9 @@ class Error(State):
            "poses at the pose the page names for a retake")
     shows = 'the message, e.g. "Another program holds the camera."'
     hint = "Hold MODE to continue"
-    transitions = (Go("mode_hold", "guiding", before=_acknowledge,
+    transitions = (Go("mode_hold", "intrinsics_guide", before=_acknowledge,
+                      condition=_resuming_at("intrinsics_guide")),
+                   Go("mode_hold", "guiding", before=_acknowledge,
                       condition=_resuming_at("guiding")),
                    Go("mode_hold", "gain_guide", before=_acknowledge,
                       condition=_resuming_at("gain_guide")),
@@ -499,9 +612,10 @@ class PoweringOff(State):
                                                  "Powering off.", "Charge the battery."])
 
 
-ALL_STATES: tuple[State, ...] = (Starting(), Idle(), Capturing(), Solving(), Guiding(),
-                                 Calibrating(), GainGuide(), GainCapture(), Locating(),
-                                 Exporting(), Error(), PoweringOff())
+ALL_STATES: tuple[State, ...] = (Starting(), Idle(), Capturing(), Solving(),
+                                 IntrinsicsGuide(), IntrinsicsCapture(), IntrinsicsSolving(),
+                                 Guiding(), Calibrating(), GainGuide(), GainCapture(),
+                                 Locating(), Exporting(), Error(), PoweringOff())
 # Edges from every state: a fault to the error page, an empty battery to powering off.
 GLOBAL_EDGES = (Go("fail", "error"), Go("battery_critical", "powering_off"))
 BY_NAME: dict[str, State] = {state.name: state for state in ALL_STATES}

@@ -130,6 +130,7 @@ class BoardConfig:
 @dataclass(frozen=True)
 class CalibrationConfig:
     poses: int
+    intrinsics_views: int
     led_radius_mm: float
     board: BoardConfig
 
@@ -195,6 +196,7 @@ _RANGES: dict[str, tuple[float, float]] = {
     "rig.ring_radius_mm": (1.0, 500.0), "rig.ring_offset_mm": (-200.0, 500.0),
     "rig.working_distance_mm": (20.0, 5000.0), "solve.viewer_long_side_px": (64, 8192),
     "calibration.poses": (2, 20), "calibration.led_radius_mm": (0.1, 20.0),
+    "calibration.intrinsics_views": (6, 30),
     "calibration.board.squares_x": (3, 100), "calibration.board.squares_y": (3, 100),
     "calibration.board.square_mm": (1.0, 500.0), "calibration.board.marker_mm": (0.5, 500.0),
     "calibration.board.window_squares_x": (0, 98), "calibration.board.window_squares_y": (0, 98),

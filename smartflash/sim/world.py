@@ -49,6 +49,7 @@ from smartflash.sim.calibration_scenes import (
     Mirror,
     PrintedBoard,
     mirror_poses,
+    view_poses,
 )
 from smartflash.sim.camera import SimulatedCamera, build_simulated_camera, mock_led_levels
 from smartflash.sim.camera_model import Exposure
@@ -63,6 +64,7 @@ STICK_LABEL = "SMARTSTICK"
 PI_LOAD_W = 3.0
 LED_LOAD_W = 0.1
 DRAIN_STEP_S = 0.25
+VIEWS = 30          # board views a person holding it would cycle through (intrinsics step)
 PRESS_S = 0.08
 CARD_DISTANCE_MM = 320.0
 # The gain step's lighting: the LEDs light the paper at full drive, a dim room (as in the
@@ -289,6 +291,8 @@ class SimWorld:
         self.poses_count = poses
         self._poses: list[Any] | None = None
         self.pose = -1
+        self._views: list[Any] | None = None
+        self.view = -1
         self.media.mkdir(exist_ok=True)
         self._unplugged_dir.mkdir(exist_ok=True)
         self._write_mountinfo(stick=False)
@@ -367,6 +371,20 @@ class SimWorld:
         self._view_board(scene, self.seed + 100 + self.pose)
         log.info("world: mirror tilted to pose %d", self.pose + 1)
         return self.pose
+
+    def hold_board(self) -> int:
+        """Hold the board (its mirror in the window) in front of the camera at the next view
+        angle of the intrinsics step: tilted and placed over the frame as a person following
+        the OLED would (calibration_scenes.view_poses); returns the view index."""
+        model = self.object_camera.model
+        if self._views is None:
+            self._views = view_poses(model, self.board, VIEWS, self.seed)
+        self.view = (self.view + 1) % len(self._views)
+        scene = CalibrationScene(model, self.board, self._views[self.view], self.rig,
+                                 self.mirror, look=self.look, exposure=self._exposure())
+        self._view_board(scene, self.seed + 200 + self.view)
+        log.info("world: board held at view %d", self.view + 1)
+        return self.view
 
     def place_card(self) -> None:
         """Lay the board flat in front of the rig with a white card over the mirror (the gain
@@ -463,8 +481,9 @@ class SimWorld:
 # -- scripted users ---------------------------------------------------------------------------
 ACTIONS = {
     "press": ("shutter", "mode"), "hold": ("mode", "shutter"), "wait": None,
-    "insert": ("stick",), "remove": ("stick",), "tilt": ("mirror",), "place": ("object", "card"),
-    "sleep": None, "unplug": ("camera",), "plug": ("camera",), "battery": None,
+    "insert": ("stick",), "remove": ("stick",), "tilt": ("mirror", "board"),
+    "place": ("object", "card"), "sleep": None, "unplug": ("camera",), "plug": ("camera",),
+    "battery": None,
 }
 
 
@@ -544,6 +563,8 @@ def perform(world: SimWorld, controller: Any, verb: str, arg: str,
         world.insert_stick()
     elif verb == "remove":
         world.remove_stick()
+    elif verb == "tilt" and arg == "board":
+        world.hold_board()
     elif verb == "tilt":
         world.tilt_mirror()
     elif verb == "place" and arg == "card":
