@@ -30,7 +30,7 @@ from smartflash.core.atomic import sha256_file
 from smartflash.core.session import Session, read_manifest, verify_session
 
 PINS = [27, 17, 22, 23, 4, 14, 15, 18]
-SETTLED_STATES = {"idle", "error", "guiding", "gain_guide"}
+SETTLED_STATES = {"idle", "error", "guiding", "gain_guide", "intrinsics_guide"}
 
 
 class PullingExporter(Exporter):
