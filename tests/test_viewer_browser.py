@@ -32,7 +32,13 @@ LIGHTS = ((-0.55, 0.45), (0.6, -0.3))  # (x, y) of the light, set by dragging
 def session(tmp_path_factory):
     folder = render_session(tmp_path_factory.mktemp("viewer") / "sphere", "sphere")
     solve_folder(folder, method="ls", depth=True)
-    write_viewer(folder / "results", calibration=folder / "rig.json", long_side=LONG_SIDE)
+    # the calibration as the light calibration writes it: LED positions with 1-sigma (mm)
+    rig = json.loads((folder / "rig.json").read_text())
+    for k, led in enumerate(rig["leds"]):
+        led["uncertainty_mm"] = [0.1 + 0.05 * k, 0.2, 0.5]
+    (folder / "calibration.json").write_text(json.dumps(rig))
+    write_viewer(folder / "results", calibration=folder / "calibration.json",
+                 long_side=LONG_SIDE)
     return folder
 
 
@@ -153,6 +159,14 @@ def test_views_panels_and_frames(session):
         assert links[1] == (session / meta["images"][0]).as_uri()
         leds = driver.find_elements("css selector", "#leds circle")
         assert len(leds) >= len(meta["images"])
+        ellipses = driver.find_elements("css selector", "#leds ellipse")
+        assert len(ellipses) == len(meta["images"])   # one 1-sigma ellipse per LED
+        widths = [float(e.get_attribute("rx")) for e in ellipses]
+        assert widths == sorted(widths) and widths[-1] > widths[0]   # sigma_x grows with k
+        assert "Ellipses: 1\u03c3 \u00d7" in driver.find_element("id", "leds-note").text
+        rows = driver.find_elements("css selector", "#led-table tr")
+        assert len(rows) == 1 + len(meta["images"])
+        assert rows[1].text.split()[4] == f"{np.sqrt(0.1 ** 2 + 0.2 ** 2 + 0.5 ** 2):.2f}"
         driver.save_screenshot(str(output_folder("viewer") / "viewer-page.png"))
         assert console_errors(driver) == []
     finally:
