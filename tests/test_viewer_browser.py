@@ -121,6 +121,14 @@ def test_relit_canvas_matches_normal_dot_light(session, mode):
             assert np.abs(a - b).mean() > 3.0
         tl, _, _, br = quadrants(pictures[1].mean(axis=2))
         assert tl > br
+        # the specular slider adds a lobe: the picture gets brighter
+        frames = driver.execute_script("return window.smartflashViewer.frames;")
+        driver.execute_script("for (const [id, v] of [['shininess', 4], ['specular', 0.8]]) {"
+                              " const s = document.getElementById(id); s.value = v;"
+                              " s.dispatchEvent(new Event('input')); }")
+        wait_until(driver, f"window.smartflashViewer.frames > {frames}")
+        driver.execute_script("return new Promise(r => requestAnimationFrame(() => r()));")
+        assert canvas_picture(canvas).mean() > pictures[-1].mean() + 2.0
         resources = driver.execute_script(  # every script, style sheet and picture is local
             "return Array.from(document.querySelectorAll('script[src], link[href], img[src]'))"
             ".map(e => e.src || e.href);")

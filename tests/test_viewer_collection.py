@@ -113,3 +113,17 @@ def test_collection_opens_a_viewer_in_the_browser(tmp_path, rendered):
         assert console_errors(driver) == []
     finally:
         driver.quit()
+
+
+def test_an_index_the_stick_cannot_take_is_one_clear_error(tmp_path, rendered):
+    from smartflash.appliance.export import ExportError
+
+    store = SessionStore(tmp_path / "data")
+    stick = Mount(tmp_path / "stick", "vfat", "/dev/sda1")
+    (stick.mount_point / "smartflash" / "index.html").mkdir(parents=True)  # a folder in its way
+    session = solved_session(store, rendered, viewer=False)
+    with pytest.raises(ExportError, match=r"smartflash/index.html: "):
+        Exporter().run(store.sessions(), stick)
+    # the sessions themselves were copied and verified before the index
+    assert (stick.mount_point / "smartflash" / session.name / "session.json").is_file()
+    assert not list((stick.mount_point / "smartflash").glob("*.part"))

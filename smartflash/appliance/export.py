@@ -25,6 +25,7 @@ After every export the stick's `smartflash/index.html` lists the sessions on the
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import logging
@@ -377,7 +378,7 @@ class Exporter:
                                                   report, present, progress, cancel,
                                                   done_bytes, total)
                 report.calibration_files = report.files_copied - copied
-            _write_collection(root_fd, root)
+            _write_collection(root_fd, root, present)
         finally:
             os.close(root_fd)
         if progress:
@@ -540,7 +541,7 @@ class Exporter:
         session.save()
 
 
-def _write_collection(root_fd: int, root: Path) -> None:
+def _write_collection(root_fd: int, root: Path, present: Callable[[], bool]) -> None:
     """Rebuild the stick's smartflash/index.html (viewer/collection.py) from the sessions on
     the stick now: written as .part, synced, read back and checked like every copied file."""
     data = collection_page(root / EXPORT_FOLDER)
@@ -563,6 +564,10 @@ def _write_collection(root_fd: int, root: Path) -> None:
         os.replace(part, COLLECTION_FILE, src_dir_fd=folder, dst_dir_fd=folder)
         os.fsync(folder)
     except OSError as err:
+        if not present():
+            raise StickRemovedError("USB stick removed during the export") from err
+        with contextlib.suppress(OSError):
+            os.unlink(part, dir_fd=folder)
         raise ExportError(f"{root / EXPORT_FOLDER / COLLECTION_FILE}: "
                           f"{err.strerror or err}") from err
     finally:

@@ -50,6 +50,9 @@ THUMB_LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82]
 class ViewerError(PipelineError, RuntimeError):
     """The viewer cannot be written (no result to show); the message names the file."""
 
+    prefix = "Viewer: "
+    fix = "Solve the session again, then write its viewer (smartflash report SESSION)"
+
 
 @dataclass
 class ViewerFiles:
