@@ -22,6 +22,7 @@ leaves an `incomplete` session whose checksums still verify.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
@@ -86,17 +87,7 @@ class Session:
         if role not in ROLES:
             raise SessionError(f"{self.path}: {file_name!r} is not an image file "
                                f"(role {role!r}; expected one of {', '.join(ROLES)})")
-        target = self.path / file_name
-        # O_EXCL: an existing file is an error, never overwritten.
-        fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                handle.write(data)
-                handle.flush()
-                os.fsync(handle.fileno())
-        except BaseException:
-            target.unlink(missing_ok=True)
-            raise
+        _publish_new(self.path / file_name, data)
         record = {"file": file_name, "led": led, "frame": int(frame), "role": role,
                   "bytes": len(data), "sha256": sha256_bytes(data),
                   "timings": dict(timings or {})}
@@ -116,6 +107,34 @@ class Session:
         self.manifest["status"] = STATUS_INCOMPLETE
         self.manifest["error"] = error
         self.save()
+
+
+def _publish_new(target: Path, data: bytes) -> None:
+    """Write `data` as `target`, which must not exist: into a hidden temporary file first,
+    fsynced, then linked to its name (link(2) fails on an existing name: nothing is ever
+    overwritten). A process killed mid-write leaves only `.name.tmp`, never a partial file
+    under the image's name that would look complete."""
+    if os.path.lexists(target):
+        raise FileExistsError(errno.EEXIST, "image already exists", str(target))
+    temp = target.with_name(f".{target.name}.tmp")
+    fd = os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        try:
+            os.link(temp, target)
+        except OSError as err:
+            if err.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP):
+                raise
+            # no hard links here (FAT, some network file systems): rename, checked first
+            if os.path.lexists(target):
+                raise FileExistsError(errno.EEXIST, "image already exists",
+                                      str(target)) from None
+            os.rename(temp, target)
+    finally:
+        Path(temp).unlink(missing_ok=True)
 
 
 def _now_iso() -> str:
