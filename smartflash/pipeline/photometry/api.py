@@ -26,13 +26,13 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from smartflash.core.atomic import atomic_write_json, fsync_folder
-from smartflash.core.errors import Cancelled
+from smartflash.core.errors import CancelFlag, Cancelled
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import load_rig
 from smartflash.pipeline.photometry import export, staging
@@ -66,10 +66,6 @@ DEFAULT_DISTANCE_MM = 300.0
 NEAR_TOL_MM = 0.02
 DEFAULT_THRESHOLDS = Thresholds()
 DEFAULT_ROBUST = RobustOptions()
-
-
-class CancelFlag(Protocol):
-    def is_set(self) -> bool: ...
 
 
 @dataclass
