@@ -128,11 +128,17 @@ def check(data: Path, stick: Path) -> tuple[list[str], dict[str, int]]:
         if result.exists():
             try:
                 meta = json.loads(result.read_text())
-                for name in ("normal.npy", "albedo.npy"):
-                    array = np.load(folder / "results" / name)
-                    if array.shape[:2] != (meta["height"], meta["width"]):
-                        problems.append(f"{result}: {name} is {array.shape}, result says "
-                                        f"{meta['width']}x{meta['height']}")
+                maps = [n for n in ("normal.npy", "albedo.npy", "normal.png", "albedo.png")
+                        if (folder / "results" / n).exists()]
+                if "normal.png" not in maps or "albedo.png" not in maps:
+                    problems.append(f"{result}: the maps beside it are missing ({maps})")
+                for name in maps:
+                    path = folder / "results" / name
+                    array = (np.load(path) if name.endswith(".npy")
+                             else cv2.imread(str(path), cv2.IMREAD_UNCHANGED))
+                    if array is None or array.shape[:2] != (meta["height"], meta["width"]):
+                        problems.append(f"{result}: {name} is not a whole "
+                                        f"{meta['width']}x{meta['height']} map")
                 counts["solved"] += 1
             except (OSError, ValueError, KeyError) as err:
                 problems.append(f"{result}: result without whole maps ({err})")

@@ -27,8 +27,8 @@ from smartflash.pipeline.photometry.errors import SolveInputError
 RESULT_JSON = "result.json"
 # Every file name a solve writes (api.py); only these are removed as stale.
 RESULT_FILES = frozenset({"normal.npy", "normal.png", "albedo.npy", "albedo.png",
-                          "residual.npy", "inliers.npy", "lights.lp", "depth.npy", "mesh.ply",
-                          RESULT_JSON})
+                          "residual.npy", "inliers.npy", "residual.png", "inliers.png",
+                          "lights.lp", "depth.npy", "mesh.ply", RESULT_JSON})
 
 
 class SolveOutputError(SolveInputError):
