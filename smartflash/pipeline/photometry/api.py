@@ -57,7 +57,13 @@ from smartflash.pipeline.photometry.solve import (
     grid_albedo,
     solve_stack,
 )
-from smartflash.pipeline.photometry.stack import Stack, Thresholds, flagged_shares, load_stack
+from smartflash.pipeline.photometry.stack import (
+    FLAG_BITS,
+    Stack,
+    Thresholds,
+    flagged_shares,
+    load_stack,
+)
 from smartflash.pipeline.photometry.stream import RowWatermark
 
 MESH_MAX_VERTICES = 1_000_000
@@ -179,7 +185,7 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
             cancel: CancelFlag | None = None) -> Prepared:
     """Inputs, lights, stack and mask: everything before the solve (0 - 0.45 of progress)."""
     t0 = time.perf_counter()
-    inputs = read_folder(input_dir)
+    inputs = read_folder(input_dir, lights=request.lights)
     out = Path(out_dir) if out_dir is not None else inputs.folder / "results"
     lights = family.check(inputs, request)
     mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
@@ -266,6 +272,9 @@ DISTANT = Family(check=_distant_check, solve=_distant_solve, alongside_mask=_dis
 # -- near lights: calibrated LED positions ----------------------------------------------------
 
 def _near_check(inputs: SolveInput, request: SolveRequest) -> None:
+    if len(inputs.images) > FLAG_BITS:
+        raise SolveInputError(f"{inputs.folder}: --method near takes at most {FLAG_BITS} "
+                              f"images, got {len(inputs.images)}; use ls or robust")
     if request.calibration is None:
         raise SolveInputError(f"{inputs.folder}: --method near needs --calibration FILE "
                               "(a rig or calibration file with LED positions)")
@@ -465,7 +474,7 @@ def expected_provenance(input_dir: str | Path, method: str = "ls", preview_scale
     record in result.json (provenance.py), without solving: reads the folder and hashes its
     inputs (SolveInputError where one no longer matches session.json)."""
     request = SolveRequest(method=method, scale=preview_scale or 1, **options)
-    return provenance(read_folder(input_dir), request)
+    return provenance(read_folder(input_dir, lights=request.lights), request)
 
 
 def _solve_streamed(out: Path, stack: Stack, unit: np.ndarray, mask: np.ndarray, white: float,
@@ -479,7 +488,7 @@ def _solve_streamed(out: Path, stack: Stack, unit: np.ndarray, mask: np.ndarray,
     the whole solve stands and every file is synced (a rename waits for the journal while
     other files' fsyncs run: up to 0.12 s each at 18 MP). A failure or a cancel leaves none of
     them behind."""
-    solution = empty_solution(stack.shape)
+    solution = empty_solution(stack.shape, stack.count)
     rows = RowWatermark(stack.band_rows, stack.shape[0])
     jobs = _map_jobs(out, solution, stack.colour, mask, images, unit, full_maps, rows.wait,
                      white)

@@ -31,6 +31,7 @@ from smartflash.core.imagefiles import IMAGE_SUFFIXES, SOLVE_PREFERENCE, file_ro
 from smartflash.core.safe_read import read_regular_text
 from smartflash.core.session import Frame, SessionError, frames_of
 from smartflash.pipeline.photometry.errors import SolveInputError
+from smartflash.pipeline.photometry.lights import is_lp, read_lp
 
 MANIFEST = "session.json"
 LIGHTS_NAME = "lights.txt"
@@ -212,14 +213,28 @@ def _verify_checksums(result: SolveInput, records: list, source: Path) -> None:
     result.digests = {_name(result.folder, p): d for p, d in zip(paths, digests, strict=True)}
 
 
-def read_folder(folder: str | Path, prefer: tuple[str, ...] = SOLVE_PREFERENCE) -> SolveInput:
+def _from_lp(folder: Path, lp: Path) -> SolveInput:
+    """The images an RTI .lp file names, in its order, relative to `folder` (no ambient
+    frame: RTI captures have none); the folder's mask.png is used if there."""
+    names, _ = read_lp(lp)
+    images = [folder / name for name in names]
+    return SolveInput(folder=folder, images=images, leds=list(range(len(images))),
+                      ambient=None, lights_file=lp, mask_file=_existing(folder / MASK_NAME))
+
+
+def read_folder(folder: str | Path, prefer: tuple[str, ...] = SOLVE_PREFERENCE,
+                lights: object = None) -> SolveInput:
     """Describe a solve input folder (session if it has session.json, else the plain layout),
-    taking of each frame the file of the first role in `prefer` that every frame has."""
+    taking of each frame the file of the first role in `prefer` that every frame has; with
+    `lights` an .lp file, its names pick the images and their order instead."""
     folder = Path(folder)
     if not folder.is_dir():
         raise SolveInputError(f"{folder}: not a folder")
-    result = (_session(folder, prefer) if (folder / MANIFEST).is_file()
-              else _plain(folder, prefer))
+    if is_lp(lights):
+        result = _from_lp(folder, Path(lights))  # type: ignore[arg-type]
+    else:
+        result = (_session(folder, prefer) if (folder / MANIFEST).is_file()
+                  else _plain(folder, prefer))
     for path in [p for frames in result.frames for p in frames] + result.ambient_frames:
         if not path.is_file():
             raise SolveInputError(f"{path}: image file not found")

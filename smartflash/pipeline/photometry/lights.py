@@ -50,9 +50,57 @@ def parse_lights(text: str, source: str) -> np.ndarray:
     return np.array(rows, dtype=float)
 
 
-def read_lights(path: str | Path) -> np.ndarray:
-    """Read a lights file into an (N, 3) array (not yet validated)."""
+LP_SUFFIX = ".lp"
+
+
+def is_lp(path: str | Path | object) -> bool:
+    """An RTI light-position file (by its name)."""
+    return isinstance(path, str | Path) and Path(path).suffix.lower() == LP_SUFFIX
+
+
+def parse_lp(text: str, source: str) -> tuple[list[str], np.ndarray]:
+    """An RTI .lp file (RTIBuilder, Relight): the image count N on the first line, then N
+    lines "file x y z". The last three fields are the direction, so a name may contain
+    spaces; blank lines are skipped. Returns the names and the (N, 3) directions."""
+    lines = [(number, line.strip()) for number, line in enumerate(text.splitlines(), start=1)
+             if line.strip()]
+    if not lines or not lines[0][1].isdigit():
+        raise SolveInputError(f"{source}: the first line must be the image count")
+    declared = int(lines[0][1])
+    names, rows = [], []
+    for number, line in lines[1:]:
+        parts = line.rsplit(None, 3)
+        if len(parts) != 4:
+            raise SolveInputError(f"{source}: line {number}: expected 'file x y z', got "
+                                  f"{line!r}")
+        try:
+            rows.append([float(v) for v in parts[1:]])
+        except ValueError:
+            raise SolveInputError(f"{source}: line {number}: not a number in {line!r}") \
+                from None
+        names.append(parts[0])
+    if declared != len(names):
+        raise SolveInputError(f"{source}: declares {declared} images but lists {len(names)}")
+    return names, np.array(rows, dtype=float).reshape(-1, 3)
+
+
+def read_lp(path: str | Path) -> tuple[list[str], np.ndarray]:
+    """parse_lp of the file at `path`."""
     path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SolveInputError(f"{path}: lights file not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise SolveInputError(f"{path}: cannot read lights file ({err})") from None
+    return parse_lp(text, str(path))
+
+
+def read_lights(path: str | Path) -> np.ndarray:
+    """Read a lights file (lights.txt or .lp) into an (N, 3) array (not yet validated)."""
+    path = Path(path)
+    if is_lp(path):
+        return read_lp(path)[1]
     data = read_regular(path, SolveInputError, "lights file", max_bytes=MAX_LIGHTS_BYTES)
     try:
         text = data.tobytes().decode("utf-8")

@@ -275,7 +275,7 @@ def _pass(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, mask:
         points = camera.rays(r0, r1, w)[:, sel] * depth[r0:r1].ravel()[sel]
         s = light_vectors(points, leds, d0)
         g, rss, codes = near_fit(intensities, codes, s, method, robust)
-        store_fit(solution, r0, r1, sel, g, rss, codes)
+        store_fit(solution, r0, r1, sel, g, rss, popcount(codes))
 
     each_masked_band(stack, mask, fit, "near solve", progress, cancel, release, workers)
     return solution

@@ -49,23 +49,24 @@ class Solution:
     inliers: np.ndarray
 
 
-def empty_solution(shape: tuple[int, int]) -> Solution:
-    """Zeroed maps for an image of `shape` (H, W), for solve_stack(out=...)."""
+def empty_solution(shape: tuple[int, int], count: int = 8) -> Solution:
+    """Zeroed maps for an image of `shape` (H, W) from `count` images, for
+    solve_stack(out=...); the inlier counts are uint16 past 255 images."""
     h, w = shape
+    counts = np.uint8 if count <= 255 else np.uint16
     return Solution(normal=np.zeros((h, w, 3), np.float32), albedo=np.zeros((h, w), np.float32),
-                    residual=np.zeros((h, w), np.float32), inliers=np.zeros((h, w), np.uint8))
+                    residual=np.zeros((h, w), np.float32), inliers=np.zeros((h, w), counts))
 
 
 def store_fit(solution: Solution, r0: int, r1: int, sel: slice | np.ndarray, g: np.ndarray,
-              rss: np.ndarray, codes: np.ndarray, scale: float = 1.0) -> None:
+              rss: np.ndarray, used: np.ndarray, scale: float = 1.0) -> None:
     """Write the fitted g = albedo * normal (3, M) of rows r0:r1 (pixels `sel`) into the maps:
-    unit normal, albedo |g|, residual RMS / albedo, and the number of samples used. `scale`
+    unit normal, albedo |g|, residual RMS / albedo, and the number of samples `used`. `scale`
     converts g (and sqrt(rss)) into intensity units, for a fit made in the files' codes."""
     rho = np.sqrt(np.einsum("ij,ij->j", g, g))
     ok = rho > 0
     inv = np.divide(np.float32(1.0), rho, out=np.zeros_like(rho), where=ok)
-    used = popcount(codes)
-    used *= ok
+    used = used * ok
     unit = g * inv
     # cv2.merge interleaves the three rows into (M, 3) at memory speed; a transposed numpy
     # assignment is seven times slower.
@@ -237,6 +238,53 @@ def fit_samples(lum: np.ndarray, codes: np.ndarray, method: str, solver: Pattern
     return g, rss, codes, 1.0 / FULL_SCALE
 
 
+def fit_many(lum: np.ndarray, method: str, design: DistantDesign, robust: RobustOptions,
+             shadow_fraction: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """fit_samples for more images than a flag word holds (stack.py): a sample is usable where
+    the loader left it non-zero and not below `shadow_fraction` x the pixel's brightest; one
+    weighted 3 x 3 solve per pixel, `robust` refitting as fit_samples does. Returns g, rss and
+    the number of samples used, in [0, 1] intensity units."""
+    intensities = lum.astype(np.float32)
+    intensities *= np.float32(1.0 / FULL_SCALE)
+    valid = lum > 0
+    if shadow_fraction > 0:
+        valid &= intensities >= np.float32(shadow_fraction) * intensities.max(axis=0)
+    g = design.fit(intensities, valid.astype(np.float32), slice(None))
+    if method == "robust":
+        bad = np.flatnonzero(inconsistent(intensities, valid, g, design, robust))
+        if bad.size:
+            g_bad, inliers = refit(intensities[:, bad], valid[:, bad], g[:, bad], design,
+                                   robust, bad)
+            g[:, bad] = g_bad
+            valid[:, bad] = inliers
+    e = intensities - apply(design.lights, g)
+    e *= valid
+    used = valid.sum(axis=0)
+    ok = used >= 3
+    g *= ok
+    return g, np.einsum("km,km->m", e, e) * ok, used * ok
+
+
+def fit_band(lum: np.ndarray, codes: np.ndarray | None, method: str, solver: PatternSolver,
+             robust: RobustOptions, shadow_fraction: float
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """g, rss, samples used and the intensity scale of a band's pixels: fit_samples by valid
+    -sample codes, or, where there are none (`codes` None: many images), fit_many."""
+    if codes is None:
+        return (*fit_many(lum, method, solver.design, robust, shadow_fraction), 1.0)
+    g, rss, codes, scale = fit_samples(lum, codes, method, solver, robust, shadow_fraction)
+    return g, rss, popcount(codes), scale
+
+
+def band_codes(stack: Stack, flags: np.ndarray) -> np.ndarray | None:
+    """Valid-sample codes of the pixels whose flag words are `flags`; None for a stack with
+    more images than a flag word holds (its invalid samples are 0: stack.py)."""
+    if stack.sentinel:
+        return None
+    full = stack.flags.dtype.type((1 << stack.count) - 1)
+    return ~flags & full
+
+
 def solver_for(lights: np.ndarray, method: str, robust: RobustOptions) -> PatternSolver:
     """The pattern solver `method` starts from (`robust` refits some pixels after it)."""
     if method not in METHODS:
@@ -253,7 +301,6 @@ def grid_albedo(stack: Stack, lights: np.ndarray, method: str = "ls",
     it can run while the mask is being made."""
     solver = solver_for(lights, method, robust)
     n = stack.count
-    full = stack.flags.dtype.type((1 << n) - 1)
     h, w = stack.shape
     albedo = np.zeros((-(-h // step), -(-w // step)), np.float32)
     with threadpool_limits(limits=1, user_api="blas"):
@@ -263,9 +310,9 @@ def grid_albedo(stack: Stack, lights: np.ndarray, method: str = "ls",
             if first >= r1:
                 continue
             lum = stack.band(index)[:, first - r0:r1 - r0:step, ::step].reshape(n, -1)
-            codes = ~stack.flags[first:r1:step, ::step].ravel() & full
-            g, _, _, scale = fit_samples(np.ascontiguousarray(lum), codes, method, solver,
-                                         robust, shadow_fraction)
+            codes = band_codes(stack, stack.flags[first:r1:step, ::step].ravel())
+            g, _, _, scale = fit_band(np.ascontiguousarray(lum), codes, method, solver,
+                                      robust, shadow_fraction)
             rho = np.sqrt(np.einsum("ij,ij->j", g, g))
             rho *= np.float32(scale)
             g0 = first // step
@@ -284,14 +331,14 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
     (from empty_solution) receives the maps; `on_band(index)` is called as each band's rows
     are final (stream.py's RowWatermark.done, so writers can stream them)."""
     solver = solver_for(lights, method, robust)
-    solution = out if out is not None else empty_solution(stack.shape)
+    solution = out if out is not None else empty_solution(stack.shape, stack.count)
     if solution.albedo.shape != stack.shape:
         raise ValueError(f"out maps are {solution.albedo.shape}, the stack is {stack.shape}")
 
     def fit(r0: int, r1: int, sel: slice | np.ndarray, lum: np.ndarray,
             codes: np.ndarray) -> None:
-        g, rss, codes, scale = fit_samples(lum, codes, method, solver, robust, shadow_fraction)
-        store_fit(solution, r0, r1, sel, g, rss, codes, scale)
+        g, rss, used, scale = fit_band(lum, codes, method, solver, robust, shadow_fraction)
+        store_fit(solution, r0, r1, sel, g, rss, used, scale)
 
     each_masked_band(stack, mask, fit, "solved", progress, cancel, release, workers, on_band)
     return solution
@@ -304,11 +351,11 @@ def each_masked_band(stack: Stack, mask: np.ndarray,
                      workers: int = 2, on_band: Callable[[int], None] | None = None) -> None:
     """Call `fit(r0, r1, sel, lum, codes)` for the masked pixels of every band of `stack`, on
     `workers` threads: `sel` picks them out of rows r0:r1, `lum` (N, M) are their samples and
-    `codes` their valid-sample bits (none set by the loader's flags). Checks `cancel` before
+    `codes` their valid-sample bits (none set by the loader's flags; None for a stack of more
+    images than a flag word holds, band_codes). Checks `cancel` before
     each band; after it frees the band if `release`, calls `on_band(index)` and reports
     `progress(fraction, "<label> rows r0-r1")`."""
     n = stack.count
-    full = stack.flags.dtype.type((1 << n) - 1)
     count = stack.band_count
     lock = threading.Lock()
     done = [0]
@@ -321,7 +368,7 @@ def each_masked_band(stack: Stack, mask: np.ndarray,
         sel = slice(None) if inside.all() else np.flatnonzero(inside)
         lum = stack.band(index).reshape(n, -1)[:, sel]
         if lum.size:
-            fit(r0, r1, sel, lum, ~stack.flags[r0:r1].ravel()[sel] & full)
+            fit(r0, r1, sel, lum, band_codes(stack, stack.flags[r0:r1].ravel()[sel]))
         if release:
             stack.release(index)
         if on_band is not None:

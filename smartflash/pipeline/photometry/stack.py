@@ -11,6 +11,13 @@ and linearised once at the end (for sRGB this keeps the chromaticity for the rea
 load.py), then the ambient frame's colour is subtracted. Images are decoded by two worker
 threads (OpenCV releases the GIL), so the transient memory is one decoded image per worker.
 
+Above FLAG_BITS images (RTI domes: 40-150 lights, the .lp format up to 1000) a flag word per
+pixel no longer fits one machine word, and the solvers' grouping by bit pattern no longer
+pays: an unusable sample is then stored as 0 in the luma itself (0 is below the dark
+threshold anyway), the flag array stays empty (`Stack.sentinel`), and the bands hold fewer
+pixels so that a band's N x M working arrays stay cache-sized. The 8-bit colour sum is
+accumulated in uint32 past 257 images (257 x 255 overflows uint16).
+
 A light with several frames (capture.frames_per_led) is averaged in linear space, each frame
 linearised first (the mean of a tone curve is not the tone curve of the mean), a pixel flagged
 saturated where any frame clipped; averaging N frames divides the shot and read noise's
@@ -42,7 +49,8 @@ from smartflash.pipeline.photometry.load import (
 from smartflash.pipeline.photometry.parallel import run_parallel
 from smartflash.pipeline.photometry.raw import as_shot_white_balance
 
-MAX_IMAGES = 64
+MAX_IMAGES = 1000
+FLAG_BITS = 64  # above this many images invalid samples are 0 in the luma (module docstring)
 STACK_MEMORY_SHARE = 0.6  # the maps and the writers need the rest
 Progress = Callable[[float, str], None]
 
@@ -78,6 +86,11 @@ class Stack:
     @property
     def count(self) -> int:
         return len(self.paths)
+
+    @property
+    def sentinel(self) -> bool:
+        """Invalid samples are 0 in the luma instead of bits in `flags` (many images)."""
+        return self.count > FLAG_BITS
 
     @property
     def band_rows(self) -> int:
@@ -131,9 +144,10 @@ def _band_array(bands: int, n: int, rows: int, width: int) -> tuple[np.ndarray, 
     return data.reshape(bands, n, rows, width), buffer
 
 
-def band_rows_for(width: int, pixels: int = 1 << 16) -> int:
-    """Rows per band so a band holds about `pixels` pixels (cache-sized tiles)."""
-    return max(1, pixels // max(1, width))
+def band_rows_for(width: int, pixels: int = 1 << 16, count: int = 8) -> int:
+    """Rows per band so a band holds about `pixels` pixels (cache-sized tiles) for 8 images,
+    proportionally fewer for more images."""
+    return max(1, pixels * 8 // max(8, count) // max(1, width))
 
 
 def memory_bytes() -> int:
@@ -158,7 +172,9 @@ def _check_stack_memory(folder: Path, n: int, shape: tuple[int, int], scale: int
 
 
 def flag_dtype(count: int) -> type[np.unsignedinteger]:
-    """Smallest unsigned type with one bit per image."""
+    """Smallest unsigned type with one bit per image (uint8, unused, above FLAG_BITS)."""
+    if FLAG_BITS < count <= MAX_IMAGES:
+        return np.uint8
     for dtype in (np.uint8, np.uint16, np.uint32, np.uint64):
         if count <= np.iinfo(dtype).bits:
             return dtype
@@ -169,6 +185,8 @@ def flagged_shares(flags: np.ndarray, mask: np.ndarray, count: int) -> list[floa
     """Per image, the share of the pixels in `mask` whose sample is flagged (saturated or too
     dark, so no solver uses it): the capture's exposure at a glance (result.json)."""
     inside = cv2.countNonZero(mask.view(np.uint8))
+    if count > FLAG_BITS:
+        return []  # the flags live in the luma (module docstring): not counted
     if not inside:
         return [0.0] * count
     if flags.dtype.itemsize <= 2:  # what OpenCV's bitwise operations take
@@ -270,10 +288,11 @@ def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: in
             st["amb_grey"], st["amb_colour"] = amb.linear(amb.grey), amb.linear(amb.colour)
         shape = first.shape
         _check_stack_memory(paths[0].parent, n, shape, scale)
-        st["rows"] = rows = band_rows_for(shape[1])
+        st["rows"] = rows = band_rows_for(shape[1], count=n)
         st["data"], st["buffer"] = _band_array(-(-shape[0] // rows), n, rows, shape[1])
         st["flags"] = np.zeros(shape, flag_dtype(n))
-        st["code_sum"] = np.zeros(first.colour.shape, np.uint16)
+        wide = first.is_srgb and n > 257  # 257 x 255 is the most a uint16 sum holds
+        st["code_sum"] = np.zeros(first.colour.shape, np.uint32 if wide else np.uint16)
 
     def convert(k: int, decoded: Decoded) -> None:
         data, rows, flags, code_sum = st["data"], st["rows"], st["flags"], st["code_sum"]
@@ -302,10 +321,15 @@ def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: in
         bad = _invalid(decoded, thresholds.saturated, None if dark is not None else dark_code)
         if dark is not None:
             cv2.bitwise_or(bad, dark, dst=bad)
+        if n > FLAG_BITS:  # the sample itself says it is unusable
+            for i in range(data.shape[0]):
+                r0 = i * rows
+                dst = data[i, k, :min(rows, grey.shape[0] - r0)]
+                dst[bad[r0:r0 + dst.shape[0]] != 0] = 0
         with lock:
-            if flags.dtype.itemsize <= 2:  # what OpenCV's bitwise operations take
+            if n <= FLAG_BITS and flags.dtype.itemsize <= 2:  # what OpenCV's bitwise takes
                 cv2.bitwise_or(flags, 1 << k, dst=flags, mask=bad)
-            else:
+            elif n <= FLAG_BITS:
                 np.bitwise_or(flags, flags.dtype.type(1 << k), out=flags, where=bad != 0)
             if decoded.is_srgb:  # numpy's mixed-type add: a quarter of cv2.add's CPU here
                 np.add(code_sum, decoded.colour, out=code_sum)
@@ -374,8 +398,12 @@ def _invalid(decoded: Decoded, saturated: float, dark_code: int | None) -> np.nd
 def _linear_mean(code_sum: np.ndarray, n: int, first: Decoded, ambient: np.ndarray | None
                  ) -> np.ndarray:
     """Linear mean colour from the accumulated codes (sum for 8-bit codes, mean otherwise)."""
-    colour = first.linear(cv2.convertScaleAbs(code_sum, alpha=1.0 / n)) if first.is_srgb \
-        else code_sum
+    if first.is_srgb:
+        mean = (np.rint(code_sum / n).astype(np.uint8) if code_sum.dtype == np.uint32
+                else cv2.convertScaleAbs(code_sum, alpha=1.0 / n))
+        colour = first.linear(mean)
+    else:
+        colour = code_sum
     if ambient is not None:
         colour = cv2.subtract(colour, ambient)
     return colour
