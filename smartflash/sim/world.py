@@ -366,9 +366,7 @@ class SimWorld:
         if self._poses is None:
             self._poses = mirror_poses(model, self.rig, self.board, self.poses_count, self.seed)
         self.pose = (self.pose + 1) % len(self._poses)
-        scene = CalibrationScene(model, self.board, self._poses[self.pose], self.rig,
-                                 self.mirror, look=self.look, exposure=self._exposure())
-        self._view_board(scene, self.seed + 100 + self.pose)
+        self._mirror_board_at(self._poses[self.pose], self.seed + 100 + self.pose)
         log.info("world: mirror tilted to pose %d", self.pose + 1)
         return self.pose
 
@@ -380,11 +378,15 @@ class SimWorld:
         if self._views is None:
             self._views = view_poses(model, self.board, VIEWS, self.seed)
         self.view = (self.view + 1) % len(self._views)
-        scene = CalibrationScene(model, self.board, self._views[self.view], self.rig,
-                                 self.mirror, look=self.look, exposure=self._exposure())
-        self._view_board(scene, self.seed + 200 + self.view)
+        self._mirror_board_at(self._views[self.view], self.seed + 200 + self.view)
         log.info("world: board held at view %d", self.view + 1)
         return self.view
+
+    def _mirror_board_at(self, pose: BoardPose, seed: int) -> None:
+        """The board with its mirror at `pose` in front of the camera, in the room's light."""
+        scene = CalibrationScene(self.object_camera.model, self.board, pose, self.rig,
+                                 self.mirror, look=self.look, exposure=self._exposure())
+        self._view_board(scene, seed)
 
     def place_card(self) -> None:
         """Lay the board flat in front of the rig with a white card over the mirror (the gain
