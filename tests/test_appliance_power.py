@@ -144,3 +144,16 @@ def test_power_off_asks_logind_and_logs_a_refusal(monkeypatch, caplog):
     power.systemd_power_off()
     assert [list(argv) for argv in calls] == [["systemctl", "poweroff", "--no-wall"]]
     assert "power off refused" in caplog.text and "Access denied" in caplog.text
+
+
+def test_the_first_page_already_shows_the_charge(rig):
+    from smartflash.appliance import pages
+    from smartflash.appliance.states import BY_NAME
+
+    world, ctl = rig
+    _, first = world.oled.frames[0]
+    starting = BY_NAME["starting"].page(ctl)
+    unknown = pages.with_battery(starting, "BAT?").image.convert("1")
+    assert list(first.convert("1").getdata()) != list(unknown.getdata())
+    title = first.convert("1").crop((90, 0, 128, pages.TITLE_H))
+    assert any(v == 0 for v in title.getdata())       # dark text in the bar: the charge

@@ -154,6 +154,7 @@ class Controller:
 
     def start(self) -> None:
         """Self-test on start-up: storage writable, camera (if present) opened."""
+        self.power.poll()               # the charge on the very first page
         self.render()
         try:
             self.data_root.mkdir(parents=True, exist_ok=True)
