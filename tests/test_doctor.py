@@ -207,3 +207,21 @@ def test_xsync_checks_the_burst_timing_and_is_quiet_for_single_triggers(tmp_path
     assert not finding.ok and "leaves no time to switch" in finding.detail
     path.write_text('[capture]\ntrigger = "single"\n')
     assert doctor.check_xsync(load_config(path), bare_env(tmp_path)).ok
+
+
+@pytest.mark.parametrize(("charge", "ok", "text"), [(70, True, "ina219 at 0x42 on /dev/i2c-1: "),
+                                                   (12, False, "below battery.low_percent")])
+def test_battery_check_reads_the_gauge(tmp_path, charge, ok, text):
+    from smartflash.sim.battery import Pack, SimI2CBus
+
+    path = tmp_path / "config.toml"
+    path.write_text('[battery]\nchip = "ina219"\ni2c_address = 0x42\ncells = 2\n')
+    pack = Pack(cells=2)
+    pack.set_percent(charge)
+    env = bare_env(tmp_path, battery_bus=lambda port: SimI2CBus(pack, "ina219", 0x42))
+    finding = doctor.check_battery(load_config(path), env)
+    assert finding.ok is ok and text in finding.detail, finding
+    silent = bare_env(tmp_path, battery_bus=lambda port: SimI2CBus(pack, "ina219", 0x40))
+    finding = doctor.check_battery(load_config(path), silent)
+    assert not finding.ok and "does not answer" in finding.detail and "i2cdetect" in finding.fix
+    assert doctor.check_battery(load_config(), env).ok          # no gauge: nothing to check

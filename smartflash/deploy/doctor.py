@@ -12,6 +12,7 @@ import subprocess
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from smartflash.core.config import Config
 from smartflash.deploy import layout
@@ -84,6 +85,7 @@ class DoctorEnv:
     open_camera: Callable[[str], None] = _open_camera
     processes: Callable[[], list[str]] | None = None
     i2c_probe: Callable[[Path, int], None] | None = None
+    battery_bus: Callable[[int], Any] | None = None     # an SMBus for port N (tests: the twin's)
 
     def running(self) -> list[str]:
         return self.processes() if self.processes else _processes(self.root)
@@ -306,8 +308,38 @@ def check_xsync(config: Config, env: DoctorEnv) -> Finding:
                    f"{capture.burst_frame_rate:g} frames/s")
 
 
+def check_battery(config: Config, env: DoctorEnv) -> Finding:
+    """The fuel gauge answers and what it reads (rig.battery)."""
+    from smartflash.rig.battery import BatteryError, build_gauge
+
+    battery = config.battery
+    if battery.chip == "none":
+        return Finding("battery", True, 'no fuel gauge configured (battery.chip = "none"): '
+                       "the charge is not watched")
+    where = f"{battery.chip} at 0x{battery.i2c_address:02X} on /dev/i2c-{battery.i2c_port}"
+    try:
+        bus = env.battery_bus(battery.i2c_port) if env.battery_bus else None
+        gauge = build_gauge(battery, bus)
+        if gauge is None:
+            raise BatteryError("no gauge built")
+        reading = gauge.read()
+    except (BatteryError, OSError) as err:
+        return Finding("battery", False, f"{where} does not answer ({err})",
+                       "check the UPS board's SDA/SCL to header pins 3/5 and its 5 V/GND; "
+                       f"`i2cdetect -y {battery.i2c_port}` shows its address; set "
+                       "battery.chip and battery.i2c_address (hardware/wiring.md)")
+    if reading.percent < battery.low_percent:
+        return Finding("battery", False, f"{where}: {reading.percent:.0f}% "
+                       f"({reading.voltage_v:.2f} V), below battery.low_percent",
+                       "charge the battery: captures and exports are refused below "
+                       f"{battery.low_percent:g}%")
+    return Finding("battery", True, f"{where}: {reading.percent:.0f}% "
+                   f"({reading.voltage_v:.2f} V)")
+
+
 CHECKS = (check_install, check_camera, check_oled, check_led_pins, check_firmware,
-          check_gvfs, check_free_space, check_calibration, check_exposure, check_xsync)
+          check_gvfs, check_free_space, check_calibration, check_exposure, check_xsync,
+          check_battery)
 
 
 def run_checks(config: Config, env: DoctorEnv | None = None) -> list[Finding]:
