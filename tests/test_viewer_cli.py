@@ -59,3 +59,30 @@ def test_report_errors_are_one_line(rendered, tmp_path, capsys):
     assert main(["report", str(rendered), "--results", str(out)]) == 1
     assert "not an H x W x 3 normal map" in capsys.readouterr().err
     assert main(["report", str(rendered), "--long-side", "10"]) == 2
+
+
+def _picture(uri: str) -> np.ndarray:
+    import base64
+
+    import cv2
+
+    data = base64.b64decode(uri.split(",", 1)[1])
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED).astype(int)
+
+
+def test_compact_results_give_the_viewer_the_same_pictures(rendered, tmp_path):
+    """The device's compact PNG maps and the desktop's float maps make the same viewer."""
+    full, compact = tmp_path / "full", tmp_path / "compact"
+    assert main(["solve", str(rendered), "--out", str(full), "--full-maps", "--depth"]) == 0
+    assert main(["solve", str(rendered), "--out", str(compact), "--compact", "--depth"]) == 0
+    assert not (compact / "normal.npy").exists() and (compact / "normal.png").is_file()
+    for out in (full, compact):
+        assert main(["report", str(rendered), "--results", str(out)]) == 0
+    a, b = viewer_data(full), viewer_data(compact)
+    normal_a, normal_b = _picture(a["maps"]["normal"]), _picture(b["maps"]["normal"])
+    assert np.array_equal(normal_a[..., 3], normal_b[..., 3])        # same solved pixels
+    assert np.abs(normal_a - normal_b).max() <= 1                     # within one 8-bit code
+    for name in ("residual", "depth", "coverage"):
+        assert np.abs(_picture(a["maps"][name]) - _picture(b["maps"][name])).mean() < 2.0, name
+    assert a["legends"]["residual"]["median"] == \
+        pytest.approx(b["legends"]["residual"]["median"], abs=0.001)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from smartflash.pipeline.viewer import maps
 
@@ -26,7 +27,7 @@ def test_reduced_normals_are_unit_and_unsolved_pixels_transparent():
     solved[:, :30] = False       # left third unsolved
     normal[~solved] = 0
     share = maps.solved_share(np.where(solved, 8, 0).astype(np.uint8), (30, 20))
-    bgra = maps.reduce_normal(normal, share)
+    bgra = maps.reduce_normal(maps.reduce_coded(normal, share), share)
     decoded, mask = maps.decode_normal(bgra)
     assert not mask[:, :10].any() and mask[:, 10:].all()
     assert (bgra[..., 3][~mask] == 0).all()
@@ -34,6 +35,17 @@ def test_reduced_normals_are_unit_and_unsolved_pixels_transparent():
     expected /= np.maximum(np.linalg.norm(expected, axis=2, keepdims=True), 1e-9)
     angle = np.degrees(np.arccos(np.clip(np.sum(decoded * expected, axis=2), -1, 1)))[mask]
     assert angle.max() < 0.5     # 8-bit coding: within half a degree
+
+
+def test_stored_codes_reduce_to_the_mean_value_over_the_solved_pixels():
+    # a 16-bit PNG-like map: value = 5 + (code - 1) x 0.5, code 0 where unsolved
+    solved = np.array([[1, 1, 0, 0], [1, 0, 0, 0]], bool)
+    codes = np.zeros((2, 4), np.uint16)
+    codes[solved] = [3, 5, 7]                    # values 6, 7, 8
+    share = maps.solved_share(np.where(solved, 5, 0).astype(np.uint8), (2, 1))
+    assert share.tolist() == [[pytest.approx(0.75, abs=0.01), 0.0]]
+    small = maps.reduce_coded(codes, share, base=1.0, step=0.5, offset=5.0)
+    assert small.tolist() == [[pytest.approx(7.0, abs=0.2), 0.0]]   # (6 + 7 + 8) / 3
 
 
 def test_colours_are_averaged_in_linear_light():
@@ -67,7 +79,8 @@ def test_shaded_depth_is_bright_where_the_surface_faces_the_upper_left():
     valid = r2 < 35 ** 2
     depth = np.where(valid, 100 - np.sqrt(np.maximum(35 ** 2 - r2, 0)), 0)  # a dome
     share = maps.solved_share(np.where(valid, 8, 0).astype(np.uint8), (40, 40))
-    grey = maps.shaded_depth(np.where(valid, depth, 0), share, spacing=2.0)[..., 0].astype(float)
+    small = maps.reduce_coded(np.where(valid, depth, 0), share)
+    grey = maps.shaded_depth(small, share, spacing=2.0)[..., 0].astype(float)
     upper_left, lower_right = grey[8:16, 8:16].mean(), grey[24:32, 24:32].mean()
     assert upper_left > lower_right + 60
     assert grey[0, 0] == 0

@@ -1,10 +1,12 @@
 """Small pictures of a result for the viewer page: pure functions over arrays.
 
-Every picture is reduced by an integer factor with area averaging (OpenCV INTER_AREA, whose
-integer-factor path is one pass) to the viewer's size; `solved_share` (the reduced share of
-solved pixels, `solved_share()`) is computed once at full size and weights every map, whose
-values the solver leaves at 0 outside the solved pixels. Colour images come back in OpenCV's
-channel order (BGR, BGRA) for `encode`. Colours are averaged in
+Every map is reduced by an integer factor with area averaging (OpenCV INTER_AREA, whose
+integer-factor path is one pass) to the viewer's size as it is stored, float values or PNG
+codes, never converted at full size (`reduce_coded`): the stored code is 0 outside the solved
+pixels, so the footprint's mean divided by its solved share (`solved_share`, computed once)
+is the mean over its solved pixels, turned into values on the small array. The pictures are
+made from those small arrays; colour images come back in OpenCV's channel order (BGR, BGRA)
+for `encode`. Colours are averaged in
 linear light and encoded with the sRGB curve (IEC 61966-2-1), the tone mapping the page uses
 too: shaded = linear albedo x max(0, n . l), then sRGB (`relight`, the thumbnail, follows the
 page's formula so that a test can predict what the page draws).
@@ -52,12 +54,22 @@ def srgb8_to_linear(codes: np.ndarray) -> np.ndarray:
     return SRGB_LUT16[codes].astype(np.float32) / FULL_SCALE
 
 
-def reduce_normal(normal: np.ndarray, share: np.ndarray) -> np.ndarray:
-    """(h, w, 4) uint8 BGRA: normals averaged over each output pixel's footprint and made unit
+def reduce_coded(data: np.ndarray, share: np.ndarray, base: float = 0.0, step: float = 1.0,
+                 offset: float = 0.0) -> np.ndarray:
+    """(h, w[, c]) float32 values, offset + (code - base) x step, of the mean code over the
+    solved part of each output pixel's footprint; 0 where none of it was solved. `data` is
+    the full-size map as stored (float or integer codes), 0 outside the solved pixels."""
+    h, w = share.shape
+    mean = cv2.resize(np.asarray(data), (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
+    weight = share if mean.ndim == 2 else share[..., None]
+    values = offset + (mean / np.maximum(weight, 1e-6) - base) * step
+    return np.where(weight > 0, values, 0.0).astype(np.float32)
+
+
+def reduce_normal(small: np.ndarray, share: np.ndarray) -> np.ndarray:
+    """(h, w, 4) uint8 BGRA of reduced normals (`reduce_coded`, photometric frame) made unit
     again, coded (n + 1) / 2 like normal.png; alpha 255 where at least half the footprint was
     solved (`share`), else 0 (the page draws no surface there)."""
-    h, w = share.shape
-    small = cv2.resize(np.asarray(normal, np.float32), (w, h), interpolation=cv2.INTER_AREA)
     length = np.linalg.norm(small, axis=2, keepdims=True)
     keep = (share >= 0.5) & (length[..., 0] > 1e-6)
     unit = np.where(keep[..., None], small / np.maximum(length, 1e-6), 0.0)
@@ -91,14 +103,12 @@ def relight(normal_bgra: np.ndarray, albedo_bgr: np.ndarray, light: np.ndarray) 
     return linear_to_srgb8(srgb8_to_linear(albedo_bgr) * shade[..., None])
 
 
-def shaded_depth(depth: np.ndarray, share: np.ndarray, spacing: float) -> np.ndarray:
-    """Hill shading of a depth map (camera z, larger = farther) lit from the upper left, in
-    BGR, where the whole footprint was solved; `spacing` is one output pixel's width in the
-    depth's units, so slopes are true."""
-    h, w = share.shape
-    z = cv2.resize(np.asarray(depth, np.float32), (w, h), interpolation=cv2.INTER_AREA)
+def shaded_depth(z: np.ndarray, share: np.ndarray, spacing: float) -> np.ndarray:
+    """Hill shading of a reduced depth map (`reduce_coded`; camera z, larger = farther) lit
+    from the upper left, in BGR, where the whole footprint was solved; `spacing` is one output
+    pixel's width in the depth's units, so slopes are true."""
     keep = (share > 0.99) & np.isfinite(z)
-    z = np.where(keep, z / np.maximum(share, 1e-6), 0.0)
+    z = np.where(keep, z, 0.0)
     dz_dv, dz_du = np.gradient(z, spacing)
     # height = -z (toward the camera); image v grows downward, photometric y upward
     n = np.dstack([dz_du, -dz_dv, np.ones_like(z)])
@@ -110,16 +120,10 @@ def shaded_depth(depth: np.ndarray, share: np.ndarray, spacing: float) -> np.nda
     return cv2.merge([grey, grey, grey])
 
 
-def colour_map(values: np.ndarray, share: np.ndarray | None, size: tuple[int, int],
-               top: float, colormap: int = cv2.COLORMAP_VIRIDIS) -> np.ndarray:
-    """`values` (0 where not solved) from 0 to `top` through an OpenCV colour map: the mean
-    over the solved part of each footprint, black where less than half was solved; with
-    `share` None every pixel counts."""
-    mean = cv2.resize(np.asarray(values, np.float32), size, interpolation=cv2.INTER_AREA)
-    if share is None:
-        share = np.ones(mean.shape, np.float32)
-    keep = share >= 0.5
-    scaled = np.clip(mean / np.maximum(share, 1e-6) / max(top, 1e-12), 0.0, 1.0)
+def colour_map(values: np.ndarray, keep: np.ndarray, top: float,
+               colormap: int = cv2.COLORMAP_VIRIDIS) -> np.ndarray:
+    """Reduced `values` from 0 to `top` through an OpenCV colour map, black outside `keep`."""
+    scaled = np.clip(values / max(top, 1e-12), 0.0, 1.0)
     out = cv2.applyColorMap(np.round(scaled * 255).astype(np.uint8), colormap)
     out[~keep] = 0
     return out

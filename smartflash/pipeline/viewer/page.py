@@ -122,86 +122,117 @@ def _load(path: Path) -> np.ndarray:
         raise ViewerError(f"{path}: not a .npy array; solve the session again") from None
 
 
-def _normals(results: Path) -> np.ndarray:
+@dataclass
+class Stored:
+    """A full-size map as its file holds it: float values (.npy) or PNG codes, with
+    value = offset + (code - base) x step, 0 outside the solved pixels (export.py); `bgr`:
+    channels in OpenCV's order (a PNG read by OpenCV)."""
+
+    data: np.ndarray
+    base: float = 0.0
+    step: float = 1.0
+    offset: float = 0.0
+    bgr: bool = False
+
+    def values(self, codes: np.ndarray) -> np.ndarray:
+        return self.offset + (np.asarray(codes, np.float32) - self.base) * self.step
+
+    def reduced(self, share: np.ndarray) -> np.ndarray:
+        small = maps.reduce_coded(self.data, share, self.base, self.step, self.offset)
+        return small[..., ::-1] if self.bgr else small
+
+
+def _png(path: Path, channels: int, dtype: type) -> np.ndarray:
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    shape_ok = image is not None and (image.ndim == 2 if channels == 1
+                                      else image.ndim == 3 and image.shape[2] == channels)
+    if not shape_ok or image.dtype != dtype:
+        raise ViewerError(f"{path}: missing, unreadable or not a {np.dtype(dtype).itemsize * 8}"
+                          f"-bit {channels}-channel map; solve the session again")
+    return image
+
+
+def _normals(results: Path) -> Stored:
     """normal.npy (full results) or normal.png (compact ones, the device's default)."""
     if (results / "normal.npy").is_file():
         normal = _load(results / "normal.npy")
         if normal.ndim != 3 or normal.shape[2] != 3:
             raise ViewerError(f"{results / 'normal.npy'}: not an H x W x 3 normal map")
-        return normal
-    try:
-        return export.read_normal_png(results / "normal.png")
-    except ValueError as err:
-        raise ViewerError(f"{err}; solve the session again") from None
+        return Stored(normal)
+    return Stored(_png(results / "normal.png", 3, np.uint16), NORMAL_HALF, 1 / NORMAL_HALF,
+                  bgr=True)
 
 
 def _inliers(results: Path) -> np.ndarray:
     if (results / "inliers.npy").is_file():
         return _load(results / "inliers.npy")
-    image = cv2.imread(str(results / "inliers.png"), cv2.IMREAD_UNCHANGED)
-    if image is None or image.ndim != 2:
-        raise ViewerError(f"{results / 'inliers.png'}: missing or unreadable; solve the "
-                          "session again")
-    return image
+    return _png(results / "inliers.png", 1, np.uint8)
 
 
-def _residual(results: Path) -> np.ndarray | None:
+def _residual(results: Path) -> Stored | None:
     if (results / "residual.npy").is_file():
-        return _load(results / "residual.npy")
+        return Stored(_load(results / "residual.npy"))
     if not (results / "residual.png").is_file():
         return None
-    try:
-        return np.nan_to_num(export.read_residual_png(results / "residual.png"), nan=0.0)
-    except ValueError as err:
-        raise ViewerError(str(err)) from None
+    return Stored(_png(results / "residual.png", 1, np.uint8), 1.0, export.RESIDUAL_STEP)
 
 
-def _depth(results: Path, meta: dict[str, Any]) -> np.ndarray | None:
+def _depth(results: Path, meta: dict[str, Any]) -> Stored | None:
     if (results / "depth.npy").is_file():
-        return _load(results / "depth.npy")
+        return Stored(_load(results / "depth.npy"))
     info = meta.get("depth_png")
     if not (results / "depth.png").is_file() or not isinstance(info, dict):
         return None
     try:
-        return export.read_depth_png(results / "depth.png", info)
-    except (ValueError, KeyError, TypeError) as err:
-        raise ViewerError(f"{results / 'depth.png'}: {err}") from None
+        offset, step = float(info["offset"]), float(info["step"])
+    except (KeyError, TypeError, ValueError):
+        raise ViewerError(f"{results / 'result.json'}: depth_png lacks its offset and "
+                          "step") from None
+    return Stored(_png(results / "depth.png", 1, np.uint16), 1.0, step, offset)
 
 
 def _maps(results: Path, meta: dict[str, Any], long_side: int, calibration
           ) -> tuple[dict[str, Any], bytes, dict[str, Any]]:
     """The pictures as data URIs (plus "size"), the thumbnail JPEG and the legends' ranges;
-    each map is reduced and encoded on its own thread (OpenCV and zlib release the GIL)."""
-    normal = _normals(results)
-    height, width = normal.shape[:2]
-    inliers = _inliers(results)
-    if inliers.shape != (height, width):
-        raise ViewerError(f"{results}: the inliers map is not {width}x{height} like the "
-                          "normal map")
+    the maps are read, reduced and encoded on two threads (OpenCV and zlib release the GIL)."""
+    width, height = int(meta.get("width") or 0), int(meta.get("height") or 0)
     size = maps.viewer_size(width, height, long_side)
-    share = maps.solved_share(inliers, size)
-    sample = np.asarray(inliers[::STEP, ::STEP]) >= maps.MIN_SOLVED  # for the maps' ranges
-    legends: dict[str, Any] = {"coverage": {"top": len(meta.get("images", []))
-                                            or int(np.max(inliers))}}
-    jobs: dict[str, Any] = {
-        "normal": lambda: maps.reduce_normal(normal, share),
-        "albedo": lambda: _albedo(results / "albedo.png", (width, height), size),
-        "coverage": lambda: maps.colour_map(inliers, None, size, legends["coverage"]["top"])}
-    residual = _residual(results)
-    if residual is not None and sample.any():
-        median, p90, top = np.percentile(np.asarray(residual[::STEP, ::STEP])[sample],
-                                         [50, 90, 99])
-        legends["residual"] = {"top": float(top), "median": float(median), "p90": float(p90)}
-        jobs["residual"] = lambda: maps.colour_map(residual, share, size,
-                                                   legends["residual"]["top"],
-                                                   cv2.COLORMAP_INFERNO)
-    depth = _depth(results, meta)
-    if depth is not None:
-        spacing = _depth_spacing(meta, calibration, depth, sample, width / size[0])
-        jobs["depth"] = lambda: maps.shaded_depth(depth, share, spacing)
-        legends["depth"] = {"units": meta.get("depth_units", "")}
     with ThreadPoolExecutor(max_workers=2) as pool:
+        # every file is decoded at once, the largest first: a compact result's PNGs are most
+        # of the cost (18 MP: 2.8 s of CPU, normal.png half of it)
+        reads = {"normal": pool.submit(_normals, results),
+                 "albedo": pool.submit(_albedo, results / "albedo.png", (width, height), size),
+                 "depth": pool.submit(_depth, results, meta),
+                 "residual": pool.submit(_residual, results),
+                 "inliers": pool.submit(_inliers, results)}
+        normal, inliers = reads["normal"].result(), reads["inliers"].result()
+        if normal.data.shape[:2] != (height, width) or inliers.shape != (height, width):
+            raise ViewerError(f"{results}: the normal and inliers maps are not the "
+                              f"{width}x{height} of result.json; solve the session again")
+        share = maps.solved_share(inliers, size)
+        keep = share >= 0.5
+        sample = np.asarray(inliers[::STEP, ::STEP]) >= maps.MIN_SOLVED  # the maps' ranges
+        top = len(meta.get("images", [])) or int(np.max(inliers))
+        legends: dict[str, Any] = {"coverage": {"top": top}}
+        jobs: dict[str, Any] = {
+            "normal": lambda: maps.reduce_normal(normal.reduced(share), share),
+            "coverage": lambda: maps.colour_map(Stored(inliers).reduced(
+                np.ones(share.shape, np.float32)), np.ones(share.shape, bool), top)}
+        residual = reads["residual"].result()
+        if residual is not None and sample.any():
+            median, p90, high = np.percentile(
+                residual.values(residual.data[::STEP, ::STEP][sample]), [50, 90, 99])
+            legends["residual"] = {"top": float(high), "median": float(median),
+                                   "p90": float(p90)}
+            jobs["residual"] = lambda: maps.colour_map(residual.reduced(share), keep,
+                                                       float(high), cv2.COLORMAP_INFERNO)
+        depth = reads["depth"].result()
+        if depth is not None:
+            spacing = _depth_spacing(meta, calibration, depth, sample, width / size[0])
+            jobs["depth"] = lambda: maps.shaded_depth(depth.reduced(share), share, spacing)
+            legends["depth"] = {"units": meta.get("depth_units", "")}
         pictures = dict(zip(jobs, pool.map(lambda job: job(), jobs.values()), strict=True))
+        pictures["albedo"] = reads["albedo"].result()
         uris = dict(zip(pictures, pool.map(_uri, pictures.items()), strict=True))
     thumb_size = maps.viewer_size(size[0], size[1], THUMB_LONG_SIDE)
     thumb = maps.relight(cv2.resize(pictures["normal"], thumb_size,
@@ -213,6 +244,7 @@ def _maps(results: Path, meta: dict[str, Any], long_side: int, calibration
 # The normals stay lossless (the page computes with them); the other maps are for the eye.
 ENCODING = {"normal": ("png", 0), "albedo": ("jpg", 92)}
 OTHER_MAPS = ("jpg", 88)
+NORMAL_HALF = 32767.5  # normal.png: code = (n + 1) x NORMAL_HALF (export.encode_normal_band)
 
 
 def _uri(item: tuple[str, np.ndarray]) -> str:
@@ -228,7 +260,7 @@ def _albedo(path: Path, full: tuple[int, int], size: tuple[int, int]) -> np.ndar
     return maps.reduce_srgb(image, size)
 
 
-def _depth_spacing(meta: dict[str, Any], calibration, depth: np.ndarray, sample: np.ndarray,
+def _depth_spacing(meta: dict[str, Any], calibration, depth: Stored, sample: np.ndarray,
                    reduction: float) -> float:
     """One viewer pixel's width in the depth's units: full-resolution pixel widths for the
     distant-light methods; mm at the median depth for near (z / fx, fx from the calibration
@@ -236,7 +268,7 @@ def _depth_spacing(meta: dict[str, Any], calibration, depth: np.ndarray, sample:
     scale = float(meta.get("preview_scale") or 1)
     if meta.get("method") != "near":
         return reduction * scale
-    full_width = float(meta.get("width", depth.shape[1])) * scale
+    full_width = float(meta.get("width", depth.data.shape[1])) * scale
     fx = full_width / (2 * math.tan(math.radians(25)))
     try:
         rig = load_rig(calibration) if calibration else None
@@ -247,7 +279,8 @@ def _depth_spacing(meta: dict[str, Any], calibration, depth: np.ndarray, sample:
         ratio = full_width / image_size[0] if isinstance(image_size, list) and image_size \
             else 1.0
         fx = float(rig.K[0][0]) * ratio
-    z = float(np.median(np.asarray(depth[::STEP, ::STEP])[sample])) if sample.any() else 1.0
+    z = float(np.median(depth.values(depth.data[::STEP, ::STEP][sample]))) if sample.any() \
+        else 1.0
     return z / fx * reduction * scale
 
 
