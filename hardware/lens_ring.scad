@@ -14,6 +14,14 @@
 // LED 0 sits at 12 o'clock; the index goes clockwise as seen from the subject (looking into
 // the lens), as in the Smart Flash config. A notch in the rim marks LED 0.
 //
+// Cross-polarised kit (`polariser = true`; hardware/cross-polarised.md): a round
+// recess `film_size` across over each LED takes a disc of linear polariser film, and a round
+// recess in the front of the bore takes the lens-side polariser (a disc of the same film, or
+// a thin glass polariser). Every recess has a key flat on its 12 o'clock side, horizontal
+// whatever the LED's angle, so a disc cannot turn: cut the LED discs with the film's axis
+// along the flat and the lens disc with its axis across the flat, and the pair is crossed.
+// A raised tick at 3 o'clock marks the LED film axis (horizontal).
+//
 // Render: openscad -o lens_ring.stl -D filter_thread_d=58 lens_ring.scad
 
 /* [Lens] */
@@ -47,6 +55,18 @@ aim_distance = 255;
 wire_hole_d = 2.5;
 wire_pitch = 15.0;
 
+/* [Cross-polarised kit] */
+// Recesses for polariser film over the LEDs and across the bore.
+polariser = false;
+// Diameter of each LED film disc's recess, mm (cut the disc 0.3 mm smaller).
+film_size = 22;
+// Depth of the film recesses (film 0.2-0.3 mm thick plus a drop of glue or tape).
+film_recess = 0.5;
+// Diameter of the lens-side polariser disc and its recess depth, and the key flat's depth.
+analyser_d = 0;        // 0: the bore plus 4 mm
+analyser_recess = 1.2;
+key_flat = 2.0;
+
 /* [Ring] */
 // Material behind each star (the pocket floor).
 floor_t = 3.0;
@@ -65,13 +85,21 @@ bore_d = filter_thread_d - 2 * (thread_depth + 1.2);
 pocket_d = star_d + 2 * star_clearance;
 seat_depth = star_t + optic_h - optic_proud;  // front face to the pocket floor
 plate_t = seat_depth + floor_t;
-outer_r = led_circle_r + pocket_d / 2 + rim_margin;
+analyser = analyser_d > 0 ? analyser_d : bore_d + 4;
+// with the kit the square windows' corners need room too
+outer_r = led_circle_r + max(pocket_d / 2, polariser ? film_size / 2 : 0) + rim_margin;
 tilt = aim_distance > 0 ? atan(led_circle_r / aim_distance) : 0;
 
 assert(led_circle_r - pocket_d / 2 - 1 > filter_thread_d / 2 + 1,
        "led_circle_r too small for this filter thread: the LEDs would cut into the thread");
 assert(2 * led_circle_r * sin(180 / led_count) > pocket_d + 2,
        "led_circle_r too small for this many stars: neighbouring pockets would merge");
+assert(!polariser || film_size > pocket_d + 1,
+       "film_size must be larger than the LED pocket");
+assert(!polariser || 2 * led_circle_r * sin(180 / led_count) > film_size + 1,
+       "film_size too large for this many LEDs: neighbouring windows would merge");
+assert(!polariser || analyser < 2 * (led_circle_r - film_size / 2) - 2,
+       "analyser_d too large: its recess would reach the LED windows");
 assert(floor_t - pocket_d / 2 * sin(tilt) > 0.8,
        "floor_t too thin for this tilt: the pocket would break through the back face");
 
@@ -122,7 +150,29 @@ module ring() {
             cube([channel_w, outer_r, channel_depth + 1]);
         // notch marking LED 0 (12 o'clock) on the front edge
         translate([0, outer_r, 0]) rotate(45) cube([2.5, 2.5, plate_t * 3], center = true);
+        if (polariser) film_recesses();
     }
+    if (polariser) film_axis_tick();
+}
+
+// A disc recess of diameter d with a horizontal key flat on its +y side.
+module keyed_disc(d) {
+    difference() {
+        circle(d = d);
+        translate([-d, d / 2 - key_flat]) square([2 * d, d]);
+    }
+}
+
+// The LED film recesses and the lens-side polariser's recess in front of the bore.
+module film_recesses() {
+    for (i = [0 : led_count - 1])
+        translate([each led_xy(i), -1]) linear_extrude(film_recess + 1) keyed_disc(film_size);
+    translate([0, 0, -1]) linear_extrude(analyser_recess + 1) keyed_disc(analyser);
+}
+
+// A tick on the rim at 3 o'clock along the LED film axis (horizontal).
+module film_axis_tick() {
+    translate([outer_r - 0.5, -1, 0]) cube([2.5, 2, plate_t]);
 }
 
 ring();

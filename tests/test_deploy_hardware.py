@@ -91,6 +91,27 @@ def test_lens_ring_follows_its_parameters(tmp_path):
 
 
 @needs_openscad
+@pytest.mark.slow
+def test_lens_ring_cross_polarised_kit_adds_keyed_film_recesses(tmp_path):
+    stl = tmp_path / "kit.stl"
+    result = render(HARDWARE / "lens_ring.scad", stl, "polariser=true", "film_size=23")
+    assert result.returncode == 0, result.stderr
+    assert "WARNING" not in result.stderr, result.stderr
+    tris = triangles(stl)
+    assert open_edges(tris) == 0
+    # outer radius: LED circle + half the film recess (23 / 2) + margin 3, and the tick at
+    # 3 o'clock stands 2 mm proud of the rim
+    points = {(float(x), float(y), float(z)) for t in tris for x, y, z in t}
+    assert min(y for x, y, z in points) == pytest.approx(-(45 + 11.5 + 3), abs=0.01)
+    assert extent(tris, 0) == pytest.approx(45 + 11.5 + 3 + 45 + 11.5 + 3 + 2, rel=1e-3)
+    # the LED 0 recess's key flat: at y = 45 + 11.5 - 2, 0.5 mm deep
+    assert any(abs(y - 54.5) < 0.01 and abs(z - 0.5) < 0.01 for x, y, z in points)
+    too_big = render(HARDWARE / "lens_ring.scad", tmp_path / "no.stl", "polariser=true",
+                     "film_size=40")
+    assert too_big.returncode != 0 and "neighbouring windows would merge" in too_big.stderr
+
+
+@needs_openscad
 def test_lens_ring_seats_lean_toward_the_axis(tmp_path):
     """LED 0's pocket (12 o'clock, +y) leans with the LED's aim, atan(45 / 255) = 10 deg: its
     floor's inner edge lies deeper (toward the lens) than its outer edge by the pocket's
