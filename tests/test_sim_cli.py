@@ -114,8 +114,12 @@ def test_gallery_writes_every_scene_and_a_contact_sheet(tmp_path, monkeypatch, c
         strip = decode_image((tmp_path / f"{name}.png").read_bytes())
         assert strip.shape == (32, 48 * 6, 3) and strip.max() > 0.2
     assert (tmp_path / "sphere-backdrop.png").exists()
+    glossy = gallery.glossy_strips()
+    for stem, *_ in glossy:
+        assert decode_image((tmp_path / f"{stem}.png").read_bytes()).shape == (32, 48 * 6, 3)
     image = decode_image(sheet.read_bytes())
-    assert image.shape == ((32 + gallery.LABEL_PX) * (len(scene_names()) + 1), 48 * 6, 3)
+    rows = len(scene_names()) + len(glossy) + 1
+    assert image.shape == ((32 + gallery.LABEL_PX) * rows, 48 * 6, 3)
 
 
 def test_backdrop_is_lit_but_outside_the_mask(tmp_path):

@@ -13,11 +13,12 @@ import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.sim.backdrop import WithBackdrop
+from smartflash.sim.brdf import Polariser
 from smartflash.sim.camera import DEFAULT_ROOM_LUX
 from smartflash.sim.camera_model import CameraModel, Exposure, Sensor, decode_image, srgb_encode
 from smartflash.sim.library import SCENES, make_scene
 from smartflash.sim.render import Renderer, ground_truth
-from smartflash.sim.simrig import SimRig
+from smartflash.sim.simrig import DEFAULT_INTENSITY_CD, SimRig
 
 log = logging.getLogger(__name__)
 
@@ -33,10 +34,10 @@ def _rgb8(linear: np.ndarray) -> np.ndarray:
 
 def scene_strip(name: str, camera: CameraModel, rig: SimRig,
                 room_lux: float = DEFAULT_ROOM_LUX,
-                backdrop: float | None = None) -> np.ndarray:
+                backdrop: float | None = None, **scene_kwargs: float) -> np.ndarray:
     """RGB uint8 strip: the scene under LEDs 0, 2, 4, 6 (noise-free, at the shipped config's
     exposure), then its normal map and mask."""
-    scene = make_scene(name)
+    scene = make_scene(name, **scene_kwargs)
     if backdrop is not None:
         scene = WithBackdrop(scene, albedo=backdrop)
     renderer = Renderer(scene, rig, camera, room_lux=room_lux)
@@ -80,6 +81,28 @@ def _png(rgb: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def glossy_strips() -> list[tuple[str, str, dict, SimRig, str]]:
+    """(file stem, scene, GGX settings, rig, label) of the glossy gallery entries: the lens
+    ring (10 deg off axis), the wider test rings (16 and 30 deg) and the cross-polarised kit
+    (2 % depolarised, exposure raised by the films' 1 / 0.42^2)."""
+    kit = Polariser(0.02)
+    crossed = SimRig.ring(polariser=kit, intensity_cd=DEFAULT_INTENSITY_CD / kit.diffuse)
+    gloss = {"ks": 0.4, "roughness": 0.2}
+    return [
+        ("glossy-sphere-16deg", "sphere", gloss, SimRig.off_axis(16),
+         "glossy sphere (GGX r 0.2, k_s 0.4), ring 16 deg off axis (r 86 mm)"),
+        ("glossy-sphere-30deg", "sphere", gloss, SimRig.off_axis(30),
+         "glossy sphere, ring 30 deg off axis (r 173 mm)"),
+        ("glossy-sphere-crossed", "sphere", gloss, crossed,
+         "glossy sphere, lens ring, cross-polarised (2 % depolarised)"),
+        ("glossy-relief", "relief", {"ks": 0.5, "roughness": 0.3}, SimRig.off_axis(16),
+         "glossy relief plate (r 0.3, k_s 0.5), ring 16 deg"),
+        ("glossy-can", "can", {"ks": 0.4, "roughness": 0.15}, SimRig.ring(),
+         "varnished can (r 0.15, k_s 0.4), lens ring"),
+        ("glossy-blocks", "blocks", {"ks": 0.4, "roughness": 0.25}, SimRig.off_axis(30),
+         "glossy blocks with cast shadows (r 0.25, k_s 0.4), ring 30 deg")]
+
+
 def write_gallery(out_dir: str | os.PathLike[str], size: tuple[int, int] = (324, 216),
                   include_mirror: bool = True) -> Path:
     """Write OUT/<scene>.png for every scene (and the sphere on a backdrop, and the mirror
@@ -93,6 +116,10 @@ def write_gallery(out_dir: str | os.PathLike[str], size: tuple[int, int] = (324,
         strip = scene_strip(name, camera, rig)
         atomic_write_bytes(out / f"{name}.png", _png(strip))
         strips.append(_label(strip, f"{name}: {text}  |  LEDs 0 2 4 6, normal, mask"))
+    for stem, name, gloss, glossy_rig, text in glossy_strips():
+        strip = scene_strip(name, camera, glossy_rig, **gloss)
+        atomic_write_bytes(out / f"{stem}.png", _png(strip))
+        strips.append(_label(strip, f"{stem}: {text}"))
     strip = scene_strip("sphere", camera, rig, backdrop=0.5)
     atomic_write_bytes(out / "sphere-backdrop.png", _png(strip))
     strips.append(_label(strip, "sphere --backdrop 0.5: cast shadows on a wall behind it"))
