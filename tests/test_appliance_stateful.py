@@ -126,8 +126,9 @@ class Appliance(RuleBasedStateMachine):
         self.visited.clear()
         self._post("mode_hold")
         event(f"mode held, now {self.ctl.state}")
-        if was_error:
-            assert self.visited and self.visited[0] == "idle", \
+        if was_error:       # to idle, or where an interrupted calibration goes on
+            assert self.visited and self.visited[0] in (
+                "idle", "guiding", "gain_guide", "intrinsics_guide"), \
                 f"acknowledge did not leave error: {self.visited}"
 
     @rule()

@@ -59,10 +59,11 @@ from smartflash.sim.simrig import SimRig
 log = logging.getLogger(__name__)
 
 STICK_LABEL = "SMARTSTICK"
-# The box's load on its battery: a Pi 4 busy at about 0.6 A and the OLED at 5 V, and one
-# 20 mA LED on the 5 V rail (its resistor included); drained every DRAIN_STEP_S.
+# The box's load on its battery: a Pi 4 busy at about 0.6 A and the OLED at 5 V, and each lit
+# LED's 1.0 A from the 5 V rail through its constant-current sink (hardware/wiring.md,
+# "Supply"); drained every DRAIN_STEP_S.
 PI_LOAD_W = 3.0
-LED_LOAD_W = 0.1
+LED_LOAD_W = 5.0
 DRAIN_STEP_S = 0.25
 VIEWS = 30          # board views a person holding it would cycle through (intrinsics step)
 PRESS_S = 0.08
