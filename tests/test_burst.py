@@ -7,8 +7,6 @@ sync check.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 from ledcheck import all_low, max_simultaneous_on, on_intervals
@@ -210,13 +208,11 @@ def test_a_real_time_burst_through_the_mock_sync_pin(rig, mock_factory):
 
 @pytest.fixture
 def appliance(tmp_path, mock_factory):
-    """The appliance on the simulated rig with `capture.trigger` = `trigger`, started; real
-    threads on a shared machine, so 100 ms of callback lateness are allowed."""
+    """The appliance on the simulated rig with `capture.trigger` = `trigger`, started."""
     made = []
 
     def build(trigger):
-        config = replace(CONFIG, capture=replace(CONFIG.capture, sync_jitter_s=0.1))
-        world, built = make_rig(tmp_path, mock_factory, trigger=trigger, config=config)
+        world, built = make_rig(tmp_path, mock_factory, trigger=trigger)
         made.append((world, built))
         built.controller.start()
         pump(built.controller)
