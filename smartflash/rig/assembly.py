@@ -13,10 +13,11 @@ import numpy as np
 from gpiozero.pins import Factory
 
 from smartflash.core.config import Config
+from smartflash.core.exposure import parse_seconds
 from smartflash.core.rigfile import nominal_positions
 from smartflash.core.session import Session
 from smartflash.rig.burst import BurstCamera, BurstError, BurstTiming, run_burst_cycle
-from smartflash.rig.camera import GPhotoCamera, parse_seconds
+from smartflash.rig.camera import GPhotoCamera
 from smartflash.rig.camera_api import Camera, CameraSettings
 from smartflash.rig.capture import (
     CycleSettings,

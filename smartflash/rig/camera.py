@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from types import ModuleType, TracebackType
 from typing import Any, Literal, Protocol, TypeVar
 
+from smartflash.core.exposure import parse_seconds
 from smartflash.rig.camera_api import (
     CameraBusyError,
     CameraClaimedError,
@@ -115,21 +116,6 @@ def camera_error(code: int, detail: str, operation: str, *, opened: bool) -> Cam
         # ptp2 answers a StoreFull event during capture with GP_ERROR_NO_MEMORY.
         return CameraStorageFullError(MSG_STORE_FULL + cause)
     return CameraError(f"camera error during {operation}" + cause)
-
-
-def parse_seconds(text: str) -> float | None:
-    """An exposure time in seconds from a camera's spelling ("1/60", "0.0100s", '30"', "2.5").
-
-    None for what is not a time ("bulb", "auto").
-    """
-    value = text.strip().lower().rstrip('s"').strip()
-    try:
-        if "/" in value:
-            numerator, denominator = value.split("/", 1)
-            return float(numerator) / float(denominator)
-        return float(value)
-    except (ValueError, ZeroDivisionError):
-        return None
 
 
 def _number(text: str) -> float | None:
