@@ -56,6 +56,7 @@ def test_shutter_spellings():
     assert parse_seconds("0") is None and parse_seconds("1/0") is None
     assert shutter_text(1 / 30) == "1/30 s" and shutter_text(2.5) == "2.5 s"
     assert shutter_text(1 / 3) == "0.33 s" and shutter_text(1 / 7.2) == "1/7 s"
+    assert shutter_text(0.0) == "0 s"
 
 
 def test_shipped_rig_budget_meets_the_issue_target():
@@ -100,10 +101,10 @@ def test_budget_refuses_impossible_geometry():
 
 
 def test_watchdog_follows_the_exposure(tmp_path):
-    config = load_config(None)                       # 1/25 s, settle 0.05, margin 1.5
-    assert watchdog_limit_s(config) == pytest.approx(0.05 + 1 / 25 + 1.5)
+    config = load_config(None)                       # 1/25 s, settle 0.05, margin 1.2
+    assert watchdog_limit_s(config) == pytest.approx(0.05 + 1 / 25 + 1.2)
     check_exposure(config)
-    assert longest_exposure_s(config) == pytest.approx(2.0 - 0.05 - 1.5)
+    assert longest_exposure_s(config) == pytest.approx(2.0 - 0.05 - 1.2)
     long = config_with(tmp_path, '[camera]\nshutter_speed = "4"\n')
     assert watchdog_limit_s(long) == 2.0              # capped by max_on_s
     own = config_with(tmp_path, '[camera]\nshutter_speed = ""\n')
@@ -135,8 +136,8 @@ def test_capture_refuses_an_exposure_beyond_max_on_s(tmp_path):
     with pytest.raises(ExposureError) as err:
         check_exposure(config)
     text = str(err.value)
-    assert "5.55 s" in text and "leds.max_on_s = 2 s" in text
-    assert "0.45 s or shorter" in text and "raise leds.max_on_s up to" in text
+    assert "5.25 s" in text and "leds.max_on_s = 2 s" in text
+    assert "0.75 s or shorter" in text and "raise leds.max_on_s up to" in text
     assert "too long" in err.value.page_text()
 
 

@@ -43,7 +43,9 @@ def parse_seconds(text: str) -> float | None:
 
 def shutter_text(seconds: float) -> str:
     """A time as a photographer writes it: "1/30 s" below a third of a second, "0.75 s" or
-    "2.5 s" above."""
+    "2.5 s" above ("0 s" for none)."""
+    if seconds <= 0:
+        return "0 s"
     if seconds < 1.0 / 3.0:
         return f"1/{1.0 / seconds:.0f} s"
     return f"{seconds:.2g} s"
