@@ -3,6 +3,7 @@ cancel, camera faults and their messages, calibration, export, systemd notificat
 
 from __future__ import annotations
 
+import json
 import socket
 import time
 from pathlib import Path
@@ -25,7 +26,7 @@ from smartflash.appliance.notify import Notifier
 from smartflash.appliance.states import ALL_STATES
 from smartflash.core.config import load_config
 from smartflash.core.rigfile import load_rig
-from smartflash.core.session import read_manifest, verify_session
+from smartflash.core.session import frames_of, read_manifest, verify_session
 from smartflash.pipeline.calibration.board import spec_from_config
 
 PINS = [27, 17, 22, 23, 4, 14, 15, 18]
@@ -52,13 +53,18 @@ def rig(tmp_path, mock_factory):
 def test_shutter_captures_solves_and_shows_the_result(rig):
     world, ctl = rig()
     assert ctl.state == "idle" and ctl.camera_status == "connected"
-    assert ctl.last_page.lines[0] == "READY"
+    assert ctl.last_page.lines[0] == "READY  mode FULL"
     ctl.post("shutter")
     pump(ctl)
     assert ctl.state == "idle"
     (session,) = ctl.store.sessions()
     manifest = read_manifest(session)
-    assert manifest["status"] == "complete" and len(manifest["images"]) == 9
+    # RAW+JPEG by default: 9 exposures, two files each; the solver got the 8 LEDs
+    assert manifest["status"] == "complete" and len(frames_of(manifest)) == 9
+    assert {r["role"] for r in manifest["images"]} == {"raw", "jpeg"}
+    assert manifest["exposure"]["source"] == "config"
+    result = json.loads((session / "results" / "result.json").read_text())
+    assert result["images"] == list(range(8))
     assert verify_session(session) == []
     assert (session / "results" / "result.json").is_file()
     assert ctl.last_page.lines[0].startswith("RESULT")
@@ -74,7 +80,40 @@ def test_mode_press_cycles_the_idle_pages(rig):
         ctl.post("mode_press")
         pump(ctl)
         titles.append(ctl.last_page.lines[0])
-    assert titles == ["CONTROLS", "READY", "CONTROLS"]      # no result page before a result
+    # no result page before a result
+    assert titles == ["CAPTURE MODE", "CONTROLS", "READY  mode FULL"]
+
+
+def test_capture_mode_page_picks_the_mode_the_ready_page_shutter_uses(rig):
+    """MODE press to the capture-mode page, SHUTTER there picks the next mode (no capture);
+    back on the ready page SHUTTER captures in it: fast = 4 LEDs at 90 deg, fine = every LED
+    several times after a metering frame, the exposure recorded."""
+    world, ctl = rig(solver=QuickSolver())
+    ctl.post("mode_press")
+    pump(ctl)
+    assert ctl.page == "mode" and "> FULL" in ctl.last_page.lines
+    for expected in ("FINE", "FAST"):
+        ctl.post("shutter")
+        pump(ctl)
+        assert ctl.state == "idle" and f"> {expected}" in ctl.last_page.lines
+    assert ctl.store.sessions() == []                   # SHUTTER here changed the mode only
+    for _ in range(2):
+        ctl.post("mode_press")
+        pump(ctl)
+    assert ctl.last_page.lines[0] == "READY  mode FAST"
+    ctl.post("shutter")
+    pump(ctl)
+    fast = read_manifest(ctl.store.sessions()[-1])
+    assert fast["capture"]["mode"] == "fast" and fast["capture"]["leds"] == [0, 2, 4, 6]
+    assert sorted({f.led for f in frames_of(fast) if f.led is not None}) == [0, 2, 4, 6]
+    ctl.capture_mode = "fine"
+    ctl.post("shutter")
+    pump(ctl, timeout_s=60.0)
+    fine = read_manifest(ctl.store.sessions()[-1])
+    assert fine["capture"]["frames_per_led"] == 4 and len(frames_of(fine)) == 4 * 9
+    assert fine["exposure"]["source"] == "auto" and fine["exposure"]["shutter_speed"]
+    assert 0.5 < fine["exposure"]["metering"]["expected_level"] <= 0.75
+    assert max_simultaneous_on(world.factory, PINS) == 1 and all_low(world.factory, PINS)
 
 
 def test_presses_while_busy_are_ignored_with_feedback_and_hold_cancels(rig):
@@ -388,7 +427,8 @@ def test_stick_pulled_mid_copy_is_an_error_and_resumes(rig, tmp_path):
     names = [p.name for p in world.stick_files().rglob("*") if p.is_file()]
     assert any(n.endswith(".part") for n in names)
     world.insert_stick()                 # no MODE hold: re-inserting the stick resumes
-    pump(ctl)
+    # RAW+JPEG: twice the files in 512-byte chunks at 50 ms each
+    pump(ctl, timeout_s=60.0, until=lambda: ctl.state == "idle" and ctl.last_export is not None)
     assert ctl.state == "idle"
     names = [p.name for p in world.stick_files().rglob("*") if p.is_file()]
     assert not any(n.endswith(".part") for n in names)

@@ -37,7 +37,7 @@ class QuickSolver:
         self.delay_s = delay_s
         self.calls = 0
 
-    def solve(self, session_dir: Path, count: int, progress, cancel: threading.Event,
+    def solve(self, session_dir: Path, leds, progress, cancel: threading.Event,
               on_preview) -> SolveSummary:
         self.calls += 1
         results = session_dir / "results"
@@ -47,7 +47,7 @@ class QuickSolver:
                 raise Cancelled("solve cancelled")
             progress(step / 5, f"step {step}")
             time.sleep(self.delay_s)
-        atomic_write_json(results / "result.json", {"images": count})
+        atomic_write_json(results / "result.json", {"images": list(leds)})
         return SolveSummary(results, sphere_normals(), ["fit 100%"])
 
 

@@ -20,7 +20,8 @@ def test_defaults_are_the_prototype_wiring(monkeypatch):
     assert config.leds.max_on_s == 2.0
     assert config.leds.max_simultaneous == 1
     assert config.oled.i2c_address == 0x3C
-    assert config.camera.image_format == "jpeg"
+    assert config.camera.image_format == "raw+jpeg"
+    assert config.capture.mode == "full" and config.capture.auto_exposure == "fine"
 
 
 def test_solve_and_capture_defaults_keep_the_device_results_compact():

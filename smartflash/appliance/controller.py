@@ -16,7 +16,7 @@ import shutil
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,10 +47,12 @@ from smartflash.appliance.states import BY_DONE_EVENT, BY_NAME, State
 from smartflash.appliance.worker import JobContext, Worker
 from smartflash.core.config import Config
 from smartflash.core.session import SessionStore
-from smartflash.rig.assembly import camera_settings, cycle_settings, run_cycle
+from smartflash.pipeline.calibration.response import load_response
+from smartflash.rig.assembly import camera_settings, cycle_settings, run_cycle, wants_auto_exposure
+from smartflash.rig.autoexposure import exposure_for
 from smartflash.rig.battery import Gauge
 from smartflash.rig.camera_api import Camera, CameraClaimedError, CameraError
-from smartflash.rig.capture import CaptureError, CycleSettings, run_capture_cycle
+from smartflash.rig.capture import MODES, CaptureError, CycleSettings, run_capture_cycle
 from smartflash.rig.leds import LedRing
 from smartflash.rig.light_check import LightMeasure
 from smartflash.rig.sync import XSync
@@ -109,7 +111,8 @@ class Controller:
         self.solver = solver or SessionSolver(
             config.solve.method, config.solve.preview_scale, config.rig, self.calibration_file,
             config.solve.viewer_long_side_px if config.solve.viewer else None,
-            near_method=config.solve.near_method, full_maps=config.solve.full_maps)
+            near_method=config.solve.near_method, full_maps=config.solve.full_maps,
+            ring=len(config.leds.pins))
         self.locator = locator or LightLocator(self.data_root, config)
         self.exporter = exporter or Exporter(config.export.delete_after_export)
         self.notifier = notifier or Notifier()
@@ -135,6 +138,7 @@ class Controller:
         self.calibration: CalibrationRun | None = None
         self.last_export: ExportReport | None = None
         self.page = "ready"
+        self.capture_mode = config.capture.mode
         self.last_page: pages.Page | None = None
         self._toast: tuple[str, float] | None = None
         self._export_failed: Mount | None = None
@@ -406,13 +410,31 @@ class Controller:
         self.camera_status = "connected"
         return None
 
+    # -- capture modes ---------------------------------------------------------------------
+    def next_capture_mode(self) -> None:
+        """The capture-mode page's SHUTTER press: fast -> full -> fine -> fast."""
+        self.capture_mode = MODES[(MODES.index(self.capture_mode) + 1) % len(MODES)]
+        log.info("capture mode: %s", self.capture_mode)
+
+    def auto_exposes(self) -> bool:
+        return wants_auto_exposure(self.config, self.capture_mode)
+
+    def expose_for_capture(self) -> dict[str, Any]:
+        """session.json's exposure: metered under LED 0 where the mode auto-exposes."""
+        calibration = self.calibration_file()
+        response = load_response(calibration) if calibration is not None else None
+        return exposure_for(self.ring, self.camera, self.config, self.capture_mode,
+                            self.auto_exposes(),
+                            lut=None if response is None else response.luma_lut)
+
     def capture_into(self, session: Any, ctx: JobContext, label: str, *,
                      burst: bool = False, settings: CycleSettings | None = None) -> Path:
         """Run one capture cycle into `session`, progress rows prefixed by `label`; as one
         burst paced by the X-sync pulses where `burst` is asked and `capture.trigger` allows
-        (calibration poses are always single frames). A light warning of the cycle (where
+        (calibration poses are always single frames; `settings` default: every LED, one frame
+        each, what calibration needs). A light warning of the cycle (where
         `settings` asks for the light check) reaches the page as a `light` event."""
-        settings = settings or cycle_settings(self.config)
+        settings = settings or replace(cycle_settings(self.config, "full"), frames_per_led=1)
         minimum = settings.min_led_to_room or 0.0
 
         def progress(k: int, n: int, what: str) -> None:

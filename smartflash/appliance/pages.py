@@ -100,8 +100,20 @@ class ReadyInfo:
     gains_measured: bool | None = None     # of the calibration; None: no calibration
 
 
-def ready_page(info: ReadyInfo) -> Page:
-    """Idle: calibration and its age, sessions stored, free space, camera, stick."""
+MODE_TEXT = {"fast": ["4 LEDs at 90 deg", "short cycle"],
+             "full": ["all LEDs", "one frame each"],
+             "fine": ["all LEDs, frames avg'd", "auto-exposure"]}
+
+
+def mode_page(mode: str) -> Page:
+    """Idle: the capture mode the next SHUTTER press on the ready page uses."""
+    return text_page("CAPTURE MODE", [f"> {mode.upper()}", *MODE_TEXT.get(mode, []),
+                                      "SHUTTER: next mode", "MODE: next page"])
+
+
+def ready_page(info: ReadyInfo, mode: str | None = None) -> Page:
+    """Idle: calibration and its age, sessions stored, free space, camera, stick; the
+    capture mode in the title."""
     calib = ("none" if info.calibration_age_s is None
              else f"{format_age(info.calibration_age_s)} old" if info.gains_measured is not False
              else f"{format_age(info.calibration_age_s).replace(' ', '')} no gains")
@@ -111,7 +123,7 @@ def ready_page(info: ReadyInfo) -> Page:
             f"Free: {free}",
             f"Camera: {info.camera}",
             f"Stick: {'present' if info.stick else 'none'}"]
-    return text_page("READY", rows)
+    return text_page("READY" if mode is None else f"READY  mode {mode.upper()}", rows)
 
 
 def progress_page(title: str, fraction: float, rows: list[str]) -> Page:

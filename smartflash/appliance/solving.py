@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,13 +43,19 @@ def light_directions(positions_mm: np.ndarray, working_distance_mm: float) -> np
     return cv_to_photometric(v / np.linalg.norm(v, axis=1, keepdims=True))
 
 
-def lights_for(rig: RigConfig, count: int, calibration: Path | None) -> tuple[np.ndarray, str]:
-    """Directions for `count` LEDs and where they came from (calibration file or nominal)."""
+def lights_for(rig: RigConfig, leds: int | Sequence[int], calibration: Path | None,
+               ring: int | None = None) -> tuple[np.ndarray, str]:
+    """Directions for the captured LEDs (`leds`: their ring indices, or a count meaning
+    0..count-1, of a ring of `ring` LEDs) and where they came from (calibration or nominal)."""
+    chosen = list(range(leds)) if isinstance(leds, int) else list(leds)
+    ring = ring if ring is not None else max(chosen) + 1
     if calibration is not None and calibration.is_file():
         positions = load_rig(calibration).positions_mm
-        if len(positions) == count:
-            return light_directions(positions, rig.working_distance_mm), str(calibration)
-    return light_directions(nominal_positions(rig, count), rig.working_distance_mm), "nominal"
+        if len(positions) == ring:
+            return (light_directions(positions[chosen], rig.working_distance_mm),
+                    str(calibration))
+    return (light_directions(nominal_positions(rig, ring)[chosen], rig.working_distance_mm),
+            "nominal")
 
 
 def write_lights(session_dir: Path, directions: np.ndarray) -> Path:
@@ -82,8 +88,9 @@ class SessionSolver:
     def __init__(self, method: str, preview_scale: int, rig: RigConfig,
                  calibration: Callable[[], Path | None],
                  viewer_long_side: int | None = None, near_method: str = "robust",
-                 full_maps: bool = False) -> None:
+                 full_maps: bool = False, ring: int | None = None) -> None:
         self.method = method
+        self.ring = ring  # LEDs on the ring (None: as many as the session captured)
         self.preview_scale = preview_scale
         self.rig = rig
         self.calibration = calibration
@@ -91,13 +98,13 @@ class SessionSolver:
         self.near_method = near_method
         self.full_maps = full_maps
 
-    def solve(self, session_dir: Path, count: int, progress: Progress,
+    def solve(self, session_dir: Path, leds: int | Sequence[int], progress: Progress,
               cancel: threading.Event,
               on_preview: Callable[[SolveSummary], None]) -> SolveSummary:
         from smartflash.pipeline.photometry.api import ALL_METHODS, solve_folder
 
         calibration = self.calibration()
-        directions, source = lights_for(self.rig, count, calibration)
+        directions, source = lights_for(self.rig, leds, calibration, self.ring)
         write_lights(session_dir, directions)
         options: dict = {"method": self.method, "full_maps": self.full_maps}
         if calibration is not None and source != "nominal" and "near" in ALL_METHODS:

@@ -36,7 +36,7 @@ from smartflash.appliance.locate import (
     new_pose_session,
     new_view_session,
 )
-from smartflash.core.session import read_manifest
+from smartflash.core.session import frames_of, read_manifest
 from smartflash.pipeline.calibration.errors import LedNotSeenError
 from smartflash.rig.assembly import cycle_settings
 
@@ -45,7 +45,7 @@ if TYPE_CHECKING:
     from smartflash.appliance.worker import JobContext
 
 JobFn = Callable[["JobContext"], Any]
-IDLE_PAGES = ("ready", "result", "export", "controls")
+IDLE_PAGES = ("ready", "result", "export", "mode", "controls")
 
 
 @dataclass(frozen=True)
@@ -121,10 +121,13 @@ def _skipped(ctl: Controller) -> bool:
 class Idle(State):
     name = "idle"
     doc = "waits for a button or a stick"
-    shows = ("ready page (calibration age, sessions and how many not yet exported, free space, "
-             "camera, stick); MODE cycles ready / last result / export (the damaged "
-             "sessions the last export left out, named) / controls")
+    shows = ("ready page (capture mode, calibration age, sessions and how many not yet "
+             "exported, free space, camera, stick); MODE cycles ready / last result / export "
+             "(the damaged sessions the last export left out, named) / capture mode / "
+             "controls; SHUTTER on the capture-mode page picks the next mode")
     transitions = (
+        Go("shutter", "idle", before=lambda ctl: ctl.next_capture_mode(),
+           condition=lambda ctl: ctl.page == "mode"),
         Go("shutter", "capturing", condition=_charged),
         Go("mode_hold", "intrinsics_guide", before=lambda ctl: ctl.begin_calibration(),
            condition=lambda ctl: _charged(ctl) and not _has_intrinsics(ctl)),
@@ -157,16 +160,20 @@ class Idle(State):
             return pages.text_page("CONTROLS", ["SHUTTER: capture", "MODE: next page",
                                                 "Hold MODE: calibrate", "Hold MODE: cancel/OK",
                                                 "Stick: auto export"])
-        return pages.ready_page(ctl.ready_info())
+        if ctl.page == "mode":
+            return pages.mode_page(ctl.capture_mode)
+        return pages.ready_page(ctl.ready_info(), ctl.capture_mode)
 
 
 class Capturing(State):
     name = "capturing"
-    doc = ("capture cycle in a worker: ambient + one frame per LED into "
-           "`<data_root>/sessions/<time>/`, as one burst paced by the hot shoe's X-sync "
+    doc = ("capture cycle in a worker, in the chosen capture mode: a metering frame and the "
+           "shutter set where the mode auto-exposes, then ambient + the mode's frames per LED "
+           "into `<data_root>/sessions/<time>/`, as one burst paced by the hot shoe's X-sync "
            "where `capture.trigger` allows (README \"Burst capture\")")
-    shows = ("progress bar, frame k/9; from the first LED frame on, a light warning instead "
-             "when the room is too bright or the frames nearly black")
+    shows = ("progress bar, frame k/n, the mode and the exposure; from the first LED frame "
+             "on, a light warning instead when the room is too bright or the frames nearly "
+             "black")
     armed = True
     done = "captured"
     transitions = (Go("captured", "solving"),)
@@ -178,13 +185,21 @@ class Capturing(State):
 
     def job(self, ctl: Controller) -> JobFn:
         def capture(ctx: JobContext) -> Path:
-            settings = cycle_settings(ctl.config, light_check=True)   # refuses first
+            settings = cycle_settings(ctl.config, ctl.capture_mode,
+                                      light_check=True)   # refuses first
             ctl.require_camera()
+            mode = ctl.capture_mode
+            ctx.progress(0.0, [f"{mode}: metering" if ctl.auto_exposes() else mode])
+            exposure = ctl.expose_for_capture()
             session = ctl.store.create(info={"config": ctl.config.to_dict(),
                                              "camera": ctl.camera.summary(),
                                              "cross_polarised":
-                                                 ctl.config.capture.cross_polarised})
-            return ctl.capture_into(session, ctx, "", burst=True, settings=settings)
+                                                 ctl.config.capture.cross_polarised,
+                                             "exposure": exposure})
+            shutter = exposure.get("shutter_speed") or "cam"
+            tag = "auto " if exposure.get("source") == "auto" else ""
+            return ctl.capture_into(session, ctx, f"{mode} {tag}{shutter} ", burst=True,
+                                    settings=settings)
 
         return capture
 
@@ -210,10 +225,10 @@ class Solving(State):
 
     def job(self, ctl: Controller) -> JobFn:
         session = ctl.session_path
-        count = sum(1 for r in read_manifest(session)["images"] if r.get("led") is not None)
+        leds = sorted({f.led for f in frames_of(read_manifest(session)) if f.led is not None})
 
         def solve(ctx: JobContext) -> Any:
-            return ctl.solver.solve(session, count, lambda f, m: ctx.progress(f, [m]),
+            return ctl.solver.solve(session, leds, lambda f, m: ctx.progress(f, [m]),
                                     ctx.cancel, lambda s: ctx.partial("preview", summary=s))
 
         return solve

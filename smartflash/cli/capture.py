@@ -9,6 +9,7 @@ from pathlib import Path
 from gpiozero.pins import Factory
 
 from smartflash.core.config import ConfigError, load_config
+from smartflash.core.errors import RigError
 from smartflash.core.outpath import check_output_folder
 from smartflash.core.session import SessionError, SessionStore
 from smartflash.rig import safety
@@ -19,10 +20,12 @@ from smartflash.rig.assembly import (
     camera_settings,
     cycle_settings,
     run_cycle,
+    wants_auto_exposure,
 )
+from smartflash.rig.autoexposure import exposure_for, frame_times
 from smartflash.rig.burst import BurstError
 from smartflash.rig.camera_api import Camera, CameraError
-from smartflash.rig.capture import CaptureError
+from smartflash.rig.capture import MODES, CaptureError
 from smartflash.rig.exposure_check import ExposureError
 from smartflash.rig.leds import LedRing
 from smartflash.rig.sync import XSync
@@ -38,6 +41,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
     parser.add_argument("--out", metavar="DIR", help="data root to write under "
                         "(default: storage.data_root of the config)")
+    parser.add_argument("--mode", choices=MODES,
+                        help="capture mode (default capture.mode): fast = 4 LEDs at 90 deg, "
+                             "full = all LEDs, fine = all LEDs, several frames each and "
+                             "auto-exposure")
     parser.add_argument("--simulate", action="store_true",
                         help="use mock GPIO pins and the simulated camera instead of hardware")
     parser.add_argument("--scene", default="sphere",
@@ -100,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     ring: LedRing | None = None
     sync: XSync | None = None     # the simulated camera here shoots single frames only
     try:
-        settings = cycle_settings(config, light_check=True)   # refuses before any LED is on
+        settings = cycle_settings(config, args.mode, light_check=True)  # refuses first
     except ExposureError as err:
         log.error("%s", err)
         return 2
@@ -110,13 +117,20 @@ def run(args: argparse.Namespace) -> int:
         camera.open()
         for warning in camera.configure(camera_settings(config)):
             log.warning("camera: %s", warning)
-        session = SessionStore(root).create(info={"config": config.to_dict(),
-                                                  "camera": camera.summary()})
+        mode = args.mode or config.capture.mode
         if not args.simulate:
             sync = build_sync(config, factory)
         ring.arm()
+        exposure = exposure_for(ring, camera, config, mode, wants_auto_exposure(config, mode))
+        session = SessionStore(root).create(info={"config": config.to_dict(),
+                                                  "camera": camera.summary(),
+                                                  "exposure": exposure})
         run_cycle(config, ring, camera, session, sync, progress=_log_frame, settings=settings)
-    except (CameraError, CaptureError, BurstError) as err:
+        times = frame_times(session.manifest)
+        log.info("%s mode, %d frames at %s: %.3f s per frame (camera %.3f s of it)", mode,
+                 times["frames"], exposure.get("shutter_speed"), times["per_frame_s"],
+                 times["camera_s"])
+    except (CameraError, CaptureError, BurstError, RigError) as err:
         log.error("%s", err)
         return 1
     finally:

@@ -77,6 +77,11 @@ class CaptureConfig:
     sync_margin_s: float
     sync_jitter_s: float
     cross_polarised: bool
+    mode: str
+    frames_per_led: int
+    fine_frames_per_led: int
+    auto_exposure: str
+    exposure_target: float
 
 
 @dataclass(frozen=True)
@@ -193,6 +198,8 @@ _RANGES: dict[str, tuple[float, float]] = {
     "capture.xsync_pin": (0, BCM_MAX), "capture.release_pin": (-1, BCM_MAX),
     "capture.burst_frame_rate": (0.2, 30.0),
     "capture.sync_margin_s": (0.0, 1.0), "capture.sync_jitter_s": (0.0, 1.0),
+    "capture.frames_per_led": (1, 16), "capture.fine_frames_per_led": (1, 16),
+    "capture.exposure_target": (0.1, 0.95),
     "rig.ring_radius_mm": (1.0, 500.0), "rig.ring_offset_mm": (-200.0, 500.0),
     "rig.working_distance_mm": (20.0, 5000.0), "solve.viewer_long_side_px": (64, 8192),
     "calibration.poses": (2, 20), "calibration.led_radius_mm": (0.1, 20.0),
@@ -212,6 +219,8 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "camera.capture_target": ("sdram", "card"),
     "camera.image_format": ("jpeg", "raw", "raw+jpeg"),
     "capture.trigger": ("auto", "single", "burst"),
+    "capture.mode": ("fast", "full", "fine"),
+    "capture.auto_exposure": ("off", "fine", "always"),
     "solve.method": ("ls", "robust"),
     "solve.near_method": ("ls", "robust"),
     "solve.preview_scale": (1, 2, 4, 8),

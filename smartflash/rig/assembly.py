@@ -24,6 +24,7 @@ from smartflash.rig.capture import (
     OnLight,
     Progress,
     measure_light,
+    mode_leds,
     run_capture_cycle,
 )
 from smartflash.rig.exposure_check import check_exposure, watchdog_limit_s
@@ -50,15 +51,28 @@ def camera_settings(config: Config) -> CameraSettings:
                           iso=cam.iso or None, aperture=cam.aperture or None)
 
 
-def cycle_settings(config: Config, light_check: bool = False) -> CycleSettings:
-    """The capture cycle for the config; ExposureError (saying what to change) when the LEDs
-    cannot cover the exposure, so no cycle starts that the watchdog would cut short.
-    `light_check`: measure LED against room light after the first LED frame (object
-    captures; a mirror pose's spots are too small to measure)."""
+def cycle_settings(config: Config, mode: str | None = None,
+                   light_check: bool = False) -> CycleSettings:
+    """The capture cycle of capture mode `mode` (default: capture.mode): its LEDs and frames
+    per LED; ExposureError (saying what to change) when the LEDs cannot cover the exposure,
+    so no cycle starts that the watchdog would cut short. `light_check`: measure LED against
+    room light after the first LED frame (object captures; a mirror pose's spots are too
+    small to measure)."""
     check_exposure(config)
+    mode = mode or config.capture.mode
+    cap = config.capture
     return CycleSettings(settle_s=config.leds.settle_s,
                          delete_after_download=config.camera.delete_after_download,
+                         leds=mode_leds(mode, len(config.leds.pins)),
+                         frames_per_led=cap.fine_frames_per_led if mode == "fine"
+                         else cap.frames_per_led, mode=mode,
                          min_led_to_room=config.leds.min_led_to_room if light_check else None)
+
+
+def wants_auto_exposure(config: Config, mode: str | None = None) -> bool:
+    """Whether a capture in `mode` meters first (capture.auto_exposure)."""
+    setting = config.capture.auto_exposure
+    return setting == "always" or (setting == "fine" and (mode or config.capture.mode) == "fine")
 
 
 def build_sync(config: Config, pin_factory: Factory | None = None) -> XSync:
@@ -88,13 +102,16 @@ def run_cycle(config: Config, ring: LedRing, camera: Camera, session: Session,
               sync: XSync | None, progress: Progress | None = None, *,
               settings: CycleSettings | None = None, on_light: OnLight | None = None) -> None:
     """One capture cycle into `session`, as `capture.trigger` says: a burst paced by the
-    X-sync pulses ("burst", or "auto" where the camera offers continuous drive over USB),
+    X-sync pulses ("burst", or "auto" where the camera offers continuous drive over USB and
+    the format is JPEG),
     else one trigger per frame. `settings` default to `cycle_settings(config)`; where they ask
     for the light check, `on_light` hears a warning (during a single-frame cycle, after a
     burst)."""
     settings = settings or cycle_settings(config)
     trigger = config.capture.trigger
-    if trigger == "burst" or (trigger == "auto" and camera.supports_burst()):
+    # "auto" bursts JPEG only: a RAW+JPEG burst overruns the camera's buffer (burst.py)
+    if trigger == "burst" or (trigger == "auto" and camera.supports_burst()
+                              and config.camera.image_format == "jpeg"):
         if sync is None:
             raise BurstError('capture.trigger asks for a burst but this rig has no X-sync '
                              'input: set capture.trigger = "single"')

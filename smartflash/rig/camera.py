@@ -396,6 +396,20 @@ class GPhotoCamera:
         current = self._current(config, shutter.names)
         return None if current is None else parse_seconds(current)
 
+    def shutter_speeds(self) -> list[str] | None:
+        """The shutterspeed widget's choices (None: no such widget, or read-only)."""
+        with self._lock:
+            camera = self._require_open()
+            gp = self._gp
+            assert gp is not None
+            config = self._call("configure", camera.get_config)
+            shutter = next(s for s in _SETTINGS if s.field == "shutter_speed")
+            found = self._find_widget(config, shutter.names)
+            if found is None or found[1].get_readonly() or found[1].get_type() not in (
+                    gp.GP_WIDGET_RADIO, gp.GP_WIDGET_MENU):
+                return None
+            return [str(c) for c in found[1].get_choices()]
+
     def _read_file_count(self, config: Any) -> int | None:
         """Files per exposure its image format makes (2 for RAW+JPEG), None if unknown."""
         fmt = next(s for s in _SETTINGS if s.field == "image_format")

@@ -114,3 +114,8 @@ class Camera(Protocol):
     def summary(self) -> dict[str, Any]:
         """Model, serial, lens, settings: recorded in each session manifest."""
         ...
+
+    def shutter_speeds(self) -> list[str] | None:
+        """The camera's own list of shutter speeds as it spells them (auto-exposure keeps to
+        it); None when it offers no shutter-speed setting it lets us change."""
+        ...

@@ -64,6 +64,19 @@ def _extension(captured: CapturedFile) -> str:
     return PurePosixPath(captured.name).suffix.lower() or ".jpg"
 
 
+MODES = ("fast", "full", "fine")
+
+
+def mode_leds(mode: str, count: int) -> tuple[int, ...]:
+    """The LEDs a capture mode fires: "fast" 4 at 90 degrees around the ring (the
+    prototype's shorter cycle; all of a ring of fewer), else all."""
+    if mode not in MODES:
+        raise ValueError(f"capture mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if mode != "fast" or count <= 4:
+        return tuple(range(count))
+    return tuple(sorted({round(k * count / 4) % count for k in range(4)}))
+
+
 def frame_stem(led: int | None, frame: int, frames_per_led: int) -> str:
     """`3`, `ambient` (one frame per LED) or `3-0`, `ambient-2` (several)."""
     base = AMBIENT if led is None else str(led)

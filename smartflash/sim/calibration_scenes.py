@@ -23,6 +23,7 @@ and Lambert's law, as in the object renderer.
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
@@ -617,13 +618,9 @@ def render_mirror_session(out_dir: str | os.PathLike[str], poses: int = 6,
     return out
 
 
-def render_gain_session(out_dir: str | os.PathLike[str], size: tuple[int, int] = DEFAULT_SIZE,
-                        image_format: str = "jpeg", seed: int = 0,
-                        spec: SessionSpec | None = None, distance_mm: float = 320.0) -> Path:
-    """The board with a white card in its window (a matte white plane) nearly frontal at
-    `distance_mm`, lit by each LED at full drive: DIR/ambient.*, DIR/0.* ... and DIR/rig.json
-    (true gains and board pose)."""
-    out = Path(out_dir)
+def _card_scene(spec: SessionSpec | None, size: tuple[int, int], seed: int,
+                distance_mm: float) -> tuple[SessionSpec, CalibrationScene, np.random.Generator]:
+    """The board with a white card in its window, nearly frontal at `distance_mm`."""
     if spec is None:
         camera = CameraModel.canon_1200d(k1=-0.05, k2=0.05).scaled(*size)
         spec = SessionSpec(camera=camera, rig=SimRig.ring(seed=seed))
@@ -634,8 +631,53 @@ def render_gain_session(out_dir: str | os.PathLike[str], size: tuple[int, int] =
     axis = np.array([np.sin(tilt) * np.cos(phi), np.sin(tilt) * np.sin(phi), np.cos(tilt)])
     centre = np.array([*np.array(spec.board.size_mm) / 2, 0.0])
     pose = _pose_facing(axis, rng.uniform(-0.1, 0.1), centre, np.array([0, 0, distance_mm]))
-    scene = CalibrationScene(spec.camera, spec.board, pose, spec.rig, look=look,  # white card
-                             exposure=spec.exposure)
+    return spec, CalibrationScene(spec.camera, spec.board, pose, spec.rig, look=look,
+                                  exposure=spec.exposure), rng
+
+
+def render_response_bracket(out_dir: str | os.PathLike[str], profile: str = "standard",
+                            size: tuple[int, int] = DEFAULT_SIZE, seed: int = 0,
+                            spec: SessionSpec | None = None, led: int = 0,
+                            distance_mm: float = 320.0) -> Path:
+    """The gain step's white card lit by LED `led`, exposed at the bracket of shutter speeds
+    the appliance takes (response.bracket_speeds over the EOS 1200D's list) and developed as
+    the camera's JPEG under tone `profile`: DIR/bracket-NN.jpg and DIR/bracket.json."""
+    from smartflash.pipeline.calibration.response import bracket_speeds
+    from smartflash.sim.camera import CANON_SHUTTER_SPEEDS
+    from smartflash.sim.camera_model import encode_samples
+    from smartflash.sim.dng import RawFormat
+    from smartflash.sim.engine import develop_frame
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    spec, scene, rng = _card_scene(spec, size, seed, distance_mm)
+    luminance = scene.render(led)
+    short = replace(spec.exposure, shutter_s=1e-4)
+    level = float(np.median(spec.sensor.expose(luminance, short)))
+    records = []
+    for k, (choice, seconds) in enumerate(bracket_speeds(CANON_SHUTTER_SPEEDS,
+                                                         1e-4 / level)):
+        (_, data), = develop_frame(luminance, spec.sensor,
+                                   replace(spec.exposure, shutter_s=seconds),
+                                   rng if spec.noise else None, "jpeg", profile, RawFormat(),
+                                   encode_samples)
+        name = f"bracket-{k:02d}.jpg"
+        atomic_write_bytes(out / name, data)
+        records.append({"file": name, "shutter_speed": choice, "shutter_s": seconds})
+    atomic_write_bytes(out / "bracket.json", json.dumps(
+        {"led": led, "profile": profile, "frames": records}, indent=1).encode("ascii"))
+    return out
+
+
+def render_gain_session(out_dir: str | os.PathLike[str], size: tuple[int, int] = DEFAULT_SIZE,
+                        image_format: str = "jpeg", seed: int = 0,
+                        spec: SessionSpec | None = None, distance_mm: float = 320.0) -> Path:
+    """The board with a white card in its window (a matte white plane) nearly frontal at
+    `distance_mm`, lit by each LED at full drive: DIR/ambient.*, DIR/0.* ... and DIR/rig.json
+    (true gains and board pose)."""
+    out = Path(out_dir)
+    spec, scene, rng = _card_scene(spec, size, seed, distance_mm)
+    pose, look = scene.pose, scene.look
     ext = file_extension(image_format)
     noise_rng = rng if spec.noise else None
     for led in [None, *range(spec.rig.count)]:

@@ -40,6 +40,13 @@ DEFAULT_ROOM_LUX = 20.0    # a dim room (IES: 20-50 lux for a dim living room)
 WEIGHT_STEPS = 50          # LED on-fractions are rounded to 1/50 of the exposure
 DEFAULT_CACHE_BYTES = 512 * 2 ** 20
 ENCODE_BAND_ROWS = 256
+# The EOS 1200D's shutter speeds in third stops, spelled as libgphoto2's ptp2 driver does.
+CANON_SHUTTER_SPEEDS = (
+    "30", "25", "20", "15", "13", "10", "8", "6", "5", "4", "3.2", "2.5", "2", "1.6", "1.3",
+    "1", "0.8", "0.6", "0.5", "0.4", "0.3", "1/4", "1/5", "1/6", "1/8", "1/10", "1/13", "1/15",
+    "1/20", "1/25", "1/30", "1/40", "1/50", "1/60", "1/80", "1/100", "1/125", "1/160", "1/200",
+    "1/250", "1/320", "1/400", "1/500", "1/640", "1/800", "1/1000", "1/1250", "1/1600",
+    "1/2000", "1/2500", "1/3200", "1/4000")
 
 
 class SimulatedCamera:
@@ -177,6 +184,10 @@ class SimulatedCamera:
         self._require_open()
         if self._files.pop(captured.name, None) is None:
             raise CameraError(f"simulated camera has no file {captured.folder}/{captured.name}")
+
+    def shutter_speeds(self) -> list[str]:
+        """The EOS 1200D's shutter speeds in third stops, as gphoto2 spells them."""
+        return list(CANON_SHUTTER_SPEEDS)
 
     def summary(self) -> dict[str, Any]:
         return {"model": "Smart Flash simulated camera (Canon EOS 1200D model)",

@@ -13,12 +13,18 @@ Profiles (`TONE_PROFILES`): "neutral" is the pure sRGB curve (IEC 61966-2-1), "m
 1 + k in the mid-tones, as a contrast-raising picture style; Canon publishes no curve, so this
 is a smooth stand-in of comparable strength, not a fit to a camera). The same curve acts on
 every channel, as a camera's JPEG engine does.
+
+A colour JPEG is developed from the Bayer mosaic, as in a camera: demosaiced (OpenCV's
+edge-aware demosaic, not the bilinear one the solver's RAW reader uses), white-balanced,
+clipped, tone-mapped. So its noise is the interpolated photosites' noise, not an independent
+draw per pixel and channel.
 """
 
 from __future__ import annotations
 
 import functools
 
+import cv2
 import numpy as np
 
 from smartflash.sim.camera_model import srgb_encode
@@ -69,7 +75,12 @@ class Development:
         self.image_format, self.profile, self.raw = image_format, profile, raw
         h, w = shape[:2]
         want = files_of(image_format)
-        self.cfa = np.empty((h, w), np.uint16) if "DNG" in want else None
+        self.colour = len(shape) == 3
+        # A colour JPEG is developed from the mosaic (files()); a grey one directly.
+        self.demosaic_jpeg = "JPG" in want and self.colour
+        self.save_dng = "DNG" in want
+        self.cfa = np.empty((h, w), np.uint16) if self.save_dng or self.demosaic_jpeg \
+            else None
         self.jpeg = np.empty(shape, np.uint8) if "JPG" in want else None
         self.linear = np.empty(shape, np.uint16) if "PNG" in want else None
 
@@ -80,23 +91,49 @@ class Development:
         if self.cfa is not None:
             rgb = signal if signal.ndim == 3 else np.repeat(signal[..., None], 3, axis=2)
             self.cfa[rows] = mosaic(rgb, self.raw)
-        if self.jpeg is None and self.linear is None:
+        if (self.jpeg is None or self.demosaic_jpeg) and self.linear is None:
             return
         balanced = signal / np.asarray(self.raw.sensitivity, np.float32) if signal.ndim == 3 \
             else signal                      # the camera's as-shot white balance
         codes = np.round(np.clip(balanced, 0.0, 1.0) * (_LUT_SIZE - 1)).astype(np.uint16)
-        if self.jpeg is not None:
+        if self.jpeg is not None and not self.demosaic_jpeg:
             self.jpeg[rows] = jpeg_lut(self.profile)[codes]
         if self.linear is not None:
             self.linear[rows] = codes
 
+    def _develop_jpeg(self) -> None:
+        """The camera's JPEG pipeline on the whole mosaic: demosaic, white balance, tone."""
+        raw = self.raw
+        signal = cv2.demosaicing(self.cfa, cv2.COLOR_BayerBG2BGR_EA).astype(np.float32)
+        signal -= np.float32(raw.black)
+        scale = np.float32(_LUT_SIZE - 1) / np.float32(raw.white - raw.black)
+        wb = scale / np.asarray(raw.sensitivity[::-1], np.float32)   # BGR order
+        signal *= wb
+        np.clip(signal, 0.0, _LUT_SIZE - 1, out=signal)
+        codes = np.rint(signal).astype(np.uint16)[..., ::-1]          # back to RGB
+        self.jpeg[...] = jpeg_lut(self.profile)[codes]
+
     def files(self, encode_samples, quality: int) -> list[tuple[str, bytes]]:
         """(extension, bytes) of each file, RAW first."""
         out = []
-        if self.cfa is not None:
+        if self.demosaic_jpeg:
+            self._develop_jpeg()
+        if self.save_dng:
             out.append(("DNG", write_dng(self.cfa, self.raw)))
         if self.jpeg is not None:
             out.append(("JPG", encode_samples(self.jpeg, quality)))
         if self.linear is not None:
             out.append(("PNG", encode_samples(self.linear, quality)))
         return out
+
+
+def develop_frame(luminance: np.ndarray, sensor, exposure, rng: np.random.Generator | None,
+                  image_format: str, profile: str, raw: RawFormat,
+                  encode_samples, quality: int = 95) -> list[tuple[str, bytes]]:
+    """One whole frame through the raw channel sensitivities, `sensor` (camera_model.Sensor at
+    `exposure`, noise from `rng`) and the engine: (extension, bytes) of each file."""
+    rgb = luminance if luminance.ndim == 3 else np.repeat(luminance[..., None], 3, axis=2)
+    signal = sensor.expose(rgb * np.asarray(raw.sensitivity, np.float32), exposure, rng=rng)
+    development = Development(signal.shape, image_format, profile, raw)
+    development.band(0, signal)
+    return development.files(encode_samples, quality)

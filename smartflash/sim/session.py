@@ -27,8 +27,11 @@ from smartflash.sim.camera_model import (
     Exposure,
     Sensor,
     encode_image,
+    encode_samples,
     file_extension,
 )
+from smartflash.sim.dng import RawFormat
+from smartflash.sim.engine import develop_frame, files_of
 from smartflash.sim.library import make_scene
 from smartflash.sim.render import Renderer, ground_truth, scene_light_directions
 from smartflash.sim.scenes import PosedScene, Specular
@@ -58,14 +61,22 @@ def render_session(out_dir: str | os.PathLike[str],
                    distortion: tuple[float, float] = (0.0, 0.0),
                    scene_kwargs: dict[str, Any] | None = None,
                    specular: Specular | None = None,
-                   backdrop: float | None = None) -> Path:
+                   backdrop: float | None = None, profile: str | None = None,
+                   raw_format: RawFormat | None = None) -> Path:
     """Render `scene` (a name of `smartflash.sim.library.SCENES` or a scene object) lit by
     each LED in turn and write the folder described in the module docstring; returns it.
     `specular` adds a GGX lobe (sim/brdf.py) to the scene's surface; `backdrop` (an albedo) puts a
     matte wall behind the object to catch its shadows; `distortion` (k1, k2) bends the
     default camera's lens. The camera exposes at `exposure` (default: the shipped config's)
-    with `room_lux` of room light in every frame, the ambient one included."""
-    ext = file_extension(image_format)
+    with `room_lux` of room light in every frame, the ambient one included. With a tone
+    `profile` (engine.TONE_PROFILES) or a RAW `image_format` ("raw", "raw+jpeg") the frames go
+    through the camera's image engine as the twin camera's do (raw channel sensitivities,
+    Bayer DNG, the profile's JPEG tone curve); otherwise straight from the sensor signal
+    (sRGB JPEG or 16-bit linear PNG, all channels equally sensitive)."""
+    engine = profile is not None or image_format in ("raw", "raw+jpeg")
+    exts = [e.lower() for e in files_of(image_format)] if engine \
+        else [file_extension(image_format)]
+    ext = exts[0]
     obj = make_scene(scene, **(scene_kwargs or {})) if isinstance(scene, str) else scene
     if specular is not None:
         obj.specular = specular
@@ -77,9 +88,9 @@ def render_session(out_dir: str | os.PathLike[str],
     exposure = exposure or Exposure.shipped()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    other = "png" if ext == "jpg" else "jpg"
-    stale = [p.name for p in sorted(out.glob(f"*.{other}"))
-             if p.stem == "ambient" or p.stem.isdigit()]
+    stale = [p.name for p in sorted(out.iterdir())
+             if (p.stem == "ambient" or p.stem.isdigit()) and p.suffix.lower() in
+             {".jpg", ".png", ".dng"} - {f".{e}" for e in exts}]
     if stale:
         # The solver would see two images per LED: refuse rather than delete anything.
         raise ValueError(f"{out} already holds {', '.join(stale[:3])} in the other image "
@@ -89,6 +100,12 @@ def render_session(out_dir: str | os.PathLike[str],
     frames = [("ambient", np.zeros(rig.count))] + [(str(i), np.eye(rig.count)[i])
                                                     for i in range(rig.count)]
     for name, weights in frames:
+        if engine:
+            for suffix, data in develop_frame(renderer.render(weights), sensor, exposure, rng,
+                                              image_format, profile or "neutral",
+                                              raw_format or RawFormat(), encode_samples):
+                atomic_write_bytes(out / f"{name}.{suffix.lower()}", data)
+            continue
         signal = sensor.expose(renderer.render(weights), exposure, rng=rng)
         atomic_write_bytes(out / f"{name}.{ext}", encode_image(signal, image_format))
     gt = ground_truth(obj, camera)
@@ -105,7 +122,8 @@ def render_session(out_dir: str | os.PathLike[str],
     if obj.specular is not None:
         scene_record["specular"] = obj.specular.to_json()
     rig.save(out / "rig.json", camera, scene=scene_record, image_size=list(camera.size),
-             light_model=light_model, room_lux=room_lux, image_format=image_format,
+             light_model=light_model, room_lux=room_lux, tone_profile=profile,
+             image_format=image_format,
              exposure={"aperture": exposure.aperture, "iso": exposure.iso,
                        "shutter_s": exposure.shutter_s},
              noise=noise, seed=seed)

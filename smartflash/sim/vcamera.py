@@ -28,6 +28,7 @@ import struct
 import sys
 import tempfile
 import threading
+from dataclasses import replace
 from pathlib import Path, PurePosixPath
 from typing import Any, Protocol
 
@@ -183,7 +184,13 @@ class RoutedCamera:
 
     def configure(self, settings: CameraSettings) -> list[str]:
         with self._lock:
-            warnings = self.source.configure(settings)
+            pair: list[str] = []
+            if settings.image_format == "raw+jpeg":
+                # libgphoto2's virtual camera announces one file per capture.
+                pair = ["virtual camera: image format 'raw+jpeg' not offered (one file per "
+                        "capture); keeping 'jpeg'"]
+                settings = replace(settings, image_format="jpeg")
+            warnings = pair + self.source.configure(settings)
             transport = self.gphoto.configure(
                 CameraSettings(capture_target=settings.capture_target))
             return warnings + [f"virtual camera: {w}" for w in transport]
@@ -238,6 +245,11 @@ class RoutedCamera:
                                   "camera")
             self.gphoto.delete(carried)
             self._renew_if_due()  # here, after the LED is off, rather than in the next capture
+
+    def shutter_speeds(self) -> list[str] | None:
+        """The source's (it models the exposure; the virtual camera only carries files)."""
+        speeds = getattr(self.source, "shutter_speeds", None)
+        return speeds() if speeds is not None else None
 
     def summary(self) -> dict[str, Any]:
         with self._lock:

@@ -188,6 +188,10 @@ class WorldCamera:
     def summary(self) -> dict[str, Any]:
         return self.current.summary()
 
+    def shutter_speeds(self) -> list[str] | None:
+        self._check()
+        return self.current.shutter_speeds()
+
     # -- continuous drive: X-sync on the hot shoe's mock pin --------------------------------
     def supports_burst(self) -> bool:
         return self.sync is not None

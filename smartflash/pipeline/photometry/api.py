@@ -34,12 +34,15 @@ from threadpoolctl import threadpool_limits
 from smartflash.core.atomic import atomic_write_json, fsync_folder
 from smartflash.core.errors import CancelFlag, Cancelled
 from smartflash.core.frames import cv_to_photometric
+from smartflash.core.imagefiles import PREVIEW_PREFERENCE, SOLVE_PREFERENCE
 from smartflash.core.rigfile import load_rig
+from smartflash.pipeline.calibration.response import load_response
 from smartflash.pipeline.photometry import export, staging
 from smartflash.pipeline.photometry.dataset import SolveInput, read_folder
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
 from smartflash.pipeline.photometry.lights import condition_number, read_lights, validate_lights
+from smartflash.pipeline.photometry.load import DecodeOptions
 from smartflash.pipeline.photometry.mask import auto_mask, read_mask
 from smartflash.pipeline.photometry.near import (
     Camera,
@@ -180,12 +183,26 @@ class Family:
     alongside_mask: Callable[[Stack, Lights, SolveRequest], Any] | None = None
 
 
+def decode_options(calibration: str | Path | None) -> DecodeOptions:
+    """How the calibration file wants frames linearised: its measured response curve for
+    8-bit files (else the inverse sRGB curve) and its white balance for RAW (else the first
+    frame's as-shot value)."""
+    if calibration is None:
+        return DecodeOptions()
+    wb = load_rig(calibration).extra.get("white_balance")
+    white_balance = tuple(float(v) for v in wb) if isinstance(wb, list) and len(wb) == 3 \
+        else None
+    return DecodeOptions(response=load_response(calibration), white_balance=white_balance)
+
+
 def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
             request: SolveRequest, progress: Progress | None = None,
             cancel: CancelFlag | None = None) -> Prepared:
     """Inputs, lights, stack and mask: everything before the solve (0 - 0.45 of progress)."""
     t0 = time.perf_counter()
-    inputs = read_folder(input_dir, lights=request.lights)
+    # A quick preview solves the JPEG of a RAW+JPEG frame, the full solve the RAW (DESIGN.md).
+    inputs = read_folder(input_dir, PREVIEW_PREFERENCE if request.scale > 1
+                         else SOLVE_PREFERENCE, lights=request.lights)
     out = Path(out_dir) if out_dir is not None else inputs.folder / "results"
     lights = family.check(inputs, request)
     mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
@@ -194,7 +211,8 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
         digests = pool.submit(provenance, inputs, request)
         stack = load_stack(inputs.frames, inputs.ambient_frames, request.scale,
                            request.thresholds, _stage(progress, 0.0, 0.45), cancel,
-                           keep_peak=mask_file is None and request.auto_mask_mode != "none")
+                           keep_peak=mask_file is None and request.auto_mask_mode != "none",
+                           options=decode_options(request.calibration))
         record = digests.result()
     timings = {"decode_s": time.perf_counter() - t0}
     with ThreadPoolExecutor(max_workers=1) as pool:

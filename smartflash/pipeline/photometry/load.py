@@ -88,6 +88,7 @@ class Decoded:
     lut: np.ndarray = field(default_factory=lambda: SRGB_LUT16)
     saturated: np.ndarray | None = None
     colour_lut: np.ndarray | None = None   # (1, 256, 3) per BGR channel; None: `lut`
+    code_limit: int | None = None          # codes from here count as saturated (a response)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -120,6 +121,7 @@ class DecodeOptions:
         if self.response is None or not decoded.is_srgb:
             return decoded
         decoded.lut, decoded.colour_lut = self.response.luma_lut, self.response.colour_lut
+        decoded.code_limit = self.response.top_code
         return decoded
 
 

@@ -1,0 +1,238 @@
+"""The camera's response curve, fitted from a bracket of a white card, and its inverse tables.
+
+A DSLR's JPEG is not sRGB: its picture style adds a contrast curve that differs by camera,
+style and firmware, and assuming sRGB bends every intensity (issue: 0.4 deg -> 3.4 deg on a
+sphere). Robertson, Borman & Stevenson ("Estimation-theoretic approach to dynamic range
+enhancement using multiple exposures", J. Electronic Imaging 12(2), 2003) recover the inverse
+curve g(code) = exposure, up to scale, from frames of a static scene taken at several exposure
+times, by alternating maximum-likelihood estimates of the pixels' irradiances and of g over
+every pixel: OpenCV's `CalibrateRobertson` (photo module) does the fit, per colour channel; the
+luma curve (for the solver's luma path, load.py) is fitted the same way on the frames' luma
+Y'. Debevec & Malik 1997 (`CalibrateDebevec`) fits a few sampled pixels with a smoothness
+prior; on the twin's white-card bracket it bent the dark codes 12-25 % (code 8-15) where
+Robertson stays within 3 % (code 3-240), so Robertson is used. A uniform card covers a code
+range only as wide as its illumination varies, so the bracket must span the range itself: 8
+stops in half stops. The frames are subsampled (every k-th pixel, no averaging across the
+board's ink edges) to about FIT_PIXELS pixels.
+
+The tables map code -> linear uint16 with code 254's exposure at full scale (only a scale:
+photometric stereo needs proportional values), codes the bracket never showed interpolated,
+forced non-decreasing. Camera engines apply one curve to every channel; the luma path then inverts
+Y' = sum_c w_c f(x_c) with f^-1, exact for neutral colours (tests measure its error on
+coloured objects).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from smartflash.core.safe_read import read_regular
+from smartflash.pipeline.calibration.errors import CalibrationError
+
+METHOD = "robertson-2003"
+FIT_PIXELS = 250_000
+MIN_FRAMES = 5
+MIN_STOPS = 4.0
+DARK_CODE, BRIGHT_CODE = 40, 215  # the bracket must reach past both (median card code)
+_REF_CODE = 254
+_CHANNELS = ("blue", "green", "red")
+
+
+@dataclass(frozen=True)
+class ResponseCurve:
+    """Inverse response (256,) per BGR channel and for luma, linear relative exposure."""
+
+    channels: np.ndarray   # (256, 3) float64, BGR
+    luma: np.ndarray       # (256,) float64
+    frames: int = 0
+    stops: float = 0.0
+    top_code: int = 240
+
+    # A fitted curve is least certain at its top, where the camera's curve flattens into
+    # clipping and few frames show a code unclipped: samples from `top_code` up count as
+    # saturated (the solver skips them).
+    @property
+    def luma_lut(self) -> np.ndarray:
+        """(256,) uint16: luma code -> linear, full scale at code 254."""
+        return _table(self.luma)
+
+    @property
+    def colour_lut(self) -> np.ndarray:
+        """(1, 256, 3) uint16 for cv2.LUT on BGR images."""
+        return np.stack([_table(self.channels[:, c]) for c in range(3)], axis=1)[None]
+
+    def to_json(self) -> dict:
+        return {"method": METHOD, "frames": self.frames, "stops": round(self.stops, 3),
+                "top_code": self.top_code,
+                "luma": _rounded(self.luma),
+                **{name: _rounded(self.channels[:, c]) for c, name in enumerate(_CHANNELS)}}
+
+    @classmethod
+    def from_json(cls, data: object, source: str) -> ResponseCurve:
+        """Parse a calibration file's "response"; CalibrationError names `source`."""
+        try:
+            luma = _curve(data["luma"])              # type: ignore[index]
+            channels = np.stack([_curve(data[n]) for n in _CHANNELS], axis=1)  # type: ignore[index]
+            return cls(channels, luma, int(data.get("frames", 0)),    # type: ignore[union-attr]
+                       float(data.get("stops", 0.0)),                  # type: ignore[union-attr]
+                       int(data.get("top_code", 240)))                 # type: ignore[union-attr]
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise CalibrationError(f"{source}: 'response' must hold 256 non-decreasing "
+                                   f"numbers for luma, blue, green and red ({err})") from None
+
+
+def _curve(values: object) -> np.ndarray:
+    curve = np.asarray(values, dtype=np.float64)
+    if curve.shape != (256,) or not np.all(np.isfinite(curve)) or np.any(np.diff(curve) < 0):
+        raise ValueError("not 256 finite non-decreasing values")
+    return curve
+
+
+def _rounded(curve: np.ndarray) -> list[float]:
+    return [float(f"{v:.6g}") for v in curve]
+
+
+def _table(curve: np.ndarray) -> np.ndarray:
+    scaled = curve / curve[_REF_CODE] * 65535.0
+    return np.round(np.clip(scaled, 0.0, 65535.0)).astype(np.uint16)
+
+
+def _normalised(g: np.ndarray) -> np.ndarray:
+    """The fitted exposure per code, unseen codes interpolated, non-decreasing, code 254 at
+    1."""
+    g = np.asarray(g, dtype=np.float64).copy()
+    seen = np.isfinite(g) & (g > 0)
+    if seen.sum() < 2:
+        raise ValueError("flat response")
+    codes = np.arange(256)
+    g[~seen] = np.interp(codes[~seen], codes[seen], g[seen])
+    g = np.maximum.accumulate(g)
+    if not g[_REF_CODE] > 0:
+        raise ValueError("flat response")
+    return g / g[_REF_CODE]
+
+
+def fit_response(frames: Sequence[np.ndarray], times_s: Sequence[float],
+                 names: Sequence[str] | None = None) -> ResponseCurve:
+    """The inverse response from 8-bit BGR `frames` of a static white card exposed for
+    `times_s`; CalibrationError (naming the frames) when the bracket has no usable range."""
+    names = list(names or [f"frame {k}" for k in range(len(frames))])
+    if len(frames) != len(times_s) or len(frames) < MIN_FRAMES:
+        raise CalibrationError(f"response bracket: need at least {MIN_FRAMES} frames with "
+                               f"their exposure times, got {len(frames)}")
+    times = np.asarray(times_s, dtype=np.float32)
+    if not np.all(times > 0) or len(set(times.tolist())) != len(times):
+        raise CalibrationError("response bracket: exposure times must be distinct and positive")
+    stops = math.log2(float(times.max() / times.min()))
+    if stops < MIN_STOPS:
+        raise CalibrationError(f"response bracket spans {stops:.1f} stops; it needs at least "
+                               f"{MIN_STOPS:g} (8 recommended): widen the shutter range")
+    images = []
+    for name, frame in zip(names, frames, strict=True):
+        if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3:
+            raise CalibrationError(f"{name}: the response needs 8-bit colour frames "
+                                   "(JPEG), not RAW or 16-bit")
+        if frame.shape != frames[0].shape:
+            raise CalibrationError(f"{name}: size differs from {names[0]}'s")
+        images.append(np.ascontiguousarray(frame))
+    medians = [float(np.median(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY))) for f in images]
+    if min(medians) > DARK_CODE or max(medians) < BRIGHT_CODE:
+        raise CalibrationError(
+            f"response bracket has no usable range: the card's median code runs from "
+            f"{min(medians):.0f} to {max(medians):.0f} ({names[int(np.argmin(medians))]} to "
+            f"{names[int(np.argmax(medians))]}); it must reach below {DARK_CODE} and above "
+            f"{BRIGHT_CODE}: fill the frame with the white card and shift or widen the "
+            "shutter range")
+    step = max(1, int(math.ceil(math.sqrt(images[0].shape[0] * images[0].shape[1]
+                                          / FIT_PIXELS))))
+    images = [np.ascontiguousarray(f[::step, ::step]) for f in images]
+    fit = cv2.createCalibrateRobertson(30, 0.01)
+    channels = fit.process(images, times.copy())[:, 0, :]
+    luma_frames = [cv2.cvtColor(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
+                   for f in images]
+    luma = fit.process(luma_frames, times.copy())[:, 0, 1]
+    try:
+        return ResponseCurve(np.stack([_normalised(channels[:, c]) for c in range(3)], axis=1),
+                             _normalised(luma), len(images), stops)
+    except ValueError:
+        raise CalibrationError("response bracket: the frames do not change with the exposure "
+                               "time (is the camera in an automatic mode?)") from None
+
+
+def read_bracket(folder: str | os.PathLike[str]) -> tuple[list[np.ndarray], list[float],
+                                                           list[str]]:
+    """The JPEG frames of a bracket folder and their exposure times, from its
+    `bracket.json` ({"frames": [{"file": ..., "shutter_s": ...}, ...]})."""
+    folder = Path(folder)
+    index = folder / "bracket.json"
+    try:
+        records = json.loads(index.read_text(encoding="utf-8"))["frames"]
+        pairs = [(folder / str(r["file"]), float(r["shutter_s"])) for r in records]
+    except FileNotFoundError:
+        raise CalibrationError(f"{index}: no bracket index (frames with their exposure "
+                               "times)") from None
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise CalibrationError(f"{index}: not a bracket index ({err})") from None
+    frames = []
+    for path, _ in pairs:
+        data = read_regular(path, CalibrationError, "bracket frame")
+        image = cv2.imdecode(data, cv2.IMREAD_COLOR)
+        if image is None:
+            raise CalibrationError(f"{path}: not a readable image")
+        frames.append(image)
+    return frames, [t for _, t in pairs], [p.name for p, _ in pairs]
+
+
+def fit_bracket_folder(folder: str | os.PathLike[str]) -> ResponseCurve:
+    """`fit_response` of a bracket folder written by the gain step or the twin."""
+    return fit_response(*read_bracket(folder))
+
+
+def load_response(calibration: str | os.PathLike[str] | None) -> ResponseCurve | None:
+    """The response curve of a calibration file, None when it has none (or no file)."""
+    if calibration is None:
+        return None
+    path = Path(calibration)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CalibrationError(f"{path}: not a readable calibration file ({err})") from None
+    if not isinstance(data, dict) or data.get("response") is None:
+        return None
+    return ResponseCurve.from_json(data["response"], str(path))
+
+
+BRACKET_STOPS = 8.0
+BRACKET_STEP_STOPS = 0.5
+BRACKET_TOP = 1.4   # the longest frame's card level, x full scale: its highlights clip
+
+
+def bracket_speeds(choices: Sequence[str], full_scale_s: float, longest_s: float | None = None,
+                   stops: float = BRACKET_STOPS, step: float = BRACKET_STEP_STOPS
+                   ) -> list[tuple[str, float]]:
+    """The camera's speeds for a bracket (choice, seconds), longest first: from the time that
+    puts the card at BRACKET_TOP of full scale (`full_scale_s` x BRACKET_TOP, capped at
+    `longest_s`, what the LEDs cover) down `stops` stops in steps of about `step`."""
+    from smartflash.core.exposure import parse_seconds
+
+    timed = sorted({(t, c) for c in choices if (t := parse_seconds(c)) is not None})
+    if not timed:
+        raise CalibrationError("response bracket: the camera lists no shutter speeds")
+    top = full_scale_s * BRACKET_TOP
+    if longest_s is not None:
+        top = min(top, longest_s)
+    picked: list[tuple[str, float]] = []
+    for k in range(int(round(stops / step)) + 1):
+        wanted = top / 2 ** (k * step)
+        seconds, choice = min(timed, key=lambda tc: abs(math.log2(tc[0] / wanted)))
+        if not picked or picked[-1][0] != choice:
+            picked.append((choice, seconds))
+    return picked

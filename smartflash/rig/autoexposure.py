@@ -1,0 +1,219 @@
+"""Auto-exposure: one metering frame under one LED, then the shutter from the camera's own list.
+
+The object's brightest usable level should sit near `capture.exposure_target` (0.75) of full
+scale: bright enough that shot noise is small against the signal (the noise bound of the
+fine mode needs it), with headroom so the other LEDs, which light other parts brighter, do not
+clip. The meter reads the 99.5th percentile of the central quarter of the frame (where the rig
+is aimed at the object), on the RAW photosites where the frame has a RAW (the sensor's own
+full scale), else on the JPEG's brightest channel linearised. Exposure is linear in time, so
+the wanted time is t x target / level; the camera's longest speed not above it is chosen (ISO
+stays as set, low), and never longer than the LEDs can cover (exposure_check.py). A clipped
+meter frame says only "too bright": it is retaken 3 stops shorter, twice at most.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from smartflash.core.config import Config
+from smartflash.core.errors import RigError
+from smartflash.core.exposure import parse_seconds, shutter_text
+from smartflash.core.imagefiles import ROLE_JPEG, ROLE_RAW, file_role
+from smartflash.rig.camera_api import Camera, CameraSettings
+from smartflash.rig.exposure_check import longest_exposure_s
+from smartflash.rig.leds import LedRing
+
+log = logging.getLogger(__name__)
+
+PERCENTILE = 99.5
+CLIPPED = 0.98
+RETRIES = 2
+STOPS_DOWN_WHEN_CLIPPED = 3
+
+
+class AutoExposureError(RigError):
+    """The metering frame could not be read."""
+
+    prefix = "Exposure: "
+
+
+@dataclass(frozen=True)
+class Meter:
+    """One metering frame: the level of the object's bright end (fraction of full scale),
+    the clipped share of the metered area, and which file it was read from."""
+
+    level: float
+    clipped: float
+    file: str
+
+
+def manual_exposure(config: Config, camera: Camera, source: str = "config",
+                    note: str | None = None) -> dict[str, Any]:
+    """The exposure record of session.json for the configured (or the camera's own) setting."""
+    cam = config.camera
+    shutter = cam.shutter_speed or (camera.summary().get("settings") or {}).get("shutter_speed")
+    record: dict[str, Any] = {"shutter_speed": shutter,
+                              "seconds": parse_seconds(shutter) if shutter else None,
+                              "iso": cam.iso or None, "aperture": cam.aperture or None,
+                              "source": source}
+    if note:
+        record["note"] = note
+    return record
+
+
+def _central(image: np.ndarray) -> np.ndarray:
+    h, w = image.shape[:2]
+    return image[h // 4:h - h // 4, w // 4:w - w // 4]
+
+
+def _meter_raw(data: bytes, name: str) -> Meter:
+    import rawpy
+
+    try:
+        with rawpy.imread(io.BytesIO(data)) as raw:
+            bayer = _central(raw.raw_image_visible).astype(np.float32)
+            black = float(np.mean(raw.black_level_per_channel))
+            white = float(raw.white_level)
+    except (rawpy.LibRawError, OSError, ValueError) as err:
+        raise AutoExposureError(f"metering frame {name}: not a RAW LibRaw can read ({err})",
+                                fix="Check the camera's image format") from None
+    fraction = (bayer - black) / max(white - black, 1.0)
+    return Meter(float(np.percentile(fraction, PERCENTILE)),
+                 float(np.mean(fraction >= CLIPPED)), name)
+
+
+def _meter_jpeg(data: bytes, name: str, lut: np.ndarray | None) -> Meter:
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise AutoExposureError(f"metering frame {name}: not a readable JPEG",
+                                fix="Check the camera's image format")
+    codes = _central(image).max(axis=2)
+    if lut is None:
+        v = np.arange(256) / 255.0
+        lut = np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+    else:
+        lut = np.asarray(lut, np.float64) / 65535.0
+    level = float(np.percentile(lut[codes], PERCENTILE))
+    return Meter(level, float(np.mean(codes >= round(CLIPPED * 255))), name)
+
+
+def meter_frame(ring: LedRing, camera: Camera, led: int, settle_s: float,
+                delete: bool = True, lut: np.ndarray | None = None) -> Meter:
+    """Expose one frame under LED `led` and read its level (RAW preferred); the frame is
+    deleted from the camera and not kept."""
+    with ring.exposure(led):
+        time.sleep(settle_s)
+        files = camera.capture()
+    if not files:
+        raise AutoExposureError("metering frame: the camera reported no file")
+    by_role = {file_role(f.name): f for f in files}
+    chosen = by_role.get(ROLE_RAW) or by_role.get(ROLE_JPEG) or files[0]
+    data = camera.download(chosen)
+    if delete:
+        for item in files:
+            camera.delete(item)
+    if file_role(chosen.name) == ROLE_RAW:
+        return _meter_raw(data, chosen.name)
+    return _meter_jpeg(data, chosen.name, lut)
+
+
+def _pick(choices: list[str], wanted_s: float) -> tuple[str, float]:
+    """The camera's longest speed not above `wanted_s` (its shortest if all are longer)."""
+    timed = sorted((t, c) for c in choices if (t := parse_seconds(c)) is not None)
+    if not timed:
+        raise ValueError("no timed choices")
+    fitting = [tc for tc in timed if tc[0] <= wanted_s * 1.0001]
+    seconds, choice = fitting[-1] if fitting else timed[0]
+    return choice, seconds
+
+
+def auto_expose(ring: LedRing, camera: Camera, config: Config, led: int = 0,
+                lut: np.ndarray | None = None) -> dict[str, Any]:
+    """Meter under LED `led`, set the shutter and return session.json's exposure record.
+    A camera that offers no shutter setting, or refuses the one chosen, keeps its manual
+    exposure (source "camera", with a note saying so)."""
+    choices = camera.shutter_speeds()
+    if not choices:
+        note = ("auto-exposure: the camera offers no shutter-speed setting (gphoto2 "
+                "'shutterspeed'): it keeps its manual exposure; set the camera to M, or "
+                "capture.auto_exposure = \"off\"")
+        log.warning("%s", note)
+        return manual_exposure(config, camera, "camera", note)
+    current = config.camera.shutter_speed or (camera.summary().get("settings") or {}).get(
+        "shutter_speed") or ""
+    start_s = parse_seconds(current)
+    if start_s is None:
+        start_s = 1.0 / 60.0
+        camera.configure(CameraSettings(shutter_speed=_pick(choices, start_s)[0]))
+    longest = longest_exposure_s(config)
+    settle = config.leds.settle_s
+    shutter_s = start_s
+    tries = []
+    for _ in range(RETRIES + 1):
+        meter = meter_frame(ring, camera, led, settle)
+        tries.append({"shutter_s": round(shutter_s, 6), "level": round(meter.level, 4),
+                      "clipped": round(meter.clipped, 5), "file": meter.file})
+        if meter.clipped < 0.0005 or shutter_s <= min(parse_seconds(c) or 1 for c in choices):
+            break
+        shorter, shutter_s = _pick(choices, shutter_s / 2 ** STOPS_DOWN_WHEN_CLIPPED)
+        camera.configure(CameraSettings(shutter_speed=shorter))
+    target = config.capture.exposure_target
+    wanted = shutter_s * target / max(meter.level, 1e-4)
+    limited = wanted > longest
+    choice, seconds = _pick(choices, min(wanted, longest) if longest > 0 else wanted)
+    warnings = camera.configure(CameraSettings(shutter_speed=choice))
+    metering = {"led": led, "percentile": PERCENTILE, "target": target, "tries": tries,
+                "wanted_s": round(wanted, 6), "expected_level": round(
+                    meter.level * seconds / shutter_s, 4),
+                "limited_by_leds": limited, "longest_led_exposure_s": round(longest, 4)}
+    if warnings:
+        note = (f"auto-exposure: the camera refused shutter speed {choice} "
+                f"({'; '.join(warnings)}); it keeps its manual exposure")
+        log.warning("%s", note)
+        record = manual_exposure(config, camera, "camera", note)
+        record["metering"] = metering
+        return record
+    if limited:
+        log.warning("auto-exposure: %s wanted, the LEDs cover %s at most: the object sits at "
+                    "%.2f of full scale", shutter_text(wanted), shutter_text(longest),
+                    metering["expected_level"])
+    log.info("auto-exposure: %s (object at %.2f of full scale under LED %d at %s)",
+             choice, meter.level, led, shutter_text(shutter_s))
+    return {"shutter_speed": choice, "seconds": round(seconds, 6),
+            "iso": config.camera.iso or None, "aperture": config.camera.aperture or None,
+            "source": "auto", "metering": metering}
+
+
+def exposure_for(ring: LedRing, camera: Camera, config: Config, mode: str,
+                 wanted: bool, lut: np.ndarray | None = None) -> dict[str, Any]:
+    """session.json's exposure record for a capture in `mode`: auto-exposure when `wanted`
+    (assembly.wants_auto_exposure), else the configured setting. The ring must be armed."""
+    if not wanted:
+        return manual_exposure(config, camera)
+    return auto_expose(ring, camera, config, lut=lut)
+
+
+def frame_times(manifest: dict[str, Any]) -> dict[str, float]:
+    """Mean seconds per exposure of a cycle: all of it, and the camera's capture + download
+    part (the rest is ours: LED switching, writing, hashing), from the manifest's timings."""
+    frames: dict[tuple[Any, Any], dict[str, float]] = {}
+    for record in manifest.get("images", []):
+        t = record.get("timings") or {}
+        frame = frames.setdefault((record.get("led"), record.get("frame", 0)),
+                                  {"total": 0.0, "camera": 0.0})
+        frame["total"] = max(frame["total"], float(t.get("total_s", 0.0)))
+        frame["camera"] += float(t.get("download_s", 0.0))
+        frame.setdefault("capture", float(t.get("capture_s", 0.0)))
+    if not frames:
+        return {"frames": 0, "per_frame_s": 0.0, "camera_s": 0.0}
+    total = sum(f["total"] for f in frames.values()) / len(frames)
+    camera_s = sum(f["camera"] + f["capture"] for f in frames.values()) / len(frames)
+    return {"frames": len(frames), "per_frame_s": round(total, 4),
+            "camera_s": round(camera_s, 4)}
