@@ -458,7 +458,7 @@ def test_a_damaged_session_is_named_on_the_oled_and_the_rest_exported(rig):
     assert len(list(world.stick_files().rglob("session.json"))) == exports
     ctl.post("mode_press")
     pump(ctl)
-    assert ctl.last_page.lines[0] == "CONTROLS"
+    assert ctl.last_page.lines[0] == "CAPTURE MODE"
 
 
 def test_broken_display_never_stops_the_appliance(rig):

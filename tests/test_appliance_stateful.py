@@ -239,8 +239,6 @@ class Appliance(RuleBasedStateMachine):
             if not path.is_file() or path.name.endswith(".part"):
                 continue
             relative = path.relative_to(root)
-            if len(relative.parts) == 1:   # the collection page (index.html), not a session
-                continue
             source = self.ctl.store.folder / relative
             if len(relative.parts) == 1:            # the stick's index.html
                 continue

@@ -27,7 +27,7 @@ from smartflash.core.errors import RigError
 from smartflash.core.exposure import parse_seconds, shutter_text
 from smartflash.core.imagefiles import ROLE_JPEG, ROLE_RAW, file_role
 from smartflash.rig.camera_api import Camera, CameraSettings
-from smartflash.rig.exposure_check import longest_exposure_s
+from smartflash.rig.exposure_check import led_on_s, longest_exposure_s, watchdog_limit_s
 from smartflash.rig.leds import LedRing
 
 log = logging.getLogger(__name__)
@@ -180,6 +180,9 @@ def auto_expose(ring: LedRing, camera: Camera, config: Config, led: int = 0,
         record = manual_exposure(config, camera, "camera", note)
         record["metering"] = metering
         return record
+    # The watchdog follows the exposure (exposure_check.py): this one's on-time, capped.
+    cap = longest + config.leds.settle_s + config.leds.on_margin_s
+    ring.max_on_s = min(led_on_s(config, seconds) or cap, cap)
     if limited:
         log.warning("auto-exposure: %s wanted, the LEDs cover %s at most: the object sits at "
                     "%.2f of full scale", shutter_text(wanted), shutter_text(longest),
@@ -194,10 +197,15 @@ def auto_expose(ring: LedRing, camera: Camera, config: Config, led: int = 0,
 def exposure_for(ring: LedRing, camera: Camera, config: Config, mode: str,
                  wanted: bool, lut: np.ndarray | None = None) -> dict[str, Any]:
     """session.json's exposure record for a capture in `mode`: auto-exposure when `wanted`
-    (assembly.wants_auto_exposure), else the configured setting. The ring must be armed."""
-    if not wanted:
-        return manual_exposure(config, camera)
-    return auto_expose(ring, camera, config, lut=lut)
+    (assembly.wants_auto_exposure), else the configured setting, put back on the camera (an
+    earlier auto-exposure may have changed it) with the watchdog's limit for it. The ring
+    must be armed."""
+    if wanted:
+        return auto_expose(ring, camera, config, lut=lut)
+    if config.camera.shutter_speed:
+        camera.configure(CameraSettings(shutter_speed=config.camera.shutter_speed))
+    ring.max_on_s = watchdog_limit_s(config)
+    return manual_exposure(config, camera)
 
 
 def frame_times(manifest: dict[str, Any]) -> dict[str, float]:
