@@ -15,15 +15,24 @@ from __future__ import annotations
 from smartflash.core.config import Config, ConfigError
 from smartflash.pipeline.calibration.board import spec_from_config
 from smartflash.pipeline.calibration.errors import CalibrationError
-from smartflash.rig.exposure_check import check_exposure, exposure_s
+from smartflash.rig.exposure_check import check_exposure, exposure_s, longest_exposure_s
 
 
 def check_combinations(config: Config) -> None:
     """Raise a SmartFlashError naming the file and the keys when values cannot work
     together: the LED on-time against the watchdog, the board's geometry and dictionary."""
-    # Without a configured shutter time the camera keeps its own: even a zero exposure must
-    # then fit between settle_s, on_margin_s and the watchdog.
-    check_exposure(config, None if exposure_s(config) is not None else 0.0)
+    if exposure_s(config) is not None:
+        check_exposure(config)
+    elif longest_exposure_s(config) <= 0:
+        # The camera keeps its own shutter time: even a zero exposure must fit.
+        leds = config.leds
+        cap, key = ((leds.pulse_max_s, "leds.pulse_max_s") if leds.pulse_max_s <= leds.max_on_s
+                    else (leds.max_on_s, "leds.max_on_s"))
+        raise ConfigError(f"{config.source}: leds.settle_s {leds.settle_s:g} s + "
+                          f"leds.on_margin_s {leds.on_margin_s:g} s keep each LED on longer "
+                          f"than any exposure leaves room for: more than {key} = {cap:g} s "
+                          "allows, so the watchdog would trip on every frame; lower settle_s "
+                          "or on_margin_s")
     try:
         spec_from_config(config)
     except CalibrationError as err:
