@@ -15,7 +15,7 @@ def test_defaults_print_as_valid_toml(capsys):
 
 def test_check_reports_ok_and_errors(tmp_path, capsys):
     good = tmp_path / "good.toml"
-    good.write_text("[leds]\nmax_on_s = 1.8\n")  # covers settle + 1/25 s + margin (1.59 s)
+    good.write_text("[leds]\nmax_on_s = 1.5\n")
     assert main(["config", "--check", str(good)]) == 0
     assert capsys.readouterr().out.strip() == f"{good}: OK"
     bad = tmp_path / "bad.toml"
