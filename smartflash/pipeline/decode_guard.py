@@ -12,6 +12,10 @@ libjpeg (and libjpeg-turbo) decodes damaged entropy-coded data with only a warni
 the rest with grey; a solve must not treat that as data. The warnings (jerror.h's JWRN_*
 texts) are sorted here into those that mean the pixels are wrong and those that real cameras
 and editors trigger on files whose pixels are fine. A warning not listed counts as corrupt.
+Limits: libjpeg reports only its first warning, so a corrupt-data warning after a harmless one
+goes unseen; and the warnings reach us only through libjpeg-turbo's TurboJPEG API (load.py):
+where libturbojpeg is missing, OpenCV decodes and its libjpeg warnings go to stderr unseen
+(truncation is still caught: the end-of-image check).
 
 Every file a decode reads is first checked to be a regular file (core/safe_read.py).
 """
