@@ -63,7 +63,7 @@ def _solve(config, store: SessionStore) -> None:
     for folder in reversed(store.sessions()):
         manifest = read_manifest(folder)
         if manifest.get("status") == "complete":
-            count = sum(1 for r in manifest["images"] if r.get("led") is not None)
+            count = len({r["led"] for r in manifest["images"] if r.get("led") is not None})
             solver.solve(folder, count, lambda f, m: None, threading.Event(), lambda s: None)
             return
 
@@ -116,8 +116,9 @@ def check(data: Path, stick: Path) -> tuple[list[str], dict[str, int]]:
             problems.append(f"{folder.name} ({manifest['status']}): {bad}")
         if manifest["status"] == "complete":
             counts["complete"] += 1
-            if len(listed) != 9:
-                problems.append(f"{folder.name}: complete with {len(listed)} images")
+            frames = {(r.get("led"), r.get("frame", 0)) for r in manifest["images"]}
+            if len(frames) != 9:       # ambient + 8 LEDs, each maybe as RAW and JPEG
+                problems.append(f"{folder.name}: complete with {len(frames)} frames")
         else:
             counts["incomplete"] += 1
         for path in folder.iterdir():
