@@ -66,7 +66,8 @@ def main() -> None:
     config = load_config(None)
     factory = MockFactory()
     ring = build_ring(config, factory)
-    camera = build_simulated_camera(config, mock_led_levels(factory, config.leds), size=size)
+    camera = build_simulated_camera(config, mock_led_levels(factory, config.leds), size=size,
+                                    image_format="jpeg")
     camera.open()
     camera.shutter_s = EXPOSURE_S
     ring.arm()

@@ -7,6 +7,8 @@ sync check.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from ledcheck import all_low, max_simultaneous_on, on_intervals
@@ -32,7 +34,7 @@ PINS = list(CONFIG.leds.pins)
 def rig(mock_factory, tmp_path):
     ring = build_ring(CONFIG, mock_factory)
     camera = build_simulated_camera(CONFIG, mock_led_levels(mock_factory, CONFIG.leds),
-                                    size=(96, 64))
+                                    size=(96, 64), image_format="jpeg")   # bursts are JPEG
     camera.open()
     camera.shutter_s = 1 / 30
     ring.arm()
@@ -211,8 +213,9 @@ def appliance(tmp_path, mock_factory):
     """The appliance on the simulated rig with `capture.trigger` = `trigger`, started."""
     made = []
 
-    def build(trigger):
-        world, built = make_rig(tmp_path, mock_factory, trigger=trigger)
+    def build(trigger, image_format="jpeg"):
+        config = replace(CONFIG, camera=replace(CONFIG.camera, image_format=image_format))
+        world, built = make_rig(tmp_path, mock_factory, trigger=trigger, config=config)
         made.append((world, built))
         built.controller.start()
         pump(built.controller)
@@ -242,6 +245,16 @@ def test_the_appliance_bursts_where_the_camera_offers_it(appliance):
     assert all_low(world.factory, PINS) and not ctl.ring.armed
 
 
+def test_auto_shoots_raw_and_jpeg_one_frame_at_a_time(appliance):
+    world, ctl = appliance("auto", image_format="raw+jpeg")
+    ctl.post("shutter")
+    pump(ctl, timeout_s=60)
+    (session,) = ctl.store.sessions()
+    manifest = read_manifest(session)
+    assert manifest["status"] == "complete" and "burst" not in manifest
+    assert {r["role"] for r in manifest["images"]} == {"raw", "jpeg"}
+
+
 def test_a_camera_unplugged_mid_burst_keeps_the_session_incomplete(appliance):
     world, ctl = appliance("burst")
     drive_sync = world.camera.sync
@@ -265,3 +278,12 @@ def test_a_camera_unplugged_mid_burst_keeps_the_session_incomplete(appliance):
     assert "no sync pulse for frame 4" in manifest["error"]
     assert verify_session(session) == []
     assert all_low(world.factory, PINS) and not ctl.ring.armed
+
+
+def test_the_burst_follows_the_exposure_auto_exposure_chose():
+    from smartflash.rig.assembly import burst_timing
+
+    assert burst_timing(CONFIG).exposure_s == pytest.approx(1 / 25)
+    assert burst_timing(CONFIG, 1 / 100).exposure_s == pytest.approx(0.01)
+    timing = burst_timing(CONFIG, 0.2)
+    assert "no time to switch" in timing.problems(CONFIG.leds.max_on_s)[0]

@@ -80,10 +80,12 @@ def build_sync(config: Config, pin_factory: Factory | None = None) -> XSync:
     return XSync(config.capture.xsync_pin, pin_factory=pin_factory)
 
 
-def burst_timing(config: Config) -> BurstTiming:
-    """The burst's rhythm from the config; the shutter time must be set, not the camera's."""
-    exposure = parse_seconds(config.camera.shutter_speed) if config.camera.shutter_speed \
-        else None
+def burst_timing(config: Config, exposure_s: float | None = None) -> BurstTiming:
+    """The burst's rhythm from the config, for `exposure_s` (auto-exposure's choice) or else
+    the configured shutter time, which must then be set, not the camera's."""
+    exposure = exposure_s
+    if exposure is None and config.camera.shutter_speed:
+        exposure = parse_seconds(config.camera.shutter_speed)
     if exposure is None:
         raise BurstError(f"{config.source}: a burst needs camera.shutter_speed set (the LEDs "
                          "switch after each exposure), not the camera's own")
@@ -116,8 +118,10 @@ def run_cycle(config: Config, ring: LedRing, camera: Camera, session: Session,
             raise BurstError('capture.trigger asks for a burst but this rig has no X-sync '
                              'input: set capture.trigger = "single"')
         sync.clear()
-        run_burst_cycle(ring, cast(BurstCamera, camera), sync, session, burst_timing(config),
-                        settings, ring_azimuths(config), progress=progress)
+        chosen = (session.manifest.get("exposure") or {}).get("seconds")
+        run_burst_cycle(ring, cast(BurstCamera, camera), sync, session,
+                        burst_timing(config, chosen), settings, ring_azimuths(config),
+                        progress=progress)
         minimum = settings.min_led_to_room
         light = measure_light(session, minimum) if minimum is not None else None
         if light is not None:
