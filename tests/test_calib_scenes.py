@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -16,7 +18,7 @@ from smartflash.sim.calibration_scenes import (
     PrintedBoard,
     mirror_poses,
 )
-from smartflash.sim.camera_model import CameraModel, Exposure
+from smartflash.sim.camera_model import NO_VIGNETTING, CameraModel, Exposure
 from smartflash.sim.simrig import SimRig
 
 SIZE = (640, 426)
@@ -104,6 +106,25 @@ def test_board_corners_where_the_pose_puts_them(setup):
     assert np.sqrt(np.mean(np.sum(err ** 2, axis=1))) < 0.2
 
 
+def test_lens_vignetting_darkens_toward_the_corners(setup):
+    # The same scene through an ideal lens and through the twin's: every pixel differs by the
+    # lens's relative illumination, cos^4 of the field angle times the lens's own falloff.
+    camera, rig, board, _ = setup
+    pose = BoardPose(np.eye(3), np.array([-130.0, -90.0, 250.0]))
+    look = Look(blur_px=0.0)
+    image = CalibrationScene(camera, board, pose, rig, Mirror(), look=look).render(2)
+    ideal = CalibrationScene(replace(camera, vignetting=NO_VIGNETTING), board, pose, rig,
+                             Mirror(), look=look).render(2)
+    factor = camera.relative_illumination()
+    np.testing.assert_allclose(image, ideal * factor, rtol=1e-5, atol=1e-7)
+    assert factor[int(camera.cy), int(camera.cx)] == pytest.approx(1.0, abs=1e-4)
+    # 35 mm lens on APS-C: the corner sees 21 deg off axis, cos^4 = 0.76, times the lens's 0.8
+    # (the distortion moves the corner's field angle a little)
+    assert factor[0, 0] == pytest.approx(0.8 * np.cos(np.arctan(np.hypot(
+        camera.cx / camera.fx, camera.cy / camera.fy))) ** 4, rel=0.03)
+    assert factor.min() == factor[0, 0]
+
+
 def test_lamp_reflection_in_every_frame(setup):
     camera, rig, board, pose = setup
     x0, y0, _, _ = board.window_mm
@@ -113,8 +134,10 @@ def test_lamp_reflection_in_every_frame(setup):
     lamp_at = point + 1200.0 * (d - 2 * (d @ n) * n)
     scene = CalibrationScene(camera, board, pose, rig, Mirror(), Lamp(lamp_at, 30.0, 0.5))
     px = np.round(camera.project(point)).astype(int)
+    vignetting = camera.relative_illumination()[px[1], px[0]]
     for led in (None, 1):
-        assert scene.render(led)[px[1], px[0]] / FULL_SCALE == pytest.approx(0.5 * 0.9, rel=0.02)
+        assert scene.render(led)[px[1], px[0]] / FULL_SCALE == pytest.approx(
+            0.5 * 0.9 * vignetting, rel=0.02)
 
 
 def test_window_shows_the_room_and_the_paper_the_ambient_light(setup):
@@ -124,10 +147,13 @@ def test_window_shows_the_room_and_the_paper_the_ambient_light(setup):
     image = CalibrationScene(camera, board, pose, rig, Mirror(), look=look).render() / FULL_SCALE
     assert image.max() <= look.paper * look.ambient + 1e-6
     centre = camera.project(pose.t + board.window_centre_mm + [40.0, 0.0, 0.0])
-    assert image[int(centre[1]), int(centre[0])] == pytest.approx(look.room * 0.9, abs=1e-4)
+    vignetting = camera.relative_illumination()
+    at = int(centre[1]), int(centre[0])
+    assert image[at] == pytest.approx(look.room * 0.9 * vignetting[at], abs=1e-4)
     corner = pose.R @ np.array([10.0, 10.0, 0.0]) + pose.t      # inside the black corner square
     px = np.round(camera.project(corner)).astype(int)
-    assert image[px[1], px[0]] == pytest.approx(look.ink * look.ambient, abs=1e-3)
+    assert image[px[1], px[0]] == pytest.approx(look.ink * look.ambient
+                                                * vignetting[px[1], px[0]], abs=1e-3)
 
 
 def test_chrome_ball_highlight_where_the_reflection_law_holds(setup):

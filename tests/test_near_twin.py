@@ -59,6 +59,35 @@ def test_sphere_near_beats_distant_lights_fourfold_and_is_under_a_degree(sphere)
     assert abs(np.median(depth[inside] - truth[inside])) < 0.015 * np.median(truth[inside])
 
 
+@pytest.mark.slow
+def test_the_solver_weighs_each_led_by_its_calibrated_beam(sphere, tmp_path):
+    """The twin's LEDs have real beams (mu about 3.5 with a spread, each axis 4 deg off its
+    aim): solved with the true beams the sphere is within a degree; told the beams the
+    calibration used to assume (aimed at the working distance, mu = 1) it is clearly worse,
+    so the solver really uses each LED's own axis and mu."""
+    rig = json.loads((sphere / "rig.json").read_text())
+    assert np.ptp([led["mu"] for led in rig["leds"]]) > 0.1
+    gt = np.load(sphere / "gt_normal.npy")
+    errors = {}
+    for name in ("true", "nominal", "nominal-axes"):
+        leds = rig["leds"]
+        if name != "true":
+            leds = [dict(led) for led in leds]
+            for led in leds:
+                aim = np.array([0.0, 0.0, 300.0]) - np.array(led["position_mm"])
+                led["axis"] = (aim / np.linalg.norm(aim)).tolist()
+                if name == "nominal":
+                    led["mu"] = 1.0
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps({**rig, "leds": leds}))
+        result = solve_folder(sphere, tmp_path / name, method="near", calibration=path)
+        solved = (np.load(result.files["inliers"]) >= 3) & np.any(gt != 0, axis=2)
+        errors[name] = _angular(np.load(result.files["normal"]), gt, solved).mean()
+    assert errors["true"] <= 1.0, errors
+    assert errors["nominal-axes"] > errors["true"] + 0.3, errors
+    assert errors["nominal"] > errors["nominal-axes"], errors
+
+
 @pytest.fixture(scope="module")
 def plate_solved(plate):
     return _compare(plate)
@@ -80,46 +109,57 @@ def test_plate_depth_is_flat_where_distant_lights_bend_it(plate, plate_solved):
     assert np.ptp(np.percentile(bent, [1, 99])) > 10 * np.ptp(np.percentile(left, [1, 99]))
 
 
-def normal_noise_bound_deg(rig: dict, peak: float, full_well_e: float, read_noise_e: float,
-                           distance_mm: float = 300.0, draws: int = 200_000) -> float:
-    """Cramer-Rao bound of the mean angular error of any unbiased per-pixel estimate of a
-    frontal normal at the centre of a plate at `distance_mm`, the brightest LED image at
-    `peak` of full well: Fisher information sum_k s_k s_k^T / sigma_k^2 of I_k = s_k . g with
-    shot and read noise, its inverse projected onto the plane of the normal's tilt, and the
-    mean length of a Gaussian tilt with that covariance (sampled)."""
+def normal_noise_bound_deg(clean, mask: np.ndarray, full_well_e: float, read_noise_e: float,
+                           draws: int = 64) -> float:
+    """Mean over `mask` of the per-pixel Cramer-Rao bound of the angular error of any
+    unbiased estimate of the normal, from a noise-free render `clean` of the scene (its exact
+    per-LED signals, beams and vignetting included) and its true geometry: each LED image is
+    I_k = s_k . g + A with g = rho n and s_k = l_k (I_k - A) / (rho n . l_k); shot and read
+    noise in the LED frame and in the subtracted ambient frame; the Fisher information
+    sum_k s_k s_k^T / sigma_k^2 inverted, projected onto the plane of the normal's tilt and
+    divided by rho^2; the mean length of a Gaussian tilt with that covariance (sampled)."""
+    rig = json.loads((clean / "rig.json").read_text())
     pos = np.array([led["position_mm"] for led in rig["leds"]])
-    gains = np.array([led["gain"] for led in rig["leds"]])
-    axes = np.array([led["axis"] for led in rig["leds"]])
-    point, normal = np.array([0.0, 0.0, distance_mm]), np.array([0.0, 0.0, -1.0])
-    towards = pos - point
-    r = np.linalg.norm(towards, axis=1)
-    unit = towards / r[:, None]
-    s = unit * (gains * np.clip(-(unit * axes).sum(1), 0, None) / r ** 2)[:, None]
-    s *= peak / (s @ normal).max()
-    sigma = np.sqrt((s @ normal) * full_well_e + read_noise_e ** 2) / full_well_e
-    tilt = np.eye(3) - np.outer(normal, normal)
-    cov = tilt @ np.linalg.inv((s / sigma[:, None] ** 2).T @ s) @ tilt
-    spread = np.sqrt(np.linalg.eigvalsh(cov)[1:])
-    sample = np.random.default_rng(0).standard_normal((draws, 2)) * spread
-    return float(np.degrees(np.linalg.norm(sample, axis=1)).mean())
+    points = np.load(clean / "gt_points.npy")[mask].astype(float)
+    normal = np.load(clean / "gt_normal.npy")[mask].astype(float) * [1.0, -1.0, -1.0]
+    albedo = np.load(clean / "gt_albedo.npy")[mask].astype(float)
+
+    def read(name):
+        return cv2.imread(str(clean / f"{name}.png"), cv2.IMREAD_UNCHANGED)[mask] / 65535.0
+
+    ambient = read("ambient")
+    fisher = np.zeros((len(points), 3, 3))
+    for k in range(len(pos)):
+        lit = read(k)
+        to_led = pos[k] - points
+        unit = to_led / np.linalg.norm(to_led, axis=1, keepdims=True)
+        shading = np.einsum("ij,ij->i", normal, unit)
+        s = unit * ((lit - ambient) / (albedo * np.clip(shading, 1e-3, None)))[:, None]
+        var = ((lit + ambient) * full_well_e + 2 * read_noise_e ** 2) / full_well_e ** 2
+        fisher += np.einsum("ij,ik->ijk", s, s) / var[:, None, None] * (shading > 0.05)[
+            :, None, None]
+    tilt = np.eye(3)[None] - np.einsum("ij,ik->ijk", normal, normal)
+    cov = tilt @ np.linalg.inv(fisher) @ tilt / (albedo ** 2)[:, None, None]
+    spread = np.sqrt(np.clip(np.linalg.eigvalsh(cov)[:, 1:], 0.0, None))       # (M, 2)
+    sample = np.random.default_rng(0).standard_normal((draws, 1, 2)) * spread[None]
+    return float(np.degrees(np.linalg.norm(sample, axis=2)).mean())
 
 
 @pytest.mark.slow
 def test_noisy_plate_error_is_the_sensor_noise_not_the_solver(plate, plate_solved, tmp_path):
     """Issue 6 asks <= 1 deg with noise. On the flat plate every LED lies 10 deg off the
     normal, so its tilt comes from small differences of noisy samples: with the twin's sensor
-    (25000 e- full well, the plate's brightest image at ~0.55 of it) the Cramer-Rao bound of
-    ANY per-pixel estimate is 1.7 deg (1.3 deg even at full well). So this asserts what can
-    hold: the fitted solve comes within 10 % of that bound, is as good as one told the true
-    distance, and the JPEG plate stays under 2 deg."""
+    (25000 e- full well) and its real beams and vignetting, the Cramer-Rao bound of ANY
+    per-pixel estimate, averaged over the plate, is about 2 deg. So this asserts what can
+    hold (issue 14: within 0.2 deg of the bound): the fitted solve comes that close to the
+    bound, is as good as one told the true distance, and the JPEG plate stays under 2.5 deg."""
     _, _, err_fitted, solved = plate_solved
     gt = np.load(plate / "gt_normal.npy")
-    rig = json.loads((plate / "rig.json").read_text())
-    peak = max(np.percentile(cv2.imread(str(plate / f"{k}.png"), cv2.IMREAD_UNCHANGED), 99.9)
-               for k in range(8)) / 65535.0
-    bound = normal_noise_bound_deg(rig, peak, Sensor().full_well_e, Sensor().read_noise_e)
-    assert 1.5 < bound < 2.2, bound
-    assert err_fitted <= 1.1 * bound, (err_fitted, bound)
+    clean = render_session(tmp_path / "clean", "relief", size=SIZE, image_format="linear",
+                           seed=2, noise=False)
+    bound = normal_noise_bound_deg(clean, solved, Sensor().full_well_e, Sensor().read_noise_e)
+    assert 1.3 < bound < 3.0, bound
+    assert err_fitted <= bound + 0.2, (err_fitted, bound)
     known = solve_folder(plate, tmp_path / "known", method="near",
                          calibration=plate / "rig.json", distance=300.0, fit_distance=False)
     err_known = _angular(np.load(known.files["normal"]), gt, solved).mean()

@@ -47,7 +47,8 @@ def test_frame_is_the_lit_led_with_sensor_noise():
     assert frame.shape == (64, 96, 3)
     assert cam.last_weights.tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
     exposure = Exposure.shipped()             # f/5.6, ISO 100, 1/25 s
-    expected = sensor.expose(Renderer(sphere(), SimRig.ring(), MODEL).led_image(3), exposure)
+    expected = sensor.expose(Renderer(sphere(), SimRig.ring(), MODEL).render(np.eye(8)[3]),
+                             exposure)                                   # vignetted
     mask = expected > 0.05
     # Each raw channel collects its sensitivity's share of the light (red and blue fewer
     # electrons than green); the white-balanced value has that channel's noise.

@@ -86,7 +86,9 @@ def test_bad_arguments_fail_with_a_message(tmp_path, capsys):
 def test_mirror_scene_dispatches_to_the_calibration_scenes(tmp_path, monkeypatch, capsys):
     calls = []
 
-    def fake(out_dir, size, image_format, seed, **poses):
+    def fake(out_dir, size, image_format, seed, spec, **poses):
+        assert spec.camera.size == size and spec.rig.count == 8
+        assert spec.rig.extra["axis_error_deg"] == 4.0 and np.ptp(spec.rig.mu) > 0
         calls.append((str(out_dir), poses, size, image_format, seed))
         return tmp_path
 

@@ -43,7 +43,7 @@ def hand_lambert(p, n, rig: SimRig, k: int, albedo: float) -> float:
     v = rig.positions_mm[k] - p
     r = np.linalg.norm(v)
     cos_theta = max(n @ v / r, 0.0)
-    aniso = max(rig.axes[k] @ (-v / r), 0.0) ** rig.mu
+    aniso = max(rig.axes[k] @ (-v / r), 0.0) ** rig.mu[k]
     lux = rig.intensity_cd * rig.gains[k] * aniso / (r / 1000.0) ** 2     # I / d^2, d in m
     return albedo * lux * cos_theta / np.pi                               # cd/m^2
 
@@ -285,7 +285,7 @@ def test_distant_lights_light_a_plane_uniformly():
     r = np.linalg.norm(v)
     s, co = np.sin(np.radians(30)), np.cos(np.radians(30))
     n_left_cv = np.array([s, 0, -co])        # photometric (s, 0, c) -> camera frame
-    e = rig.intensity_cd * (rig.axes[2] @ (-v / r)) / (r / 1000.0) ** 2
+    e = rig.intensity_cd * (rig.axes[2] @ (-v / r)) ** rig.mu[2] / (r / 1000.0) ** 2
     assert img[60, 50] == pytest.approx(e * 0.85 * (n_left_cv @ v / r) / np.pi, rel=1e-6)
     assert img[40, 45] == pytest.approx(img[60, 50], rel=1e-9)
 

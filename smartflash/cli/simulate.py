@@ -15,7 +15,13 @@ from pathlib import Path
 
 from smartflash.core.outpath import check_output_folder
 from smartflash.sim.library import SCENES
-from smartflash.sim.simrig import DEFAULT_OFFSET_MM, DEFAULT_RADIUS_MM
+from smartflash.sim.simrig import (
+    DEFAULT_AXIS_ERROR_DEG,
+    DEFAULT_OFFSET_MM,
+    DEFAULT_RADIUS_MM,
+    DEFAULT_VIEWING_ANGLE_DEG,
+    DEFAULT_VIEWING_ANGLE_SPREAD_DEG,
+)
 
 RENDER_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff", ".dng"})
 
@@ -27,7 +33,7 @@ CALIBRATION_SCENES = {
     "chrome-sphere": ("render_sphere_session", True,
                       "chrome ball at --poses places: DIR/pose-K, rig.json"),
     "gain-card": ("render_gain_session", False,
-                  "white card in the board's window, for LED gains"),
+                  "white card in the board's window, for LED beams and gains"),
 }
 
 
@@ -118,8 +124,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help=f"ring in front of the lens (default {DEFAULT_OFFSET_MM:g})")
     render.add_argument("--gain-spread", type=float, default=0.1, metavar="F",
                         help="LED intensities drawn in 1 +- F (default 0.1)")
-    render.add_argument("--mu", type=float, default=1.0,
-                        help="LED emission cos^mu about its axis (default 1)")
+    render.add_argument("--viewing-angle", type=float, default=DEFAULT_VIEWING_ANGLE_DEG,
+                        metavar="DEG", help="the LEDs' datasheet viewing angle (full angle at "
+                        f"half intensity; default {DEFAULT_VIEWING_ANGLE_DEG:g}: config "
+                        "leds.viewing_angle_deg), each LED within "
+                        f"+- {DEFAULT_VIEWING_ANGLE_SPREAD_DEG:g} of it")
+    render.add_argument("--mu", type=float, default=None,
+                        help="instead of --viewing-angle: every LED exactly cos^mu")
+    render.add_argument("--axis-error", type=float, default=DEFAULT_AXIS_ERROR_DEG,
+                        metavar="DEG", help="each LED's axis this far off its nominal aim, in "
+                        f"a direction drawn from --seed (default {DEFAULT_AXIS_ERROR_DEG:g})")
+    render.add_argument("--no-vignetting", action="store_true",
+                        help="an ideal lens: no cos^4 or lens falloff")
     render.add_argument("--gloss", type=_gloss, metavar="KS[,ROUGHNESS]",
                         help="add a GGX highlight (dielectric, F0 0.04) of strength KS and "
                              "roughness (GGX alpha = ROUGHNESS^2, default 0.3), e.g. 0.3,0.2")
@@ -142,6 +158,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     gallery.set_defaults(func=run_gallery)
 
 
+def _rig_and_camera(args: argparse.Namespace, distortion: tuple[float, float]):
+    """The twin's ring and camera as the options describe them."""
+    from smartflash.sim.brdf import Polariser
+    from smartflash.sim.camera_model import NO_VIGNETTING, CameraModel
+    from smartflash.sim.simrig import SimRig
+
+    rig = SimRig.ring(radius_mm=args.ring_radius, offset_mm=args.ring_offset,
+                      gain_spread=args.gain_spread, mu=args.mu,
+                      viewing_angle_deg=args.viewing_angle, axis_error_deg=args.axis_error,
+                      seed=args.seed, polariser=None if args.cross_polarised is None
+                      else Polariser(args.cross_polarised))
+    camera = CameraModel.canon_1200d(k1=distortion[0], k2=distortion[1],
+                                     vignetting=NO_VIGNETTING if args.no_vignetting else None)
+    return rig, camera.scaled(*args.size)
+
+
 def _render_calibration(args: argparse.Namespace) -> Path:
     try:
         from smartflash.sim import calibration_scenes
@@ -154,8 +186,10 @@ def _render_calibration(args: argparse.Namespace) -> Path:
     if args.poses < 1:
         raise ValueError(f"--poses must be at least 1, got {args.poses}")
     extra = {"poses": args.poses} if takes_poses else {}
+    rig, camera = _rig_and_camera(args, (-0.05, 0.05))
+    spec = calibration_scenes.SessionSpec(camera=camera, rig=rig, noise=not args.no_noise)
     return render(args.out, size=args.size, image_format=args.image_format, seed=args.seed,
-                  **extra)
+                  spec=spec, **extra)
 
 
 def _refuse_captures(out: Path) -> None:
@@ -176,9 +210,8 @@ def _refuse_captures(out: Path) -> None:
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from smartflash.sim.brdf import Polariser, Specular
+    from smartflash.sim.brdf import Specular
     from smartflash.sim.session import render_session
-    from smartflash.sim.simrig import SimRig
 
     try:
         _refuse_captures(Path(args.out))
@@ -191,11 +224,8 @@ def run_render(args: argparse.Namespace) -> int:
                 kwargs["rotation_deg"], kwargs["offset_mm"] = args.pose
             if args.distance is not None:
                 kwargs["distance_mm"] = args.distance
-            rig = SimRig.ring(radius_mm=args.ring_radius, offset_mm=args.ring_offset,
-                              gain_spread=args.gain_spread, mu=args.mu, seed=args.seed,
-                              polariser=None if args.cross_polarised is None
-                              else Polariser(args.cross_polarised))
-            out = render_session(args.out, args.scene, size=args.size, rig=rig,
+            rig, camera = _rig_and_camera(args, args.distortion)
+            out = render_session(args.out, args.scene, size=args.size, rig=rig, camera=camera,
                                  image_format=args.image_format, seed=args.seed,
                                  room_lux=args.room_lux, noise=not args.no_noise,
                                  light_model="distant" if args.distant else "near",

@@ -39,6 +39,8 @@ class LedConfig:
     max_on_s: float
     max_simultaneous: int
     min_led_to_room: float
+    part: str
+    viewing_angle_deg: float
 
 
 @dataclass(frozen=True)
@@ -191,6 +193,7 @@ _RANGES: dict[str, tuple[float, float]] = {
     "leds.settle_s": (0.0, 5.0), "leds.max_on_s": (0.1, 30.0), "leds.max_simultaneous": (1, 8),
     "leds.intensity_cd": (0.01, 100000.0), "leds.pulse_max_s": (0.01, 3600.0),
     "leds.on_margin_s": (0.0, 30.0), "leds.min_led_to_room": (0.0, 1000.0),
+    "leds.viewing_angle_deg": (5.0, 170.0),
     "buttons.shutter_pin": (0, BCM_MAX), "buttons.mode_pin": (0, BCM_MAX),
     "buttons.hold_s": (0.3, 10.0), "buttons.bounce_s": (0.0, 1.0),
     "oled.i2c_port": (0, 10), "oled.i2c_address": (0x03, 0x77), "oled.rotate": (0, 3),

@@ -3,6 +3,10 @@
 `leds` is a list in ring order; each entry has `position_mm` ([x, y, z], OpenCV camera frame,
 mm), `gain` and, where known, `axis` (unit emission axis, camera frame) and `mu` (cos^mu
 anisotropy). Extra top-level keys (residuals, board pose, metadata) are kept verbatim.
+
+An LED's datasheet gives its viewing angle 2 theta_1/2, the full angle at which its intensity
+falls to half of the on-axis value; for a cos^mu pattern that is mu = ln 0.5 / ln cos theta_1/2
+(70 deg: mu = 3.5; 30 deg: mu = 20; 120 deg: the Lambertian mu = 1).
 """
 
 from __future__ import annotations
@@ -31,6 +35,20 @@ def nominal_positions(rig: RigConfig, count: int) -> np.ndarray:
     r = rig.ring_radius_mm
     return np.stack([-r * np.sin(phi), -r * np.cos(phi),
                      np.full(count, rig.ring_offset_mm)], axis=1)
+
+
+def mu_from_viewing_angle(viewing_angle_deg: float) -> float:
+    """The cos^mu exponent of an LED whose intensity halves at half its viewing angle."""
+    if not 0.0 < viewing_angle_deg < 180.0:
+        raise ValueError(f"viewing angle must be in (0, 180) degrees, got {viewing_angle_deg}")
+    return float(np.log(0.5) / np.log(np.cos(np.radians(viewing_angle_deg) / 2.0)))
+
+
+def viewing_angle_from_mu(mu: float) -> float:
+    """The full angle (degrees) at half intensity of a cos^mu pattern (inverse of the above)."""
+    if mu <= 0:
+        raise ValueError(f"mu must be positive, got {mu}")
+    return float(2.0 * np.degrees(np.arccos(0.5 ** (1.0 / mu))))
 
 
 class RigFileError(CoreError, ValueError):

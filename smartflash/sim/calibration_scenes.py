@@ -1,8 +1,9 @@
 """Calibration scenes of the twin: a ChArUco board on a planar mirror, board views, a chrome ball.
 
-Every pixel is ray cast (several sub-pixel samples, then a small Gaussian lens blur): the
-viewing ray is intersected with the board plane; on the paper it samples OpenCV's own board
-image (cv2.aruco.CharucoBoard.generateImage) under the room light; inside the window it is
+Every pixel is ray cast (several sub-pixel samples, the lens's vignetting, then a small
+Gaussian lens blur): the viewing ray is intersected with the board plane; on the paper it
+samples OpenCV's own board image (cv2.aruco.CharucoBoard.generateImage) under the room light
+(and, for the white-card scene, each LED's beam); inside the window it is
 reflected by the mirror (Snell refraction through the front surface of a second-surface
 mirror, reflection at its back, refraction out; Hecht, "Optics", ch. 4) and then sees whatever
 the reflected ray meets: the lit LED (a disc of finite radius facing along its axis, radiance
@@ -189,6 +190,17 @@ def _bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return out.ravel()[:n]
 
 
+def _image(camera: CameraModel, look: Look, values: np.ndarray) -> np.ndarray:
+    """The pixel image (float32) of sub-pixel scene values: the lens's vignetting on the
+    average over each pixel's samples, then the lens blur."""
+    s = look.supersample
+    out = values.reshape(camera.height, s, camera.width, s).mean(axis=(1, 3))
+    out *= camera.relative_illumination()
+    if look.blur_px > 0:
+        out = cv2.GaussianBlur(out, (0, 0), look.blur_px, borderType=cv2.BORDER_REFLECT)
+    return out.astype(np.float32)
+
+
 class _Surroundings:
     """What a ray leaving a mirror (or the chrome ball) meets near the rig: the lit LED (a
     disc of finite radius facing along its axis), the ring's PLA housing (glowing next to the
@@ -244,7 +256,7 @@ class _Surroundings:
         s, disc = _disc_hit(o, d, centre, axis)
         lit = (s > 0) & (np.sum((disc - centre) ** 2, axis=1) < look.led_radius_mm ** 2)
         cos_e = np.clip(-(d[lit] @ axis), 0.0, 1.0)
-        values[near[lit]] = look.led_value * gain * cos_e ** (rig.mu - 1.0)
+        values[near[lit]] = look.led_value * gain * cos_e ** (rig.mu[led] - 1.0)
         return values
 
     def _ring_cache(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -342,11 +354,7 @@ class CalibrationScene:
             values[index] = reflectance * lit
         if led is not None and self.look.paper_lit:
             self._light_paper(values, led)
-        cam, s = self.camera, self.look.supersample
-        out = values.reshape(cam.height, s, cam.width, s).mean(axis=(1, 3))
-        if self.look.blur_px > 0:
-            out = cv2.GaussianBlur(out, (0, 0), self.look.blur_px, borderType=cv2.BORDER_REFLECT)
-        return (out * np.float32(self._full_scale)).astype(np.float32)
+        return _image(self.camera, self.look, values) * np.float32(self._full_scale)
 
     def _light_paper(self, values: np.ndarray, led: int) -> None:
         """Add LED `led`'s light on the matte paper: the luminance rho * I * gain *
@@ -359,7 +367,7 @@ class CalibrationScene:
         r2 = np.sum(to_led ** 2, axis=1)
         ldir = to_led / np.sqrt(r2)[:, None]
         cos_in = np.clip(-(ldir @ self.pose.R[:, 2]), 0.0, None)
-        emission = np.clip(-(ldir @ rig.axes[led]), 0.0, None) ** rig.mu
+        emission = rig.emission(led, -ldir)
         luminance = (albedo * rig.intensity_cd * rig.gains[led] * emission * cos_in
                      / (np.pi * r2 * 1e-6))
         values[index] += (luminance / self._full_scale).astype(np.float32)
@@ -730,11 +738,7 @@ class ChromeSphereScene:
             unlit = values[self._index] / self.ball.reflectance
             values[self._index] = self.ball.reflectance * self._world.led_light(
                 self._origins, self._dirs, led, unlit)
-        cam, s = self.camera, self.look.supersample
-        out = values.reshape(cam.height, s, cam.width, s).mean(axis=(1, 3))
-        if self.look.blur_px > 0:
-            out = cv2.GaussianBlur(out, (0, 0), self.look.blur_px, borderType=cv2.BORDER_REFLECT)
-        return (out * np.float32(self._full_scale)).astype(np.float32)
+        return _image(self.camera, self.look, values) * np.float32(self._full_scale)
 
 
 def render_sphere_session(out_dir: str | os.PathLike[str], poses: int = 1,

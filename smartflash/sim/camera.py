@@ -317,8 +317,7 @@ def build_simulated_camera(config: Any, led_levels: Callable[[], Sequence[float]
         if config is None:
             rig = SimRig.ring(seed=seed)
         else:
-            rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed,
-                                     intensity_cd=config.leds.intensity_cd)
+            rig = SimRig.for_config(config, seed=seed)
     if image_format is None:
         image_format = getattr(getattr(config, "camera", None), "image_format", "jpeg")
     model = CameraModel.canon_1200d().scaled(*size)

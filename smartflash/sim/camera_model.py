@@ -5,6 +5,14 @@ Geometry follows OpenCV's model (Bradski & Kaehler, "Learning OpenCV", ch. 11; O
 x = X/Z, y = Y/Z, then x_d = x (1 + k1 r^2 + k2 r^4) with r^2 = x^2 + y^2, then
 u = fx x_d + cx, v = fy y_d + cy, pixel centres at integer coordinates.
 
+The lens vignettes (`Vignetting`): the image-plane illuminance of a uniform scene falls as
+cos^4 of the field angle (natural vignetting: Ray, "Applied Photographic Optics", ch. 5) times
+the lens's own falloff (the barrel's mechanical vignetting and the pupil's aberrations), a
+polynomial 1 + k1 r^2 + k2 r^4 + k3 r^6 in the image radius r normalised to the half-diagonal,
+the form lens-profile databases use (lensfun's "pa" model). The shipped twin's lens reaches
+0.8 at the corner at f/8 on its own, 0.62 with the cos^4 term; the renderers apply it to the
+luminance they hand to the sensor (the sensor's q is the on-axis value).
+
 The sensor turns scene luminance into a linear signal in physical units (EMVA 1288 model for
 the noise): the lens makes the image-plane exposure H = q L t / N^2 lux s of a scene of
 luminance L cd/m^2 at f-number N and shutter t (q = 0.65 on the axis; ISO 12232:2019 annex,
@@ -39,8 +47,36 @@ IMAGE_FORMATS = ("jpeg", "linear")
 
 
 @dataclass(frozen=True)
+class Vignetting:
+    """Relative illumination of the image plane: cos^4 of the field angle (if `natural`) times
+    1 + k1 r^2 + k2 r^4 + k3 r^6, r = image radius / half-diagonal (1 at the corners)."""
+
+    k1: float = -0.12
+    k2: float = -0.08
+    k3: float = 0.0
+    natural: bool = True
+
+    def factor(self, camera: CameraModel, rows: slice | None = None) -> np.ndarray:
+        """(h, W) float32 relative illumination of the pixel centres of `rows`."""
+        rows = rows or slice(0, camera.height)
+        v, u = np.mgrid[rows, 0:camera.width].astype(float)
+        half_diagonal2 = ((camera.width / 2.0) ** 2 + (camera.height / 2.0) ** 2)
+        r2 = ((u - camera.cx) ** 2 + (v - camera.cy) ** 2) / half_diagonal2
+        out = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        if self.natural:
+            xd, yd = (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
+            x, y = camera.undistort(xd, yd)
+            out /= (1.0 + x * x + y * y) ** 2              # cos^4 = 1 / (1 + tan^2)^2
+        return out.astype(np.float32)
+
+
+NO_VIGNETTING = Vignetting(0.0, 0.0, 0.0, natural=False)
+
+
+@dataclass(frozen=True)
 class CameraModel:
-    """Pinhole intrinsics (pixels) with OpenCV radial distortion k1, k2."""
+    """Pinhole intrinsics (pixels) with OpenCV radial distortion k1, k2, and the lens's
+    vignetting (none unless given; `canon_1200d` gives the twin's lens its own)."""
 
     width: int
     height: int
@@ -50,6 +86,7 @@ class CameraModel:
     cy: float
     k1: float = 0.0
     k2: float = 0.0
+    vignetting: Vignetting = NO_VIGNETTING
 
     def __post_init__(self) -> None:
         if self.width <= 0 or self.height <= 0:
@@ -59,11 +96,13 @@ class CameraModel:
 
     @classmethod
     def canon_1200d(cls, lens_mm: float = DEFAULT_LENS_MM, k1: float = 0.0,
-                    k2: float = 0.0) -> CameraModel:
-        """Canon EOS 1200D (5184x3456, 4.3 um pixels) behind a lens of `lens_mm` focal length."""
+                    k2: float = 0.0, vignetting: Vignetting | None = None) -> CameraModel:
+        """Canon EOS 1200D (5184x3456, 4.3 um pixels) behind a lens of `lens_mm` focal length
+        that vignettes as `vignetting` (default: the twin's lens at f/8, `Vignetting()`)."""
         w, h = CANON_1200D_SIZE
         f = lens_mm / CANON_1200D_PIXEL_MM
-        return cls(w, h, f, f, (w - 1) / 2.0, (h - 1) / 2.0, k1, k2)
+        return cls(w, h, f, f, (w - 1) / 2.0, (h - 1) / 2.0, k1, k2,
+                   Vignetting() if vignetting is None else vignetting)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -87,6 +126,16 @@ class CameraModel:
         return replace(self, width=int(width), height=int(height), fx=self.fx * sx,
                        fy=self.fy * sy, cx=(self.cx + 0.5) * sx - 0.5,
                        cy=(self.cy + 0.5) * sy - 0.5)
+
+    def relative_illumination(self, rows: slice | None = None) -> np.ndarray:
+        """(h, W) vignetting factor of the pixel centres of `rows` (1 = no light lost)."""
+        return self.vignetting.factor(self, rows)
+
+    def vignetting_record(self) -> dict[str, float | bool]:
+        """The lens's vignetting as rig.json records the truth."""
+        v = self.vignetting
+        return {"model": "cos^4 x (1 + k1 r^2 + k2 r^4 + k3 r^6), r = radius / half-diagonal",
+                "natural_cos4": v.natural, "k1": v.k1, "k2": v.k2, "k3": v.k3}
 
     def distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Apply radial distortion to normalised image coordinates."""

@@ -14,6 +14,9 @@ a signal. A rig with a cross-polarised kit (sim/brdf.py `Polariser`) passes tran
 the diffuse light, the depolarised fraction of that of the specular light, and transmission of
 the room light.
 
+The camera's lens vignettes (camera_model.Vignetting): every image, room light included, is
+multiplied by its relative illumination, the same for every LED.
+
 Light contributions add linearly, so the image of any LED drive pattern is the weighted sum of
 one image per LED: the renderer keeps those per-LED images for sizes up to a few megapixels and
 otherwise renders in row bands (full 18 MP frames stay well below 2 GB).
@@ -170,6 +173,7 @@ class Renderer:
         self._use_basis = camera.width * camera.height <= basis_max_pixels
         self._shading: ShadingPoints | None = None
         self._basis: dict[int, np.ndarray] = {}
+        self._vignette: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -213,7 +217,15 @@ class Renderer:
         out = self._room(hit.albedo).reshape(self.shape)
         for led in np.flatnonzero(w):
             out += np.float32(w[led]) * self.led_image(int(led))
+        if self._vignette is None:
+            self._vignette = self._vignetting(slice(0, self.camera.height))
+        out *= self._vignette
         return out
+
+    def _vignetting(self, rows: slice) -> np.ndarray:
+        """The lens's relative illumination of `rows`, shaped to multiply an image band."""
+        factor = self.camera.relative_illumination(rows)
+        return factor[..., None] if self.scene.channels == 3 else factor
 
     def _render_bands(self, w: np.ndarray) -> np.ndarray:
         out = np.empty(self.shape, dtype=np.float32)
@@ -225,7 +237,8 @@ class Renderer:
             for led in np.flatnonzero(w):
                 band[hit.mask] += np.float32(w[led]) * pts.shade(self.rig, int(led),
                                                                  self.light_model)
-            out[rows] = band.reshape((rows.stop - rows.start,) + self.shape[1:])
+            out[rows] = (band.reshape((rows.stop - rows.start,) + self.shape[1:])
+                         * self._vignetting(rows))
         return out
 
 

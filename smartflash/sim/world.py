@@ -267,14 +267,14 @@ class SimWorld:
     def __init__(self, config: Config, out_dir: str | os.PathLike[str], *,
                  size: tuple[int, int] = (648, 432), scene: str = "sphere", poses: int = 6,
                  seed: int = 0, record_frames: bool = True, factory: MockFactory | None = None,
-                 battery_speed: float = 1.0, **camera_kwargs: Any) -> None:
+                 battery_speed: float = 1.0, rig: SimRig | None = None,
+                 **camera_kwargs: Any) -> None:
         self.config = config
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
         self.factory = factory or MockFactory()
         self._led_levels = mock_led_levels(self.factory, config.leds)
-        self.rig = SimRig.from_config(config.rig, count=len(config.leds.pins), seed=seed,
-                                      intensity_cd=config.leds.intensity_cd)
+        self.rig = rig or SimRig.for_config(config, seed=seed)
         self.object_camera = build_simulated_camera(config, self.led_levels, scene=scene,
                                                     size=size, rig=self.rig, seed=seed,
                                                     **camera_kwargs)
