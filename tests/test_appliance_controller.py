@@ -13,9 +13,10 @@ import pytest
 from ledcheck import all_low, max_simultaneous_on
 from test_appliance_helpers import (
     FAKE_GAINS,
+    FAKE_TILT,
     QuickSolver,
+    fake_beams,
     fake_calibrate,
-    fake_gains,
     make_rig,
     pump,
 )
@@ -188,7 +189,7 @@ def _capture_poses(world, ctl, poses: int = 2) -> None:
 
 def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
     calls, gain_calls, seen = [], [], {}
-    world, ctl = rig(calibrate=fake_calibrate(calls, seen), measure_gains=fake_gains(gain_calls))
+    world, ctl = rig(calibrate=fake_calibrate(calls, seen), measure_beams=fake_beams(gain_calls))
     _capture_poses(world, ctl)
     assert ctl.state == "gain_guide" and ctl.last_page.lines[0] == "CALIBRATE gains"
     assert "Hold MODE: skip" in ctl.last_page.lines and all_low(world.factory, PINS)
@@ -212,12 +213,11 @@ def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
     saved = load_rig(latest)
     assert saved.gains.tolist() == FAKE_GAINS.tolist() and saved.extra["gains_measured"]
     assert saved.positions_mm.shape == (8, 3) and saved.K.shape == (3, 3)
-    # the emission model the gains were fitted with is written with them
-    aim = np.array([0.0, 0.0, ctl.config.rig.working_distance_mm])
-    for led in saved.leds:
-        expected = (aim - led.position_mm) / np.linalg.norm(aim - led.position_mm)
-        assert np.allclose(led.axis, expected) and led.mu == 1.0
-    assert saved.extra["emission"]["assumed"] is True
+    # the fitted beams are written with them (no longer the assumed nominal ones)
+    assert gain_call["mu_start"] == pytest.approx(3.47, abs=0.01)      # the 70 deg LED
+    assert [led.mu for led in saved.leds] == pytest.approx(3.4 + 0.05 * np.arange(8))
+    assert [led.extra["aim_offset_deg"] for led in saved.leds] == FAKE_TILT.tolist()
+    assert "emission" not in saved.extra and saved.extra["beams"]["session"].endswith("gains")
     assert ctl.last_page.lines[1].startswith("Calib: ") and ctl.last_page.lines[1].endswith(
         " old")
     assert "none" not in ctl.last_page.lines[1]
@@ -226,13 +226,19 @@ def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
 
 def test_holding_mode_at_the_gain_card_skips_the_gains(rig):
     gain_calls = []
-    world, ctl = rig(calibrate=fake_calibrate([]), measure_gains=fake_gains(gain_calls))
+    world, ctl = rig(calibrate=fake_calibrate([]), measure_beams=fake_beams(gain_calls))
     _capture_poses(world, ctl)
     ctl.post("mode_hold")
     pump(ctl)
     assert ctl.state == "idle" and gain_calls == []
     saved = load_rig(ctl.calibration_file())
     assert saved.gains.tolist() == [1.0] * 8 and not saved.extra.get("gains_measured")
+    # the beams as built: aimed at the working distance, the configured LED's mu, assumed
+    aim = np.array([0.0, 0.0, ctl.config.rig.working_distance_mm])
+    for led in saved.leds:
+        expected = (aim - led.position_mm) / np.linalg.norm(aim - led.position_mm)
+        assert np.allclose(led.axis, expected) and led.mu == pytest.approx(3.47, abs=0.01)
+    assert saved.extra["emission"]["assumed"] is True
     assert ctl.last_page.lines[1].endswith("no gains")
     assert not list((ctl.data_root / "calibration-sessions").glob("*/gains"))
 
@@ -256,7 +262,7 @@ def test_a_failed_gain_measurement_keeps_the_positions_and_resumes_at_the_card(r
     from smartflash.pipeline.calibration.errors import CalibrationError
 
     calls, gain_calls = [], []
-    measure = fake_gains(gain_calls)
+    measure = fake_beams(gain_calls)
 
     def no_board_first(folder, *args, **kwargs):
         if not gain_calls:
@@ -264,7 +270,7 @@ def test_a_failed_gain_measurement_keeps_the_positions_and_resumes_at_the_card(r
             raise CalibrationError(f"{folder}/ambient.jpg: board not found")
         return measure(folder, *args, **kwargs)
 
-    world, ctl = rig(calibrate=fake_calibrate(calls), measure_gains=no_board_first)
+    world, ctl = rig(calibrate=fake_calibrate(calls), measure_beams=no_board_first)
     _capture_poses(world, ctl)
     ctl.post("shutter")
     pump(ctl)
@@ -285,7 +291,7 @@ def test_a_failed_gain_measurement_keeps_the_positions_and_resumes_at_the_card(r
 
 def test_a_fault_during_the_gain_capture_resumes_at_the_gain_step(rig):
     calls = []
-    world, ctl = rig(calibrate=fake_calibrate(calls), measure_gains=fake_gains([]))
+    world, ctl = rig(calibrate=fake_calibrate(calls), measure_beams=fake_beams([]))
     _capture_poses(world, ctl)
     world.camera.unplugged = True
     ctl.post("shutter")
@@ -303,7 +309,7 @@ def test_a_fault_during_the_gain_capture_resumes_at_the_gain_step(rig):
 
 
 def test_a_fault_during_a_pose_resumes_at_that_pose(rig):
-    world, ctl = rig(calibrate=fake_calibrate([]), measure_gains=fake_gains([]))
+    world, ctl = rig(calibrate=fake_calibrate([]), measure_beams=fake_beams([]))
     ctl.post("mode_hold")
     pump(ctl)
     ctl.post("shutter")
@@ -334,7 +340,7 @@ def test_an_led_seen_too_rarely_names_the_pose_to_retake_and_resumes_there(rig):
                   cancel=cancel)
 
     gain_calls = []
-    world, ctl = rig(calibrate=led_3_once, measure_gains=fake_gains(gain_calls))
+    world, ctl = rig(calibrate=led_3_once, measure_beams=fake_beams(gain_calls))
     _capture_poses(world, ctl)
     world.place_card()
     ctl.post("shutter")
@@ -361,7 +367,7 @@ def test_calibration_uses_the_configured_board_and_poses(rig, tmp_path):
                     "[calibration.board]\nsquares_x = 11\nsquares_y = 9\nsquare_mm = 22.0\n")
     config = load_config(path)
     seen = {}
-    world, ctl = rig(calibrate=fake_calibrate([], seen), measure_gains=fake_gains([]),
+    world, ctl = rig(calibrate=fake_calibrate([], seen), measure_beams=fake_beams([]),
                      config=config, poses=None)
     assert ctl.poses == 3 and world.poses_count == 3
     assert (world.board.squares_x, world.board.square_mm) == (11, 22.0)

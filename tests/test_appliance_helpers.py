@@ -78,16 +78,29 @@ def fake_calibrate(calls: list, seen: dict | None = None):
 FAKE_GAINS = np.array([1.1, 0.9, 1.05, 0.95, 1.0, 1.02, 0.98, 1.0])
 
 
-def fake_gains(calls: list):
-    """calibrate_gains' double (the tests' tiny images hold no detectable board)."""
-    def measure(folder, positions_mm, intrinsics, board, *, axes, mu, aim_mm, cancel=None):
-        calls.append({"folder": Path(folder), "positions_mm": positions_mm, "aim_mm": aim_mm})
-        return FAKE_GAINS.copy()
+FAKE_TILT = np.array([[1.5, -0.5], [-2.0, 1.0], [0.3, 3.2], [-1.1, -1.9], [2.5, 0.4],
+                      [-0.2, -2.8], [1.9, 1.9], [-3.0, 0.1]])
+
+
+def fake_beams(calls: list):
+    """calibrate_beams' double (the tests' tiny images hold no detectable board): the
+    nominal axes, mu 3.4 ... 3.75 and FAKE_GAINS, with made-up aim offsets."""
+    from smartflash.pipeline.calibration.beams import BeamFit, nominal_axes
+
+    def measure(folder, positions_mm, intrinsics, board, *, aim_mm, mu_start, cancel=None):
+        calls.append({"folder": Path(folder), "positions_mm": positions_mm, "aim_mm": aim_mm,
+                      "mu_start": mu_start})
+        n = len(positions_mm)
+        return BeamFit(axes=nominal_axes(positions_mm, aim_mm), aim_offset_deg=FAKE_TILT,
+                       mu=3.4 + 0.05 * np.arange(n), gains=FAKE_GAINS.copy(),
+                       axis_sigma_deg=np.full(n, 0.2), mu_sigma=np.full(n, 0.03),
+                       gain_sigma=np.full(n, 0.002), residual=np.full(n, 0.009),
+                       smooth_residual=np.full(n, 0.001), coverage=1.0, points=1000)
     return measure
 
 
 def make_rig(tmp_path: Path, factory, *, poses: int | None = 2, solver=None, calibrate=None,
-             measure_gains=None, exporter=None, size=SIZE, notifier=None,
+             measure_beams=None, exporter=None, size=SIZE, notifier=None,
              config=None, trigger: str = "single",
              room_lux: float = 20.0) -> tuple[SimWorld, Appliance]:
     """The appliance on the simulated rig; `trigger` is capture.trigger ("single" for the
@@ -104,9 +117,9 @@ def make_rig(tmp_path: Path, factory, *, poses: int | None = 2, solver=None, cal
     from smartflash.appliance.export import StickDetector
 
     kwargs = {}
-    if calibrate is not None or measure_gains is not None:
+    if calibrate is not None or measure_beams is not None:
         kwargs["locator"] = LightLocator(world.data_root, config, calibrate=calibrate,
-                                         measure_gains=measure_gains)
+                                         measure_beams=measure_beams)
     if exporter is not None:
         kwargs["exporter"] = exporter
     appliance = build_appliance(config, world.camera, pin_factory=factory, oled=world.oled,

@@ -244,3 +244,26 @@ def test_oled_devices_are_built_from_the_config(driver):
     assert type(device).__name__ == driver
     assert device.size == (128, 64) and device.rotate == 2 and device.persist
     device.display(pages.text_page("READY", []).image)
+
+
+def test_beam_pages_list_every_led_aim_mu_and_gain_with_the_fit_residual(tmp_path):
+    from smartflash.appliance.locate import beam_info
+    from smartflash.core.rigfile import Led, Rig, save_rig
+
+    leds = [Led(np.array([0.0, -45.0, 45.0]), gain=1.0 + 0.01 * k, axis=np.array([0, 0, 1.0]),
+                mu=3.4 + 0.1 * k, extra={"aim_offset_deg": [1.5 - k, 0.25 * k],
+                                         "beam_residual": 0.004 + 0.001 * k})
+            for k in range(8)]
+    path = save_rig(tmp_path / "calib.json", Rig(np.eye(3), np.zeros(5), leds,
+                                                 extra={"beams": {"flat_field": False}}))
+    first, second = pages.beam_pages(beam_info(path))
+    assert title_matches(shown(first), "BEAMS 1/2 res 1.1%")      # the worst LED's residual
+    assert row_matches(shown(first), 0, "# aimX aimY   mu gain")
+    assert row_matches(shown(first), 1, "0 +1.5 +0.0  3.4 1.00")
+    assert row_matches(shown(second), 4, "7 -5.5 +1.8  4.1 1.07")
+    assert all(len(line) <= pages.CHARS for line in first.lines + second.lines)
+    # assumed beams (no white card) say so instead of showing numbers that were not measured
+    rig = Rig(np.eye(3), np.zeros(5), leds, extra={"emission": {"assumed": True}})
+    (assumed,) = pages.beam_pages(beam_info(save_rig(tmp_path / "nominal.json", rig)))
+    assert assumed.lines[0] == "BEAMS assumed" and "mu 3.4 (datasheet)." in assumed.lines
+    assert beam_info(tmp_path / "missing.json") is None

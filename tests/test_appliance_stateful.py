@@ -22,7 +22,7 @@ from gpiozero.pins.mock import MockFactory
 from hypothesis import HealthCheck, event, settings
 from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 from ledcheck import RecordingMockPin, events, max_simultaneous_on, on_intervals
-from test_appliance_helpers import QuickSolver, fake_calibrate, fake_gains, make_rig, pump
+from test_appliance_helpers import QuickSolver, fake_beams, fake_calibrate, make_rig, pump
 
 from smartflash.appliance.export import Exporter
 from smartflash.appliance.machine import ARMED_STATES
@@ -70,7 +70,7 @@ class Appliance(RuleBasedStateMachine):
         self.exporter = PullingExporter()
         self.world, self.appliance = make_rig(self.tmp, self.factory, poses=2,
                                               calibrate=fake_calibrate([]),
-                                              measure_gains=fake_gains([]),
+                                              measure_beams=fake_beams([]),
                                               exporter=self.exporter,
                                               solver=QuickSolver(delay_s=0.03))
         self.exporter.world = self.world

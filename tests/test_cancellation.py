@@ -1,4 +1,4 @@
-"""Issue 12.7: cancelling reaches the light location and the gain measurement, and the worker
+"""Issue 12.7: cancelling reaches the light location and the beam calibration, and the worker
 never runs two jobs: a shutter press right after a cancel waits for the old job to end."""
 
 from __future__ import annotations
@@ -8,12 +8,12 @@ import time
 
 import pytest
 from test_appliance_controller import _capture_poses, rig  # noqa: F401 (fixture)
-from test_appliance_helpers import FakeCalibration, fake_gains, pump
+from test_appliance_helpers import FakeCalibration, fake_beams, pump
 
 from smartflash.appliance.worker import JobStillRunning, Worker
 from smartflash.core.errors import Cancelled
+from smartflash.pipeline.calibration.beams import calibrate_beams
 from smartflash.pipeline.calibration.board import BoardSpec
-from smartflash.pipeline.calibration.gains import calibrate_gains
 from smartflash.pipeline.calibration.intrinsics import Intrinsics
 from smartflash.pipeline.calibration.lights import calibrate_lights
 
@@ -22,7 +22,7 @@ def _threads(name: str) -> list[threading.Thread]:
     return [t for t in threading.enumerate() if t.name == name and t.is_alive()]
 
 
-def test_calibrate_lights_and_gains_take_the_cancel_flag(tmp_path):
+def test_calibrate_lights_and_beams_take_the_cancel_flag(tmp_path):
     """A set flag stops them at their first step: the pose folders (which do not exist) are
     never read, so the error is the cancel, not a missing folder."""
     import numpy as np
@@ -33,8 +33,8 @@ def test_calibrate_lights_and_gains_take_the_cancel_flag(tmp_path):
     with pytest.raises(Cancelled, match="calibration cancelled"):
         calibrate_lights([tmp_path / "pose-1", tmp_path / "pose-2"], intrinsics, BoardSpec(),
                          cancel=flag)
-    with pytest.raises(Cancelled, match="gain measurement cancelled"):
-        calibrate_gains(tmp_path / "gains", np.zeros((8, 3)), intrinsics, BoardSpec(),
+    with pytest.raises(Cancelled, match="beam calibration cancelled"):
+        calibrate_beams(tmp_path / "gains", np.zeros((8, 3)), intrinsics, BoardSpec(),
                         cancel=flag)
 
 
@@ -75,7 +75,7 @@ def slow_calibrate(log: list):
 
 def test_cancel_while_locating_stops_it_and_a_shutter_waits_for_it(rig):  # noqa: F811
     log: list = []
-    world, ctl = rig(calibrate=slow_calibrate(log), measure_gains=fake_gains([]))
+    world, ctl = rig(calibrate=slow_calibrate(log), measure_beams=fake_beams([]))
     _capture_poses(world, ctl)
     ctl.post("shutter")                                   # capture the gain card
     pump(ctl, until=lambda: ctl.state == "locating")

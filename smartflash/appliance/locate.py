@@ -12,9 +12,10 @@
 
 The folder layout is what `smartflash calibrate lights` reads; the solving itself is the
 calibration pipeline's (mirror + ChArUco board of config [calibration.board]), run here in a
-worker with progress. The gains come from the board's white paper lit by each LED
-(pipeline.calibration.gains): without them every LED counts as equally bright, which the
-narrow light cone of a small ring turns into degrees of normal error.
+worker with progress. Each LED's beam (axis, cos^mu falloff) and gain come from the board
+lying flat with the white card over its window, lit by each LED (pipeline.calibration.beams):
+without them every LED counts as equally bright and aimed as built, with the datasheet's
+viewing angle, which a real ring's spread turns into degrees of normal error.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from smartflash import __version__
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.config import Config
 from smartflash.core.errors import check_cancel
-from smartflash.core.rigfile import load_rig, save_rig
+from smartflash.core.rigfile import load_rig, mu_from_viewing_angle, save_rig
 from smartflash.core.session import FORMAT_VERSION, STATUS_INCOMPLETE, Session
 from smartflash.rig.capture import AMBIENT
 
@@ -138,20 +139,42 @@ def gains_measured(calibration: Path) -> bool:
     return bool(flag) if flag is not None else bool(np.any(rig.gains != 1.0))
 
 
-class LightLocator:
-    """Finds the LED positions (and gains) from the captured calibration and stores it.
+def beam_info(calibration: Path) -> Any:
+    """What the beams pages show of a calibration (pages.BeamInfo), or None when it has no
+    beams (no file, unreadable, or LEDs without axes)."""
+    from smartflash.appliance.pages import BeamInfo
 
-    `calibrate` and `measure_gains` default to the calibration pipeline's calibrate_lights
-    and calibrate_gains (tests hand in doubles with the same signatures).
+    try:
+        rig = load_rig(calibration)
+    except ValueError:
+        return None
+    if any(led.axis is None or led.mu is None for led in rig.leds):
+        return None
+    beams = rig.extra.get("beams")
+    measured = isinstance(beams, dict) and not rig.extra.get("emission", {}).get("assumed")
+    offsets = [tuple(led.extra.get("aim_offset_deg", (0.0, 0.0))) for led in rig.leds]
+    residual = max((float(led.extra.get("beam_residual", 0.0)) for led in rig.leds),
+                   default=None) if measured else None
+    return BeamInfo(aim_offset_deg=offsets, mu=[float(led.mu) for led in rig.leds],
+                    gains=[float(led.gain) for led in rig.leds], residual=residual,
+                    flat_field=bool(measured and beams.get("flat_field")), measured=measured)
+
+
+class LightLocator:
+    """Finds the LED positions (and beams and gains) from the captured calibration and
+    stores it.
+
+    `calibrate` and `measure_beams` default to the calibration pipeline's calibrate_lights
+    and calibrate_beams (tests hand in doubles with the same signatures).
     """
 
     def __init__(self, data_root: Path, config: Config,
                  calibrate: Callable[..., Any] | None = None,
-                 measure_gains: Callable[..., Any] | None = None) -> None:
+                 measure_beams: Callable[..., Any] | None = None) -> None:
         self.data_root = data_root
         self.config = config
         self._calibrate = calibrate
-        self._measure_gains = measure_gains
+        self._measure_beams = measure_beams
 
     def locate(self, name: str, pose_dirs: Sequence[Path], progress: Progress,
                cancel: threading.Event, gain_dir: Path | None = None) -> Path:
@@ -172,10 +195,11 @@ class LightLocator:
         folder.mkdir(parents=True, exist_ok=True)
         target = folder / f"{name}.json"
         result.save(target)
+        self._store_nominal_beams(target)
         if gain_dir is not None:
-            progress(share, "measuring LED gains")
+            progress(share, "measuring LED beams")
             try:
-                self._store_gains(target, gain_dir, intrinsics, board, cancel)
+                self._store_beams(target, gain_dir, intrinsics, board, cancel)
             except Exception:
                 # the positions are good: keep them (gains not measured), then report why
                 atomic_write_bytes(folder / LATEST, target.read_bytes())
@@ -217,31 +241,29 @@ class LightLocator:
         progress(0.9, f"rms {result.rms_px:.2f} px")
         return result.save(intrinsics_path(self.data_root))
 
-    def _store_gains(self, target: Path, gain_dir: Path, intrinsics: Any, board: Any,
-                     cancel: threading.Event) -> None:
-        """Measure the gains with the positions just saved and write them into `target`."""
-        measure = self._measure_gains or _pipeline_gains()
+    def _aim_and_mu(self) -> tuple[tuple[float, float, float], float]:
+        """The ring as built: aimed at the working distance, the fitted LED's mu."""
+        return ((0.0, 0.0, float(self.config.rig.working_distance_mm)),
+                mu_from_viewing_angle(self.config.leds.viewing_angle_deg))
+
+    def _store_nominal_beams(self, target: Path) -> None:
+        """The beams as built, until (or unless) the white card measures them."""
+        from smartflash.pipeline.calibration.beams import assume_nominal_beams
+
         rig = load_rig(target)
-        aim = (0.0, 0.0, self.config.rig.working_distance_mm)
-        if all(led.axis is not None for led in rig.leds):
-            axes = np.array([led.axis for led in rig.leds])
-            mu = rig.leds[0].mu if rig.leds[0].mu is not None else 1.0
-        else:
-            # The calibration does not measure the emission axes; the gains are fitted with
-            # every LED aimed at the subject centre (cos^1 pattern) and that model is written
-            # with them, so the solver uses the very model the gains belong to.
-            axes = np.asarray(aim) - rig.positions_mm
-            axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-            mu = 1.0
-            rig.extra["emission"] = {"assumed": True, "aim_mm": list(aim), "mu": mu}
-        gains = measure(gain_dir, rig.positions_mm, intrinsics, board, axes=axes, mu=mu,
-                        aim_mm=aim, cancel=cancel)
-        if len(gains) != len(rig.leds):
-            raise ValueError(f"{gain_dir}: {len(gains)} gains for {len(rig.leds)} LEDs")
-        for led, gain, axis in zip(rig.leds, gains, axes, strict=True):
-            led.gain, led.axis, led.mu = float(gain), axis, mu
-        rig.extra["gains_measured"] = True
-        rig.extra["gains_session"] = str(gain_dir)
+        assume_nominal_beams(rig, *self._aim_and_mu())
+        save_rig(target, rig)
+
+    def _store_beams(self, target: Path, gain_dir: Path, intrinsics: Any, board: Any,
+                     cancel: threading.Event) -> None:
+        """Fit the beams and gains with the positions just saved and write them into
+        `target`."""
+        measure = self._measure_beams or _pipeline_beams()
+        rig = load_rig(target)
+        aim, mu = self._aim_and_mu()
+        fit = measure(gain_dir, rig.positions_mm, intrinsics, board, aim_mm=aim, mu_start=mu,
+                      cancel=cancel)
+        fit.apply(rig, str(gain_dir))
         save_rig(target, rig)
 
 
@@ -251,7 +273,7 @@ def _pipeline_calibrate() -> Callable[..., Any]:
     return calibrate_lights
 
 
-def _pipeline_gains() -> Callable[..., Any]:
-    from smartflash.pipeline.calibration.gains import calibrate_gains
+def _pipeline_beams() -> Callable[..., Any]:
+    from smartflash.pipeline.calibration.beams import calibrate_beams
 
-    return calibrate_gains
+    return calibrate_beams

@@ -216,6 +216,50 @@ def gain_guide_page() -> Page:
                                          "Hold MODE: skip"])
 
 
+@dataclass
+class BeamInfo:
+    """A calibration's LED beams, as the beams pages show them: per LED the axis's offset
+    from its nominal aim (deg, toward image right and down), mu and gain; the worst fit
+    residual (relative); whether a flat field extends the model; whether they were measured
+    (else assumed: aimed as built, the datasheet's mu)."""
+
+    aim_offset_deg: list[tuple[float, float]]
+    mu: list[float]
+    gains: list[float]
+    residual: float | None
+    flat_field: bool = False
+    measured: bool = True
+
+
+LEDS_PER_BEAM_PAGE = 4
+
+
+def _signed(value: float) -> str:
+    return f"{value:+4.1f}" if abs(value) < 9.95 else f"{value:+4.0f}"
+
+
+def beam_pages(info: BeamInfo) -> list[Page]:
+    """Idle pages of the calibration's beams, four LEDs a page: "k aimX aimY mu gain"."""
+    if not info.measured:
+        mu = info.mu[0] if info.mu else float("nan")
+        return [text_page("BEAMS assumed", ["Not measured: each", "LED aimed as built,",
+                                            f"mu {mu:.1f} (datasheet).", "Calibrate with the",
+                                            "white card to fit."])]
+    count = len(info.mu)
+    parts = max(1, -(-count // LEDS_PER_BEAM_PAGE))
+    fit = "flat" if info.flat_field else (
+        "" if info.residual is None else f"res {info.residual * 100:.1f}%")
+    out = []
+    for part in range(parts):
+        rows = ["# aimX aimY   mu gain"]
+        for k in range(part * LEDS_PER_BEAM_PAGE, min(count, (part + 1) * LEDS_PER_BEAM_PAGE)):
+            dx, dy = info.aim_offset_deg[k]
+            rows.append(f"{k} {_signed(dx)} {_signed(dy)} {info.mu[k]:4.1f} "
+                        f"{info.gains[k]:4.2f}")
+        out.append(text_page(f"BEAMS {part + 1}/{parts} {fit}".rstrip(), rows))
+    return out
+
+
 def error_page(message: str, action: str) -> Page:
     """A short message (wrapped on three rows) and what to do."""
     words, rows, row = message.split(), [], ""

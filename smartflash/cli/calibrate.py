@@ -47,8 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="point the lights.txt directions start from (default: the working "
                              "distance on the optical axis)")
     lights.add_argument("--gains", metavar="DIR",
-                        help="folder with ambient.* and one image per LED of the board (its "
-                             "white paper) at full LED drive: measure relative gains")
+                        help="folder with ambient.* and one image per LED of the board lying "
+                             "flat, the white card over its window, at full LED drive: fit "
+                             "each LED's beam (axis, mu) and gain")
     lights.add_argument("--coplanar", action="store_true",
                         help="hold the LEDs in one plane in the joint refinement")
     lights.add_argument("--led-radius-mm", type=float, default=2.5,
@@ -97,7 +98,8 @@ def run_intrinsics(args: argparse.Namespace) -> int:
 
 
 def run_lights(args: argparse.Namespace) -> int:
-    from smartflash.pipeline.calibration.gains import calibrate_gains
+    from smartflash.core.rigfile import mu_from_viewing_angle, save_rig
+    from smartflash.pipeline.calibration.beams import assume_nominal_beams, calibrate_beams
     from smartflash.pipeline.calibration.intrinsics import Intrinsics
     from smartflash.pipeline.calibration.lights import calibrate_lights
 
@@ -115,12 +117,23 @@ def run_lights(args: argparse.Namespace) -> int:
         result = calibrate_lights(args.poses, intrinsics, spec,
                                   led_radius_mm=args.led_radius_mm, coplanar=args.coplanar)
         target = args.target_mm or (0.0, 0.0, float(config.rig.working_distance_mm))
+        aim = (0.0, 0.0, float(config.rig.working_distance_mm))
+        mu = mu_from_viewing_angle(config.leds.viewing_angle_deg)
+        fit = None
         if args.gains:
             if result.positions_mm is None:
                 raise CalibrationError("--gains needs LED positions: give two or more poses")
-            result.gains = calibrate_gains(args.gains, result.positions_mm, intrinsics, spec,
-                                           aim_mm=(0.0, 0.0, config.rig.working_distance_mm))
-        result.save(args.out)
+            fit = calibrate_beams(args.gains, result.positions_mm, intrinsics, spec,
+                                  aim_mm=aim, mu_start=mu)
+            result.gains = fit.gains
+        if result.positions_mm is None:
+            result.save(args.out)
+        else:
+            rig = result.to_rig()
+            assume_nominal_beams(rig, aim, mu)
+            if fit is not None:
+                fit.apply(rig, args.gains)
+            save_rig(args.out, rig)
         result.save_lights_txt(lights_txt, target)
     except (ConfigError, CalibrationError) as err:
         print(f"error: {err}", file=sys.stderr)
@@ -130,6 +143,10 @@ def run_lights(args: argparse.Namespace) -> int:
         gains = np.ones(result.count) if result.gains is None else result.gains
         for i, (p, u, r, g) in enumerate(zip(result.positions_mm, result.uncertainty_mm,
                                              result.residual_px, gains, strict=True)):
+            beam = ("" if fit is None else
+                    f", aim {fit.aim_offset_deg[i][0]:+.1f}/{fit.aim_offset_deg[i][1]:+.1f} "
+                    f"deg, mu {fit.mu[i]:.2f}, beam residual {fit.residual[i]:.1%}")
             print(f"  LED {i}: ({p[0]:7.2f}, {p[1]:7.2f}, {p[2]:7.2f}) mm "
-                  f"+- {np.linalg.norm(u):.2f} mm, spot residual {r:.3f} px, gain {g:.3f}")
+                  f"+- {np.linalg.norm(u):.2f} mm, spot residual {r:.3f} px, gain {g:.3f}"
+                  + beam)
     return 0

@@ -1,0 +1,420 @@
+"""Each LED's beam (axis, cos^mu falloff) and gain from a matte white card lit by each LED.
+
+A Lambertian patch at X on the card plane (known from the board's pose in the ambient frame)
+lit by LED i, at the calibrated position P_i, reads
+
+    I_i(X) = V(X) rho(X) g_i cos^mu_i(angle between a_i and X - P_i) cos(incidence) / r_i^2
+
+(inverse-square and Lambert's cosine law; a_i the LED's axis, mu_i its exponent, g_i its gain;
+Queau et al. 2018, "LED-based photometric stereo: modeling, calibration and numerical
+solution", JMIV). V(X), the lens's vignetting (cos^4 and the lens's own falloff), and rho(X),
+the paper's or card's albedo, are the same for every LED at a pixel: a fit of one LED alone
+would mistake them for a centred beam. The fit therefore uses only ratios between LEDs: per
+pixel the logarithm minus its mean over the LEDs, which removes V and rho exactly and leaves
+the differences between the beams. Because the LEDs sit at different places on the ring, the
+same card point lies at different angles from each of them, which fixes every LED's axis
+(2 angles), mu and gain up to one common factor per pixel (checked on the twin with a free
+vignetting field: axes within 0.1 deg, mu within 0.2 %, from 1 % pixel noise). The gains are
+returned with mean 1.
+
+The fit is judged by its residual, the RMS of the log-ratio misfit (about the relative error
+of the model), and by the parameters' standard deviations from the residual and the Jacobian.
+A card that covers too little of the field, a beam the card cannot pin down, or a beam whose
+shape the cos^mu model does not describe (residual structure above `FLAT_FIELD_RESIDUAL`) is
+handled as DESIGN.md asks: a CalibrationError naming the file or LED and what to do, or, for
+the last case, a smooth per-LED flat field over emission angles (`BeamFit.flat_field`) that the
+near-light solver applies on top of the model (docs/beams.md).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from smartflash.core.rigfile import Rig
+from smartflash.pipeline.calibration.board import BoardSpec, board_image
+from smartflash.pipeline.calibration.detect import BoardDetector
+from smartflash.pipeline.calibration.errors import CalibrationError
+from smartflash.pipeline.calibration.geometry import board_pose, pixel_rays
+from smartflash.pipeline.calibration.images import find_frame, read_grey8, read_linear
+from smartflash.pipeline.calibration.intrinsics import Intrinsics
+
+WHITE_MARGIN_MM = 0.8
+SATURATED = 0.98
+MIN_SIGNAL = 0.02            # LED minus ambient, fraction of full scale, at every LED
+SAMPLES = 60_000             # card points sampled from the frame
+FIT_SAMPLES = 20_000         # of those, the ones the fit uses
+GRID = (8, 6)                # field cells for the coverage check
+MIN_COVERAGE = 0.6           # fraction of the field cells the usable card must reach
+MAX_MU_SIGMA = 0.05          # relative standard deviation of mu the card must reach
+MAX_AXIS_SIGMA_DEG = 0.3
+FLAT_FIELD_RESIDUAL = 0.01   # smooth misfit (RMS of log) above which a flat field is stored
+FLAT_FIELD_CELLS = 9
+
+
+@dataclass
+class BeamFit:
+    """Per LED: unit axes (N, 3) in the camera frame, the axes' offsets from their nominal
+    aim (N, 2: toward image right and image down, degrees), mu (N,), gains (N,, mean 1), the
+    standard deviations of those, the fit residual (N,; RMS of the log-ratio misfit) and,
+    where the model's residual called for it, a flat field per LED."""
+
+    axes: np.ndarray
+    aim_offset_deg: np.ndarray
+    mu: np.ndarray
+    gains: np.ndarray
+    axis_sigma_deg: np.ndarray
+    mu_sigma: np.ndarray
+    gain_sigma: np.ndarray
+    residual: np.ndarray
+    smooth_residual: np.ndarray
+    coverage: float
+    points: int
+    flat_field: list[dict[str, Any]] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def count(self) -> int:
+        return len(self.mu)
+
+    def led_record(self, led: int) -> dict[str, Any]:
+        """What the calibration file keeps about LED `led`'s beam (besides axis, mu, gain)."""
+        out: dict[str, Any] = {
+            "aim_offset_deg": [round(float(v), 4) for v in self.aim_offset_deg[led]],
+            "axis_sigma_deg": float(self.axis_sigma_deg[led]),
+            "mu_sigma": float(self.mu_sigma[led]), "gain_sigma": float(self.gain_sigma[led]),
+            "beam_residual": float(self.residual[led]),
+            "beam_smooth_residual": float(self.smooth_residual[led])}
+        if self.flat_field is not None:
+            out["flat_field"] = self.flat_field[led]
+        return out
+
+    def apply(self, rig: Rig, source: str = "") -> None:
+        """Write the fitted beams and gains into `rig` (a calibration with positions)."""
+        if len(rig.leds) != self.count:
+            raise CalibrationError(f"{source}: {self.count} beams for {len(rig.leds)} LEDs")
+        for k, led in enumerate(rig.leds):
+            led.gain, led.axis, led.mu = float(self.gains[k]), self.axes[k].copy(), float(
+                self.mu[k])
+            led.extra.update(self.led_record(k))
+        rig.extra["gains_measured"] = True
+        rig.extra["beams"] = {**self.summary(), "session": source}
+        rig.extra.pop("emission", None)
+
+    def summary(self) -> dict[str, Any]:
+        """The fit as a whole, for the calibration file's `beams` record."""
+        return {"model": "cos^mu about a fitted axis, from ratios between LEDs",
+                "card_coverage": self.coverage, "points": self.points,
+                "max_residual": float(self.residual.max()),
+                "flat_field": self.flat_field is not None, **self.extra}
+
+
+def _white_paper(board: BoardSpec, points_board: np.ndarray) -> np.ndarray:
+    """True for board-frame points on white paper or the white card over the window, at
+    least WHITE_MARGIN_MM from ink and inside the board."""
+    ppm = 8.0
+    white = (board_image(board, ppm) > 127).astype(np.uint8)
+    x0, y0, x1, y1 = (int(round(v * ppm)) for v in board.window_mm)
+    white[y0:y1, x0:x1] = 1                         # the white card over the mirror
+    k = 2 * int(np.ceil(WHITE_MARGIN_MM * ppm)) + 1
+    white = cv2.erode(white, np.ones((k, k), np.uint8), borderValue=0)
+    col = np.floor(points_board[:, 0] * ppm).astype(int)
+    row = np.floor(points_board[:, 1] * ppm).astype(int)
+    inside = (col >= 0) & (row >= 0) & (col < white.shape[1]) & (row < white.shape[0])
+    out = np.zeros(len(points_board), bool)
+    out[inside] = white[row[inside], col[inside]] > 0
+    return out
+
+
+def nominal_axes(positions_mm: np.ndarray, aim_mm: Sequence[float]) -> np.ndarray:
+    """Unit axes (N, 3) of LEDs at `positions_mm` aimed at the point `aim_mm`."""
+    axes = np.asarray(aim_mm, float) - np.asarray(positions_mm, float)
+    return axes / np.linalg.norm(axes, axis=1, keepdims=True)
+
+
+def assume_nominal_beams(rig: Rig, aim_mm: Sequence[float], mu: float) -> None:
+    """Without a white-card frame: every LED aimed at `aim_mm` with the datasheet's `mu`
+    (what the ring was built to), recorded as assumed so nobody mistakes it for a fit."""
+    for led, axis in zip(rig.leds, nominal_axes(rig.positions_mm, aim_mm), strict=True):
+        led.axis, led.mu = axis, float(mu)
+    rig.extra["emission"] = {"assumed": True, "aim_mm": [float(v) for v in aim_mm],
+                             "mu": float(mu)}
+
+
+def tangent_basis(axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per axis two unit vectors across it: e1 toward the camera's +x (image right), e2 =
+    axis x e1 (toward image down for an axis along +z)."""
+    e1 = np.array([1.0, 0.0, 0.0]) - axes[:, :1] * axes
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, np.cross(axes, e1)
+
+
+@dataclass
+class _Card:
+    """The usable card points: camera-frame points (M, 3), the card's normal, the frames'
+    log signal (N, M) above ambient, and the source names for messages."""
+
+    points: np.ndarray
+    normal: np.ndarray
+    log_signal: np.ndarray
+    coverage: float
+    ambient_path: Path
+
+
+def _read_card(folder: Path, count: int, intrinsics: Intrinsics, board: BoardSpec) -> _Card:
+    K, dist = np.asarray(intrinsics.K, float), np.asarray(intrinsics.dist, float)
+    ambient_path = find_frame(folder, "ambient")
+    pose = board_pose(BoardDetector(board).detect(read_grey8(ambient_path)), K, dist,
+                      str(ambient_path))
+    ambient = read_linear(ambient_path)
+    h, w = ambient.shape
+    step = max(1, int(np.sqrt(h * w / SAMPLES)))
+    v, u = np.mgrid[step // 2:h:step, step // 2:w:step]
+    pixels = np.stack([u.ravel(), v.ravel()], axis=1)
+    rays = pixel_rays(pixels.astype(float), K, dist)
+    n = pose.normal
+    points = rays * ((pose.tvec @ n) / (rays @ n))[:, None]
+    usable = _white_paper(board, (points - pose.tvec) @ pose.R)
+    base = ambient[pixels[:, 1], pixels[:, 0]]
+    signal = np.empty((count, len(pixels)), np.float64)
+    for led in range(count):
+        path = find_frame(folder, str(led))
+        frame = read_linear(path)
+        if frame.shape != ambient.shape:
+            raise CalibrationError(f"{path}: size differs from the ambient frame's")
+        value = frame[pixels[:, 1], pixels[:, 0]]
+        white = usable & (value < SATURATED)
+        if white.sum() and np.mean(value[usable] >= SATURATED) > 0.5:
+            raise CalibrationError(f"{path}: the white card is saturated; lower the exposure")
+        if not np.any(value[usable] - base[usable] > MIN_SIGNAL):
+            raise CalibrationError(f"LED {led}: {path} is not brighter than the ambient frame")
+        usable = white & (value - base > MIN_SIGNAL)
+        signal[led] = value - base
+    cells = np.zeros(GRID, bool)
+    gx = np.minimum(pixels[usable, 0] * GRID[0] // w, GRID[0] - 1)
+    gy = np.minimum(pixels[usable, 1] * GRID[1] // h, GRID[1] - 1)
+    cells[gx, gy] = True
+    coverage = float(cells.mean())
+    if coverage < MIN_COVERAGE:
+        raise CalibrationError(
+            f"{ambient_path}: the white card, lit by every LED, reaches only {coverage:.0%} of "
+            f"the field (need {MIN_COVERAGE:.0%}); lay the board flat facing the camera at "
+            "about the working distance so that it fills the frame, with the white card over "
+            "the mirror, and keep every LED's light on it")
+    return _Card(points[usable], n, np.log(signal[:, usable]), coverage, ambient_path)
+
+
+class _Model:
+    """Log of the beam-and-geometry factor of each LED at the card points. Parameters, per
+    LED (rows of an (N, 4) array): two tangent offsets of the axis from its nominal aim, mu
+    and the log gain."""
+
+    def __init__(self, positions: np.ndarray, points: np.ndarray, normal: np.ndarray,
+                 axes0: np.ndarray) -> None:
+        self.axes0 = axes0
+        self.e1, self.e2 = tangent_basis(axes0)
+        to_point = points[None] - positions[:, None]                  # (N, M, 3)
+        r = np.linalg.norm(to_point, axis=2)
+        self.dirs = to_point / r[..., None]
+        incidence = np.abs(self.dirs @ normal)
+        self.log_geometry = np.log(np.maximum(incidence, 1e-6)) - 2.0 * np.log(r)
+
+    def _unnormalised(self, p: np.ndarray) -> np.ndarray:
+        return self.axes0 + p[:, :1] * self.e1 + p[:, 1:2] * self.e2
+
+    def axes(self, p: np.ndarray) -> np.ndarray:
+        a = self._unnormalised(p)
+        return a / np.linalg.norm(a, axis=1, keepdims=True)
+
+    def _cos(self, p: np.ndarray) -> np.ndarray:
+        return np.clip(np.einsum("kmi,ki->km", self.dirs, self.axes(p)), 1e-6, None)
+
+    def log_value(self, p: np.ndarray) -> np.ndarray:
+        return p[:, 3:] + p[:, 2:3] * np.log(self._cos(p)) + self.log_geometry
+
+    def jacobian(self, p: np.ndarray) -> np.ndarray:
+        """(N, M, 4) derivatives of LED k's log value at each point by its own parameters;
+        the other LEDs' parameters do not enter it."""
+        b = self._unnormalised(p)
+        norm = np.linalg.norm(b, axis=1, keepdims=True)
+        a = b / norm
+        c = self._cos(p)
+        out = np.empty(c.shape + (4,))
+        for j, e in enumerate((self.e1, self.e2)):
+            da = (e - a * np.sum(a * e, axis=1, keepdims=True)) / norm      # (N, 3)
+            out[..., j] = p[:, 2:3] * np.einsum("kmi,ki->km", self.dirs, da) / c
+        out[..., 2] = np.log(c)
+        out[..., 3] = 1.0
+        return out
+
+
+def _centred(x: np.ndarray) -> np.ndarray:
+    return x - x.mean(axis=0, keepdims=True)
+
+
+class _RatioFit:
+    """The least-squares problem of the log-ratios: residual r_k = C(m)_k - C(d)_k with C
+    the centring over LEDs, plus one row pinning the sum of the log gains to 0. Its normal
+    equations come straight from the per-LED Jacobians A_k: C is a projection, so
+    J^T J = (delta_jl - 1/N) A_j^T A_l and J^T r = A_j^T r_j."""
+
+    def __init__(self, model: _Model, log_signal: np.ndarray) -> None:
+        self.model, self.data = model, _centred(log_signal)
+        self.n = len(log_signal)
+
+    def residuals(self, p: np.ndarray) -> np.ndarray:
+        r = _centred(self.model.log_value(p.reshape(self.n, 4))) - self.data
+        return np.concatenate([r.ravel(), [p.reshape(self.n, 4)[:, 3].sum()]])
+
+    def normal_equations(self, p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = self.n
+        own = self.model.jacobian(p.reshape(n, 4))                    # (N, M, 4)
+        stacked = own.transpose(1, 0, 2).reshape(own.shape[1], 4 * n)
+        projector = np.kron(np.eye(n) - 1.0 / n, np.ones((4, 4)))
+        jtj = (stacked.T @ stacked) * projector
+        jtr = np.einsum("kmj,km->kj", own, r[:-1].reshape(n, -1)).ravel()
+        gauge = np.zeros(4 * n)
+        gauge[3::4] = 1.0
+        return jtj + np.outer(gauge, gauge), jtr + gauge * r[-1]
+
+
+def _smooth_misfit(card: _Card, misfit: np.ndarray) -> np.ndarray:
+    """The RMS, per LED, of the misfit averaged in cells of the field: the part of the
+    residual that is structure (a beam shape cos^mu does not describe), not pixel noise."""
+    xy = card.points[:, :2] / card.points[:, 2:]
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    cell = np.floor((xy - lo) / (hi - lo + 1e-12) * 8).clip(0, 7).astype(int)
+    index = cell[:, 0] * 8 + cell[:, 1]
+    counts = np.bincount(index, minlength=64)
+    full = counts >= 20
+    out = np.empty(len(misfit))
+    for led, row in enumerate(misfit):
+        means = np.bincount(index, weights=row, minlength=64)[full] / counts[full]
+        out[led] = float(np.sqrt(np.mean(means ** 2)))
+    return out
+
+
+def _flat_field(positions: np.ndarray, axes: np.ndarray, card: _Card,
+                misfit: np.ndarray) -> list[dict[str, Any]]:
+    """Per LED: the smooth misfit (log) on a grid of emission angles, tangent of the angle
+    off the fitted axis along e1 and e2, `FLAT_FIELD_CELLS` cells a side over the range the
+    card covers; the solver multiplies the model by exp(bilinear value) within the grid and
+    by 1 outside it (there the model alone extends the calibration)."""
+    e1, e2 = tangent_basis(axes)
+    out = []
+    cells = FLAT_FIELD_CELLS
+    for led in range(len(axes)):
+        d = card.points - positions[led]
+        along = d @ axes[led]
+        tx, ty = (d @ e1[led]) / along, (d @ e2[led]) / along
+        lo = np.array([tx.min(), ty.min()])
+        hi = np.array([tx.max(), ty.max()])
+        ix = np.clip(((tx - lo[0]) / (hi[0] - lo[0]) * (cells - 1)).round(), 0, cells - 1)
+        iy = np.clip(((ty - lo[1]) / (hi[1] - lo[1]) * (cells - 1)).round(), 0, cells - 1)
+        index = (iy * cells + ix).astype(int)
+        counts = np.bincount(index, minlength=cells * cells).astype(float)
+        sums = np.bincount(index, weights=misfit[led], minlength=cells * cells)
+        grid = np.divide(sums, counts, out=np.zeros_like(sums), where=counts > 0)
+        grid = grid.reshape(cells, cells).astype(np.float32)
+        weight = (counts > 0).reshape(cells, cells).astype(np.float32)
+        blur = cv2.GaussianBlur(grid, (3, 3), 0.8)
+        norm = cv2.GaussianBlur(weight, (3, 3), 0.8)
+        smooth = np.divide(blur, norm, out=np.zeros_like(blur), where=norm > 1e-3)
+        out.append({"tan_min": lo.tolist(), "tan_max": hi.tolist(),
+                    "log_gain": np.round(smooth, 5).tolist()})
+    return out
+
+
+def levenberg_marquardt(problem: _RatioFit, p0: np.ndarray, lower: np.ndarray,
+                        upper: np.ndarray, iterations: int = 60
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimise |residuals(p)|^2 within [lower, upper] (Levenberg 1944, Marquardt 1963, with
+    Marquardt's diagonal scaling; steps clipped to the bounds), on the problem's normal
+    equations. Returns the parameters, the residuals and J^T J there."""
+    p = np.clip(np.asarray(p0, float), lower, upper)
+    r = problem.residuals(p)
+    jtj, jtr = problem.normal_equations(p, r)
+    cost, damping = float(r @ r), 1e-3
+    for _ in range(iterations):
+        scale = np.maximum(np.diag(jtj), 1e-12)
+        while True:
+            step = np.linalg.solve(jtj + damping * np.diag(scale), -jtr)
+            trial = np.clip(p + step, lower, upper)
+            r_trial = problem.residuals(trial)
+            trial_cost = float(r_trial @ r_trial)
+            if trial_cost < cost:
+                break
+            damping *= 10.0
+            if damping > 1e12:
+                return p, r, jtj
+        done = cost - trial_cost < 1e-10 * cost
+        p, r, cost = trial, r_trial, trial_cost
+        jtj, jtr = problem.normal_equations(p, r)
+        damping = max(damping / 10.0, 1e-9)
+        if done:
+            break
+    return p, r, jtj
+
+
+def calibrate_beams(folder: str | os.PathLike[str], positions_mm: np.ndarray,
+                    intrinsics: Intrinsics, board: BoardSpec, *,
+                    aim_mm: Sequence[float] = (0.0, 0.0, 300.0),
+                    mu_start: float = 3.5) -> BeamFit:
+    """Fit every LED's axis, mu and gain from `folder` (ambient.* and one image per LED by
+    index, the board lying flat with the white card over its window).
+
+    The axes start aimed at `aim_mm` (the nominal ring), mu at `mu_start` (the fitted LED's
+    datasheet viewing angle). Raises CalibrationError naming the file or LED at fault.
+    """
+    folder = Path(folder)
+    positions = np.asarray(positions_mm, float)
+    n = len(positions)
+    card = _read_card(folder, n, intrinsics, board)
+    m = card.points.shape[0]
+    pick = (np.random.default_rng(0).choice(m, FIT_SAMPLES, replace=False) if m > FIT_SAMPLES
+            else np.arange(m))
+    axes0 = nominal_axes(positions, aim_mm)
+    model = _Model(positions, card.points[pick], card.normal, axes0)
+    start = np.tile([0.0, 0.0, float(mu_start), 0.0], n)
+    lower = np.tile([-0.5, -0.5, 0.05, -3.0], n)
+    upper = np.tile([0.5, 0.5, 500.0, 3.0], n)
+    flat_p, r, jtj = levenberg_marquardt(_RatioFit(model, card.log_signal[:, pick]), start,
+                                         lower, upper)
+    p = flat_p.reshape(n, 4)
+    misfit_all = (_centred(_Model(positions, card.points, card.normal, axes0).log_value(p))
+                  - _centred(card.log_signal))
+    residual = np.sqrt(np.mean(misfit_all ** 2, axis=1))
+    s2 = float(r[:-1] @ r[:-1]) / max(1, r.size - flat_p.size)
+    sd = np.sqrt(np.clip(np.diag(np.linalg.pinv(jtj)) * s2, 0.0, None)).reshape(n, 4)
+    axes, mu, gains = model.axes(p), p[:, 2], np.exp(p[:, 3])
+    axis_sigma = np.degrees(np.hypot(sd[:, 0], sd[:, 1]))
+    mu_sigma = sd[:, 2]
+    for led in range(n):
+        if mu_sigma[led] > MAX_MU_SIGMA * mu[led] or axis_sigma[led] > MAX_AXIS_SIGMA_DEG:
+            raise CalibrationError(
+                f"LED {led}: the white card does not pin down its beam (mu {mu[led]:.1f} +- "
+                f"{mu_sigma[led]:.1f}, axis +- {axis_sigma[led]:.2f} deg) in "
+                f"{card.ambient_path.parent}; lay the board so that it fills the frame and "
+                "every LED lights most of it (a narrow LED needs the card farther away)")
+        if np.any(np.abs(p[led, :2]) >= 0.499):
+            raise CalibrationError(
+                f"LED {led}: its fitted axis is more than 26 deg off the nominal aim in "
+                f"{card.ambient_path.parent}; check that the LED sits in its seat and that "
+                "the LED images are in ring order")
+    tilt = np.degrees(np.arctan(p[:, :2]))
+    smooth = _smooth_misfit(card, misfit_all)
+    flat = (_flat_field(positions, axes, card, misfit_all)
+            if smooth.max() > FLAT_FIELD_RESIDUAL else None)
+    mean_gain = gains.mean()
+    return BeamFit(axes=axes, aim_offset_deg=tilt, mu=mu, gains=gains / mean_gain,
+                   axis_sigma_deg=axis_sigma, mu_sigma=mu_sigma,
+                   gain_sigma=sd[:, 3] * gains / mean_gain, residual=residual,
+                   smooth_residual=smooth, coverage=card.coverage, points=int(m),
+                   flat_field=flat, extra={"aim_mm": [float(v) for v in aim_mm],
+                                           "mu_start": float(mu_start)})
