@@ -6,17 +6,20 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from smartflash.core.rigfile import load_rig, mu_from_viewing_angle
+from smartflash.core.rigfile import load_rig, mu_from_viewing_angle, save_rig
 from smartflash.pipeline.calibration.beams import assume_nominal_beams, calibrate_beams
 from smartflash.pipeline.calibration.board import BoardSpec
 from smartflash.pipeline.calibration.errors import CalibrationError
 from smartflash.pipeline.calibration.intrinsics import Intrinsics
+from smartflash.pipeline.photometry.api import solve_folder
 from smartflash.sim.calibration_scenes import SessionSpec, render_gain_session
 from smartflash.sim.camera_model import CameraModel
+from smartflash.sim.session import render_session
 from smartflash.sim.simrig import SimRig
 
 SIZE = (480, 320)
@@ -117,3 +120,46 @@ def test_dark_led_frame_is_named(card, tmp_path):
     shutil.copy(folder / "ambient.jpg", folder / "6.jpg")
     with pytest.raises(CalibrationError, match="LED 6: .*6.jpg is not brighter"):
         calibrate_beams(folder, positions, intr, BoardSpec())
+
+
+@dataclass(frozen=True)
+class LobedRig(SimRig):
+    """LEDs whose beam is not cos^mu: a 15 % ring-shaped lobe 18 deg off the axis (a lens
+    that concentrates light there, as some 5 mm LEDs' do)."""
+
+    def emission(self, led, directions):
+        c = np.clip(np.einsum("...i,i->...", directions, self.axes[led]), 0.0, 1.0)
+        theta = np.degrees(np.arccos(c))
+        return c ** self.mu[led] * (1.0 + 0.15 * np.exp(-((theta - 18.0) / 6.0) ** 2))
+
+
+@pytest.mark.slow
+def test_a_beam_that_is_not_cos_mu_gets_a_flat_field_the_solver_applies(tmp_path):
+    rig = LobedRig.ring(seed=4)
+    camera = CameraModel.canon_1200d(k1=-0.05, k2=0.05).scaled(*SIZE)
+    card = render_gain_session(tmp_path / "card", size=SIZE, seed=4,
+                               spec=SessionSpec(camera=camera, rig=rig))
+    truth = json.loads((card / "rig.json").read_text())
+    fit = calibrate_beams(card, rig.positions_mm, _truth(truth)[4], BoardSpec())
+    # the residual shows structure the model cannot take: a flat field is stored
+    assert fit.smooth_residual.max() > 0.01 and fit.flat_field is not None
+    assert len(fit.flat_field) == 8 and np.ptp(fit.flat_field[0]["log_gain"]) > 0.02
+    sphere = render_session(tmp_path / "sphere", "sphere", size=(324, 216),
+                            image_format="linear", seed=4, rig=rig, noise=False)
+    gt = np.load(sphere / "gt_normal.npy")
+    errors = {}
+    for name in ("model", "flat field"):
+        calibration = load_rig(sphere / "rig.json")
+        fit.apply(calibration, str(card))
+        if name == "model":
+            for led in calibration.leds:
+                del led.extra["flat_field"]
+        path = save_rig(tmp_path / f"{name}.json", calibration)
+        result = solve_folder(sphere, tmp_path / name.replace(" ", "-"), method="near",
+                              calibration=path)
+        solved = (np.load(result.files["inliers"]) >= 3) & np.any(gt != 0, axis=2)
+        normal = np.load(result.files["normal"])
+        errors[name] = np.degrees(np.arccos(np.clip(np.sum(normal * gt, axis=2), -1, 1))
+                                  )[solved].mean()
+    # measured 5.6 deg with the fitted cos^mu alone, 3.0 deg with the flat field
+    assert errors["flat field"] < 0.7 * errors["model"], errors

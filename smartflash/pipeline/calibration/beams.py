@@ -37,6 +37,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from smartflash.core.errors import CancelFlag, check_cancel
 from smartflash.core.rigfile import Rig
 from smartflash.pipeline.calibration.board import BoardSpec, board_image
 from smartflash.pipeline.calibration.detect import BoardDetector
@@ -56,6 +57,7 @@ MAX_MU_SIGMA = 0.05          # relative standard deviation of mu the card must r
 MAX_AXIS_SIGMA_DEG = 0.3
 FLAT_FIELD_RESIDUAL = 0.01   # smooth misfit (RMS of log) above which a flat field is stored
 FLAT_FIELD_CELLS = 9
+FLAT_FIELD_ITERATIONS = 4
 
 
 @dataclass
@@ -167,7 +169,8 @@ class _Card:
     ambient_path: Path
 
 
-def _read_card(folder: Path, count: int, intrinsics: Intrinsics, board: BoardSpec) -> _Card:
+def _read_card(folder: Path, count: int, intrinsics: Intrinsics, board: BoardSpec,
+               cancel: CancelFlag | None) -> _Card:
     K, dist = np.asarray(intrinsics.K, float), np.asarray(intrinsics.dist, float)
     ambient_path = find_frame(folder, "ambient")
     pose = board_pose(BoardDetector(board).detect(read_grey8(ambient_path)), K, dist,
@@ -184,6 +187,7 @@ def _read_card(folder: Path, count: int, intrinsics: Intrinsics, board: BoardSpe
     base = ambient[pixels[:, 1], pixels[:, 0]]
     signal = np.empty((count, len(pixels)), np.float64)
     for led in range(count):
+        check_cancel(cancel, "beam calibration")
         path = find_frame(folder, str(led))
         frame = read_linear(path)
         if frame.shape != ambient.shape:
@@ -300,12 +304,11 @@ def _smooth_misfit(card: _Card, misfit: np.ndarray) -> np.ndarray:
     return out
 
 
-def _flat_field(positions: np.ndarray, axes: np.ndarray, card: _Card,
-                misfit: np.ndarray) -> list[dict[str, Any]]:
-    """Per LED: the smooth misfit (log) on a grid of emission angles, tangent of the angle
-    off the fitted axis along e1 and e2, `FLAT_FIELD_CELLS` cells a side over the range the
-    card covers; the solver multiplies the model by exp(bilinear value) within the grid and
-    by 1 outside it (there the model alone extends the calibration)."""
+def _direction_tables(positions: np.ndarray, axes: np.ndarray, card: _Card,
+                      values: np.ndarray) -> list[dict[str, Any]]:
+    """Per LED: `values` (N, M: log gains at the card points) binned on a grid of emission
+    directions (FlatField's coordinates, `FLAT_FIELD_CELLS` a side over the range the card
+    covers) and smoothed."""
     e1, e2 = tangent_basis(axes)
     out = []
     cells = FLAT_FIELD_CELLS
@@ -319,16 +322,36 @@ def _flat_field(positions: np.ndarray, axes: np.ndarray, card: _Card,
         iy = np.clip(((ty - lo[1]) / (hi[1] - lo[1]) * (cells - 1)).round(), 0, cells - 1)
         index = (iy * cells + ix).astype(int)
         counts = np.bincount(index, minlength=cells * cells).astype(float)
-        sums = np.bincount(index, weights=misfit[led], minlength=cells * cells)
+        sums = np.bincount(index, weights=values[led], minlength=cells * cells)
         grid = np.divide(sums, counts, out=np.zeros_like(sums), where=counts > 0)
         grid = grid.reshape(cells, cells).astype(np.float32)
         weight = (counts > 0).reshape(cells, cells).astype(np.float32)
         blur = cv2.GaussianBlur(grid, (3, 3), 0.8)
         norm = cv2.GaussianBlur(weight, (3, 3), 0.8)
         smooth = np.divide(blur, norm, out=np.zeros_like(blur), where=norm > 1e-3)
-        out.append({"tan_min": lo.tolist(), "tan_max": hi.tolist(),
+        out.append({"e1": e1[led].tolist(), "e2": e2[led].tolist(),
+                    "tan_min": lo.tolist(), "tan_max": hi.tolist(),
                     "log_gain": np.round(smooth, 5).tolist()})
     return out
+
+
+def _flat_field(positions: np.ndarray, axes: np.ndarray, card: _Card,
+                misfit: np.ndarray) -> list[dict[str, Any]]:
+    """Per LED f_i, a log gain over emission directions with misfit_i(x) = f_i(d_i(x)) -
+    mean_j f_j(d_j(x)) at the card points x (d_i(x) the direction from LED i to x): the
+    ratios only give f up to its mean over the LEDs at each card point, and that mean is
+    not one function of direction (each LED sees a card point in its own direction), so it
+    is restored by fixed-point iteration, f_i <- misfit_i + mean_j f_j(d_j). An object off
+    the card's plane then gets each LED's own correction, not the card point's mean."""
+    from smartflash.pipeline.photometry.flatfield import FlatField
+
+    values = misfit
+    for _ in range(FLAT_FIELD_ITERATIONS):
+        tables = _direction_tables(positions, axes, card, values)
+        at_card = np.array([np.log(FlatField.from_json(t, "flat field").factor(
+            (card.points - positions[k]).T, axes[k])) for k, t in enumerate(tables)])
+        values = misfit + at_card.mean(axis=0)
+    return _direction_tables(positions, axes, card, values)
 
 
 def levenberg_marquardt(problem: _RatioFit, p0: np.ndarray, lower: np.ndarray,
@@ -365,17 +388,20 @@ def levenberg_marquardt(problem: _RatioFit, p0: np.ndarray, lower: np.ndarray,
 def calibrate_beams(folder: str | os.PathLike[str], positions_mm: np.ndarray,
                     intrinsics: Intrinsics, board: BoardSpec, *,
                     aim_mm: Sequence[float] = (0.0, 0.0, 300.0),
-                    mu_start: float = 3.5) -> BeamFit:
+                    mu_start: float = 3.5, cancel: CancelFlag | None = None) -> BeamFit:
     """Fit every LED's axis, mu and gain from `folder` (ambient.* and one image per LED by
     index, the board lying flat with the white card over its window).
 
     The axes start aimed at `aim_mm` (the nominal ring), mu at `mu_start` (the fitted LED's
-    datasheet viewing angle). Raises CalibrationError naming the file or LED at fault.
+    datasheet viewing angle). Raises CalibrationError naming the file or LED at fault; a set
+    `cancel` raises Cancelled between frames and before the fit.
     """
+    check_cancel(cancel, "beam calibration")
     folder = Path(folder)
     positions = np.asarray(positions_mm, float)
     n = len(positions)
-    card = _read_card(folder, n, intrinsics, board)
+    card = _read_card(folder, n, intrinsics, board, cancel)
+    check_cancel(cancel, "beam calibration")
     m = card.points.shape[0]
     pick = (np.random.default_rng(0).choice(m, FIT_SAMPLES, replace=False) if m > FIT_SAMPLES
             else np.arange(m))
@@ -387,8 +413,9 @@ def calibrate_beams(folder: str | os.PathLike[str], positions_mm: np.ndarray,
     flat_p, r, jtj = levenberg_marquardt(_RatioFit(model, card.log_signal[:, pick]), start,
                                          lower, upper)
     p = flat_p.reshape(n, 4)
-    misfit_all = (_centred(_Model(positions, card.points, card.normal, axes0).log_value(p))
-                  - _centred(card.log_signal))
+    # data over model, as a log ratio: what a flat field multiplies the model by
+    misfit_all = (_centred(card.log_signal)
+                  - _centred(_Model(positions, card.points, card.normal, axes0).log_value(p)))
     residual = np.sqrt(np.mean(misfit_all ** 2, axis=1))
     s2 = float(r[:-1] @ r[:-1]) / max(1, r.size - flat_p.size)
     sd = np.sqrt(np.clip(np.diag(np.linalg.pinv(jtj)) * s2, 0.0, None)).reshape(n, 4)

@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 
 from smartflash.pipeline.photometry.errors import SolveInputError
+from smartflash.pipeline.photometry.flatfield import FlatField
 from smartflash.pipeline.photometry.integrate import integrate
 from smartflash.pipeline.photometry.load import FULL_SCALE
 from smartflash.pipeline.photometry.parallel import run_parallel
@@ -70,12 +71,14 @@ MIN_DENOMINATOR = 0.05
 @dataclass(frozen=True)
 class LedModel:
     """Calibrated LEDs in image order: positions (N, 3) mm and unit axes (N, 3) in OpenCV's
-    camera frame, gains (N,), anisotropy exponents (N,; 0 = isotropic)."""
+    camera frame, gains (N,), anisotropy exponents (N,; 0 = isotropic) and, where the beam
+    calibration stored one, each LED's flat field over emission directions."""
 
     positions: np.ndarray
     gains: np.ndarray
     axes: np.ndarray
     mu: np.ndarray
+    flat_fields: tuple[FlatField | None, ...] = ()
 
     @classmethod
     def from_rig(cls, rig, leds: list[int], source: str) -> LedModel:
@@ -96,7 +99,10 @@ class LedModel:
             raise SolveInputError(f"{source}: an LED axis is a zero vector")
         mu = np.array([led.mu if led.mu is not None and led.axis is not None else 0.0
                        for led in chosen], float)
-        return cls(positions, gains, axes / norms, mu)
+        flat = tuple(None if led.extra.get("flat_field") is None or led.axis is None
+                     else FlatField.from_json(led.extra["flat_field"], f"{source}: LED {k}")
+                     for k, led in zip(leds, chosen, strict=True))
+        return cls(positions, gains, axes / norms, mu, flat if any(flat) else ())
 
 
 @dataclass(frozen=True)
@@ -165,6 +171,10 @@ def light_vectors(points: np.ndarray, leds: LedModel, d0: float) -> np.ndarray:
                 weight[k] *= cos[k]
             elif mu != 0.0:
                 weight[k] *= cos[k] ** np.float32(mu)
+    for k, flat in enumerate(leds.flat_fields):
+        if flat is not None:
+            # s[k] points to the LED, in the photometric frame: back to the camera frame's
+            weight[k] *= flat.factor(-s[k] * flip[:, None], leds.axes[k])
     s *= weight[:, None, :]
     return s
 
