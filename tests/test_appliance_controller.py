@@ -218,6 +218,16 @@ def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
     assert [led.mu for led in saved.leds] == pytest.approx(3.4 + 0.05 * np.arange(8))
     assert [led.extra["aim_offset_deg"] for led in saved.leds] == FAKE_TILT.tolist()
     assert "emission" not in saved.extra and saved.extra["beams"]["session"].endswith("gains")
+    # the OLED shows the result: each LED's aim offset, mu and gain, 4 a page
+    assert ctl.last_page.lines[:3] == ["BEAMS 1/2 res 0.9%", "# aimX aimY   mu gain",
+                                       "0 +1.5 -0.5  3.4 1.10"]
+    ctl.post("mode_press")
+    pump(ctl)
+    assert ctl.last_page.lines[0] == "BEAMS 2/2 res 0.9%"
+    assert ctl.last_page.lines[5] == "7 -3.0 +0.1  3.8 1.00"
+    for _ in range(2):                        # controls, then the ready page
+        ctl.post("mode_press")
+        pump(ctl)
     assert ctl.last_page.lines[1].startswith("Calib: ") and ctl.last_page.lines[1].endswith(
         " old")
     assert "none" not in ctl.last_page.lines[1]
@@ -239,6 +249,10 @@ def test_holding_mode_at_the_gain_card_skips_the_gains(rig):
         expected = (aim - led.position_mm) / np.linalg.norm(aim - led.position_mm)
         assert np.allclose(led.axis, expected) and led.mu == pytest.approx(3.47, abs=0.01)
     assert saved.extra["emission"]["assumed"] is True
+    assert ctl.last_page.lines[0] == "BEAMS assumed"
+    for _ in range(2):                        # controls, then the ready page
+        ctl.post("mode_press")
+        pump(ctl)
     assert ctl.last_page.lines[1].endswith("no gains")
     assert not list((ctl.data_root / "calibration-sessions").glob("*/gains"))
 

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 from smartflash.appliance import pages
 from smartflash.appliance.locate import (
     CALIBRATION,
+    beam_info,
     calibration_saved,
     gains_measured,
     intrinsics_path,
@@ -45,7 +46,7 @@ if TYPE_CHECKING:
     from smartflash.appliance.worker import JobContext
 
 JobFn = Callable[["JobContext"], Any]
-IDLE_PAGES = ("ready", "result", "export", "mode", "controls")
+IDLE_PAGES = ("ready", "result", "beams", "export", "mode", "controls")  # "beams-<k>" each
 
 
 @dataclass(frozen=True)
@@ -122,7 +123,8 @@ class Idle(State):
     name = "idle"
     doc = "waits for a button or a stick"
     shows = ("ready page (capture mode, calibration age, sessions and how many not yet "
-             "exported, free space, camera, stick); MODE cycles ready / last result / export "
+             "exported, free space, camera, stick); MODE cycles ready / last result / the "
+             "calibration's LED beams (aim offset, mu, gain per LED, fit residual) / export "
              "(the damaged sessions the last export left out, named) / capture mode / "
              "controls; SHUTTER on the capture-mode page picks the next mode")
     transitions = (
@@ -144,13 +146,24 @@ class Idle(State):
             ctl.post("stick_inserted")
 
     def mode_press(self, ctl: Controller) -> None:
-        options = [p for p in IDLE_PAGES if (p != "result" or ctl.result is not None)
-                   and (p != "export" or _skipped(ctl))]
+        beams = _beam_pages(ctl)
+        options = []
+        for name in IDLE_PAGES:
+            if name == "beams":
+                options += [f"beams-{k}" for k in range(len(beams))]
+            elif (name != "result" or ctl.result is not None) and (
+                    name != "export" or _skipped(ctl)):
+                options.append(name)
         index = options.index(ctl.page) if ctl.page in options else -1
         ctl.page = options[(index + 1) % len(options)]
         ctl.render()
 
     def page(self, ctl: Controller) -> pages.Page:
+        if ctl.page.startswith("beams-"):
+            beams = _beam_pages(ctl)
+            k = int(ctl.page.split("-")[1])
+            if k < len(beams):
+                return beams[k]
         if ctl.page == "result" and ctl.result is not None:
             return pages.result_page(f"RESULT {(ctl.result_session or '')[-6:]}",
                                      ctl.result.normal, ctl.result.rows)
@@ -163,6 +176,13 @@ class Idle(State):
         if ctl.page == "mode":
             return pages.mode_page(ctl.capture_mode)
         return pages.ready_page(ctl.ready_info(), ctl.capture_mode)
+
+
+def _beam_pages(ctl: Controller) -> list[pages.Page]:
+    """The BEAMS pages of the current calibration (none without one)."""
+    calib = ctl.calibration_file()
+    info = beam_info(calib) if calib is not None else None
+    return [] if info is None else pages.beam_pages(info)
 
 
 class Capturing(State):
@@ -461,10 +481,11 @@ class GainCapture(State):
 class Locating(State):
     name = "locating"
     doc = ("worker: LED positions from the poses, then (if the card was captured) each LED's "
-           "relative gain from the white paper lit by it, saved as "
-           "`<data_root>/calibration/<name>.json` and `latest.json`; if only the gain "
-           "measurement fails, the positions are still saved (gains not measured) and the "
-           "error page says why; a MODE hold cancels")
+           "beam (axis, mu) and gain from the white card lit by it (docs/beams.md), saved as "
+           "`<data_root>/calibration/<name>.json` and `latest.json`, then the BEAMS page; "
+           "without the card the beams as built are saved, marked assumed; if only the beam "
+           "fit fails, the positions are still saved (gains not measured) and the error page "
+           "says why; a MODE hold cancels")
     shows = "progress bar"
     hint = "Hold MODE to cancel"
     done = "calibrated"
@@ -486,6 +507,7 @@ class Locating(State):
         ctl.toast(f"Saved {Path(result).name}" if gains_measured(Path(result))
                   else "Saved; gains not measured")
         ctl.calibration = None
+        ctl.page = "beams-0"          # the calibration's result: each LED's beam
 
     def page(self, ctl: Controller) -> pages.Page:
         fraction, rows = ctl.progress

@@ -530,6 +530,7 @@ def demo_script(poses: int, gains: bool = True) -> str:
                       "wait:guiding" if k < poses - 1 else "wait:gain_guide"]
     calibrate += (["sleep:1", "place:card", "press:shutter", "wait:idle"] if gains
                   else ["sleep:1", "hold:mode", "wait:idle"])
+    calibrate += ["sleep:1.5", "press:mode", "sleep:1.5"]     # the BEAMS pages
     fault = ["unplug:camera", "press:shutter", "wait:error", "sleep:1.5", "plug:camera",
              "hold:mode", "wait:idle"]
     return ",".join(["wait:idle", "press:mode", "press:mode", *calibrate, "place:object",
