@@ -239,7 +239,7 @@ def test_glossy_lobe_adds_ggx_smith_schlick(polarised):
         l_dir = rig.positions_mm[0] - p
         r2 = l_dir @ l_dir
         l_dir /= np.sqrt(r2)
-        lux = rig.intensity_cd * (rig.axes[0] @ -l_dir) / (r2 / 1e6)
+        lux = rig.intensity_cd * (rig.axes[0] @ -l_dir) ** rig.mu[0] / (r2 / 1e6)
         diffuse = hand_lambert(p, n, rig, 0, 0.6)
         spec = 0.4 * hand_ggx(n, l_dir, -p / np.linalg.norm(p), 0.25 ** 2, 0.04) * lux / np.pi
         if kit is not None:
