@@ -214,7 +214,7 @@ def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
     assert saved.gains.tolist() == FAKE_GAINS.tolist() and saved.extra["gains_measured"]
     assert saved.positions_mm.shape == (8, 3) and saved.K.shape == (3, 3)
     # the fitted beams are written with them (no longer the assumed nominal ones)
-    assert gain_call["mu_start"] == pytest.approx(3.47, abs=0.01)      # the 70 deg LED
+    assert gain_call["mu_start"] == pytest.approx(4.82, abs=0.01)      # the 60 deg optic
     assert [led.mu for led in saved.leds] == pytest.approx(3.4 + 0.05 * np.arange(8))
     assert [led.extra["aim_offset_deg"] for led in saved.leds] == FAKE_TILT.tolist()
     assert "emission" not in saved.extra and saved.extra["beams"]["session"].endswith("gains")
@@ -247,7 +247,7 @@ def test_holding_mode_at_the_gain_card_skips_the_gains(rig):
     aim = np.array([0.0, 0.0, ctl.config.rig.working_distance_mm])
     for led in saved.leds:
         expected = (aim - led.position_mm) / np.linalg.norm(aim - led.position_mm)
-        assert np.allclose(led.axis, expected) and led.mu == pytest.approx(3.47, abs=0.01)
+        assert np.allclose(led.axis, expected) and led.mu == pytest.approx(4.82, abs=0.01)
     assert saved.extra["emission"]["assumed"] is True
     assert ctl.last_page.lines[0] == "BEAMS assumed"
     for _ in range(2):                        # controls, then the ready page
