@@ -225,7 +225,7 @@ def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
     pump(ctl)
     assert ctl.last_page.lines[0] == "BEAMS 2/2 res 0.9%"
     assert ctl.last_page.lines[5] == "7 -3.0 +0.1  3.8 1.00"
-    for _ in range(2):                        # controls, then the ready page
+    for _ in range(3):                        # capture mode, controls, the ready page
         ctl.post("mode_press")
         pump(ctl)
     assert ctl.last_page.lines[1].startswith("Calib: ") and ctl.last_page.lines[1].endswith(
@@ -250,7 +250,7 @@ def test_holding_mode_at_the_gain_card_skips_the_gains(rig):
         assert np.allclose(led.axis, expected) and led.mu == pytest.approx(4.82, abs=0.01)
     assert saved.extra["emission"]["assumed"] is True
     assert ctl.last_page.lines[0] == "BEAMS assumed"
-    for _ in range(2):                        # controls, then the ready page
+    for _ in range(3):                        # capture mode, controls, the ready page
         ctl.post("mode_press")
         pump(ctl)
     assert ctl.last_page.lines[1].endswith("no gains")
