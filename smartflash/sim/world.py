@@ -534,8 +534,9 @@ def demo_script(poses: int, gains: bool = True) -> str:
     fault = ["unplug:camera", "press:shutter", "wait:error", "sleep:1.5", "plug:camera",
              "hold:mode", "wait:idle"]
     return ",".join(["wait:idle", "press:mode", "press:mode", *calibrate, "place:object",
-                     "press:shutter", "sleep:0.5", "press:shutter", "wait:idle", "press:mode",
-                     "press:mode", "press:mode", *fault, "insert:stick", "wait:idle",
+                     "press:shutter", "sleep:0.5", "press:shutter", "wait:idle",
+                     # result -> BEAMS 1/2 -> 2/2 -> capture mode -> controls -> ready
+                     *["press:mode"] * 5, *fault, "insert:stick", "wait:idle",
                      "sleep:2"])
 
 
