@@ -1,4 +1,5 @@
-"""`smartflash calibrate intrinsics|lights`: camera intrinsics and LED positions from images."""
+"""`smartflash calibrate intrinsics|lights|response`: camera intrinsics, LED positions and the
+camera's response curve from images."""
 
 from __future__ import annotations
 
@@ -56,6 +57,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="radius of an LED's emitting area (default 2.5)")
     lights.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
     lights.set_defaults(func=run_lights)
+    response = sub.add_parser(
+        "response", help="the camera's response curve from a bracketed white card",
+        description="Fit the camera's response curve (Robertson et al. 2003, OpenCV) from DIR: "
+                    "JPEGs of a white card filling the frame at a bracket of shutter speeds "
+                    "(about 8 stops in half stops) listed with their times in DIR/bracket.json "
+                    '({"frames": [{"file": "bracket-00.jpg", "shutter_s": 0.1}, ...]}). The '
+                    "curve is stored as \"response\" in FILE (a calibration file, updated; "
+                    "created when missing); solving with --calibration FILE then inverts it "
+                    "instead of the sRGB curve.")
+    response.add_argument("bracket", metavar="DIR")
+    response.add_argument("--out", required=True, metavar="FILE",
+                          help="calibration JSON to store the curve in")
+    response.set_defaults(func=run_response)
 
 
 def _images(inputs: list[str]) -> list[Path]:
@@ -149,4 +163,31 @@ def run_lights(args: argparse.Namespace) -> int:
             print(f"  LED {i}: ({p[0]:7.2f}, {p[1]:7.2f}, {p[2]:7.2f}) mm "
                   f"+- {np.linalg.norm(u):.2f} mm, spot residual {r:.3f} px, gain {g:.3f}"
                   + beam)
+    return 0
+
+
+def run_response(args: argparse.Namespace) -> int:
+    import json
+
+    from smartflash.core.atomic import atomic_write_json
+    from smartflash.pipeline.calibration.response import fit_bracket_folder
+
+    out = Path(args.out)
+    try:
+        data = json.loads(out.read_text(encoding="utf-8")) if out.exists() else {}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        print(f"error: {out}: not a readable calibration file ({err})", file=sys.stderr)
+        return 1
+    if not isinstance(data, dict):
+        print(f"error: {out}: not a calibration file (a JSON object)", file=sys.stderr)
+        return 1
+    try:
+        curve = fit_bracket_folder(args.bracket)
+    except CalibrationError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    data["response"] = curve.to_json()
+    atomic_write_json(out, data)
+    print(f"{out}: response from {curve.frames} frames over {curve.stops:.1f} stops; code 128 "
+          f"is {curve.luma[128]:.3f} of code 254's exposure (sRGB: 0.216)")
     return 0

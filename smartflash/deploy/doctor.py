@@ -64,6 +64,13 @@ def _open_camera(port: str) -> None:
         pass
 
 
+def _camera_widgets(port: str, names: tuple[str, ...]) -> dict[str, str]:
+    from smartflash.rig.camera import GPhotoCamera
+
+    with GPhotoCamera(port=port) as camera:
+        return camera.read_widgets(names)
+
+
 def _processes(root: Path) -> list[str]:
     names = []
     for comm in Path(root, "proc").glob("[0-9]*/comm"):
@@ -83,6 +90,7 @@ class DoctorEnv:
     run: Runner = subprocess.run
     detect_cameras: Callable[[], list[tuple[str, str]]] = _gphoto2_cameras
     open_camera: Callable[[str], None] = _open_camera
+    camera_widgets: Callable[[str, tuple[str, ...]], dict[str, str]] = _camera_widgets
     processes: Callable[[], list[str]] | None = None
     i2c_probe: Callable[[Path, int], None] | None = None
     battery_bus: Callable[[int], Any] | None = None     # an SMBus for port N (tests: the twin's)
@@ -127,6 +135,54 @@ def check_camera(config: Config, env: DoctorEnv) -> Finding:
         return Finding("camera", False, f"{model} on {port} does not open: {err}",
                        "switch the camera off and on, check the cable, leave its menus")
     return Finding("camera", True, f"{model} on {port}")
+
+
+# Camera settings that bend the JPEG tone curve or the light falloff (README "Camera settings
+# for photometry"): label, gphoto2 widget names (Canon EOS first), the values that are fine,
+# and how to set them. Values are matched case-insensitively as substrings.
+TONE_SETTINGS = (
+    ("Auto Lighting Optimizer", ("alomode", "autolightingoptimizer"),
+     ("off", "disable"), "camera menu: Auto Lighting Optimizer -> Disable"),
+    ("Highlight Tone Priority", ("highlighttonepriority", "htp"),
+     ("off", "disable", "0"), "camera menu (Custom Functions): Highlight tone priority -> Off"),
+    ("peripheral illumination correction", ("peripheralilluminationcorrection",
+                                            "peripheralillumcorr", "vignettingcorrection"),
+     ("off", "disable"), "camera menu: Lens aberration correction -> Peripheral illumin. -> "
+                         "Disable"),
+    ("picture style", ("picturestyle",), ("neutral", "faithful"),
+     "camera menu: Picture Style -> Neutral (or shoot RAW+JPEG, or fit the response curve: "
+     "smartflash calibrate response)"),
+)
+
+
+def check_camera_tone(config: Config, env: DoctorEnv) -> Finding:
+    """Auto Lighting Optimizer, Highlight Tone Priority, peripheral-illumination correction
+    and the picture style, where the camera's gphoto2 config exposes them."""
+    try:
+        cameras = env.detect_cameras()
+    except ImportError:
+        return Finding("camera tone", False, "not checked: python-gphoto2 is not installed",
+                       INSTALL_FIX)
+    if not cameras:
+        return Finding("camera tone", False, "not checked: no camera on USB",
+                       "connect and switch on the camera, then run doctor again")
+    names = tuple(n for _, widgets, _, _ in TONE_SETTINGS for n in widgets)
+    values = env.camera_widgets(cameras[0][1], names)
+    bad, unseen, seen = [], [], []
+    for label, widgets, fine, fix in TONE_SETTINGS:
+        value = next((values[n] for n in widgets if n in values), None)
+        if value is None:
+            unseen.append(label)
+        elif any(word in value.lower() for word in fine):
+            seen.append(f"{label} {value!r}")
+        else:
+            bad.append((f"{label} is {value!r}", fix))
+    hidden = f"; not exposed over USB, set by hand (README): {', '.join(unseen)}" \
+        if unseen else ""
+    if bad:
+        return Finding("camera tone", False, "; ".join(b for b, _ in bad) + hidden,
+                       "; ".join(f for _, f in bad))
+    return Finding("camera tone", True, (", ".join(seen) or "nothing exposed") + hidden)
 
 
 def _probe_i2c(device: Path, address: int) -> None:
@@ -337,8 +393,9 @@ def check_battery(config: Config, env: DoctorEnv) -> Finding:
                    f"({reading.voltage_v:.2f} V)")
 
 
-CHECKS = (check_install, check_camera, check_oled, check_led_pins, check_firmware,
-          check_gvfs, check_free_space, check_calibration, check_exposure, check_xsync,
+CHECKS = (check_install, check_camera, check_camera_tone, check_oled, check_led_pins,
+          check_firmware, check_gvfs, check_free_space, check_calibration, check_exposure,
+          check_xsync,
           check_battery)
 
 

@@ -410,6 +410,13 @@ class GPhotoCamera:
                 return None
             return [str(c) for c in found[1].get_choices()]
 
+    def read_widgets(self, names: Sequence[str]) -> dict[str, str]:
+        """Current values of the named config widgets the camera has (doctor)."""
+        with self._lock:
+            config = self._call("configure", self._require_open().get_config)
+            return {name: value for name in names
+                    if (value := self._current(config, (name,))) is not None}
+
     def _read_file_count(self, config: Any) -> int | None:
         """Files per exposure its image format makes (2 for RAW+JPEG), None if unknown."""
         fmt = next(s for s in _SETTINGS if s.field == "image_format")

@@ -1,6 +1,7 @@
 """Reading calibration frames: grey 8-bit for detection, linear float for spot photometry.
 
-Linearisation follows DESIGN.md: 8-bit JPEG/PNG through the inverse sRGB curve (IEC 61966-2-1),
+Linearisation follows DESIGN.md: 8-bit JPEG/PNG through the inverse of the camera's measured
+response curve where the calibration has one, else the inverse sRGB curve (IEC 61966-2-1);
 16-bit PNG/TIFF read as already linear.
 """
 
@@ -42,10 +43,13 @@ def srgb_to_linear(values: np.ndarray) -> np.ndarray:
 _SRGB_LUT = srgb_to_linear(np.arange(256) / 255.0)
 
 
-def read_linear(path: str | os.PathLike[str]) -> np.ndarray:
-    """Grey linear intensity in [0, 1] (float32, H x W)."""
+def read_linear(path: str | os.PathLike[str], lut: np.ndarray | None = None) -> np.ndarray:
+    """Grey linear intensity in [0, 1] (float32, H x W); 8-bit codes through `lut` (256
+    uint16: the camera's measured response, response.py) where given, else inverse sRGB."""
     image = _read(Path(path))
     if image.dtype == np.uint8:
+        if lut is not None:
+            return (np.asarray(lut, np.float32) / np.float32(65535.0))[image]
         return _SRGB_LUT[image]
     if image.dtype == np.uint16:
         return (image / 65535.0).astype(np.float32)

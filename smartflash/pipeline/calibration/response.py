@@ -177,8 +177,9 @@ def read_bracket(folder: str | os.PathLike[str]) -> tuple[list[np.ndarray], list
         records = json.loads(index.read_text(encoding="utf-8"))["frames"]
         pairs = [(folder / str(r["file"]), float(r["shutter_s"])) for r in records]
     except FileNotFoundError:
-        raise CalibrationError(f"{index}: no bracket index (frames with their exposure "
-                               "times)") from None
+        raise CalibrationError(f"{index}: no bracket index; write one listing each frame "
+                               'and its exposure time: {"frames": [{"file": ..., '
+                               '"shutter_s": ...}, ...]}') from None
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise CalibrationError(f"{index}: not a bracket index ({err})") from None
     frames = []
@@ -196,18 +197,26 @@ def fit_bracket_folder(folder: str | os.PathLike[str]) -> ResponseCurve:
     return fit_response(*read_bracket(folder))
 
 
+def read_calibration(path: str | os.PathLike[str]) -> dict:
+    """A calibration file's JSON object; CalibrationError naming the file otherwise."""
+    path = Path(path)
+    try:
+        data = json.loads(read_regular(path, CalibrationError, "calibration file").tobytes())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CalibrationError(f"{path}: not a readable calibration file ({err})") from None
+    if not isinstance(data, dict):
+        raise CalibrationError(f"{path}: not a calibration file (a JSON object)")
+    return data
+
+
 def load_response(calibration: str | os.PathLike[str] | None) -> ResponseCurve | None:
     """The response curve of a calibration file, None when it has none (or no file)."""
     if calibration is None:
         return None
-    path = Path(calibration)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise CalibrationError(f"{path}: not a readable calibration file ({err})") from None
-    if not isinstance(data, dict) or data.get("response") is None:
+    data = read_calibration(calibration)
+    if data.get("response") is None:
         return None
-    return ResponseCurve.from_json(data["response"], str(path))
+    return ResponseCurve.from_json(data["response"], str(calibration))
 
 
 BRACKET_STOPS = 8.0

@@ -36,7 +36,7 @@ from smartflash.core.errors import CancelFlag, Cancelled
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.imagefiles import PREVIEW_PREFERENCE, SOLVE_PREFERENCE
 from smartflash.core.rigfile import load_rig
-from smartflash.pipeline.calibration.response import load_response
+from smartflash.pipeline.calibration.response import load_response, read_calibration
 from smartflash.pipeline.photometry import export, staging
 from smartflash.pipeline.photometry.dataset import SolveInput, read_folder
 from smartflash.pipeline.photometry.errors import SolveInputError
@@ -189,7 +189,7 @@ def decode_options(calibration: str | Path | None) -> DecodeOptions:
     frame's as-shot value)."""
     if calibration is None:
         return DecodeOptions()
-    wb = load_rig(calibration).extra.get("white_balance")
+    wb = read_calibration(calibration).get("white_balance")
     white_balance = tuple(float(v) for v in wb) if isinstance(wb, list) and len(wb) == 3 \
         else None
     return DecodeOptions(response=load_response(calibration), white_balance=white_balance)
