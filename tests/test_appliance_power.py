@@ -59,7 +59,7 @@ def test_the_header_shows_the_charge_on_every_page(rig):
     assert ctl.last_page.lines[0].startswith("READY")
     ctl.post("mode_press")
     pump(ctl)
-    assert ctl.last_page.lines[0].startswith("CONTROLS") and _percent(ctl).endswith("%")
+    assert ctl.last_page.lines[0].startswith("CAPTURE MODE") and _percent(ctl).endswith("%")
     world.set_charge(40)
     pump(ctl, timeout_s=5, until=lambda: abs(float(_percent(ctl).rstrip("%")) - 40) < 10)
 
