@@ -203,7 +203,7 @@ def read_calibration(path: str | os.PathLike[str]) -> dict:
     try:
         data = json.loads(read_regular(path, CalibrationError, "calibration file").tobytes())
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise CalibrationError(f"{path}: not a readable calibration file ({err})") from None
+        raise CalibrationError(f"{path}: not readable JSON ({err})") from None
     if not isinstance(data, dict):
         raise CalibrationError(f"{path}: not a calibration file (a JSON object)")
     return data
