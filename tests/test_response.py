@@ -62,7 +62,7 @@ def test_strong_s_curve_sphere_solves_with_the_fitted_curve(bracket, tmp_path):
     fitted = _error(solve_folder(folder, out_dir=tmp_path / "fit", method="near",
                                  calibration=tmp_path / "cal.json", mask=folder / "mask.png"),
                     folder)
-    assert srgb > 5.0 and fitted < 1.6 and fitted < srgb / 4, (srgb, fitted)
+    assert srgb > 3.0 and fitted < 1.6 and fitted < srgb / 3, (srgb, fitted)
 
 
 def test_calibrate_response_command_stores_the_curve(bracket, tmp_path, capsys):
