@@ -43,7 +43,7 @@ from smartflash.pipeline.decode_guard import (
     jpeg_warning_is_corrupt,
 )
 from smartflash.pipeline.photometry.errors import SolveInputError
-from smartflash.pipeline.photometry.raw import as_shot_white_balance, decode_raw
+from smartflash.pipeline.photometry.raw import as_shot_white_balance, decode_raw, shrink
 
 try:
     from turbojpeg import (
@@ -134,14 +134,6 @@ def _decode_raw(path: Path, scale: int, options: DecodeOptions) -> Decoded:
     return Decoded(path, image.grey, image.colour, is_srgb=False, saturated=image.saturated)
 
 
-def _shrink(image: np.ndarray, factor: int) -> np.ndarray:
-    if factor <= 1:
-        return image
-    h, w = image.shape[:2]
-    return cv2.resize(image, (max(1, -(-w // factor)), max(1, -(-h // factor))),
-                      interpolation=cv2.INTER_AREA)
-
-
 def _check_jpeg_complete(path: Path, data: np.ndarray) -> None:
     """libjpeg decodes a truncated JPEG with only a warning: require the end-of-image marker.
 
@@ -178,9 +170,9 @@ def _from_full(path: Path, bgr: np.ndarray, scale: int) -> Decoded:
         bgr = np.round(np.clip(bgr, 0.0, 1.0) * FULL_SCALE).astype(np.uint16)
     if bgr.dtype not in (np.uint8, np.uint16):
         raise SolveInputError(f"{path}: unsupported pixel type {bgr.dtype}")
-    bgr = _shrink(bgr, scale)
+    bgr = shrink(bgr, scale)
     grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-    colour = _shrink(bgr, 2 if scale < 8 else 1)
+    colour = shrink(bgr, 2 if scale < 8 else 1)
     return Decoded(path, grey, colour, is_srgb=bgr.dtype == np.uint8)
 
 

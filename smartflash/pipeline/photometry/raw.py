@@ -145,11 +145,11 @@ def decode_raw(path: str | Path, scale: int, white_balance: tuple[float, float, 
     if scale == 1:
         grey = _demosaic_luma(mosaic, _OPENCV_BAYER[letters])
     else:
-        grey = _shrink(cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY), scale // 2)
+        grey = shrink(cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY), scale // 2)
         saturated = cv2.resize(saturated, (grey.shape[1], grey.shape[0]),
                                interpolation=cv2.INTER_AREA)
         saturated = cv2.compare(saturated, 0, cv2.CMP_GT)
-        colour = _shrink(colour, scale if scale < 8 else scale // 2)
+        colour = shrink(colour, scale if scale < 8 else scale // 2)
     return RawImage(grey=grey, colour=colour, saturated=saturated)
 
 
@@ -175,7 +175,8 @@ def _demosaic_luma(mosaic: np.ndarray, code: int) -> np.ndarray:
     return grey
 
 
-def _shrink(image: np.ndarray, factor: int) -> np.ndarray:
+def shrink(image: np.ndarray, factor: int) -> np.ndarray:
+    """`image` reduced by `factor` (area average, sizes rounded up); as is for 1."""
     if factor <= 1:
         return image
     h, w = image.shape[:2]
