@@ -3,6 +3,7 @@ nothing left behind when the solve stops."""
 
 from __future__ import annotations
 
+import errno
 import threading
 
 import numpy as np
@@ -79,6 +80,49 @@ def test_abort_leaves_no_file(tmp_path):
     for thread in threads:
         thread.join(5)
     assert len(errors) == 2
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_mapped_npy_filled_in_place_has_np_saves_bytes(tmp_path):
+    rng = np.random.default_rng(4)
+    array = rng.normal(size=(300, 7, 3)).astype(np.float32)
+    mapped = export.MappedNpy(tmp_path / "m.npy", array.shape, np.float32)
+    assert not mapped.array.any()                          # unsolved pixels read as zeros
+    rows = RowWatermark(band_rows=11, height=300)
+    done = []
+    writer = threading.Thread(target=lambda: done.append(mapped.finish(rows.wait)))
+    writer.start()
+    for index in reversed(range(-(-300 // 11))):
+        mapped.array[index * 11:(index + 1) * 11] = array[index * 11:(index + 1) * 11]
+        rows.done(index)
+    rows.seal()
+    writer.join(5)
+    final = done[0].commit()
+    np.save(tmp_path / "ref.npy", array)
+    assert final.read_bytes() == (tmp_path / "ref.npy").read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.npy", "ref.npy"]
+
+
+def test_a_mapped_npy_on_a_full_disk_fails_at_once_and_leaves_nothing(tmp_path,
+                                                                       monkeypatch):
+    """The blocks are reserved up front: a full disk is an OSError, not a SIGBUS when the
+    solver first writes a page."""
+    def full(fd, offset, size):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(export.os, "posix_fallocate", full)
+    with pytest.raises(OSError) as err:
+        export.MappedNpy(tmp_path / "m.npy", (64, 64, 3), np.float32)
+    assert err.value.errno == errno.ENOSPC
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_mapped_npy_whose_rows_never_come_is_removed(tmp_path):
+    mapped = export.MappedNpy(tmp_path / "m.npy", (40, 5), np.float32)
+    rows = RowWatermark(band_rows=10, height=40)
+    rows.abort()
+    with pytest.raises(StreamAborted):
+        mapped.finish(rows.wait)
     assert list(tmp_path.iterdir()) == []
 
 

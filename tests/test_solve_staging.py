@@ -37,6 +37,14 @@ def _disk_full_at(monkeypatch, name: str) -> None:
         return real(path, writer, stage)
 
     monkeypatch.setattr(export, "_save", save)
+    real_mapped = export.MappedNpy.__init__
+
+    def mapped(self, target, shape, dtype):  # a float map filled in its file: fallocate
+        if target.name == name:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_mapped(self, target, shape, dtype)
+
+    monkeypatch.setattr(export.MappedNpy, "__init__", mapped)
 
 
 @pytest.mark.parametrize("method, failing", [("robust", "albedo.npy"), ("ls", "normal.png"),

@@ -35,27 +35,31 @@ class EarlyWriteback:
     that the fsync at the end waits only for the last part instead of the whole file.
 
     posix_fadvise(POSIX_FADV_DONTNEED) on Linux starts asynchronous writeback of the dirty
-    range (it does not wait for it) and drops the range from the page cache once clean: the
-    writer keeps its own copy of what it wrote. Where the call does not exist this does
-    nothing."""
+    range (it does not wait for it) and drops the range from the page cache once clean and
+    not memory-mapped: the writer keeps its own copy of what it wrote (a file filled through
+    a memory map keeps its pages). Where the call does not exist this does nothing."""
 
-    def __init__(self, handle: BinaryIO) -> None:
+    def __init__(self, handle: BinaryIO | int) -> None:
         self.handle = handle
         self.done = 0
         try:
-            self.active = hasattr(os, "posix_fadvise") and handle.fileno() >= 0
+            self.fd = handle if isinstance(handle, int) else handle.fileno()
+            self.active = hasattr(os, "posix_fadvise") and self.fd >= 0
         except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation: in memory
             self.active = False
 
-    def __call__(self) -> None:
-        """Call after a write: starts writeback of what was written since the last start."""
+    def __call__(self, position: int | None = None) -> None:
+        """Call after a write (a file object: at its position; a descriptor: up to byte
+        `position`): starts writeback of what was written since the last start."""
         if not self.active:
             return
-        position = self.handle.tell()
+        if position is None:
+            assert not isinstance(self.handle, int)
+            position = self.handle.tell()
         if position - self.done >= WRITEBACK_STEP:
-            self.handle.flush()
-            os.posix_fadvise(self.handle.fileno(), self.done, position - self.done,
-                             os.POSIX_FADV_DONTNEED)
+            if not isinstance(self.handle, int):
+                self.handle.flush()
+            os.posix_fadvise(self.fd, self.done, position - self.done, os.POSIX_FADV_DONTNEED)
             self.done = position
 
 

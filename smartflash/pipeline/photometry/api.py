@@ -575,10 +575,16 @@ def _solve_streamed(out: Path, stack: Stack, unit: np.ndarray, mask: np.ndarray,
     the whole solve stands and every file is synced (a rename waits for the journal while
     other files' fsyncs run: up to 0.12 s each at 18 MP). A failure or a cancel leaves none of
     them behind."""
-    solution = empty_solution(stack.shape, stack.count)
+    mapped: dict[str, export.MappedNpy] = {}
+
+    def in_file(name: str, shape: tuple[int, ...], dtype: type) -> np.ndarray:
+        mapped[name] = export.MappedNpy(out / f"{name}.npy", shape, dtype)
+        return mapped[name].array
+
+    solution = empty_solution(stack.shape, stack.count, in_file if full_maps else None)
     rows = RowWatermark(stack.band_rows, stack.shape[0])
     jobs = _map_jobs(out, solution, stack.colour, mask, images, unit, full_maps, rows.wait,
-                     white)
+                     white, mapped)
     with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
         futures = {name: pool.submit(job) for name, job in jobs.items()}
         try:
@@ -601,12 +607,14 @@ def _solve_streamed(out: Path, stack: Stack, unit: np.ndarray, mask: np.ndarray,
 
 
 def _map_jobs(out: Path, solution: Solution, colour: np.ndarray, mask: np.ndarray, images,
-              unit: np.ndarray, full_maps: bool, ready=None, white: float | None = None
+              unit: np.ndarray, full_maps: bool, ready=None, white: float | None = None,
+              mapped: dict[str, export.MappedNpy] | None = None
               ) -> dict[str, Callable[[], Any]]:
     """One writer per result file. Full results: the float maps as .npy and stored PNGs;
     compact ones (the device's default, about a fifth of the bytes): deflated normal.png,
     albedo.png, residual.png and inliers.png. With `ready` the writers stream rows as they
-    are solved and leave staged files for the caller to commit."""
+    are solved and leave staged files for the caller to commit; a map `mapped` already lies
+    in its file, and its writer only syncs it as its rows come."""
     stage = ready is not None
     compress = not full_maps
     jobs: dict[str, Callable[[], Any]] = {
@@ -624,9 +632,12 @@ def _map_jobs(out: Path, solution: Solution, colour: np.ndarray, mask: np.ndarra
             out / "inliers.png", solution.inliers, ready, stage)
         return jobs
     for name in ("normal", "albedo", "residual", "inliers"):
-        jobs[name] = (lambda name=name: export.write_npy(out / f"{name}.npy",
-                                                         getattr(solution, name), ready,
-                                                         stage=stage))
+        if mapped and name in mapped:
+            jobs[name] = lambda name=name: mapped[name].finish(ready)
+        else:
+            jobs[name] = (lambda name=name: export.write_npy(out / f"{name}.npy",
+                                                             getattr(solution, name), ready,
+                                                             stage=stage))
     return jobs
 
 

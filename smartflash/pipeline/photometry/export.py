@@ -20,7 +20,11 @@ mesh and the light-position file of RTI tools.
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import io
 import os
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -69,6 +73,71 @@ def write_npy(path: Path, array: np.ndarray, ready: Ready | None = None,
             writeback()
 
     return _save(path, writer, stage)
+
+
+class MappedNpy:
+    """A .npy file filled in place through a memory map: the solver stores its maps straight
+    into the file's pages, so a map is neither held a second time in anonymous memory nor
+    copied by write() (at 18 MP the four float maps are 378 MB: 0.6-1.4 s of CPU for page
+    faults and copies, 0.25 s this way). The bytes are those np.save writes.
+
+    The file's blocks are reserved at once (posix_fallocate): a full disk is an OSError here,
+    not a SIGBUS when the solver first touches a page. Staged like stage_with's files, under a
+    hidden temporary name until commit; the caller removes the folder on failure."""
+
+    def __init__(self, target: Path, shape: tuple[int, ...], dtype: np.dtype | type) -> None:
+        dtype = np.dtype(dtype)
+        header = io.BytesIO()
+        np.lib.format.write_array_header_1_0(header, {
+            "descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False,
+            "shape": tuple(shape)})
+        self.offset = len(header.getvalue())
+        fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+        self.staged = Staged(Path(name), target)
+        self.fd = fd
+        try:
+            with contextlib.suppress(PermissionError):  # FAT: the mount's mode (stage_with)
+                os.fchmod(fd, 0o644)
+            os.write(fd, header.getvalue())
+            _reserve(fd, self.offset + int(np.prod(shape)) * dtype.itemsize)
+            self.array = np.memmap(name, dtype, "r+", self.offset, tuple(shape))
+        except BaseException:
+            os.close(fd)
+            self.staged.discard()
+            raise
+
+    def finish(self, ready: Ready | None = None) -> Staged:
+        """With `ready`, wait for the rows as they are solved, starting their writeback (the
+        final sync then waits only for the last part); then sync the file to disk."""
+        try:
+            rows = self.array.shape[0]
+            row_bytes = self.array[:1].nbytes
+            writeback = EarlyWriteback(self.fd)
+            if ready is not None:
+                for r0 in range(0, rows, STREAM_ROWS):
+                    r1 = min(r0 + STREAM_ROWS, rows)
+                    ready(r1)
+                    writeback(self.offset + r1 * row_bytes)
+            self.array.flush()
+            os.fsync(self.fd)
+        except BaseException:
+            self.staged.discard()
+            raise
+        finally:
+            os.close(self.fd)
+        return self.staged
+
+
+def _reserve(fd: int, size: int) -> None:
+    """Reserve `size` bytes of disk for the file (a sparse file where the system cannot)."""
+    try:
+        os.posix_fallocate(fd, 0, size)
+    except AttributeError:
+        os.ftruncate(fd, size)
+    except OSError as err:
+        if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+            raise
+        os.ftruncate(fd, size)
 
 
 def encode_normal_band(normal: np.ndarray, inliers: np.ndarray) -> np.ndarray:

@@ -53,13 +53,20 @@ class Solution:
     inliers: np.ndarray
 
 
-def empty_solution(shape: tuple[int, int], count: int = 8) -> Solution:
+Allocate = Callable[[str, tuple[int, ...], type], np.ndarray]  # (map name, shape, dtype)
+
+
+def empty_solution(shape: tuple[int, int], count: int = 8,
+                   allocate: Allocate | None = None) -> Solution:
     """Zeroed maps for an image of `shape` (H, W) from `count` images, for
-    solve_stack(out=...); the inlier counts are uint16 past 255 images."""
+    solve_stack(out=...); the inlier counts are uint16 past 255 images. `allocate(name,
+    shape, dtype)` makes each map (default: np.zeros; export.MappedNpy: in its file)."""
     h, w = shape
     counts = np.uint8 if count <= 255 else np.uint16
-    return Solution(normal=np.zeros((h, w, 3), np.float32), albedo=np.zeros((h, w), np.float32),
-                    residual=np.zeros((h, w), np.float32), inliers=np.zeros((h, w), counts))
+    layout = {"normal": ((h, w, 3), np.float32), "albedo": ((h, w), np.float32),
+              "residual": ((h, w), np.float32), "inliers": ((h, w), counts)}
+    return Solution(**{name: np.zeros(*spec) if allocate is None else allocate(name, *spec)
+                       for name, spec in layout.items()})
 
 
 _NORMAL_ITEM = np.dtype((np.void, 12))  # one pixel's three float32 normal components
