@@ -268,7 +268,7 @@ def perspective_gradients(normal: np.ndarray, mask: np.ndarray, camera: Camera
 def _pass(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, mask: np.ndarray,
           method: str, robust: RobustOptions, d0: float, shadow_fraction: float,
           cancel: threading.Event | None, progress: Callable[[float, str], None] | None,
-          release: bool, workers: int = 2) -> Solution:
+          release: bool, workers: int | None = None) -> Solution:
     """One normal/albedo solve of every masked pixel under lights from `depth` (mm)."""
     h, w = stack.shape
     solution = empty_solution((h, w))

@@ -24,6 +24,7 @@ from typing import BinaryIO
 import numpy as np
 
 from smartflash.core.atomic import EarlyWriteback
+from smartflash.pipeline.photometry.parallel import cpu_workers
 
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _COLOUR_TYPE = {1: 0, 3: 2, 4: 6}
@@ -69,9 +70,10 @@ def _stored_chunks(raw: memoryview, last: bool) -> list[tuple[bytes, memoryview,
 
 def write_png_bands(handle: BinaryIO, shape: tuple[int, ...], dtype: np.dtype,
                     band: Callable[[int, int], np.ndarray], level: int = 6,
-                    workers: int = 2) -> None:
+                    workers: int | None = None) -> None:
     """Write a PNG of `shape` (H, W) or (H, W, C) whose rows r0:r1 `band(r0, r1)` returns
-    (RGB order, uint8 or uint16), so the whole image never has to exist at once."""
+    (RGB order, uint8 or uint16), so the whole image never has to exist at once; bands are
+    packed on `workers` threads (None: parallel.cpu_workers())."""
     dtype = np.dtype(dtype)
     if dtype not in (np.uint8, np.uint16):
         raise ValueError(f"PNG needs uint8 or uint16, got {dtype}")
@@ -108,8 +110,9 @@ def write_png_bands(handle: BinaryIO, shape: tuple[int, ...], dtype: np.dtype,
     _chunk(handle, b"IDAT", b"\x78\x01")  # the zlib header, alone in the first IDAT
     adler = 1
     writeback = EarlyWriteback(handle)
-    window = 2 * max(1, workers)  # bands in flight: bounds the memory of finished pieces
-    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+    workers = max(1, workers or cpu_workers())
+    window = 2 * workers  # bands in flight: bounds the memory of finished pieces
+    with ThreadPoolExecutor(max_workers=workers) as pool:
         pending: deque[Future] = deque(pool.submit(pack, r0) for r0 in starts[:window])
         for index in range(len(starts)):
             chunks, band_adler, length = pending.popleft().result()
@@ -127,7 +130,8 @@ def write_png_bands(handle: BinaryIO, shape: tuple[int, ...], dtype: np.dtype,
     _chunk(handle, b"IEND", b"")
 
 
-def write_png(handle: BinaryIO, image: np.ndarray, level: int = 6, workers: int = 2) -> None:
+def write_png(handle: BinaryIO, image: np.ndarray, level: int = 6,
+              workers: int | None = None) -> None:
     """Write `image` (H x W, H x W x 3 or x 4; uint8 or uint16; RGB order) as PNG."""
     write_png_bands(handle, image.shape, image.dtype, lambda r0, r1: image[r0:r1], level,
                     workers)

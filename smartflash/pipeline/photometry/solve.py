@@ -438,7 +438,7 @@ def grid_albedo(stack: Stack, lights: np.ndarray, method: str = "ls",
 def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str = "ls",
                 robust: RobustOptions = DEFAULT_ROBUST, shadow_fraction: float = 0.05,
                 progress: Callable[[float, str], None] | None = None,
-                cancel: threading.Event | None = None, workers: int = 2,
+                cancel: threading.Event | None = None, workers: int | None = None,
                 release: bool = False, out: Solution | None = None,
                 on_band: Callable[[int], None] | None = None) -> Solution:
     """Solve every masked pixel of `stack` under distant `lights` (N, 3 unit, photometric),
@@ -468,7 +468,8 @@ def each_masked_band(stack: Stack, mask: np.ndarray,
                      fit: Callable[[int, int, slice | np.ndarray, np.ndarray, np.ndarray], None],
                      label: str, progress: Callable[[float, str], None] | None = None,
                      cancel: threading.Event | None = None, release: bool = False,
-                     workers: int = 2, on_band: Callable[[int], None] | None = None) -> None:
+                     workers: int | None = None,
+                     on_band: Callable[[int], None] | None = None) -> None:
     """Call `fit(r0, r1, sel, lum, codes)` for the masked pixels of every band of `stack`, on
     `workers` threads: `sel` picks them out of rows r0:r1, `lum` (N, M) are their samples and
     `codes` their valid-sample bits (none set by the loader's flags; None for a stack of more

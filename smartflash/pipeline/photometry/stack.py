@@ -255,7 +255,7 @@ def session_options(first: Path, options: DecodeOptions) -> DecodeOptions:
 
 def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: int = 1,
                thresholds: Thresholds = Thresholds(), progress: Progress | None = None,
-               cancel: threading.Event | None = None, workers: int = 2,
+               cancel: threading.Event | None = None, workers: int | None = None,
                keep_peak: bool = True, options: DecodeOptions = DEFAULT_OPTIONS,
                picture_side: int | None = None) -> Stack:
     """Decode `paths` (per light one file, or a list of its frames to average) and optional
