@@ -6,8 +6,9 @@ ring of 8 distant lights; `--scene sphere` a textured sphere in front of a flat 
 its limb in attached shadow, solved with a given mask.png (like the independent 18 MP set of
 issue 15). Then runs, each in a fresh process, measuring wall time and peak RSS:
   decode-only (cv2.imread colour and grey of the 8 files), solve --method ls, --method robust,
-  --preview (1/4), ls with --depth over the full frame, and ls and robust --compact (the
-  device's results footprint).
+  --preview (1/4), ls with --depth over the full frame (relief only: the sphere's mask
+  makes depth an iterative solve), and ls and robust --compact (the device's results
+  footprint).
 Prints one line per run, the results' bytes and write times (result.json), and the ratios the
 issue sets targets for. Usage:
     python bench/bench_solve.py [--width 5184 --height 3456] [--keep DIR] [--scene sphere]
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -135,9 +137,13 @@ def results_report(out: Path) -> str:
 
 def measure(cmd: list[str], repeats: int) -> tuple[float, float, float]:
     """Fastest of `repeats` runs (the machine is shared): wall s, CPU s of that run, and the
-    largest peak RSS in MB over all runs."""
+    largest peak RSS in MB over all runs. The command's --out folder is removed before each
+    run (untimed): replacing an earlier run's 540 MB of results frees their disk blocks and
+    cached pages, up to 0.9 s that belongs to no solve."""
     runs = []
     for _ in range(repeats):
+        if "--out" in cmd:
+            shutil.rmtree(cmd[cmd.index("--out") + 1], ignore_errors=True)
         out = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True,
                              text=True)
         if out.returncode:
@@ -193,18 +199,20 @@ def main() -> int:
     files = [str(folder / f"{k}.JPG") for k in range(8)]
     size_mb = sum(Path(f).stat().st_size for f in files) / 1e6
     solve = [sys.executable, "-m", "smartflash", "solve", str(folder)]
+    masked = (folder / "mask.png").exists()  # the sphere scene: solved with its given mask
     rows = measure_cases([
         ("decode colour", [sys.executable, "-c", DECODE, str(int(cv2.IMREAD_COLOR)), *files]),
         ("decode grey", [sys.executable, "-c", DECODE, str(int(cv2.IMREAD_GRAYSCALE)), *files]),
         ("solve ls", [*solve, "--method", "ls", "--out", str(folder / "out-ls")]),
         ("solve robust", [*solve, "--method", "robust", "--out", str(folder / "out-robust")]),
         ("solve --preview", [*solve, "--preview", "--out", str(folder / "out-preview")]),
-        ("ls + depth (full frame)", [*solve, "--auto-mask", "none", "--depth",
-                                     "--out", str(folder / "out-depth")]),
         ("solve ls --compact", [*solve, "--compact", "--out", str(folder / "out-ls-compact")]),
         ("solve robust --compact", [*solve, "--method", "robust", "--compact",
                                     "--out", str(folder / "out-robust-compact")]),
-    ], repeats)
+    ] + ([] if masked else [  # the DCT's full frame; a mask needs conjugate gradients:
+        # 251 iterations, 3.4 s for a 1 MP disc, about a CPU-minute at 18 MP (integrate.py)
+        ("ls + depth (full frame)", [*solve, "--auto-mask", "none", "--depth",
+                                     "--out", str(folder / "out-depth")])]), repeats)
     for name in ("out-ls", "out-robust", "out-ls-compact", "out-robust-compact"):
         print(f"results {name:20s} {results_report(folder / name)}")
     dec = rows["decode colour"][0]
