@@ -83,3 +83,22 @@ def test_a_failed_solve_leaves_the_result_json_of_the_maps_beside_it(rendered, t
         solve_folder(folder, out, mask=background, depth=True)  # fails after the maps
     assert (out / "result.json").read_bytes() == before[0]  # --resume trusts it
     assert np.array_equal(np.load(out / "normal.npy"), before[1])
+
+
+@pytest.mark.parametrize("image_format, frames, expected", [
+    ("jpeg", 1, "8-bit codes through the inverse sRGB curve (IEC 61966-2-1)"),
+    ("linear", 1, "16-bit or float values, read as linear"),
+    ("raw", 2, "RAW photosites less the black level, over the white level; white balance "),
+])
+def test_result_records_how_the_frames_were_made_linear(tmp_path, image_format, frames,
+                                                        expected):
+    folder = render_session(tmp_path / "in", "sphere", size=(96, 64), image_format=image_format,
+                            frames_per_led=frames)
+    result = solve_folder(folder)
+    how = json.loads(result.files["result"].read_text())["linearisation"]
+    assert how.startswith(expected), how
+    if image_format == "raw":  # one white balance for the session, and the frames' mean
+        assert "(R, G, B); the linear mean of 2 frames" in how, how
+        assert len(how.split("white balance ")[1].split(" (R")[0].split(", ")) == 3
+    # the twin's sessions have an all-LEDs-off frame
+    assert how.endswith("; the ambient frame subtracted"), how

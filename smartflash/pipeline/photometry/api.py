@@ -172,6 +172,7 @@ class Prepared:
     provenance: dict[str, Any] = field(default_factory=dict)
     flagged: list[float] = field(default_factory=list)  # per image, stack.flagged_shares
     pictures: dict[str, np.ndarray] = field(default_factory=dict)  # Stack.pictures
+    linearisation: str = ""  # Stack.linearisation
 
 
 @dataclass
@@ -255,7 +256,7 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
     label = str(mask_file) if mask_file is not None else f"auto:{request.auto_mask_mode}"
     flagged = flagged_shares(stack.flags, solve_mask, stack.count)
     return Prepared(inputs, out, stack, solve_mask, label, lights, extra, timings, t0, record,
-                    flagged, stack.pictures)
+                    flagged, stack.pictures, stack.linearisation)
 
 
 def _take_stack(prep: Prepared) -> Stack:
@@ -467,6 +468,7 @@ def write_results(prep: Prepared, solved: Solved, request: SolveRequest,
     meta = {"method": request.method, "input": str(inputs.folder),
             "images": [p.name for p in inputs.images], "leds": inputs.leds,
             "ambient": inputs.ambient.name if inputs.ambient else None,
+            "linearisation": prep.linearisation,
             "lights": unit.round(6).tolist(), "lights_source": solved.lights.source,
             "light_condition_number": round(condition_number(unit), 4),
             "mask": prep.mask_label, "mask_pixels": int(prep.mask.sum()),

@@ -100,6 +100,12 @@ class Decoded:
     is_srgb: bool
     lut: np.ndarray = field(default_factory=lambda: SRGB_LUT16)
     saturated: np.ndarray | None = None
+    how: str = ""  # how the codes are made linear (result.json's "linearisation")
+
+    @property
+    def linearisation(self) -> str:
+        """How this image's codes are made linear, for result.json."""
+        return self.how or (SRGB_CURVE if self.is_srgb else LINEAR_FILE)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -114,6 +120,11 @@ class Decoded:
         if not self.is_srgb:
             return code
         return cv2.LUT(code, self.lut)
+
+
+SRGB_CURVE = "8-bit codes through the inverse sRGB curve (IEC 61966-2-1)"
+RESPONSE_CURVE = "8-bit codes through the camera's measured response curve, per channel"
+LINEAR_FILE = "16-bit or float values, read as linear"
 
 
 @dataclass(frozen=True)
@@ -132,7 +143,10 @@ DEFAULT_OPTIONS = DecodeOptions()
 def _decode_raw(path: Path, scale: int, options: DecodeOptions) -> Decoded:
     wb = options.white_balance or as_shot_white_balance(path)
     image = decode_raw(path, scale, wb)
-    return Decoded(path, image.grey, image.colour, is_srgb=False, saturated=image.saturated)
+    how = ("RAW photosites less the black level, over the white level; white balance "
+           f"{', '.join(f'{v:.4f}' for v in wb)} (R, G, B)")
+    return Decoded(path, image.grey, image.colour, is_srgb=False, saturated=image.saturated,
+                   how=how)
 
 
 def _check_jpeg_complete(path: Path, data: np.ndarray) -> None:
@@ -311,7 +325,7 @@ def _decode_through_response(path: Path, data: np.ndarray, suffix: str, scale: i
         grey[top_row:top_row + linear.shape[0]] = cv2.cvtColor(linear, cv2.COLOR_BGR2GRAY)
         half = shrink(linear, factor)
         colour[top_row // factor:top_row // factor + half.shape[0]] = half
-    return Decoded(path, grey, colour, is_srgb=False, saturated=saturated)
+    return Decoded(path, grey, colour, is_srgb=False, saturated=saturated, how=RESPONSE_CURVE)
 
 
 def _decode_bytes(path: Path, data: np.ndarray, suffix: str, scale: int) -> Decoded:

@@ -82,6 +82,7 @@ class Stack:
     # file name -> small 8-bit sRGB picture (BGR) of each frame decoded from sRGB codes, for
     # the viewer's frames strip (load_stack's picture_side)
     pictures: dict[str, np.ndarray] = field(default_factory=dict)
+    linearisation: str = ""  # how the codes were made linear (load.Decoded.linearisation)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -242,7 +243,8 @@ def average_frames(paths: Sequence[Path], scale: int, saturated: float,
     inverse = 1.0 / len(paths)
     grey = np.rint(cv2.multiply(grey_sum, inverse)).astype(np.uint16)
     colour = np.rint(cv2.multiply(colour_sum, inverse)).astype(np.uint16)
-    return Decoded(first.path, grey, colour, is_srgb=False, saturated=clipped)
+    return Decoded(first.path, grey, colour, is_srgb=False, saturated=clipped,
+                   how=f"{first.linearisation}; the linear mean of {len(paths)} frames")
 
 
 def session_options(first: Path, options: DecodeOptions) -> DecodeOptions:
@@ -379,8 +381,9 @@ def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: in
     peak = peaks[0] if peaks else None
     for other in peaks[1:]:
         cv2.max(peak, other, dst=peak)
+    how = first.linearisation + ("; the ambient frame subtracted" if "amb_grey" in st else "")
     return Stack(data=data, flags=flags, colour=colour, paths=paths, buffer=buffer, peak=peak,
-                 pictures=pictures)
+                 pictures=pictures, linearisation=how)
 
 
 def _invalid(decoded: Decoded, saturated: float, dark_code: int | None) -> np.ndarray:
@@ -446,4 +449,5 @@ def downsample_stack(stack: Stack, factor: int) -> Stack:
         flags |= hit.astype(flags.dtype) << flags.dtype.type(k)
     colour = cv2.resize(stack.colour, (max(1, wc // 2), max(1, hc // 2)),
                         interpolation=cv2.INTER_AREA)
-    return Stack(data=data, flags=flags, colour=colour, paths=stack.paths, buffer=buffer)
+    return Stack(data=data, flags=flags, colour=colour, paths=stack.paths, buffer=buffer,
+                 linearisation=stack.linearisation)
