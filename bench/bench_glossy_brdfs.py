@@ -1,0 +1,118 @@
+"""Robust against ls on glossy renders made without the twin: other lobes than its GGX.
+
+The twin (sim/brdf.py) draws GGX lobes, and the robust fit's lobe step models a lobe too; a
+fit tuned on one family of lobes could fail on another. This bench renders its own sphere and
+bumpy plate, 256 x 256, 16-bit linear PNG with lights.txt, mask.png and the true normals,
+under 8 distant lights on a ring (45, 30 and 15 deg off the view axis), with two other
+reflectance models of the literature:
+- Cook-Torrance (Cook & Torrance 1982): Beckmann distribution of slope m, the V-groove
+  shadowing G = min(1, 2 (n.h)(n.v) / (v.h), 2 (n.h)(n.l) / (v.h)), Schlick's Fresnel with
+  F0 = 0.04, specular weight 0.5;
+- Ward's isotropic model (Ward 1992, "Measuring and modeling anisotropic reflection"),
+  roughness 0.2, specular weight 0.3;
+diffuse albedo coloured and varying, no noise, no cast shadows. Prints the mean normal error
+of `ls` and `robust` over the object, and robust / ls. Usage:
+    python bench/bench_glossy_brdfs.py [--size 256]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from smartflash.pipeline.photometry.api import solve_folder
+
+MODELS = (("cook-torrance", 0.15, 0.5), ("cook-torrance", 0.3, 0.5), ("ward", 0.2, 0.3))
+OFF_AXIS_DEG = (45, 30, 15)
+
+
+def surface(shape: str, size: int) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """Unit normals (H, W, 3; photometric frame, y up), the object's pixels and the image
+    coordinates x, y in [-1, 1] (y up)."""
+    v, u = np.mgrid[0:size, 0:size].astype(np.float64)
+    x = (u - size / 2 + 0.5) / (0.45 * size)
+    y = -(v - size / 2 + 0.5) / (0.45 * size)
+    if shape == "sphere":
+        r2 = x * x + y * y
+        inside = r2 < 0.98
+        normal = np.dstack([x, y, np.sqrt(np.clip(1 - r2, 0, None))])
+    else:  # a plate with z = 0.2 sin 3x cos 2y bumps
+        inside = (np.abs(x) < 1) & (np.abs(y) < 1)
+        zx, zy = 0.6 * np.cos(3 * x) * np.cos(2 * y), -0.4 * np.sin(3 * x) * np.sin(2 * y)
+        normal = np.dstack([-zx, -zy, np.ones_like(x)])
+    normal /= np.linalg.norm(normal, axis=2, keepdims=True)
+    normal[~inside] = 0
+    return normal, inside, (x, y)
+
+
+def specular(model: str, rough: float, n: np.ndarray, light: np.ndarray) -> np.ndarray:
+    """The specular BRDF value of `model` at normals n for one light (view along +z)."""
+    view = np.array([0.0, 0.0, 1.0])
+    half = (light + view) / np.linalg.norm(light + view)
+    nl = np.clip(n @ light, 1e-4, None)
+    nv = np.clip(n @ view, 1e-4, None)
+    nh = np.clip(n @ half, 1e-6, 1.0)
+    tan2 = (1 - nh ** 2) / nh ** 2
+    if model == "ward":
+        return np.exp(-tan2 / rough ** 2) / (4 * np.pi * rough ** 2 * np.sqrt(nl * nv))
+    vh = float(view @ half)
+    beckmann = np.exp(-tan2 / rough ** 2) / (np.pi * rough ** 2 * nh ** 4)
+    shadowing = np.minimum(1, np.minimum(2 * nh * nv / vh, 2 * nh * nl / vh))
+    fresnel = 0.04 + 0.96 * (1 - vh) ** 5
+    return fresnel * beckmann * shadowing / (4 * nv * nl)
+
+
+def render(folder: Path, shape: str, model: str, rough: float, weight: float,
+           off_axis_deg: float, size: int) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    normal, inside, (x, y) = surface(shape, size)
+    azimuth = np.arange(8) * np.pi / 4 + 0.2
+    zen = np.radians(off_axis_deg)
+    lights = np.stack([np.sin(zen) * np.cos(azimuth), np.sin(zen) * np.sin(azimuth),
+                       np.full(8, np.cos(zen))], axis=1)
+    albedo = np.dstack([0.7 + 0.2 * np.sin(5 * x), 0.5 + 0.2 * np.cos(4 * y), 0.4 + 0 * x])
+    for k, light in enumerate(lights):
+        cos_in = np.clip(normal @ light, 0, None)[..., None]
+        radiance = (albedo + np.pi * weight * specular(model, rough, normal, light)[..., None]) \
+            * cos_in * 0.8
+        radiance[~inside] = 0
+        rgb = np.round(np.clip(radiance, 0, 1) * 65535).astype(np.uint16)
+        cv2.imwrite(str(folder / f"{k}.png"), rgb[..., ::-1])
+    np.savetxt(folder / "lights.txt", lights, fmt="%.6f")
+    cv2.imwrite(str(folder / "mask.png"), inside.astype(np.uint8) * 255)
+    np.save(folder / "gt_normal.npy", normal.astype(np.float32))
+
+
+def error(folder: Path, method: str) -> float:
+    result = solve_folder(folder, folder / f"out-{method}", method=method)
+    gt = np.load(folder / "gt_normal.npy")
+    est = np.load(result.files["normal"])
+    ok = np.any(gt != 0, axis=2)
+    return float(np.degrees(np.arccos(np.clip(np.sum(est * gt, -1), -1, 1)))[ok].mean())
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", type=int, default=256)
+    args = parser.parse_args()
+    root = Path(tempfile.mkdtemp(prefix="bench-brdfs-"))
+    print(f"{'scene':7s} {'model':14s} {'rough':>5s} {'off-axis':>8s} {'ls':>7s} "
+          f"{'robust':>7s} {'ratio':>6s}")
+    for shape in ("sphere", "plate"):
+        for model, rough, weight in MODELS:
+            for off_axis in OFF_AXIS_DEG:
+                folder = root / f"{shape}-{model}-{rough}-{off_axis}"
+                render(folder, shape, model, rough, weight, off_axis, args.size)
+                ls, robust = error(folder, "ls"), error(folder, "robust")
+                print(f"{shape:7s} {model:14s} {rough:5.2f} {off_axis:6d} deg {ls:7.2f} "
+                      f"{robust:7.2f} {robust / ls:6.2f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
