@@ -10,6 +10,7 @@ $(BIN)/smartflash: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/python -m compileall -q smartflash  # as pip does for a wheel: no first-run compile
 	touch $@
 
 setup: $(BIN)/smartflash
