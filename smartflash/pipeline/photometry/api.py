@@ -36,7 +36,7 @@ from smartflash.core.atomic import atomic_write_json, fsync_folder
 from smartflash.core.errors import CancelFlag, Cancelled
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.imagefiles import PREVIEW_PREFERENCE, SOLVE_PREFERENCE
-from smartflash.core.rigfile import load_rig
+from smartflash.core.rigfile import Rig, RigFileError, load_rig
 from smartflash.pipeline.calibration.response import load_response, read_calibration
 from smartflash.pipeline.photometry import export, staging
 from smartflash.pipeline.photometry.dataset import SolveInput, read_folder
@@ -138,12 +138,24 @@ def crossed(inputs: SolveInput, request: SolveRequest) -> bool:
 def robust_for(inputs: SolveInput, request: SolveRequest, stack: Stack,
                lights: np.ndarray | None = None) -> RobustOptions:
     """The robust fit's options for these images: their noise measured (noise.py), with
-    distant `lights` their model tolerance too (solve.measured_for), and, behind crossed
-    polarisers, no highlights expected (robust.py)."""
+    distant `lights` their model tolerance and lobe exponent too (solve.measured_for) and,
+    where the calibration is a rig file, its camera for the view directions; behind crossed
+    polarisers no highlights are expected (robust.py)."""
     robust = request.robust
     if crossed(inputs, request):
         robust = dataclasses.replace(robust, highlights=False)
-    return measured(stack, robust) if lights is None else measured_for(stack, lights, robust)
+    if lights is None:
+        return measured(stack, robust)
+    if request.calibration is not None and robust.view is None:
+        try:  # a rig file's camera gives the pixels' view directions (the lobe fit's)
+            rig = load_rig(request.calibration)
+        except RigFileError:  # a response-only calibration: an orthographic view
+            rig = None
+        if rig is not None:
+            K = solve_camera(rig, str(request.calibration), stack.shape, request.scale).K
+            robust = dataclasses.replace(robust, view=(float(K[0, 0]), float(K[1, 1]),
+                                                       float(K[0, 2]), float(K[1, 2])))
+    return measured_for(stack, lights, robust)
 
 
 @dataclass
@@ -327,7 +339,8 @@ def noise_record(robust: RobustOptions) -> dict[str, Any]:
         return {}
     read, shot = robust.noise
     return {"noise": {"read_sd": round(float(np.sqrt(read)), 7),
-                      "shot_var": float(f"{shot:.4g}"), "model_tol": round(robust.rel_tol, 5)}}
+                      "shot_var": float(f"{shot:.4g}"), "model_tol": round(robust.rel_tol, 5),
+                      "lobe_exponent": round(robust.lobe or 0.0, 1)}}
 
 
 DISTANT = Family(check=_distant_check, solve=_distant_solve, alongside_mask=_distant_white)
@@ -344,14 +357,9 @@ def _near_check(inputs: SolveInput, request: SolveRequest) -> None:
                               "(a rig or calibration file with LED positions)")
 
 
-def _near_setup(inputs: SolveInput, request: SolveRequest, shape: tuple[int, int]
-                ) -> tuple[LedModel, Camera, float, Lights]:
-    """LEDs, camera (at the solve size), start distance and unit directions for `near`."""
-    calibration, scale = request.calibration, request.scale
-    assert calibration is not None
-    rig = load_rig(calibration)
-    source = str(calibration)
-    leds = LedModel.from_rig(rig, inputs.leds, source)
+def solve_camera(rig: Rig, source: str, shape: tuple[int, int], scale: int) -> Camera:
+    """The rig file's camera at the solve size `shape` (H, W) of images reduced `scale`
+    times (SolveInputError where it was calibrated for other images)."""
     camera = Camera(np.asarray(rig.K, float), np.asarray(rig.dist, float))
     size = rig.extra.get("image_size")
     full = (shape[1] * scale, shape[0] * scale)
@@ -363,6 +371,18 @@ def _near_setup(inputs: SolveInput, request: SolveRequest, shape: tuple[int, int
         camera = camera.scaled(ratio)
     if scale > 1:
         camera = camera.scaled(scale)
+    return camera
+
+
+def _near_setup(inputs: SolveInput, request: SolveRequest, shape: tuple[int, int]
+                ) -> tuple[LedModel, Camera, float, Lights]:
+    """LEDs, camera (at the solve size), start distance and unit directions for `near`."""
+    calibration, scale = request.calibration, request.scale
+    assert calibration is not None
+    rig = load_rig(calibration)
+    source = str(calibration)
+    leds = LedModel.from_rig(rig, inputs.leds, source)
+    camera = solve_camera(rig, source, shape, scale)
     distance = request.distance
     if distance is None:
         distance = float(rig.extra.get("working_distance_mm", DEFAULT_DISTANCE_MM))

@@ -11,7 +11,8 @@ toward the LED at P_k and r_k = |P_k - X|. Writing s_k = gain_k (axis_k . -l_k)^
 g = rho n: I_k = s_k . g, a least-squares problem per pixel with its own 3 x 3 normal
 equations; samples flagged saturated, too dark or attached-shadowed are left out, and
 `robust` refits the pixels the plain fit does not explain with the sign-aware reweighted fit
-of robust.py (the distant solver's too), under each pixel's own light vectors.
+of robust.py (the distant solver's too), under each pixel's own light vectors, its final pass
+with the Lambertian-plus-lobe step (lobe.py) under each pixel's own view direction.
 
 The depth X = z m (m = K^-1 [u, v, 1]) enters only through s_k, which varies slowly with z.
 So the depth is found on a reduced copy of the images (about 0.06 MP): with the geometric-mean
@@ -48,6 +49,7 @@ from smartflash.pipeline.photometry.robust import (
     DEFAULT_ROBUST,
     PAIRS,
     RobustOptions,
+    lobe_exponent,
     robust_fit,
     solve3,
 )
@@ -56,6 +58,7 @@ from smartflash.pipeline.photometry.solve import (
     _valid_mask,
     each_masked_band,
     empty_solution,
+    grid_samples,
     pack_codes,
     popcount,
     shadow_codes,
@@ -210,6 +213,11 @@ class NearDesign:
         s = self.s[:, :, which]
         return np.einsum("kjm,jm->km", s, g)
 
+    def directions(self, which: np.ndarray | slice) -> tuple[np.ndarray, np.ndarray]:
+        s = self.s[:, :, which]
+        scale = np.sqrt(np.einsum("kjm,kjm->km", s, s))
+        return s / np.maximum(scale, np.float32(1e-12))[:, None], scale
+
     def fit(self, intensities: np.ndarray, weights: np.ndarray, which: np.ndarray | slice
             ) -> np.ndarray:
         a, b, sq = _normal_equations(self.s[:, :, which], intensities, weights)
@@ -218,11 +226,12 @@ class NearDesign:
 
 
 def near_fit(intensities: np.ndarray, codes: np.ndarray, s: np.ndarray, method: str,
-             robust: RobustOptions, layout: tuple[int, int, np.ndarray | slice] | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             robust: RobustOptions, layout: tuple[int, int, np.ndarray | slice] | None = None,
+             views: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-pixel least squares under per-pixel lights s (N, 3, M), refitted robustly
-    (robust.robust_fit, pooling residuals over the pixels' `layout` if given) where `method`
-    is "robust"; returns g, rss, codes."""
+    (robust.robust_fit, pooling residuals over the pixels' `layout` if given, `views` (3, M)
+    their view directions for the lobe fit) where `method` is "robust"; returns g, rss,
+    codes."""
     n = intensities.shape[0]
     full = codes.dtype.type((1 << n) - 1)
     everything = bool(np.all(codes == full))
@@ -232,7 +241,8 @@ def near_fit(intensities: np.ndarray, codes: np.ndarray, s: np.ndarray, method: 
     g, rss = _fit(a, b, sq, popcount(codes))
     if method != "robust":
         return g, rss, codes
-    inliers, changed = robust_fit(intensities, valid, g, rss, NearDesign(s), robust, layout)
+    inliers, changed = robust_fit(intensities, valid, g, rss, NearDesign(s), robust, layout,
+                                  views)
     if changed.size:
         codes = codes.copy()
         codes[changed] = pack_codes(inliers[:, changed], codes.dtype.type)
@@ -281,7 +291,7 @@ def _pass(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, mask:
         points = camera.rays(r0, r1, w)[:, sel] * depth[r0:r1].ravel()[sel]
         s = light_vectors(points, leds, d0)
         g, rss, codes = near_fit(intensities, codes, s, method, robust,
-                                 (r1 - r0, w, sel))
+                                 (r1 - r0, w, sel), view_from(points) if robust.lobe else None)
         store_fit(solution, r0, r1, sel, g, rss, popcount(codes))
 
     each_masked_band(stack, mask, fit, "near solve", progress, cancel, release, workers)
@@ -357,6 +367,24 @@ def _with_tolerance(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndar
                 np.sqrt(np.einsum("ij,ij->j", g, g)))
 
     return widened(stack, robust, fit, shadow_fraction, step)
+
+
+def view_from(points: np.ndarray) -> np.ndarray:
+    """Unit directions (3, M, photometric frame) from surface points (3, M, mm, OpenCV
+    frame) back to the camera."""
+    v = points * np.array([[-1.0], [1.0], [1.0]], np.float32)
+    v /= np.maximum(np.sqrt(np.einsum("jm,jm->m", v, v)), np.float32(1e-12))
+    return v
+
+
+def _with_lobe(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, d0: float,
+               robust: RobustOptions, shadow_fraction: float) -> RobustOptions:
+    """`robust` with the lobe exponent (robust.lobe_exponent) of sample pixels spread over
+    the frame (solve.grid_samples) under the lights from `depth` (mm)."""
+    rows, cols, intensities, valid = grid_samples(stack, shadow_fraction)
+    points = _rays_at(camera, rows, cols) * depth[rows, cols]
+    return lobe_exponent(intensities, valid, NearDesign(light_vectors(points, leds, d0)),
+                         view_from(points), robust)
 
 
 def _reduce_mask(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -473,6 +501,7 @@ def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
     stage = None if progress is None else (lambda f, m: progress(0.5 + 0.45 * f, m))
     if method == "robust":
         robust = _with_tolerance(stack, camera, leds, full_depth, d0, robust, shadow_fraction)
+        robust = _with_lobe(stack, camera, leds, full_depth, d0, robust, shadow_fraction)
     solution = _pass(stack, camera, leds, full_depth, mask, method, robust, d0,
                      shadow_fraction, cancel, stage, release=True)
     np.log(full_depth, out=full_depth)

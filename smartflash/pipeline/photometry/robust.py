@@ -61,11 +61,15 @@ vectors (the near-light model) alike.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
-from typing import Protocol
 
 import cv2
 import numpy as np
+
+from smartflash.pipeline.photometry.lobe import Design, best_exponent, lobe_fit
+
+MODEL_TOL = 0.005  # a-priori model tolerance, x the albedo (RobustOptions.rel_tol)
 
 
 @dataclass(frozen=True)
@@ -76,10 +80,13 @@ class RobustOptions:
     has its quantisation), rel_tol the model tolerance; the inlier band `final` x sigma, the
     cast-shadow ratio, the number of reweighted polish solves, the fewest samples a
     refitted pixel keeps (at least 4: with 3 every fit is exact), the pooling box (odd; 1:
-    none) and whether highlights are expected (module docstring)."""
+    none), whether highlights are expected (module docstring), the specular lobe's exponent
+    (step 6; None until estimated from the images, lobe_exponent; 0: no lobe fit) and the
+    camera's pinhole intrinsics (fx, fy, cx, cy) at the solve size for the pixels' view
+    directions (None: an orthographic view)."""
 
     abs_tol: float = 0.003
-    rel_tol: float = 0.005
+    rel_tol: float = MODEL_TOL
     final: float = 2.0
     shadow: float = 0.5
     polish: int = 3
@@ -88,6 +95,8 @@ class RobustOptions:
     highlights: bool = True
     noise: tuple[float, float] | None = None
     min_abs: float = 1.0 / 4095
+    lobe: float | None = None
+    view: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if not (self.abs_tol > 0 and self.rel_tol >= 0 and self.final > 0
@@ -101,23 +110,12 @@ class RobustOptions:
             raise ValueError("need polish >= 0 and at least 4 inliers")
         if self.pool < 1 or self.pool % 2 == 0:
             raise ValueError(f"pool must be an odd size >= 1, got {self.pool}")
+        if self.lobe is not None and self.lobe < 0:
+            raise ValueError(f"lobe exponent must be >= 0, got {self.lobe}")
 
 
 DEFAULT_ROBUST = RobustOptions()
 POOLED_PASSES = 2
-
-
-class Design(Protocol):
-    """The lights of a set of pixels: distant (one N x 3 matrix) or per pixel (near)."""
-
-    def predict(self, g: np.ndarray, which: np.ndarray | slice) -> np.ndarray:
-        """(N, m) l_k . g for the pixels `which` and their g (3, m)."""
-        ...
-
-    def fit(self, intensities: np.ndarray, weights: np.ndarray, which: np.ndarray | slice
-            ) -> np.ndarray:
-        """Weighted least-squares g (3, m) of the pixels `which`; zero where degenerate."""
-        ...
 
 
 PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
@@ -152,6 +150,10 @@ class DistantDesign:
 
     def predict(self, g: np.ndarray, which: np.ndarray | slice) -> np.ndarray:
         return np.matmul(self.lights, g)
+
+    def directions(self, which: np.ndarray | slice) -> tuple[np.ndarray, np.ndarray]:
+        scale = np.linalg.norm(self.lights, axis=1, keepdims=True)
+        return (self.lights / scale)[:, :, None], scale
 
     def fit(self, intensities: np.ndarray, weights: np.ndarray, which: np.ndarray | slice
             ) -> np.ndarray:
@@ -333,14 +335,84 @@ def pooled_refit(intensities: np.ndarray, usable: np.ndarray, g: np.ndarray,
     return g, inliers, changed
 
 
+def lobe_weights(intensities: np.ndarray, usable: np.ndarray, g: np.ndarray, design: Design,
+                 which: np.ndarray | slice, options: RobustOptions) -> np.ndarray:
+    """0/1 weights (N, m) of step 6: the usable samples the fit g lights and does not find
+    under `shadow` x their prediction (cast shadows); highlights are in."""
+    p = design.predict(g, which)
+    return (usable & (p > 0) & (intensities >= np.float32(options.shadow) * p)).astype(
+        np.float32)
+
+
+def _payoff(g: np.ndarray, options: RobustOptions) -> np.ndarray:
+    """The residual (m,) a lobe fit must remove to be kept: (`final` x the noise term of
+    sigma)^2, and, where the images show a model error of their own (noise.model_tolerance
+    raised rel_tol past its a-priori MODEL_TOL: light directions off by a degree, which is
+    smooth across the lights too and a lobe would partly absorb), with the model term."""
+    band, model = scale_terms(g, options)
+    if options.rel_tol > MODEL_TOL:
+        band += model
+    band *= np.float32(options.final)
+    band *= band
+    return band
+
+
+def lobe_refit(intensities: np.ndarray, usable: np.ndarray, g: np.ndarray, design: Design,
+               views: np.ndarray | None, options: RobustOptions
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Step 6 (module docstring): the pixels whose robust fit g (3, m) leaves more residual
+    than a lobe fit must remove (the plain fit over the lobe fit's samples) refitted with a
+    lobe of exponent `options.lobe` (lobe.py), kept where it pays. Returns the indices of the
+    pixels kept, their g (3, k), the samples (N, k) they used and their residual sums of
+    squares about the lobe model."""
+    weights = lobe_weights(intensities, usable, g, design, slice(None), options)
+    plain = design.fit(intensities, weights, slice(None))
+    e0 = intensities - design.predict(plain, slice(None))
+    e0 *= weights
+    worth = np.flatnonzero((np.einsum("km,km->m", e0, e0) > _payoff(plain, options))
+                           & (weights.sum(axis=0) >= options.min_inliers))
+    sub_views = None if views is None or worth.size == 0 else views[:, worth]
+    exponent = float(options.lobe or 0.0)
+    gl, c, rss, rss0 = lobe_fit(intensities[:, worth], weights[:, worth], g[:, worth],
+                                design, worth, sub_views, exponent)
+    keep = (c > 0) & (rss0 - rss > _payoff(gl, options))
+    pick = worth[keep]
+    return pick, gl[:, keep], weights[:, pick] > 0, rss[keep]
+
+
+def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
+                  views: np.ndarray | None, options: RobustOptions) -> RobustOptions:
+    """`options` with `lobe` set from sample pixels (N, m; valid samples `valid`, views
+    (3, m) or None) spread over the image: the exponent whose lobe fits, from the pixels'
+    robust fits (refit) and kept where they pay (step 6), leave the least residual
+    (lobe.best_exponent); 0 where no pixel's fit pays at it (a matte image) or no highlights
+    are expected (crossed polarisers). Unchanged where `lobe` is already set."""
+    if options.lobe is not None:
+        return options
+    if not options.highlights or intensities.shape[1] == 0:
+        return dataclasses.replace(options, lobe=0.0)
+    g = design.fit(intensities, valid.astype(np.float32), slice(None))
+    bad = np.flatnonzero(inconsistent(intensities, valid, g, design, options))
+    inliers = valid.copy()
+    if bad.size:
+        g[:, bad], inliers[:, bad] = refit(intensities[:, bad], valid[:, bad], g[:, bad],
+                                           design, options, bad)
+    weights = lobe_weights(intensities, inliers, g, design, slice(None), options)
+    exponent, count = best_exponent(intensities, weights, g, design, views,
+                                    _payoff(g, options))
+    return dataclasses.replace(options, lobe=exponent if count else 0.0)
+
+
 def robust_fit(intensities: np.ndarray, valid: np.ndarray, g: np.ndarray, rss: np.ndarray,
                design: Design, options: RobustOptions,
-               layout: tuple[int, int, np.ndarray | slice] | None = None
-               ) -> tuple[np.ndarray | None, np.ndarray]:
-    """Steps 1-5 for pixels with samples `intensities` and `valid` (N, m) and plain fits g
+               layout: tuple[int, int, np.ndarray | slice] | None = None,
+               views: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray]:
+    """Steps 1-6 for pixels with samples `intensities` and `valid` (N, m) and plain fits g
     (3, m), rss (m,), both updated in place: the pixels the plain fit does not explain are
     refitted (refit), then, given their `layout` in the band, every pixel's inliers are
-    judged on pooled residuals (pooled_refit). Returns the inliers (N, m), None where no
+    judged on pooled residuals (pooled_refit), then, with a lobe exponent in `options`, the
+    pixels a lobe explains better are refitted with it (lobe_refit; `views` (3, m) their
+    view directions, None: (0, 0, 1)). Returns the inliers (N, m), None where no
     pixel changed, and the indices of the pixels that changed."""
     inliers = None
     changed = np.flatnonzero(inconsistent(intensities, valid, g, design, options))
@@ -361,4 +433,14 @@ def robust_fit(intensities: np.ndarray, valid: np.ndarray, g: np.ndarray, rss: n
         e = intensities[:, changed] - design.predict(g[:, changed], changed)
         e *= inliers[:, changed]
         rss[changed] = np.einsum("km,km->m", e, e)
+    if options.lobe:
+        picked, g_lobe, used, lobe_rss = lobe_refit(intensities,
+                                                    valid if inliers is None else inliers,
+                                                    g, design, views, options)
+        if picked.size:
+            g[:, picked] = g_lobe
+            inliers = valid.copy() if inliers is None else inliers
+            inliers[:, picked] = used
+            rss[picked] = lobe_rss
+            changed = np.union1d(changed, picked)
     return inliers, changed

@@ -10,7 +10,8 @@ so the whole solve is a few matrix products per tile.
 
 `robust` starts from that fit and refits the pixels it does not explain within the noise
 (a highlight, a cast shadow) with the sign-aware reweighted fit of robust.py, its noise
-measured from the images (noise.py).
+measured from the images (noise.py), and the pixels a broad highlight lobe raises with a
+Lambertian-plus-lobe fit (lobe.py), the lobe's exponent estimated from the images.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from threadpoolctl import threadpool_limits
 
 from smartflash.core.errors import Cancelled
 from smartflash.pipeline.photometry.load import FULL_SCALE
+from smartflash.pipeline.photometry.lobe import SAMPLE_PIXELS, band_views, view_directions
 from smartflash.pipeline.photometry.noise import measured, model_tolerance
 from smartflash.pipeline.photometry.parallel import run_parallel
 from smartflash.pipeline.photometry.robust import (
@@ -33,6 +35,7 @@ from smartflash.pipeline.photometry.robust import (
     DistantDesign,
     RobustOptions,
     inconsistent,
+    lobe_exponent,
     refit,
     robust_fit,
 )
@@ -271,14 +274,15 @@ def shadow_codes(intensities: np.ndarray, codes: np.ndarray, fraction: float,
 
 def fit_samples(lum: np.ndarray, codes: np.ndarray, method: str, solver: PatternSolver,
                 robust: RobustOptions, shadow_fraction: float,
-                layout: tuple[int, int, np.ndarray | slice] | None = None
+                layout: tuple[int, int, np.ndarray | slice] | None = None,
+                views: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Fit pixels from their samples `lum` (N, M, linear uint16 codes) and valid-sample
     `codes`: g, rss, the codes used and the factor that turns g into [0, 1] intensity units.
     `ls` fits the codes themselves (the albedo is scaled afterwards; the residual relative to
     the albedo does not depend on the scale); `robust`'s tolerances are in [0, 1] units, and
     with the pixels' `layout` in their band (rows, width, sel) it pools their residuals
-    (robust.robust_fit)."""
+    (robust.robust_fit; `views` (3, M) their view directions for the lobe fit)."""
     if shadow_fraction > 0:
         codes = shadow_codes(lum, codes, shadow_fraction, median=method == "robust")
     if method == "robust":
@@ -286,7 +290,7 @@ def fit_samples(lum: np.ndarray, codes: np.ndarray, method: str, solver: Pattern
         intensities *= np.float32(1.0 / FULL_SCALE)
         g, rss = solver.solve(intensities, codes)
         inliers, changed = robust_fit(intensities, _valid_mask(codes, solver.n), g, rss,
-                                      solver.design, robust, layout)
+                                      solver.design, robust, layout, views)
         if changed.size:
             codes = codes.copy()
             codes[changed] = pack_codes(inliers[:, changed], codes.dtype.type)
@@ -324,7 +328,8 @@ def fit_many(lum: np.ndarray, method: str, design: DistantDesign, robust: Robust
 
 def fit_band(lum: np.ndarray, codes: np.ndarray | None, method: str, solver: PatternSolver,
              robust: RobustOptions, shadow_fraction: float,
-             layout: tuple[int, int, np.ndarray | slice] | None = None
+             layout: tuple[int, int, np.ndarray | slice] | None = None,
+             views: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """g, rss, samples used and the intensity scale of a band's pixels: fit_samples by valid
     -sample codes, or, where there are none (`codes` None: many images), fit_many (which
@@ -332,7 +337,7 @@ def fit_band(lum: np.ndarray, codes: np.ndarray | None, method: str, solver: Pat
     if codes is None:
         return (*fit_many(lum, method, solver.design, robust, shadow_fraction), 1.0)
     g, rss, codes, scale = fit_samples(lum, codes, method, solver, robust, shadow_fraction,
-                                       layout)
+                                       layout, views)
     return g, rss, popcount(codes), scale
 
 
@@ -409,7 +414,38 @@ def measured_for(stack: Stack, lights: np.ndarray, robust: RobustOptions,
         g, rss = solver.solve(intensities, np.full(which.size, (1 << n) - 1, stack.flags.dtype))
         return np.sqrt(np.maximum(rss, 0.0) / n), np.sqrt(np.einsum("ij,ij->j", g, g))
 
-    return widened(stack, measured(stack, robust), fit, shadow_fraction)
+    robust = widened(stack, measured(stack, robust), fit, shadow_fraction)
+    rows, cols, intensities, valid = grid_samples(stack, shadow_fraction)
+    return lobe_exponent(intensities, valid, solver.design, view_directions(robust.view, rows,
+                                                                            cols), robust)
+
+
+def grid_samples(stack: Stack, shadow_fraction: float, pixels: int = SAMPLE_PIXELS
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """About `pixels` pixels on a regular grid over the frame, for the lobe exponent's
+    estimate (robust.lobe_exponent): their rows, columns, samples (N, m, [0, 1]) and valid
+    samples (the loader's flags and shadow_codes with the median rule, as the robust fit
+    has them); none for a stack of more images than a flag word holds."""
+    h, w = stack.shape
+    n = stack.count
+    step = max(1, int(np.ceil(np.sqrt(h * w / pixels))))
+    cols = np.arange(0, w, step)
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    if not stack.sentinel:
+        for first, r1, lum, codes in grid_bands(stack, step):
+            assert codes is not None
+            codes = shadow_codes(lum, codes, shadow_fraction, median=True)
+            rows = np.arange(first, r1, step)
+            intensities = lum.astype(np.float32)
+            intensities *= np.float32(1.0 / FULL_SCALE)
+            parts.append((np.repeat(rows, cols.size), np.tile(cols, rows.size), intensities,
+                          _valid_mask(codes, n)))
+    if not parts:
+        return (np.zeros(0, int), np.zeros(0, int), np.zeros((n, 0), np.float32),
+                np.zeros((n, 0), bool))
+    rows_, cols_, samples, valid = zip(*parts, strict=True)
+    return (np.concatenate(rows_), np.concatenate(cols_), np.concatenate(samples, axis=1),
+            np.concatenate(valid, axis=1))
 
 
 def grid_albedo(stack: Stack, lights: np.ndarray, method: str = "ls",
@@ -456,8 +492,9 @@ def solve_stack(stack: Stack, lights: np.ndarray, mask: np.ndarray, method: str 
     def fit(r0: int, r1: int, sel: slice | np.ndarray, lum: np.ndarray,
             codes: np.ndarray) -> None:
         layout = (r1 - r0, stack.shape[1], sel)
+        views = band_views(robust.view, r0, r1, stack.shape[1], sel) if robust.lobe else None
         g, rss, used, scale = fit_band(lum, codes, method, solver, robust, shadow_fraction,
-                                       layout)
+                                       layout, views)
         store_fit(solution, r0, r1, sel, g, rss, used, scale)
 
     each_masked_band(stack, mask, fit, "solved", progress, cancel, release, workers, on_band)

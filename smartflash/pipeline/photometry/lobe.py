@@ -1,0 +1,140 @@
+"""Lambertian plus one specular lobe, for the pixels a broad highlight lobe raises smoothly.
+
+A rough glossy surface's lobe raises 4-5 of 8 ring samples by 1-5 % each, smoothly with the
+light's direction: no per-sample outlier test (robust.py) separates that from the diffuse part,
+and least squares tilts the normal towards it. Where the camera is close (a perspective view,
+half-angle 10-20 deg), the lobe varies across the lights even on a flat patch facing the lens,
+so the bias covers whole planes. So each pixel is fitted with the dichromatic model (Shafer
+1985) of a diffuse term and one specular lobe of the Torrance-Sparrow kind, as photometric
+stereo has used it (Georghiades 2003, "Incorporating the Torrance and Sparrow model of
+reflectance in uncalibrated photometric stereo", ICCV; Goldman, Curless, Hertzmann & Seitz
+2005, "Shape and spatially-varying BRDFs from photometric stereo", ICCV), with Blinn's
+(1977) cosine-power distribution as the lobe:
+
+    I_k = l_k . g + c e_k (h_k . n)^m,   c >= 0,   n = g / |g|,   h_k = unit(u_k + v)
+
+l_k the light vector (unit direction u_k times its irradiance scale e_k; per pixel for near
+lights), v the pixel's unit view direction (the camera's ray back to the eye where the camera
+is known, else (0, 0, 1): an orthographic view). The lobe's other factors (Fresnel, masking,
+1 / (n . v)) vary little over a ring's lights at one pixel and go into c. The exponent m is
+one for the whole image (a surface's gloss varies less than its normals): the value of the
+grid EXPONENTS that leaves the least residual over a sample of the image's pixels (estimate),
+after the robust fit. A pixel is refitted by alternation (g, c linear given n; then n from g;
+ITERATIONS times) from its robust fit, c from the regression of the plain fit's residual on
+the lobe's (the 4-parameter least squares by elimination, so any robust.py design serves).
+
+It keeps the lobe fit only where it removes more of the residual than noise could: more than
+`final`^2 x sigma^2 (robust.py's band; a free parameter fitted to noise alone takes about
+sigma^2), with c >= 0. A matte pixel's plain fit already leaves less than that, so it keeps
+its robust result; samples reading under `shadow` x the robust prediction (cast shadows)
+and those left out before (attached shadows) stay out of the lobe fit.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+EXPONENTS = tuple(25.0 * 2.0 ** (i / 2) for i in range(15))  # 25 ... 3200
+ITERATIONS = 4
+SAMPLE_PIXELS = 30_000
+
+
+class Design(Protocol):
+    """The lights of a set of pixels: distant (one N x 3 matrix) or per pixel (near)."""
+
+    def predict(self, g: np.ndarray, which: np.ndarray | slice) -> np.ndarray:
+        """(N, m) l_k . g for the pixels `which` and their g (3, m)."""
+        ...
+
+    def fit(self, intensities: np.ndarray, weights: np.ndarray, which: np.ndarray | slice
+            ) -> np.ndarray:
+        """Weighted least-squares g (3, m) of the pixels `which`; zero where degenerate."""
+        ...
+
+    def directions(self, which: np.ndarray | slice) -> tuple[np.ndarray, np.ndarray]:
+        """Unit directions u (N, 3, m or 1) and irradiance scales e (N, m or 1)."""
+        ...
+
+
+def view_directions(view: tuple[float, float, float, float] | None, rows: np.ndarray,
+                    cols: np.ndarray) -> np.ndarray | None:
+    """Unit directions (3, m) from the pixels (rows, cols) back to a pinhole camera of
+    intrinsics view = (fx, fy, cx, cy), photometric frame (x right, y up, z towards the
+    camera); None for no camera (orthographic: v = (0, 0, 1))."""
+    if view is None:
+        return None
+    fx, fy, cx, cy = view
+    v = np.stack([-(cols - cx) / fx, (rows - cy) / fy, np.ones(rows.shape)]).astype(np.float32)
+    v /= np.linalg.norm(v, axis=0)
+    return v
+
+
+def band_views(view: tuple[float, float, float, float] | None, r0: int, r1: int, width: int,
+               sel: np.ndarray | slice) -> np.ndarray | None:
+    """view_directions of the pixels `sel` of rows r0:r1 (width columns)."""
+    if view is None:
+        return None
+    index = np.arange((r1 - r0) * width)[sel]
+    return view_directions(view, r0 + index // width, index % width)
+
+
+def lobe_basis(design: Design, which: np.ndarray | slice, views: np.ndarray | None,
+               normal: np.ndarray, exponent: float) -> np.ndarray:
+    """(N, m) e_k (h_k . n)^m for unit normals (3, m)."""
+    u, e = design.directions(which)
+    v = np.array([[0.0], [0.0], [1.0]], np.float32) if views is None else views
+    h = u + v[None]
+    h /= np.maximum(np.sqrt(np.einsum("kjm,kjm->km", h, h)), np.float32(1e-6))[:, None]
+    hn = np.einsum("kjm,jm->km", np.broadcast_to(h, (h.shape[0], 3, normal.shape[1])),
+                   normal)
+    np.clip(hn, 0.0, 1.0, out=hn)
+    hn **= np.float32(exponent)
+    hn *= e
+    return hn
+
+
+def lobe_fit(intensities: np.ndarray, weights: np.ndarray, g: np.ndarray, design: Design,
+             which: np.ndarray | slice, views: np.ndarray | None, exponent: float
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The model of the module docstring fitted to samples (N, m) with 0/1 `weights`,
+    started from the normals of g (3, m). Returns g, c (m,), the residual sums of squares
+    with the lobe and without it (the plain weighted fit's)."""
+    plain = design.fit(intensities, weights, which)
+    e0 = (intensities - design.predict(plain, which)) * weights
+    rss0 = np.einsum("km,km->m", e0, e0)
+    normal = g / np.maximum(np.sqrt(np.einsum("jm,jm->m", g, g)), np.float32(1e-12))
+    c = np.zeros(g.shape[1], np.float32)
+    fit = plain
+    for _ in range(ITERATIONS):
+        b = lobe_basis(design, which, views, normal, exponent)
+        gb = design.fit(b, weights, which)
+        rb = (b - design.predict(gb, which)) * weights
+        den = np.einsum("km,km->m", rb, rb)
+        c = np.where(den > 0, np.einsum("km,km->m", rb, e0) / np.maximum(den, 1e-30), 0.0)
+        np.maximum(c, 0.0, out=c)
+        fit = plain - c * gb
+        rho = np.sqrt(np.einsum("jm,jm->m", fit, fit))
+        normal = np.where(rho > 0, fit / np.maximum(rho, np.float32(1e-12)), normal)
+    e = intensities - design.predict(fit, which) - c * lobe_basis(design, which, views,
+                                                                  normal, exponent)
+    e *= weights
+    return fit.astype(np.float32), c.astype(np.float32), np.einsum("km,km->m", e, e), rss0
+
+
+def best_exponent(intensities: np.ndarray, weights: np.ndarray, g: np.ndarray,
+                  design: Design, views: np.ndarray | None, threshold: np.ndarray
+                  ) -> tuple[float, int]:
+    """The exponent of EXPONENTS whose lobe fits leave the least residual over the pixels
+    (N, m samples, 0/1 weights, started from g) when each pixel keeps its lobe fit only where
+    c > 0 and it lowers the residual by more than `threshold` (m,), and how many keep it."""
+    best, best_score, best_count = EXPONENTS[0], np.inf, 0
+    for exponent in EXPONENTS:
+        _, c, rss, rss0 = lobe_fit(intensities, weights, g, design, slice(None), views,
+                                   exponent)
+        keep = (c > 0) & (rss0 - rss > threshold)
+        score = float(np.where(keep, rss, rss0).sum())
+        if score < best_score:
+            best, best_score, best_count = exponent, score, int(keep.sum())
+    return best, best_count
