@@ -5,7 +5,9 @@ sphere and the relief plate at roughness 0.1-0.3 and specular strength 0.2-0.5 o
 ring (10 deg off axis), the 16 and 30 deg test rings and the lens ring cross-polarised (2 %
 depolarised, exposure raised by the films' 1 / 0.42^2; robust told so, --cross-polarised),
 with and without sensor noise, distant lights and equal LED gains, and prints the mean normal
-error of each method, the robust / ls ratio (target <= 0.4 at 16 and 30 deg; the noise-free
+error of each method: ls, robust with an orthographic view, and robust given the session's
+rig file (--calibration rig.json: the camera, so the lobe fit sees each pixel's view
+direction), with the robust / ls ratios (target <= 0.4 at 16 and 30 deg; the noise-free
 renders are the test definition, with noise the matte sphere's own error is the floor) and
 near with its robust and its ls estimator on the lens ring (near lights). Usage:
     python bench/bench_glossy.py [--size 324x216]
@@ -30,11 +32,15 @@ GLOSS = ((0.0, 0.3), (0.2, 0.1), (0.5, 0.1), (0.2, 0.3), (0.5, 0.2), (0.5, 0.3))
 
 def error(folder: Path, **options) -> float:
     gt = np.load(folder / "gt_normal.npy")
-    result = solve_folder(folder, folder / "-".join(str(v) for v in options.values()),
-                          **options)
+    name = "-".join("camera" if isinstance(v, Path) else str(v) for v in options.values())
+    result = solve_folder(folder, folder / name, **options)
     est = np.load(result.files["normal"])
     ok = np.any(gt != 0, axis=2) & (np.load(result.files["inliers"]) >= 3)
     return float(np.degrees(np.arccos(np.clip(np.sum(est * gt, -1), -1, 1)))[ok].mean())
+
+
+def ratio(value: float, ls: float) -> float:
+    return value / ls if ls > 0.05 else float("nan")
 
 
 def rig_for(ring: str) -> SimRig:
@@ -53,7 +59,8 @@ def main() -> int:
     args = parser.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
     root = Path(tempfile.mkdtemp(prefix="bench-glossy-"))
-    print(f"{'scene':7s} {'ring':8s} {'noise':5s} {'k_s':>4s} {'r':>4s}   ls    robust  ratio")
+    print(f"{'scene':7s} {'ring':8s} {'noise':5s} {'k_s':>4s} {'r':>4s}   ls    robust  ratio"
+          "  +camera  ratio")
     for scene in ("sphere", "relief"):
         for ring in ("10deg", "16deg", "30deg", "crossed"):
             for noise in (False, True):
@@ -66,9 +73,11 @@ def main() -> int:
                     crossed = {"cross_polarised": True} if ring == "crossed" else {}
                     ls = error(folder, method="ls")
                     rb = error(folder, method="robust", **crossed)
+                    cam = error(folder, method="robust", calibration=folder / "rig.json",
+                                **crossed)
                     print(f"{scene:7s} {ring:8s} {str(noise):5s} {ks:4.1f} {r:4.2f} "
-                          f"{ls:6.2f} {rb:7.2f}  {rb / ls if ls > 0.05 else float('nan'):5.2f}",
-                          flush=True)
+                          f"{ls:6.2f} {rb:7.2f}  {ratio(rb, ls):5.2f}  {cam:7.2f}  "
+                          f"{ratio(cam, ls):5.2f}", flush=True)
     print("near-light solving (near lights, calibrated rig), sphere, lens ring, noise:")
     for ks, r in GLOSS:
         folder = render_session(root / f"near-{ks}-{r}", "sphere", size=size,

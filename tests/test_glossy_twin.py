@@ -72,16 +72,54 @@ def test_robust_is_under_3_degrees_at_the_30_degree_ring_with_noise(tmp_path_fac
     assert errors["robust"] <= 3.0 and errors["robust"] < errors["ls"], errors
 
 
-@pytest.mark.parametrize("angle,ks,roughness,bound", [(16, 0.5, 0.2, 0.4), (16, 0.2, 0.3, 0.4),
-                                                      (30, 0.5, 0.2, 0.45),
-                                                      (30, 0.5, 0.3, 0.65)])
-def test_glossy_relief_plate_error_against_ls(tmp_path_factory, angle, ks, roughness, bound):
-    """A flat plate sees every LED's lobe over most of its area (2-8 samples raised at once,
-    the lobes' tails by 1-3 %, within a fixed band; the band measured from the images,
-    noise.py, leaves them out). Measured: 0.18, 0.39 at 16 deg; 0.40, 0.60 at 30 deg, where
-    r = 0.3 raises 4-5 of the 8 samples over most of the plate and misses 0.4."""
-    errors = _errors(_render(tmp_path_factory, "relief", angle, ks, roughness, noise=False))
-    assert errors["ls"] > 0.5 and errors["robust"] <= bound * errors["ls"], errors
+@pytest.mark.parametrize("angle,ks,roughness", [(16, 0.2, 0.1), (16, 0.5, 0.2), (16, 0.2, 0.3),
+                                                (30, 0.5, 0.2), (30, 0.2, 0.3), (30, 0.5, 0.3)])
+def test_glossy_relief_plate_error_is_under_0_4_of_ls(tmp_path_factory, angle, ks, roughness):
+    """A flat plate close to the camera sees every LED's lobe over most of its area: on a
+    patch facing the lens the lobe still differs from light to light (the view direction
+    is 10-18 deg off the axis at the frame's edge), raising 4-5 samples by 1-5 %, inside
+    every outlier band. The Lambertian-plus-lobe step under the camera's view directions
+    (the session's rig file) removes it. Measured 0.13, 0.13, 0.07, 0.15, 0.17, 0.13 of ls;
+    the trimming alone (before the lobe step) left 0.41, 0.18, 0.38, 0.40, 0.67, 0.58."""
+    folder = _render(tmp_path_factory, "relief", angle, ks, roughness, noise=False)
+    errors = _errors(folder, calibration=folder / "rig.json")
+    assert errors["ls"] > 0.5 and errors["robust"] <= 0.4 * errors["ls"], errors
+
+
+@pytest.mark.parametrize("ks,roughness", [(0.2, 0.3), (0.5, 0.3)])
+def test_glossy_relief_without_a_camera_is_no_worse_than_the_trimming(tmp_path_factory, ks,
+                                                                     roughness):
+    """Without the camera the lobe step takes the view to be orthographic, which the twin's
+    close camera is not: it may not help (measured 0.63 and 0.56 of ls at 30 deg, against
+    0.67 and 0.58 before it), and must not hurt."""
+    folder = _render(tmp_path_factory, "relief", 30, ks, roughness, noise=False)
+    errors = _errors(folder)
+    assert errors["robust"] <= 0.65 * errors["ls"], errors
+
+
+@pytest.mark.parametrize("angle,ks,roughness", [(30, 0.5, 0.3), (16, 0.2, 0.1)])
+def test_the_lobe_step_helps_with_sensor_noise_too(tmp_path_factory, angle, ks, roughness):
+    """With the sensor's noise a lobe fit is kept only where it removes more than noise
+    could: fewer pixels, a smaller gain (measured 1.45 against 1.51 before it at 30 deg,
+    1.57 against 1.57 at 16), never a loss beyond a hundredth of a degree."""
+    folder = _render(tmp_path_factory, "relief", angle, ks, roughness)
+    plain = _errors(folder, methods=("robust",), robust=RobustOptions(lobe=0.0),
+                    calibration=folder / "rig.json")
+    errors = _errors(folder, calibration=folder / "rig.json")
+    assert errors["robust"] <= plain["robust"] + 0.01 and errors["robust"] < errors["ls"], \
+        (errors, plain)
+
+
+def test_lobe_exponent_is_estimated_from_a_glossy_image_and_is_0_for_a_matte_one(
+        tmp_path_factory):
+    exponents = {}
+    for ks in (0.0, 0.5):
+        folder = _render(tmp_path_factory, "relief", 30, ks, 0.3, noise=False)
+        result = solve_folder(folder, folder / "out", method="robust",
+                              calibration=folder / "rig.json")
+        exponents[ks] = json.loads(result.files["result"].read_text())["noise"][
+            "lobe_exponent"]
+    assert exponents[0.0] == 0.0 and 50 <= exponents[0.5] <= 800, exponents
 
 
 @pytest.fixture(scope="module")
@@ -100,23 +138,33 @@ def test_cross_polarised_lens_ring_is_within_a_degree_of_matte(tmp_path_factory,
     assert glossy["robust"] <= crossed_matte["robust"] + 1.0, (glossy, crossed_matte)
 
 
+def _crossed_relief(tmp_path_factory, ks: float, roughness: float, noise: bool
+                    ) -> dict[str, float]:
+    folder = _render(tmp_path_factory, "relief", None, ks, roughness, noise=noise,
+                     polariser=Polariser(0.02))
+    return _errors(folder, cross_polarised=True, calibration=folder / "rig.json")
+
+
 @pytest.fixture(scope="module")
 def crossed_matte_relief(tmp_path_factory):
-    return _errors(_render(tmp_path_factory, "relief", None, 0.0, 0.3,
-                           polariser=Polariser(0.02)), cross_polarised=True)
+    return {noise: _crossed_relief(tmp_path_factory, 0.0, 0.3, noise) for noise in (False, True)}
 
 
-@pytest.mark.parametrize("roughness", [0.2, 0.3])
+@pytest.mark.parametrize("roughness,noise", [(0.2, False), (0.3, False), (0.2, True),
+                                             (0.3, True)])
 def test_cross_polarised_relief_is_within_a_degree_of_matte(tmp_path_factory,
-                                                            crossed_matte_relief, roughness):
+                                                            crossed_matte_relief, roughness,
+                                                            noise):
     """The plate under the crossed lens ring: every LED's depolarised residue (2 % of its
-    lobe) raises 1-2 samples by 1-5 %, a sensor's noise at one pixel (measured 2.80 deg at
-    r = 0.2 and 2.38 at 0.3 against 1.84 matte; 4.09 and 2.38 by ls)."""
-    glossy = _errors(_render(tmp_path_factory, "relief", None, 0.5, roughness,
-                             polariser=Polariser(0.02)), cross_polarised=True)
-    assert glossy["robust"] <= crossed_matte_relief["robust"] + 1.0, (glossy,
-                                                                      crossed_matte_relief)
+    lobe) raises the samples by 1-5 %, smoothly; the lobe step under the camera's view
+    directions takes it out. Measured noise-free 0.41 deg at r = 0.2 and 0.54 at 0.3 against
+    0.17 matte (trimming alone: 1.95 and 1.58; ls 3.56 and 1.58); with the sensor's noise
+    2.76 and 2.38 against 1.84 (ls 4.09, 2.38)."""
+    glossy = _crossed_relief(tmp_path_factory, 0.5, roughness, noise)
+    matte = crossed_matte_relief[noise]
+    assert glossy["robust"] <= matte["robust"] + 1.0, (glossy, matte)
     assert glossy["robust"] <= glossy["ls"] + 0.01
+    assert abs(matte["robust"] - matte["ls"]) <= 0.1, matte
 
 
 def test_a_cross_polarised_session_tells_the_solver(tmp_path_factory, tmp_path):

@@ -18,16 +18,15 @@ lights), v the pixel's unit view direction (the camera's ray back to the eye whe
 is known, else (0, 0, 1): an orthographic view). The lobe's other factors (Fresnel, masking,
 1 / (n . v)) vary little over a ring's lights at one pixel and go into c. The exponent m is
 one for the whole image (a surface's gloss varies less than its normals): the value of the
-grid EXPONENTS that leaves the least residual over a sample of the image's pixels (estimate),
-after the robust fit. A pixel is refitted by alternation (g, c linear given n; then n from g;
-ITERATIONS times) from its robust fit, c from the regression of the plain fit's residual on
-the lobe's (the 4-parameter least squares by elimination, so any robust.py design serves).
+grid EXPONENTS that leaves the least residual over about SAMPLE_PIXELS pixels of the image
+after their robust fits (best_exponent; robust.lobe_exponent). A pixel is refitted by
+alternation (g, c linear given n; then n from g; ITERATIONS times) from its robust fit, c
+from the regression of the plain fit's residual on the lobe's (the 4-parameter least
+squares by elimination, so any robust.py design serves).
 
-It keeps the lobe fit only where it removes more of the residual than noise could: more than
-`final`^2 x sigma^2 (robust.py's band; a free parameter fitted to noise alone takes about
-sigma^2), with c >= 0. A matte pixel's plain fit already leaves less than that, so it keeps
-its robust result; samples reading under `shadow` x the robust prediction (cast shadows)
-and those left out before (attached shadows) stay out of the lobe fit.
+robust.py keeps a pixel's lobe fit only where it removes more of the residual than noise
+could (a free parameter fitted to noise alone takes about sigma^2 of it), with c >= 0; the
+samples it trimmed and the shadows stay out of the lobe fit.
 """
 
 from __future__ import annotations

@@ -47,13 +47,28 @@ samples lying below the others (a plane through three samples fits them exactly)
    box mean is less quiet than that and the band drops a few clean samples, which costs a
    little noise, not a highlight in the fit.
 
+6. lobe (with a lobe exponent, estimated from sample pixels of the image by lobe_exponent
+   before the solve): a broad lobe raises 4-5 of 8 samples smoothly, and on a close camera's
+   flat patch it does so by a few per cent everywhere, below every band above; no sample is
+   an outlier, yet least squares tilts the normal. The pixels whose fit over their inliers
+   (cast shadows out) leaves more residual than noise could are refitted with a
+   Lambertian-plus-lobe model (lobe.py: dichromatic, Shafer 1985; a Torrance-Sparrow-type
+   lobe in photometric stereo, Georghiades 2003, with Blinn's 1977 cosine-power
+   distribution) under the pixels' view directions, and keep it where it removes more than
+   (`final` x the noise term)^2 of the residual with a non-negative lobe (with the model
+   term too where the images show a model error of their own, noise.model_tolerance). Where
+   a glossy patch keeps a highlight spike, the trimming has taken it out first.
+
 `highlights` False (crossed polarisers, capture.cross_polarised): a sample above the fit is
 neither trimmed nor down-weighted pixel by pixel, so noise peaks are kept; shadows are trimmed
-as before and the pooled test still removes the depolarised residue where it is coherent.
+as before and the pooled test still removes the depolarised residue where it is coherent;
+the lobe step runs as with highlights (the residue keeps its lobe's shape, a few per cent
+of it, and the noise test keeps noise out of it).
 
 Only pixels that fail the consistency test (a sample more than `final` x sigma from the plain
-least-squares fit) are refitted pixel by pixel, and a matte pixel's pooled residuals are
-within the band, so it keeps its least-squares result exactly. Every
+least-squares fit) are refitted pixel by pixel, a matte pixel's pooled residuals are
+within the band and its plain fit leaves less residual than a lobe must remove, so it keeps
+its least-squares result exactly. Every
 step is a few array operations over all flagged pixels of a band at once (per-pixel 3 x 3
 normal equations solved in closed form), for any number of lights and for per-pixel light
 vectors (the near-light model) alike.
@@ -385,11 +400,11 @@ def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
     """`options` with `lobe` set from sample pixels (N, m; valid samples `valid`, views
     (3, m) or None) spread over the image: the exponent whose lobe fits, from the pixels'
     robust fits (refit) and kept where they pay (step 6), leave the least residual
-    (lobe.best_exponent); 0 where no pixel's fit pays at it (a matte image) or no highlights
-    are expected (crossed polarisers). Unchanged where `lobe` is already set."""
+    (lobe.best_exponent); 0 where no pixel's fit pays at it (a matte image). Unchanged
+    where `lobe` is already set."""
     if options.lobe is not None:
         return options
-    if not options.highlights or intensities.shape[1] == 0:
+    if intensities.shape[1] == 0:
         return dataclasses.replace(options, lobe=0.0)
     g = design.fit(intensities, valid.astype(np.float32), slice(None))
     bad = np.flatnonzero(inconsistent(intensities, valid, g, design, options))
