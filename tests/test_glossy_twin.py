@@ -28,7 +28,7 @@ SIZE = (324, 216)
 
 def _render(tmp_path_factory, scene: str, angle: float | None, ks: float, roughness: float,
             noise: bool = True, polariser: Polariser | None = None,
-            image_format: str = "linear"):
+            image_format: str = "linear", light_model: str = "distant"):
     if angle is None:  # today's lens ring: 45 mm radius, 45 mm in front of the lens
         rig = SimRig.ring(gain_spread=0.0, seed=1, polariser=polariser,
                           intensity_cd=DEFAULT_INTENSITY_CD
@@ -37,7 +37,7 @@ def _render(tmp_path_factory, scene: str, angle: float | None, ks: float, roughn
         rig = SimRig.off_axis(angle, gain_spread=0.0, seed=1)
     folder = tmp_path_factory.mktemp(f"{scene}-{angle}-{ks}-{roughness}")
     return render_session(folder, scene, size=SIZE, image_format=image_format, seed=1,
-                          rig=rig, light_model="distant", noise=noise,
+                          rig=rig, light_model=light_model, noise=noise,
                           scene_kwargs={"ks": ks, "roughness": roughness})
 
 
@@ -79,7 +79,7 @@ def test_glossy_relief_plate_error_is_under_0_4_of_ls(tmp_path_factory, angle, k
     patch facing the lens the lobe still differs from light to light (the view direction
     is 10-18 deg off the axis at the frame's edge), raising 4-5 samples by 1-5 %, inside
     every outlier band. The Lambertian-plus-lobe step under the camera's view directions
-    (the session's rig file) removes it. Measured 0.13, 0.13, 0.07, 0.15, 0.17, 0.13 of ls;
+    (the session's rig file) removes it. Measured 0.13, 0.10, 0.16, 0.15, 0.17, 0.13 of ls;
     the trimming alone (before the lobe step) left 0.41, 0.18, 0.38, 0.40, 0.67, 0.58."""
     folder = _render(tmp_path_factory, "relief", angle, ks, roughness, noise=False)
     errors = _errors(folder, calibration=folder / "rig.json")
@@ -100,7 +100,7 @@ def test_glossy_relief_without_a_camera_is_no_worse_than_the_trimming(tmp_path_f
 @pytest.mark.parametrize("angle,ks,roughness", [(30, 0.5, 0.3), (16, 0.2, 0.1)])
 def test_the_lobe_step_helps_with_sensor_noise_too(tmp_path_factory, angle, ks, roughness):
     """With the sensor's noise a lobe fit is kept only where it removes more than noise
-    could: fewer pixels, a smaller gain (measured 1.45 against 1.51 before it at 30 deg,
+    could: fewer pixels, a smaller gain (measured 1.49 against 1.51 before it at 30 deg,
     1.57 against 1.57 at 16), never a loss beyond a hundredth of a degree."""
     folder = _render(tmp_path_factory, "relief", angle, ks, roughness)
     plain = _errors(folder, methods=("robust",), robust=RobustOptions(lobe=0.0),
@@ -108,6 +108,17 @@ def test_the_lobe_step_helps_with_sensor_noise_too(tmp_path_factory, angle, ks, 
     errors = _errors(folder, calibration=folder / "rig.json")
     assert errors["robust"] <= plain["robust"] + 0.01 and errors["robust"] < errors["ls"], \
         (errors, plain)
+
+
+def test_near_light_solving_uses_the_lobe_step(tmp_path_factory):
+    """The near-light solver (the appliance's) under each pixel's own light and view
+    directions: measured 0.42 deg against 0.66 without the lobe step and 3.28 by ls."""
+    folder = _render(tmp_path_factory, "relief", 30, 0.5, 0.3, noise=False, light_model="near")
+    near = {"calibration": folder / "rig.json", "methods": ("near",)}
+    plain = _errors(folder, robust=RobustOptions(lobe=0.0), **near)["near"]
+    ls = _errors(folder, near_method="ls", **near)["near"]
+    robust = _errors(folder, **near)["near"]
+    assert robust <= 0.75 * plain and robust <= 0.2 * ls, (robust, plain, ls)
 
 
 def test_lobe_exponent_is_estimated_from_a_glossy_image_and_is_0_for_a_matte_one(

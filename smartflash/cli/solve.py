@@ -24,10 +24,14 @@ METHOD_HELP = """methods:
           it in shadow, then downweights what stays above the fit (Cauchy weights: a broad
           highlight's tails), refits the samples within the band and judges every sample on
           its residual pooled over 5 x 5 neighbours (a lobe's tail is smooth, noise is not);
-          keeps at least 4 samples. Shadows: below 5% of the pixel's median sample. Matte
-          pixels keep their ls result. --cross-polarised (or session.json's
-          cross_polarised): no highlights expected, only shadows trimmed pixel by pixel. See
-          pipeline/photometry/robust.py and noise.py.
+          keeps at least 4 samples. Then the pixels a broad lobe still tilts are refitted
+          as diffuse plus one Blinn-Phong lobe (h.n)^m, m estimated from the image, kept
+          where it removes more residual than noise could; with --calibration RIG.json the
+          lobe sees each pixel's view direction from the camera (else an orthographic
+          view). Shadows: below 5% of the pixel's median sample. Matte pixels keep their ls
+          result. --cross-polarised (or session.json's cross_polarised): no highlights
+          expected, only shadows trimmed pixel by pixel. See pipeline/photometry/robust.py,
+          lobe.py and noise.py.
   near    near-light model from a calibration file (--calibration): each pixel sees each
           LED from its own direction and distance (inverse square, LED gain, cos^mu about
           the LED axis). Alternates normals and perspective depth (mm) from a plane at the
@@ -73,7 +77,8 @@ def add_method_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="ls", choices=METHODS,
                         help="solver (default ls)")
     parser.add_argument("--calibration", metavar="FILE",
-                        help="rig/calibration JSON with LED positions (for --method near)")
+                        help="rig/calibration JSON with LED positions (for --method near; "
+                             "robust takes its camera for the view directions)")
     parser.add_argument("--distance", type=float, metavar="MM",
                         help="near: working distance to start from, in mm")
     parser.add_argument("--fixed-distance", action="store_true",

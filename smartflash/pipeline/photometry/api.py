@@ -416,6 +416,8 @@ def _near_solve(prep: Prepared, request: SolveRequest, progress: Progress | None
             "history": history}
     log_depth = [result.log_depth]
     solution = result.solution
+    if request.near_method == "robust":
+        robust = result.robust
     del result  # it holds the maps: let them go once written
 
     def make(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:

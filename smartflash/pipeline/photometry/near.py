@@ -142,13 +142,15 @@ class Camera:
 @dataclass
 class NearResult:
     """Solution maps, the converged coarse depth upsampled to full size (log mm; near_depth
-    turns it into the final depth map) and the convergence record."""
+    turns it into the final depth map), the convergence record and the robust options the
+    final pass used (their model tolerance and lobe exponent measured)."""
 
     solution: Solution
     log_depth: np.ndarray
     history: list[dict] = field(default_factory=list)
     scale_factor: int = 1
     distance_mm: float = 0.0
+    robust: RobustOptions = DEFAULT_ROBUST
 
 
 def light_vectors(points: np.ndarray, leds: LedModel, d0: float) -> np.ndarray:
@@ -506,7 +508,7 @@ def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
                      shadow_fraction, cancel, stage, release=True)
     np.log(full_depth, out=full_depth)
     return NearResult(solution=solution, log_depth=full_depth, history=history,
-                      scale_factor=factor, distance_mm=float(np.exp(best)))
+                      scale_factor=factor, distance_mm=float(np.exp(best)), robust=robust)
 
 
 def near_depth(p: np.ndarray, q: np.ndarray, solved: np.ndarray,

@@ -352,8 +352,9 @@ def pooled_refit(intensities: np.ndarray, usable: np.ndarray, g: np.ndarray,
 
 def lobe_weights(intensities: np.ndarray, usable: np.ndarray, g: np.ndarray, design: Design,
                  which: np.ndarray | slice, options: RobustOptions) -> np.ndarray:
-    """0/1 weights (N, m) of step 6: the usable samples the fit g lights and does not find
-    under `shadow` x their prediction (cast shadows); highlights are in."""
+    """0/1 weights (N, m) of step 6: the `usable` samples (the robust fit's inliers: a
+    trimmed highlight spike stays out) that the fit g lights and does not find under
+    `shadow` x their prediction (cast shadows)."""
     p = design.predict(g, which)
     return (usable & (p > 0) & (intensities >= np.float32(options.shadow) * p)).astype(
         np.float32)
