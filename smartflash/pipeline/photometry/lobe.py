@@ -86,8 +86,12 @@ def lobe_basis(design: Design, which: np.ndarray | slice, views: np.ndarray | No
     v = np.array([[0.0], [0.0], [1.0]], np.float32) if views is None else views
     h = u + v[None]
     h /= np.maximum(np.sqrt(np.einsum("kjm,kjm->km", h, h)), np.float32(1e-6))[:, None]
-    hn = np.einsum("kjm,jm->km", np.broadcast_to(h, (h.shape[0], 3, normal.shape[1])),
-                   normal)
+    if h.shape[2] == 1:  # one half vector per light for every pixel
+        hn = np.matmul(h[:, :, 0], normal)
+    else:
+        hn = h[:, 0] * normal[0]
+        hn += h[:, 1] * normal[1]
+        hn += h[:, 2] * normal[2]
     np.clip(hn, 0.0, 1.0, out=hn)
     hn **= np.float32(exponent)
     hn *= e
@@ -95,31 +99,53 @@ def lobe_basis(design: Design, which: np.ndarray | slice, views: np.ndarray | No
 
 
 def lobe_fit(intensities: np.ndarray, weights: np.ndarray, g: np.ndarray, design: Design,
-             which: np.ndarray | slice, views: np.ndarray | None, exponent: float
+             which: np.ndarray | slice, views: np.ndarray | None, exponent: float,
+             threshold: np.ndarray | None = None, plain: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The model of the module docstring fitted to samples (N, m) with 0/1 `weights`,
-    started from the normals of g (3, m). Returns g, c (m,), the residual sums of squares
-    with the lobe and without it (the plain weighted fit's)."""
-    plain = design.fit(intensities, weights, which)
+    started from the normals of g (3, m); `plain` is their weighted least-squares fit if
+    known. Returns g, c (m,), the residual sums of squares with the lobe and without it (the
+    plain fit's). Given the residual a fit must remove to be kept (`threshold`, m), only the
+    pixels whose first pass removes half of it with c > 0 go on iterating (the others are
+    not kept: most of a pixel's gain comes in the first pass, from its robust normal)."""
+    m = intensities.shape[1]
+    if plain is None:
+        plain = design.fit(intensities, weights, which)
     e0 = (intensities - design.predict(plain, which)) * weights
     rss0 = np.einsum("km,km->m", e0, e0)
     normal = g / np.maximum(np.sqrt(np.einsum("jm,jm->m", g, g)), np.float32(1e-12))
-    c = np.zeros(g.shape[1], np.float32)
-    fit = plain
-    for _ in range(ITERATIONS):
-        b = lobe_basis(design, which, views, normal, exponent)
-        gb = design.fit(b, weights, which)
-        rb = (b - design.predict(gb, which)) * weights
+    c = np.zeros(m, np.float32)
+    fit, rss = plain.copy(), rss0.copy()
+    index = np.arange(m) if isinstance(which, slice) else which
+    active = np.arange(m)
+    for step in range(ITERATIONS):
+        w, sub = weights[:, active], index[active]
+        b = lobe_basis(design, sub, None if views is None else views[:, active],
+                       normal[:, active], exponent)
+        gb = design.fit(b, w, sub)
+        rb = (b - design.predict(gb, sub)) * w
         den = np.einsum("km,km->m", rb, rb)
-        c = np.where(den > 0, np.einsum("km,km->m", rb, e0) / np.maximum(den, 1e-30), 0.0)
-        np.maximum(c, 0.0, out=c)
-        fit = plain - c * gb
-        rho = np.sqrt(np.einsum("jm,jm->m", fit, fit))
-        normal = np.where(rho > 0, fit / np.maximum(rho, np.float32(1e-12)), normal)
-    e = intensities - design.predict(fit, which) - c * lobe_basis(design, which, views,
-                                                                  normal, exponent)
-    e *= weights
-    return fit.astype(np.float32), c.astype(np.float32), np.einsum("km,km->m", e, e), rss0
+        num = np.einsum("km,km->m", rb, e0[:, active])
+        ca = np.maximum(np.where(den > 0, num / np.maximum(den, np.float32(1e-30)), 0.0), 0.0)
+        fa = plain[:, active] - ca * gb
+        c[active], fit[:, active] = ca, fa
+        rss[active] = rss0[active] - ca * num  # about l . g + c b: for the first pass's test
+        rho = np.sqrt(np.einsum("jm,jm->m", fa, fa))
+        normal[:, active] = np.where(rho > 0, fa / np.maximum(rho, np.float32(1e-12)),
+                                     normal[:, active])
+        if threshold is not None and step == 0:
+            active = active[(ca > 0) & (rss0[active] - rss[active] > 0.5 * threshold[active])]
+            if active.size == 0:
+                break
+    np.maximum(rss, 0.0, out=rss)
+    if active.size:  # explicit, about the final normal: an unsettled pixel is not kept
+        sub = index[active]
+        e = intensities[:, active] - design.predict(fit[:, active], sub)
+        e -= c[active] * lobe_basis(design, sub, None if views is None else views[:, active],
+                                    normal[:, active], exponent)
+        e *= weights[:, active]
+        rss[active] = np.einsum("km,km->m", e, e)
+    return fit.astype(np.float32), c, rss, rss0
 
 
 def best_exponent(intensities: np.ndarray, weights: np.ndarray, g: np.ndarray,
@@ -131,7 +157,7 @@ def best_exponent(intensities: np.ndarray, weights: np.ndarray, g: np.ndarray,
     best, best_score, best_count = EXPONENTS[0], np.inf, 0
     for exponent in EXPONENTS:
         _, c, rss, rss0 = lobe_fit(intensities, weights, g, design, slice(None), views,
-                                   exponent)
+                                   exponent, threshold)
         keep = (c > 0) & (rss0 - rss > threshold)
         score = float(np.where(keep, rss, rss0).sum())
         if score < best_score:

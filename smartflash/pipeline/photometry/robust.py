@@ -373,27 +373,30 @@ def _payoff(g: np.ndarray, options: RobustOptions) -> np.ndarray:
     return band
 
 
-def lobe_refit(intensities: np.ndarray, usable: np.ndarray, g: np.ndarray, design: Design,
-               views: np.ndarray | None, options: RobustOptions
+def lobe_refit(intensities: np.ndarray, usable: np.ndarray, g: np.ndarray, rss: np.ndarray,
+               design: Design, views: np.ndarray | None, options: RobustOptions
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Step 6 (module docstring): the pixels whose robust fit g (3, m) leaves more residual
-    than a lobe fit must remove (the plain fit over the lobe fit's samples) refitted with a
-    lobe of exponent `options.lobe` (lobe.py), kept where it pays. Returns the indices of the
+    """Step 6 (module docstring): the pixels whose robust fit g (3, m) over their `usable`
+    samples leaves more residual (rss, m) than a lobe fit must remove refitted with a lobe
+    of exponent `options.lobe` (lobe.py), kept where it pays. Returns the indices of the
     pixels kept, their g (3, k), the samples (N, k) they used and their residual sums of
     squares about the lobe model."""
-    weights = lobe_weights(intensities, usable, g, design, slice(None), options)
-    plain = design.fit(intensities, weights, slice(None))
-    e0 = intensities - design.predict(plain, slice(None))
-    e0 *= weights
-    worth = np.flatnonzero((np.einsum("km,km->m", e0, e0) > _payoff(plain, options))
-                           & (weights.sum(axis=0) >= options.min_inliers))
-    sub_views = None if views is None or worth.size == 0 else views[:, worth]
-    exponent = float(options.lobe or 0.0)
-    gl, c, rss, rss0 = lobe_fit(intensities[:, worth], weights[:, worth], g[:, worth],
-                                design, worth, sub_views, exponent)
-    keep = (c > 0) & (rss0 - rss > _payoff(gl, options))
-    pick = worth[keep]
-    return pick, gl[:, keep], weights[:, pick] > 0, rss[keep]
+    worth = np.flatnonzero((rss > _payoff(g, options))
+                           & (usable.sum(axis=0) >= options.min_inliers))
+    sub, start = intensities[:, worth], g[:, worth]
+    weights = lobe_weights(sub, usable[:, worth], start, design, worth, options)
+    # g is the least-squares fit over the usable samples: refit where the shadow test
+    # left some out
+    plain = start.copy()
+    other = np.flatnonzero(np.any((weights > 0) != usable[:, worth], axis=0))
+    if other.size:
+        plain[:, other] = design.fit(sub[:, other], weights[:, other], worth[other])
+    payoff = _payoff(start, options)
+    gl, c, rss_lobe, rss0 = lobe_fit(sub, weights, start, design, worth,
+                                     None if views is None else views[:, worth],
+                                     float(options.lobe or 0.0), payoff, plain)
+    keep = (c > 0) & (rss0 - rss_lobe > payoff)
+    return worth[keep], gl[:, keep], weights[:, keep] > 0, rss_lobe[keep]
 
 
 def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
@@ -452,7 +455,7 @@ def robust_fit(intensities: np.ndarray, valid: np.ndarray, g: np.ndarray, rss: n
     if options.lobe:
         picked, g_lobe, used, lobe_rss = lobe_refit(intensities,
                                                     valid if inliers is None else inliers,
-                                                    g, design, views, options)
+                                                    g, rss, design, views, options)
         if picked.size:
             g[:, picked] = g_lobe
             inliers = valid.copy() if inliers is None else inliers
