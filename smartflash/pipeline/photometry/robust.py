@@ -82,7 +82,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from smartflash.pipeline.photometry.lobe import Design, best_exponent, lobe_fit
+from smartflash.pipeline.photometry.lobe import EXPONENTS, Design, best_exponent, lobe_fit
 
 MODEL_TOL = 0.005  # a-priori model tolerance, x the albedo (RobustOptions.rel_tol)
 
@@ -404,8 +404,10 @@ def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
     """`options` with `lobe` set from sample pixels (N, m; valid samples `valid`, views
     (3, m) or None) spread over the image: the exponent whose lobe fits, from the pixels'
     robust fits (refit) and kept where they pay (step 6), leave the least residual
-    (lobe.best_exponent); 0 where no pixel's fit pays at it (a matte image). Unchanged
-    where `lobe` is already set."""
+    (lobe.best_exponent); 0 where no pixel's fit pays at it (a matte image) or the broadest
+    lobe of the grid fits best: the search did not bracket a lobe, and what the broadest
+    one takes up is a smooth model error (a demosaiced raw's, light directions off by a
+    degree), not gloss. Unchanged where `lobe` is already set."""
     if options.lobe is not None:
         return options
     if intensities.shape[1] == 0:
@@ -419,7 +421,8 @@ def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
     weights = lobe_weights(intensities, inliers, g, design, slice(None), options)
     exponent, count = best_exponent(intensities, weights, g, design, views,
                                     _payoff(g, options))
-    return dataclasses.replace(options, lobe=exponent if count else 0.0)
+    found = count > 0 and exponent > EXPONENTS[0]
+    return dataclasses.replace(options, lobe=exponent if found else 0.0)
 
 
 def robust_fit(intensities: np.ndarray, valid: np.ndarray, g: np.ndarray, rss: np.ndarray,

@@ -460,10 +460,14 @@ def grid_albedo(stack: Stack, lights: np.ndarray, method: str = "ls",
         robust = measured_for(stack, lights, robust, shadow_fraction)
     h, w = stack.shape
     albedo = np.zeros((-(-h // step), -(-w // step)), np.float32)
+    cols = np.arange(0, w, step)
     with threadpool_limits(limits=1, user_api="blas"):
         for first, r1, lum, codes in grid_bands(stack, step):
+            rows = np.arange(first, r1, step)
+            views = view_directions(robust.view, np.repeat(rows, cols.size),
+                                    np.tile(cols, rows.size)) if robust.lobe else None
             g, _, _, scale = fit_band(np.ascontiguousarray(lum), codes, method, solver,
-                                      robust, shadow_fraction)
+                                      robust, shadow_fraction, views=views)
             rho = np.sqrt(np.einsum("ij,ij->j", g, g))
             rho *= np.float32(scale)
             g0 = first // step
