@@ -35,7 +35,7 @@ from typing import Protocol
 
 import numpy as np
 
-EXPONENTS = tuple(25.0 * 2.0 ** (i / 2) for i in range(15))  # 25 ... 3200
+EXPONENTS = tuple(6.25 * 2.0 ** (i / 2) for i in range(19))  # 6.25 ... 3200
 ITERATIONS = 4
 SAMPLE_PIXELS = 30_000
 

@@ -405,9 +405,10 @@ def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
     (3, m) or None) spread over the image: the exponent whose lobe fits, from the pixels'
     robust fits (refit) and kept where they pay (step 6), leave the least residual
     (lobe.best_exponent); 0 where no pixel's fit pays at it (a matte image) or the broadest
-    lobe of the grid fits best: the search did not bracket a lobe, and what the broadest
-    one takes up is a smooth model error (a demosaiced raw's, light directions off by a
-    degree), not gloss. Unchanged where `lobe` is already set."""
+    lobe of the grid (m = 6.25, nearly a cosine) fits best: the search did not bracket a
+    lobe, and what the broadest one takes up is a smooth model error (a demosaiced raw's),
+    not gloss (a broad Beckmann lobe, rms slope 0.3, finds its minimum inside the grid).
+    Unchanged where `lobe` is already set."""
     if options.lobe is not None:
         return options
     if intensities.shape[1] == 0:
