@@ -27,7 +27,7 @@ it exceeds the robust fit's default 0.5 % of the albedo.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 
 import cv2
 import numpy as np
@@ -43,6 +43,7 @@ BINS = 8
 MIN_PIXELS = 400  # per bin
 SAMPLE_BANDS = 12
 MAX_PIXELS = 300_000
+MAX_IMAGES = 64  # of a dome's stack, for the noise estimate
 
 
 def noise_in(images: Iterable[np.ndarray]) -> tuple[float, float] | None:
@@ -58,6 +59,8 @@ def noise_in(images: Iterable[np.ndarray]) -> tuple[float, float] | None:
         lit[0], lit[-1], lit[:, 0], lit[:, -1] = False, False, False, False
         responses.append(np.abs(response[lit]))
         levels.append(level[lit])
+    if not responses:
+        return None
     response, level = np.concatenate(responses), np.concatenate(levels)
     if response.size < BINS * MIN_PIXELS:
         return None
@@ -76,12 +79,30 @@ def noise_in(images: Iterable[np.ndarray]) -> tuple[float, float] | None:
 
 
 def stack_noise(stack: Stack, bands: int = SAMPLE_BANDS) -> tuple[float, float] | None:
-    """noise_in over every image of up to `bands` bands of `stack` spread over the frame."""
+    """noise_in over up to `bands` row strips of `stack` spread over the frame, in up to
+    MAX_IMAGES of its images (the noise is the sensor's, the same in every image). A strip
+    is as many consecutive bands as give the 3 x 3 mask 3 rows: a stack of many images has
+    bands of one row (stack.band_rows_for)."""
     count = stack.band_count
-    picks = np.unique(np.linspace(0, count - 1, min(bands, count)).round().astype(int))
+    group = -(-3 // stack.band_rows)
+    if count < group:
+        return None
+    starts = np.unique(np.linspace(0, count - group, min(bands, count // group))
+                       .round().astype(int))
+    images = np.unique(np.linspace(0, stack.count - 1, min(MAX_IMAGES, stack.count))
+                       .round().astype(int))
     scale = np.float32(1.0 / FULL_SCALE)
-    return noise_in(image.astype(np.float32) * scale for index in picks
-                    for image in stack.band(int(index)) if image.shape[0] >= 3)
+
+    def strips() -> Iterator[np.ndarray]:
+        for start in starts:
+            block = [stack.band(int(index)) for index in range(start, start + group)]
+            for k in images:
+                strip = np.concatenate([band[k] for band in block]) if group > 1 \
+                    else block[0][k]
+                if strip.shape[0] >= 3:
+                    yield strip.astype(np.float32) * scale
+
+    return noise_in(strips())
 
 
 def measured(stack: Stack, options: RobustOptions) -> RobustOptions:
