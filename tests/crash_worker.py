@@ -6,6 +6,8 @@ for each kill point forks a child that captures, solves and exports on the real 
 and checks everything on the SD card and the stick. Each kill prints one JSON line:
 {"kill": k, "phase": ..., "delay_s": ..., "problems": [...], "sessions": n, ...}.
 Forking keeps a kill point to a fraction of a second instead of a fresh interpreter's start.
+`python crash_worker.py DATA STICK --mid-copy` kills an export in the middle of a file on
+purpose (mid_copy): random kill points land there only by chance.
 """
 
 from __future__ import annotations
@@ -173,13 +175,74 @@ def check(data: Path, stick: Path) -> tuple[list[str], dict[str, int]]:
     return problems, counts
 
 
+class _StallingExporter(Exporter):
+    """Signals on `pipe` and stops in the middle of the first file of several chunks: after
+    its first chunk is on the stick, before its second is read."""
+
+    def __init__(self, pipe: int) -> None:
+        super().__init__(chunk_bytes=512)
+        self.pipe = pipe
+        self.reads: dict[Path, int] = {}
+
+    def _read_source(self, src: int, item) -> bytes:
+        count = self.reads.get(item.source, 0)
+        self.reads[item.source] = count + 1
+        if count == 1 and item.size > 2 * self.chunk_bytes:
+            os.write(self.pipe, b"x")
+            time.sleep(600)
+        return super()._read_source(src, item)
+
+
+def _in_child(job) -> int:
+    """Run `job()` in a forked child (no threads ever start in this process); its status."""
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), 2)
+            job()
+            os._exit(0)
+        finally:
+            os._exit(3)
+    return os.waitpid(pid, 0)[1]
+
+
+def mid_copy(config, data: Path, stick: Path) -> int:
+    """A capture, an export SIGKILLed in the middle of a file, then an export that finishes;
+    prints the check after the kill and after the second export, a JSON line each."""
+    store = SessionStore(data)
+    if _in_child(lambda: _capture(config, store)) != 0:
+        raise SystemExit("the capture failed")
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os.close(read_end)
+            os.dup2(os.open(os.devnull, os.O_WRONLY), 2)
+            _StallingExporter(write_end).run(store.sessions(), Mount(stick, "vfat", "/dev/sdz1"))
+        finally:
+            os._exit(3)
+    os.close(write_end)
+    stalled = os.read(read_end, 1) == b"x"
+    os.kill(pid, signal.SIGKILL)
+    _, status = os.waitpid(pid, 0)
+    problems, counts = check(data, stick)
+    print(json.dumps({"stalled": stalled, "killed": os.WIFSIGNALED(status),
+                      "problems": problems, **counts}), flush=True)
+    status = _in_child(lambda: _export(store, stick))
+    problems, counts = check(data, stick)
+    print(json.dumps({"exit": status, "problems": problems, **counts}), flush=True)
+    return 0
+
+
 def main() -> int:
-    data, stick, kills, seed = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3]), \
-        int(sys.argv[4])
+    data, stick = Path(sys.argv[1]), Path(sys.argv[2])
     stick.mkdir(parents=True, exist_ok=True)
     fast = stick.parent / "crash.toml"           # no settling wait: more cycles per second
     fast.write_text("[leds]\nsettle_s = 0.001\n")
     config = load_config(fast)
+    if sys.argv[3] == "--mid-copy":
+        return mid_copy(config, data, stick)
+    kills, seed = int(sys.argv[3]), int(sys.argv[4])
     rng = random.Random(seed)
     for kill in range(kills):
         first = PHASES[kill % 3]

@@ -39,5 +39,22 @@ def test_sigkill_at_random_points_loses_nothing_and_leaves_nothing_lying(tmp_pat
     # the kills landed in every phase and left work of every kind to check
     assert last["sessions"] >= 5 and last["complete"] >= 2 and last["incomplete"] >= 1
     assert last["solved"] >= 1 and last["exported"] >= 1
-    assert any(r["part_files"] for r in reports)           # some kills cut a copy
-    print(f"seed {seed}: {kills} kills, {last}")
+    # How many kills cut a copy is chance (exports of small files are brief):
+    # test_a_kill_in_the_middle_of_a_copy cuts one on purpose.
+    print(f"seed {seed}: {kills} kills, {last}, "
+          f"{sum(bool(r['part_files']) for r in reports)} left a .part file")
+
+
+def test_a_kill_in_the_middle_of_a_copy_leaves_only_a_part_file_and_the_next_export_ends_it(
+        tmp_path):
+    worker = Path(__file__).with_name("crash_worker.py")
+    run = subprocess.run([sys.executable, str(worker), str(tmp_path / "data"),
+                          str(tmp_path / "stick"), "--mid-copy"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    killed, again = (json.loads(line) for line in run.stdout.splitlines())
+    assert killed["stalled"] and killed["killed"]
+    assert killed["problems"] == [] and killed["part_files"] >= 1   # the cut copy: .part only
+    assert killed["complete"] >= 1 and killed["exported"] == 0
+    assert again["exit"] == 0 and again["problems"] == []
+    assert again["part_files"] == 0 and again["exported"] >= 1
