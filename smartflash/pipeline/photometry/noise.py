@@ -97,8 +97,7 @@ def stack_noise(stack: Stack, bands: int = SAMPLE_BANDS) -> tuple[float, float] 
         for start in starts:
             block = [stack.band(int(index)) for index in range(start, start + group)]
             for k in images:
-                strip = np.concatenate([band[k] for band in block]) if group > 1 \
-                    else block[0][k]
+                strip = np.concatenate([band[k] for band in block])
                 if strip.shape[0] >= 3:
                     yield strip.astype(np.float32) * scale
 

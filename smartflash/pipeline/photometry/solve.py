@@ -420,6 +420,14 @@ def measured_for(stack: Stack, lights: np.ndarray, robust: RobustOptions,
                                                                             cols), robust)
 
 
+def _grid_pixels(first: int, r1: int, step: int, cols: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the grid pixels of rows first:r1:step, row by row (the order of
+    grid_bands' samples)."""
+    rows = np.arange(first, r1, step)
+    return np.repeat(rows, cols.size), np.tile(cols, rows.size)
+
+
 def grid_samples(stack: Stack, shadow_fraction: float, pixels: int = SAMPLE_PIXELS
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """About `pixels` pixels on a regular grid over the frame, for the lobe exponent's
@@ -435,10 +443,9 @@ def grid_samples(stack: Stack, shadow_fraction: float, pixels: int = SAMPLE_PIXE
         for first, r1, lum, codes in grid_bands(stack, step):
             assert codes is not None
             codes = shadow_codes(lum, codes, shadow_fraction, median=True)
-            rows = np.arange(first, r1, step)
             intensities = lum.astype(np.float32)
             intensities *= np.float32(1.0 / FULL_SCALE)
-            parts.append((np.repeat(rows, cols.size), np.tile(cols, rows.size), intensities,
+            parts.append((*_grid_pixels(first, r1, step, cols), intensities,
                           _valid_mask(codes, n)))
     if not parts:
         return (np.zeros(0, int), np.zeros(0, int), np.zeros((n, 0), np.float32),
@@ -463,9 +470,8 @@ def grid_albedo(stack: Stack, lights: np.ndarray, method: str = "ls",
     cols = np.arange(0, w, step)
     with threadpool_limits(limits=1, user_api="blas"):
         for first, r1, lum, codes in grid_bands(stack, step):
-            rows = np.arange(first, r1, step)
-            views = view_directions(robust.view, np.repeat(rows, cols.size),
-                                    np.tile(cols, rows.size)) if robust.lobe else None
+            views = view_directions(robust.view, *_grid_pixels(first, r1, step, cols)) \
+                if robust.lobe else None
             g, _, _, scale = fit_band(np.ascontiguousarray(lum), codes, method, solver,
                                       robust, shadow_fraction, views=views)
             rho = np.sqrt(np.einsum("ij,ij->j", g, g))
