@@ -93,18 +93,31 @@ def stage_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
     give and chmod fails with EPERM: the file then keeps that mode."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    fd, temp = temp_beside(target, mode)
     try:
         with os.fdopen(fd, "wb") as handle:
-            with contextlib.suppress(PermissionError):
-                os.fchmod(handle.fileno(), mode)  # mkstemp's 0600 would hide it from readers
             writer(handle)
             handle.flush()
             os.fsync(handle.fileno())
     except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
+        temp.unlink(missing_ok=True)
         raise
-    return Staged(Path(tmp_name), target)
+    return Staged(temp, target)
+
+
+def temp_beside(target: Path, mode: int = 0o644) -> tuple[int, Path]:
+    """A new hidden temporary file next to `target`, open for writing (its descriptor), with
+    permissions `mode`: mkstemp's 0600 would hide it from readers (on FAT chmod fails and the
+    file keeps the mount's mode)."""
+    fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with contextlib.suppress(PermissionError):
+            os.fchmod(fd, mode)
+    except BaseException:
+        os.close(fd)
+        Path(name).unlink(missing_ok=True)
+        raise
+    return fd, Path(name)
 
 
 def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],

@@ -20,11 +20,9 @@ mesh and the light-position file of RTI tools.
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import io
 import os
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -36,6 +34,7 @@ from smartflash.core.atomic import (
     Staged,
     atomic_write_with,
     stage_with,
+    temp_beside,
 )
 from smartflash.pipeline.photometry.load import LUMA_BGR
 from smartflash.pipeline.photometry.png import write_png_bands
@@ -92,15 +91,13 @@ class MappedNpy:
             "descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False,
             "shape": tuple(shape)})
         self.offset = len(header.getvalue())
-        fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        self.staged = Staged(Path(name), target)
+        fd, temp = temp_beside(target)
+        self.staged = Staged(temp, target)
         self.fd = fd
         try:
-            with contextlib.suppress(PermissionError):  # FAT: the mount's mode (stage_with)
-                os.fchmod(fd, 0o644)
             os.write(fd, header.getvalue())
             _reserve(fd, self.offset + int(np.prod(shape)) * dtype.itemsize)
-            self.array = np.memmap(name, dtype, "r+", self.offset, tuple(shape))
+            self.array = np.memmap(temp, dtype, "r+", self.offset, tuple(shape))
         except BaseException:
             os.close(fd)
             self.staged.discard()
