@@ -17,6 +17,7 @@ from batchdata import fill
 
 from smartflash.core.session import SessionStore
 from smartflash.pipeline.photometry.api import solve_folder
+from smartflash.pipeline.photometry.lobe import MIN_KEPT, strength_spread
 from smartflash.pipeline.photometry.robust import DistantDesign, RobustOptions, robust_fit
 from smartflash.pipeline.photometry.solve import PatternSolver, fit_samples
 from smartflash.sim.brdf import Polariser
@@ -90,11 +91,14 @@ def test_glossy_relief_plate_error_is_under_0_4_of_ls(tmp_path_factory, angle, k
 def test_glossy_relief_without_a_camera_is_no_worse_than_the_trimming(tmp_path_factory, ks,
                                                                      roughness):
     """Without the camera the lobe step takes the view to be orthographic, which the twin's
-    close camera is not: it may not help (measured 0.63 and 0.56 of ls at 30 deg, against
-    0.67 and 0.58 before it), and must not hurt."""
+    close camera is not: it may not help, and must not hurt. Measured 0.56 of ls at k_s 0.5
+    (0.58 with the trimming alone); at k_s 0.2 the lobe fits disagree on the strength (their
+    quartiles 10^5 apart) and no lobe is fitted: 0.67, as the trimming."""
     folder = _render(tmp_path_factory, "relief", 30, ks, roughness, noise=False)
+    trimming = _errors(folder, methods=("robust",), robust=RobustOptions(lobe=0.0))["robust"]
     errors = _errors(folder)
-    assert errors["robust"] <= 0.65 * errors["ls"], errors
+    assert errors["robust"] <= trimming + 0.01 and errors["robust"] <= 0.7 * errors["ls"], \
+        (errors, trimming)
 
 
 @pytest.mark.parametrize("angle,ks,roughness", [(30, 0.5, 0.3), (16, 0.2, 0.1)])
@@ -131,6 +135,26 @@ def test_lobe_exponent_is_estimated_from_a_glossy_image_and_is_0_for_a_matte_one
         exponents[ks] = json.loads(result.files["result"].read_text())["noise"][
             "lobe_exponent"]
     assert exponents[0.0] == 0.0 and 50 <= exponents[0.5] <= 800, exponents
+
+
+@pytest.mark.parametrize("scene,image_format", [("sphere", "jpeg"), ("relief", "raw")])
+def test_no_lobe_is_fitted_to_a_matte_object_under_the_near_model(tmp_path_factory, scene,
+                                                                 image_format):
+    """Under the lens ring, JPEG noise or a demosaiced raw, a few per cent of a matte object's
+    pixels gain from some lobe by chance; their fits disagree on its strength (quartiles 200
+    to 10^8 apart) and were measured to cost 0.06 and 0.03 deg (exponents 25 and 1131)."""
+    folder = _render(tmp_path_factory, scene, None, 0.0, 0.3, image_format=image_format,
+                     light_model="near")
+    result = solve_folder(folder, folder / "out", method="near",
+                          calibration=folder / "rig.json")
+    assert json.loads(result.files["result"].read_text())["noise"]["lobe_exponent"] == 0.0
+
+
+def test_lobe_strengths_spread_is_the_quartile_ratio():
+    strengths = np.linspace(1.0, 7.0, 25, dtype=np.float32)  # quartiles 2.5 and 5.5
+    assert strength_spread(strengths) == pytest.approx(5.5 / 2.5)
+    assert strength_spread(strengths[:MIN_KEPT - 1]) == np.inf
+    assert strength_spread(np.zeros(MIN_KEPT, np.float32)) == np.inf
 
 
 @pytest.fixture(scope="module")

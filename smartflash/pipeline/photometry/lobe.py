@@ -38,6 +38,7 @@ import numpy as np
 EXPONENTS = tuple(6.25 * 2.0 ** (i / 2) for i in range(19))  # 6.25 ... 3200
 ITERATIONS = 4
 SAMPLE_PIXELS = 30_000
+MIN_KEPT = 16  # sample pixels keeping a lobe fit before its strengths' spread is judged
 
 
 class Design(Protocol):
@@ -154,16 +155,26 @@ def lobe_fit(intensities: np.ndarray, weights: np.ndarray, g: np.ndarray, design
 
 def best_exponent(intensities: np.ndarray, weights: np.ndarray, g: np.ndarray,
                   design: Design, views: np.ndarray | None, threshold: np.ndarray
-                  ) -> tuple[float, int]:
+                  ) -> tuple[float, np.ndarray]:
     """The exponent of EXPONENTS whose lobe fits leave the least residual over the pixels
     (N, m samples, 0/1 weights, started from g) when each pixel keeps its lobe fit only where
-    c > 0 and it lowers the residual by more than `threshold` (m,), and how many keep it."""
-    best, best_score, best_count = EXPONENTS[0], np.inf, 0
+    c > 0 and it lowers the residual by more than `threshold` (m,), and the strengths c of
+    the fits kept at it."""
+    best, best_score, kept = EXPONENTS[0], np.inf, np.zeros(0, np.float32)
     for exponent in EXPONENTS:
         _, c, rss, rss0 = lobe_fit(intensities, weights, g, design, slice(None), views,
                                    exponent, threshold)
         keep = (c > 0) & (rss0 - rss > threshold)
         score = float(np.where(keep, rss, rss0).sum())
         if score < best_score:
-            best, best_score, best_count = exponent, score, int(keep.sum())
-    return best, best_count
+            best, best_score, kept = exponent, score, c[keep]
+    return best, kept
+
+
+def strength_spread(strengths: np.ndarray) -> float:
+    """The ratio of the upper to the lower quartile of lobe strengths c (inf for fewer than
+    MIN_KEPT): how far the fits disagree on how glossy the surface is."""
+    if strengths.size < MIN_KEPT:
+        return float("inf")
+    low, high = np.quantile(strengths.astype(np.float64), [0.25, 0.75])
+    return float(high / low) if low > 0 else float("inf")

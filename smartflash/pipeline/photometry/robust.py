@@ -82,9 +82,16 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from smartflash.pipeline.photometry.lobe import EXPONENTS, Design, best_exponent, lobe_fit
+from smartflash.pipeline.photometry.lobe import (
+    EXPONENTS,
+    Design,
+    best_exponent,
+    lobe_fit,
+    strength_spread,
+)
 
 MODEL_TOL = 0.005  # a-priori model tolerance, x the albedo (RobustOptions.rel_tol)
+LOBE_SPREAD = 4.0  # the most the kept lobe strengths' quartiles may differ (lobe_exponent)
 
 
 @dataclass(frozen=True)
@@ -404,10 +411,16 @@ def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
     """`options` with `lobe` set from sample pixels (N, m; valid samples `valid`, views
     (3, m) or None) spread over the image: the exponent whose lobe fits, from the pixels'
     robust fits (refit) and kept where they pay (step 6), leave the least residual
-    (lobe.best_exponent); 0 where no pixel's fit pays at it (a matte image) or the broadest
-    lobe of the grid (m = 6.25, nearly a cosine) fits best: the search did not bracket a
-    lobe, and what the broadest one takes up is a smooth model error (a demosaiced raw's),
-    not gloss (a broad Beckmann lobe, rms slope 0.3, finds its minimum inside the grid).
+    (lobe.best_exponent). 0 (no lobe) where the broadest lobe of the grid (m = 6.25, nearly
+    a cosine) fits best: the search did not bracket a lobe, and what the broadest one takes
+    up is a smooth model error (a demosaiced raw's), not gloss (a broad Beckmann lobe, rms
+    slope 0.3, finds its minimum inside the grid). 0 too where the strengths c of the fits
+    kept disagree, their quartiles more than LOBE_SPREAD apart, or fewer than
+    lobe.MIN_KEPT pixels keep one: gloss is a property of the surface, so a highlight's
+    fits agree on c (quartiles 1.0-2.9 apart on Cook-Torrance, Ward and GGX lobes,
+    bench_glossy_brdfs.py and the twin), while fits to noise or to a model error take
+    whatever strength the residual asks for (20-10^8 apart on matte spheres and plates
+    under JPEG, raw and near-light model errors, where the lobe cost 0.03-0.06 deg).
     Unchanged where `lobe` is already set."""
     if options.lobe is not None:
         return options
@@ -420,9 +433,9 @@ def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
         g[:, bad], inliers[:, bad] = refit(intensities[:, bad], valid[:, bad], g[:, bad],
                                            design, options, bad)
     weights = lobe_weights(intensities, inliers, g, design, slice(None), options)
-    exponent, count = best_exponent(intensities, weights, g, design, views,
-                                    _payoff(g, options))
-    found = count > 0 and exponent > EXPONENTS[0]
+    exponent, strengths = best_exponent(intensities, weights, g, design, views,
+                                        _payoff(g, options))
+    found = exponent > EXPONENTS[0] and strength_spread(strengths) <= LOBE_SPREAD
     return dataclasses.replace(options, lobe=exponent if found else 0.0)
 
 
