@@ -88,17 +88,19 @@ def test_glossy_relief_plate_error_is_under_0_4_of_ls(tmp_path_factory, angle, k
 
 
 @pytest.mark.parametrize("ks,roughness", [(0.2, 0.3), (0.5, 0.3)])
-def test_glossy_relief_without_a_camera_is_no_worse_than_the_trimming(tmp_path_factory, ks,
-                                                                     roughness):
-    """Without the camera the lobe step takes the view to be orthographic, which the twin's
-    close camera is not: it may not help, and must not hurt. Measured 0.56 of ls at k_s 0.5
-    (0.58 with the trimming alone); at k_s 0.2 the lobe fits disagree on the strength (their
-    quartiles 10^5 apart) and no lobe is fitted: 0.67, as the trimming."""
+def test_glossy_relief_without_a_camera_finds_its_focal_length(tmp_path_factory, ks,
+                                                               roughness):
+    """Without the rig file the lobe is tried under an orthographic view and pinholes of
+    1-8 times the frame's long side (the twin's camera: 1.57 times): under the orthographic
+    view the fits disagree on the strength (quartiles 10^5 apart), and its error stayed
+    0.56-0.67 of ls; the best pinhole gives 0.20 and 0.17 of ls, as the rig file's camera
+    (0.13-0.17)."""
     folder = _render(tmp_path_factory, "relief", 30, ks, roughness, noise=False)
-    trimming = _errors(folder, methods=("robust",), robust=RobustOptions(lobe=0.0))["robust"]
     errors = _errors(folder)
-    assert errors["robust"] <= trimming + 0.01 and errors["robust"] <= 0.7 * errors["ls"], \
-        (errors, trimming)
+    assert errors["robust"] <= 0.4 * errors["ls"], errors
+    result = json.loads((folder / "robust" / "result.json").read_text())
+    focal = result["noise"]["view_focal_px"] / SIZE[0]
+    assert 1.4 <= round(focal, 3) <= 2.0, focal  # the candidates either side of 1.57
 
 
 @pytest.mark.parametrize("angle,ks,roughness", [(30, 0.5, 0.3), (16, 0.2, 0.1)])

@@ -27,9 +27,10 @@ METHOD_HELP = """methods:
           keeps at least 4 samples. Then the pixels a broad lobe still tilts are refitted
           as diffuse plus one Blinn-Phong lobe (h.n)^m, m estimated from the image, kept
           where it removes more residual than noise could; with --calibration RIG.json the
-          lobe sees each pixel's view direction from the camera (else an orthographic
-          view). Shadows: below 5% of the pixel's median sample. Matte pixels keep their ls
-          result. --cross-polarised (or session.json's cross_polarised): no highlights
+          lobe sees each pixel's view direction from the camera, else from the one it fits
+          best of an orthographic view and centred pinholes of 1-8 x the frame's long side
+          (result.json: noise.view_focal_px). Shadows: below 5% of the pixel's median
+          sample. Matte pixels keep their ls result. --cross-polarised (or session.json's cross_polarised): no highlights
           expected, only shadows trimmed pixel by pixel. See pipeline/photometry/robust.py,
           lobe.py and noise.py.
   near    near-light model from a calibration file (--calibration): each pixel sees each

@@ -334,13 +334,17 @@ def _distant_solve(prep: Prepared, request: SolveRequest, progress: Progress | N
 
 
 def noise_record(robust: RobustOptions) -> dict[str, Any]:
-    """result.json's record of the noise the robust fit measured (noise.py), if it did."""
+    """result.json's record of the noise the robust fit measured (noise.py), if it did, with
+    the lobe's exponent and the focal length (pixels) of the camera it was seen from (the
+    rig file's or, without one, the one that fitted best; None: orthographic)."""
     if robust.noise is None:
         return {}
     read, shot = robust.noise
     return {"noise": {"read_sd": round(float(np.sqrt(read)), 7),
                       "shot_var": float(f"{shot:.4g}"), "model_tol": round(robust.rel_tol, 5),
-                      "lobe_exponent": round(robust.lobe or 0.0, 1)}}
+                      "lobe_exponent": round(robust.lobe or 0.0, 1),
+                      "view_focal_px": None if robust.view is None
+                      else round(float(robust.view[0]), 1)}}
 
 
 DISTANT = Family(check=_distant_check, solve=_distant_solve, alongside_mask=_distant_white)

@@ -15,7 +15,8 @@ reflectance in uncalibrated photometric stereo", ICCV; Goldman, Curless, Hertzma
 
 l_k the light vector (unit direction u_k times its irradiance scale e_k; per pixel for near
 lights), v the pixel's unit view direction (the camera's ray back to the eye where the camera
-is known, else (0, 0, 1): an orthographic view). The lobe's other factors (Fresnel, masking,
+is known, else of the one of candidate_views, orthographic (v = (0, 0, 1)) or a pinhole, whose
+lobe fits best: robust.lobe_exponent). The lobe's other factors (Fresnel, masking,
 1 / (n . v)) vary little over a ring's lights at one pixel and go into c. The exponent m is
 one for the whole image (a surface's gloss varies less than its normals): the value of the
 grid EXPONENTS that leaves the least residual over about SAMPLE_PIXELS pixels of the image
@@ -38,6 +39,7 @@ import numpy as np
 EXPONENTS = tuple(6.25 * 2.0 ** (i / 2) for i in range(19))  # 6.25 ... 3200
 ITERATIONS = 4
 SAMPLE_PIXELS = 30_000
+FOCAL_RATIOS = (1.0, 1.4, 2.0, 2.8, 4.0, 8.0)  # candidate focal lengths / long side (no camera)
 MIN_KEPT = 16  # sample pixels keeping a lobe fit before its strengths' spread is judged
 
 
@@ -69,6 +71,14 @@ def view_directions(view: tuple[float, float, float, float] | None, rows: np.nda
     v = np.stack([-(cols - cx) / fx, (rows - cy) / fy, np.ones(rows.shape)]).astype(np.float32)
     v /= np.linalg.norm(v, axis=0)
     return v
+
+
+def candidate_views(shape: tuple[int, int]) -> list[tuple[float, float, float, float] | None]:
+    """The cameras a lobe may be seen from where none is known: an orthographic view and
+    pinholes centred on the frame (H, W) with focal lengths FOCAL_RATIOS x its long side."""
+    h, w = shape
+    side = float(max(h, w))
+    return [None] + [(f * side, f * side, (w - 1) / 2.0, (h - 1) / 2.0) for f in FOCAL_RATIOS]
 
 
 def band_views(view: tuple[float, float, float, float] | None, r0: int, r1: int, width: int,
@@ -155,11 +165,11 @@ def lobe_fit(intensities: np.ndarray, weights: np.ndarray, g: np.ndarray, design
 
 def best_exponent(intensities: np.ndarray, weights: np.ndarray, g: np.ndarray,
                   design: Design, views: np.ndarray | None, threshold: np.ndarray
-                  ) -> tuple[float, np.ndarray]:
+                  ) -> tuple[float, np.ndarray, float]:
     """The exponent of EXPONENTS whose lobe fits leave the least residual over the pixels
     (N, m samples, 0/1 weights, started from g) when each pixel keeps its lobe fit only where
-    c > 0 and it lowers the residual by more than `threshold` (m,), and the strengths c of
-    the fits kept at it."""
+    c > 0 and it lowers the residual by more than `threshold` (m,), the strengths c of the
+    fits kept at it, and that residual (the sum over the pixels, with or without the lobe)."""
     best, best_score, kept = EXPONENTS[0], np.inf, np.zeros(0, np.float32)
     for exponent in EXPONENTS:
         _, c, rss, rss0 = lobe_fit(intensities, weights, g, design, slice(None), views,
@@ -168,7 +178,7 @@ def best_exponent(intensities: np.ndarray, weights: np.ndarray, g: np.ndarray,
         score = float(np.where(keep, rss, rss0).sum())
         if score < best_score:
             best, best_score, kept = exponent, score, c[keep]
-    return best, kept
+    return best, kept, best_score
 
 
 def strength_spread(strengths: np.ndarray) -> float:

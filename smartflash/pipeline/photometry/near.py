@@ -386,7 +386,7 @@ def _with_lobe(stack: Stack, camera: Camera, leds: LedModel, depth: np.ndarray, 
     rows, cols, intensities, valid = grid_samples(stack, shadow_fraction)
     points = _rays_at(camera, rows, cols) * depth[rows, cols]
     return lobe_exponent(intensities, valid, NearDesign(light_vectors(points, leds, d0)),
-                         view_from(points), robust)
+                         [(robust.view, view_from(points))], robust)
 
 
 def _reduce_mask(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

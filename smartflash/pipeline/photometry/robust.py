@@ -77,6 +77,7 @@ vectors (the near-light model) alike.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -91,6 +92,7 @@ from smartflash.pipeline.photometry.lobe import (
 )
 
 MODEL_TOL = 0.005  # a-priori model tolerance, x the albedo (RobustOptions.rel_tol)
+Camera = tuple[float, float, float, float]  # pinhole (fx, fy, cx, cy): RobustOptions.view
 LOBE_SPREAD = 4.0  # the most the kept lobe strengths' quartiles may differ (lobe_exponent)
 
 
@@ -118,7 +120,7 @@ class RobustOptions:
     noise: tuple[float, float] | None = None
     min_abs: float = 1.0 / 4095
     lobe: float | None = None
-    view: tuple[float, float, float, float] | None = None
+    view: Camera | None = None
 
     def __post_init__(self) -> None:
         if not (self.abs_tol > 0 and self.rel_tol >= 0 and self.final > 0
@@ -407,12 +409,18 @@ def lobe_refit(intensities: np.ndarray, usable: np.ndarray, g: np.ndarray, rss: 
 
 
 def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
-                  views: np.ndarray | None, options: RobustOptions) -> RobustOptions:
-    """`options` with `lobe` set from sample pixels (N, m; valid samples `valid`, views
-    (3, m) or None) spread over the image: the exponent whose lobe fits, from the pixels'
-    robust fits (refit) and kept where they pay (step 6), leave the least residual
-    (lobe.best_exponent). 0 (no lobe) where the broadest lobe of the grid (m = 6.25, nearly
-    a cosine) fits best: the search did not bracket a lobe, and what the broadest one takes
+                  views: Sequence[tuple[Camera | None, np.ndarray | None]],
+                  options: RobustOptions) -> RobustOptions:
+    """`options` with `lobe` set from sample pixels (N, m; valid samples `valid`) spread over
+    the image: the exponent whose lobe fits, from the pixels' robust fits (refit) and kept
+    where they pay (step 6), leave the least residual (lobe.best_exponent). `views` are the
+    cameras the lobe may be seen from, each with the pixels' view directions (3, m; None:
+    orthographic): one where the camera is known, lobe.candidate_views where not; `view` is
+    set to the one whose lobe leaves the least residual (a close camera's views differ by
+    10-20 deg over the frame, and the highlights fall where they say).
+
+    0 (no lobe, `view` unchanged) where the broadest lobe of the grid (m = 6.25, nearly a
+    cosine) fits best: the search did not bracket a lobe, and what the broadest one takes
     up is a smooth model error (a demosaiced raw's), not gloss (a broad Beckmann lobe, rms
     slope 0.3, finds its minimum inside the grid). 0 too where the strengths c of the fits
     kept disagree, their quartiles more than LOBE_SPREAD apart, or fewer than
@@ -420,7 +428,8 @@ def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
     fits agree on c (quartiles 1.0-2.9 apart on Cook-Torrance, Ward and GGX lobes,
     bench_glossy_brdfs.py and the twin), while fits to noise or to a model error take
     whatever strength the residual asks for (20-10^8 apart on matte spheres and plates
-    under JPEG, raw and near-light model errors, where the lobe cost 0.03-0.06 deg).
+    under JPEG, raw and near-light model errors, where the lobe cost 0.03-0.06 deg; and
+    10^5 apart on the twin's glossy plate seen as orthographic from 200 mm).
     Unchanged where `lobe` is already set."""
     if options.lobe is not None:
         return options
@@ -433,10 +442,16 @@ def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
         g[:, bad], inliers[:, bad] = refit(intensities[:, bad], valid[:, bad], g[:, bad],
                                            design, options, bad)
     weights = lobe_weights(intensities, inliers, g, design, slice(None), options)
-    exponent, strengths = best_exponent(intensities, weights, g, design, views,
-                                        _payoff(g, options))
-    found = exponent > EXPONENTS[0] and strength_spread(strengths) <= LOBE_SPREAD
-    return dataclasses.replace(options, lobe=exponent if found else 0.0)
+    payoff = _payoff(g, options)
+    found = dataclasses.replace(options, lobe=0.0)
+    least = np.inf
+    for camera, directions in views:
+        exponent, strengths, score = best_exponent(intensities, weights, g, design,
+                                                   directions, payoff)
+        if (score < least and exponent > EXPONENTS[0]
+                and strength_spread(strengths) <= LOBE_SPREAD):
+            found, least = dataclasses.replace(options, lobe=exponent, view=camera), score
+    return found
 
 
 def robust_fit(intensities: np.ndarray, valid: np.ndarray, g: np.ndarray, rss: np.ndarray,

@@ -27,7 +27,12 @@ from threadpoolctl import threadpool_limits
 
 from smartflash.core.errors import Cancelled
 from smartflash.pipeline.photometry.load import FULL_SCALE
-from smartflash.pipeline.photometry.lobe import SAMPLE_PIXELS, band_views, view_directions
+from smartflash.pipeline.photometry.lobe import (
+    SAMPLE_PIXELS,
+    band_views,
+    candidate_views,
+    view_directions,
+)
 from smartflash.pipeline.photometry.noise import measured, model_tolerance
 from smartflash.pipeline.photometry.parallel import run_parallel
 from smartflash.pipeline.photometry.robust import (
@@ -403,7 +408,9 @@ def widened(stack: Stack, robust: RobustOptions, fit: PlainFit, shadow_fraction:
 def measured_for(stack: Stack, lights: np.ndarray, robust: RobustOptions,
                  shadow_fraction: float = 0.05) -> RobustOptions:
     """`robust` with the noise of `stack` (noise.measured) and the model tolerance the
-    plain fits under distant `lights` show (widened); unchanged where already measured."""
+    plain fits under distant `lights` show (widened), and the lobe exponent
+    (robust.lobe_exponent) under its camera or, where none is known, under the one of
+    lobe.candidate_views the lobe fits best; unchanged where already measured."""
     if robust.noise is not None:
         return robust
     solver = PatternSolver(lights)
@@ -416,8 +423,9 @@ def measured_for(stack: Stack, lights: np.ndarray, robust: RobustOptions,
 
     robust = widened(stack, measured(stack, robust), fit, shadow_fraction)
     rows, cols, intensities, valid = grid_samples(stack, shadow_fraction)
-    return lobe_exponent(intensities, valid, solver.design, view_directions(robust.view, rows,
-                                                                            cols), robust)
+    cameras = [robust.view] if robust.view is not None else candidate_views(stack.shape)
+    return lobe_exponent(intensities, valid, solver.design,
+                         [(c, view_directions(c, rows, cols)) for c in cameras], robust)
 
 
 def _grid_pixels(first: int, r1: int, step: int, cols: np.ndarray
