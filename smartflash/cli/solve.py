@@ -30,9 +30,9 @@ METHOD_HELP = """methods:
           lobe sees each pixel's view direction from the camera, else from the one it fits
           best of an orthographic view and centred pinholes of 1-8 x the frame's long side
           (result.json: noise.view_focal_px). Shadows: below 5% of the pixel's median
-          sample. Matte pixels keep their ls result. --cross-polarised (or session.json's cross_polarised): no highlights
-          expected, only shadows trimmed pixel by pixel. See pipeline/photometry/robust.py,
-          lobe.py and noise.py.
+          sample. Matte pixels keep their ls result. --cross-polarised (or session.json's
+          cross_polarised): no highlights expected, only shadows trimmed pixel by pixel. See
+          pipeline/photometry/robust.py, lobe.py and noise.py.
   near    near-light model from a calibration file (--calibration): each pixel sees each
           LED from its own direction and distance (inverse square, LED gain, cos^mu about
           the LED axis). Alternates normals and perspective depth (mm) from a plane at the
