@@ -68,9 +68,11 @@ def specular(model: str, rough: float, n: np.ndarray, light: np.ndarray) -> np.n
 
 
 def render(folder: Path, shape: str, model: str, rough: float, weight: float,
-           off_axis_deg: float, size: int) -> None:
+           off_axis_deg: float, size: int, materials: int = 1) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     normal, inside, (x, y) = surface(shape, size)
+    if materials == 2:  # stripes a fifth as glossy between stripes of the full weight
+        weight = np.where(np.sin(2 * np.pi * x) > 0, weight, weight / 5)
     azimuth = np.arange(8) * np.pi / 4 + 0.2
     zen = np.radians(off_axis_deg)
     lights = np.stack([np.sin(zen) * np.cos(azimuth), np.sin(zen) * np.sin(azimuth),
@@ -78,8 +80,8 @@ def render(folder: Path, shape: str, model: str, rough: float, weight: float,
     albedo = np.dstack([0.7 + 0.2 * np.sin(5 * x), 0.5 + 0.2 * np.cos(4 * y), 0.4 + 0 * x])
     for k, light in enumerate(lights):
         cos_in = np.clip(normal @ light, 0, None)[..., None]
-        radiance = (albedo + np.pi * weight * specular(model, rough, normal, light)[..., None]) \
-            * cos_in * 0.8
+        lobe = np.pi * weight * specular(model, rough, normal, light)
+        radiance = (albedo + lobe[..., None]) * cos_in * 0.8
         radiance[~inside] = 0
         rgb = np.round(np.clip(radiance, 0, 1) * 65535).astype(np.uint16)
         cv2.imwrite(str(folder / f"{k}.png"), rgb[..., ::-1])
@@ -99,18 +101,23 @@ def error(folder: Path, method: str) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--materials", type=int, nargs="+", choices=(1, 2), default=[1, 2],
+                        help="1: one specular weight; 2: stripes of it and of a fifth of it")
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench-brdfs-"))
-    print(f"{'scene':7s} {'model':14s} {'rough':>5s} {'off-axis':>8s} {'ls':>7s} "
-          f"{'robust':>7s} {'ratio':>6s}")
-    for shape in ("sphere", "plate"):
-        for model, rough, weight in MODELS:
-            for off_axis in OFF_AXIS_DEG:
-                folder = root / f"{shape}-{model}-{rough}-{off_axis}"
-                render(folder, shape, model, rough, weight, off_axis, args.size)
-                ls, robust = error(folder, "ls"), error(folder, "robust")
-                print(f"{shape:7s} {model:14s} {rough:5.2f} {off_axis:6d} deg {ls:7.2f} "
-                      f"{robust:7.2f} {robust / ls:6.2f}", flush=True)
+    print(f"{'scene':7s} {'model':14s} {'rough':>5s} {'gloss':>7s} {'off-axis':>8s} "
+          f"{'ls':>7s} {'robust':>7s} {'ratio':>6s}")
+    for materials in args.materials:
+        for shape in ("sphere", "plate"):
+            for model, rough, weight in MODELS:
+                for off_axis in OFF_AXIS_DEG:
+                    folder = root / f"{shape}-{model}-{rough}-{off_axis}-{materials}"
+                    render(folder, shape, model, rough, weight, off_axis, args.size,
+                           materials)
+                    ls, robust = error(folder, "ls"), error(folder, "robust")
+                    print(f"{shape:7s} {model:14s} {rough:5.2f} "
+                          f"{'uniform' if materials == 1 else 'stripes':>7s} {off_axis:6d} deg "
+                          f"{ls:7.2f} {robust:7.2f} {robust / ls:6.2f}", flush=True)
     return 0
 
 

@@ -18,9 +18,14 @@ from batchdata import fill
 from smartflash.core.session import SessionStore
 from smartflash.pipeline.photometry.api import solve_folder
 from smartflash.pipeline.photometry.lobe import MIN_KEPT, strength_spread
-from smartflash.pipeline.photometry.robust import DistantDesign, RobustOptions, robust_fit
+from smartflash.pipeline.photometry.robust import (
+    DistantDesign,
+    RobustOptions,
+    lobe_exponent,
+    robust_fit,
+)
 from smartflash.pipeline.photometry.solve import PatternSolver, fit_samples
-from smartflash.sim.brdf import Polariser
+from smartflash.sim.brdf import Polariser, Specular
 from smartflash.sim.session import render_session
 from smartflash.sim.simrig import DEFAULT_INTENSITY_CD, SimRig
 
@@ -282,3 +287,30 @@ def test_robust_equals_ls_on_a_matte_plate_under_miscalibrated_lights(tmp_path_f
     np.savetxt(folder / "lights.txt", off / np.linalg.norm(off, axis=1, keepdims=True))
     errors = _errors(folder)
     assert errors["ls"] > 0.3 and abs(errors["robust"] - errors["ls"]) <= 0.1, errors
+
+
+@pytest.mark.parametrize("weak", [1.0, 0.2])
+def test_a_lobe_is_fitted_to_one_material_and_to_two(weak):
+    """Sample pixels of a sphere (orthographic, lights 30 deg off the axis) with the twin's
+    GGX lobe, k_s 0.5 on every pixel or on every other row of pixels with a fifth of it on
+    the rest: the fits' strengths differ between the two materials, but a lobe is found."""
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-0.9, 0.9, (40_000, 2))
+    xy = xy[np.einsum("ij,ij->i", xy, xy) < 0.8]
+    normals = np.column_stack([xy, np.sqrt(1.0 - np.einsum("ij,ij->i", xy, xy))])
+    azimuth = np.arange(8) * np.pi / 4
+    lights = np.column_stack([0.5 * np.cos(azimuth), 0.5 * np.sin(azimuth),
+                              np.full(8, np.sqrt(0.75))])
+    view = np.tile([0.0, 0.0, 1.0], (len(normals), 1))
+    strong = np.arange(len(normals)) % 2 == 0
+    samples = []
+    for light in lights:
+        diffuse = 0.5 * np.clip(normals @ light, 0.0, None)
+        lit = np.tile(light, (len(normals), 1))
+        lobe = np.where(strong, Specular(0.5, 0.3).factor(normals, lit, view),
+                        Specular(0.5 * weak, 0.3).factor(normals, lit, view))
+        samples.append(diffuse + lobe)
+    intensities = np.clip(np.array(samples, np.float32), 0.0, 1.0)
+    options = lobe_exponent(intensities, intensities > 0.02, DistantDesign(lights),
+                            [(None, None)], RobustOptions(noise=(1e-8, 1e-7)))
+    assert options.lobe and 25 <= options.lobe <= 400, options.lobe

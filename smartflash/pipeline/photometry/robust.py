@@ -93,7 +93,7 @@ from smartflash.pipeline.photometry.lobe import (
 
 MODEL_TOL = 0.005  # a-priori model tolerance, x the albedo (RobustOptions.rel_tol)
 Camera = tuple[float, float, float, float]  # pinhole (fx, fy, cx, cy): RobustOptions.view
-LOBE_SPREAD = 4.0  # the most the kept lobe strengths' quartiles may differ (lobe_exponent)
+LOBE_SPREAD = 30.0  # the most the kept lobe strengths' quartiles may differ (lobe_exponent)
 
 
 @dataclass(frozen=True)
@@ -425,11 +425,12 @@ def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
     slope 0.3, finds its minimum inside the grid). 0 too where the strengths c of the fits
     kept disagree, their quartiles more than LOBE_SPREAD apart, or fewer than
     lobe.MIN_KEPT pixels keep one: gloss is a property of the surface, so a highlight's
-    fits agree on c (quartiles 1.0-2.9 apart on Cook-Torrance, Ward and GGX lobes,
-    bench_glossy_brdfs.py and the twin), while fits to noise or to a model error take
-    whatever strength the residual asks for (20-10^8 apart on matte spheres and plates
-    under JPEG, raw and near-light model errors, where the lobe cost 0.03-0.06 deg; and
-    10^5 apart on the twin's glossy plate seen as orthographic from 200 mm).
+    fits agree on c (quartiles 1.0-2.9 apart on one material under Cook-Torrance, Ward
+    and GGX lobes, bench_glossy_brdfs.py and the twin; 4-24 on stripes of two materials,
+    one a fifth as glossy), while fits to noise or to a model error take whatever strength
+    the residual asks for (200-10^8 apart on matte spheres and plates under JPEG, raw and
+    near-light model errors, where the lobe cost 0.03-0.06 deg; 10^5 on the twin's glossy
+    plate seen as orthographic from 200 mm).
     Unchanged where `lobe` is already set."""
     if options.lobe is not None:
         return options
