@@ -10,9 +10,11 @@ reflectance models of the literature:
   F0 = 0.04, specular weight 0.5;
 - Ward's isotropic model (Ward 1992, "Measuring and modeling anisotropic reflection"),
   roughness 0.2, specular weight 0.3;
-diffuse albedo coloured and varying, no noise, no cast shadows. Prints the mean normal error
-of `ls` and `robust` over the object, and robust / ls. Usage:
-    python bench/bench_glossy_brdfs.py [--size 256]
+diffuse albedo coloured and varying, no noise, no cast shadows. Each object is rendered with
+one specular weight ("uniform") and with stripes of two materials ("stripes": the weight and a
+fifth of it), as a glazed pot with a matte band or a varnished picture is. Prints the mean
+normal error of `ls` and `robust` over the object, and robust / ls. Usage:
+    python bench/bench_glossy_brdfs.py [--size 256] [--materials 1 2]
 """
 
 from __future__ import annotations
