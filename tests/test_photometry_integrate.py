@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
+from smartflash.pipeline.photometry.integrate import (
+    _apply_laplacian,
+    _integrate_cg,
+    _Level,
+    _sparse_laplacian,
+    integrate,
+    normals_to_gradients,
+)
 
 
 def _surface(h: int, w: int):
@@ -67,3 +74,59 @@ def test_two_components_each_get_their_own_offset():
     for part in (np.s_[5:55, 5:35], np.s_[5:55, 45:75]):
         e, t = est[part], z[part]
         assert np.allclose(e - e.mean(), t - t.mean(), atol=0.05 * np.ptp(z))
+
+
+def _masked_problem(h: int, w: int):
+    z, n = _surface(h, w)
+    v, u = np.mgrid[0:h, 0:w]
+    mask = ((u - w / 2) ** 2 / (0.42 * w) ** 2 + (v - h / 2) ** 2 / (0.42 * h) ** 2) < 1
+    mask[h // 3: h // 2, w // 5: w // 3] = False  # a hole
+    mask[: h // 6, : w // 6] = True  # a second component
+    p, q = normals_to_gradients(n.astype(np.float32), mask)
+    return p, q, mask
+
+
+def test_the_banded_laplacian_is_the_sparse_one():
+    rng = np.random.default_rng(1)
+    h, w = 300, 70  # more rows than a band, not a multiple of it
+    wh = rng.integers(0, 5, (h, w - 1)).astype(np.float32)
+    wv = rng.integers(0, 5, (h - 1, w)).astype(np.float32)
+    z = rng.normal(size=(h, w)).astype(np.float32)
+    out = _apply_laplacian(z, wh, wv, np.empty((h, w), np.float32))
+    reference = (_sparse_laplacian(wh, wv) @ z.ravel().astype(np.float64)).reshape(h, w)
+    assert np.allclose(out, reference, atol=1e-4)
+
+
+@pytest.mark.parametrize("shape", [(7, 9), (8, 6)])
+def test_restriction_is_the_prolongations_adjoint(shape):
+    rng = np.random.default_rng(2)
+    level = _Level(np.ones((shape[0], shape[1] - 1), np.float32),
+                   np.ones((shape[0] - 1, shape[1]), np.float32))
+    coarse = level.coarser()
+    r = rng.normal(size=shape).astype(np.float32)
+    c = rng.normal(size=coarse.shape).astype(np.float32)
+    pc = np.zeros(shape, np.float32)
+    level.prolong_add(c, pc)
+    restricted = level.restrict(r, np.empty(coarse.shape, np.float32))
+    assert np.vdot(restricted, c) == pytest.approx(np.vdot(r, pc), rel=1e-5)
+    # the Galerkin coarse grid: P^T L P equals the coarse Laplacian
+    lp = _apply_laplacian(pc, level.wh, level.wv, np.empty(shape, np.float32))
+    galerkin = level.restrict(lp, np.empty(coarse.shape, np.float32))
+    assert np.allclose(galerkin, coarse.apply(c, np.empty(coarse.shape, np.float32)),
+                       atol=1e-4)
+
+
+def test_multigrid_conjugate_gradients_converge_in_a_few_cycles():
+    """The V-cycle preconditioner: 8 cycles reach the sparse direct solution (Jacobi
+    preconditioning needed 251 iterations for a 1 MP disc, minutes at 18 MP)."""
+    from scipy.ndimage import label
+
+    p, q, mask = _masked_problem(301, 447)
+    direct = integrate(p, q, mask)
+    z = _integrate_cg(p, q, mask, max_iter=8)
+    parts, count = label(mask)
+    assert count == 2
+    for k in (1, 2):  # each component has an offset of its own
+        part = parts == k
+        e = z[part] - z[part].mean() - (direct[part] - direct[part].mean())
+        assert np.sqrt(np.mean(e ** 2)) < 1e-3 * np.ptp(direct[mask])

@@ -7,8 +7,11 @@ the mean of the two pixels' gradient estimates. Its normal equations are a graph
   analytical methods for solving Poisson equations in computer vision problems").
 - Arbitrary mask: the same energy restricted to the mask, solved with scipy.sparse (direct
   factorisation) up to `direct_limit` pixels, and above it by conjugate gradients on the
-  matrix-free Laplacian in float32, warm-started from the full-frame DCT solution with the
-  gradients zeroed outside the mask (bounded memory: a handful of H x W float32 arrays).
+  matrix-free Laplacian in float32, preconditioned by a multigrid V-cycle of 2 x 2
+  aggregates (_Multigrid: 5-8 cycles where Jacobi preconditioning took hundreds of
+  iterations, minutes at 18 MP), warm-started from the full-frame DCT solution with the
+  gradients zeroed outside the mask or the caller's guess (bounded memory: a handful of
+  H x W float32 arrays, a third more for the coarse grids).
 See Queau, Durou, Aujol 2018, "Normal integration: a survey", for the survey of these methods.
 Heights are returned relative (mean zero over the mask), in the gradients' units.
 """
@@ -115,29 +118,173 @@ def _integrate_sparse(p: np.ndarray, q: np.ndarray, mask: np.ndarray) -> np.ndar
     return out
 
 
-def _apply_laplacian(z: np.ndarray, wh: np.ndarray, wv: np.ndarray, out: np.ndarray,
-                     dh: np.ndarray, dv: np.ndarray) -> np.ndarray:
-    """Masked graph Laplacian (degree - adjacency) times z into `out`, matrix-free, with the
-    edge differences in the preallocated `dh` (H, W-1) and `dv` (H-1, W)."""
+BAND_ROWS = 256  # rows per band of the matrix-free Laplacian (its temporaries' size)
+
+
+def _apply_laplacian(z: np.ndarray, wh: np.ndarray, wv: np.ndarray, out: np.ndarray
+                     ) -> np.ndarray:
+    """Weighted graph Laplacian (degree - adjacency) times z into `out`, matrix-free, with
+    edge weights wh (H, W-1) and wv (H-1, W); in bands of BAND_ROWS rows, so that the edge
+    differences never take more than a band's memory."""
+    h = z.shape[0]
     out[...] = 0.0
-    np.subtract(z[:, 1:], z[:, :-1], out=dh)
-    dh *= wh
-    np.subtract(z[1:, :], z[:-1, :], out=dv)
-    dv *= wv
-    out[:, :-1] -= dh
-    out[:, 1:] += dh
-    out[:-1, :] -= dv
-    out[1:, :] += dv
+    for r0 in range(0, h, BAND_ROWS):
+        r1 = min(h, r0 + BAND_ROWS)
+        dh = np.subtract(z[r0:r1, 1:], z[r0:r1, :-1])
+        dh *= wh[r0:r1]
+        out[r0:r1, :-1] -= dh
+        out[r0:r1, 1:] += dh
+        e1 = min(r1, h - 1)  # the vertical edges from rows r0 .. e1-1 down to the next row
+        if e1 > r0:
+            dv = np.subtract(z[r0 + 1:e1 + 1], z[r0:e1])
+            dv *= wv[r0:e1]
+            out[r0:e1] -= dv
+            out[r0 + 1:e1 + 1] += dv
     return out
+
+
+def _degree(wh: np.ndarray, wv: np.ndarray) -> np.ndarray:
+    """The Laplacian's diagonal (each pixel's summed edge weights), float32."""
+    d = np.zeros((wv.shape[0] + 1, wh.shape[1] + 1), np.float32)
+    d[:, :-1] += wh
+    d[:, 1:] += wh
+    d[:-1, :] += wv
+    d[1:, :] += wv
+    return d
+
+
+def _sparse_laplacian(wh: np.ndarray, wv: np.ndarray):
+    """The weighted graph Laplacian of edge weights wh (H, W-1), wv (H-1, W) as a sparse
+    matrix over the H x W pixels, rows first."""
+    import scipy.sparse
+
+    h, w = wv.shape[0] + 1, wh.shape[1] + 1
+    index = np.arange(h * w).reshape(h, w)
+    first = np.concatenate([index[:, :-1].ravel(), index[:-1, :].ravel()])
+    second = np.concatenate([index[:, 1:].ravel(), index[1:, :].ravel()])
+    weight = np.concatenate([wh.ravel(), wv.ravel()]).astype(np.float64)
+    adjacency = scipy.sparse.coo_matrix((weight, (first, second)), shape=(h * w, h * w))
+    adjacency = (adjacency + adjacency.T).tocsr()
+    return scipy.sparse.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency
+
+
+class _Level:
+    """One grid of the multigrid hierarchy: its edge weights (0/1 on the finest grid, the
+    mask's edges), the inverse of its diagonal (0 where a pixel has no edge), its work array
+    and, on the coarse grids, the restricted residual it is given and its correction x."""
+
+    def __init__(self, wh: np.ndarray, wv: np.ndarray) -> None:
+        self.wh, self.wv = wh, wv
+        self.shape = (wv.shape[0] + 1, wh.shape[1] + 1)
+        inv_d = _degree(wh, wv)
+        np.divide(1.0, inv_d, out=inv_d, where=inv_d > 0)
+        self.inv_d = inv_d
+        self.work = np.empty(self.shape, np.float32)
+        self.x: np.ndarray | None = None
+        self.work_in: np.ndarray | None = None
+
+    def apply(self, z: np.ndarray, out: np.ndarray) -> np.ndarray:
+        return _apply_laplacian(z, self.wh, self.wv, out)
+
+    def coarser(self) -> _Level:
+        """The Galerkin coarse grid of 2 x 2 aggregates (piecewise-constant prolongation P,
+        A_c = P^T A P): a graph Laplacian whose edge weights sum the fine edges between two
+        aggregates."""
+        h, w = self.shape
+        hc, wc = -(-h // 2), -(-w // 2)
+        wh = np.zeros((2 * hc, 2 * wc - 1), np.float32)
+        wh[:h, : w - 1] = self.wh
+        wv = np.zeros((2 * hc - 1, 2 * wc), np.float32)
+        wv[: h - 1, :w] = self.wv
+        level = _Level(wh[:, 1::2].reshape(hc, 2, wc - 1).sum(axis=1),
+                       wv[1::2].reshape(hc - 1, wc, 2).sum(axis=2))
+        level.x = np.empty(level.shape, np.float32)
+        level.work_in = np.empty(level.shape, np.float32)
+        return level
+
+    def restrict(self, r: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """out = P^T r: the sums over the 2 x 2 aggregates (the last row or column of an odd
+        grid is an aggregate of its own)."""
+        h, w = self.shape
+        out[...] = 0.0
+        for i in (0, 1):
+            for j in (0, 1):
+                part = r[i::2, j::2]
+                out[: part.shape[0], : part.shape[1]] += part
+        return out
+
+    def prolong_add(self, coarse: np.ndarray, out: np.ndarray) -> None:
+        """out += P coarse (each pixel its aggregate's value)."""
+        for i in (0, 1):
+            for j in (0, 1):
+                part = out[i::2, j::2]
+                part += coarse[: part.shape[0], : part.shape[1]]
+
+
+SMOOTHING = 2  # weighted-Jacobi sweeps before and after each coarse correction
+JACOBI_WEIGHT = np.float32(2.0 / 3.0)
+COARSEST = 4096  # pixels: the grid solved directly
+# The coarse correction's over-scaling: a piecewise-constant prolongation makes the coarse grid
+# too stiff for a smooth error, by about 2 in 2D (Braess 1995, "Towards algebraic multigrid
+# for elliptic problems of second order", Computing 55, who uses 1.8). Measured on a masked
+# 18 MP relief: 47 V-cycles at 1.0, 8 at 1.8.
+CORRECTION = np.float32(1.8)
+
+
+class _Multigrid:
+    """A symmetric V-cycle (weighted Jacobi, 2 x 2 aggregation, a direct solve on the
+    coarsest grid) as the preconditioner of the masked Laplacian's conjugate gradients.
+    Unsmoothed aggregation (Vanek, Mandel, Brezina 1996; Notay 2010, "An aggregation-based
+    algebraic multigrid method", ETNA 37) keeps every coarse grid a graph Laplacian on the
+    same regular layout, so all levels stay matrix-free numpy over H x W arrays; the V-cycle
+    is only an approximate inverse, which conjugate gradients corrects."""
+
+    def __init__(self, wh: np.ndarray, wv: np.ndarray) -> None:
+        self.levels = [_Level(wh, wv)]
+        while self.levels[-1].inv_d.size > COARSEST and min(self.levels[-1].shape) > 2:
+            self.levels.append(self.levels[-1].coarser())
+        import scipy.sparse.linalg
+
+        lap = _sparse_laplacian(self.levels[-1].wh, self.levels[-1].wv)
+        ridge = 1e-6 * max(float(lap.diagonal().max()), 1.0)  # fixes each component's offset
+        self.coarsest = scipy.sparse.linalg.factorized(
+            (lap + ridge * scipy.sparse.identity(lap.shape[0])).tocsc())
+
+    def solve(self, r: np.ndarray, out: np.ndarray, depth: int = 0) -> np.ndarray:
+        """out = V-cycle(r) at level `depth`."""
+        level = self.levels[depth]
+        if depth == len(self.levels) - 1:
+            out[...] = self.coarsest(r.ravel().astype(np.float64)).reshape(level.shape)
+            out *= level.inv_d > 0
+            return out
+        np.multiply(r, level.inv_d, out=out)
+        out *= JACOBI_WEIGHT
+        self._sweeps(level, r, out, SMOOTHING - 1)
+        level.apply(out, level.work)
+        np.subtract(r, level.work, out=level.work)
+        coarse = self.levels[depth + 1]
+        self.solve(level.restrict(level.work, coarse.work_in), coarse.x, depth + 1)
+        coarse.x *= CORRECTION
+        level.prolong_add(coarse.x, out)
+        self._sweeps(level, r, out, SMOOTHING)
+        return out
+
+    @staticmethod
+    def _sweeps(level: _Level, r: np.ndarray, x: np.ndarray, count: int) -> None:
+        for _ in range(count):
+            level.apply(x, level.work)
+            np.subtract(r, level.work, out=level.work)
+            level.work *= level.inv_d
+            level.work *= JACOBI_WEIGHT
+            x += level.work
 
 
 def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
                   initial: np.ndarray | None = None, tol: float = 1e-5,
-                  max_iter: int = 2000) -> np.ndarray:
-    """Jacobi-preconditioned conjugate gradients on L z = D^T d with eight H x W float32
-    buffers, started from `initial` (used in place) or else the full-frame DCT solution of the
-    masked gradients."""
-    h, w = mask.shape
+                  max_iter: int = 500) -> np.ndarray:
+    """Conjugate gradients on L z = D^T d preconditioned by a multigrid V-cycle
+    (_Multigrid), started from `initial` (used in place) or else the full-frame DCT solution
+    of the masked gradients."""
     wh = mask[:, 1:] & mask[:, :-1]
     wv = mask[1:, :] & mask[:-1, :]
     eh, ev = _edge_targets(p, q)
@@ -151,31 +298,27 @@ def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
     else:
         z = initial if initial.dtype == np.float32 else initial.astype(np.float32)
     z *= mask
-    dh = np.empty((h, w - 1), np.float32)
-    dv = np.empty((h - 1, w), np.float32)
-    a_dir = np.empty((h, w), np.float32)
-    r -= _apply_laplacian(z, wh, wv, a_dir, dh, dv)
+    grid = _Multigrid(wh, wv)
+    fine = grid.levels[0]
+    a_dir = fine.work  # L times the direction; the V-cycle's scratch once it is used
+    r -= fine.apply(z, a_dir)
     r *= mask
-    inv_d = np.zeros((h, w), np.float32)
-    inv_d[:, :-1] += wh
-    inv_d[:, 1:] += wh
-    inv_d[:-1, :] += wv
-    inv_d[1:, :] += wv
-    np.divide(1.0, inv_d, out=inv_d, where=inv_d > 0)
-    direction = r * inv_d
-    y = np.empty((h, w), np.float32)
+    y = np.empty(mask.shape, np.float32)
+    direction = grid.solve(r, np.empty(mask.shape, np.float32))
     ry = float(np.vdot(r, direction))
     for _ in range(max_iter):
         if np.sqrt(max(float(np.vdot(r, r)), 0.0)) <= tol * norm_b:
             break
-        _apply_laplacian(direction, wh, wv, a_dir, dh, dv)
+        fine.apply(direction, a_dir)
         alpha = ry / float(np.vdot(direction, a_dir))
         np.multiply(direction, np.float32(alpha), out=y)
         z += y
         np.multiply(a_dir, np.float32(alpha), out=y)
         r -= y
-        np.multiply(r, inv_d, out=y)
+        grid.solve(r, y)
         ry_new = float(np.vdot(r, y))
+        if not ry_new > 0:  # converged to round-off (the V-cycle is positive definite)
+            break
         direction *= np.float32(ry_new / ry)
         direction += y
         ry = ry_new
