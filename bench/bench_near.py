@@ -6,10 +6,11 @@ relief (Gaussian bumps on a plane at 300 mm) lit by a ring of 8 near point LEDs 
 subject, inverse-square falloff), seen by a pinhole camera, plus the rig file with K and the
 LEDs. Then times, each in fresh processes (fastest of --repeats; the machine is shared), the
 OpenCV decode of the 8 files, `solve --method ls` (directions from the scene centre) and
-`solve --method near --calibration rig.json` with its robust and its ls estimator, with CPU
-time and peak RSS, and prints the ratios the issues set targets for (near robust <= 6 x ls,
-near ls <= 5 x ls, peak RSS <= 1000 MB) and the accuracy of each against the rendered
-normals. Usage:
+`solve --method near --calibration rig.json` with its robust and its ls estimator, and the
+robust one again within a disc mask (the appliance's case: its full-resolution depth is then
+the masked iterative solve), with CPU time and peak RSS, and prints the ratios the issues set
+targets for (near robust <= 6 x ls, near ls <= 5 x ls, peak RSS <= 1000 MB) and the accuracy
+of each against the rendered normals. Usage:
     python bench/bench_near.py [--width 5184 --height 3456] [--keep DIR] [--repeats 2]
 """
 
@@ -104,6 +105,19 @@ def error_deg(folder: Path, out: str) -> float:
     return float(np.degrees(np.arccos(np.clip(np.sum(e * t, -1), -1, 1)))[ok].mean())
 
 
+def disc_mask(folder: Path) -> Path:
+    """A centred disc 0.9 x the frame's height across, as the appliance's threshold mask
+    leaves around an object: the full-resolution depth is then the masked solve."""
+    path = folder / "disc-mask.png"
+    if not path.exists():
+        h, w = cv2.imread(str(folder / "0.JPG"), cv2.IMREAD_REDUCED_GRAYSCALE_8).shape
+        h, w = h * 8, w * 8
+        v, u = np.mgrid[0:h, 0:w]
+        disc = (u - w / 2) ** 2 + (v - h / 2) ** 2 < (0.45 * h) ** 2
+        cv2.imwrite(str(path), disc.astype(np.uint8) * 255)
+    return path
+
+
 def main() -> int:
     folder, repeats = bench_folder(__doc__, "bench-near-", 2, "rig.json", render)
     files = [str(folder / f"{k}.JPG") for k in range(8)]
@@ -116,7 +130,14 @@ def main() -> int:
         ("solve near --near-method ls", [*solve, "--method", "near", "--near-method", "ls",
                                          "--calibration", str(folder / "rig.json"),
                                          "--out", str(folder / "out-near-ls")]),
+        ("solve near, masked", [*solve, "--method", "near", "--mask", str(disc_mask(folder)),
+                                "--calibration", str(folder / "rig.json"),
+                                "--out", str(folder / "out-near-masked")]),
     ], repeats)
+    masked = json.loads((folder / "out-near-masked" / "result.json").read_text())["timings"]
+    print(f"masked near: depth and writes {masked['write_s']:.2f} s of "
+          f"{masked['total_s']:.2f} s (the full-resolution depth on a mask is the iterative "
+          "solve, integrate.py)")
     near = json.loads((folder / "out-near" / "result.json").read_text())["near"]
     print(f"near: {near['iterations']} iterations, converged {near['converged']}, final rms "
           f"residual {near['final_rms_residual']}, reduced by {near['reduced_by']}, distance "
@@ -127,7 +148,8 @@ def main() -> int:
           f"{near_t[1] / ls_t[1]:.2f}  (target <= 6)")
     print(f"near (ls) / ls wall     = {plain_t[0] / ls_t[0]:.2f}, CPU = "
           f"{plain_t[1] / ls_t[1]:.2f}  (target <= 5)")
-    print(f"near peak RSS  = {max(near_t[2], plain_t[2]):.0f} MB  (target <= 1000 MB)")
+    print(f"near peak RSS  = {max(near_t[2], plain_t[2]):.0f} MB, masked "
+          f"{rows['solve near, masked'][2]:.0f} MB  (target <= 1000 MB)")
     print(f"mean angular error: ls {error_deg(folder, 'out-ls'):.2f} deg, near (robust) "
           f"{error_deg(folder, 'out-near'):.2f} deg, near (ls) "
           f"{error_deg(folder, 'out-near-ls'):.2f} deg")

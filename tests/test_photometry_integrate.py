@@ -130,3 +130,10 @@ def test_multigrid_conjugate_gradients_converge_in_a_few_cycles():
         part = parts == k
         e = z[part] - z[part].mean() - (direct[part] - direct[part].mean())
         assert np.sqrt(np.mean(e ** 2)) < 1e-3 * np.ptp(direct[mask])
+
+
+def test_overwriting_the_gradients_gives_the_same_depth():
+    p, q, mask = _masked_problem(120, 160)
+    kept = integrate(p, q, mask, direct_limit=0)
+    assert np.array_equal(integrate(p.copy(), q.copy(), mask, direct_limit=0, overwrite=True),
+                          kept)

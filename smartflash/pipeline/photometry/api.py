@@ -319,7 +319,7 @@ def _distant_solve(prep: Prepared, request: SolveRequest, progress: Progress | N
 
     def make(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
         p, q = normals_to_gradients(normal, solved)
-        z = integrate(p, q, solved)
+        z = integrate(p, q, solved, overwrite=True)
         del p, q
         z *= np.float32(scale)
         return z

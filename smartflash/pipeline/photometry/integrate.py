@@ -48,10 +48,12 @@ def _edge_targets(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return 0.5 * (p[:, 1:] + p[:, :-1]), 0.5 * (q[1:, :] + q[:-1, :])
 
 
-def _divergence(eh: np.ndarray, ev: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def _divergence(eh: np.ndarray, ev: np.ndarray, shape: tuple[int, int],
+                out: np.ndarray | None = None) -> np.ndarray:
     """D^T d for the edge incidence D (-1 at an edge's first pixel, +1 at its second): the
-    right-hand side of the normal equations L z = D^T d."""
-    b = np.zeros(shape, np.float32)
+    right-hand side of the normal equations L z = D^T d (into `out` if given)."""
+    b = np.zeros(shape, np.float32) if out is None else out
+    b[...] = 0.0
     b[:, :-1] -= eh
     b[:, 1:] += eh
     b[:-1, :] -= ev
@@ -121,35 +123,43 @@ def _integrate_sparse(p: np.ndarray, q: np.ndarray, mask: np.ndarray) -> np.ndar
 BAND_ROWS = 256  # rows per band of the matrix-free Laplacian (its temporaries' size)
 
 
-def _apply_laplacian(z: np.ndarray, wh: np.ndarray, wv: np.ndarray, out: np.ndarray
-                     ) -> np.ndarray:
+def _apply_laplacian(z: np.ndarray, wh: np.ndarray | None, wv: np.ndarray | None,
+                     out: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """Weighted graph Laplacian (degree - adjacency) times z into `out`, matrix-free, with
-    edge weights wh (H, W-1) and wv (H-1, W); in bands of BAND_ROWS rows, so that the edge
-    differences never take more than a band's memory."""
+    edge weights wh (H, W-1) and wv (H-1, W), or, given None and a `mask`, its edges (both
+    ends inside: weight 1); in bands of BAND_ROWS rows, so that the edge differences and
+    weights never take more than a band's memory."""
     h = z.shape[0]
     out[...] = 0.0
     for r0 in range(0, h, BAND_ROWS):
         r1 = min(h, r0 + BAND_ROWS)
         dh = np.subtract(z[r0:r1, 1:], z[r0:r1, :-1])
-        dh *= wh[r0:r1]
+        dh *= wh[r0:r1] if wh is not None else mask[r0:r1, 1:] & mask[r0:r1, :-1]
         out[r0:r1, :-1] -= dh
         out[r0:r1, 1:] += dh
         e1 = min(r1, h - 1)  # the vertical edges from rows r0 .. e1-1 down to the next row
         if e1 > r0:
             dv = np.subtract(z[r0 + 1:e1 + 1], z[r0:e1])
-            dv *= wv[r0:e1]
+            dv *= wv[r0:e1] if wv is not None else mask[r0 + 1:e1 + 1] & mask[r0:e1]
             out[r0:e1] -= dv
             out[r0 + 1:e1 + 1] += dv
     return out
 
 
-def _degree(wh: np.ndarray, wv: np.ndarray) -> np.ndarray:
-    """The Laplacian's diagonal (each pixel's summed edge weights), float32."""
-    d = np.zeros((wv.shape[0] + 1, wh.shape[1] + 1), np.float32)
+def _mask_edges(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The edges (H, W-1) and (H-1, W) with both ends inside `mask`."""
+    return mask[:, 1:] & mask[:, :-1], mask[1:, :] & mask[:-1, :]
+
+
+def _degree(wh: np.ndarray, wv: np.ndarray, dtype: type = np.float32) -> np.ndarray:
+    """The Laplacian's diagonal (each pixel's summed edge weights), 1 where it has no edge
+    (its residual is 0 there: a Jacobi step divides it and leaves it 0)."""
+    d = np.zeros((wv.shape[0] + 1, wh.shape[1] + 1), dtype)
     d[:, :-1] += wh
     d[:, 1:] += wh
     d[:-1, :] += wv
     d[1:, :] += wv
+    d[d == 0] = 1
     return d
 
 
@@ -169,22 +179,27 @@ def _sparse_laplacian(wh: np.ndarray, wv: np.ndarray):
 
 
 class _Level:
-    """One grid of the multigrid hierarchy: its edge weights (0/1 on the finest grid, the
-    mask's edges), the inverse of its diagonal (0 where a pixel has no edge), its work array
-    and, on the coarse grids, the restricted residual it is given and its correction x."""
+    """One grid of the multigrid hierarchy: its edge weights (on the finest grid the mask's
+    edges, found from the mask as needed), its diagonal (uint8 on the finest grid, at most 4;
+    1 where a pixel has no edge), its work array and, on the coarse grids, the restricted
+    residual it is given and its correction x."""
 
-    def __init__(self, wh: np.ndarray, wv: np.ndarray) -> None:
-        self.wh, self.wv = wh, wv
-        self.shape = (wv.shape[0] + 1, wh.shape[1] + 1)
-        inv_d = _degree(wh, wv)
-        np.divide(1.0, inv_d, out=inv_d, where=inv_d > 0)
-        self.inv_d = inv_d
+    def __init__(self, wh: np.ndarray | None, wv: np.ndarray | None,
+                 mask: np.ndarray | None = None) -> None:
+        self.wh, self.wv, self.mask = wh, wv, mask
+        fine = wh is None
+        self.degree = _degree(*(_mask_edges(mask) if fine else (wh, wv)),
+                              np.uint8 if fine else np.float32)
+        self.shape = self.degree.shape
         self.work = np.empty(self.shape, np.float32)
         self.x: np.ndarray | None = None
         self.work_in: np.ndarray | None = None
 
+    def weights(self) -> tuple[np.ndarray, np.ndarray]:
+        return (self.wh, self.wv) if self.wh is not None else _mask_edges(self.mask)
+
     def apply(self, z: np.ndarray, out: np.ndarray) -> np.ndarray:
-        return _apply_laplacian(z, self.wh, self.wv, out)
+        return _apply_laplacian(z, self.wh, self.wv, out, self.mask)
 
     def coarser(self) -> _Level:
         """The Galerkin coarse grid of 2 x 2 aggregates (piecewise-constant prolongation P,
@@ -192,10 +207,12 @@ class _Level:
         aggregates."""
         h, w = self.shape
         hc, wc = -(-h // 2), -(-w // 2)
+        fine_h, fine_v = self.weights()
         wh = np.zeros((2 * hc, 2 * wc - 1), np.float32)
-        wh[:h, : w - 1] = self.wh
+        wh[:h, : w - 1] = fine_h
         wv = np.zeros((2 * hc - 1, 2 * wc), np.float32)
-        wv[: h - 1, :w] = self.wv
+        wv[: h - 1, :w] = fine_v
+        del fine_h, fine_v
         level = _Level(wh[:, 1::2].reshape(hc, 2, wc - 1).sum(axis=1),
                        wv[1::2].reshape(hc - 1, wc, 2).sum(axis=2))
         level.x = np.empty(level.shape, np.float32)
@@ -239,13 +256,13 @@ class _Multigrid:
     same regular layout, so all levels stay matrix-free numpy over H x W arrays; the V-cycle
     is only an approximate inverse, which conjugate gradients corrects."""
 
-    def __init__(self, wh: np.ndarray, wv: np.ndarray) -> None:
-        self.levels = [_Level(wh, wv)]
-        while self.levels[-1].inv_d.size > COARSEST and min(self.levels[-1].shape) > 2:
+    def __init__(self, mask: np.ndarray) -> None:
+        self.levels = [_Level(None, None, mask)]
+        while self.levels[-1].degree.size > COARSEST and min(self.levels[-1].shape) > 2:
             self.levels.append(self.levels[-1].coarser())
         import scipy.sparse.linalg
 
-        lap = _sparse_laplacian(self.levels[-1].wh, self.levels[-1].wv)
+        lap = _sparse_laplacian(*self.levels[-1].weights())
         ridge = 1e-6 * max(float(lap.diagonal().max()), 1.0)  # fixes each component's offset
         self.coarsest = scipy.sparse.linalg.factorized(
             (lap + ridge * scipy.sparse.identity(lap.shape[0])).tocsc())
@@ -255,9 +272,8 @@ class _Multigrid:
         level = self.levels[depth]
         if depth == len(self.levels) - 1:
             out[...] = self.coarsest(r.ravel().astype(np.float64)).reshape(level.shape)
-            out *= level.inv_d > 0
             return out
-        np.multiply(r, level.inv_d, out=out)
+        np.divide(r, level.degree, out=out)
         out *= JACOBI_WEIGHT
         self._sweeps(level, r, out, SMOOTHING - 1)
         level.apply(out, level.work)
@@ -274,36 +290,38 @@ class _Multigrid:
         for _ in range(count):
             level.apply(x, level.work)
             np.subtract(r, level.work, out=level.work)
-            level.work *= level.inv_d
+            level.work /= level.degree
             level.work *= JACOBI_WEIGHT
             x += level.work
 
 
 def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
                   initial: np.ndarray | None = None, tol: float = 1e-5,
-                  max_iter: int = 500) -> np.ndarray:
+                  max_iter: int = 500, overwrite: bool = False) -> np.ndarray:
     """Conjugate gradients on L z = D^T d preconditioned by a multigrid V-cycle
     (_Multigrid), started from `initial` (used in place) or else the full-frame DCT solution
-    of the masked gradients."""
-    wh = mask[:, 1:] & mask[:, :-1]
-    wv = mask[1:, :] & mask[:-1, :]
-    eh, ev = _edge_targets(p, q)
-    eh *= wh
-    ev *= wv
-    r = _divergence(eh, ev, mask.shape)
-    del eh, ev
-    norm_b = float(np.linalg.norm(r)) or 1.0
+    of the masked gradients; with `overwrite` (float32 p, q) their memory holds the residual
+    and the preconditioned residual."""
     if initial is None:
         z = integrate_dct(p * mask, q * mask)
     else:
         z = initial if initial.dtype == np.float32 else initial.astype(np.float32)
+    eh, ev = _edge_targets(p, q)
+    wh, wv = _mask_edges(mask)
+    eh *= wh
+    ev *= wv
+    del wh, wv
+    overwrite = overwrite and p.dtype == q.dtype == np.float32
+    r = _divergence(eh, ev, mask.shape, p if overwrite else None)
+    del eh, ev
+    norm_b = float(np.linalg.norm(r)) or 1.0
     z *= mask
-    grid = _Multigrid(wh, wv)
+    grid = _Multigrid(mask)
     fine = grid.levels[0]
     a_dir = fine.work  # L times the direction; the V-cycle's scratch once it is used
     r -= fine.apply(z, a_dir)
     r *= mask
-    y = np.empty(mask.shape, np.float32)
+    y = q if overwrite else np.empty(mask.shape, np.float32)
     direction = grid.solve(r, np.empty(mask.shape, np.float32))
     ry = float(np.vdot(r, direction))
     for _ in range(max_iter):
@@ -326,9 +344,12 @@ def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
 
 
 def integrate(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
-              direct_limit: int = DIRECT_LIMIT, initial: np.ndarray | None = None) -> np.ndarray:
+              direct_limit: int = DIRECT_LIMIT, initial: np.ndarray | None = None,
+              overwrite: bool = False) -> np.ndarray:
     """Depths from gradients over `mask` (all-true: DCT), mean zero over the mask, 0 outside;
-    `initial` (a close guess, e.g. an upsampled coarse solution) starts the iterative solve."""
+    `initial` (a close guess, e.g. an upsampled coarse solution) starts the iterative solve.
+    With `overwrite` the iterative solve may use p and q as its work space (scipy's
+    overwrite_* convention): two H x W arrays less at its peak."""
     if p.shape != q.shape or p.shape != mask.shape:
         raise ValueError("gradients and mask must have the same shape")
     count = int(mask.sum())
@@ -339,7 +360,7 @@ def integrate(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
     elif count <= direct_limit:
         z = _integrate_sparse(p, q, mask)
     else:
-        z = _integrate_cg(p, q, mask, initial)
+        z = _integrate_cg(p, q, mask, initial, overwrite=overwrite)
     z = z.astype(np.float32, copy=False)
     z -= np.float32(z[mask].mean())
     z[~mask] = 0.0

@@ -515,10 +515,10 @@ def near_depth(p: np.ndarray, q: np.ndarray, solved: np.ndarray,
                log_depth: np.ndarray) -> np.ndarray:
     """Full-resolution depth (mm, 0 outside `solved`) from the perspective gradients p, q
     (perspective_gradients), started from and anchored (geometric mean) to the upsampled
-    coarse `log_depth`, which is used up."""
+    coarse `log_depth`; all three are used up."""
     anchor = float(np.mean(log_depth[solved])) if solved.any() else 0.0
     log_depth -= np.float32(anchor)
-    zeta = integrate(p, q, solved, initial=log_depth)
+    zeta = integrate(p, q, solved, initial=log_depth, overwrite=True)
     zeta += np.float32(anchor)
     np.exp(zeta, out=zeta)
     zeta[~solved] = 0.0
