@@ -6,8 +6,8 @@ ring of 8 distant lights; `--scene sphere` a textured sphere in front of a flat 
 its limb in attached shadow, solved with a given mask.png (like the independent 18 MP set of
 issue 15). Then runs, each in a fresh process, measuring wall time and peak RSS:
   decode-only (cv2.imread colour and grey of the 8 files), solve --method ls, --method robust,
-  --preview (1/4), ls with --depth over the full frame (relief only: the sphere's mask
-  makes depth an iterative solve), and ls and robust --compact (the device's results
+  --preview (1/4), ls with --depth (over the full frame, or the sphere's mask: an iterative
+  solve, integrate.py), and ls and robust --compact (the device's results
   footprint).
 Prints one line per run, the results' bytes and write times (result.json), and the ratios the
 issue sets targets for. Usage:
@@ -209,10 +209,11 @@ def main() -> int:
         ("solve ls --compact", [*solve, "--compact", "--out", str(folder / "out-ls-compact")]),
         ("solve robust --compact", [*solve, "--method", "robust", "--compact",
                                     "--out", str(folder / "out-robust-compact")]),
-    ] + ([] if masked else [  # the DCT's full frame; a mask needs conjugate gradients:
-        # 251 iterations, 3.4 s for a 1 MP disc, about a CPU-minute at 18 MP (integrate.py)
-        ("ls + depth (full frame)", [*solve, "--auto-mask", "none", "--depth",
-                                     "--out", str(folder / "out-depth")])]), repeats)
+        # the full frame's depth is one DCT; within a mask, multigrid conjugate gradients
+        ("ls + depth (masked)" if masked else "ls + depth (full frame)",
+         [*solve, "--depth", "--out", str(folder / "out-depth")]
+         + ([] if masked else ["--auto-mask", "none"])),
+    ], repeats)
     for name in ("out-ls", "out-robust", "out-ls-compact", "out-robust-compact"):
         print(f"results {name:20s} {results_report(folder / name)}")
     dec = rows["decode colour"][0]
