@@ -137,3 +137,20 @@ def test_overwriting_the_gradients_gives_the_same_depth():
     kept = integrate(p, q, mask, direct_limit=0)
     assert np.array_equal(integrate(p.copy(), q.copy(), mask, direct_limit=0, overwrite=True),
                           kept)
+
+
+def test_a_one_pixel_wide_mask_converges_too():
+    """On a chain of pixels the over-scaled coarse correction is not positive definite (the
+    residual grew again after 5 cycles; here a zero curvature stopped the solve with a
+    ZeroDivisionError): the solve restarts without it and converges (20 cycles measured)."""
+    rng = np.random.default_rng(4)
+    p = rng.normal(0, 0.3, (900, 1300)).astype(np.float32)
+    q = rng.normal(0, 0.3, (900, 1300)).astype(np.float32)
+    mask = np.zeros(p.shape, bool)
+    mask[450, 1:-1] = True
+    mask[10:30, 10:40] = True  # and a patch
+    direct = integrate(p, q, mask)
+    z = integrate(p, q, mask, direct_limit=0)
+    line = np.s_[450, 1:-1]
+    e = z[line] - z[line].mean() - (direct[line] - direct[line].mean())
+    assert np.sqrt(np.mean(e ** 2)) < 1e-3 * np.ptp(direct[line])

@@ -244,8 +244,13 @@ COARSEST = 4096  # pixels: the grid solved directly
 # The coarse correction's over-scaling: a piecewise-constant prolongation makes the coarse grid
 # too stiff for a smooth error, by about 2 in 2D (Braess 1995, "Towards algebraic multigrid
 # for elliptic problems of second order", Computing 55, who uses 1.8). Measured on a masked
-# 18 MP relief: 47 V-cycles at 1.0, 8 at 1.8.
+# 18 MP relief: 47 V-cycles at 1.0, 8 at 1.8. On one-pixel-wide parts of a mask (a chain, a
+# 1D problem) it over-corrects and the V-cycle stops being positive definite: the residual
+# grows again after 5 cycles; the solve then restarts with no over-scaling (SAFE_CORRECTION:
+# 28 cycles there).
 CORRECTION = np.float32(1.8)
+SAFE_CORRECTION = np.float32(1.0)
+DIVERGED = 2.0  # the residual this many times its smallest so far: the restart
 
 
 class _Multigrid:
@@ -257,6 +262,7 @@ class _Multigrid:
     is only an approximate inverse, which conjugate gradients corrects."""
 
     def __init__(self, mask: np.ndarray) -> None:
+        self.correction = CORRECTION
         self.levels = [_Level(None, None, mask)]
         while self.levels[-1].degree.size > COARSEST and min(self.levels[-1].shape) > 2:
             self.levels.append(self.levels[-1].coarser())
@@ -280,7 +286,7 @@ class _Multigrid:
         np.subtract(r, level.work, out=level.work)
         coarse = self.levels[depth + 1]
         self.solve(level.restrict(level.work, coarse.work_in), coarse.x, depth + 1)
-        coarse.x *= CORRECTION
+        coarse.x *= self.correction
         level.prolong_add(coarse.x, out)
         self._sweeps(level, r, out, SMOOTHING)
         return out
@@ -322,25 +328,51 @@ def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
     r -= fine.apply(z, a_dir)
     r *= mask
     y = q if overwrite else np.empty(mask.shape, np.float32)
-    direction = grid.solve(r, np.empty(mask.shape, np.float32))
-    ry = float(np.vdot(r, direction))
-    for _ in range(max_iter):
-        if np.sqrt(max(float(np.vdot(r, r)), 0.0)) <= tol * norm_b:
+    direction = np.empty(mask.shape, np.float32)
+    left = max_iter
+    while left > 0:
+        used, diverged = _pcg(grid, z, r, direction, y, tol * norm_b, left)
+        left -= used
+        if not diverged or grid.correction == SAFE_CORRECTION:
             break
+        grid.correction = SAFE_CORRECTION
+    return z
+
+
+def _pcg(grid: _Multigrid, z: np.ndarray, r: np.ndarray, direction: np.ndarray,
+         y: np.ndarray, tol: float, max_iter: int) -> tuple[int, bool]:
+    """Preconditioned conjugate gradients from z (residual r, both updated in place) until
+    |r| <= tol or max_iter steps; returns the steps taken and whether the residual grew to
+    DIVERGED times its smallest (the preconditioner is not positive definite here)."""
+    fine = grid.levels[0]
+    a_dir = fine.work
+    grid.solve(r, direction)
+    ry = float(np.vdot(r, direction))
+    least = np.inf
+    for step in range(max_iter):
+        norm = np.sqrt(max(float(np.vdot(r, r)), 0.0))
+        if norm <= tol:
+            return step, False
+        if norm > DIVERGED * least:
+            return step, True
+        least = min(least, norm)
         fine.apply(direction, a_dir)
-        alpha = ry / float(np.vdot(direction, a_dir))
+        curvature = float(np.vdot(direction, a_dir))
+        if not curvature > 0:  # a direction in the null space: the V-cycle went astray
+            return step, True
+        alpha = ry / curvature
         np.multiply(direction, np.float32(alpha), out=y)
         z += y
         np.multiply(a_dir, np.float32(alpha), out=y)
         r -= y
         grid.solve(r, y)
         ry_new = float(np.vdot(r, y))
-        if not ry_new > 0:  # converged to round-off (the V-cycle is positive definite)
-            break
+        if not ry_new > 0:  # the preconditioned residual vanished or turned: start again
+            return step + 1, True
         direction *= np.float32(ry_new / ry)
         direction += y
         ry = ry_new
-    return z
+    return max_iter, False
 
 
 def integrate(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
