@@ -83,35 +83,17 @@ def integrate_dct(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return scipy.fft.idctn(spectrum, type=2, norm="ortho", workers=2, overwrite_x=True)
 
 
-def _masked_system(p: np.ndarray, q: np.ndarray, mask: np.ndarray):
-    import scipy.sparse
-
-    h, w = mask.shape
-    index = -np.ones((h, w), np.int64)
-    index[mask] = np.arange(int(mask.sum()))
-    eh, ev = _edge_targets(p, q)
-    rows, cols, targets = [], [], []
-    for a, b, t in ((index[:, :-1], index[:, 1:], eh), (index[:-1, :], index[1:, :], ev)):
-        both = (a >= 0) & (b >= 0)
-        rows.append(a[both])
-        cols.append(b[both])
-        targets.append(t[both])
-    i, j, d = np.concatenate(rows), np.concatenate(cols), np.concatenate(targets)
-    m = int(mask.sum())
-    e = np.arange(i.size)
-    incidence = scipy.sparse.csr_matrix(
-        (np.concatenate([-np.ones(i.size), np.ones(i.size)]),
-         (np.concatenate([e, e]), np.concatenate([i, j]))), shape=(i.size, m))
-    return incidence, d.astype(np.float64)
-
-
 def _integrate_sparse(p: np.ndarray, q: np.ndarray, mask: np.ndarray) -> np.ndarray:
     import scipy.sparse
     import scipy.sparse.linalg
 
-    incidence, d = _masked_system(p, q, mask)
-    lap = (incidence.T @ incidence).tocsc()
-    rhs = incidence.T @ d
+    wh, wv = _mask_edges(mask)
+    eh, ev = _edge_targets(p, q)
+    eh *= wh
+    ev *= wv
+    rhs = _divergence(eh, ev, mask.shape, np.empty(mask.shape, np.float64))[mask]
+    del eh, ev
+    lap = _sparse_laplacian(wh, wv, mask).tocsc()
     # A tiny ridge fixes the free constant of each connected component; the mean is removed.
     lap = lap + scipy.sparse.identity(lap.shape[0], format="csc") * 1e-8
     z = scipy.sparse.linalg.spsolve(lap, rhs)
@@ -163,17 +145,27 @@ def _degree(wh: np.ndarray, wv: np.ndarray, dtype: type = np.float32) -> np.ndar
     return d
 
 
-def _sparse_laplacian(wh: np.ndarray, wv: np.ndarray):
+def _sparse_laplacian(wh: np.ndarray, wv: np.ndarray, inside: np.ndarray | None = None):
     """The weighted graph Laplacian of edge weights wh (H, W-1), wv (H-1, W) as a sparse
-    matrix over the H x W pixels, rows first."""
+    float64 matrix over the pixels `inside` (H, W; None: all), rows first."""
     import scipy.sparse
 
     h, w = wv.shape[0] + 1, wh.shape[1] + 1
-    index = np.arange(h * w).reshape(h, w)
-    first = np.concatenate([index[:, :-1].ravel(), index[:-1, :].ravel()])
-    second = np.concatenate([index[:, 1:].ravel(), index[1:, :].ravel()])
-    weight = np.concatenate([wh.ravel(), wv.ravel()]).astype(np.float64)
-    adjacency = scipy.sparse.coo_matrix((weight, (first, second)), shape=(h * w, h * w))
+    index = np.full((h, w), -1, np.int64)
+    if inside is None:
+        index[...] = np.arange(h * w).reshape(h, w)
+    else:
+        index[inside] = np.arange(int(inside.sum()))
+    count = int(index.max()) + 1
+    first, second, weight = [], [], []
+    for a, b, edge in ((index[:, :-1], index[:, 1:], wh), (index[:-1, :], index[1:, :], wv)):
+        used = (a >= 0) & (b >= 0) & (edge > 0)
+        first.append(a[used])
+        second.append(b[used])
+        weight.append(edge[used].astype(np.float64))
+    adjacency = scipy.sparse.coo_matrix(
+        (np.concatenate(weight), (np.concatenate(first), np.concatenate(second))),
+        shape=(count, count))
     adjacency = (adjacency + adjacency.T).tocsr()
     return scipy.sparse.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency
 
@@ -222,7 +214,6 @@ class _Level:
     def restrict(self, r: np.ndarray, out: np.ndarray) -> np.ndarray:
         """out = P^T r: the sums over the 2 x 2 aggregates (the last row or column of an odd
         grid is an aggregate of its own)."""
-        h, w = self.shape
         out[...] = 0.0
         for i in (0, 1):
             for j in (0, 1):
@@ -323,9 +314,7 @@ def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
     norm_b = float(np.linalg.norm(r)) or 1.0
     z *= mask
     grid = _Multigrid(mask)
-    fine = grid.levels[0]
-    a_dir = fine.work  # L times the direction; the V-cycle's scratch once it is used
-    r -= fine.apply(z, a_dir)
+    r -= grid.levels[0].apply(z, grid.levels[0].work)
     r *= mask
     y = q if overwrite else np.empty(mask.shape, np.float32)
     direction = np.empty(mask.shape, np.float32)
@@ -345,7 +334,7 @@ def _pcg(grid: _Multigrid, z: np.ndarray, r: np.ndarray, direction: np.ndarray,
     |r| <= tol or max_iter steps; returns the steps taken and whether the residual grew to
     DIVERGED times its smallest (the preconditioner is not positive definite here)."""
     fine = grid.levels[0]
-    a_dir = fine.work
+    a_dir = fine.work  # L times the direction; the V-cycle's scratch once it is used
     grid.solve(r, direction)
     ry = float(np.vdot(r, direction))
     least = np.inf
