@@ -41,6 +41,7 @@ ITERATIONS = 4
 SAMPLE_PIXELS = 30_000
 FOCAL_RATIOS = (1.0, 1.4, 2.0, 2.8, 4.0, 8.0)  # candidate focal lengths / long side (no camera)
 MIN_KEPT = 16  # sample pixels keeping a lobe fit before its strengths' spread is judged
+Pinhole = tuple[float, float, float, float]  # pinhole intrinsics (fx, fy, cx, cy), pixels
 
 
 class Design(Protocol):
@@ -60,7 +61,7 @@ class Design(Protocol):
         ...
 
 
-def view_directions(view: tuple[float, float, float, float] | None, rows: np.ndarray,
+def view_directions(view: Pinhole | None, rows: np.ndarray,
                     cols: np.ndarray) -> np.ndarray | None:
     """Unit directions (3, m) from the pixels (rows, cols) back to a pinhole camera of
     intrinsics view = (fx, fy, cx, cy), photometric frame (x right, y up, z towards the
@@ -73,7 +74,7 @@ def view_directions(view: tuple[float, float, float, float] | None, rows: np.nda
     return v
 
 
-def candidate_views(shape: tuple[int, int]) -> list[tuple[float, float, float, float] | None]:
+def candidate_views(shape: tuple[int, int]) -> list[Pinhole | None]:
     """The cameras a lobe may be seen from where none is known: an orthographic view and
     pinholes centred on the frame (H, W) with focal lengths FOCAL_RATIOS x its long side."""
     h, w = shape
@@ -81,7 +82,7 @@ def candidate_views(shape: tuple[int, int]) -> list[tuple[float, float, float, f
     return [None] + [(f * side, f * side, (w - 1) / 2.0, (h - 1) / 2.0) for f in FOCAL_RATIOS]
 
 
-def band_views(view: tuple[float, float, float, float] | None, r0: int, r1: int, width: int,
+def band_views(view: Pinhole | None, r0: int, r1: int, width: int,
                sel: np.ndarray | slice) -> np.ndarray | None:
     """view_directions of the pixels `sel` of rows r0:r1 (width columns)."""
     if view is None:

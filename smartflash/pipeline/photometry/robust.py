@@ -86,13 +86,13 @@ import numpy as np
 from smartflash.pipeline.photometry.lobe import (
     EXPONENTS,
     Design,
+    Pinhole,
     best_exponent,
     lobe_fit,
     strength_spread,
 )
 
 MODEL_TOL = 0.005  # a-priori model tolerance, x the albedo (RobustOptions.rel_tol)
-Camera = tuple[float, float, float, float]  # pinhole (fx, fy, cx, cy): RobustOptions.view
 LOBE_SPREAD = 30.0  # the most the kept lobe strengths' quartiles may differ (lobe_exponent)
 
 
@@ -120,7 +120,7 @@ class RobustOptions:
     noise: tuple[float, float] | None = None
     min_abs: float = 1.0 / 4095
     lobe: float | None = None
-    view: Camera | None = None
+    view: Pinhole | None = None
 
     def __post_init__(self) -> None:
         if not (self.abs_tol > 0 and self.rel_tol >= 0 and self.final > 0
@@ -409,7 +409,7 @@ def lobe_refit(intensities: np.ndarray, usable: np.ndarray, g: np.ndarray, rss: 
 
 
 def lobe_exponent(intensities: np.ndarray, valid: np.ndarray, design: Design,
-                  views: Sequence[tuple[Camera | None, np.ndarray | None]],
+                  views: Sequence[tuple[Pinhole | None, np.ndarray | None]],
                   options: RobustOptions) -> RobustOptions:
     """`options` with `lobe` set from sample pixels (N, m; valid samples `valid`) spread over
     the image: the exponent whose lobe fits, from the pixels' robust fits (refit) and kept
