@@ -110,8 +110,7 @@ def disc_mask(folder: Path) -> Path:
     leaves around an object: the full-resolution depth is then the masked solve."""
     path = folder / "disc-mask.png"
     if not path.exists():
-        h, w = cv2.imread(str(folder / "0.JPG"), cv2.IMREAD_REDUCED_GRAYSCALE_8).shape
-        h, w = h * 8, w * 8
+        h, w = cv2.imread(str(folder / "0.JPG"), cv2.IMREAD_GRAYSCALE).shape
         v, u = np.mgrid[0:h, 0:w]
         disc = (u - w / 2) ** 2 + (v - h / 2) ** 2 < (0.45 * h) ** 2
         cv2.imwrite(str(path), disc.astype(np.uint8) * 255)
