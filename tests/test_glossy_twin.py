@@ -292,7 +292,7 @@ def test_robust_equals_ls_on_a_matte_plate_under_miscalibrated_lights(tmp_path_f
 @pytest.mark.parametrize("weak", [1.0, 0.2])
 def test_a_lobe_is_fitted_to_one_material_and_to_two(weak):
     """Sample pixels of a sphere (orthographic, lights 30 deg off the axis) with the twin's
-    GGX lobe, k_s 0.5 on every pixel or on every other row of pixels with a fifth of it on
+    GGX lobe, k_s 0.5 on every pixel or on every other sample pixel with a fifth of it on
     the rest: the fits' strengths differ between the two materials, but a lobe is found."""
     rng = np.random.default_rng(3)
     xy = rng.uniform(-0.9, 0.9, (40_000, 2))
