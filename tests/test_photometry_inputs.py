@@ -127,6 +127,15 @@ def test_lights_file_with_count_header_and_comments():
         parse_lights("4\n0 0 1\n1 0 1\n0 1 1\n", "l.txt")
 
 
+
+def test_lights_file_saved_by_a_windows_editor(tmp_path):
+    """A byte-order mark and CRLF line ends (Notepad's UTF-8) read as the plain text does."""
+    from smartflash.pipeline.photometry.lights import read_lights
+
+    path = tmp_path / "lights.txt"
+    path.write_bytes("\ufeff0 0 1\r\n1 0 1\r\n0 1 1\r\n".encode())
+    assert read_lights(path).tolist() == [[0, 0, 1], [1, 0, 1], [0, 1, 1]]
+
 def test_extension_case_and_session_manifest(tmp_path):
     normal, inside, _ = sphere(48)
     lights = ring_lights(6, 40.0)

@@ -111,3 +111,54 @@ def test_an_lp_naming_a_missing_image_names_it(tmp_path):
     (lp.parent / "IMG 0003.png").unlink()
     with pytest.raises(SolveInputError, match="IMG 0003.png: image file not found"):
         solve_folder(lp.parent, lights=lp)
+
+
+def test_lp_names_written_by_other_tools_find_the_folder_s_images(tmp_path):
+    """RTIBuilder writes the absolute Windows paths of the machine that built the project;
+    other tools write names below the folder with backslashes, or leading out of it."""
+    from smartflash.pipeline.photometry.dataset import read_folder
+
+    project = tmp_path / "coin"
+    (project / "jpeg-exports").mkdir(parents=True)
+    for name in ("IMG 0001.jpg", "IMG 0002.jpg", "IMG 0003.jpg"):
+        (project / "jpeg-exports" / name).write_bytes(b"")
+    (tmp_path / "jpeg-exports").mkdir()  # where ../jpeg-exports leads from coin/: never read
+    (tmp_path / "jpeg-exports" / "IMG 0003.jpg").write_bytes(b"")
+    lines = ["3", r"C:\RTI\coin\jpeg-exports\IMG 0002.jpg 0 0.5 0.8",
+             r"jpeg-exports\IMG 0001.jpg 0.5 0 0.8", "../jpeg-exports/IMG 0003.jpg 0 -0.5 0.8"]
+    lp = project / "coin.lp"
+    lp.write_text("\r\n".join(lines) + "\r\n")
+    exports = project / "jpeg-exports"
+    expected = [exports / "IMG 0002.jpg", exports / "IMG 0001.jpg", exports / "IMG 0003.jpg"]
+    assert read_folder(project, lights=lp).images == expected  # the project folder
+    assert read_folder(exports, lights=lp).images == expected  # or the images' own folder
+    lp.write_text("1\n/elsewhere/IMG 0009.jpg 0 0 1\n")
+    with pytest.raises(SolveInputError, match=r"coin/IMG 0009.jpg: image file not found "
+                                              r"\(coin.lp names '/elsewhere/IMG 0009.jpg'\)"):
+        read_folder(project, lights=lp)
+
+
+def test_lp_text_as_windows_tools_write_it(tmp_path):
+    """A byte-order mark, CRLF lines and Windows-1252 names (an accented file name)."""
+    from smartflash.pipeline.photometry.lights import read_lp
+
+    lp = tmp_path / "bom.lp"
+    lp.write_bytes("\ufeff2\r\nmédaille 1.jpg 0 0 1\r\nb.jpg 0.5 0 0.8\r\n".encode())
+    assert read_lp(lp)[0] == ["médaille 1.jpg", "b.jpg"]
+    lp.write_bytes("2\r\nmédaille 1.jpg 0 0 1\r\nb.jpg 0.5 0 0.8\r\n".encode("cp1252"))
+    names, lights = read_lp(lp)
+    assert names == ["médaille 1.jpg", "b.jpg"] and lights[1].tolist() == [0.5, 0, 0.8]
+
+
+def test_an_lp_that_is_not_a_regular_file_is_refused(tmp_path):
+    import os
+
+    from smartflash.pipeline.photometry.lights import read_lights
+
+    fifo = tmp_path / "dome.lp"
+    os.mkfifo(fifo)
+    with pytest.raises(SolveInputError, match="dome.lp: lights file is not a regular file"):
+        read_lights(fifo)
+    (tmp_path / "zero.lp").symlink_to("/dev/zero")
+    with pytest.raises(SolveInputError, match="not a regular file"):
+        read_lights(tmp_path / "zero.lp")

@@ -45,7 +45,9 @@ METHOD_HELP = """methods:
 DIR is a session folder (session.json) or a folder of images named 0.jpg ... N-1.jpg (any
 case; JPEG, PNG, TIFF or RAW) with lights.txt, optional mask.png and ambient.jpg. --lights
 also takes an RTI .lp file (first line N, then "file x y z" per line; the names, relative to
-DIR, may contain spaces and pick the images and their order). Up to 1000 images.
+DIR, may contain spaces and pick the images and their order; an absolute name, as RTIBuilder
+writes, is found by its longest tail below DIR: jpeg-exports/IMG_1.jpg or IMG_1.jpg). Up to
+1000 images.
 Writes normal.npy/png, albedo.npy/png, residual.npy, inliers.npy, lights.lp, result.json and,
 if asked, depth.npy and mesh.ply into OUTDIR (default DIR/results). With --compact: only
 normal.png (16-bit), albedo.png, residual.png (8-bit), depth.png (16-bit, scale in

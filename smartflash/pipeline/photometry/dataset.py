@@ -214,12 +214,31 @@ def _verify_checksums(result: SolveInput, records: list, source: Path) -> None:
 
 
 def _from_lp(folder: Path, lp: Path) -> SolveInput:
-    """The images an RTI .lp file names, in its order, relative to `folder` (no ambient
+    """The images an RTI .lp file names, in its order, in `folder` (lp_image; no ambient
     frame: RTI captures have none); the folder's mask.png is used if there."""
     names, _ = read_lp(lp)
-    images = [folder / name for name in names]
+    images = [lp_image(folder, name, lp) for name in names]
     return SolveInput(folder=folder, images=images, leds=list(range(len(images))),
                       ambient=None, lights_file=lp, mask_file=_existing(folder / MASK_NAME))
+
+
+def lp_image(folder: Path, name: str, source: Path) -> Path:
+    """The file in `folder` an .lp line names: the longest tail of the name's path that is a
+    file below `folder`, the whole name first. Backslashes separate folders too (Windows
+    tools). So a relative name is read as given; RTIBuilder's absolute paths of the machine
+    that built the project (C:\\RTI\\coin\\jpeg-exports\\IMG_0001.jpg) find
+    jpeg-exports/IMG_0001.jpg below a project folder, or IMG_0001.jpg in the image folder;
+    and no tail holds "..", so an .lp never reads outside `folder`."""
+    parts = [part for part in name.replace("\\", "/").split("/") if part not in ("", ".")]
+    if not parts:
+        raise SolveInputError(f"{source}: an image name is empty")
+    tails = [folder.joinpath(*parts[i:]) for i in range(len(parts)) if ".." not in parts[i:]]
+    for candidate in tails:
+        if candidate.is_file():
+            return candidate
+    absolute = name.startswith(("/", "\\")) or ":" in parts[0]  # of another machine
+    raise SolveInputError(f"{tails[-1] if absolute else tails[0]}: image file not found "
+                          f"({source.name} names {name!r})")
 
 
 def read_folder(folder: str | Path, prefer: tuple[str, ...] = SOLVE_PREFERENCE,

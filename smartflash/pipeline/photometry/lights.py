@@ -85,15 +85,20 @@ def parse_lp(text: str, source: str) -> tuple[list[str], np.ndarray]:
 
 
 def read_lp(path: str | Path) -> tuple[list[str], np.ndarray]:
-    """parse_lp of the file at `path`."""
+    """parse_lp of the file at `path` (a regular file of at most MAX_LIGHTS_BYTES)."""
     path = Path(path)
+    data = read_regular(path, SolveInputError, "lights file", max_bytes=MAX_LIGHTS_BYTES)
+    return parse_lp(_lp_text(data.tobytes()), str(path))
+
+
+def _lp_text(data: bytes) -> str:
+    """The text of an .lp file: UTF-8 (a leading byte-order mark, as Windows editors write,
+    dropped), else Windows-1252, the code page Windows RTI tools write names in (the five
+    bytes it leaves unmapped become U+FFFD, and such a name then matches no file)."""
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SolveInputError(f"{path}: lights file not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise SolveInputError(f"{path}: cannot read lights file ({err})") from None
-    return parse_lp(text, str(path))
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return data.decode("cp1252", errors="replace")
 
 
 def read_lights(path: str | Path) -> np.ndarray:
@@ -103,7 +108,7 @@ def read_lights(path: str | Path) -> np.ndarray:
         return read_lp(path)[1]
     data = read_regular(path, SolveInputError, "lights file", max_bytes=MAX_LIGHTS_BYTES)
     try:
-        text = data.tobytes().decode("utf-8")
+        text = data.tobytes().decode("utf-8-sig")  # a byte-order mark (Windows editors) dropped
     except UnicodeDecodeError as err:
         raise SolveInputError(f"{path}: cannot read lights file ({err})") from None
     return parse_lights(text, str(path))
