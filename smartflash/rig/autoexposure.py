@@ -26,6 +26,7 @@ from smartflash.core.config import Config
 from smartflash.core.errors import RigError
 from smartflash.core.exposure import parse_seconds, shutter_text
 from smartflash.core.imagefiles import ROLE_JPEG, ROLE_RAW, file_role
+from smartflash.pipeline.photometry.load import SENSOR_ROWS
 from smartflash.rig.camera_api import Camera, CameraSettings
 from smartflash.rig.exposure_check import led_on_s, longest_exposure_s, watchdog_limit_s
 from smartflash.rig.leds import LedRing
@@ -93,7 +94,7 @@ def _meter_raw(data: bytes, name: str) -> Meter:
 
 
 def _meter_jpeg(data: bytes, name: str, lut: np.ndarray | None) -> Meter:
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR | SENSOR_ROWS)
     if image is None:
         raise AutoExposureError(f"metering frame {name}: not a readable JPEG",
                                 fix="Check the camera's image format")

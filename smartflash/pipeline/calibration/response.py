@@ -45,6 +45,7 @@ import numpy as np
 
 from smartflash.core.safe_read import read_regular
 from smartflash.pipeline.calibration.errors import CalibrationError
+from smartflash.pipeline.photometry.load import SENSOR_ROWS
 
 METHOD = "robertson-2003"
 CLIP_SHARE = 0.98  # codes from 0.98 x the clip code count as saturated, as sRGB's from 250
@@ -260,7 +261,7 @@ def read_bracket(folder: str | os.PathLike[str]) -> tuple[list[np.ndarray], list
     frames = []
     for path, _ in pairs:
         data = read_regular(path, CalibrationError, "bracket frame")
-        image = cv2.imdecode(data, cv2.IMREAD_COLOR)
+        image = cv2.imdecode(data, cv2.IMREAD_COLOR | SENSOR_ROWS)
         if image is None:
             raise CalibrationError(f"{path}: not a readable image")
         frames.append(image)

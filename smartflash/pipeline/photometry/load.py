@@ -71,8 +71,14 @@ except ImportError:  # a desktop without PyTurboJPEG: OpenCV decodes
     TurboJPEG = None
 
 FULL_SCALE = 65535
-_REDUCED_COLOUR = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
-                   4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+# OpenCV turns a JPEG by its EXIF Orientation tag for every flag but IMREAD_UNCHANGED. A camera
+# pointing down at an object sets that tag from its tilt sensor, at random from frame to frame;
+# the solvers and the calibration (K, LED positions) work in the sensor's own rows, as
+# TurboJPEG's planes and LibRaw's raw data are. Every decode with such a flag adds this one.
+SENSOR_ROWS = cv2.IMREAD_IGNORE_ORIENTATION
+_REDUCED_COLOUR = {1: cv2.IMREAD_COLOR | SENSOR_ROWS, 2: cv2.IMREAD_REDUCED_COLOR_2 | SENSOR_ROWS,
+                   4: cv2.IMREAD_REDUCED_COLOR_4 | SENSOR_ROWS,
+                   8: cv2.IMREAD_REDUCED_COLOR_8 | SENSOR_ROWS}
 # Luma weights in OpenCV's BGR order (BT.601, as JPEG's Y and cv2.COLOR_BGR2GRAY).
 LUMA_BGR = np.array([[0.114, 0.587, 0.299]])
 
@@ -340,8 +346,8 @@ def _decode_bytes(path: Path, data: np.ndarray, suffix: str, scale: int) -> Deco
             if colour is None or colour.size == 0:
                 raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
             return _from_full(path, colour, 1)
-        grey = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
-        colour = cv2.imdecode(data, cv2.IMREAD_REDUCED_COLOR_2)
+        grey = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE | SENSOR_ROWS)
+        colour = cv2.imdecode(data, _REDUCED_COLOUR[2])
         if grey is None or colour is None or grey.size == 0:
             raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
         return Decoded(path, grey, colour, is_srgb=True)

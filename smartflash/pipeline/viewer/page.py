@@ -31,7 +31,7 @@ import numpy as np
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.rigfile import RigFileError, load_rig
 from smartflash.core.session import SessionError, read_manifest
-from smartflash.pipeline.photometry.load import JPEG_SUFFIXES, RAW_SUFFIXES
+from smartflash.pipeline.photometry.load import JPEG_SUFFIXES, RAW_SUFFIXES, SENSOR_ROWS
 from smartflash.pipeline.photometry.quality import quality_figures
 from smartflash.pipeline.viewer import maps
 from smartflash.pipeline.viewer.reduced import Reduced, ViewerError, from_files
@@ -186,7 +186,7 @@ def _frame_picture(path: Path) -> np.ndarray | None:
             if width and width / factor >= maps.FRAME_LONG_SIDE:
                 flag = reduced
                 break
-        image = cv2.imread(str(path), flag)
+        image = cv2.imread(str(path), flag | SENSOR_ROWS)
     else:
         image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if image is not None and image.ndim == 2:
