@@ -3,17 +3,22 @@
 The twin (sim/brdf.py) draws GGX lobes, and the robust fit's lobe step models a lobe too; a
 fit tuned on one family of lobes could fail on another. This bench renders its own sphere and
 bumpy plate, 256 x 256, 16-bit linear PNG with lights.txt, mask.png and the true normals,
-under 8 distant lights on a ring (45, 30 and 15 deg off the view axis), with two other
+under 8 distant lights on a ring (45, 30 and 15 deg off the view axis), with other
 reflectance models of the literature:
 - Cook-Torrance (Cook & Torrance 1982): Beckmann distribution of slope m, the V-groove
   shadowing G = min(1, 2 (n.h)(n.v) / (v.h), 2 (n.h)(n.l) / (v.h)), Schlick's Fresnel with
   F0 = 0.04, specular weight 0.5;
 - Ward's isotropic model (Ward 1992, "Measuring and modeling anisotropic reflection"),
   roughness 0.2, specular weight 0.3;
-diffuse albedo coloured and varying, no noise, no cast shadows. Each object is rendered with
-one specular weight ("uniform") and with stripes of two materials ("stripes": the weight and a
-fifth of it), as a glazed pot with a matte band or a varnished picture is. Prints the mean
-normal error of `ls` and `robust` over the object, and robust / ls. Usage:
+- a metal, as a coin is: Cook-Torrance with a tinted Fresnel F0 = (1.00, 0.71, 0.29), gold's
+  (linear RGB, Hoffman's tables in Real-Time Rendering, 4th ed., 9.5), slopes 0.15 and 0.3,
+  and a weak diffuse part (a twentieth of the dielectrics' albedo: patina); exposed at a
+  quarter, so the peaks clip as a real exposure for the object would let them;
+dielectrics' diffuse albedo coloured and varying, no noise, no cast shadows. Each object is
+rendered with one specular weight ("uniform") and with stripes of two materials ("stripes":
+the weight and a fifth of it), as a glazed pot with a matte band or a varnished picture is
+(the metal: stripes of it and of a fifth of its specular weight). Prints the mean normal
+error of `ls` and `robust` over the object, and robust / ls. Usage:
     python bench/bench_glossy_brdfs.py [--size 256] [--materials 1 2]
 """
 
@@ -29,7 +34,11 @@ import numpy as np
 
 from smartflash.pipeline.photometry.api import solve_folder
 
-MODELS = (("cook-torrance", 0.15, 0.5), ("cook-torrance", 0.3, 0.5), ("ward", 0.2, 0.3))
+MODELS = (("cook-torrance", 0.15, 0.5), ("cook-torrance", 0.3, 0.5), ("ward", 0.2, 0.3),
+          ("metal", 0.15, 1.0), ("metal", 0.3, 1.0))
+GOLD_F0 = np.array([1.0, 0.71, 0.29])  # RGB
+METAL_DIFFUSE = 0.05  # of the dielectrics' albedo
+METAL_EXPOSURE = 0.25  # of the dielectrics' 0.8
 OFF_AXIS_DEG = (45, 30, 15)
 
 
@@ -53,7 +62,8 @@ def surface(shape: str, size: int) -> tuple[np.ndarray, np.ndarray, tuple[np.nda
 
 
 def specular(model: str, rough: float, n: np.ndarray, light: np.ndarray) -> np.ndarray:
-    """The specular BRDF value of `model` at normals n for one light (view along +z)."""
+    """The specular BRDF value of `model` at normals n for one light (view along +z): (H, W),
+    or (H, W, 3) RGB for the metal's tinted Fresnel."""
     view = np.array([0.0, 0.0, 1.0])
     half = (light + view) / np.linalg.norm(light + view)
     nl = np.clip(n @ light, 1e-4, None)
@@ -65,6 +75,9 @@ def specular(model: str, rough: float, n: np.ndarray, light: np.ndarray) -> np.n
     vh = float(view @ half)
     beckmann = np.exp(-tan2 / rough ** 2) / (np.pi * rough ** 2 * nh ** 4)
     shadowing = np.minimum(1, np.minimum(2 * nh * nv / vh, 2 * nh * nl / vh))
+    if model == "metal":
+        fresnel = GOLD_F0 + (1 - GOLD_F0) * (1 - vh) ** 5
+        return (beckmann * shadowing / (4 * nv * nl))[..., None] * fresnel
     fresnel = 0.04 + 0.96 * (1 - vh) ** 5
     return fresnel * beckmann * shadowing / (4 * nv * nl)
 
@@ -80,10 +93,16 @@ def render(folder: Path, shape: str, model: str, rough: float, weight: float,
     lights = np.stack([np.sin(zen) * np.cos(azimuth), np.sin(zen) * np.sin(azimuth),
                        np.full(8, np.cos(zen))], axis=1)
     albedo = np.dstack([0.7 + 0.2 * np.sin(5 * x), 0.5 + 0.2 * np.cos(4 * y), 0.4 + 0 * x])
+    exposure = 0.8
+    if model == "metal":
+        albedo, exposure = albedo * METAL_DIFFUSE, METAL_EXPOSURE
+    gloss = np.asarray(weight, float)
+    gloss = gloss[..., None] if gloss.ndim == 2 else gloss  # per pixel, all channels
     for k, light in enumerate(lights):
         cos_in = np.clip(normal @ light, 0, None)[..., None]
-        lobe = np.pi * weight * specular(model, rough, normal, light)
-        radiance = (albedo + lobe[..., None]) * cos_in * 0.8
+        spec = specular(model, rough, normal, light)
+        lobe = np.pi * gloss * (spec if spec.ndim == 3 else spec[..., None])
+        radiance = (albedo + lobe) * cos_in * exposure
         radiance[~inside] = 0
         rgb = np.round(np.clip(radiance, 0, 1) * 65535).astype(np.uint16)
         cv2.imwrite(str(folder / f"{k}.png"), rgb[..., ::-1])
