@@ -28,7 +28,7 @@ from smartflash.pipeline.photometry import load, stack
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.lights import read_lights
 from smartflash.pipeline.photometry.load import decode_image
-from smartflash.pipeline.photometry.mask import read_mask
+from smartflash.pipeline.photometry.mask import decode_mask
 from smartflash.pipeline.photometry.stack import load_stack
 
 needs_turbo = pytest.mark.skipif(load.turbo_decoder() is None,
@@ -100,7 +100,7 @@ def test_a_png_claiming_60000x60000_is_one_error_not_a_cv2_traceback(tmp_path):
     with pytest.raises(SolveInputError, match="3600 MP"):
         decode_image(path)
     with pytest.raises(SolveInputError, match="3600 MP"):
-        read_mask(path, (8, 8))
+        decode_mask(path)
 
 
 @pytest.mark.parametrize("big", [False, True])
@@ -294,7 +294,7 @@ def test_a_fifo_mask_or_lights_file_is_refused_without_blocking(tmp_path):
     result: list = []
 
     def read() -> None:
-        for call in (lambda: read_mask(fifo, (4, 4)), lambda: read_lights(fifo)):
+        for call in (lambda: decode_mask(fifo), lambda: read_lights(fifo)):
             try:
                 call()
             except SolveInputError as err:

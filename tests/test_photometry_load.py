@@ -14,7 +14,7 @@ from smartflash.pipeline.photometry.load import (
     decode_image,
     srgb_to_linear,
 )
-from smartflash.pipeline.photometry.mask import auto_mask, read_mask
+from smartflash.pipeline.photometry.mask import auto_mask, decode_mask, fit_mask
 from smartflash.pipeline.photometry.stack import Thresholds, load_stack
 
 
@@ -128,12 +128,14 @@ def test_auto_mask_finds_the_lit_disc(tmp_path):
     assert auto_mask(stack, "none").all()
 
 
-def test_read_mask_rescales_for_previews(tmp_path):
+def test_a_full_size_mask_is_reduced_for_previews(tmp_path):
     full = np.zeros((64, 96), np.uint8)
     full[16:48, 24:72] = 255
     cv2.imwrite(str(tmp_path / "mask.png"), full)
-    small = read_mask(tmp_path / "mask.png", (16, 24))
+    small = fit_mask(decode_mask(tmp_path / "mask.png"), tmp_path / "mask.png", (16, 24))
     assert small.shape == (16, 24) and small[8, 12] and not small[0, 0]
+    with pytest.raises(SolveInputError, match="mask size 96x64 does not match the images' 40x16"):
+        fit_mask(decode_mask(tmp_path / "mask.png"), tmp_path / "mask.png", (16, 40))
 
 
 def _jpeg(tmp_path, image, sampling=None, name="c.jpg"):

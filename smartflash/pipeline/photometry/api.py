@@ -44,7 +44,7 @@ from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
 from smartflash.pipeline.photometry.lights import condition_number, read_lights, validate_lights
 from smartflash.pipeline.photometry.load import DecodeOptions
-from smartflash.pipeline.photometry.mask import auto_mask, read_mask
+from smartflash.pipeline.photometry.mask import auto_mask, decode_mask, fit_mask
 from smartflash.pipeline.photometry.near import (
     Camera,
     LedModel,
@@ -249,19 +249,22 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
     lights = family.check(inputs, request)
     mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
     with ThreadPoolExecutor(max_workers=1) as pool:
-        # result.json's record of the inputs (provenance.py) while the images decode.
+        # result.json's record of the inputs (provenance.py) and a given mask's pixels while
+        # the images decode.
         digests = pool.submit(provenance, inputs, request)
+        given = pool.submit(decode_mask, mask_file) if mask_file is not None else None
         stack = load_stack(inputs.frames, inputs.ambient_frames, request.scale,
                            request.thresholds, _stage(progress, 0.0, 0.45), cancel,
                            keep_peak=mask_file is None and request.auto_mask_mode != "none",
                            options=decode_options(request.calibration),
                            picture_side=FRAME_LONG_SIDE if request.viewer_side else None)
         record = digests.result()
+        given_mask = given.result() if given is not None else None
     timings = {"decode_s": time.perf_counter() - t0}
     with ThreadPoolExecutor(max_workers=1) as pool:
         side = (pool.submit(family.alongside_mask, inputs, stack, lights, request)
                 if family.alongside_mask is not None else None)
-        solve_mask = (read_mask(mask_file, stack.shape) if mask_file is not None
+        solve_mask = (fit_mask(given_mask, mask_file, stack.shape) if given_mask is not None
                       else auto_mask(stack, request.auto_mask_mode))
         stack.peak = None  # only the mask needed it
         extra = side.result() if side is not None else None

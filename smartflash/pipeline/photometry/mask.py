@@ -21,9 +21,10 @@ from smartflash.pipeline.photometry.stack import Stack
 AUTO_MODES = ("threshold", "largest", "none")
 
 
-def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
-    """Boolean mask (non-zero = solve) from an image file, resized to `shape` if it is an
-    integer multiple of it (a full-size mask used for a reduced preview)."""
+def decode_mask(path: str | Path) -> np.ndarray:
+    """The mask file's pixels as booleans (non-zero = solve) at the file's own size; fit_mask
+    then sizes it for the images. Apart, so that it can run while the images decode (an
+    18 MP mask PNG takes 0.1-0.15 s)."""
     path = Path(path)
     data = read_regular(path, SolveInputError, "mask file")
     if data.size:
@@ -35,13 +36,22 @@ def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     if image is None:
         raise SolveInputError(f"{path}: corrupt or unreadable mask image")
     mask = image.any(axis=2) if image.ndim == 3 else image != 0
+    if not mask.any():
+        raise SolveInputError(f"{path}: mask is empty (no non-zero pixel)")
+    return mask
+
+
+def fit_mask(mask: np.ndarray, path: str | Path, shape: tuple[int, int]) -> np.ndarray:
+    """`mask` (decode_mask's) at the images' `shape` (H, W): as it is, or reduced where it is
+    an integer multiple of it; SolveInputError naming `path` otherwise."""
     h, w = shape
     mh, mw = mask.shape
-    if (mh, mw) != (h, w):
-        if mh % h or mw % w or mh // h != mw // w:
-            raise SolveInputError(f"{path}: mask size {mw}x{mh} does not match the images' "
-                                  f"{w}x{h}")
-        mask = cv2.resize(mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+    if (mh, mw) == (h, w):
+        return mask
+    if mh % h or mw % w or mh // h != mw // w:
+        raise SolveInputError(f"{path}: mask size {mw}x{mh} does not match the images' "
+                              f"{w}x{h}")
+    mask = cv2.resize(mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
     if not mask.any():
         raise SolveInputError(f"{path}: mask is empty (no non-zero pixel)")
     return mask
