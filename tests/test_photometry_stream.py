@@ -41,21 +41,6 @@ def test_last_rows_wait_for_the_seal():
     assert got == [True]
 
 
-def test_streamed_npy_matches_np_save(tmp_path):
-    rng = np.random.default_rng(3)
-    array = rng.normal(size=(300, 7, 3)).astype(np.float32)
-    rows = RowWatermark(band_rows=11, height=300)
-    writer = threading.Thread(target=export.write_npy,
-                              args=(tmp_path / "s.npy", array, rows.wait))
-    writer.start()
-    for index in reversed(range(-(-300 // 11))):
-        rows.done(index)
-    rows.seal()
-    writer.join(5)
-    np.save(tmp_path / "ref.npy", array)
-    assert (tmp_path / "s.npy").read_bytes() == (tmp_path / "ref.npy").read_bytes()
-
-
 def test_abort_leaves_no_file(tmp_path):
     array = np.zeros((300, 5), np.float32)
     normal = np.zeros((300, 5, 3), np.float32)
@@ -68,7 +53,8 @@ def test_abort_leaves_no_file(tmp_path):
         except StreamAborted as err:
             errors.append(err)
 
-    jobs = [lambda: export.write_npy(tmp_path / "a.npy", array, rows.wait),
+    mapped = export.MappedNpy(tmp_path / "a.npy", array.shape, array.dtype)
+    jobs = [lambda: mapped.finish(rows.wait),
             lambda: export.write_normal_png(tmp_path / "n.png", normal,
                                             np.zeros((300, 5), np.uint8), rows.wait)]
     threads = [threading.Thread(target=run, args=(job,)) for job in jobs]
@@ -124,11 +110,6 @@ def test_a_mapped_npy_whose_rows_never_come_is_removed(tmp_path):
     with pytest.raises(StreamAborted):
         mapped.finish(rows.wait)
     assert list(tmp_path.iterdir()) == []
-
-
-def test_streaming_needs_contiguous_rows(tmp_path):
-    with pytest.raises(ValueError, match="contiguous"):
-        export.write_npy(tmp_path / "t.npy", np.zeros((4, 6))[:, ::2], lambda r: None)
 
 
 def test_cancel_during_the_solve_leaves_no_result_files(tmp_path):

@@ -644,8 +644,8 @@ def _map_jobs(out: Path, solution: Solution, colour: np.ndarray, mask: np.ndarra
     """One writer per result file. Full results: the float maps as .npy and stored PNGs;
     compact ones (the device's default, about a fifth of the bytes): deflated normal.png,
     albedo.png, residual.png and inliers.png. With `ready` the writers stream rows as they
-    are solved and leave staged files for the caller to commit; a map `mapped` already lies
-    in its file, and its writer only syncs it as its rows come."""
+    are solved and leave staged files for the caller to commit; the float maps then already
+    lie in their files (`mapped`), and their writers only sync them as their rows come."""
     stage = ready is not None
     compress = not full_maps
     jobs: dict[str, Callable[[], Any]] = {
@@ -662,13 +662,14 @@ def _map_jobs(out: Path, solution: Solution, colour: np.ndarray, mask: np.ndarra
         jobs["inliers_png"] = lambda: export.write_inliers_png(
             out / "inliers.png", solution.inliers, ready, stage)
         return jobs
+    if stage and not mapped:
+        raise ValueError("a streamed solve stores its float maps in their files (MappedNpy)")
     for name in ("normal", "albedo", "residual", "inliers"):
-        if mapped and name in mapped:
+        if mapped:
             jobs[name] = lambda name=name: mapped[name].finish(ready)
         else:
-            jobs[name] = (lambda name=name: export.write_npy(out / f"{name}.npy",
-                                                             getattr(solution, name), ready,
-                                                             stage=stage))
+            jobs[name] = lambda name=name: export.write_npy(out / f"{name}.npy",
+                                                            getattr(solution, name))
     return jobs
 
 

@@ -51,27 +51,10 @@ def _save(path: Path, writer: Callable, stage: bool) -> Path | Staged:
     return stage_with(path, writer) if stage else atomic_write_with(path, writer)
 
 
-def write_npy(path: Path, array: np.ndarray, ready: Ready | None = None,
-              stage: bool = False) -> Path | Staged:
-    """`array` as .npy (the bytes np.save writes); with `ready`, rows are written as they become
-    ready (stream.py), so the file grows while later rows are still being solved. With
-    `stage`, the synced file is left to the caller to commit (atomic.Staged)."""
-    if ready is None or array.ndim == 0:
-        return _save(path, lambda handle: np.save(handle, array, allow_pickle=False), stage)
-    if not array.flags.c_contiguous:
-        raise ValueError(f"{path}: streaming needs a C-contiguous array")
-
-    def writer(handle) -> None:
-        np.lib.format.write_array_header_1_0(
-            handle, np.lib.format.header_data_from_array_1_0(array))
-        writeback = EarlyWriteback(handle)
-        for r0 in range(0, array.shape[0], STREAM_ROWS):
-            r1 = min(r0 + STREAM_ROWS, array.shape[0])
-            ready(r1)
-            handle.write(memoryview(array[r0:r1]).cast("B"))
-            writeback()
-
-    return _save(path, writer, stage)
+def write_npy(path: Path, array: np.ndarray) -> Path:
+    """`array` as .npy (np.save), written aside, synced and renamed into place. A map still
+    being solved is filled in its file instead (MappedNpy)."""
+    return atomic_write_with(path, lambda handle: np.save(handle, array, allow_pickle=False))
 
 
 class MappedNpy:
