@@ -3,11 +3,11 @@
 Intensities must be linear in scene radiance (DESIGN.md "Conventions"): 8-bit JPEG/PNG/TIFF
 pass through the inverse of the camera's measured response curve where the calibration has one
 (response.py, channel by channel), else the inverse sRGB curve (IEC 61966-2-1), by a look-up
-table; 16-bit
-PNG/TIFF are already linear; float TIFF is linear in [0, 1]; camera RAW (CR2, DNG, ...) is read
-by LibRaw (rawpy) and scaled linearly with headroom and one white balance per session, its
-clipped photosites flagged from the raw white level, its solved channel the photosites' plain
-mean (raw.py).
+table; 16-bit PNG/TIFF are already linear (a 10-, 12- or 14-bit camera's data stored unscaled
+clip at 1023, 4095 or 16383, not at 65535: sensor_clip finds that clip); float TIFF is linear
+in [0, 1]; camera RAW (CR2, DNG, ...) is read by LibRaw (rawpy) and scaled linearly with
+headroom and one white balance per session, its clipped photosites flagged from the raw white
+level, its solved channel the photosites' plain mean (raw.py).
 
 The channel the normals are solved from is the image's luma Y' = 0.299 R' + 0.587 G' +
 0.114 B' in the file's own code values, linearised afterwards. For sRGB that is exactly
@@ -191,10 +191,35 @@ def _from_full(path: Path, bgr: np.ndarray, scale: int) -> Decoded:
         bgr = np.round(np.clip(bgr, 0.0, 1.0) * FULL_SCALE).astype(np.uint16)
     if bgr.dtype not in (np.uint8, np.uint16):
         raise SolveInputError(f"{path}: unsupported pixel type {bgr.dtype}")
+    clipped = sensor_clip(bgr) if bgr.dtype == np.uint16 else None
     bgr = shrink(bgr, scale)
     grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
     colour = shrink(bgr, 2 if scale < 8 else 1)
-    return Decoded(path, grey, colour, is_srgb=bgr.dtype == np.uint8)
+    if clipped is not None and clipped.shape != grey.shape:  # a block with a clipped pixel
+        clipped = cv2.compare(cv2.resize(clipped, grey.shape[::-1],
+                                         interpolation=cv2.INTER_AREA), 0, cv2.CMP_GT)
+    return Decoded(path, grey, colour, is_srgb=bgr.dtype == np.uint8, saturated=clipped)
+
+
+# The full-scale codes of 10-, 12- and 14-bit sensors: machine-vision and scientific cameras
+# store their data unscaled in 16-bit files, and what clips there never reaches the 16-bit
+# rule's 0.98 x 65535.
+SENSOR_CLIP_CODES = (1023, 4095, 16383)
+CLIP_PILE = 16  # pixels on such a code, the image's brightest, that show a clip
+
+
+def sensor_clip(bgr: np.ndarray) -> np.ndarray | None:
+    """255 where a 16-bit BGR image clipped at a 10-, 12- or 14-bit sensor's full scale, from
+    0.98 of it up (the other paths' rule); None where it shows no such clip. A sensor clips
+    many pixels onto exactly its top code; an image that does not clip has few pixels on its
+    brightest code, and that code is one of SENSOR_CLIP_CODES only by chance."""
+    top = int(bgr.max())
+    if top not in SENSOR_CLIP_CODES:
+        return None
+    brightest = np.max(bgr, axis=2) if bgr.ndim == 3 else bgr
+    if cv2.countNonZero(cv2.compare(brightest, top, cv2.CMP_EQ)) < CLIP_PILE:
+        return None
+    return cv2.compare(brightest, int(np.ceil(0.98 * top)), cv2.CMP_GE)
 
 
 if TurboJPEG is not None:
