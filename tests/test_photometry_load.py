@@ -59,6 +59,20 @@ def test_float_tiff_is_linear_and_nan_rejected(tmp_path):
         decode_image(tmp_path / "g.tif")
 
 
+def test_float_values_above_one_clip_unless_the_set_is_unnormalised(tmp_path):
+    """A few values above 1 are clipped highlights (saturated samples); an image whose values
+    mostly exceed 1 (an HDR merge, a radiance map) is refused rather than flattened."""
+    img = np.full((20, 20, 3), 0.5, np.float32)
+    img[:4, :4] = 3.0  # 4 % of the pixels
+    cv2.imwrite(str(tmp_path / "h.tif"), img)
+    decoded = decode_image(tmp_path / "h.tif")
+    assert decoded.grey[0, 0] == 65535 and decoded.grey[10, 10] == round(0.5 * 65535)
+    cv2.imwrite(str(tmp_path / "r.tif"), img * 8)
+    with pytest.raises(SolveInputError, match=r"r.tif: 100 % of the float values exceed 1 "
+                                              r"\(up to 24\); float images must be linear"):
+        decode_image(tmp_path / "r.tif")
+
+
 def test_reduced_jpeg_decode_sizes(tmp_path):
     cv2.imwrite(str(tmp_path / "0.jpg"), np.full((64, 96, 3), 100, np.uint8))
     cv2.imwrite(str(tmp_path / "1.png"), np.full((64, 96, 3), 100, np.uint8))

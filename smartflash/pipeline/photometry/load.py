@@ -5,9 +5,10 @@ pass through the inverse of the camera's measured response curve where the calib
 (response.py, channel by channel), else the inverse sRGB curve (IEC 61966-2-1), by a look-up
 table; 16-bit PNG/TIFF are already linear (a 10-, 12- or 14-bit camera's data stored unscaled
 clip at 1023, 4095 or 16383, not at 65535: sensor_clip finds that clip); float TIFF is linear
-in [0, 1]; camera RAW (CR2, DNG, ...) is read by LibRaw (rawpy) and scaled linearly with
-headroom and one white balance per session, its clipped photosites flagged from the raw white
-level, its solved channel the photosites' plain mean (raw.py).
+in [0, 1] (a few values above 1 clip; an image mostly above 1 is refused); camera RAW (CR2,
+DNG, ...) is read by LibRaw (rawpy) and scaled linearly with headroom and one white balance
+per session, its clipped photosites flagged from the raw white level, its solved channel the
+photosites' plain mean (raw.py).
 
 The channel the normals are solved from is the image's luma Y' = 0.299 R' + 0.587 G' +
 0.114 B' in the file's own code values, linearised afterwards. For sRGB that is exactly
@@ -188,6 +189,11 @@ def _from_full(path: Path, bgr: np.ndarray, scale: int) -> Decoded:
     if bgr.dtype == np.float32:
         if not np.all(np.isfinite(bgr)):
             raise SolveInputError(f"{path}: float image contains NaN or infinity")
+        above = np.count_nonzero(bgr > 1.0) / bgr.size
+        if above > FLOAT_ABOVE_ONE:  # an unnormalised set, not a few clipped highlights
+            raise SolveInputError(f"{path}: {100 * above:.0f} % of the float values exceed 1 "
+                                  f"(up to {float(bgr.max()):.4g}); float images must be "
+                                  "linear in [0, 1]: divide the whole set by one factor")
         bgr = np.round(np.clip(bgr, 0.0, 1.0) * FULL_SCALE).astype(np.uint16)
     if bgr.dtype not in (np.uint8, np.uint16):
         raise SolveInputError(f"{path}: unsupported pixel type {bgr.dtype}")
@@ -201,6 +207,9 @@ def _from_full(path: Path, bgr: np.ndarray, scale: int) -> Decoded:
     return Decoded(path, grey, colour, is_srgb=bgr.dtype == np.uint8, saturated=clipped)
 
 
+# Float values above 1 count as clipped (saturated) highlights; where more than this share of
+# them does, the set was not normalised, and clipping would flatten the image instead.
+FLOAT_ABOVE_ONE = 0.05
 # The full-scale codes of 10-, 12- and 14-bit sensors: machine-vision and scientific cameras
 # store their data unscaled in 16-bit files, and what clips there never reaches the 16-bit
 # rule's 0.98 x 65535.
