@@ -132,6 +132,10 @@ def test_lp_names_written_by_other_tools_find_the_folder_s_images(tmp_path):
     expected = [exports / "IMG 0002.jpg", exports / "IMG 0001.jpg", exports / "IMG 0003.jpg"]
     assert read_folder(project, lights=lp).images == expected  # the project folder
     assert read_folder(exports, lights=lp).images == expected  # or the images' own folder
+    for name in ("..", "a/..", "./"):
+        lp.write_text(f"1\n{name} 0 0 1\n")
+        with pytest.raises(SolveInputError, match=f"coin.lp: the image name '{name}' names no"):
+            read_folder(project, lights=lp)
     lp.write_text("1\n/elsewhere/IMG 0009.jpg 0 0 1\n")
     with pytest.raises(SolveInputError, match=r"coin/IMG 0009.jpg: image file not found "
                                               r"\(coin.lp names '/elsewhere/IMG 0009.jpg'\)"):

@@ -230,9 +230,9 @@ def lp_image(folder: Path, name: str, source: Path) -> Path:
     jpeg-exports/IMG_0001.jpg below a project folder, or IMG_0001.jpg in the image folder;
     and no tail holds "..", so an .lp never reads outside `folder`."""
     parts = [part for part in name.replace("\\", "/").split("/") if part not in ("", ".")]
-    if not parts:
-        raise SolveInputError(f"{source}: an image name is empty")
     tails = [folder.joinpath(*parts[i:]) for i in range(len(parts)) if ".." not in parts[i:]]
+    if not tails:
+        raise SolveInputError(f"{source}: the image name {name!r} names no file")
     for candidate in tails:
         if candidate.is_file():
             return candidate
