@@ -212,3 +212,17 @@ def test_without_turbojpeg_opencv_decodes(tmp_path, monkeypatch):
     decoded = _opencv_decode(_jpeg(tmp_path, image), monkeypatch)
     assert decoded.grey.shape == (48, 64) and decoded.colour.shape == (24, 32, 3)
     assert np.allclose(decoded.colour[12, 16], (40, 120, 200), atol=3)
+
+
+@pytest.mark.parametrize("kind", ["grey", "rgb", "rgba-opaque", "rgba-cut-out"])
+def test_a_mask_marks_what_its_editor_meant(tmp_path, kind):
+    """White on black, in grey, RGB or RGBA with an opaque alpha (which says nothing), or a
+    cut-out whose transparent pixels are outside whatever colour they keep."""
+    inside = np.zeros((16, 24), bool)
+    inside[4:12, 6:18] = True
+    grey = inside.astype(np.uint8) * 255
+    image = {"grey": grey, "rgb": np.dstack([grey] * 3),
+             "rgba-opaque": np.dstack([grey] * 3 + [np.full_like(grey, 255)]),
+             "rgba-cut-out": np.dstack([np.full_like(grey, 200)] * 3 + [grey])}[kind]
+    cv2.imwrite(str(tmp_path / "mask.png"), image)
+    assert np.array_equal(decode_mask(tmp_path / "mask.png"), inside)

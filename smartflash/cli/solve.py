@@ -62,7 +62,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("dir", metavar="DIR", help="session or image folder")
     parser.add_argument("--lights", metavar="FILE",
                         help="light directions, one 'x y z' per line (photometric frame)")
-    parser.add_argument("--mask", metavar="FILE", help="mask image, non-zero = solve")
+    parser.add_argument("--mask", metavar="FILE",
+                        help="mask image, non-zero = solve (with transparency: its alpha)")
     add_method_options(parser)
     parser.add_argument("--out", metavar="OUTDIR", help="output folder (default DIR/results)")
     parser.add_argument("--preview", action="store_const", const=4, dest="preview",

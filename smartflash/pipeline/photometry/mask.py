@@ -35,10 +35,25 @@ def decode_mask(path: str | Path) -> np.ndarray:
         raise SolveInputError(f"{path}: cannot decode the mask ({err.err or err})") from None
     if image is None:
         raise SolveInputError(f"{path}: corrupt or unreadable mask image")
-    mask = image.any(axis=2) if image.ndim == 3 else image != 0
+    mask = _solve_pixels(image)
     if not mask.any():
         raise SolveInputError(f"{path}: mask is empty (no non-zero pixel)")
     return mask
+
+
+def _solve_pixels(image: np.ndarray) -> np.ndarray:
+    """The pixels a mask image marks: non-zero ones; of an image with transparency (alpha
+    below full somewhere, as a cut-out exported from an editor) the ones not fully
+    transparent. A fully opaque alpha channel says nothing: a white-on-black mask saved
+    with one would otherwise mark every pixel."""
+    if image.ndim == 2:
+        return image != 0
+    if image.shape[2] == 4:
+        alpha = image[..., 3]
+        if alpha.min() < np.iinfo(image.dtype).max:
+            return alpha != 0
+        image = image[..., :3]
+    return image.any(axis=2)
 
 
 def fit_mask(mask: np.ndarray, path: str | Path, shape: tuple[int, int]) -> np.ndarray:
