@@ -226,3 +226,15 @@ def test_a_mask_marks_what_its_editor_meant(tmp_path, kind):
              "rgba-cut-out": np.dstack([np.full_like(grey, 200)] * 3 + [grey])}[kind]
     cv2.imwrite(str(tmp_path / "mask.png"), image)
     assert np.array_equal(decode_mask(tmp_path / "mask.png"), inside)
+
+
+def test_a_jpeg_mask_is_cut_at_half_its_code(tmp_path):
+    """JPEG keeps no exact zero: its black background rings by a few codes around edges."""
+    v, u = np.mgrid[0:48, 0:64]
+    inside = (u - 31.5) ** 2 + (v - 23.5) ** 2 < 15.3 ** 2  # a disc: edges across the blocks
+    cv2.imwrite(str(tmp_path / "mask.jpg"), inside.astype(np.uint8) * 255,
+                [cv2.IMWRITE_JPEG_QUALITY, 75])
+    codes = cv2.imread(str(tmp_path / "mask.jpg"), cv2.IMREAD_GRAYSCALE)
+    assert (codes[~inside] > 0).sum() > 50  # what "non-zero" would have taken in
+    assert np.array_equal(decode_mask(tmp_path / "mask.jpg"), codes >= 128)
+    assert (decode_mask(tmp_path / "mask.jpg") != inside).sum() <= 4

@@ -19,12 +19,14 @@ from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.stack import Stack
 
 AUTO_MODES = ("threshold", "largest", "none")
+JPEG_START = b"\xff\xd8"  # a JPEG's SOI marker
+JPEG_HALF = 128  # a JPEG mask marks its pixels from half of full code: it keeps no exact zero
 
 
 def decode_mask(path: str | Path) -> np.ndarray:
-    """The mask file's pixels as booleans (non-zero = solve) at the file's own size; fit_mask
-    then sizes it for the images. Apart, so that it can run while the images decode (an
-    18 MP mask PNG takes 0.1-0.15 s)."""
+    """The mask file's pixels as booleans (non-zero = solve; a JPEG's from half its full code)
+    at the file's own size; fit_mask then sizes it for the images. Apart, so that it can run
+    while the images decode (an 18 MP mask PNG takes 0.1-0.15 s)."""
     path = Path(path)
     data = read_regular(path, SolveInputError, "mask file")
     if data.size:
@@ -35,7 +37,10 @@ def decode_mask(path: str | Path) -> np.ndarray:
         raise SolveInputError(f"{path}: cannot decode the mask ({err.err or err})") from None
     if image is None:
         raise SolveInputError(f"{path}: corrupt or unreadable mask image")
-    mask = _solve_pixels(image)
+    if data[:2].tobytes() == JPEG_START:  # lossy: its black is 0-3 codes of ringing
+        mask = (image if image.ndim == 2 else image[..., :3].max(axis=2)) >= JPEG_HALF
+    else:
+        mask = _solve_pixels(image)
     if not mask.any():
         raise SolveInputError(f"{path}: mask is empty (no non-zero pixel)")
     return mask
