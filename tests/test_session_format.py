@@ -4,6 +4,7 @@ record; format-1 sessions and plain folders keep loading; frames are averaged in
 from __future__ import annotations
 
 import json
+import time
 
 import cv2
 import numpy as np
@@ -37,6 +38,7 @@ class PairCamera:
         self.ring, self.count, self.store, self.lit = ring, 0, {}, []
 
     def capture(self) -> tuple[CapturedFile, ...]:
+        time.sleep(0.001)  # a real exposure takes time: the timing record's camera part is > 0
         self.count += 1
         self.lit.append(self.ring.states())
         names = (f"capt{self.count:04d}.cr2", f"capt{self.count:04d}.jpg")
