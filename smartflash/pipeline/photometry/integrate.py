@@ -61,6 +61,18 @@ def _divergence(eh: np.ndarray, ev: np.ndarray, shape: tuple[int, int],
     return b
 
 
+def _masked_rhs(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
+                out: np.ndarray | None = None) -> np.ndarray:
+    """The right-hand side D^T d of the normal equations over the edges with both ends inside
+    `mask` (into `out` if given: p itself may be it, the edge targets are taken first)."""
+    eh, ev = _edge_targets(p, q)
+    wh, wv = _mask_edges(mask)
+    eh *= wh
+    ev *= wv
+    del wh, wv  # before the divergence's H x W array: the peak stays as it was
+    return _divergence(eh, ev, mask.shape, out)
+
+
 def integrate_dct(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Full-frame least-squares integration (Neumann boundaries) by DCT; float32, mean zero."""
     import scipy.fft  # imported here: 0.4 s of start-up that only depth needs
@@ -87,13 +99,8 @@ def _integrate_sparse(p: np.ndarray, q: np.ndarray, mask: np.ndarray) -> np.ndar
     import scipy.sparse
     import scipy.sparse.linalg
 
-    wh, wv = _mask_edges(mask)
-    eh, ev = _edge_targets(p, q)
-    eh *= wh
-    ev *= wv
-    rhs = _divergence(eh, ev, mask.shape, np.empty(mask.shape, np.float64))[mask]
-    del eh, ev
-    lap = _sparse_laplacian(wh, wv, mask).tocsc()
+    rhs = _masked_rhs(p, q, mask, np.empty(mask.shape, np.float64))[mask]
+    lap = _sparse_laplacian(*_mask_edges(mask), mask).tocsc()
     # A tiny ridge fixes the free constant of each connected component; the mean is removed.
     lap = lap + scipy.sparse.identity(lap.shape[0], format="csc") * 1e-8
     z = scipy.sparse.linalg.spsolve(lap, rhs)
@@ -303,14 +310,8 @@ def _integrate_cg(p: np.ndarray, q: np.ndarray, mask: np.ndarray,
         z = integrate_dct(p * mask, q * mask)
     else:
         z = initial if initial.dtype == np.float32 else initial.astype(np.float32)
-    eh, ev = _edge_targets(p, q)
-    wh, wv = _mask_edges(mask)
-    eh *= wh
-    ev *= wv
-    del wh, wv
     overwrite = overwrite and p.dtype == q.dtype == np.float32
-    r = _divergence(eh, ev, mask.shape, p if overwrite else None)
-    del eh, ev
+    r = _masked_rhs(p, q, mask, p if overwrite else None)
     norm_b = float(np.linalg.norm(r)) or 1.0
     z *= mask
     grid = _Multigrid(mask)
