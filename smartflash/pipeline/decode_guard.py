@@ -25,6 +25,10 @@ from __future__ import annotations
 import re
 import struct
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
 
 # The largest still cameras: 102 MP (medium format), 61 MP (full frame); 150 MP leaves room.
 MAX_PIXELS = 150_000_000
@@ -163,10 +167,18 @@ def tiff_size(data: bytes | memoryview) -> tuple[int, int] | None:
     return None
 
 
+JPEG_SOI = b"\xff\xd8"  # the start-of-image marker every JPEG opens with (T.81 B.2.1)
+
+
+def is_jpeg(data: bytes | memoryview | np.ndarray) -> bool:
+    """Whether `data` (a file's bytes) is a JPEG, by its magic bytes."""
+    return bytes(data[:2]) == JPEG_SOI
+
+
 def header_size(data: bytes | memoryview) -> tuple[int, int] | None:
     """(width, height) of a JPEG, PNG or TIFF from its header alone, by its magic bytes."""
     head = bytes(data[:4])
-    if head[:2] == b"\xff\xd8":
+    if is_jpeg(head):
         return jpeg_size(data)
     if head == b"\x89PNG":
         return png_size(data)

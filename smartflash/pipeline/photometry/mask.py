@@ -14,12 +14,11 @@ import cv2
 import numpy as np
 
 from smartflash.core.safe_read import read_regular
-from smartflash.pipeline.decode_guard import check_header
+from smartflash.pipeline.decode_guard import check_header, is_jpeg
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.stack import Stack
 
 AUTO_MODES = ("threshold", "largest", "none")
-JPEG_START = b"\xff\xd8"  # a JPEG's SOI marker
 JPEG_HALF = 128  # a JPEG mask marks its pixels from half of full code: it keeps no exact zero
 
 
@@ -37,20 +36,20 @@ def decode_mask(path: str | Path) -> np.ndarray:
         raise SolveInputError(f"{path}: cannot decode the mask ({err.err or err})") from None
     if image is None:
         raise SolveInputError(f"{path}: corrupt or unreadable mask image")
-    if data[:2].tobytes() == JPEG_START:  # lossy: its black is 0-3 codes of ringing
-        mask = (image if image.ndim == 2 else image[..., :3].max(axis=2)) >= JPEG_HALF
-    else:
-        mask = _solve_pixels(image)
+    mask = _solve_pixels(image, lossy=is_jpeg(data))
     if not mask.any():
         raise SolveInputError(f"{path}: mask is empty (no non-zero pixel)")
     return mask
 
 
-def _solve_pixels(image: np.ndarray) -> np.ndarray:
-    """The pixels a mask image marks: non-zero ones; of an image with transparency (alpha
+def _solve_pixels(image: np.ndarray, lossy: bool = False) -> np.ndarray:
+    """The pixels a mask image marks: non-zero ones, or of a `lossy` one (JPEG: its black is
+    0-3 codes of ringing) those from half its full code; of an image with transparency (alpha
     below full somewhere, as a cut-out exported from an editor) the ones not fully
     transparent. A fully opaque alpha channel says nothing: a white-on-black mask saved
     with one would otherwise mark every pixel."""
+    if lossy:
+        return (image if image.ndim == 2 else image[..., :3].max(axis=2)) >= JPEG_HALF
     if image.ndim == 2:
         return image != 0
     if image.shape[2] == 4:
