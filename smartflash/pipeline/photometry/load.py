@@ -57,6 +57,7 @@ from smartflash.pipeline.photometry.raw import (
     as_shot_white_balance,
     decode_raw,
     shrink,
+    shrink_flags,
 )
 
 try:
@@ -184,29 +185,6 @@ def _to_bgr(path: Path, image: np.ndarray) -> np.ndarray:
     raise SolveInputError(f"{path}: unsupported channel layout {image.shape}")
 
 
-def _from_full(path: Path, bgr: np.ndarray, scale: int) -> Decoded:
-    """Grey and half-size colour of a fully decoded (non-JPEG) image."""
-    if bgr.dtype == np.float32:
-        if not np.all(np.isfinite(bgr)):
-            raise SolveInputError(f"{path}: float image contains NaN or infinity")
-        above = np.count_nonzero(bgr > 1.0) / bgr.size
-        if above > FLOAT_ABOVE_ONE:  # an unnormalised set, not a few clipped highlights
-            raise SolveInputError(f"{path}: {100 * above:.0f} % of the float values exceed 1 "
-                                  f"(up to {float(bgr.max()):.4g}); float images must be "
-                                  "linear in [0, 1]: divide the whole set by one factor")
-        bgr = np.round(np.clip(bgr, 0.0, 1.0) * FULL_SCALE).astype(np.uint16)
-    if bgr.dtype not in (np.uint8, np.uint16):
-        raise SolveInputError(f"{path}: unsupported pixel type {bgr.dtype}")
-    clipped = sensor_clip(bgr) if bgr.dtype == np.uint16 else None
-    bgr = shrink(bgr, scale)
-    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-    colour = shrink(bgr, 2 if scale < 8 else 1)
-    if clipped is not None and clipped.shape != grey.shape:  # a block with a clipped pixel
-        clipped = cv2.compare(cv2.resize(clipped, grey.shape[::-1],
-                                         interpolation=cv2.INTER_AREA), 0, cv2.CMP_GT)
-    return Decoded(path, grey, colour, is_srgb=bgr.dtype == np.uint8, saturated=clipped)
-
-
 # Float values above 1 count as clipped (saturated) highlights; where more than this share of
 # them does, the set was not normalised, and clipping would flatten the image instead.
 FLOAT_ABOVE_ONE = 0.05
@@ -225,10 +203,32 @@ def sensor_clip(bgr: np.ndarray) -> np.ndarray | None:
     top = int(bgr.max())
     if top not in SENSOR_CLIP_CODES:
         return None
-    brightest = np.max(bgr, axis=2) if bgr.ndim == 3 else bgr
+    brightest = np.max(bgr, axis=2)
     if cv2.countNonZero(cv2.compare(brightest, top, cv2.CMP_EQ)) < CLIP_PILE:
         return None
     return cv2.compare(brightest, int(np.ceil(0.98 * top)), cv2.CMP_GE)
+
+
+def _from_full(path: Path, bgr: np.ndarray, scale: int) -> Decoded:
+    """Grey and half-size colour of a fully decoded (non-JPEG) image."""
+    if bgr.dtype == np.float32:
+        if not np.all(np.isfinite(bgr)):
+            raise SolveInputError(f"{path}: float image contains NaN or infinity")
+        above = np.count_nonzero(bgr > 1.0) / bgr.size
+        if above > FLOAT_ABOVE_ONE:  # an unnormalised set, not a few clipped highlights
+            raise SolveInputError(f"{path}: {100 * above:.0f} % of the float values exceed 1 "
+                                  f"(up to {float(bgr.max()):.4g}); float images must be "
+                                  "linear in [0, 1]: divide the whole set by one factor")
+        bgr = np.round(np.clip(bgr, 0.0, 1.0) * FULL_SCALE).astype(np.uint16)
+    if bgr.dtype not in (np.uint8, np.uint16):
+        raise SolveInputError(f"{path}: unsupported pixel type {bgr.dtype}")
+    clipped = sensor_clip(bgr) if bgr.dtype == np.uint16 else None
+    bgr = shrink(bgr, scale)
+    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+    colour = shrink(bgr, 2 if scale < 8 else 1)
+    if clipped is not None and clipped.shape != grey.shape:
+        clipped = shrink_flags(clipped, grey.shape)
+    return Decoded(path, grey, colour, is_srgb=bgr.dtype == np.uint8, saturated=clipped)
 
 
 if TurboJPEG is not None:

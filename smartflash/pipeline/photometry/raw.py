@@ -160,9 +160,7 @@ def decode_raw(path: str | Path, scale: int, white_balance: tuple[float, float, 
         grey = _demosaic_luma(mosaic, _OPENCV_BAYER[letters])
     else:
         grey = shrink(cv2.transform(sensor, _PHOTOSITE_MEAN), scale // 2)
-        saturated = cv2.resize(saturated, (grey.shape[1], grey.shape[0]),
-                               interpolation=cv2.INTER_AREA)
-        saturated = cv2.compare(saturated, 0, cv2.CMP_GT)
+        saturated = shrink_flags(saturated, grey.shape)
         colour = shrink(colour, scale if scale < 8 else scale // 2)
     return RawImage(grey=grey, colour=colour, saturated=saturated)
 
@@ -196,3 +194,10 @@ def shrink(image: np.ndarray, factor: int) -> np.ndarray:
     h, w = image.shape[:2]
     return cv2.resize(image, (max(1, -(-w // factor)), max(1, -(-h // factor))),
                       interpolation=cv2.INTER_AREA)
+
+
+def shrink_flags(flags: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """255/0 flags (H, W) reduced to `shape` (h, w): a reduced pixel is flagged where any
+    pixel of its block is (its area mean is above 0)."""
+    small = cv2.resize(flags, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
+    return cv2.compare(small, 0, cv2.CMP_GT)
