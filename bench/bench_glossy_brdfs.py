@@ -38,7 +38,7 @@ MODELS = (("cook-torrance", 0.15, 0.5), ("cook-torrance", 0.3, 0.5), ("ward", 0.
           ("metal", 0.15, 1.0), ("metal", 0.3, 1.0))
 GOLD_F0 = np.array([1.0, 0.71, 0.29])  # RGB
 METAL_DIFFUSE = 0.05  # of the dielectrics' albedo
-METAL_EXPOSURE = 0.25  # of the dielectrics' 0.8
+METAL_EXPOSURE = 0.25  # the irradiance scale (the dielectrics' is 0.8): the peaks still clip
 OFF_AXIS_DEG = (45, 30, 15)
 
 
