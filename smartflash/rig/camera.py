@@ -17,22 +17,33 @@ import re
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from types import ModuleType, TracebackType
 from typing import Any, Literal, Protocol, TypeVar
 
 from smartflash.core.exposure import parse_seconds
+from smartflash.rig import camera_widgets as cw
 from smartflash.rig.camera_api import (
     CameraBusyError,
     CameraClaimedError,
     CameraDisconnectedError,
     CameraError,
     CameraNotFoundError,
+    CameraSettingError,
     CameraSettings,
     CameraStorageFullError,
     CameraTimeoutError,
     CapturedFile,
 )
+from smartflash.rig.camera_choices import (
+    files_per_exposure,
+    match_aperture,
+    match_capture_target,
+    match_continuous,
+    match_image_format,
+    match_iso,
+    match_shutter_speed,
+)
+from smartflash.rig.camera_locale import pin_c_locale
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +76,7 @@ GP_ERROR_NO_SPACE = -115
 
 # Canon EOS burst (libgphoto2 camlibs/ptp2/config.c): the drive mode widget and the remote
 # release, whose "Press Full" holds the shutter button down until "Release Full".
-DRIVE_WIDGETS = ("drivemode", "capturemode")
+DRIVE_WIDGETS = cw.DRIVE_WIDGETS
 RELEASE_WIDGET = "eosremoterelease"
 RELEASE_PRESS = "Press Full"
 RELEASE_LET_GO = "Release Full"
@@ -118,115 +129,9 @@ def camera_error(code: int, detail: str, operation: str, *, opened: bool) -> Cam
     return CameraError(f"camera error during {operation}" + cause)
 
 
-def _number(text: str) -> float | None:
-    """The first number in `text` ("f/5.6" -> 5.6, "ISO 100" -> 100)."""
-    match = re.search(r"\d+(?:\.\d+)?", text)
-    return float(match.group()) if match else None
-
-
-def _exact(value: str, choices: Sequence[str]) -> str | None:
-    wanted = value.strip().lower()
-    return next((c for c in choices if c.strip().lower() == wanted), None)
-
-
-def _match_numeric(value: str, choices: Sequence[str], parse: Callable[[str], float | None],
-                   rel_tol: float) -> str | None:
-    """The choice whose parsed value equals the wanted one within `rel_tol` (1/3 stops differ
-    by about 26 %, so a few percent never picks a neighbour)."""
-    if found := _exact(value, choices):
-        return found
-    wanted = parse(value)
-    if wanted is None or wanted <= 0:
-        return None
-    for choice in choices:
-        got = parse(choice)
-        if got is not None and abs(got - wanted) <= rel_tol * wanted:
-            return choice
-    return None
-
-
-def match_shutter_speed(value: str, choices: Sequence[str]) -> str | None:
-    """The camera's spelling of exposure time `value` ("1/100" matches "0.0100s")."""
-    return _match_numeric(value, choices, parse_seconds, 0.05)
-
-
-def match_aperture(value: str, choices: Sequence[str]) -> str | None:
-    """The camera's spelling of f-number `value` ("8" matches "f/8" and "8.0")."""
-    return _match_numeric(value, choices, _number, 0.01)
-
-
-def match_iso(value: str, choices: Sequence[str]) -> str | None:
-    """The camera's spelling of ISO `value` ("100" matches "ISO 100"; "auto" matches "Auto")."""
-    return _match_numeric(value, choices, _number, 0.0)
-
-
-_TARGET_WORDS = {"sdram": ("internal ram", "sdram", "ram"), "card": ("memory card", "card")}
-
-
-def match_capture_target(value: str, choices: Sequence[str]) -> str | None:
-    """The camera's spelling of "sdram" (camera memory) or "card"."""
-    if found := _exact(value, choices):
-        return found
-    for word in _TARGET_WORDS.get(value.strip().lower(), ()):
-        found = next((c for c in choices if word in c.lower()), None)
-        if found:
-            return found
-    return None
-
-
-def _format_kind(choice: str) -> tuple[bool, bool]:
-    """(has raw, has jpeg) for an image-format choice of Canon, Nikon or Sony spelling."""
-    text = choice.lower()
-    has_raw = any(word in text for word in ("raw", "nef", "cr2", "cr3", "arw"))
-    has_jpeg = any(word in text for word in ("jpeg", "jpg", "fine", "normal", "basic",
-                                             "standard"))
-    return has_raw, has_jpeg
-
-
-def match_continuous(choices: Sequence[str]) -> str | None:
-    """The drive mode for a burst: plain "Continuous" (the 1200D's only one), else the slowest
-    continuous mode (most time to switch LEDs between frames), never a self-timer one."""
-    continuous = [c for c in choices if "continuous" in c.lower() and "timer" not in c.lower()]
-    exact = [c for c in continuous if c.lower() == "continuous"]
-    low = [c for c in continuous if "low" in c.lower()]
-    return (exact or low or continuous or [None])[0]
-
-
-def match_image_format(value: str, choices: Sequence[str]) -> str | None:
-    """The best choice for "jpeg", "raw" or "raw+jpeg": full-size raw, large fine JPEG."""
-    if found := _exact(value, choices):
-        return found
-    wanted = {"jpeg": (False, True), "raw": (True, False), "raw+jpeg": (True, True)}.get(
-        value.strip().lower().replace(" ", ""))
-    if wanted is None:
-        return None
-    fitting = [c for c in choices if _format_kind(c) == wanted]
-
-    def rank(choice: str) -> tuple[int, int, int]:
-        text = choice.lower()
-        reduced_raw = bool(re.search(r"\b[ms]raw|raw ?[ms]\b", text))
-        return (int(reduced_raw), -int("large" in text or "fine" in text), len(text))
-
-    return min(fitting, key=rank) if fitting else None
-
-
-@dataclass(frozen=True)
-class _Setting:
-    field: str                      # CameraSettings attribute
-    label: str                      # for messages
-    names: tuple[str, ...]          # widget names, first found wins
-    match: Callable[[str, Sequence[str]], str | None]
-
-
-_SETTINGS = (
-    _Setting("capture_target", "capture target", ("capturetarget",), match_capture_target),
-    _Setting("image_format", "image format", ("imageformat", "imagequality"),
-             match_image_format),
-    _Setting("shutter_speed", "shutter speed", ("shutterspeed", "shutterspeed2"),
-             match_shutter_speed),
-    _Setting("iso", "ISO", ("iso", "isospeed"), match_iso),
-    _Setting("aperture", "aperture", ("aperture", "f-number", "fnumber"), match_aperture),
-)
+__all__ = ["GPhotoCamera", "camera_error", "match_aperture", "match_capture_target",
+           "match_continuous", "match_image_format", "match_iso", "match_shutter_speed",
+           "parse_seconds"]
 
 
 class GPhotoCamera:
@@ -235,14 +140,18 @@ class GPhotoCamera:
     capture_mode "trigger" fires the shutter and waits for the camera's FILE_ADDED event
     under a deadline of twice the exposure plus `margin_s` (long-exposure noise reduction
     doubles the time); "capture" uses libgphoto2's blocking capture, whose timeouts are the
-    driver's. A camera that cannot trigger falls back to "capture".
+    driver's. A camera that cannot trigger falls back to "capture". `gphoto` is the
+    python-gphoto2 module (None: imported at `open()`, after pinning the C locale); tests pass
+    a stand-in with its API. `notices` holds short lines for the OLED from the last
+    `configure()` (drive mode, focus) that need a hand on the camera but stop nothing.
     """
 
     def __init__(self, port: str | None = None, *,
                  capture_mode: Literal["trigger", "capture"] = "trigger",
                  margin_s: float = 10.0, unknown_exposure_s: float = 30.0,
                  busy_retries: int = 4, busy_backoff_s: float = 0.2,
-                 pair_wait_s: float = 1.0, wired_release: Release | None = None) -> None:
+                 pair_wait_s: float = 1.0, wired_release: Release | None = None,
+                 gphoto: Any = None) -> None:
         if capture_mode not in ("trigger", "capture"):
             raise ValueError(f"capture_mode must be 'trigger' or 'capture', not {capture_mode!r}")
         self.port = port
@@ -261,6 +170,8 @@ class GPhotoCamera:
         self._settings: CameraSettings | None = None
         self._exposure_s: float | None = None
         self._trigger = capture_mode == "trigger"
+        self._gphoto_module = gphoto
+        self.notices: list[str] = []
 
     # -- session -------------------------------------------------------------------------
 
@@ -269,8 +180,10 @@ class GPhotoCamera:
         with self._lock:
             if self._camera is not None:
                 return
-            import gphoto2 as gp  # late: VCAMERADIR must be set before the first import
-
+            gp = self._gphoto_module
+            if gp is None:
+                pin_c_locale()          # before libgphoto2 loads its translations
+                import gphoto2 as gp  # late: VCAMERADIR must be set before the first import
             self._gp = gp
             camera = gp.Camera()
             try:
@@ -327,73 +240,65 @@ class GPhotoCamera:
     # -- settings ------------------------------------------------------------------------
 
     def configure(self, settings: CameraSettings) -> list[str]:
-        """Apply what the camera offers; one warning (also logged) per setting it cannot take."""
+        """Apply what the camera offers; one warning (also logged) per setting it cannot take
+        where the camera's own value will do, a `CameraSettingError` naming each setting and
+        what to do on the camera where it will not (camera_widgets.py). Fills `notices`."""
         with self._lock:
             camera = self._require_open()
+            gp = self._gp
             config = self._call("configure", camera.get_config)
-            warnings = []
-            for setting in _SETTINGS:
-                value = getattr(settings, setting.field)
-                if value is None:
-                    continue
-                warning = self._apply(config, setting, str(value))
+            self._settings = settings
+            warnings: list[str] = []
+            problems: list[CameraSettingError] = []
+            notices: list[str] = []
+
+            def step(apply: Callable[[], str | None]) -> str | None:
+                try:
+                    warning = apply()
+                except CameraSettingError as err:
+                    problems.append(err)
+                    return None
                 if warning:
                     log.warning("%s", warning)
                     warnings.append(warning)
-            self._settings = settings
+                return warning
+
+            for setting in cw.SETTINGS:
+                value = getattr(settings, setting.field)
+                if value is not None:
+                    step(lambda s=setting, v=str(value): cw.apply_setting(gp, config, s, v,
+                                                                          self._send))
+            if settings.white_balance:
+                step(lambda: cw.fix_white_balance(gp, config, settings.white_balance or "",
+                                                  self._send))
+            if settings.focus == "manual" and step(
+                    lambda: cw.check_focus(gp, config, self._send)):
+                notices.append("Check the lens is on MF")
+            state, drive = cw.drive_state(gp, config)
+            if state == "single" and self._can_release(config):
+                log.warning("drive mode %r cannot be set to continuous over USB: single frames; "
+                            "%s", drive, cw.DRIVE_HOW)
+                notices.append("Single drive: set continuous drive on the camera for the "
+                               "fast cycle")
+            self.notices = notices
             self._exposure_s = self._read_exposure(config)
             self._expected_files = self._read_file_count(config)
+            if problems:
+                raise CameraSettingError("; ".join(str(p) for p in problems),
+                                         oled=problems[0].oled)
             return warnings
 
-    def _apply(self, config: Any, setting: _Setting, value: str) -> str | None:
-        gp = self._gp
-        assert gp is not None
-        found = self._find_widget(config, setting.names)
-        if found is None:
-            return (f"camera has no {setting.label} setting ({' / '.join(setting.names)}): "
-                    f"{value!r} not applied, the camera keeps its own")
-        name, widget = found
-        current = widget.get_value()
-        if widget.get_readonly():
-            return f"camera's {setting.label} is read-only: keeps {current!r}, not {value!r}"
-        if widget.get_type() in (gp.GP_WIDGET_RADIO, gp.GP_WIDGET_MENU):
-            choices = [str(c) for c in widget.get_choices()]
-            choice = setting.match(value, choices)
-            if choice is None:
-                return (f"{setting.label} {value!r} is not among the camera's choices "
-                        f"({', '.join(choices)}): keeps {current!r}")
-        else:
-            choice = value
-        if choice == current:
-            return None
-        widget.set_value(choice)
-        try:
-            self._call("configure", self._camera.set_single_config, name, widget)
-        except CameraError as err:
-            cause = err.__cause__
-            if getattr(cause, "code", None) in (GP_ERROR_NOT_SUPPORTED, GP_ERROR_BAD_PARAMETERS):
-                return f"camera refused {setting.label} {choice!r}: keeps {current!r} ({cause})"
-            raise
-        log.info("camera %s: %s", setting.label, choice)
-        return None
+    def _send(self, name: str, widget: Any) -> None:
+        self._call("configure", self._require_open().set_single_config, name, widget)
 
     def _find_widget(self, config: Any, names: Sequence[str]) -> tuple[str, Any] | None:
-        gp = self._gp
-        assert gp is not None
-        for name in names:
-            try:
-                return name, config.get_child_by_name(name)
-            except gp.GPhoto2Error:
-                continue
-        return None
+        return cw.find_widget(self._gp, config, names)
 
     def _current(self, config: Any, names: Sequence[str]) -> str | None:
-        found = self._find_widget(config, names)
-        return None if found is None else str(found[1].get_value())
+        return cw.current_value(self._gp, config, names)
 
     def _read_exposure(self, config: Any) -> float | None:
-        shutter = next(s for s in _SETTINGS if s.field == "shutter_speed")
-        current = self._current(config, shutter.names)
+        current = self._current(config, cw.BY_FIELD["shutter_speed"].names)
         return None if current is None else parse_seconds(current)
 
     def shutter_speeds(self) -> list[str] | None:
@@ -403,8 +308,7 @@ class GPhotoCamera:
             gp = self._gp
             assert gp is not None
             config = self._call("configure", camera.get_config)
-            shutter = next(s for s in _SETTINGS if s.field == "shutter_speed")
-            found = self._find_widget(config, shutter.names)
+            found = self._find_widget(config, cw.BY_FIELD["shutter_speed"].names)
             if found is None or found[1].get_readonly() or found[1].get_type() not in (
                     gp.GP_WIDGET_RADIO, gp.GP_WIDGET_MENU):
                 return None
@@ -419,12 +323,8 @@ class GPhotoCamera:
 
     def _read_file_count(self, config: Any) -> int | None:
         """Files per exposure its image format makes (2 for RAW+JPEG), None if unknown."""
-        fmt = next(s for s in _SETTINGS if s.field == "image_format")
-        current = self._current(config, fmt.names)
-        if current is None:
-            return None
-        has_raw, has_jpeg = _format_kind(current)
-        return (int(has_raw) + int(has_jpeg)) or None
+        current = self._current(config, cw.BY_FIELD["image_format"].names)
+        return None if current is None else files_per_exposure(current)
 
     # -- capture -------------------------------------------------------------------------
 
@@ -511,46 +411,70 @@ class GPhotoCamera:
 
     # -- burst: continuous drive held by the remote release (Canon EOS) -------------------
 
+    def _can_release(self, config: Any) -> bool:
+        """A release to hold for a burst: the wired one, or `eosremoterelease` over USB."""
+        return self._wired_release is not None or self._find_widget(
+            config, (RELEASE_WIDGET,)) is not None
+
     def supports_burst(self) -> bool:
-        """The camera offers a continuous drive mode and a release to hold: the remote
-        release over USB, or the wired one (`wired_release`; the drive mode is then set over
-        USB where the camera offers it, else on the camera by hand)."""
+        """The camera can shoot a burst: a release to hold (the wired one, or the remote
+        release over USB) and continuous drive, now or set over USB. A camera whose drive
+        mode reads single and cannot be set (entry-level EOS: `Choice: 0 Single`) shoots
+        single frames instead, and says so (`notices`). With the wired release and no drive
+        widget at all the drive is set by hand and cannot be checked."""
         with self._lock:
             config = self._call("burst", self._require_open().get_config)
-            if self._wired_release is not None:
-                return True
-            drive = self._find_widget(config, DRIVE_WIDGETS)
-            return (drive is not None and self._find_widget(config, (RELEASE_WIDGET,))
-                    is not None and match_continuous([str(c) for c in
-                                                      drive[1].get_choices()]) is not None)
+            if not self._can_release(config):
+                return False
+            state, drive = cw.drive_state(self._gp, config)
+            if state == "single":
+                log.warning("drive mode %r: no burst, single frames; %s", drive, cw.DRIVE_HOW)
+                notice = "Single drive: set continuous drive on the camera for the fast cycle"
+                if notice not in self.notices:
+                    self.notices.append(notice)
+                return False
+            if state == "unknown" and self._wired_release is None:
+                return False
+            return True
 
     def start_burst(self) -> None:
         """Continuous drive, then the release held down (`eosremoterelease` "Press Full", or
-        the wired release): the camera shoots at its own rate until `stop_burst`."""
+        the wired release): the camera shoots at its own rate until `stop_burst`. A camera
+        whose drive mode reads single and cannot be set is refused before the release is
+        touched: held in single drive it would shoot one frame, not a burst."""
         with self._lock:
             camera = self._require_open()
             config = self._call("burst", camera.get_config)
             drive = self._find_widget(config, DRIVE_WIDGETS)
             release = self._find_widget(config, (RELEASE_WIDGET,))
-            choice = None if drive is None else match_continuous(
-                [str(c) for c in drive[1].get_choices()])
             wired = self._wired_release
-            if wired is None and (release is None or choice is None):
-                raise CameraError("this camera offers no continuous drive with a remote "
-                                  f"release over USB ({RELEASE_WIDGET}, "
-                                  f"{' / '.join(DRIVE_WIDGETS)}): set capture.trigger = "
-                                  '"single", or wire the remote socket (capture.release_pin, '
+            if wired is None and release is None:
+                raise CameraError("this camera offers no remote release over USB "
+                                  f"({RELEASE_WIDGET}): set capture.trigger = \"single\", or "
+                                  "wire the remote socket (capture.release_pin, "
                                   "hardware/wiring.md)")
-            if drive is not None and choice is not None:
+            state, current = cw.drive_state(self._gp, config)
+            if state == "single" or (state == "unknown" and wired is None):
+                shown = (f"reads {current!r} and cannot be set to continuous over USB"
+                         if state == "single" else
+                         f"is not reported over USB ({' / '.join(DRIVE_WIDGETS)})")
+                raise CameraError(f"the camera's drive mode {shown}: {cw.DRIVE_HOW}, or set "
+                                  'capture.trigger = "single"',
+                                  oled="Set continuous drive on camera")
+            if state == "settable" and drive is not None:
                 name, widget = drive
+                choice = match_continuous(cw.choices_of(self._gp, widget))
                 self._drive_before = str(widget.get_value())
-                if choice != self._drive_before:
-                    widget.set_value(choice)
-                    self._call("burst", camera.set_single_config, name, widget)
+                widget.set_value(choice)
+                self._call("burst", camera.set_single_config, name, widget)
+            if state == "unknown":
+                log.warning("the camera reports no drive mode over USB: the wired release "
+                            "bursts only if continuous drive is set on the camera")
             self._drain_events()
             if wired is not None:
                 wired.press()
                 return
+            assert release is not None
             release[1].set_value(RELEASE_PRESS)
             self._call("burst", camera.set_single_config, RELEASE_WIDGET, release[1])
 
@@ -631,7 +555,10 @@ class GPhotoCamera:
                 "firmware": self._current(config, ("deviceversion",)),
                 "port": camera.get_port_info().get_path(),
                 "libgphoto2": gp.gp_library_version(gp.GP_VERSION_SHORT)[0],
-                "settings": {s.field: self._current(config, s.names) for s in _SETTINGS},
+                "settings": {s.field: self._current(config, s.names) for s in cw.SETTINGS},
+                "white_balance": self._current(config, cw.WHITE_BALANCE_WIDGETS),
+                "focus_mode": self._current(config, cw.FOCUS_WIDGETS),
+                "drive_mode": self._current(config, cw.DRIVE_WIDGETS),
             }
 
     def _abilities_model(self) -> str:

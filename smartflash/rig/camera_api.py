@@ -32,6 +32,8 @@ class CameraSettings:
     shutter_speed: str | None = None    # as the camera spells it, e.g. "1/60"
     iso: str | None = None              # e.g. "100"
     aperture: str | None = None         # e.g. "8"
+    white_balance: str | None = None    # "daylight": a fixed white balance, never Auto
+    focus: str | None = None            # "manual": refuse a camera that reports autofocus
 
 
 class CameraError(RigError, RuntimeError):
@@ -79,6 +81,15 @@ class CameraStorageFullError(CameraError):
 
     oled = "Camera card full."
     fix = "Free card; hold MODE"
+
+
+class CameraSettingError(CameraError):
+    """The camera does not offer what photometry needs (a fine JPEG, manual exposure, a fixed
+    white balance, manual focus): the message names the setting and what to do on the
+    camera."""
+
+    oled = "Camera setting needed."
+    fix = "Fix camera; hold MODE"
 
 
 class Camera(Protocol):
