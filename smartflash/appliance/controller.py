@@ -415,6 +415,8 @@ class Controller:
             self.camera_open = True
             for warning in self.camera.configure(camera_settings(self.config)):
                 log.warning("camera: %s", warning)
+            for notice in getattr(self.camera, "notices", ()):   # drive mode, focus
+                self.toast(notice)
         except CameraClaimedError as err:
             self.camera_status = "in use by app"
             return err

@@ -43,12 +43,15 @@ def build_ring(config: Config, pin_factory: Factory | None = None) -> LedRing:
 
 
 def camera_settings(config: Config) -> CameraSettings:
-    """What to ask of the camera; an empty string in the config leaves the camera's value."""
+    """What to ask of the camera; an empty string in the config leaves the camera's value.
+    Always a fixed white balance (Daylight where it is Auto: auto white balance changes the
+    colour gains between frames) and manual focus (autofocus refocuses between frames)."""
     cam = config.camera
     return CameraSettings(capture_target=cam.capture_target or None,
                           image_format=cam.image_format or None,
                           shutter_speed=cam.shutter_speed or None,
-                          iso=cam.iso or None, aperture=cam.aperture or None)
+                          iso=cam.iso or None, aperture=cam.aperture or None,
+                          white_balance="daylight", focus="manual")
 
 
 def cycle_settings(config: Config, mode: str | None = None,

@@ -133,23 +133,35 @@ def _pick(choices: list[str], wanted_s: float) -> tuple[str, float]:
     """The camera's longest speed not above `wanted_s` (its shortest if all are longer)."""
     timed = sorted((t, c) for c in choices if (t := parse_seconds(c)) is not None)
     if not timed:
-        raise ValueError("no timed choices")
+        raise _not_manual(choices)
     fitting = [tc for tc in timed if tc[0] <= wanted_s * 1.0001]
     seconds, choice = fitting[-1] if fitting else timed[0]
     return choice, seconds
 
 
+def _not_manual(choices: list[str]) -> AutoExposureError:
+    """A camera in an automatic mode lists only "auto" (or "Bulb") as its shutter speed."""
+    shown = ", ".join(choices[:6])
+    return AutoExposureError(
+        f"the camera's shutter speed (gphoto2 config 'shutterspeed') offers no timed speed "
+        f"({shown}): it is not in manual exposure: set its mode dial to M",
+        oled="Camera not in M: set its dial to M")
+
+
 def shutter_choices(camera: Camera) -> list[str]:
-    """The camera's shutter speeds; AutoExposureError naming the setting and the fix when it
-    offers none (no gphoto2 'shutterspeed' widget, or a read-only one: not in M)."""
+    """The camera's timed shutter speeds; AutoExposureError naming the setting and the fix
+    when it offers none (no gphoto2 'shutterspeed' widget, a read-only one, or only "auto":
+    not in M)."""
     choices = camera.shutter_speeds()
+    if choices and not any(parse_seconds(c) is not None for c in choices):
+        raise _not_manual(choices)
     if not choices:
         raise AutoExposureError(
             "the camera offers no shutter-speed setting (gphoto2 config 'shutterspeed' "
             "missing or read-only), so it cannot be exposed automatically: set its mode "
             'dial to M (manual), or capture.auto_exposure = "off"',
             oled="Camera has no shutter setting: set its dial to M")
-    return choices
+    return [c for c in choices if parse_seconds(c) is not None]
 
 
 def follow_exposure(ring: LedRing, config: Config, seconds: float) -> None:

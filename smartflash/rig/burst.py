@@ -40,7 +40,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from smartflash.core.errors import RigError
-from smartflash.core.imagefiles import JPEG_SUFFIXES
+from smartflash.core.imagefiles import JPEG_SUFFIXES, file_role
 from smartflash.core.session import Session
 from smartflash.pipeline.photometry.load import decode_image
 from smartflash.pipeline.photometry.sync_check import check_frames
@@ -172,13 +172,17 @@ class BurstRecord:
 
 
 def _frame_stems(files: Sequence[CapturedFile]) -> list[list[CapturedFile]]:
-    """The burst's files grouped into frames: a camera names a RAW+JPEG pair alike
-    (IMG_0042.CR2 + IMG_0042.JPG), and lists frames in capture order."""
+    """The burst's files grouped into frames, in the order the camera announced them. On the
+    card a camera names a RAW+JPEG pair alike (IMG_0042.CR2 + IMG_0042.JPG); in its memory it
+    numbers every file (capt0000.cr2 + capt0001.jpg, one shot): a file joins the frame before
+    when it has that frame's stem, or a role (RAW, JPEG) that frame lacks."""
     frames: list[list[CapturedFile]] = []
     for item in files:
-        stem = PurePosixPath(item.name).stem
-        if frames and PurePosixPath(frames[-1][0].name).stem == stem:
-            frames[-1].append(item)
+        stem, role = PurePosixPath(item.name).stem, file_role(item.name)
+        last = frames[-1] if frames else None
+        if last is not None and (PurePosixPath(last[0].name).stem == stem or (
+                role is not None and role not in {file_role(f.name) for f in last})):
+            last.append(item)
         else:
             frames.append([item])
     return frames

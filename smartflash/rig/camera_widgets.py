@@ -118,7 +118,8 @@ def _shutter_error(name: str, offered: Sequence[str]) -> CameraSettingError:
 def _format_error(value: str, choices: Sequence[str], why: str) -> CameraSettingError:
     hint = {"jpeg": "the finest large JPEG (Large Fine JPEG, JPEG Fine, Extra Fine)",
             "raw": "RAW", "raw+jpeg": "RAW + the finest JPEG"}.get(value, value)
-    understood = any(cc.read_format(c).kind for c in choices)
+    understood = all(cc.read_format(c).kind or c.lower().startswith("unknown value")
+                     for c in choices)
     return CameraSettingError(
         f"camera's image format for {value!r}: {why} ({', '.join(choices) or 'no choices'}): "
         f"set the image quality to {hint} on the camera, or change camera.image_format"

@@ -119,12 +119,27 @@ def _take_frame(ring: LedRing, camera: Camera, led: int | None,
         led_on_s = time.perf_counter() - on_at
     if not captured:
         raise CameraError("the camera reported no file for the exposure")
+    _check_one_exposure(captured)
     files = []
     for item in captured:
         download_at = time.perf_counter()
         files.append((item, camera.download(item), time.perf_counter() - download_at))
     return _Exposure(led, frame, files, {"led_on_s": round(led_on_s, 6),
                                          "capture_s": round(capture_s, 6), "started": start})
+
+
+def _check_one_exposure(captured: tuple[CapturedFile, ...]) -> None:
+    """The files of one exposure are one frame: at most one per extension (RAW+JPEG to the
+    camera's memory arrives as capt0000.cr2 + capt0001.jpg, stored as 3.cr2 + 3.jpg); two of
+    one kind are two exposures, which would overwrite each other."""
+    seen: dict[str, str] = {}
+    for item in captured:
+        ext = extension_of(item)
+        if ext in seen:
+            raise CameraError(f"the camera reported two {ext} files for one exposure "
+                              f"({seen[ext]}, {item.name}): a late file of another exposure; "
+                              "capture again")
+        seen[ext] = item.name
 
 
 def _store(session: Session, exposure: _Exposure, settings: CycleSettings
