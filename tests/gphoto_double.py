@@ -306,7 +306,8 @@ class DoubleCamera:
         out = []
         for ext in ([raw_ext] if raw else []) + (["jpg"] if jpeg else []):
             if card:
-                folder, name = "/store_00020001/DCIM/100CANON", f"IMG_{self.shots:04d}.{ext.upper()}"
+                folder = "/store_00020001/DCIM/100CANON"
+                name = f"IMG_{self.shots:04d}.{ext.upper()}"
             else:
                 folder, name = "/", f"capt{self.counter:04d}.{ext}"
                 self.counter += 1

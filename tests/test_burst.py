@@ -19,7 +19,8 @@ from smartflash.core.rigfile import nominal_positions
 from smartflash.core.session import SessionStore, read_manifest, verify_session
 from smartflash.pipeline.photometry.sync_check import check_frames
 from smartflash.rig.assembly import build_ring, cycle_settings
-from smartflash.rig.burst import BurstError, BurstTiming, run_burst_cycle
+from smartflash.rig.burst import BurstError, BurstTiming, _frame_stems, run_burst_cycle
+from smartflash.rig.camera_api import CapturedFile
 from smartflash.rig.sync import XSync
 from smartflash.sim.burst import BurstFaults, ContinuousDrive, VirtualBurstCamera
 from smartflash.sim.camera import build_simulated_camera, mock_led_levels
@@ -287,3 +288,22 @@ def test_the_burst_follows_the_exposure_auto_exposure_chose():
     assert burst_timing(CONFIG, 1 / 100).exposure_s == pytest.approx(0.01)
     timing = burst_timing(CONFIG, 0.2)
     assert "no time to switch" in timing.problems(CONFIG.leds.max_on_s)[0]
+
+
+@pytest.mark.parametrize(("names", "frames"), [
+    # RAW+JPEG to camera memory: every file numbered, one shot is a .cr2 and the next .jpg
+    (["capt0000.cr2", "capt0001.jpg", "capt0002.cr2", "capt0003.jpg"],
+     [["capt0000.cr2", "capt0001.jpg"], ["capt0002.cr2", "capt0003.jpg"]]),
+    # on the card a pair shares its stem
+    (["IMG_0041.CR2", "IMG_0041.JPG", "IMG_0042.CR2", "IMG_0042.JPG"],
+     [["IMG_0041.CR2", "IMG_0041.JPG"], ["IMG_0042.CR2", "IMG_0042.JPG"]]),
+    # JPEG only: one file a frame, whatever the numbering
+    (["capt0000.jpg", "capt0001.jpg", "capt0002.jpg"],
+     [["capt0000.jpg"], ["capt0001.jpg"], ["capt0002.jpg"]]),
+    # a frame whose JPEG never came stays one frame, not half of the next
+    (["capt0000.nef", "capt0001.nef", "capt0002.jpg"],
+     [["capt0000.nef"], ["capt0001.nef", "capt0002.jpg"]]),
+])
+def test_burst_files_are_grouped_into_shots_not_counted_as_frames(names, frames):
+    found = _frame_stems([CapturedFile("/", n) for n in names])
+    assert [[f.name for f in frame] for frame in found] == frames

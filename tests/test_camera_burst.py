@@ -4,8 +4,11 @@ libgphoto2's virtual camera has no `eosremoterelease` (the fresh-interpreter sce
 shows the adapter saying so), so the EOS calls are checked against a scripted config tree and
 event stream that follow libgphoto2's ptp2 driver (camlibs/ptp2/config.c): `drivemode` a radio
 widget with the camera's choices, `eosremoterelease` a radio widget whose "Press Full" holds
-the shutter button down until "Release Full", then one FILE_ADDED per file. Untested on a real
-camera.
+the shutter button down until "Release Full", then one FILE_ADDED per file. The drive lists are
+real ones: the EOS 600D's `Single` only (tahoma2d PR #1027) and the Nikon D500's still-capture
+modes (libgphoto2 issue #121); no public EOS dump found lists continuous drive over USB, so the
+remote-release sequence itself is untested on a real camera. tests/test_camera_dumps.py drives
+the same calls over the dumps themselves.
 """
 
 from __future__ import annotations
@@ -54,6 +57,11 @@ class Widget:
         return False
 
 
+EOS_600D_DRIVE = ["Single"]
+D500_DRIVE = ["Single Shot", "Burst", "Continuous Low Speed", "Timer", "Mirror Up",
+              "Quiet Release", "Unknown value 8018"]
+
+
 class ScriptedEos:
     """A Canon EOS as libgphoto2 shows it: the config tree, set_single_config, events."""
 
@@ -99,19 +107,21 @@ def adapter(camera: ScriptedEos, files_per_frame: int = 1) -> GPhotoCamera:
 
 
 def test_a_burst_sets_continuous_drive_holds_the_release_and_restores_the_drive():
-    eos = ScriptedEos(["Single", "Continuous", "Timer 10 sec", "Timer 2 sec"])
+    eos = ScriptedEos(D500_DRIVE)
     camera = adapter(eos)
     assert camera.supports_burst()
     camera.start_burst()
-    assert eos.applied == [("drivemode", "Continuous"), ("eosremoterelease", "Press Full")]
+    assert eos.applied == [("drivemode", "Continuous Low Speed"),
+                           ("eosremoterelease", "Press Full")]
     camera.stop_burst()
-    assert eos.applied[2:] == [("eosremoterelease", "Release Full"), ("drivemode", "Single")]
+    assert eos.applied[2:] == [("eosremoterelease", "Release Full"),
+                               ("drivemode", "Single Shot")]
     files = camera.burst_files(9, timeout_s=2.0)
     assert [f.name for f in files] == [f"IMG_{k:04d}.JPG" for k in range(9)]
 
 
 def test_burst_files_collects_raw_and_jpeg_pairs():
-    eos = ScriptedEos(["Continuous"], frames=3, raw_jpeg=True)
+    eos = ScriptedEos(["Continuous Low Speed"], frames=3, raw_jpeg=True)
     camera = adapter(eos, files_per_frame=2)
     camera.start_burst()
     camera.stop_burst()
@@ -127,12 +137,15 @@ def test_a_camera_without_continuous_drive_is_refused_with_the_fix():
     assert not camera.supports_burst()
     with pytest.raises(CameraError, match='capture.trigger = "single"'):
         camera.start_burst()
-    camera = adapter(ScriptedEos(["Single", "Timer 10 sec"]))
+    camera = adapter(ScriptedEos(EOS_600D_DRIVE))
     assert not camera.supports_burst()
+    with pytest.raises(CameraError, match="set continuous drive on the camera"):
+        camera.start_burst()
 
 
 @pytest.mark.parametrize(("choices", "chosen"), [
-    (["Single", "Continuous", "Timer 10 sec"], "Continuous"),       # EOS 1200D
+    (EOS_600D_DRIVE, None),
+    (D500_DRIVE, "Continuous Low Speed"),
     (["Single", "Continuous high speed", "Continuous low speed"], "Continuous low speed"),
     (["Single", "Super high speed continuous shooting"], "Super high speed continuous shooting"),
     (["Single", "Continuous timer"], None),
@@ -164,14 +177,33 @@ def test_a_wired_release_holds_the_shutter_where_usb_offers_none(mock_factory):
     from smartflash.rig.release import WiredRelease
 
     release = WiredRelease(19, pin_factory=mock_factory)
-    eos = ScriptedEos(["Single", "Continuous"])
+    eos = ScriptedEos(D500_DRIVE)
     del eos.widgets["eosremoterelease"]
     camera = adapter(eos)
     camera._wired_release = release
     assert camera.supports_burst() and not release.pressed
     camera.start_burst()
-    assert release.pressed and eos.applied == [("drivemode", "Continuous")]
+    assert release.pressed and eos.applied == [("drivemode", "Continuous Low Speed")]
     camera.stop_burst()
-    assert not release.pressed and eos.applied[1:] == [("drivemode", "Single")]
+    assert not release.pressed and eos.applied[1:] == [("drivemode", "Single Shot")]
     release.close()
     assert mock_factory.pin(19).state == 0
+
+
+def test_a_wired_release_is_never_held_in_single_drive(mock_factory):
+    """The 600D's drive is set on its own button: held down in Single it shoots one frame, so
+    the burst is refused before the release is pressed (the cycle falls back to single
+    frames where the trigger is "auto": supports_burst is False)."""
+    from smartflash.rig.release import WiredRelease
+
+    release = WiredRelease(19, pin_factory=mock_factory)
+    eos = ScriptedEos(EOS_600D_DRIVE)
+    del eos.widgets["eosremoterelease"]
+    camera = adapter(eos)
+    camera._wired_release = release
+    assert not camera.supports_burst()
+    with pytest.raises(CameraError, match="reads 'Single'"):
+        camera.start_burst()
+    assert all(s.state == 0 for s in mock_factory.pin(19).states) and not release.pressed
+    assert eos.applied == []
+    release.close()
