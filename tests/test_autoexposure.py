@@ -151,6 +151,19 @@ def test_a_camera_without_a_shutter_setting_is_an_error_naming_it_and_the_fix(ri
     assert "'shutterspeed'" in message and 'capture.auto_exposure = "off"' in message
 
 
+def test_a_camera_in_auto_is_told_to_turn_its_dial_to_m(rig):
+    """A camera in Auto lists only `Current: auto / Choice: 0 auto`: one line naming the
+    setting and the fix, not a bare ValueError."""
+    world, ctl = rig(config=_config("always"))
+    world.camera.current.shutter_speeds = lambda: ["auto"]
+    with pytest.raises(AutoExposureError) as caught:
+        auto_expose(ctl.ring, world.camera, ctl.config)
+    message = str(caught.value)
+    assert "offers no timed speed (auto)" in message and "set its mode dial to M" in message
+    assert caught.value.page_text() == "Camera not in M: set its dial to M"
+    assert all_low(world.factory, PINS)
+
+
 def test_the_response_bracket_keeps_the_led_invariants_and_sets_the_shutter_back(
         tmp_path, mock_factory):
     """rig.bracket on the twin's camera: only LED 0, one at a time, each frame inside its

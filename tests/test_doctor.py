@@ -225,3 +225,70 @@ def test_battery_check_reads_the_gauge(tmp_path, charge, ok, text):
     finding = doctor.check_battery(load_config(path), silent)
     assert not finding.ok and "does not answer" in finding.detail and "i2cdetect" in finding.fix
     assert doctor.check_battery(load_config(), env).ok          # no gauge: nothing to check
+
+
+def dump_env(root: Path, name: str, **changes: str) -> DoctorEnv:
+    """The camera checks over a real camera's dump (tests/data/camera_dumps), read through
+    the adapter's own read_widgets; `changes` set widget values first."""
+    from gphoto_double import GPhotoDouble
+
+    from smartflash.rig.camera import GPhotoCamera
+
+    gp = GPhotoDouble(name)
+    for widget, value in changes.items():
+        gp.camera.dump.tree.get_child_by_name(widget).value = value
+
+    def widgets(port: str, names: tuple[str, ...]) -> dict[str, str]:
+        with GPhotoCamera(port=None, gphoto=gp) as camera:
+            return camera.read_widgets(names)
+
+    return bare_env(root, detect_cameras=lambda: [(name, "usb:001,002")],
+                    camera_widgets=widgets)
+
+
+def test_focus_af_fails_with_how_to_switch_the_lens_to_mf(config, tmp_path):
+    finding = doctor.check_camera_focus(config, dump_env(tmp_path, "sony_es_tahoma2d_1692.txt"))
+    assert not finding.ok and finding.detail.startswith("focusmode is 'AF-A'")
+    assert finding.fix.startswith("Switch the lens to MF (the AF/MF switch on the lens barrel")
+    manual = doctor.check_camera_focus(config, dump_env(tmp_path, "nikon_d3200.txt"))
+    assert manual.ok and manual.detail == "focusmode 'Manual'"
+    unknown = doctor.check_camera_focus(config, dump_env(tmp_path, "canon_eos_600d.txt"))
+    assert unknown.ok and "not reported" in unknown.detail and "switch the lens to MF" in \
+        unknown.detail
+
+
+def test_white_balance_auto_fails_and_a_preset_passes(config, tmp_path):
+    auto = doctor.check_camera_white_balance(config, dump_env(tmp_path, "canon_eos_r5m2.txt"))
+    assert not auto.ok and auto.detail.startswith("'Auto': auto white balance")
+    assert "White balance -> Daylight" in auto.fix
+    fixed = doctor.check_camera_white_balance(
+        config, dump_env(tmp_path, "canon_eos_r5m2.txt", whitebalance="Daylight"))
+    assert fixed.ok and fixed.detail == "'Daylight' (fixed)"
+
+
+def test_tone_checks_name_canon_alo_nikon_adl_and_sony_dro(config, tmp_path):
+    def env(values: dict[str, str]) -> DoctorEnv:
+        return bare_env(tmp_path, detect_cameras=lambda: [("cam", "usb:1")],
+                        camera_widgets=lambda port, names: {n: v for n, v in values.items()
+                                                           if n in names})
+
+    nikon = doctor.check_camera_tone(config, env({"dlighting": "Normal"}))
+    assert not nikon.ok and "Active D-Lighting is 'Normal'" in nikon.detail
+    assert "Active D-Lighting -> Off" in nikon.fix
+    sony = doctor.check_camera_tone(config, env({"label:range optimi": "31"}))   # 0x1F: auto
+    assert not sony.ok and "Dynamic Range Optimizer is '31'" in sony.detail
+    assert doctor.check_camera_tone(config, env({"label:range optimi": "1"})).ok
+    assert not doctor.check_camera_tone(config, env({"label:range optimi": "17"})).ok
+    canon = doctor.check_camera_tone(config, env({"alomode": "Standard",
+                                                  "picturestyle": "Neutral"}))
+    assert not canon.ok and canon.fix.startswith("camera menu: Auto Lighting Optimizer")
+
+
+def test_read_widgets_finds_an_unnamed_setting_by_its_label(tmp_path):
+    from gphoto_double import GPhotoDouble
+
+    from smartflash.rig.camera import GPhotoCamera
+
+    with GPhotoCamera(gphoto=GPhotoDouble("sony_libgphoto2_685.txt")) as camera:
+        assert camera.read_widgets(("label:white balance", "label:focus mode", "nosuch")) == {
+            "label:white balance": "32769", "label:focus mode": "2"}

@@ -7,6 +7,7 @@ stopped: a running service holds the camera and the LED pins, and the checks say
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from collections.abc import Callable
@@ -138,11 +139,19 @@ def check_camera(config: Config, env: DoctorEnv) -> Finding:
 
 
 # Camera settings that bend the JPEG tone curve or the light falloff (README "Camera settings
-# for photometry"): label, gphoto2 widget names (Canon EOS first), the values that are fine,
-# and how to set them. Values are matched case-insensitively as substrings.
+# for photometry"): label, gphoto2 widget names (first found wins; "label:TEXT" matches a
+# widget's label, for settings libgphoto2 lists unnamed under /main/other), the values that
+# are fine, and how to set them. A fine value matches as a word ("1" is not "17"). Canon's
+# Auto Lighting Optimizer, Nikon's Active D-Lighting and Sony's Dynamic Range Optimizer all
+# lift the shadows per frame by what the frame shows: the same surface gets other codes
+# under each LED. Sony's DRO property (0xD201) reads 1 when off (0x1F auto, 0x11-0x15 levels).
 TONE_SETTINGS = (
     ("Auto Lighting Optimizer", ("alomode", "autolightingoptimizer"),
      ("off", "disable"), "camera menu: Auto Lighting Optimizer -> Disable"),
+    ("Active D-Lighting", ("dlighting", "activedlighting", "label:d-lighting"),
+     ("off",), "camera menu (photo shooting): Active D-Lighting -> Off"),
+    ("Dynamic Range Optimizer", ("dro", "dynamicrangeoptimizer", "label:range optimi"),
+     ("off", "1"), "camera menu: DRO/Auto HDR -> Off"),
     ("Highlight Tone Priority", ("highlighttonepriority", "htp"),
      ("off", "disable", "0"), "camera menu (Custom Functions): Highlight tone priority -> Off"),
     ("peripheral illumination correction", ("peripheralilluminationcorrection",
@@ -155,25 +164,40 @@ TONE_SETTINGS = (
 )
 
 
-def check_camera_tone(config: Config, env: DoctorEnv) -> Finding:
-    """Auto Lighting Optimizer, Highlight Tone Priority, peripheral-illumination correction
-    and the picture style, where the camera's gphoto2 config exposes them."""
+def _fine(value: str, words: tuple[str, ...]) -> bool:
+    text = value.lower()
+    return any(re.search(rf"(?<!\w){re.escape(word)}(?!\d)", text) for word in words)
+
+
+def _widget_values(env: DoctorEnv, check: str, names: tuple[str, ...]
+                   ) -> tuple[dict[str, str] | None, Finding | None]:
+    """The camera's values of `names`, or the finding that it could not be asked."""
     try:
         cameras = env.detect_cameras()
     except ImportError:
-        return Finding("camera tone", False, "not checked: python-gphoto2 is not installed",
-                       INSTALL_FIX)
+        return None, Finding(check, False, "not checked: python-gphoto2 is not installed",
+                             INSTALL_FIX)
     if not cameras:
-        return Finding("camera tone", False, "not checked: no camera on USB",
-                       "connect and switch on the camera, then run doctor again")
+        return None, Finding(check, False, "not checked: no camera on USB",
+                             "connect and switch on the camera, then run doctor again")
+    return env.camera_widgets(cameras[0][1], names), None
+
+
+def check_camera_tone(config: Config, env: DoctorEnv) -> Finding:
+    """Auto Lighting Optimizer (Canon), Active D-Lighting (Nikon), the Dynamic Range
+    Optimizer (Sony), Highlight Tone Priority, peripheral-illumination correction and the
+    picture style, where the camera's gphoto2 config exposes them."""
     names = tuple(n for _, widgets, _, _ in TONE_SETTINGS for n in widgets)
-    values = env.camera_widgets(cameras[0][1], names)
+    values, failed = _widget_values(env, "camera tone", names)
+    if values is None:
+        assert failed is not None
+        return failed
     bad, unseen, seen = [], [], []
     for label, widgets, fine, fix in TONE_SETTINGS:
         value = next((values[n] for n in widgets if n in values), None)
         if value is None:
             unseen.append(label)
-        elif any(word in value.lower() for word in fine):
+        elif _fine(value, fine):
             seen.append(f"{label} {value!r}")
         else:
             bad.append((f"{label} is {value!r}", fix))
@@ -183,6 +207,50 @@ def check_camera_tone(config: Config, env: DoctorEnv) -> Finding:
         return Finding("camera tone", False, "; ".join(b for b, _ in bad) + hidden,
                        "; ".join(f for _, f in bad))
     return Finding("camera tone", True, (", ".join(seen) or "nothing exposed") + hidden)
+
+
+def check_camera_focus(config: Config, env: DoctorEnv) -> Finding:
+    """Manual focus: autofocus refocuses between frames and breaks the pixel registration
+    the solver relies on. Read where the camera reports it (focusmode, focusmode2)."""
+    from smartflash.rig.camera_choices import focus_kind
+    from smartflash.rig.camera_widgets import FOCUS_WIDGETS, MF_HOW
+
+    values, failed = _widget_values(env, "camera focus", FOCUS_WIDGETS)
+    if values is None:
+        assert failed is not None
+        return failed
+    read = [(name, values[name], focus_kind(values[name])) for name in FOCUS_WIDGETS
+            if name in values]
+    manual = next(((n, v) for n, v, kind in read if kind == "manual"), None)
+    if manual is not None:
+        return Finding("camera focus", True, f"{manual[0]} {manual[1]!r}")
+    auto = next(((n, v) for n, v, kind in read if kind == "auto"), None)
+    if auto is not None:
+        return Finding("camera focus", False, f"{auto[0]} is {auto[1]!r}: autofocus "
+                       "refocuses between frames", MF_HOW[0].upper() + MF_HOW[1:])
+    shown = ", ".join(f"{n} {v!r}" for n, v, _ in read) or "no focus mode over USB"
+    return Finding("camera focus", True, f"not reported ({shown}): {MF_HOW} by hand")
+
+
+def check_camera_white_balance(config: Config, env: DoctorEnv) -> Finding:
+    """A fixed white balance: auto white balance changes the colour gains from frame to
+    frame. The appliance sets Daylight over USB where the camera lets it (camera_widgets)."""
+    from smartflash.rig.camera_choices import is_auto_white_balance
+    from smartflash.rig.camera_widgets import WHITE_BALANCE_WIDGETS
+
+    values, failed = _widget_values(env, "camera white balance", WHITE_BALANCE_WIDGETS)
+    if values is None:
+        assert failed is not None
+        return failed
+    value = next((values[n] for n in WHITE_BALANCE_WIDGETS if n in values), None)
+    fix = "camera menu: White balance -> Daylight (the appliance also tries over USB)"
+    if value is None:
+        return Finding("camera white balance", True,
+                       f"not reported over USB: set it by hand ({fix})")
+    if is_auto_white_balance(value):
+        return Finding("camera white balance", False, f"{value!r}: auto white balance "
+                       "changes the colour gains from frame to frame", fix)
+    return Finding("camera white balance", True, f"{value!r} (fixed)")
 
 
 def _probe_i2c(device: Path, address: int) -> None:
@@ -393,7 +461,8 @@ def check_battery(config: Config, env: DoctorEnv) -> Finding:
                    f"({reading.voltage_v:.2f} V)")
 
 
-CHECKS = (check_install, check_camera, check_camera_tone, check_oled, check_led_pins,
+CHECKS = (check_install, check_camera, check_camera_tone, check_camera_focus,
+          check_camera_white_balance, check_oled, check_led_pins,
           check_firmware, check_gvfs, check_free_space, check_calibration, check_exposure,
           check_xsync,
           check_battery)

@@ -315,11 +315,20 @@ class GPhotoCamera:
             return [str(c) for c in found[1].get_choices()]
 
     def read_widgets(self, names: Sequence[str]) -> dict[str, str]:
-        """Current values of the named config widgets the camera has (doctor)."""
+        """Current values of the named config widgets the camera has (doctor). A name
+        "label:TEXT" finds the first widget whose label contains TEXT (case-insensitive):
+        settings libgphoto2 leaves unnamed sit under /main/other/<hex code> with a label."""
         with self._lock:
             config = self._call("configure", self._require_open().get_config)
-            return {name: value for name in names
-                    if (value := self._current(config, (name,))) is not None}
+            found = {}
+            for name in names:
+                if name.startswith("label:"):
+                    value = cw.value_by_label(config, name.removeprefix("label:"))
+                else:
+                    value = self._current(config, (name,))
+                if value is not None:
+                    found[name] = value
+            return found
 
     def _read_file_count(self, config: Any) -> int | None:
         """Files per exposure its image format makes (2 for RAW+JPEG), None if unknown."""

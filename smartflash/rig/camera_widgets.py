@@ -81,6 +81,19 @@ def current_value(gp: Any, config: Any, names: Sequence[str]) -> str | None:
     return None if found is None else str(found[1].get_value())
 
 
+def value_by_label(config: Any, text: str) -> str | None:
+    """The value of the first widget (depth first) whose label contains `text`."""
+    wanted = text.lower()
+    stack = [config]
+    while stack:
+        widget = stack.pop(0)
+        children = [widget.get_child(i) for i in range(widget.count_children())]
+        if not children and wanted in str(widget.get_label()).lower():
+            return str(widget.get_value())
+        stack[:0] = children
+    return None
+
+
 def choices_of(gp: Any, widget: Any) -> list[str]:
     """A RADIO or MENU widget's choices ([] for other types)."""
     if widget.get_type() not in (gp.GP_WIDGET_RADIO, gp.GP_WIDGET_MENU):
