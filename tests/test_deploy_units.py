@@ -122,6 +122,9 @@ def test_service_contract():
     assert one("ExecStart").startswith(str(layout.VENV / "bin" / "smartflash") + " run")
     assert one("ExecStopPost") == "+" + str(layout.LEDS_OFF_SCRIPT)
     assert "GPIOZERO_PIN_FACTORY=lgpio" in values(unit, "Service", "Environment")
+    # libgphoto2's labels in English (rig/camera_locale.py): the C locale, both variables
+    assignments = [a for v in values(unit, "Service", "Environment") for a in v.split()]
+    assert {"LANG=C", "LC_ALL=C"} <= set(assignments)
     state = one("StateDirectory")
     assert one("WorkingDirectory") == f"/var/lib/{state}" == str(layout.STATE_DIR)
     allowed = {v.split()[0] for v in values(unit, "Service", "DeviceAllow")}
