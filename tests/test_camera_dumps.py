@@ -335,3 +335,40 @@ def test_summary_records_white_balance_focus_and_drive() -> None:
     assert summary["focus_mode"] == "AF-A" and summary["drive_mode"] == "Single Shot"
     assert summary["white_balance"] is None and summary["model"] == "Sony (Spanish labels)"
     assert cw.BY_FIELD["aperture"].names[1] == "f-number"
+
+
+def test_a_raw_jpeg_cycle_to_camera_memory_stores_each_shot_as_one_frame(tmp_path) -> None:
+    """capt0000.nef + capt0001.jpg are one exposure: stored as one frame's two files."""
+    from smartflash.core.session import SessionStore, read_manifest
+    from smartflash.rig.capture import CycleSettings, run_capture_cycle
+
+    class Ring:                        # the cycle needs only these of an LED ring here
+        def __len__(self) -> int:
+            return 2
+
+        def all_off(self) -> None: ...
+
+        def exposure(self, led: int) -> Any:
+            return contextlib.nullcontext()
+
+    camera, double = open_camera("nikon_d500.txt")
+    camera.configure(CameraSettings(image_format="raw+jpeg"))
+    session = run_capture_cycle(Ring(), camera, SessionStore(tmp_path).create(),  # type: ignore[arg-type]
+                                CycleSettings(settle_s=0.0))
+    images = read_manifest(session.path)["images"]
+    assert [(r["file"], r["role"], r["led"]) for r in images] == [
+        ("ambient.nef", "raw", None), ("ambient.jpg", "jpeg", None), ("0.nef", "raw", 0),
+        ("0.jpg", "jpeg", 0), ("1.nef", "raw", 1), ("1.jpg", "jpeg", 1)]
+    assert double.deleted == [f"capt{k:04d}.{e}" for k, e in enumerate(["nef", "jpg"] * 3)]
+    assert (session.path / "1.jpg").read_bytes() == b"capt0005.jpg of shot 3"
+
+
+def test_two_files_of_one_kind_for_one_exposure_are_refused_not_overwritten() -> None:
+    from smartflash.rig.camera_api import CapturedFile
+    from smartflash.rig.capture import _check_one_exposure
+
+    _check_one_exposure((CapturedFile("/", "capt0000.cr2"), CapturedFile("/", "capt0001.jpg")))
+    with pytest.raises(CameraError, match=r"two \.jpg files for one exposure \(capt0001.jpg, "
+                                          r"capt0002.jpg\)"):
+        _check_one_exposure((CapturedFile("/", "capt0001.jpg"),
+                             CapturedFile("/", "capt0002.jpg")))
