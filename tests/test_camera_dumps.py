@@ -372,3 +372,13 @@ def test_two_files_of_one_kind_for_one_exposure_are_refused_not_overwritten() ->
                                           r"capt0002.jpg\)"):
         _check_one_exposure((CapturedFile("/", "capt0001.jpg"),
                              CapturedFile("/", "capt0002.jpg")))
+
+
+def test_an_unreadable_widget_is_one_line_not_a_bare_error() -> None:
+    odd = Widget("aperture", "Aperture", GP_WIDGET_RADIO, "5.6", choices=["5.6"])
+    odd.get_choices = lambda: (_ for _ in ()).throw(ValueError("bad choice list"))  # type: ignore
+    gp, _ = _widget_camera(odd)
+    camera = GPhotoCamera(gphoto=gp)
+    camera.open()
+    with pytest.raises(CameraSettingError, match=r"cannot read \(ValueError: bad choice list\)"):
+        camera.configure(CameraSettings(aperture="8"))

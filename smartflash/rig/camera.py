@@ -258,6 +258,12 @@ class GPhotoCamera:
                 except CameraSettingError as err:
                     problems.append(err)
                     return None
+                except (TypeError, ValueError, AttributeError) as err:   # an odd widget
+                    problems.append(CameraSettingError(
+                        f"camera's config has a widget the adapter cannot read "
+                        f"({type(err).__name__}: {err}): report it with the output of "
+                        "`gphoto2 --list-all-config`"))
+                    return None
                 if warning:
                     log.warning("%s", warning)
                     warnings.append(warning)
