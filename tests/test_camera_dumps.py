@@ -54,6 +54,7 @@ def open_camera(name: str, **kw: Any) -> tuple[GPhotoCamera, Any]:
 EXPECTED: dict[str, dict[str, Any]] = {
     "canon_eos_600d.txt": {"raw+jpeg": [("aperture", "5.6")], "jpeg": [("aperture", "5.6")]},
     "canon_eos_m100.txt": {"raw+jpeg": [], "jpeg": []},
+    "canon_powershot_sx60hs.txt": {"raw+jpeg": [], "jpeg": []},     # capture target already RAM
     "canon_eos_r5m2.txt": {"raw+jpeg": [("iso", "100"), ("whitebalance", "Daylight")],
                            "jpeg": [("iso", "100"), ("whitebalance", "Daylight")]},
     "nikon_d3200.txt": {"raw+jpeg": [], "jpeg": []},
@@ -382,3 +383,15 @@ def test_an_unreadable_widget_is_one_line_not_a_bare_error() -> None:
     camera.open()
     with pytest.raises(CameraSettingError, match=r"cannot read \(ValueError: bad choice list\)"):
         camera.configure(CameraSettings(aperture="8"))
+
+
+def test_capture_target_by_meaning_and_no_burst_without_a_drive_mode() -> None:
+    camera, double = open_camera("canon_powershot_sx60hs.txt")
+    assert camera.configure(CameraSettings(capture_target="card")) == []
+    assert double.sent == [("capturetarget", "Memory card")]
+    (item,) = camera.capture()
+    assert (item.folder, item.name) == ("/store_00020001/DCIM/100CANON", "IMG_0001.JPG")
+    assert camera.supports_burst() is False        # a remote release, but no drive mode
+    with pytest.raises(CameraError, match=r"drive mode is not reported over USB"):
+        camera.start_burst()
+    assert double.sent == [("capturetarget", "Memory card")]   # the release never pressed
