@@ -395,3 +395,16 @@ def test_capture_target_by_meaning_and_no_burst_without_a_drive_mode() -> None:
     with pytest.raises(CameraError, match=r"drive mode is not reported over USB"):
         camera.start_burst()
     assert double.sent == [("capturetarget", "Memory card")]   # the release never pressed
+
+
+def test_the_appliance_shows_the_camera_notices_on_the_oled(tmp_path, mock_factory) -> None:
+    from test_appliance_helpers import make_rig
+
+    world, appliance = make_rig(tmp_path, mock_factory)
+    ctl = appliance.controller
+    world.camera.notices = ["Single drive: set continuous drive on the camera for the fast "
+                            "cycle", "Check the lens is on MF"]
+    assert ctl._connect_camera() is None
+    assert ctl._toast is not None and ctl._toast[0] == (
+        "Single drive: set continuous drive on the camera for the fast cycle; Check the lens "
+        "is on MF")

@@ -415,8 +415,9 @@ class Controller:
             self.camera_open = True
             for warning in self.camera.configure(camera_settings(self.config)):
                 log.warning("camera: %s", warning)
-            for notice in getattr(self.camera, "notices", ()):   # drive mode, focus
-                self.toast(notice)
+            notices = getattr(self.camera, "notices", ())      # drive mode, focus
+            if notices:
+                self.toast("; ".join(notices))
         except CameraClaimedError as err:
             self.camera_status = "in use by app"
             return err
