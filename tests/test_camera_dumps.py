@@ -408,3 +408,32 @@ def test_the_appliance_shows_the_camera_notices_on_the_oled(tmp_path, mock_facto
     assert ctl._toast is not None and ctl._toast[0] == (
         "Single drive: set continuous drive on the camera for the fast cycle; Check the lens "
         "is on MF")
+
+
+def test_a_camera_in_af_stops_the_capture_with_the_fix_on_the_oled(tmp_path, mock_factory):
+    from test_appliance_helpers import make_rig, pump
+
+    world, appliance = make_rig(tmp_path, mock_factory)
+    ctl = appliance.controller
+
+    def refuse(settings: CameraSettings) -> list[str]:
+        if settings.focus == "manual":
+            raise CameraSettingError("camera's focus mode (focusmode) is 'AF-S': autofocus "
+                                     f"refocuses between frames: {cw.MF_HOW}",
+                                     oled="Camera in AF: switch lens to MF")
+        return []
+
+    world.camera.configure = refuse
+    try:
+        ctl.start()
+        pump(ctl)
+        assert ctl.state == "idle" and ctl.camera_status == "not connected"
+        sessions = len(ctl.store.sessions())
+        ctl.post("shutter")
+        pump(ctl)
+        assert ctl.state == "error" and ctl.error == ("Camera in AF: switch lens to MF",
+                                                      "Fix camera; hold MODE")
+        assert len(ctl.store.sessions()) == sessions          # nothing captured out of focus
+    finally:
+        ctl.shutdown()
+        appliance.close()
