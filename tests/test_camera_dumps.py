@@ -103,11 +103,12 @@ def test_each_camera_takes_the_right_choices_or_names_the_setting(name: str, fmt
     assert all("\n" not in w for w in warnings)
 
 
+@pytest.mark.parametrize("mode", ["trigger", "capture"])
 @pytest.mark.parametrize("name", sorted(EXPECTED))
-def test_each_camera_captures_the_files_of_its_format(name: str) -> None:
+def test_each_camera_captures_the_files_of_its_format(name: str, mode: str) -> None:
     """After configure (errors aside), one capture returns every file of one exposure: two
-    for RAW+JPEG, paired however the camera names them."""
-    camera, double = open_camera(name)
+    for RAW+JPEG, paired however the camera names them, triggered or blocking."""
+    camera, double = open_camera(name, capture_mode=mode)
     with contextlib.suppress(CameraSettingError):
         camera.configure(APPLIANCE)
     files = camera.capture()
