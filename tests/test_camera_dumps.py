@@ -405,10 +405,13 @@ def test_the_appliance_shows_the_camera_notices_on_the_oled(tmp_path, mock_facto
     ctl = appliance.controller
     world.camera.notices = ["Single drive: set continuous drive on the camera for the fast "
                             "cycle", "Check the lens is on MF"]
-    assert ctl._connect_camera() is None
-    assert ctl._toast is not None and ctl._toast[0] == (
-        "Single drive: set continuous drive on the camera for the fast cycle; Check the lens "
-        "is on MF")
+    try:
+        assert ctl._connect_camera() is None
+        assert ctl._toast is not None and ctl._toast[0] == (
+            "Single drive: set continuous drive on the camera for the fast cycle; Check the "
+            "lens is on MF")
+    finally:
+        appliance.close()
 
 
 def test_a_camera_in_af_stops_the_capture_with_the_fix_on_the_oled(tmp_path, mock_factory):
