@@ -6,6 +6,11 @@ disconnect or the camera's sleep. gphoto2 is imported inside `open()`: libgphoto
 port drivers when the module is first imported, and the simulation points it at the bundled
 virtual camera (`VCAMERADIR`) before that happens.
 
+Which choice means what we ask is `camera_choices`; how a value reaches each widget type, and
+which shortfalls are warnings or a `CameraSettingError` saying what to do on the camera, is
+`camera_widgets`. Both were checked against excerpts of real cameras' `gphoto2
+--list-all-config` output (tests/data/camera_dumps/, each with its source).
+
 Error codes are libgphoto2's (gphoto2-result.h, gphoto2-port-result.h); the PTP event code
 0x400A "StoreFull" is from PIMA 15740 (PTP) section 12.5.
 """
