@@ -71,8 +71,9 @@ EXPECTED: dict[str, dict[str, Any]] = {
                         "jpeg": [("shutterspeed", "1/25")]},
     "sony_es_tahoma2d_1692.txt": {"raw+jpeg": [("f-number", "f/5,6"), ("focusmode", "Manual")],
                                   "jpeg": "image format"},
-    "sony_libgphoto2_685.txt": {"raw+jpeg": [("f-number", "f/5.6")],
-                                "jpeg": [("f-number", "f/5.6")]},
+    # PTP FocusMode 0x500A reads 2 (Automatic), read-only: refused
+    "sony_libgphoto2_685.txt": {"raw+jpeg": "focus mode (500a) is '2'",
+                                "jpeg": "focus mode (500a) is '2'"},
 }
 
 
@@ -441,3 +442,11 @@ def test_a_camera_in_af_stops_the_capture_with_the_fix_on_the_oled(tmp_path, moc
     finally:
         ctl.shutdown()
         appliance.close()
+
+
+@pytest.mark.parametrize(("value", "kind"), [("1", "manual"), ("2", "auto"), ("3", "auto"),
+                                             ("32784", None)])
+def test_ptp_focus_mode_numbers(value: str, kind: str | None) -> None:
+    from smartflash.rig.camera_choices import ptp_focus_kind
+
+    assert ptp_focus_kind(value) == kind

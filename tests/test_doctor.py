@@ -252,6 +252,8 @@ def test_focus_af_fails_with_how_to_switch_the_lens_to_mf(config, tmp_path):
     assert finding.fix.startswith("Switch the lens to MF (the AF/MF switch on the lens barrel")
     manual = doctor.check_camera_focus(config, dump_env(tmp_path, "nikon_d3200.txt"))
     assert manual.ok and manual.detail == "focusmode 'Manual'"
+    ptp = doctor.check_camera_focus(config, dump_env(tmp_path, "sony_libgphoto2_685.txt"))
+    assert not ptp.ok and ptp.detail.startswith("500a is '2'")     # PTP FocusMode: Automatic
     unknown = doctor.check_camera_focus(config, dump_env(tmp_path, "canon_eos_600d.txt"))
     assert unknown.ok and "not reported" in unknown.detail and "switch the lens to MF" in \
         unknown.detail

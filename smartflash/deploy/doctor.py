@@ -212,15 +212,16 @@ def check_camera_tone(config: Config, env: DoctorEnv) -> Finding:
 def check_camera_focus(config: Config, env: DoctorEnv) -> Finding:
     """Manual focus: autofocus refocuses between frames and breaks the pixel registration
     the solver relies on. Read where the camera reports it (focusmode, focusmode2)."""
-    from smartflash.rig.camera_choices import focus_kind
+    from smartflash.rig.camera_choices import PTP_FOCUS_WIDGET, focus_kind, ptp_focus_kind
     from smartflash.rig.camera_widgets import FOCUS_WIDGETS, MF_HOW
 
-    values, failed = _widget_values(env, "camera focus", FOCUS_WIDGETS)
+    names = (*FOCUS_WIDGETS, PTP_FOCUS_WIDGET)
+    values, failed = _widget_values(env, "camera focus", names)
     if values is None:
         assert failed is not None
         return failed
-    read = [(name, values[name], focus_kind(values[name])) for name in FOCUS_WIDGETS
-            if name in values]
+    read = [(name, values[name], (ptp_focus_kind if name == PTP_FOCUS_WIDGET else focus_kind)(
+        values[name])) for name in names if name in values]
     manual = next(((n, v) for n, v, kind in read if kind == "manual"), None)
     if manual is not None:
         return Finding("camera focus", True, f"{manual[0]} {manual[1]!r}")

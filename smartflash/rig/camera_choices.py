@@ -242,3 +242,15 @@ def focus_kind(value: str) -> str | None:
 def match_manual_focus(choices: Sequence[str]) -> str | None:
     """The manual-focus choice of a focus-mode widget."""
     return next((c for c in choices if focus_kind(c) == "manual"), None)
+
+
+# PTP's own FocusMode property (0x5005 + 5 = 0x500A, PIMA 15740 device property codes):
+# 0x0001 Manual, 0x0002 Automatic, 0x0003 Automatic Macro; 0x8000 and above are the maker's.
+# libgphoto2 lists it unnamed as /main/other/500a with the raw number as its value.
+PTP_FOCUS_WIDGET = "500a"
+_PTP_FOCUS = {"1": "manual", "2": "auto", "3": "auto"}
+
+
+def ptp_focus_kind(value: str) -> str | None:
+    """"manual", "auto" or None (a maker's own code) for a PTP FocusMode number."""
+    return _PTP_FOCUS.get(value.strip())

@@ -258,19 +258,21 @@ def check_focus(gp: Any, config: Any, send: Send) -> str | None:
             warning = _set("autofocus", af[0], af[1], off, send, value)
             if warning:
                 log.warning("%s", warning)
-    for name in FOCUS_WIDGETS:
+    for name in (*FOCUS_WIDGETS, cc.PTP_FOCUS_WIDGET):
         found = find_widget(gp, config, (name,))
         if found is None:
             continue
         widget = found[1]
         current = str(widget.get_value())
-        kind = cc.focus_kind(current)
+        ptp = name == cc.PTP_FOCUS_WIDGET
+        kind = cc.ptp_focus_kind(current) if ptp else cc.focus_kind(current)
         if kind == "manual":
             log.info("camera focus mode: %s", current)
             return None
         if kind is None:
             continue
-        manual = cc.match_manual_focus(choices_of(gp, widget))
+        offered = choices_of(gp, widget)
+        manual = ("1" if "1" in offered else None) if ptp else cc.match_manual_focus(offered)
         if manual is not None and not widget.get_readonly() and \
                 _set("focus mode", name, widget, manual, send, current) is None:
             return None
@@ -278,8 +280,8 @@ def check_focus(gp: Any, config: Any, send: Send) -> str | None:
             f"camera's focus mode ({name}) is {current!r}: autofocus refocuses between "
             f"frames and breaks their pixel registration: {MF_HOW}",
             oled="Camera in AF: switch lens to MF")
-    return (f"the camera does not report its focus mode over USB ({' / '.join(FOCUS_WIDGETS)}): "
-            f"make sure it focuses manually: {MF_HOW}")
+    return (f"the camera does not report its focus mode over USB ({' / '.join(FOCUS_WIDGETS)}"
+            f" / {cc.PTP_FOCUS_WIDGET}): make sure it focuses manually: {MF_HOW}")
 
 
 def drive_state(gp: Any, config: Any) -> tuple[str, str | None]:
