@@ -450,3 +450,14 @@ def test_ptp_focus_mode_numbers(value: str, kind: str | None) -> None:
     from smartflash.rig.camera_choices import ptp_focus_kind
 
     assert ptp_focus_kind(value) == kind
+
+
+def test_ptp_white_balance_number_auto_becomes_daylight() -> None:
+    """Where libgphoto2 lists PTP's WhiteBalance unnamed (/main/other/5005, the Sony #685
+    dump): 2 (Automatic) is set to 4 (Daylight); the dump's own 32769 is a fixed preset."""
+    camera, double = open_camera("sony_libgphoto2_685.txt")
+    assert camera.configure(CameraSettings(white_balance="daylight")) == []
+    assert double.sent == []                                   # 0x8001: fixed, kept
+    double.dump.tree.get_child_by_name("5005").value = "2"
+    assert camera.configure(CameraSettings(white_balance="daylight")) == []
+    assert double.sent == [("5005", "4")]

@@ -266,6 +266,9 @@ def test_white_balance_auto_fails_and_a_preset_passes(config, tmp_path):
     fixed = doctor.check_camera_white_balance(
         config, dump_env(tmp_path, "canon_eos_r5m2.txt", whitebalance="Daylight"))
     assert fixed.ok and fixed.detail == "'Daylight' (fixed)"
+    ptp = doctor.check_camera_white_balance(
+        config, dump_env(tmp_path, "sony_libgphoto2_685.txt", **{"5005": "2"}))
+    assert not ptp.ok and ptp.detail.startswith("'2': auto white balance")
 
 
 def test_tone_checks_name_canon_alo_nikon_adl_and_sony_dro(config, tmp_path):

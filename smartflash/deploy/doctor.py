@@ -236,19 +236,26 @@ def check_camera_focus(config: Config, env: DoctorEnv) -> Finding:
 def check_camera_white_balance(config: Config, env: DoctorEnv) -> Finding:
     """A fixed white balance: auto white balance changes the colour gains from frame to
     frame. The appliance sets Daylight over USB where the camera lets it (camera_widgets)."""
-    from smartflash.rig.camera_choices import is_auto_white_balance
+    from smartflash.rig.camera_choices import (
+        PTP_WHITE_BALANCE_WIDGET,
+        is_auto_white_balance,
+        ptp_white_balance_auto,
+    )
     from smartflash.rig.camera_widgets import WHITE_BALANCE_WIDGETS
 
-    values, failed = _widget_values(env, "camera white balance", WHITE_BALANCE_WIDGETS)
+    names = (*WHITE_BALANCE_WIDGETS, PTP_WHITE_BALANCE_WIDGET)
+    values, failed = _widget_values(env, "camera white balance", names)
     if values is None:
         assert failed is not None
         return failed
-    value = next((values[n] for n in WHITE_BALANCE_WIDGETS if n in values), None)
+    name = next((n for n in names if n in values), None)
     fix = "camera menu: White balance -> Daylight (the appliance also tries over USB)"
-    if value is None:
+    if name is None:
         return Finding("camera white balance", True,
                        f"not reported over USB: set it by hand ({fix})")
-    if is_auto_white_balance(value):
+    value = values[name]
+    if (ptp_white_balance_auto if name == PTP_WHITE_BALANCE_WIDGET else
+            is_auto_white_balance)(value):
         return Finding("camera white balance", False, f"{value!r}: auto white balance "
                        "changes the colour gains from frame to frame", fix)
     return Finding("camera white balance", True, f"{value!r} (fixed)")

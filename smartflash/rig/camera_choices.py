@@ -221,6 +221,19 @@ def match_daylight(choices: Sequence[str]) -> str | None:
                  and not is_auto_white_balance(c)), None)
 
 
+# PTP's own WhiteBalance property 0x5005 (PIMA 15740 device property codes): 0x0001 Manual,
+# 0x0002 Automatic, 0x0003 One-push Automatic, 0x0004 Daylight, 0x0005 Fluorescent, 0x0006
+# Tungsten, 0x0007 Flash; 0x8000 and above are the maker's presets. libgphoto2 lists it
+# unnamed as /main/other/5005 with the raw number as its value.
+PTP_WHITE_BALANCE_WIDGET = "5005"
+PTP_DAYLIGHT = "4"
+
+
+def ptp_white_balance_auto(value: str) -> bool:
+    """PTP WhiteBalance 2 (Automatic) or 3 (One-push Automatic)."""
+    return value.strip() in ("2", "3")
+
+
 _MANUAL_FOCUS = re.compile(r"^\s*manual\b|\bmf\b|^\s*manual focus")
 _AUTO_FOCUS = re.compile(r"\baf\b|af-|auto|one ?shot|servo|ai focus|\bdmf\b|continuous|"
                          r"single|tracking")

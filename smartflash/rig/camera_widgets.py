@@ -219,17 +219,26 @@ def fix_white_balance(gp: Any, config: Any, wanted: str, send: Send) -> str | No
     is Auto and cannot be fixed over USB (auto white balance changes the colour gains from
     frame to frame, photometry needs one set of gains)."""
     found = find_widget(gp, config, WHITE_BALANCE_WIDGETS)
+    ptp = found is None
+    if ptp:
+        found = find_widget(gp, config, (cc.PTP_WHITE_BALANCE_WIDGET,))
     if found is None:
         return ("the camera reports no white balance over USB: set it to Daylight on the "
                 "camera (auto white balance changes the colour gains from frame to frame)")
     name, widget = found
     current = str(widget.get_value())
-    if not cc.is_auto_white_balance(current):
+    auto = cc.ptp_white_balance_auto(current) if ptp else cc.is_auto_white_balance(current)
+    if not auto:
         log.info("camera white balance: %s (fixed)", current)
         return None
     choices = choices_of(gp, widget)
-    target = (cc.match_daylight(choices) if wanted.strip().lower() == "daylight"
-              else next((c for c in choices if c.lower() == wanted.strip().lower()), None))
+    if ptp:
+        target = cc.PTP_DAYLIGHT if cc.PTP_DAYLIGHT in choices else None
+    elif wanted.strip().lower() == "daylight":
+        target = cc.match_daylight(choices)
+    else:
+        target = next((c for c in choices if c.lower() == wanted.strip().lower()), None)
+
     def refused(how: str) -> CameraSettingError:
         return CameraSettingError(
             f"camera's white balance ({name}) is {current!r}, which changes the colour gains "
