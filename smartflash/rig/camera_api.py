@@ -105,7 +105,9 @@ class Camera(Protocol):
         ...
 
     def configure(self, settings: CameraSettings) -> list[str]:
-        """Apply what the camera offers; return one warning per setting it lacks."""
+        """Apply what the camera offers; return one warning per setting it lacks where its
+        own value will do; raise CameraSettingError (naming the setting and what to do on
+        the camera) where photometry cannot use what it offers."""
         ...
 
     def capture(self) -> tuple[CapturedFile, ...]:
