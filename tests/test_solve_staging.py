@@ -97,7 +97,7 @@ def test_a_new_result_replaces_the_old_one_entirely(folder):
 def test_a_staging_folder_left_by_a_killed_solve_is_replaced(folder):
     out = folder / "results"
     staging = staging_folder(out)
-    staging.mkdir()
+    staging.mkdir(parents=True)
     (staging / "normal.npy").write_bytes(b"half")
     solve_folder(folder)
     assert not staging.exists() and np.load(out / "normal.npy").shape == (48, 48, 3)

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from smartflash.core.outpath import NAME_MAX, fit_name
+
 
 def fsync_folder(folder: Path) -> None:
     """Make the entries of `folder` (new names, renames) durable."""
@@ -72,7 +74,14 @@ class Staged:
 
     def commit(self, sync_folder: bool = True) -> Path:
         """Rename onto the target (and make the rename durable unless `sync_folder` is
-        False: for a caller that commits several files and syncs the folder once)."""
+        False: for a caller that commits several files and syncs the folder once). A folder
+        or a special file (device, FIFO, socket) under the target's name is never replaced:
+        OSError, and the temporary file is removed."""
+        try:
+            refuse_special(self.target)
+        except OSError:
+            self.discard()
+            raise
         os.replace(self.temp, self.target)
         if sync_folder:
             fsync_folder(self.target.parent)
@@ -80,6 +89,19 @@ class Staged:
 
     def discard(self) -> None:
         self.temp.unlink(missing_ok=True)
+
+
+def refuse_special(target: Path) -> None:
+    """OSError unless `target` is absent, a regular file or a symlink (a rename replaces the
+    link, not what it points to): a device, FIFO or socket is never replaced by a file."""
+    try:
+        mode = os.lstat(target).st_mode
+    except FileNotFoundError:
+        return
+    if stat.S_ISDIR(mode):
+        raise IsADirectoryError(errno.EISDIR, "is a folder", os.fspath(target))
+    if not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):
+        raise OSError(errno.EEXIST, "not a regular file; never replaced", os.fspath(target))
 
 
 def stage_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
@@ -108,8 +130,10 @@ def stage_with(path: str | os.PathLike[str], writer: Callable[[BinaryIO], None],
 def temp_beside(target: Path, mode: int = 0o644) -> tuple[int, Path]:
     """A new hidden temporary file next to `target`, open for writing (its descriptor), with
     permissions `mode`: mkstemp's 0600 would hide it from readers (on FAT chmod fails and the
-    file keeps the mount's mode)."""
-    fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    file keeps the mount's mode). The hidden name fits NAME_MAX whatever the target's length
+    (mkstemp adds 8 characters and the suffix 4)."""
+    prefix = fit_name(f".{target.name}.", NAME_MAX - 12)
+    fd, name = tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=target.parent)
     try:
         with contextlib.suppress(PermissionError):
             os.fchmod(fd, mode)

@@ -246,6 +246,7 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
     inputs = read_folder(input_dir, PREVIEW_PREFERENCE if request.scale > 1
                          else SOLVE_PREFERENCE, lights=request.lights)
     out = Path(out_dir) if out_dir is not None else inputs.folder / "results"
+    staging.check_output(out, inputs.folder)  # the output rule, before minutes of work
     lights = family.check(inputs, request)
     mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
     with ThreadPoolExecutor(max_workers=1) as pool:
@@ -563,7 +564,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
                            cross_polarised)
     prep = prepare(input_dir, out_dir, family, request, progress, cancel)
     # Everything is written aside and replaces the previous results only once complete.
-    final, prep.out = prep.out, staging.open_staging(prep.out)
+    final, prep.out = prep.out, staging.open_staging(prep.out, prep.inputs.folder)
     try:
         t1 = time.perf_counter()
         solved = family.solve(prep, request, _stage(progress, 0.45, 0.8), cancel)

@@ -1,17 +1,34 @@
-"""Results written aside and published only when complete.
+"""Results written aside and published only when complete, into a folder the solve owns.
 
-A solve writes every file into a hidden sibling of its output folder (`.results.staging`,
-which the stick export skips with every dot name). Only when the whole result stands are the
-files moved into the output folder: the old result.json first goes (a folder without one holds
-no result), each new file is renamed over its old namesake, result files of the old result
-that the new one does not have are removed (an old depth.npy must not sit beside a new
-result.json), and the new result.json comes last. Every staged file is already fsynced; the
-folder is fsynced after the renames and again after result.json's, so after a power cut the
-folder holds either the old result.json and its maps or the new ones, or none (issue 12: a
-solve that ran out of disk left full-size robust maps beside an older preview's result.json).
+The output rule (core/outpath.py, DESIGN.md "Writing") for a solve:
+- the output folder is the solve's where it created it, where it is empty, or where every
+  file under a result name (RESULT_FILES) is one a solve wrote there: the folder's record
+  (outpath.WRITTEN) lists the names and sizes each publish wrote, and a folder with no record
+  is adopted only where its result.json is a solve's (results written before records were
+  kept). Anything else under a result name (a person's mesh.ply) refuses the solve in one
+  line before any work, and nothing in the folder changes;
+- a session's results/ that leads out of the session (a symlink) is refused; an `--out` that
+  is a symlink or a mount point is written at its target;
+- every file is written into a hidden staging folder inside the output folder's real path
+  (`.smartflash.staging`), so it lies on the target's own file system: `--out` at a USB disk's
+  mount point, or a symlink to one, never renames across devices (issue 27: "Invalid
+  cross-device link" after the old result.json was gone). The staging name has a fixed
+  length, so an output folder's name may have any legal length.
 
-A failed or cancelled solve only removes its staging folder: the previous results stay whole.
-Sub-folders of the output folder (the appliance's `results/preview`) are left alone.
+Only when the whole result stands are the files moved into the output folder: the old
+result.json first goes (a folder without one holds no result), each new file is renamed over
+its old namesake, result files of the old result that the new one does not have are removed
+(an old depth.npy must not sit beside a new result.json) — only those the record says a solve
+wrote — and the new result.json comes last. Every check that can refuse (ownership, the same
+file system) runs before the old result.json is removed. Every staged file is already
+fsynced; the folder is fsynced after the renames and again after result.json's, so after a
+power cut the folder holds either the old result.json and its maps or the new ones, or none
+(issue 12). The record is rewritten before the renames to accept the old and new sizes, and
+after them to the new, so a kill at any point leaves the files the solve's.
+
+A failed or cancelled solve only removes its staging folder (and the output folder, when the
+solve created it and it is empty): the previous results stay whole. Sub-folders of the output
+folder (the appliance's `results/preview`, `viewer/`) are left alone.
 """
 
 from __future__ import annotations
@@ -19,85 +36,183 @@ from __future__ import annotations
 import errno
 import os
 import shutil
+import stat
 from pathlib import Path
 
+from smartflash.core import outpath
 from smartflash.core.atomic import fsync_folder
 from smartflash.pipeline.photometry.errors import SolveInputError
 
 RESULT_JSON = "result.json"
-# Every file name a solve writes (api.py); only these are removed as stale.
+# Every file name a solve writes (api.py, export.py); only these are ever replaced or removed.
 RESULT_FILES = frozenset({"normal.npy", "normal.png", "albedo.npy", "albedo.png",
                           "residual.npy", "inliers.npy", "residual.png", "inliers.png",
-                          "lights.lp", "depth.npy", "mesh.ply", RESULT_JSON})
+                          "lights.lp", "depth.npy", "depth.png", "mesh.ply", RESULT_JSON})
+STAGING = ".smartflash.staging"
+CREATED = ".created"       # in the staging folder: the solve made the output folder
 
 
 class SolveOutputError(SolveInputError):
-    """The results could not be written (disk full, read-only, not a folder); the message
-    names the output folder, and the previous results are kept."""
+    """The results could not be written (disk full, read-only, not a folder, not the
+    solve's); the message names the output folder and says what became of the previous
+    results."""
 
     prefix = "Solve output: "
 
 
 def staging_folder(out: Path) -> Path:
-    """The hidden sibling the results of `out` are written into first."""
-    return out.parent / f".{out.name}.staging"
+    """The hidden folder the results of `out` are written into first: inside the output
+    folder's real path, so on its file system."""
+    return Path(os.path.realpath(out)) / STAGING
 
 
-def open_staging(out: Path) -> Path:
-    """A fresh, empty staging folder for `out` (one left by a killed solve is removed)."""
-    staging = staging_folder(out)
-    if os.path.lexists(out) and not out.is_dir():
-        raise SolveOutputError(f"{out}: exists and is not a folder")
-    discard(out)
+def is_solve_result(folder: Path) -> bool:
+    """True when `folder/result.json` is a solve's record (an object naming its method and
+    images): a folder solved before records were kept."""
+    data = outpath._small_json(folder / RESULT_JSON, 64 << 20)
+    return (isinstance(data, dict) and isinstance(data.get("method"), str)
+            and isinstance(data.get("images"), list))
+
+
+def _is_leftover(staging: Path) -> bool:
+    """True when `staging` is a real folder a killed solve left: only regular files, each
+    under a result name, a hidden temporary name or the marker."""
     try:
-        staging.mkdir(parents=True)
+        if not stat.S_ISDIR(os.lstat(staging).st_mode):
+            return False
+        with os.scandir(staging) as entries:
+            return all(e.is_file(follow_symlinks=False)
+                       and (e.name in RESULT_FILES or e.name.startswith("."))
+                       for e in entries)
+    except OSError:
+        return False
+
+
+def check_output(out: Path, input_folder: Path | None = None) -> Path:
+    """The real folder a solve of `input_folder` writes `out` into, or a one-line
+    SolveOutputError; nothing is changed. Run before the work, and again at publish."""
+    if input_folder is not None and outpath.lexically_inside(out, input_folder) \
+            and not outpath.is_inside(out, input_folder):
+        raise SolveOutputError(f"{out}: leads out of {input_folder} (to "
+                               f"{os.path.realpath(out)}); a session's results stay in the "
+                               "session: remove the link or give --out")
+    outpath.check_output_folder(out, SolveOutputError)
+    real = Path(os.path.realpath(out))
+    if not real.is_dir():
+        return real
+    foreign = outpath.foreign_files(real, RESULT_FILES, is_solve_result)
+    if foreign:
+        shown = ", ".join(foreign[:4]) + (", ..." if len(foreign) > 4 else "")
+        raise SolveOutputError(f"{out}: holds {shown}, which no solve wrote there; nothing was "
+                               "changed: give --out a new or empty folder")
+    staging = real / STAGING
+    if os.path.lexists(staging) and not _is_leftover(staging):
+        raise SolveOutputError(f"{staging}: exists and is not a solve's staging folder; "
+                               "nothing was changed: remove it or give --out another folder")
+    return real
+
+
+def open_staging(out: Path, input_folder: Path | None = None) -> Path:
+    """A fresh, empty staging folder for `out` on `out`'s file system (one left by a killed
+    solve is removed); the output folder is made where missing."""
+    real = check_output(out, input_folder)
+    created = not real.exists()
+    try:
+        real.mkdir(parents=True, exist_ok=True)
+        staging = real / STAGING
+        if os.path.lexists(staging):
+            shutil.rmtree(staging)
+        staging.mkdir()
+        if created:
+            (staging / CREATED).touch()
     except OSError as err:
         raise output_error(err, out) from err
+    if not outpath.same_device(staging, real):
+        discard(out)
+        raise SolveOutputError(f"{staging}: is on another file system than {out}; nothing "
+                               "was changed: remove it")
     return staging
 
 
 def discard(out: Path) -> None:
-    """Remove the staging folder of `out`, if any."""
+    """Remove the staging folder of `out`, if any, and the output folder where the solve
+    made it and it stayed empty."""
     staging = staging_folder(out)
-    if staging.is_symlink():
-        staging.unlink()
-    elif staging.exists():
-        shutil.rmtree(staging)
+    if not _is_leftover(staging):
+        return
+    created = (staging / CREATED).exists()
+    shutil.rmtree(staging)
+    if created:
+        try:
+            staging.parent.rmdir()
+        except OSError:
+            pass  # not empty: someone put a file there meanwhile
 
 
 def publish(out: Path, files: dict[str, Path]) -> dict[str, Path]:
     """Move the complete staged result into `out` (result.json last); return the final paths
-    of `files`."""
-    staging = staging_folder(out)
-    fsync_folder(staging)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / RESULT_JSON).unlink(missing_ok=True)
-    fsync_folder(out)
-    names = {p.name for p in staging.iterdir()}
-    for name in sorted(names - {RESULT_JSON}):
-        os.replace(staging / name, out / name)
-    for stale in RESULT_FILES - names:
-        (out / stale).unlink(missing_ok=True)
-    fsync_folder(out)
-    if RESULT_JSON in names:
-        os.replace(staging / RESULT_JSON, out / RESULT_JSON)
-        fsync_folder(out)
-    staging.rmdir()
-    fsync_folder(out.parent)
+    of `files`. SolveOutputError (the staging folder removed) when `out` is no longer the
+    solve's or a file cannot be moved."""
+    real = check_output(out)
+    staging = real / STAGING
+    try:
+        fsync_folder(staging)
+        names = {p.name for p in staging.iterdir()} - {CREATED}
+        foreign = outpath.foreign_files(real, names, is_solve_result)
+        if foreign:
+            raise SolveOutputError(f"{out}: holds {foreign[0]}, which no solve wrote there; "
+                                   "nothing was changed: give --out a new or empty folder")
+        old = outpath.owned_files(real, RESULT_FILES | names, is_solve_result)
+        new = {name: os.lstat(staging / name).st_size for name in names}
+        merged = {name: [size] for name, size in old.items()}
+        for name, size in new.items():
+            merged.setdefault(name, []).append(size)
+        outpath.record_written(real, merged)
+    except SolveOutputError:
+        discard(out)
+        raise
+    except OSError as err:
+        discard(out)
+        raise output_error(err, out) from err
+    try:
+        (real / RESULT_JSON).unlink(missing_ok=True)
+        fsync_folder(real)
+        for name in sorted(names - {RESULT_JSON}):
+            os.replace(staging / name, real / name)
+        for stale in set(old) - names:
+            (real / stale).unlink(missing_ok=True)
+        fsync_folder(real)
+        if RESULT_JSON in names:
+            os.replace(staging / RESULT_JSON, real / RESULT_JSON)
+            fsync_folder(real)
+        outpath.record_written(real, {name: [size] for name, size in new.items()})
+        (staging / CREATED).unlink(missing_ok=True)
+        staging.rmdir()
+        fsync_folder(real)
+    except OSError as err:
+        discard(out)
+        raise output_error(err, out, replaced=True) from err
     return {key: out / path.name if path.parent == staging else path
             for key, path in files.items()}
 
 
-def output_error(err: OSError, out: Path) -> SolveOutputError:
-    """An OS error while writing the results of `out`, named as what it is."""
+def output_error(err: OSError, out: Path, replaced: bool = False) -> SolveOutputError:
+    """An OS error while writing the results of `out`, named as what it is; it says what
+    became of the previous results as it is (`replaced`: the error came while the new files
+    were moved in, after the old result.json was removed)."""
+    real = Path(os.path.realpath(out))
+    if replaced:
+        fate = "the previous results were removed and the new ones are incomplete"
+    elif (real / RESULT_JSON).is_file():
+        fate = "the previous results are kept"
+    else:
+        fate = "no results were written"
     if err.errno == errno.ENOSPC:
         try:
-            free = shutil.disk_usage(out.parent if not out.exists() else out).free
+            free = shutil.disk_usage(real if real.exists() else real.parent).free
             left = f" ({free / 1e6:.0f} MB free)"
         except OSError:
             left = ""
-        return SolveOutputError(f"{out}: disk full while writing the results{left}; the "
-                                "previous results are kept: free some space",
-                                oled="Disk full: results not written")
-    return SolveOutputError(f"{out}: cannot write the results ({err.strerror or err}); the "
-                            "previous results are kept")
+        return SolveOutputError(f"{out}: disk full while writing the results{left}; {fate}: "
+                                "free some space", oled="Disk full: results not written")
+    return SolveOutputError(f"{out}: cannot write the results ({err.strerror or err}); {fate}")
