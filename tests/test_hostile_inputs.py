@@ -227,7 +227,7 @@ SOLVE = {
     "solve: --out under a file": Case(_with(_plain, lambda f: _file(f / "afile"), "--out",
                                             "{dir}/afile/results"), "afile"),
     "solve: --out read-only": Case(_with(_plain, lambda f: None, "--out", str(READ_ONLY)),
-                                   f"{READ_ONLY}: cannot write the results"),
+                                   f"{READ_ONLY}: cannot write in"),  # before the work
 }
 
 CALIBRATE = {
@@ -369,7 +369,8 @@ CAPTURE = {
         "folder holds a captured session (session.json)"),
     "simulate render: over foreign images": Case(_argv(
         "simulate", "render", "--scene", "sphere", "--out", "{tmp}/s",
-        before=lambda t: _file(t / "s" / "0.jpg", "x")), "folder holds images that are not"),
+        before=lambda t: _file(t / "s" / "0.jpg", "x")),
+        "folder holds files that no render wrote (0.jpg"),
     "simulate render: under a file": Case(_argv(
         "simulate", "render", "--scene", "sphere", "--out", "{tmp}/f/s",
         before=lambda t: _file(t / "f")), "f is a file, not a folder"),

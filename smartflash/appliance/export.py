@@ -48,7 +48,7 @@ from smartflash.core.session import (
     open_session,
     read_manifest,
 )
-from smartflash.pipeline.viewer.collection import COLLECTION_FILE, collection_page
+from smartflash.pipeline.viewer.collection import COLLECTION_FILE, collection_html, scan_sessions
 
 log = logging.getLogger(__name__)
 
@@ -84,10 +84,35 @@ class SessionDamagedError(ExportError):
 
 
 class StickFullError(ExportError):
-    """Not enough free space on the stick (checked before copying)."""
+    """Not enough free space on the stick (checked before copying, and met while copying):
+    the page says how much is needed and free, on the stick, not the SD card."""
 
     oled = "USB stick full."
     fix = "Use a bigger stick"
+
+
+class StickReadOnlyError(ExportError):
+    """The stick refuses writes: its lock switch, a read-only mount, or a stick the kernel
+    made read-only after errors."""
+
+    fix = "Unlock it or use another"
+
+
+def stick_full(where: Path | str, need: int, free: int) -> StickFullError:
+    """The stick-full error for `need` bytes still to copy and `free` bytes free."""
+    figures = f"{need / 1e6:.1f} MB needed, {free / 1e6:.1f} MB free"
+    return StickFullError(f"{where}: stick full, {figures}: use a bigger stick or free some "
+                          "space", oled=f"Stick full: {figures}")
+
+
+def stick_read_only(where: Path | str, err: OSError | None = None) -> StickReadOnlyError:
+    """The write-protected error for the stick at `where`."""
+    why = f" ({err.strerror})" if err is not None and err.strerror else ""
+    return StickReadOnlyError(f"{where}: the stick is write-protected{why}; nothing was "
+                              "written", oled="Stick is write-protected: nothing copied")
+
+
+_READ_ONLY = (errno.EROFS, errno.EACCES, errno.EPERM)
 
 
 @dataclass(frozen=True)
@@ -177,6 +202,8 @@ class ExportReport:
     deleted: list[str] = field(default_factory=list)
     skipped: dict[str, str] = field(default_factory=dict)
     calibration_files: int = 0
+    foreign: dict[str, str] = field(default_factory=dict)   # stick sessions not listed
+
 
     def summary(self) -> list[str]:
         """OLED lines (21 columns): how many went to the stick and, each on its own line, the
@@ -185,6 +212,9 @@ class ExportReport:
         if self.skipped:
             lines.append(f"Skipped {len(self.skipped)} damaged:")
             lines.extend(sorted(self.skipped))
+        if self.foreign:
+            lines.append(f"Stick: {len(self.foreign)} unreadable:")
+            lines.extend(name[:21] for name in sorted(self.foreign))
         return lines
 
 
@@ -344,15 +374,17 @@ class Exporter:
         except OSError as err:
             raise StickRemovedError(f"{root}: stick not readable ({err.strerror})") from err
         try:
+            if _mounted_read_only(root_fd):
+                raise stick_read_only(root)
             try:
                 total = self._export_all(root_fd, root, session_dirs, stick, report, present,
                                          progress, cancel, calibration)
             except (ExportError, Cancelled) as err:
-                if not isinstance(err, StickRemovedError) and present():
+                if not isinstance(err, StickRemovedError | StickReadOnlyError) and present():
                     with contextlib.suppress(ExportError):  # the first error is the one told
-                        _write_collection(root_fd, root, present)
+                        _write_collection(root_fd, root, present, report)
                 raise
-            _write_collection(root_fd, root, present)
+            _write_collection(root_fd, root, present, report)
         finally:
             os.close(root_fd)
         if progress:
@@ -422,7 +454,12 @@ class Exporter:
                 if progress:
                     progress(base + n, total, label)
 
-            self._copy(root_fd, root, item, present, step)
+            try:
+                self._copy(root_fd, root, item, present, step)
+            except StickFullError:
+                # from None: the error page names the stick, not the SD card's ENOSPC
+                raise stick_full(root / item.relative, total - done_bytes,
+                                 _free_bytes(root_fd)) from None
             done_bytes += item.size
             report.files_copied += 1
             report.bytes_copied += item.size
@@ -475,9 +512,7 @@ class Exporter:
         need = sum(-(-item.size // unit) * unit for item in items) + len(folders) * unit
         free = vfs.f_bavail * vfs.f_frsize
         if need + SPACE_MARGIN > free:
-            raise StickFullError(f"stick {stick.mount_point} has {free / 1e6:.1f} MB free, "
-                                 f"the export needs {need / 1e6:.1f} MB: use a bigger stick "
-                                 "or free some space")
+            raise stick_full(f"stick {stick.mount_point}", need + SPACE_MARGIN, free)
         if stick.fstype in ("vfat", "msdos"):
             big = [item for item in items if item.size > FAT32_MAX_FILE]
             if big:
@@ -543,6 +578,8 @@ class Exporter:
                 raise StickRemovedError("USB stick removed during the export") from err
             if err.errno == errno.ENOSPC:
                 raise StickFullError(f"{target}: the stick is full") from err
+            if err.errno in _READ_ONLY:
+                raise stick_read_only(root, err) from None
             raise ExportError(f"{target}: {err.strerror or err}") from err
         finally:
             os.close(src)
@@ -557,12 +594,28 @@ class Exporter:
         session.save()
 
 
-def _write_collection(root_fd: int, root: Path, present: Callable[[], bool]) -> None:
+def _write_collection(root_fd: int, root: Path, present: Callable[[], bool],
+                      report: ExportReport | None = None) -> None:
     """Rebuild the stick's smartflash/index.html (viewer/collection.py) from the sessions on
-    the stick now: written as .part, synced, read back and checked like every copied file."""
-    data = collection_page(root / EXPORT_FOLDER)
+    the stick now: written as .part, synced, read back and checked like every copied file.
+    A session on the stick that cannot be read (someone else's, damaged: a result.json of
+    the wrong types, nested too deep) is left off the page and named in `report.foreign`
+    and the log; it never stops the export."""
+    unreadable: dict[str, str] = {}
+    data = collection_html(scan_sessions(root / EXPORT_FOLDER, unreadable))
+    for name, why in sorted(unreadable.items()):
+        log.warning("export: stick session %s not listed: %s", name, why)
+    if report is not None:
+        report.foreign.update(unreadable)
     part = COLLECTION_FILE + PART
-    folder = _open_folder(root_fd, root, Path(EXPORT_FOLDER), create=True)
+    try:
+        folder = _open_folder(root_fd, root, Path(EXPORT_FOLDER), create=True)
+    except OSError as err:
+        if not present():
+            raise StickRemovedError("USB stick removed during the export") from err
+        if err.errno in _READ_ONLY:
+            raise stick_read_only(root, err) from None
+        raise ExportError(f"{root / EXPORT_FOLDER}: {err.strerror or err}") from err
     try:
         dst = os.open(part, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644,
                       dir_fd=folder)
@@ -584,10 +637,33 @@ def _write_collection(root_fd: int, root: Path, present: Callable[[], bool]) -> 
             raise StickRemovedError("USB stick removed during the export") from err
         with contextlib.suppress(OSError):
             os.unlink(part, dir_fd=folder)
+        if err.errno in _READ_ONLY:
+            raise stick_read_only(root, err) from None
+        if err.errno == errno.ENOSPC:
+            raise stick_full(root / EXPORT_FOLDER / COLLECTION_FILE, len(data),
+                             _free_bytes(root_fd)) from None
         raise ExportError(f"{root / EXPORT_FOLDER / COLLECTION_FILE}: "
                           f"{err.strerror or err}") from err
     finally:
         os.close(folder)
+
+
+def _mounted_read_only(root_fd: int) -> bool:
+    """True when the stick is mounted read-only (statvfs's ST_RDONLY: a locked stick, or one
+    the kernel remounted read-only after errors)."""
+    try:
+        return bool(os.fstatvfs(root_fd).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
+
+
+def _free_bytes(root_fd: int) -> int:
+    """Bytes free on the stick for an unprivileged writer (0 where it cannot be read)."""
+    try:
+        vfs = os.fstatvfs(root_fd)
+    except OSError:
+        return 0
+    return vfs.f_bavail * vfs.f_frsize
 
 
 def _source_sha(path: Path) -> str:

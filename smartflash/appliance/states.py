@@ -588,9 +588,10 @@ class Exporting(State):
     def finish(self, ctl: Controller, result: Any) -> None:
         ctl.last_export = result
         ctl.export_skipped = set(result.skipped)
-        if result.skipped:
+        if result.skipped or result.foreign:
             ctl.page = "export"           # names the damaged sessions (MODE: next page)
-            ctl.toast("Damaged: not exported")
+            ctl.toast("Damaged: not exported" if result.skipped
+                      else "Stick: unreadable skipped")
         elif result.sessions:
             ctl.toast(f"Exported {len(result.sessions)} session(s)")
         else:

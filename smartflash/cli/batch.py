@@ -61,6 +61,19 @@ def _fail(message: str) -> int:
     return 1
 
 
+def _check_outputs(args: argparse.Namespace, error: type[Exception]) -> None:
+    """The output rule (core/outpath.py) before any session is solved: --out a folder, the
+    report's two files neither folders nor special files."""
+    from smartflash.batch.report import report_paths
+    from smartflash.core.outpath import check_output_file, check_output_folder
+
+    if args.out is not None:
+        check_output_folder(args.out, error)
+    if args.report is not None:
+        for path in report_paths(args.report):
+            check_output_file(path, error)
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         import distributed  # noqa: F401 - only to tell a missing extra apart
@@ -76,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
         return _fail("--workers must be at least 1")
     solve = method_kwargs(args)
     try:
+        _check_outputs(args, BatchError)
         outcome = run_batch([Path(r) for r in args.roots], solve, out=args.out,
                             workers=args.workers, scheduler=args.scheduler,
                             memory_limit=args.memory_limit, resume=args.resume,

@@ -27,9 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        check_output_file(args.out, CalibrationError)
+        out = check_output_file(args.out, CalibrationError)
         spec = spec_from_config(load_config(args.config))
-        path = save_printable(args.out, spec, paper=args.paper, dpi=args.dpi)
+        path = save_printable(out, spec, paper=args.paper, dpi=args.dpi)
     except (ConfigError, CalibrationError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1

@@ -97,10 +97,10 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     camera = {k: v for k, v in (("model", args.camera), ("lens", args.lens),
                                 ("focal_length_mm", args.focal_mm)) if v is not None}
     try:
-        check_output_file(args.out, CalibrationError)
+        out = check_output_file(args.out, CalibrationError)
         spec = spec_from_config(load_config(args.config))
         result = calibrate_intrinsics(_images(args.inputs), spec, camera=camera)
-        result.save(args.out)
+        result.save(out)
     except (ConfigError, CalibrationError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
@@ -124,13 +124,13 @@ def run_lights(args: argparse.Namespace) -> int:
     from smartflash.pipeline.calibration.lights import calibrate_lights
 
     try:
-        check_output_file(args.out, CalibrationError)
+        out = check_output_file(args.out, CalibrationError)
         lights_txt = Path(args.lights_txt) if args.lights_txt else (
             Path(args.out).parent / "lights.txt")
         if not args.lights_txt and os.path.lexists(lights_txt):
             raise CalibrationError(f"{lights_txt}: exists and would be replaced; give "
                                    "--lights-txt FILE to name the file to write")
-        check_output_file(lights_txt, CalibrationError)
+        lights_txt = check_output_file(lights_txt, CalibrationError)
         config = load_config(args.config)
         spec = spec_from_config(config)
         intrinsics = Intrinsics.load(args.intrinsics)
@@ -149,7 +149,7 @@ def run_lights(args: argparse.Namespace) -> int:
                                   lut=None if curve is None else curve.luma_lut)
             result.gains = fit.gains
         if result.positions_mm is None:
-            result.save(args.out)
+            result.save(out)
         else:
             rig = result.to_rig()
             assume_nominal_beams(rig, aim, mu)
@@ -157,7 +157,7 @@ def run_lights(args: argparse.Namespace) -> int:
                 fit.apply(rig, args.gains)
             if curve is not None:
                 rig.extra["response"] = {**curve.to_json(), "session": args.response}
-            save_rig(args.out, rig)
+            save_rig(out, rig)
         result.save_lights_txt(lights_txt, target)
     except (ConfigError, CalibrationError) as err:
         print(f"error: {err}", file=sys.stderr)
@@ -196,7 +196,11 @@ def run_response(args: argparse.Namespace) -> int:
     from smartflash.core.atomic import atomic_write_json
     from smartflash.pipeline.calibration.response import fit_bracket_folder
 
-    out = Path(args.out)
+    try:
+        out = check_output_file(args.out, CalibrationError)   # never a FIFO or a device
+    except CalibrationError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
     try:
         data = json.loads(out.read_text(encoding="utf-8")) if out.exists() else {}
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:

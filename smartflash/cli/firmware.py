@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.config import Config, ConfigError, load_config
+from smartflash.core.outpath import check_output_file
 from smartflash.deploy.firmware import (
     FirmwareError,
     boot_warnings,
@@ -68,13 +68,23 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, FirmwareError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    try:  # the output rule (core/outpath.py): never a device, FIFO or folder
+        out = check_output_file(args.out, FirmwareError) if args.out else None
+        script = (check_output_file(args.leds_off_script, FirmwareError)
+                  if args.leds_off_script else None)
+    except FirmwareError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
     for warning in boot_warnings(config):
         print(f"warning: {warning}", file=sys.stderr)
-    if args.out:
-        atomic_write_bytes(args.out, fragment.encode())
-    else:
+    try:
+        if out is not None:
+            atomic_write_bytes(out, fragment.encode())
+        if script is not None:
+            atomic_write_bytes(script, leds_off_script(config).encode(), mode=0o755)
+    except OSError as err:
+        print(f"error: {err.filename or args.out}: {err.strerror or err}", file=sys.stderr)
+        return 1
+    if out is None:
         sys.stdout.write(fragment)
-    if args.leds_off_script:
-        path = atomic_write_bytes(args.leds_off_script, leds_off_script(config).encode())
-        Path(path).chmod(0o755)
     return 0

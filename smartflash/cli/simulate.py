@@ -24,6 +24,8 @@ from smartflash.sim.simrig import (
 )
 
 RENDER_SUFFIXES = frozenset({".jpg", ".jpeg", ".png", ".tif", ".tiff", ".dng"})
+RENDER_FILES = frozenset({"lights.txt", "bracket.json", "gt_depth.npy", "gt_albedo.npy",
+                          "gt_points.npy"})  # beside the images; gt_normal.npy marks a render
 
 # Calibration scenes come from smartflash.sim.calibration_scenes (imported when asked for):
 # name -> (its function, whether it takes --poses, description).
@@ -203,9 +205,10 @@ def _refuse_captures(out: Path) -> None:
     if os.path.lexists(out / "session.json"):
         raise ValueError(f"{out}: folder holds a captured session (session.json); a render "
                          "never writes over captured images: choose a new or empty folder")
-    images = [p.name for p in out.iterdir() if p.suffix.lower() in RENDER_SUFFIXES]
+    images = sorted(p.name for p in out.iterdir() if p.suffix.lower() in RENDER_SUFFIXES
+                    or p.name in RENDER_FILES)
     if images and not (out / "gt_normal.npy").is_file():
-        raise ValueError(f"{out}: folder holds images that are not a render ({images[0]}, "
+        raise ValueError(f"{out}: folder holds files that no render wrote ({images[0]}, "
                          "...): choose a new or empty folder")
 
 

@@ -83,7 +83,7 @@ def check_output_file(path: str | os.PathLike[str], error: type[Exception]) -> P
     target = Path(os.path.realpath(path)) if path.is_symlink() else path
     try:
         info = os.stat(target)
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):  # absent, or under a file: said below
         info = None
     except OSError as err:
         raise error(f"{path}: cannot be written ({err.strerror or err})") from None
@@ -202,3 +202,13 @@ def same_device(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
     """True when `a` and `b` (folders) lie on one file system: a rename between them
     cannot fail with EXDEV."""
     return os.stat(a).st_dev == os.stat(b).st_dev
+
+
+def check_subfolder(path: str | os.PathLike[str], error: type[Exception]) -> Path:
+    """`path`, a sub-folder a command writes inside a folder it owns (a results folder's
+    viewer/): absent or a real folder, never a symlink leading elsewhere, never a file."""
+    path = Path(path)
+    if os.path.islink(path) or (os.path.lexists(path) and not path.is_dir()):
+        raise error(f"{path}: exists and is not a folder of its own (a link or a file); "
+                    "nothing was written: remove it")
+    return path

@@ -66,9 +66,20 @@ def staging_folder(out: Path) -> Path:
     return Path(os.path.realpath(out)) / STAGING
 
 
+SUBFOLDERS = frozenset({"preview", "viewer"})   # a results folder's own sub-folders
+
+
 def is_solve_result(folder: Path) -> bool:
-    """True when `folder/result.json` is a solve's record (an object naming its method and
-    images): a folder solved before records were kept."""
+    """True when `folder` is a results folder solved before records were kept: it holds
+    only a solve's own files (result names, preview/, viewer/, hidden names) and its
+    result.json is a solve's record (an object naming its method and images)."""
+    try:
+        with os.scandir(folder) as entries:
+            if not all(e.name in RESULT_FILES or e.name in SUBFOLDERS or e.name.startswith(".")
+                       for e in entries):
+                return False
+    except OSError:
+        return False
     data = outpath._small_json(folder / RESULT_JSON, 64 << 20)
     return (isinstance(data, dict) and isinstance(data.get("method"), str)
             and isinstance(data.get("images"), list))

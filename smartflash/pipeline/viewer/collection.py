@@ -14,6 +14,7 @@ from __future__ import annotations
 import html
 import json
 import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,22 +40,79 @@ class Entry:
     back: str | None = None
 
 
-def _json(path: Path) -> dict[str, Any] | None:
+DOCUMENT_LIMIT = 16 << 20   # bytes: a session.json or result.json is far smaller
+
+
+class Unreadable(ValueError):
+    """A session's document that cannot be shown: the message says why."""
+
+
+def _json(path: Path, missing_ok: bool = True) -> dict[str, Any] | None:
+    """The JSON object in the regular file `path`, None where it is missing (`missing_ok`);
+    Unreadable where it is anything else: a stick's sessions may be anyone's (a FIFO, a
+    huge file, nesting deep enough to exhaust the parser's recursion, not an object).
+    A small local reader until the project's bounded-document reader takes its place."""
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
-        with open(fd, encoding="utf-8") as handle:
-            data = json.load(handle)
-    except (OSError, UnicodeDecodeError, ValueError):
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except FileNotFoundError:
+        if missing_ok:
+            return None
+        raise Unreadable(f"{path.name} missing") from None
+    except OSError as err:
+        raise Unreadable(f"{path.name}: {err.strerror or err}") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise Unreadable(f"{path.name} is not a regular file")
+        with open(os.dup(fd), "rb") as handle:
+            raw = handle.read(DOCUMENT_LIMIT + 1)
+    except OSError as err:
+        raise Unreadable(f"{path.name}: {err.strerror or err}") from None
+    finally:
+        os.close(fd)
+    if len(raw) > DOCUMENT_LIMIT:
+        raise Unreadable(f"{path.name} is over {DOCUMENT_LIMIT >> 20} MB")
+    try:
+        data = json.loads(raw)
+    except RecursionError:
+        raise Unreadable(f"{path.name} is nested too deep") from None
+    except (ValueError, TypeError) as err:  # UnicodeDecodeError is a ValueError
+        raise Unreadable(f"{path.name} is not JSON ({err})") from None
+    if not isinstance(data, dict):
+        raise Unreadable(f"{path.name} is not a JSON object")
+    return data
+
+
+_NUMBER = (int, float)
+# What the page shows of a result.json, and the types it must have where present.
+_RESULT_TYPES: dict[str, tuple[type, ...]] = {
+    "method": (str,), "mask_pixels": _NUMBER, "solved_pixels": _NUMBER,
+    "flagged_share": _NUMBER, "width": _NUMBER, "height": _NUMBER, "near": (dict,)}
+
+
+def _check_result(result: dict[str, Any] | None) -> dict[str, Any] | None:
+    """`result` when every figure the page shows has its type (Unreadable otherwise)."""
+    if result is None:
         return None
-    return data if isinstance(data, dict) else None
+    for key, types in _RESULT_TYPES.items():
+        value = result.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, types)):
+            raise Unreadable(f"result.json: {key} is {type(value).__name__}, not "
+                             f"{'/'.join(t.__name__ for t in types)}")
+    distance = result.get("near", {}).get("distance_mm") if result.get("near") else None
+    if distance is not None and (isinstance(distance, bool) or
+                                 not isinstance(distance, _NUMBER)):
+        raise Unreadable("result.json: near.distance_mm is not a number")
+    return result
 
 
 def _regular(path: Path) -> bool:
     return path.is_file() and not path.is_symlink()
 
 
-def scan_sessions(folder: Path) -> list[Entry]:
-    """The sessions in `folder` (sub-folders with a session.json), newest first."""
+def scan_sessions(folder: Path, unreadable: dict[str, str] | None = None) -> list[Entry]:
+    """The sessions in `folder` (sub-folders with a session.json), newest first. A session
+    whose session.json or result.json cannot be read or has the wrong types is left out and,
+    where `unreadable` is given, named there with the reason."""
     entries = []
     try:
         listing = sorted(os.scandir(folder), key=lambda e: e.name)
@@ -64,15 +122,21 @@ def scan_sessions(folder: Path) -> list[Entry]:
         if item.name.startswith(".") or not item.is_dir(follow_symlinks=False):
             continue
         session = Path(item.path)
-        manifest = _json(session / MANIFEST)
-        if manifest is None:
-            continue
         results = session / "results"
+        try:
+            manifest = _json(session / MANIFEST)
+            if manifest is None:
+                continue
+            result = _check_result(_json(results / "result.json"))
+        except Unreadable as err:
+            if unreadable is not None:
+                unreadable[item.name] = str(err)
+            continue
         viewer = results / VIEWER_DIR
         camera = manifest.get("camera") if isinstance(manifest.get("camera"), dict) else {}
         entries.append(Entry(name=item.name, created=str(manifest.get("created") or ""),
                              camera=str(camera.get("model") or ""),
-                             result=_json(results / "result.json"),
+                             result=result,
                              viewer=_regular(viewer / "index.html"),
                              thumb=_regular(viewer / THUMB_FILE)))
     entries.sort(key=lambda e: (e.created, e.name), reverse=True)

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes
+from smartflash.core.outpath import check_subfolder
 from smartflash.core.rigfile import RigFileError, load_rig
 from smartflash.core.session import SessionError, read_manifest
 from smartflash.pipeline.photometry.load import JPEG_SUFFIXES, RAW_SUFFIXES, SENSOR_ROWS
@@ -84,7 +85,7 @@ def write_viewer(results_dir: str | Path, session_dir: str | Path | None = None,
                 "maps": pictures, "legends": legends, "lights": meta.get("lights", []),
                 "leds": _leds(calibration, meta), "quality": quality(results, meta, legends),
                 "frames": frames.result()}
-    folder = results / VIEWER_DIR
+    folder = check_subfolder(results / VIEWER_DIR, ViewerError)  # the output rule
     folder.mkdir(parents=True, exist_ok=True)
     script = ("window.SMARTFLASH_VIEWER = " + json.dumps(data, separators=(",", ":"))
               + ";\n").encode("utf-8")
