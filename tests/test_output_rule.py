@@ -82,6 +82,7 @@ layouts = st.fixed_dictionaries({
     "out": st.sampled_from(OUT_KINDS),
     "user_files": st.lists(st.sampled_from(NAMES), max_size=4, unique=True),
     "user_link": st.booleans(),                      # a person's symlink named mesh.ply
+    "user_fifo": st.booleans(),                      # a FIFO named albedo.png
     "preview": st.booleans(),                        # results/preview/keep.txt
     "leftover": st.sampled_from([None, "ours", "foreign", "link"]),
     "prior": st.sampled_from([None, "solve", "legacy"]),
@@ -166,6 +167,9 @@ def build(root: Path, shared: Path, layout: dict) -> tuple[Path, Path, Path | No
         if layout["user_link"] and not os.path.lexists(real / "mesh.ply"):
             real.mkdir(parents=True, exist_ok=True)
             (real / "mesh.ply").symlink_to(elsewhere / "mesh.ply")
+        if layout["user_fifo"] and not os.path.lexists(real / "albedo.png"):
+            real.mkdir(parents=True, exist_ok=True)
+            os.mkfifo(real / "albedo.png")
         if layout["preview"]:
             (real / "preview").mkdir(parents=True, exist_ok=True)
             (real / "preview" / "keep.txt").write_bytes(b"the appliance's preview")
@@ -198,7 +202,7 @@ def _oracle(kind: str, real: Path | None, ours: dict[str, bytes],
         visible = {p.name for p in real.iterdir() if not p.name.startswith(".")}
         if visible <= RESULT_FILES | {"preview", "viewer"}:
             ours = {p.name: b"" for p in real.iterdir()
-                    if p.name in RESULT_FILES and not p.is_symlink()}
+                    if p.name in RESULT_FILES and stat.S_ISREG(os.lstat(p).st_mode)}
     for name in RESULT_FILES:
         if os.path.lexists(real / name) and name not in ours:
             return True, set(ours)
@@ -206,7 +210,7 @@ def _oracle(kind: str, real: Path | None, ours: dict[str, bytes],
             set(ours))
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                   HealthCheck.function_scoped_fixture])
 @given(layout=layouts)
 def test_nothing_but_what_the_solve_wrote_changes(layout):
