@@ -21,6 +21,12 @@ left out and named in the report; the others are exported. Originals are deleted
 asked, after the whole session verified and every copy was read back from the stick again.
 After every export the stick's `smartflash/index.html` lists the sessions on the stick
 (viewer/collection.py), each linking to the viewer its results carry.
+
+The stick is untrusted media (issue 27): a session on it that cannot be read (someone else's
+or a damaged one: wrong types, deep nesting, not a regular file) is left off the page and
+named in the report (`foreign`) and the log, never stopping the export; a write-protected
+stick and one that fills during the copy each raise their own error, whose page says so in
+plain words with the stick's own figures.
 """
 
 from __future__ import annotations
@@ -203,7 +209,6 @@ class ExportReport:
     skipped: dict[str, str] = field(default_factory=dict)
     calibration_files: int = 0
     foreign: dict[str, str] = field(default_factory=dict)   # stick sessions not listed
-
 
     def summary(self) -> list[str]:
         """OLED lines (21 columns): how many went to the stick and, each on its own line, the

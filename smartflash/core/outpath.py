@@ -123,7 +123,7 @@ def lexically_inside(path: str | os.PathLike[str], root: str | os.PathLike[str])
 
 # -- what a command wrote into a folder ------------------------------------------------------
 
-def _small_json(path: Path, limit: int = _RECORD_LIMIT) -> object:
+def small_json(path: Path, limit: int = _RECORD_LIMIT) -> object:
     """The JSON document in the regular file `path` (at most `limit` bytes), None when it is
     missing, not a regular file, too big or not JSON (deep nesting included)."""
     try:
@@ -149,7 +149,7 @@ def _small_json(path: Path, limit: int = _RECORD_LIMIT) -> object:
 def written_record(folder: Path) -> dict[str, list[int]] | None:
     """{name: sizes it may have} of what a command wrote into `folder`, None without a
     readable record."""
-    data = _small_json(folder / WRITTEN)
+    data = small_json(folder / WRITTEN)
     files = data.get("files") if isinstance(data, dict) else None
     if not isinstance(files, dict):
         return None

@@ -80,7 +80,7 @@ def is_solve_result(folder: Path) -> bool:
                 return False
     except OSError:
         return False
-    data = outpath._small_json(folder / RESULT_JSON, 64 << 20)
+    data = outpath.small_json(folder / RESULT_JSON, 64 << 20)
     return (isinstance(data, dict) and isinstance(data.get("method"), str)
             and isinstance(data.get("images"), list))
 
