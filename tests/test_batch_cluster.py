@@ -21,6 +21,7 @@ from smartflash.batch.cluster import DEAD_WORKER_RETRIES, open_client
 from smartflash.batch.job import FAILED, SOLVED, UP_TO_DATE
 from smartflash.batch.run import run_batch
 from smartflash.cli import main
+from smartflash.pipeline.photometry.staging import PREVIOUS, STAGING
 
 pytestmark = pytest.mark.slow
 
@@ -89,7 +90,8 @@ def test_worker_killed_mid_batch_still_completes(tree, client):
     for session in kinds["sound"]:
         result = json.loads((session / "results" / "result.json").read_text())
         assert result["method"] == "ls" and result["inputs"]
-        assert not (session / ".results.staging").exists()  # nothing half written left
+        results = session / "results"                    # nothing half written left
+        assert not (results / STAGING).exists() and not (results / PREVIOUS).exists()
     report = json.loads(outcome.report[1].read_text())
     assert report["summary"]["solved"] == 5 and report["summary"]["failed"] == 1
     assert outcome.report[0] == root / "batch-report.csv"
