@@ -243,7 +243,8 @@ def test_nothing_but_what_the_solve_wrote_changes(layout):
             allowed = {f"{prefix}/{name}" for name in [*written, *ours,
                                                        outpath.WRITTEN]}
             allowed |= {k for k in {**before, **after}
-                        if k.startswith(f"{prefix}/{STAGING}")}
+                        if k.startswith((f"{prefix}/{STAGING}",
+                                         f"{prefix}/{staging.PREVIOUS}"))}
             allowed |= {prefix, *(str(p) for p in Path(prefix).parents)}
             changed = {k for k in {**before, **after} if before.get(k) != after.get(k)}
             assert changed <= allowed, (layout, sorted(changed - allowed))
@@ -305,20 +306,38 @@ def test_messages_say_what_became_of_the_previous_results(tmp_path, monkeypatch)
     assert "no results were written" in str(staging.output_error(full, out))
     fake_solve(out, session, ["normal.npy"], b"old ")
     assert "the previous results are kept" in str(staging.output_error(full, out))
+    before = snapshot(out)
     real_replace = os.replace
-    calls = []
 
-    def failing(src, dst, *args, **kwargs):
-        calls.append(dst)
-        if len(calls) == 2:
-            raise OSError(errno.EIO, "Input/output error")
-        return real_replace(src, dst, *args, **kwargs)
+    def failing_from(call: int, until: int):
+        calls = []
 
-    monkeypatch.setattr(staging.os, "replace", failing)
-    with pytest.raises(SolveOutputError, match="previous results were removed and the new "
-                                               "ones are incomplete"):
+        def replace(src, dst, *args, **kwargs):
+            calls.append(dst)
+            if call <= len(calls) <= until:
+                raise OSError(errno.EIO, "Input/output error")
+            return real_replace(src, dst, *args, **kwargs)
+
+        return replace
+
+    # the second rename fails: the old result goes back and the message says it is kept
+    monkeypatch.setattr(staging.os, "replace", failing_from(2, 2))
+    with pytest.raises(SolveOutputError, match="the previous results are kept"):
         fake_solve(out, session, ["normal.npy", "albedo.npy"], b"new ")
-    assert not os.path.lexists(out / STAGING)
+    assert snapshot(out) == before
+    # a new file moved in, then every rename fails, putting back too: said as it is
+    monkeypatch.setattr(staging.os, "replace", failing_from(4, 99))
+    with pytest.raises(SolveOutputError, match="the new results are incomplete and the "
+                                               "previous ones could not be put back: they "
+                                               "are in .*smartflash.previous"):
+        fake_solve(out, session, ["normal.npy", "albedo.npy"], b"new ")
+    assert not os.path.lexists(out / STAGING) and not (out / "result.json").exists()
+    assert (out / staging.PREVIOUS / "result.json").is_file()
+    # the next solve takes the folder back (everything there is the solve's own)
+    monkeypatch.setattr(staging.os, "replace", real_replace)
+    written = fake_solve(out, session, ["normal.npy"], b"next ")
+    assert (out / "normal.npy").read_bytes() == written["normal.npy"]
+    assert not os.path.lexists(out / staging.PREVIOUS)
 
 
 # -- real command-line runs ----------------------------------------------------------------
@@ -358,6 +377,8 @@ def test_solve_never_touches_a_persons_files_in_out(plain, tmp_path, capsys):
     code, _ = _run(capsys, "solve", str(plain), "--out", str(other), "--depth")
     assert code == 0 and (other / "notes.txt").read_bytes() == b"notes"
     assert (other / "depth.npy").is_file()
+    first = (other / "lights.lp").read_text().splitlines()[1].split()[0]
+    assert (other / first).resolve() == (plain / "0.JPG").resolve()   # staged one level down
     # solved again without depth: our own stale depth.npy goes, the notes stay
     code, _ = _run(capsys, "solve", str(plain), "--out", str(other))
     assert code == 0 and not (other / "depth.npy").exists()

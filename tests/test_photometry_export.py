@@ -102,7 +102,7 @@ def test_compact_results_hold_the_maps_in_a_fraction_of_the_bytes(tmp_path, meth
     full = solve_folder(folder, tmp_path / "full", method=method, depth=True)
     compact = solve_folder(folder, tmp_path / "compact", method=method, depth=True,
                            full_maps=False)
-    names = {p.name for p in compact.out_dir.iterdir()}
+    names = {p.name for p in compact.out_dir.iterdir() if not p.name.startswith(".")}
     assert names == {"normal.png", "albedo.png", "residual.png", "inliers.png", "depth.png",
                      "lights.lp", "result.json"}
     assert np.array_equal(cv2.imread(str(compact.out_dir / "inliers.png"), cv2.IMREAD_UNCHANGED),

@@ -656,7 +656,8 @@ def _map_jobs(out: Path, solution: Solution, colour: np.ndarray, mask: np.ndarra
         "albedo_png": lambda: export.write_albedo_png(out / "albedo.png", solution.albedo,
                                                       colour, mask, ready, white, stage,
                                                       compress),
-        "lp": lambda: export.write_lp(out / "lights.lp", images, unit, stage=stage)}
+        "lp": lambda: export.write_lp(out / "lights.lp", images, unit, stage=stage,
+                                      folder=staging.final_folder(out))}
     if not full_maps:
         jobs["residual_png"] = lambda: export.write_residual_png(
             out / "residual.png", solution.residual, solution.inliers, ready, stage)

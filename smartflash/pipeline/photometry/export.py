@@ -339,11 +339,13 @@ def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, mask: np.ndar
 
 
 def write_lp(path: Path, images: Sequence[Path], lights: np.ndarray,
-             stage: bool = False) -> Path | Staged:
-    """RTI light-position file; image names relative to the .lp file's folder."""
+             stage: bool = False, folder: Path | None = None) -> Path | Staged:
+    """RTI light-position file; image names relative to `folder`, the folder the file is
+    read from (default: the .lp file's; a staged file gives the one it is published to)."""
+    base = Path(folder if folder is not None else Path(path).parent).resolve()
     lines = [str(len(images))]
     for image, light in zip(images, lights, strict=True):
-        name = Path(os.path.relpath(Path(image).resolve(), Path(path).resolve().parent))
+        name = Path(os.path.relpath(Path(image).resolve(), base))
         lines.append(f"{name.as_posix()} {light[0]:.6f} {light[1]:.6f} {light[2]:.6f}")
     data = ("\n".join(lines) + "\n").encode("utf-8")
     return _save(path, lambda handle: handle.write(data), stage)

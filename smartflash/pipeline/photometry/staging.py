@@ -4,9 +4,10 @@ The output rule (core/outpath.py, DESIGN.md "Writing") for a solve:
 - the output folder is the solve's where it created it, where it is empty, or where every
   file under a result name (RESULT_FILES) is one a solve wrote there: the folder's record
   (outpath.WRITTEN) lists the names and sizes each publish wrote, and a folder with no record
-  is adopted only where its result.json is a solve's (results written before records were
-  kept). Anything else under a result name (a person's mesh.ply) refuses the solve in one
-  line before any work, and nothing in the folder changes;
+  is adopted only where it holds nothing but a solve's files and its result.json is a
+  solve's (results written before records were kept). Anything else under a result name
+  (a person's mesh.ply) refuses the solve in one line before any work, and nothing in the
+  folder changes;
 - a session's results/ that leads out of the session (a symlink) is refused; an `--out` that
   is a symlink or a mount point is written at its target;
 - every file is written into a hidden staging folder inside the output folder's real path
@@ -16,15 +17,17 @@ The output rule (core/outpath.py, DESIGN.md "Writing") for a solve:
   length, so an output folder's name may have any legal length.
 
 Only when the whole result stands are the files moved into the output folder: the old
-result.json first goes (a folder without one holds no result), each new file is renamed over
-its old namesake, result files of the old result that the new one does not have are removed
-(an old depth.npy must not sit beside a new result.json) — only those the record says a solve
-wrote — and the new result.json comes last. Every check that can refuse (ownership, the same
-file system) runs before the old result.json is removed. Every staged file is already
-fsynced; the folder is fsynced after the renames and again after result.json's, so after a
-power cut the folder holds either the old result.json and its maps or the new ones, or none
-(issue 12). The record is rewritten before the renames to accept the old and new sizes, and
-after them to the new, so a kill at any point leaves the files the solve's.
+result's files (only those the record says a solve wrote) go aside into a hidden folder
+(`.smartflash.previous`), result.json first, so the folder holds no result while the new
+files are renamed in, result.json last; then the old files aside are deleted (an old
+depth.npy must not sit beside a new result.json). Every check that can refuse (ownership,
+the same file system) runs before anything moves, and a rename that fails puts the old
+result back, so "the previous results are kept" is then true. Every staged file is already
+fsynced and the folder is fsynced after the files go aside and before and after the new
+result.json, so after a power cut the folder holds either the old result.json and its maps
+or the new ones, or none (issue 12); a kill in between leaves the old result aside, removed
+by the next publish. The record is rewritten before the renames to accept the old and new
+sizes, and after them to the new, so a kill at any point leaves the files the solve's.
 
 A failed or cancelled solve only removes its staging folder (and the output folder, when the
 solve created it and it is empty): the previous results stay whole. Sub-folders of the output
@@ -34,6 +37,7 @@ folder (the appliance's `results/preview`, `viewer/`) are left alone.
 from __future__ import annotations
 
 import errno
+import logging
 import os
 import shutil
 import stat
@@ -43,12 +47,15 @@ from smartflash.core import outpath
 from smartflash.core.atomic import fsync_folder
 from smartflash.pipeline.photometry.errors import SolveInputError
 
+log = logging.getLogger(__name__)
+
 RESULT_JSON = "result.json"
 # Every file name a solve writes (api.py, export.py); only these are ever replaced or removed.
 RESULT_FILES = frozenset({"normal.npy", "normal.png", "albedo.npy", "albedo.png",
                           "residual.npy", "inliers.npy", "residual.png", "inliers.png",
                           "lights.lp", "depth.npy", "depth.png", "mesh.ply", RESULT_JSON})
 STAGING = ".smartflash.staging"
+PREVIOUS = ".smartflash.previous"   # the old result, moved aside while the new one goes in
 CREATED = ".created"       # in the staging folder: the solve made the output folder
 
 
@@ -67,6 +74,12 @@ def staging_folder(out: Path) -> Path:
 
 
 SUBFOLDERS = frozenset({"preview", "viewer"})   # a results folder's own sub-folders
+
+
+def final_folder(folder: Path) -> Path:
+    """The folder the files written into `folder` end up in: a staging folder's output
+    folder (names relative to it, as in lights.lp, stay right), any other folder itself."""
+    return folder.parent if folder.name == STAGING else folder
 
 
 def is_solve_result(folder: Path) -> bool:
@@ -116,10 +129,11 @@ def check_output(out: Path, input_folder: Path | None = None) -> Path:
         shown = ", ".join(foreign[:4]) + (", ..." if len(foreign) > 4 else "")
         raise SolveOutputError(f"{out}: holds {shown}, which no solve wrote there; nothing was "
                                "changed: give --out a new or empty folder")
-    staging = real / STAGING
-    if os.path.lexists(staging) and not _is_leftover(staging):
-        raise SolveOutputError(f"{staging}: exists and is not a solve's staging folder; "
-                               "nothing was changed: remove it or give --out another folder")
+    for hidden in (real / STAGING, real / PREVIOUS):
+        if os.path.lexists(hidden) and not _is_leftover(hidden):
+            raise SolveOutputError(f"{hidden}: exists and is not a solve's own folder; "
+                                   "nothing was changed: remove it or give --out another "
+                                   "folder")
     return real
 
 
@@ -185,35 +199,68 @@ def publish(out: Path, files: dict[str, Path]) -> dict[str, Path]:
     except OSError as err:
         discard(out)
         raise output_error(err, out) from err
+    previous = real / PREVIOUS
+    aside: list[str] = []
+    moved: list[str] = []
     try:
-        (real / RESULT_JSON).unlink(missing_ok=True)
+        if os.path.lexists(previous):     # left by a killed publish (check_output: ours)
+            shutil.rmtree(previous)
+        previous.mkdir()
+        # The old result goes aside, result.json first: from here the folder holds no result
+        # until the new result.json is in; nothing of the old one is deleted before that.
+        for name in sorted(old, key=lambda n: n != RESULT_JSON):
+            os.replace(real / name, previous / name)
+            aside.append(name)
+        fsync_folder(previous)
         fsync_folder(real)
-        for name in sorted(names - {RESULT_JSON}):
+        for name in sorted(names, key=lambda n: n == RESULT_JSON):   # result.json last
+            if name == RESULT_JSON:
+                fsync_folder(real)
             os.replace(staging / name, real / name)
-        for stale in set(old) - names:
-            (real / stale).unlink(missing_ok=True)
+            moved.append(name)
         fsync_folder(real)
-        if RESULT_JSON in names:
-            os.replace(staging / RESULT_JSON, real / RESULT_JSON)
-            fsync_folder(real)
+    except OSError as err:
+        kept = _roll_back(real, previous, moved, aside, old)
+        discard(out)
+        raise output_error(err, out, replaced=not kept) from err
+    try:  # the new result stands: the old one, aside, goes (only files a solve wrote)
+        shutil.rmtree(previous)
         outpath.record_written(real, {name: [size] for name, size in new.items()})
         (staging / CREATED).unlink(missing_ok=True)
         staging.rmdir()
         fsync_folder(real)
     except OSError as err:
-        discard(out)
-        raise output_error(err, out, replaced=True) from err
+        log.warning("%s: the new results are in place; tidying up failed: %s", out, err)
     return {key: out / path.name if path.parent == staging else path
             for key, path in files.items()}
+
+
+def _roll_back(real: Path, previous: Path, moved: list[str], aside: list[str],
+               old: dict[str, int]) -> bool:
+    """Put the old result back after a failed publish (result.json last); True when it
+    stands again as it was."""
+    try:
+        for name in sorted(moved, key=lambda n: n != RESULT_JSON):   # result.json first
+            (real / name).unlink(missing_ok=True)
+        for name in sorted(aside, key=lambda n: n == RESULT_JSON):
+            os.replace(previous / name, real / name)
+        previous.rmdir()
+        fsync_folder(real)
+        outpath.record_written(real, {name: [size] for name, size in old.items()})
+    except OSError as err:
+        log.error("%s: the previous results could not be put back: %s", real, err)
+        return False
+    return True
 
 
 def output_error(err: OSError, out: Path, replaced: bool = False) -> SolveOutputError:
     """An OS error while writing the results of `out`, named as what it is; it says what
     became of the previous results as it is (`replaced`: the error came while the new files
-    were moved in, after the old result.json was removed)."""
+    were moved in and the old ones, moved aside, could not be put back)."""
     real = Path(os.path.realpath(out))
     if replaced:
-        fate = "the previous results were removed and the new ones are incomplete"
+        fate = (f"the new results are incomplete and the previous ones could not be put "
+                f"back: they are in {real / PREVIOUS}")
     elif (real / RESULT_JSON).is_file():
         fate = "the previous results are kept"
     else:
