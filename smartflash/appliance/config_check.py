@@ -13,6 +13,7 @@ these checks, so such a file is refused before anything moves.
 from __future__ import annotations
 
 from smartflash.core.config import Config, ConfigError
+from smartflash.core.exposure import parse_seconds
 from smartflash.pipeline.calibration.board import spec_from_config
 from smartflash.pipeline.calibration.errors import CalibrationError
 from smartflash.rig.exposure_check import check_exposure, exposure_s, longest_exposure_s
@@ -21,6 +22,7 @@ from smartflash.rig.exposure_check import check_exposure, exposure_s, longest_ex
 def check_combinations(config: Config) -> None:
     """Raise a SmartFlashError naming the file and the keys when values cannot work
     together: the LED on-time against the watchdog, the board's geometry and dictionary."""
+    check_rig_sanity(config)
     if exposure_s(config) is not None:
         check_exposure(config)
     elif longest_exposure_s(config) <= 0:
@@ -38,3 +40,19 @@ def check_combinations(config: Config) -> None:
     except CalibrationError as err:
         message = str(err).removeprefix("board: ")
         raise ConfigError(f"{config.source}: [calibration.board] {message}") from None
+
+
+MIN_LEDS = 3  # photometric stereo solves 3 unknowns per pixel (Woodham 1980)
+
+
+def check_rig_sanity(config: Config) -> None:
+    """A shutter speed that is no time ("1/0" would silently leave the camera's own) and a
+    ring too small to solve normals from are refused (issue 27)."""
+    shutter = config.camera.shutter_speed
+    if shutter.strip() and parse_seconds(shutter) is None:
+        raise ConfigError(f"{config.source}: camera.shutter_speed = {shutter!r} is not an "
+                          'exposure time; write it as the camera does ("1/25", "0.5", "2") or '
+                          '"" for the camera\'s own setting')
+    if len(config.leds.pins) < MIN_LEDS:
+        raise ConfigError(f"{config.source}: leds.pins lists {len(config.leds.pins)} LED(s); "
+                          f"photometric stereo needs at least {MIN_LEDS} lights")

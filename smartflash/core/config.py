@@ -15,8 +15,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
+from smartflash.core.documents import load_toml
 from smartflash.core.errors import CoreError
-from smartflash.core.safe_read import read_regular_text
 
 SYSTEM_CONFIG = Path("/etc/smartflash/config.toml")
 ENV_VAR = "SMARTFLASH_CONFIG"
@@ -237,11 +237,7 @@ def _default_text() -> str:
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
-    text = read_regular_text(path, ConfigError, "config file")
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML ({err})") from None
+    return load_toml(path, ConfigError, what="config file")
 
 
 def _merge(defaults: dict[str, Any], user: dict[str, Any], source: str,

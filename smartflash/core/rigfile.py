@@ -11,7 +11,6 @@ falls to half of the on-axis value; for a cos^mu pattern that is mu = ln 0.5 / l
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,8 +20,8 @@ import numpy as np
 
 from smartflash.core.atomic import atomic_write_json
 from smartflash.core.config import RigConfig
+from smartflash.core.documents import Arr, Num, Obj, Opt, load_json, validate
 from smartflash.core.errors import CoreError
-from smartflash.core.safe_read import read_regular_text
 
 RIG_FILE_VERSION = 1
 
@@ -143,14 +142,20 @@ def rig_from_json(data: dict[str, Any], source: str = "<rig>") -> Rig:
 def load_rig(path: str | os.PathLike[str]) -> Rig:
     """Read a rig/calibration JSON file."""
     source = str(path)
-    text = read_regular_text(path, RigFileError, "rig file")
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise RigFileError(f"{source}: not readable JSON ({err})") from None
+    data = load_json(path, RigFileError, what="rig file")
     if not isinstance(data, dict):
         raise RigFileError(f"{source}: top level must be a JSON object")
-    return rig_from_json(data, source)
+    return rig_from_json(validate(data, RIG_SCHEMA, source, RigFileError), source)
+
+
+_VEC3 = Arr(Num(-1e7, 1e7), 3, 3)
+# DESIGN.md "Conventions": K, dist (OpenCV order), leds in ring order with position_mm, gain
+# and where known axis and mu; what rig_from_json then relies on.
+RIG_SCHEMA = Obj({"K": Arr(Arr(Num(-1e9, 1e9), 3, 3), 3, 3), "dist": Arr(Num(), 0, 14),
+                  "leds": Arr(Obj({"position_mm": _VEC3, "gain": Num(0, 1e6),
+                                   "axis": Opt(_VEC3), "mu": Opt(Num(0, 1e6))},
+                                  required=("position_mm",)), 1, 1024)},
+                 required=("K", "leds"))
 
 
 def save_rig(path: str | os.PathLike[str], rig: Rig) -> Path:

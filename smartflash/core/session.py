@@ -23,20 +23,19 @@ files), so a crash leaves an `incomplete` session whose checksums still verify.
 from __future__ import annotations
 
 import errno
-import json
 import os
 import re
 import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 from smartflash import __version__
 from smartflash.core.atomic import atomic_write_json, sha256_bytes, sha256_file
+from smartflash.core.documents import Arr, Num, Obj, Opt, Str, load_json, validate
 from smartflash.core.errors import CoreError
 from smartflash.core.imagefiles import ROLES, file_role
-from smartflash.core.safe_read import read_regular_text
 
 MANIFEST = "session.json"
 FORMAT_VERSION = 2
@@ -185,19 +184,52 @@ class SessionStore:
                       if p.is_dir() and not p.is_symlink() and (p / MANIFEST).is_file())
 
 
+# What a reader of session.json relies on (docs/session-format.md); `led` and `frame` are
+# checked by frames_of. A file name is a relative name without NUL; a sha256, where recorded,
+# is 64 hex digits (null or a number would leave the file unverified).
+SHA256 = Str(max_len=64, pattern=r"[0-9a-f]{64}")
+_NAME = Str(max_len=1024)  # an empty or outside name: refused by the reader, saying so
+_RECORD = Obj({"file": _NAME, "role": Opt(Str(choices=ROLES)), "sha256": SHA256,
+               "bytes": Num(0, integer=True), "timings": Obj(values=Opt(Num()))},
+              required=("file",))
+MANIFEST_SCHEMA = Obj({
+    "format_version": Num(1, 1000, integer=True), "images": Arr(_RECORD, max_len=100_000),
+    "status": Opt(Str()), "error": Opt(Str(max_len=100_000)), "session": Opt(Str()),
+    "lights_file": _NAME, "mask_file": _NAME,
+    "capture": Obj({"mode": Opt(Str()), "leds": Arr(Num(0, 4095, integer=True)),
+                    "frames_per_led": Num(1, 10_000, integer=True),
+                    "ambient_frames": Num(0, 10_000, integer=True)}),
+    "exposure": Obj({"seconds": Opt(Num(0, 3600))}),
+}, required=("images",))
+
+
 def read_manifest(session_dir: str | os.PathLike[str]) -> dict[str, Any]:
-    """Parse a session's manifest, with an error naming the file on failure."""
+    """Parse a session's manifest (bounded: core/documents.py), checked against
+    MANIFEST_SCHEMA, with an error naming the file and the key on failure."""
     path = Path(session_dir) / MANIFEST
     if not os.path.lexists(path):
         raise SessionError(f"{path}: no session manifest")
-    text = read_regular_text(path, SessionError, "manifest")
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise SessionError(f"{path}: unreadable manifest ({err})") from None
+    return check_manifest(load_json(path, SessionError, what="manifest",
+                                    unreadable="unreadable manifest"), path, SessionError)
+
+
+def check_manifest(data: Any, path: Path, error: type[Exception]) -> dict[str, Any]:
+    """`data` when it is a manifest a reader can trust (MANIFEST_SCHEMA, and the sha256 of
+    every image or of none: a record without one among recorded ones would go unverified)."""
     if not isinstance(data, dict) or not isinstance(data.get("images"), list):
-        raise SessionError(f"{path}: manifest lacks an 'images' list")
+        raise error(f"{path}: manifest lacks an 'images' list")
+    validate(data, MANIFEST_SCHEMA, path, error)
+    hashed = ["sha256" in r for r in data["images"]]
+    if any(hashed) and not all(hashed):
+        i = hashed.index(False)
+        raise error(f"{path}: images[{i}].sha256 is missing (the other images have one)")
     return data
+
+
+def record_name(name: str) -> str:
+    """A manifest's file name as the folder entry it names (`./4.jpg` and `4.jpg` are one
+    file), so a record's checksum is found whatever spelling it used."""
+    return PurePosixPath(name.replace("\\", "/")).as_posix()
 
 
 @dataclass(frozen=True)
@@ -253,6 +285,8 @@ def verify_session(session_dir: str | os.PathLike[str]) -> list[str]:
         path = folder / record["file"]
         if not path.is_file():
             problems.append(f"{path}: missing")
+        elif "sha256" not in record:
+            problems.append(f"{path}: no sha256 recorded")
         elif sha256_file(path) != record["sha256"]:
             problems.append(f"{path}: sha256 does not match the manifest")
     return problems

@@ -12,7 +12,6 @@ pose, marginalised to the intrinsics (Hartley & Zisserman, "Multiple View Geomet
 from __future__ import annotations
 
 import datetime as dt
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -24,7 +23,7 @@ import numpy as np
 from PIL import Image
 
 from smartflash.core.atomic import atomic_write_json
-from smartflash.core.safe_read import read_regular_text
+from smartflash.core.documents import Arr, Num, Obj, Opt, Str, load_json
 from smartflash.pipeline.calibration.board import BoardSpec
 from smartflash.pipeline.calibration.detect import BoardDetection, BoardDetector
 from smartflash.pipeline.calibration.errors import CalibrationError
@@ -110,9 +109,9 @@ class Intrinsics:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Intrinsics:
         """Read an intrinsics file, or any rig/calibration file with K and dist."""
-        text = read_regular_text(path, CalibrationError, "intrinsics file")
+        data = load_json(path, CalibrationError, INTRINSICS_SCHEMA, "intrinsics file",
+                         unreadable="not an intrinsics file")
         try:
-            data = json.loads(text)
             K = np.asarray(data["K"], float)
             dist = np.asarray(data.get("dist", [0.0] * 5), float).ravel()
         except FileNotFoundError:
@@ -126,6 +125,13 @@ class Intrinsics:
         return cls(K=K, dist=dist, image_size=(int(size[0]), int(size[1])),
                    rms_px=float(data.get("rms_px", 0.0)), camera=dict(data.get("camera", {})),
                    date=str(data.get("date", "")), params=params, covariance=cov)
+
+
+# What Intrinsics.load relies on (a rig or calibration file holds these keys too).
+INTRINSICS_SCHEMA = Obj({"K": Arr(Arr(Num(), 3, 3), 3, 3), "dist": Arr(Num(), 0, 14),
+                         "image_size": Opt(Arr(Num(0, 1e6, integer=True), 2, 2)),
+                         "rms_px": Num(0), "camera": Obj(), "date": Str()},
+                        required=("K",))
 
 
 def _covariance_from(path: str | os.PathLike[str], record: Any

@@ -33,7 +33,6 @@ forced non-decreasing.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Sequence
@@ -43,8 +42,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from smartflash.core.safe_read import read_regular
+from smartflash.core.documents import Arr, Num, Obj, Opt, Str, load_json, validate
 from smartflash.pipeline.calibration.errors import CalibrationError
+from smartflash.pipeline.decode_guard import read_image
 from smartflash.pipeline.photometry.load import SENSOR_ROWS
 
 METHOD = "robertson-2003"
@@ -249,23 +249,24 @@ def read_bracket(folder: str | os.PathLike[str]) -> tuple[list[np.ndarray], list
     `bracket.json` ({"frames": [{"file": ..., "shutter_s": ...}, ...]})."""
     folder = Path(folder)
     index = folder / "bracket.json"
-    try:
-        records = json.loads(index.read_text(encoding="utf-8"))["frames"]
-        pairs = [(folder / str(r["file"]), float(r["shutter_s"])) for r in records]
-    except FileNotFoundError:
+    if not os.path.lexists(index):
         raise CalibrationError(f"{index}: no bracket index; write one listing each frame "
                                'and its exposure time: {"frames": [{"file": ..., '
-                               '"shutter_s": ...}, ...]}') from None
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise CalibrationError(f"{index}: not a bracket index ({err})") from None
-    frames = []
-    for path, _ in pairs:
-        data = read_regular(path, CalibrationError, "bracket frame")
-        image = cv2.imdecode(data, cv2.IMREAD_COLOR | SENSOR_ROWS)
-        if image is None:
-            raise CalibrationError(f"{path}: not a readable image")
-        frames.append(image)
+                               '"shutter_s": ...}, ...]}')
+    records = load_json(index, CalibrationError, BRACKET_SCHEMA, "bracket index",
+                        max_bytes=1 << 20)["frames"]
+    pairs = [(folder / r["file"], float(r["shutter_s"])) for r in records]
+    frames = [read_image(path, cv2.IMREAD_COLOR | SENSOR_ROWS, CalibrationError,
+                         "bracket frame") for path, _ in pairs]
     return frames, [t for _, t in pairs], [p.name for p, _ in pairs]
+
+
+# bracket.json: each frame a file name in the folder and its exposure time (s).
+BRACKET_SCHEMA = Obj({"frames": Arr(Obj({"file": Str(max_len=255, empty=False,
+                                                     pattern=r"[^/\\]+"),
+                                         "shutter_s": Num(1e-6, 3600)},
+                                        required=("file", "shutter_s")), 1, 1000)},
+                     required=("frames",))
 
 
 def fit_bracket_folder(folder: str | os.PathLike[str]) -> ResponseCurve:
@@ -273,16 +274,21 @@ def fit_bracket_folder(folder: str | os.PathLike[str]) -> ResponseCurve:
     return fit_response(*read_bracket(folder))
 
 
+_CURVE = Arr(Num(), 256, 256)
+CALIBRATION_SCHEMA = Obj({"response": Opt(Obj(
+    {"luma": _CURVE, **{name: _CURVE for name in _CHANNELS}, "frames": Num(0, 1e6),
+     "stops": Num(0, 100), "top_code": Num(1, 255, integer=True)},
+    required=("luma", *_CHANNELS))), "K": Arr(Arr(Num(), 3, 3), 3, 3),
+    "dist": Arr(Num(), 0, 14)})
+
+
 def read_calibration(path: str | os.PathLike[str]) -> dict:
     """A calibration file's JSON object; CalibrationError naming the file otherwise."""
     path = Path(path)
-    try:
-        data = json.loads(read_regular(path, CalibrationError, "calibration file").tobytes())
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise CalibrationError(f"{path}: not readable JSON ({err})") from None
+    data = load_json(path, CalibrationError, what="calibration file")
     if not isinstance(data, dict):
         raise CalibrationError(f"{path}: not a calibration file (a JSON object)")
-    return data
+    return validate(data, CALIBRATION_SCHEMA, path, CalibrationError)
 
 
 def load_response(calibration: str | os.PathLike[str] | None) -> ResponseCurve | None:

@@ -18,7 +18,6 @@ previews). Several frames of one LED are all listed, to be averaged at load time
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import stat
@@ -27,16 +26,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from smartflash.core.atomic import sha256_file
+from smartflash.core.documents import load_json
 from smartflash.core.imagefiles import IMAGE_SUFFIXES, SOLVE_PREFERENCE, file_role
-from smartflash.core.safe_read import read_regular_text
-from smartflash.core.session import Frame, SessionError, frames_of
+from smartflash.core.session import Frame, SessionError, check_manifest, frames_of, record_name
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.lights import is_lp, read_lp
 
 MANIFEST = "session.json"
 LIGHTS_NAME = "lights.txt"
 MASK_NAME = "mask.png"
-_INDEXED = re.compile(r"^(\d+)$")
+_INDEXED = re.compile(r"^([0-9]+)$")  # ASCII digits only: int() also reads "٧" and "0_7"
 
 
 @dataclass
@@ -141,14 +140,9 @@ def _plain(folder: Path, prefer: tuple[str, ...]) -> SolveInput:
 
 def _session(folder: Path, prefer: tuple[str, ...]) -> SolveInput:
     source = folder / MANIFEST
-    text = read_regular_text(source, SolveInputError, "manifest")
-    try:
-        manifest = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise SolveInputError(f"{source}: not readable JSON ({err})") from None
-    records = manifest.get("images") if isinstance(manifest, dict) else None
-    if not isinstance(records, list):
-        raise SolveInputError(f"{source}: manifest lacks an 'images' list")
+    manifest = check_manifest(load_json(source, SolveInputError, what="manifest"), source,
+                              SolveInputError)
+    records = manifest["images"]
     try:
         frames = frames_of(manifest)
     except SessionError as err:
@@ -192,15 +186,14 @@ def _inside(folder: Path, name: str, source: Path, what: str) -> Path:
 
 
 def _name(folder: Path, path: Path) -> str:
-    return path.relative_to(folder).as_posix()
+    return record_name(path.relative_to(folder).as_posix())
 
 
 def _verify_checksums(result: SolveInput, records: list, source: Path) -> None:
     """Every file the solve will read must match the sha256 the capture recorded: a file
     damaged on the card since would otherwise be solved as data. Two threads (hashlib
     releases the GIL); the decode then reads the files from the page cache."""
-    expected = {r["file"]: r["sha256"] for r in records
-                if isinstance(r.get("sha256"), str)}
+    expected = {record_name(r["file"]): r["sha256"] for r in records if "sha256" in r}
     paths = [p for p in [*(q for frames in result.frames for q in frames),
                          *result.ambient_frames]
              if _name(result.folder, p) in expected and p.is_file()]
@@ -218,6 +211,12 @@ def _from_lp(folder: Path, lp: Path) -> SolveInput:
     frame: RTI captures have none); the folder's mask.png is used if there."""
     names, _ = read_lp(lp)
     images = [lp_image(folder, name, lp) for name in names]
+    seen: dict[Path, int] = {}
+    for k, image in enumerate(images):
+        first = seen.setdefault(image.resolve(), k)
+        if first != k:
+            raise SolveInputError(f"{lp}: entries {first + 1} and {k + 1} name the same "
+                                  f"image {image.name} (each light needs its own image)")
     return SolveInput(folder=folder, images=images, leds=list(range(len(images))),
                       ambient=None, lights_file=lp, mask_file=_existing(folder / MASK_NAME))
 
@@ -233,8 +232,13 @@ def lp_image(folder: Path, name: str, source: Path) -> Path:
     tails = [folder.joinpath(*parts[i:]) for i in range(len(parts)) if ".." not in parts[i:]]
     if not tails:
         raise SolveInputError(f"{source}: the image name {name!r} names no file")
+    root = folder.resolve()
     for candidate in tails:
         if candidate.is_file():
+            real = candidate.resolve()
+            if not real.is_relative_to(root):
+                raise SolveInputError(f"{source}: the image {name!r} leads outside {folder} "
+                                      f"(a link to {real})")
             return candidate
     absolute = name.startswith(("/", "\\")) or ":" in parts[0]  # of another machine
     raise SolveInputError(f"{tails[-1] if absolute else tails[0]}: image file not found "

@@ -49,7 +49,9 @@ from smartflash.core.imagefiles import IMAGE_SUFFIXES, JPEG_SUFFIXES, RAW_SUFFIX
 from smartflash.core.safe_read import read_regular
 from smartflash.pipeline.decode_guard import (
     check_header,
+    imdecode,
     jpeg_warning_is_corrupt,
+    libjpeg_says_corrupt,
 )
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.raw import (
@@ -345,9 +347,9 @@ def _decode_through_response(path: Path, data: np.ndarray, suffix: str, scale: i
     image is held. Files of more than 8 bits are linear already."""
     if suffix in JPEG_SUFFIXES:
         _check_jpeg_complete(path, data)
-        bgr = cv2.imdecode(data, _REDUCED_COLOUR[scale])
+        bgr = _opencv_jpeg(path, data, _REDUCED_COLOUR[scale])
     else:
-        bgr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        bgr = _decode(path, data, cv2.IMREAD_UNCHANGED)
         if bgr is not None and bgr.size and bgr.dtype != np.uint8:
             return _from_full(path, _to_bgr(path, bgr), scale)
         bgr = None if bgr is None or bgr.size == 0 else shrink(_to_bgr(path, bgr), scale)
@@ -376,16 +378,26 @@ def _decode_bytes(path: Path, data: np.ndarray, suffix: str, scale: int) -> Deco
             return planar
         if scale > 1:
             # Entropy decoding costs the same at any scale: one colour decode, grey from it.
-            colour = cv2.imdecode(data, _REDUCED_COLOUR[scale])
-            if colour is None or colour.size == 0:
-                raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
+            colour = _opencv_jpeg(path, data, _REDUCED_COLOUR[scale])
             return _from_full(path, colour, 1)
-        grey = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE | SENSOR_ROWS)
-        colour = cv2.imdecode(data, _REDUCED_COLOUR[2])
-        if grey is None or colour is None or grey.size == 0:
-            raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
+        grey = _opencv_jpeg(path, data, cv2.IMREAD_GRAYSCALE | SENSOR_ROWS)
+        colour = _opencv_jpeg(path, data, _REDUCED_COLOUR[2])
         return Decoded(path, grey, colour, is_srgb=True)
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    if image is None or image.size == 0:
-        raise SolveInputError(f"{path}: corrupt or unreadable image")
+    image = _decode(path, data, cv2.IMREAD_UNCHANGED)
     return _from_full(path, _to_bgr(path, image), scale)
+
+
+def _decode(path: Path, data: np.ndarray, flags: int) -> np.ndarray:
+    """OpenCV's decode, guarded (decode_guard.imdecode: planar TIFF, large PNG metadata,
+    the codecs' stderr in the one error line)."""
+    return imdecode(path, data, flags, SolveInputError)[0]
+
+
+def _opencv_jpeg(path: Path, data: np.ndarray, flags: int) -> np.ndarray:
+    """A JPEG decoded by OpenCV (no TurboJPEG, or a file TurboJPEG gives no planes of), its
+    libjpeg warnings captured from stderr and judged as TurboJPEG's are."""
+    image, lines = imdecode(path, data, flags, SolveInputError, "JPEG")
+    bad = next((line for line in lines if libjpeg_says_corrupt(line, data)), None)
+    if bad is not None:
+        raise SolveInputError(f"{path}: corrupt JPEG data ({bad})")
+    return image
