@@ -11,23 +11,26 @@ Sessions that failed have no result and are left out (the report names them).
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
 
 from smartflash.batch.job import FAILED
 from smartflash.core.atomic import atomic_write_bytes
+from smartflash.core.documents import OBJECT, Schema, load_json
+from smartflash.pipeline.photometry.result_doc import RESULT_SCHEMA
 from smartflash.pipeline.viewer.collection import Entry, collection_html
 from smartflash.pipeline.viewer.page import THUMB_FILE, VIEWER_DIR
 
 PAGE = "collection.html"
 
 
-def _json(path: Path) -> dict[str, Any]:
+def _json(path: Path, schema: Schema = OBJECT) -> dict[str, Any]:
+    """The object in `path`, bounded and matching `schema` (core/documents.py); {} where it
+    is missing, unreadable or does not match."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        data = load_json(path, ValueError, schema)
+    except ValueError:
         return {}
     return data if isinstance(data, dict) else {}
 
@@ -41,7 +44,7 @@ def entry(row: dict[str, Any], page_dir: Path) -> Entry:
     return Entry(name=Path(os.path.relpath(results.parent, page_dir)).as_posix(),
                  created=str(manifest.get("created") or ""),
                  camera=str(camera.get("model") or ""),
-                 result=_json(results / "result.json") or None,
+                 result=_json(results / "result.json", RESULT_SCHEMA) or None,
                  viewer=(viewer / "index.html").is_file(),
                  thumb=(viewer / THUMB_FILE).is_file(),
                  back=Path(os.path.relpath(page_dir / PAGE, viewer)).as_posix())

@@ -16,12 +16,12 @@ output tree.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from smartflash.core.documents import load_json
 from smartflash.pipeline.photometry.load import IMAGE_SUFFIXES
 
 MANIFEST = "session.json"
@@ -46,18 +46,25 @@ class Found:
         return out / self.root.name / self.path.relative_to(self.root) / "results"
 
 
+UNREADABLE = "unreadable"  # a manifest that does not parse: solved, so it fails in its row
+
+
 def _kind(manifest: Path) -> object:
+    """The manifest's `kind`; UNREADABLE for a broken one (bounded: core/documents.py), which
+    is taken for a capture, so its solve fails and the report names it instead of the batch
+    skipping it unseen (issue 27)."""
     try:
-        data = json.loads(manifest.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None  # a capture with a broken manifest: solve reports it, row by row
-    return data.get("kind") if isinstance(data, dict) else None
+        data = load_json(manifest, ValueError, what="manifest")
+    except ValueError:
+        return UNREADABLE
+    return data.get("kind") if isinstance(data, dict) else UNREADABLE
 
 
 def _layout(folder: Path, names: list[str]) -> str | None:
     """"session", "plain", "calibration" (skip it and below) or None (search below)."""
     if MANIFEST in names:
-        return "session" if _kind(folder / MANIFEST) in CAPTURE_KINDS else "calibration"
+        kind = _kind(folder / MANIFEST)
+        return "session" if kind in CAPTURE_KINDS or kind == UNREADABLE else "calibration"
     if _POSE.match(folder.name):
         return "calibration"
     for name in names:

@@ -9,7 +9,6 @@ it returns says "failed" with the one-line error, and the batch goes on.
 
 from __future__ import annotations
 
-import json
 import os
 import resource
 import socket
@@ -17,6 +16,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from smartflash.pipeline.photometry.result_doc import try_read_result
 
 if TYPE_CHECKING:
     from smartflash.pipeline.viewer.reduced import Reduced
@@ -62,11 +63,8 @@ def one_line(err: BaseException) -> str:
 
 
 def _read_result(out_dir: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads((out_dir / RESULT).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
-    return data if isinstance(data, dict) else None
+    """The result.json a solve left, bounded and checked (None: solve it again)."""
+    return try_read_result(out_dir / RESULT)
 
 
 def _now() -> tuple[float, float]:

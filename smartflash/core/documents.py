@@ -289,3 +289,6 @@ def load_toml(path: str | os.PathLike[str], error: type[Exception],
     """A TOML file (regular, at most `max_bytes`, UTF-8), depth-limited and checked."""
     text = read_regular_text(Path(path), error, what, max_bytes)
     return parse_toml(text, path, error, schema, what)
+
+
+OBJECT = Obj()  # any JSON object

@@ -21,6 +21,7 @@ import numpy as np
 
 from smartflash.core.errors import RigError
 from smartflash.pipeline.calibration.images import read_linear, srgb_to_linear
+from smartflash.pipeline.decode_guard import read_image
 from smartflash.pipeline.photometry.load import SENSOR_ROWS
 
 DARK_LEVEL = 0.1        # an LED frame whose bright end stays below this is "nearly black"
@@ -68,9 +69,8 @@ class LightMeasure:
 def _read(path: Path) -> np.ndarray:
     """Linear grey at 1/REDUCE size (JPEG decoded reduced, others subsampled)."""
     if path.suffix.lower() in (".jpg", ".jpeg"):
-        codes = cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_4 | SENSOR_ROWS)
-        if codes is None:
-            raise LightCheckError(f"{path}: not a readable JPEG")
+        codes = read_image(path, cv2.IMREAD_REDUCED_GRAYSCALE_4 | SENSOR_ROWS,
+                           LightCheckError, "JPEG")
         return srgb_to_linear(codes / 255.0)
     return read_linear(path)[::REDUCE, ::REDUCE]
 

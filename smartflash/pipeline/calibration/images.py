@@ -13,22 +13,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from smartflash.core.safe_read import read_regular
 from smartflash.pipeline.calibration.errors import CalibrationError
-from smartflash.pipeline.decode_guard import check_header
+from smartflash.pipeline.decode_guard import read_image
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 
 
 def _read(path: Path) -> np.ndarray:
-    data = read_regular(path, CalibrationError, "image")
-    check_header(path, data, CalibrationError)
-    try:
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    except cv2.error as err:
-        raise CalibrationError(f"{path}: cannot be decoded ({err.err or err})") from None
-    if image is None:
-        raise CalibrationError(f"{path}: not a readable image")
+    image = read_image(path, cv2.IMREAD_UNCHANGED, CalibrationError)
     if image.ndim == 3:
         image = cv2.cvtColor(image[..., :3], cv2.COLOR_BGR2GRAY)
     return image

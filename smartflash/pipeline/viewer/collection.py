@@ -12,13 +12,14 @@ pixels is refused).
 from __future__ import annotations
 
 import html
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
+from smartflash.core.documents import OBJECT, Schema, load_json
+from smartflash.pipeline.photometry.result_doc import RESULT_SCHEMA
 from smartflash.pipeline.viewer.page import THUMB_FILE, VIEWER_DIR
 
 COLLECTION_FILE = "index.html"
@@ -39,12 +40,15 @@ class Entry:
     back: str | None = None
 
 
-def _json(path: Path) -> dict[str, Any] | None:
+def _json(path: Path, schema: Schema = OBJECT) -> dict[str, Any] | None:
+    """The object in `path` (not through a symlink), bounded and matching `schema`; None
+    where it is missing, unreadable or does not match (a foreign or damaged session on a
+    stick is then shown without figures, never an error: issue 27)."""
+    if path.is_symlink():
+        return None
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
-        with open(fd, encoding="utf-8") as handle:
-            data = json.load(handle)
-    except (OSError, UnicodeDecodeError, ValueError):
+        data = load_json(path, ValueError, schema)
+    except ValueError:
         return None
     return data if isinstance(data, dict) else None
 
@@ -72,7 +76,7 @@ def scan_sessions(folder: Path) -> list[Entry]:
         camera = manifest.get("camera") if isinstance(manifest.get("camera"), dict) else {}
         entries.append(Entry(name=item.name, created=str(manifest.get("created") or ""),
                              camera=str(camera.get("model") or ""),
-                             result=_json(results / "result.json"),
+                             result=_json(results / "result.json", RESULT_SCHEMA),
                              viewer=_regular(viewer / "index.html"),
                              thumb=_regular(viewer / THUMB_FILE)))
     entries.sort(key=lambda e: (e.created, e.name), reverse=True)

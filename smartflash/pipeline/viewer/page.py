@@ -33,8 +33,9 @@ from smartflash.core.rigfile import RigFileError, load_rig
 from smartflash.core.session import SessionError, read_manifest
 from smartflash.pipeline.photometry.load import JPEG_SUFFIXES, RAW_SUFFIXES, SENSOR_ROWS
 from smartflash.pipeline.photometry.quality import quality_figures
+from smartflash.pipeline.photometry.result_doc import read_result
 from smartflash.pipeline.viewer import maps
-from smartflash.pipeline.viewer.reduced import Reduced, ViewerError, from_files
+from smartflash.pipeline.viewer.reduced import Reduced, ViewerError, from_files, guarded_imread
 
 VIEWER_DIR = "viewer"
 DATA_FILE = "data.js"
@@ -98,15 +99,10 @@ def write_viewer(results_dir: str | Path, session_dir: str | Path | None = None,
 
 
 def _read_json(path: Path, hint: str) -> dict[str, Any]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ViewerError(f"{path}: not found; {hint}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ViewerError(f"{path}: unreadable ({err})") from None
-    if not isinstance(data, dict):
-        raise ViewerError(f"{path}: not a JSON object")
-    return data
+    """result.json, bounded and checked (photometry/result_doc.py)."""
+    if not os.path.lexists(path):
+        raise ViewerError(f"{path}: not found; {hint}")
+    return read_result(path, ViewerError)
 
 
 def _pictures(small: Reduced, meta: dict[str, Any], calibration
@@ -186,9 +182,9 @@ def _frame_picture(path: Path) -> np.ndarray | None:
             if width and width / factor >= maps.FRAME_LONG_SIDE:
                 flag = reduced
                 break
-        image = cv2.imread(str(path), flag | SENSOR_ROWS)
+        image = guarded_imread(path, flag | SENSOR_ROWS)
     else:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        image = guarded_imread(path, cv2.IMREAD_UNCHANGED)
         if image is not None and image.ndim == 2:
             image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
         if image is not None and image.ndim == 3 and image.shape[2] == 4:

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from smartflash.core.errors import PipelineError
+from smartflash.pipeline.decode_guard import read_image
 from smartflash.pipeline.photometry import export
 from smartflash.pipeline.photometry.load import LUMA_BGR
 from smartflash.pipeline.viewer import maps
@@ -170,8 +171,18 @@ def _load(path: Path) -> np.ndarray:
         raise ViewerError(f"{path}: not a .npy array; solve the session again") from None
 
 
+def guarded_imread(path: Path, flags: int) -> np.ndarray | None:
+    """The image at `path` through the guarded reader (decode_guard.read_image: a regular
+    file, its header checked before decoding, the codecs' stderr kept out of the terminal),
+    or None where it is missing or unreadable."""
+    try:
+        return read_image(path, flags, ViewerError, "map")
+    except ViewerError:
+        return None
+
+
 def _png(path: Path, channels: int, dtype: type) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    image = guarded_imread(path, cv2.IMREAD_UNCHANGED)
     shape_ok = image is not None and (image.ndim == 2 if channels == 1
                                       else image.ndim == 3 and image.shape[2] == channels)
     if not shape_ok or image.dtype != dtype:
@@ -221,7 +232,7 @@ def _depth(results: Path, meta: dict[str, Any]) -> Stored | None:
 
 def _albedo(path: Path, full: tuple[int, int], size: tuple[int, int]) -> np.ndarray:
     """albedo.png reduced to the viewer's size."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    image = guarded_imread(path, cv2.IMREAD_COLOR)
     if image is None or (image.shape[1], image.shape[0]) != full:
         raise ViewerError(f"{path}: missing, unreadable or not {full[0]}x{full[1]}")
     return maps.reduce_srgb(image, size)
