@@ -56,6 +56,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def memory_limit_problem(text: str) -> str | None:
+    """What is wrong with a --memory-limit (Dask's sizes: "4GiB", "3.5 GB", "auto"), or None;
+    Dask's own parse raises a traceback-bound ValueError on "lots" (issue 27)."""
+    from dask.utils import parse_bytes
+
+    try:
+        size = parse_bytes(text)
+    except (ValueError, TypeError):
+        return f"--memory-limit {text!r} is not a size; write it like 4GiB or 3.5GB"
+    if size < 64 << 20:
+        return f"--memory-limit {text!r} is less than the 64 MiB a worker needs"
+    return None
+
+
 def _fail(message: str) -> int:
     print(f"{PROG}: error: {message}", file=sys.stderr)
     return 1
@@ -74,6 +88,9 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("distributed").setLevel(logging.INFO if args.verbose else logging.WARNING)
     if args.workers is not None and args.workers < 1:
         return _fail("--workers must be at least 1")
+    if (problem := memory_limit_problem(args.memory_limit)) is not None:
+        print(f"{PROG}: error: {problem}", file=sys.stderr)
+        return 2
     solve = method_kwargs(args)
     try:
         outcome = run_batch([Path(r) for r in args.roots], solve, out=args.out,

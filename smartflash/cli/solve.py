@@ -131,6 +131,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"smartflash solve: error: {err.filename or args.dir}: {err.strerror or err}",
               file=sys.stderr)
         return 1
+    from smartflash.pipeline.photometry.sanity import too_few_solved
+
+    failed = too_few_solved(result.meta)
+    if failed is not None:  # the results are written (and say so), but this is no result
+        print(f"smartflash solve: error: {result.out_dir}: {failed}", file=sys.stderr)
+        return 1
+    for warning in result.meta.get("warnings", []):
+        print(f"smartflash solve: warning: {warning['message']}", file=sys.stderr)
     t = result.timings
     near = result.meta.get("near")
     if near:

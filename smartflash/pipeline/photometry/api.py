@@ -38,7 +38,7 @@ from smartflash.core.frames import cv_to_photometric
 from smartflash.core.imagefiles import PREVIEW_PREFERENCE, SOLVE_PREFERENCE
 from smartflash.core.rigfile import Rig, RigFileError, load_rig
 from smartflash.pipeline.calibration.response import load_response, read_calibration
-from smartflash.pipeline.photometry import export, staging
+from smartflash.pipeline.photometry import export, sanity, staging
 from smartflash.pipeline.photometry.dataset import SolveInput, read_folder
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
@@ -185,6 +185,7 @@ class Prepared:
     flagged: list[float] = field(default_factory=list)  # per image, stack.flagged_shares
     pictures: dict[str, np.ndarray] = field(default_factory=dict)  # Stack.pictures
     linearisation: str = ""  # Stack.linearisation
+    warnings: list[sanity.SanityWarning] = field(default_factory=list)  # for result.json
 
 
 @dataclass
@@ -247,6 +248,8 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
                          else SOLVE_PREFERENCE, lights=request.lights)
     out = Path(out_dir) if out_dir is not None else inputs.folder / "results"
     lights = family.check(inputs, request)
+    warnings = sanity.check_lights(lights.unit, lights.source) if lights is not None else []
+    sanity.check_session_leds(inputs.manifest, inputs.leds, str(inputs.folder))
     mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
     with ThreadPoolExecutor(max_workers=1) as pool:
         # result.json's record of the inputs (provenance.py) and a given mask's pixels while
@@ -260,6 +263,7 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
                            picture_side=FRAME_LONG_SIDE if request.viewer_side else None)
         record = digests.result()
         given_mask = given.result() if given is not None else None
+    sanity.check_size(stack.shape, str(inputs.folder))
     timings = {"decode_s": time.perf_counter() - t0}
     with ThreadPoolExecutor(max_workers=1) as pool:
         side = (pool.submit(family.alongside_mask, inputs, stack, lights, request)
@@ -270,8 +274,10 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
         extra = side.result() if side is not None else None
     label = str(mask_file) if mask_file is not None else f"auto:{request.auto_mask_mode}"
     flagged = flagged_shares(stack.flags, solve_mask, stack.count)
+    warnings += sanity.check_exposure(flagged, [p.name for p in inputs.images],
+                                      str(inputs.folder))
     return Prepared(inputs, out, stack, solve_mask, label, lights, extra, timings, t0, record,
-                    flagged, stack.pictures, stack.linearisation)
+                    flagged, stack.pictures, stack.linearisation, warnings)
 
 
 def _take_stack(prep: Prepared) -> Stack:
@@ -508,7 +514,10 @@ def write_results(prep: Prepared, solved: Solved, request: SolveRequest,
             "cross_polarised": crossed(inputs, request),
             "timings": {k: round(v, 4) for k, v in timings.items()}, **extra,
             **prep.provenance,
-            **solved.meta}
+            **solved.meta,
+            "warnings": [w.to_json() for w in
+                         prep.warnings + sanity.solved_warning(int(ok.sum()),
+                                                               int(prep.mask.sum()))]}
     files["result"] = atomic_write_json(out / "result.json", meta)
     if progress is not None:
         progress(1.0, "done")

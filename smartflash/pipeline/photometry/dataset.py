@@ -149,9 +149,15 @@ def _session(folder: Path, prefer: tuple[str, ...]) -> SolveInput:
         raise SolveInputError(f"{source}: {err}") from None
     if not any(f.led is not None for f in frames):
         raise SolveInputError(f"{source}: no images of lit LEDs")
+    named: dict[str, str] = {}
     for frame in frames:
         for name in frame.files.values():
             _inside(folder, name, source, "image")
+            first = named.get(record_name(name))
+            named[record_name(name)] = name
+            if first is not None:
+                raise SolveInputError(f"{source}: {first!r} and {name!r} name one file for two "
+                                      "frames (each frame needs its own image)")
     result = _from_frames(folder, frames, prefer, source, manifest)
     lights_name = manifest.get("lights_file")
     mask_name = manifest.get("mask_file")

@@ -131,13 +131,17 @@ def validate_lights(lights: np.ndarray, source: str, count: int | None = None,
     bad = np.flatnonzero(~np.all(np.isfinite(lights), axis=1))
     if bad.size:
         raise SolveInputError(f"{source}: light {bad[0]} is not finite: {lights[bad[0]].tolist()}")
-    norms = np.linalg.norm(lights, axis=1)
-    zero = np.flatnonzero(norms < 1e-9)
+    # Scaled by each row's largest component first: the length of (1e200, 0, 1e200)
+    # overflows to inf, and dividing by it would give (0, 0, 0) (issue 27).
+    largest = np.max(np.abs(lights), axis=1)
+    scaled = lights / np.where(largest > 0, largest, 1.0)[:, None]
+    lengths = np.linalg.norm(scaled, axis=1)
+    zero = np.flatnonzero(largest * lengths < 1e-9)
     if zero.size:
         raise SolveInputError(f"{source}: light {zero[0]} is a zero vector")
     if lights.shape[0] < 3:
         raise SolveInputError(f"{source}: need at least 3 lights, got {lights.shape[0]}")
-    unit = lights / norms[:, None]
+    unit = scaled / lengths[:, None]
     cond = condition_number(unit)
     if not cond <= max_condition:
         raise SolveInputError(f"{source}: light directions are degenerate (coplanar or nearly): "
