@@ -431,7 +431,7 @@ def test_batch_reports_a_deep_manifest_and_goes_on(tmp_path, capsys):
     assert len(failed) == 1 and bad.path.name in failed[0] and "nests more than" in failed[0]
     report = json.loads(next((tmp_path / "out").glob("*.json")).read_text())
     rows = {Path(r["session"]).name: r["status"] for r in report["sessions"]}
-    assert rows[good.name] == "ok" and rows[bad.path.name] == "failed"
+    assert rows[good.name] == "solved" and rows[bad.path.name] == "failed"
 
 
 # -- memory: the reader cases in a fresh interpreter ----------------------------------
@@ -476,3 +476,21 @@ def test_case_count():
     print(f"round-2 hostile cases: {len(CASES) + 6} (documents {len(DOCUMENTS)}, readers "
           f"{len(READERS)}, sanity {len(SANITY)}, solved right 6)")
     assert len(CASES) >= 35
+
+
+def test_a_jpeg_with_a_block_aligned_shift_is_warned_about_in_a_plain_folder(tmp_path,
+                                                                             capsys):
+    """The trace a damaged DC difference leaves (every later block brighter, from a block
+    boundary on) warns in a plain folder, which has no checksums; the clean folder does not."""
+    folder = _plain(tmp_path)
+    assert main(["solve", str(folder), "--out", str(tmp_path / "clean")]) == 0
+    assert json.loads((tmp_path / "clean" / "result.json").read_text())["warnings"] == []
+    image = cv2.imread(str(folder / "3.JPG"))
+    image[16:] = np.clip(image[16:].astype(int) + 40, 0, 255).astype(np.uint8)
+    cv2.imwrite(str(folder / "3.JPG"), image, [cv2.IMWRITE_JPEG_QUALITY, 97])
+    capsys.readouterr()
+    assert main(["solve", str(folder), "--out", str(tmp_path / "o")]) == 0
+    warnings = json.loads((tmp_path / "o" / "result.json").read_text())["warnings"]
+    assert [w["code"] for w in warnings] == ["jpeg_may_be_damaged"]
+    assert "3.JPG" in warnings[0]["message"]
+    assert "may be damaged" in capsys.readouterr().err

@@ -401,3 +401,54 @@ def read_image(path: Path, flags: int, error: type[Exception], what: str = "imag
         if bad is not None:
             raise error(f"{path}: corrupt JPEG data ({bad})")
     return image
+
+
+# -- damage libjpeg does not report ------------------------------------------------------
+# A changed bit in a JPEG's entropy-coded data often decodes without any warning: a changed
+# DC difference shifts the brightness of every later 8x8 block (DC is coded as differences,
+# T.81 F.1.2.1), a desynchronised Huffman stream fills blocks with garbage. Either leaves steps
+# exactly on the 8-pixel block grid with flat blocks on both sides, which a camera's JPEG of
+# a real scene rarely has along a large share of one grid line. On the twin's sphere renders
+# (q 80 to 97, 1 % noise) no clean frame had more than 0.15 of a grid line so; of 80 one-byte
+# hits in the scan data of 8 renders (256 px, q 95), libjpeg's warnings refused 44, 6 went
+# through with visible damage (over 0.1 % of the pixels off by more than 8 codes) and this
+# check flagged 3 of those, no clean frame. A session's checksums find every change; for a
+# plain folder this check is the only one, so it warns and does not refuse.
+SCAN_DAMAGE_SHARE = 0.25
+_STEP_CODES = 3
+
+
+def grid_step_share(grey: np.ndarray, every: int = 4) -> float:
+    """The largest share of one 8-pixel block-grid line (a row or a column) of an 8-bit
+    decoded JPEG along which the luma steps by at least _STEP_CODES codes and by more than 3
+    times its step either side: the trace of damaged entropy-coded data. Each line is sampled
+    at every `every`-th pixel (damage runs over many blocks): about 20 ms for 18 MP."""
+    import numpy as np
+
+    best = 0.0
+    for axis in (0, 1):
+        size = grey.shape[axis]
+        count = (size - 2) // 8       # lines with two pixels each side: 8k-2 .. 8k+1 < size
+        if count < 1:
+            continue
+
+        def line(first: int, axis: int = axis, count: int = count) -> np.ndarray:
+            across = slice(first, first + 8 * count, 8)
+            along = slice(None, None, every)
+            return grey[across, along] if axis == 0 else grey[along, across]
+
+        before, at, after, next_ = (line(f).astype(np.int16) for f in (6, 7, 8, 9))
+        step = np.abs(after - at)
+        side = np.maximum(np.abs(at - before), np.abs(next_ - after))
+        hit = (step >= _STEP_CODES) & (step > 3 * np.maximum(side, 1))
+        best = max(best, float(hit.mean(axis=1 - axis).max()))
+    return best
+
+
+def scan_damage_note(path: Path, grey: np.ndarray) -> str | None:
+    """A warning's text when a full-size JPEG's luma shows damaged scan data, else None."""
+    share = grid_step_share(grey)
+    if share <= SCAN_DAMAGE_SHARE:
+        return None
+    return (f"{path}: {100 * share:.0f} % of one 8-pixel block line steps between flat blocks: "
+            "the JPEG's data may be damaged (no checksum to tell)")

@@ -259,7 +259,8 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
         stack = load_stack(inputs.frames, inputs.ambient_frames, request.scale,
                            request.thresholds, _stage(progress, 0.0, 0.45), cancel,
                            keep_peak=mask_file is None and request.auto_mask_mode != "none",
-                           options=decode_options(request.calibration),
+                           options=dataclasses.replace(decode_options(request.calibration),
+                                                       scan_check=inputs.manifest is None),
                            picture_side=FRAME_LONG_SIDE if request.viewer_side else None)
         record = digests.result()
         given_mask = given.result() if given is not None else None
@@ -276,6 +277,8 @@ def prepare(input_dir: str | Path, out_dir: str | Path | None, family: Family,
     flagged = flagged_shares(stack.flags, solve_mask, stack.count)
     warnings += sanity.check_exposure(flagged, [p.name for p in inputs.images],
                                       str(inputs.folder))
+    warnings += [sanity.SanityWarning("jpeg_may_be_damaged", note)
+                 for note in stack.notes.values()]
     return Prepared(inputs, out, stack, solve_mask, label, lights, extra, timings, t0, record,
                     flagged, stack.pictures, stack.linearisation, warnings)
 

@@ -52,6 +52,7 @@ from smartflash.pipeline.decode_guard import (
     imdecode,
     jpeg_warning_is_corrupt,
     libjpeg_says_corrupt,
+    scan_damage_note,
 )
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.raw import (
@@ -111,6 +112,7 @@ class Decoded:
     lut: np.ndarray = field(default_factory=lambda: SRGB_LUT16)
     saturated: np.ndarray | None = None
     how: str = ""  # how the codes are made linear (result.json's "linearisation")
+    note: str | None = None  # a doubt about the file (decode_guard.scan_damage_note)
 
     @property
     def linearisation(self) -> str:
@@ -145,6 +147,7 @@ class DecodeOptions:
 
     response: Any = None
     white_balance: tuple[float, float, float] | None = None
+    scan_check: bool = False  # look for damaged JPEG data libjpeg did not report (no checksums)
 
 
 DEFAULT_OPTIONS = DecodeOptions()
@@ -333,7 +336,10 @@ def decode_image(path: str | Path, scale: int = 1,
     try:
         if options.response is not None:
             return _decode_through_response(path, data, suffix, scale, options.response)
-        return _decode_bytes(path, data, suffix, scale)
+        decoded = _decode_bytes(path, data, suffix, scale)
+        if options.scan_check and scale == 1 and suffix in JPEG_SUFFIXES and decoded.is_srgb:
+            decoded.note = scan_damage_note(path, decoded.grey)
+        return decoded
     except cv2.error as err:  # OpenCV's own limits and codec failures
         raise SolveInputError(f"{path}: cannot be decoded ({err.err or err})") from None
 

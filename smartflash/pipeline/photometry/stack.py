@@ -83,6 +83,7 @@ class Stack:
     # the viewer's frames strip (load_stack's picture_side)
     pictures: dict[str, np.ndarray] = field(default_factory=dict)
     linearisation: str = ""  # how the codes were made linear (load.Decoded.linearisation)
+    notes: dict[str, str] = field(default_factory=dict)  # file name -> Decoded.note
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -269,8 +270,13 @@ def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: in
     if groups and groups[0]:
         options = session_options(groups[0][0], options)
 
+    notes: dict[str, str] = {}
+
     def decode(path: Path, size: int) -> Decoded:
-        return decode_image(path, size, options)
+        decoded = decode_image(path, size, options)
+        if decoded.note is not None:
+            notes[path.name] = decoded.note
+        return decoded
 
     ambient_group = _group(ambient) if ambient is not None and ambient != [] else None
     paths = [g[0] for g in groups]
@@ -383,7 +389,7 @@ def load_stack(paths: Sequence[Frames], ambient: Frames | None = None, scale: in
         cv2.max(peak, other, dst=peak)
     how = first.linearisation + ("; the ambient frame subtracted" if "amb_grey" in st else "")
     return Stack(data=data, flags=flags, colour=colour, paths=paths, buffer=buffer, peak=peak,
-                 pictures=pictures, linearisation=how)
+                 pictures=pictures, linearisation=how, notes=notes)
 
 
 def _invalid(decoded: Decoded, saturated: float, dark_code: int | None) -> np.ndarray:
@@ -450,4 +456,4 @@ def downsample_stack(stack: Stack, factor: int) -> Stack:
     colour = cv2.resize(stack.colour, (max(1, wc // 2), max(1, hc // 2)),
                         interpolation=cv2.INTER_AREA)
     return Stack(data=data, flags=flags, colour=colour, paths=stack.paths, buffer=buffer,
-                 linearisation=stack.linearisation)
+                 linearisation=stack.linearisation, notes=stack.notes)
