@@ -79,8 +79,9 @@ def test_a_failed_solve_leaves_the_result_json_of_the_maps_beside_it(rendered, t
     before = (out / "result.json").read_bytes(), np.load(out / "normal.npy")
     background = tmp_path / "background.png"
     cv2.imwrite(str(background), 255 - cv2.imread(str(folder / "mask.png"), 0))
-    with pytest.raises(SolveInputError, match="no pixel could be solved"):
-        solve_folder(folder, out, mask=background, depth=True)  # fails after the maps
+    # every frame dark over that mask: refused before solving (sanity.py); the old results stay
+    with pytest.raises(SolveInputError, match="every frame is clipped or too dark"):
+        solve_folder(folder, out, mask=background, depth=True)
     assert (out / "result.json").read_bytes() == before[0]  # --resume trusts it
     assert np.array_equal(np.load(out / "normal.npy"), before[1])
 

@@ -191,21 +191,12 @@ def _response(source: str):
 
 
 def run_response(args: argparse.Namespace) -> int:
-    import json
-
     from smartflash.core.atomic import atomic_write_json
-    from smartflash.pipeline.calibration.response import fit_bracket_folder
+    from smartflash.pipeline.calibration.response import fit_bracket_folder, read_calibration
 
     out = Path(args.out)
     try:
-        data = json.loads(out.read_text(encoding="utf-8")) if out.exists() else {}
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        print(f"error: {out}: not a readable calibration file ({err})", file=sys.stderr)
-        return 1
-    if not isinstance(data, dict):
-        print(f"error: {out}: not a calibration file (a JSON object)", file=sys.stderr)
-        return 1
-    try:
+        data = read_calibration(out) if os.path.lexists(out) else {}
         curve = fit_bracket_folder(args.bracket)
     except CalibrationError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -12,7 +12,6 @@ left as OUT/rig-true.json.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
 import sys
@@ -173,6 +172,7 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
 def _quality(world, controller, out: Path) -> None:
     """Angular error of the last full-size result against the simulated object's truth."""
     from smartflash.pipeline.photometry.export import read_normal_map
+    from smartflash.pipeline.photometry.result_doc import try_read_result
 
     solved = [s for s in controller.store.sessions() if (s / "results" / "normal.png").is_file()]
     if not solved:
@@ -181,7 +181,7 @@ def _quality(world, controller, out: Path) -> None:
     normal, source = read_normal_map(results)
     quality = world.normal_error(normal, source)
     meta = results / "result.json"
-    quality["method"] = json.loads(meta.read_text()).get("method") if meta.is_file() else None
+    quality["method"] = (try_read_result(meta) or {}).get("method")
     calibration = controller.calibration_file()
     quality["calibration"] = None if calibration is None else str(calibration)
     quality["gains_measured"] = calibration is not None and gains_measured(calibration)

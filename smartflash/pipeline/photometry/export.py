@@ -36,6 +36,8 @@ from smartflash.core.atomic import (
     stage_with,
     temp_beside,
 )
+from smartflash.core.errors import PipelineError
+from smartflash.pipeline.decode_guard import read_image
 from smartflash.pipeline.photometry.load import LUMA_BGR
 from smartflash.pipeline.photometry.png import write_png_bands
 
@@ -249,11 +251,19 @@ def write_inliers_png(path: Path, inliers: np.ndarray, ready: Ready | None = Non
                                                       band, 1), stage)
 
 
+class MapReadError(PipelineError, ValueError):
+    """A result map that cannot be read back (missing, not a regular file, damaged)."""
+
+
+def _read_map(path: Path) -> np.ndarray:
+    """A result PNG through the guarded reader (decode_guard.read_image): the folder may be a
+    stick's foreign session, where residual.png can be a FIFO or claim 60000 x 60000."""
+    return read_image(path, cv2.IMREAD_UNCHANGED, MapReadError, "map")
+
+
 def read_residual_png(path: Path) -> np.ndarray:
     """residual.png back as relative residuals (float32; nan where unsolved)."""
-    code = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if code is None:
-        raise ValueError(f"{path}: not a readable PNG")
+    code = _read_map(path)
     out = (code.astype(np.float32) - 1.0) * np.float32(RESIDUAL_STEP)
     out[code == 0] = np.nan
     return out
@@ -276,8 +286,8 @@ def write_depth_png(path: Path, depth: np.ndarray, solved: np.ndarray
 
 def read_depth_png(path: Path, info: dict[str, float]) -> np.ndarray:
     """depth.png back as float32 depth (0 where unsolved), with result.json's "depth_png"."""
-    code = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if code is None or code.dtype != np.uint16 or code.ndim != 2:
+    code = _read_map(path)
+    if code.dtype != np.uint16 or code.ndim != 2:
         raise ValueError(f"{path}: not a 16-bit one-channel depth map")
     depth = info["offset"] + (code.astype(np.float32) - 1.0) * np.float32(info["step"])
     depth[code == 0] = 0.0
@@ -286,8 +296,8 @@ def read_depth_png(path: Path, info: dict[str, float]) -> np.ndarray:
 
 def read_normal_png(path: Path) -> np.ndarray:
     """normal.png back as float32 unit normals (H, W, 3), zeros where unsolved."""
-    bgr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if bgr is None or bgr.ndim != 3 or bgr.dtype != np.uint16:
+    bgr = _read_map(path)
+    if bgr.ndim != 3 or bgr.dtype != np.uint16:
         raise ValueError(f"{path}: not a 16-bit RGB normal map")
     rgb = np.ascontiguousarray(bgr[..., ::-1])
     normal = rgb.astype(np.float32) / np.float32(32767.5) - np.float32(1.0)

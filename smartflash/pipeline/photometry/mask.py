@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from smartflash.core.safe_read import read_regular
-from smartflash.pipeline.decode_guard import check_header, is_jpeg
+from smartflash.pipeline.decode_guard import check_header, imdecode, is_jpeg
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.stack import Stack
 
@@ -30,12 +30,9 @@ def decode_mask(path: str | Path) -> np.ndarray:
     data = read_regular(path, SolveInputError, "mask file")
     if data.size:
         check_header(path, data, SolveInputError)
-    try:
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    except cv2.error as err:
-        raise SolveInputError(f"{path}: cannot decode the mask ({err.err or err})") from None
-    if image is None:
+    if not data.size:
         raise SolveInputError(f"{path}: corrupt or unreadable mask image")
+    image = imdecode(path, data, cv2.IMREAD_UNCHANGED, SolveInputError, "mask image")[0]
     mask = _solve_pixels(image, lossy=is_jpeg(data))
     if not mask.any():
         raise SolveInputError(f"{path}: mask is empty (no non-zero pixel)")
