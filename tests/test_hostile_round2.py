@@ -30,7 +30,8 @@ LIGHTS = ring_lights(8, 45.0)
 @dataclass(frozen=True)
 class Case:
     """`setup(tmp)` prepares the inputs and returns the argv; `expect` must be in the one
-    error line (argparse's usage lines above it aside); `code` the exit status."""
+    error line (argparse's usage lines above it aside); `code` the exit status (0: it must
+    solve)."""
 
     setup: Callable[[Path], list[str]]
     expect: str
@@ -276,6 +277,14 @@ SANITY = {
     "solve: every light below the surface": Case(_solve(
         _plain, lambda f: _lights(f, LIGHTS * [1, 1, -1])),
         "every light is at or below the surface"),
+    "solve: a light that overflows to infinity": Case(_solve(
+        _plain, lambda f: (f / "lights.txt").write_text(
+            "\n".join(" ".join(map(str, r)) for r in LIGHTS[:7]) + "\n1e400 0 1\n")),
+        "light 7 is not finite"),
+    "solve: capture config of the wrong shape": Case(_solve(
+        _session, lambda f: _edit(f, lambda m: m.update(capture={"mode": "fast"},
+                                                        config={"leds": [1, 2]}))),
+        "", 0),
     "solve: every frame blown out": Case(_solve(
         _plain, lambda f: [cv2.imwrite(str(f / f"{k}.JPG"), np.full((32, 32, 3), 255,
                                                                      np.uint8))
@@ -333,9 +342,10 @@ def test_hostile_round2(tmp_path, capsys, full_mask, name):
     out, err = capsys.readouterr()
     assert code == case.code, (name, code, err)
     assert "Traceback" not in out + err, err
-    lines = _error_lines(err)
-    assert len(lines) == 1, (name, lines)
-    assert case.expect in lines[0], (name, lines[0])
+    if case.code:
+        lines = _error_lines(err)
+        assert len(lines) == 1, (name, lines)
+        assert case.expect in lines[0], (name, lines[0])
     after = {p: p.stat().st_mtime_ns for p in before if p.exists()}
     assert after == before, name                       # nothing lost or rewritten
 
@@ -494,3 +504,77 @@ def test_a_jpeg_with_a_block_aligned_shift_is_warned_about_in_a_plain_folder(tmp
     assert [w["code"] for w in warnings] == ["jpeg_may_be_damaged"]
     assert "3.JPG" in warnings[0]["message"]
     assert "may be damaged" in capsys.readouterr().err
+
+
+# -- wrong types anywhere: one explained error, never another exception -----------------
+HOSTILE_VALUES = [None, "x", "", "\x00", 1e308, -1, 2**70, True, [], {}, [[[[1]]]], "a" * 5000]
+
+
+def _mutations(data: object, path: tuple = ()) -> list[tuple]:
+    """Every key path of a JSON value (objects and the first item of lists)."""
+    paths = [path] if path else []
+    if isinstance(data, dict):
+        for key, value in data.items():
+            paths += _mutations(value, (*path, key))
+    elif isinstance(data, list) and data:
+        paths += _mutations(data[0], (*path, 0))
+    return paths
+
+
+def _set(data: object, path: tuple, value: object) -> object:
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    return data
+
+
+def test_any_mistyped_manifest_value_is_one_explained_error(tmp_path):
+    from smartflash.pipeline.photometry.dataset import read_folder
+    from smartflash.pipeline.photometry.errors import SolveInputError
+    from smartflash.pipeline.photometry.sanity import check_session_leds
+
+    session = _session(tmp_path)
+    _edit(session, lambda m: m.update(capture={"mode": "full", "leds": list(range(8))},
+                                      config={"leds": {"pins": list(range(20, 28))}}))
+    original = json.loads((session / "session.json").read_text())
+    rng = np.random.default_rng(5)
+    paths = _mutations(original)
+    outcomes = {"refused": 0, "read": 0}
+    for path in paths:
+        for value in rng.choice(np.array(HOSTILE_VALUES, dtype=object), 3, replace=False):
+            data = _set(json.loads(json.dumps(original)), path, value)
+            (session / "session.json").write_text(json.dumps(data))
+            try:
+                inputs = read_folder(session)
+                check_session_leds(inputs.manifest, inputs.leds, str(session))
+                outcomes["read"] += 1
+            except SolveInputError as err:
+                assert "\n" not in str(err) and str(session) in str(err), (path, value, err)
+                outcomes["refused"] += 1
+    print(f"{len(paths)} manifest keys x 3 hostile values: {outcomes}")
+    assert outcomes["refused"] > outcomes["read"] > 0
+
+
+def test_any_mistyped_result_value_is_read_or_refused(tmp_path):
+    from smartflash.pipeline.photometry.result_doc import read_result
+    from smartflash.pipeline.viewer.collection import Entry, collection_html
+    from smartflash.pipeline.viewer.reduced import ViewerError
+
+    folder = _plain(tmp_path)
+    assert main(["solve", str(folder), "--out", str(tmp_path / "o")]) == 0
+    path = tmp_path / "o" / "result.json"
+    original = json.loads(path.read_text())
+    rng = np.random.default_rng(6)
+    refused = 0
+    for key_path in _mutations(original):
+        for value in rng.choice(np.array(HOSTILE_VALUES, dtype=object), 2, replace=False):
+            path.write_text(json.dumps(_set(json.loads(json.dumps(original)), key_path, value)))
+            try:
+                meta = read_result(path, ViewerError)
+            except ViewerError as err:
+                assert "\n" not in str(err) and "result.json: " in str(err)
+                refused += 1
+                continue
+            collection_html([Entry("s", "", "", meta, False, False)])   # a stick's page
+    assert refused > 0

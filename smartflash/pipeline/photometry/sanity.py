@@ -83,8 +83,7 @@ def check_session_leds(manifest: dict[str, Any] | None, leds: Sequence[int],
         raise SolveInputError(f"{source}: the images are of LEDs {have} but capture.leds "
                               f"says {sorted(set(fired))} were fired")
     mode = capture.get("mode")
-    pins = ((manifest or {}).get("config") or {}).get("leds", {}).get("pins") \
-        if isinstance((manifest or {}).get("config"), dict) else None
+    pins = _key(manifest, "config", "leds", "pins")
     if not isinstance(pins, list) or not pins or mode not in ("fast", "full", "fine"):
         return
     count = len(pins)
@@ -95,6 +94,15 @@ def check_session_leds(manifest: dict[str, Any] | None, leds: Sequence[int],
     if have != expected:
         raise SolveInputError(f"{source}: a {mode!r} capture on {count} LEDs fires LEDs "
                               f"{expected}, but the images are of LEDs {have}")
+
+
+def _key(data: Any, *keys: str) -> Any:
+    """data[k0][k1]... where each level is an object, else None."""
+    for key in keys:
+        if not isinstance(data, dict):
+            return None
+        data = data.get(key)
+    return data
 
 
 def check_size(shape: tuple[int, int], where: str) -> None:
