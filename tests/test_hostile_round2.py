@@ -578,3 +578,29 @@ def test_any_mistyped_result_value_is_read_or_refused(tmp_path):
                 continue
             collection_html([Entry("s", "", "", meta, False, False)])   # a stick's page
     assert refused > 0
+
+
+def test_opencv_decodes_keep_the_codecs_lines_out_of_stderr(tmp_path, capfd, monkeypatch):
+    """Without TurboJPEG, OpenCV decodes: libjpeg's warning is judged from fd 2 (captured
+    there, not printed), and another thread's own stderr line still comes through."""
+    import threading
+
+    from smartflash.pipeline.photometry import load
+    from smartflash.pipeline.photometry.errors import SolveInputError
+
+    monkeypatch.setattr(load, "turbo_decoder", lambda: None)
+    bad = _file(tmp_path / "bad.jpg", _scrambled_jpeg())
+    good = _file(tmp_path / "good.jpg", cv2.imencode(".jpg", np.full((64, 64, 3), 90,
+                                                                      np.uint8))[1].tobytes())
+    with pytest.raises(SolveInputError, match="bad.jpg: corrupt JPEG data"):
+        load.decode_image(bad)
+    assert load.decode_image(good).grey.shape == (64, 64)
+    other = threading.Thread(target=lambda: os.write(2, b"a line of our own\n"))
+    from smartflash.pipeline.decode_guard import codec_messages
+    with codec_messages() as lines:
+        other.start()
+        other.join()
+        os.write(2, b"libpng warning: iCCP: known incorrect sRGB profile\n")
+    assert lines == ["libpng warning: iCCP: known incorrect sRGB profile"]
+    err = capfd.readouterr().err
+    assert err == "a line of our own\n", err

@@ -92,8 +92,10 @@ def jpeg_warning_is_corrupt(message: str, data: bytes | memoryview | None = None
 
 def libjpeg_says_corrupt(line: str, data: bytes | memoryview | np.ndarray) -> bool:
     """Whether a line a decode printed is libjpeg's warning of corrupt data (OpenCV's own
-    "[ WARN" log lines, e.g. about EXIF, are not libjpeg's)."""
-    return not line.startswith("[") and jpeg_warning_is_corrupt(line, data)
+    "[ WARN" log lines, e.g. about EXIF, and libpng's or libtiff's lines of a decode running
+    meanwhile are not libjpeg's)."""
+    return (not line.startswith(("[", "libpng", "libtiff", "TIFF"))
+            and jpeg_warning_is_corrupt(line, data))
 
 
 def _padding_before_eoi(data: bytes | memoryview, count: int) -> bool:
@@ -395,11 +397,24 @@ def read_image(path: Path, flags: int, error: type[Exception], what: str = "imag
         tail = bytes(data[-65536:]).rstrip(b"\x00").rstrip(b"\xff")
         if not tail.endswith(b"\xff\xd9"):
             raise error(f"{path}: truncated JPEG (no end-of-image marker)")
-    image, lines = imdecode(path, data, flags, error, what)
     if is_jpeg(data):
-        bad = next((line for line in lines if libjpeg_says_corrupt(line, data)), None)
-        if bad is not None:
-            raise error(f"{path}: corrupt JPEG data ({bad})")
+        return opencv_jpeg(path, data, flags, error, what)
+    return imdecode(path, data, flags, error, what)[0]
+
+
+_jpeg_lock = threading.Lock()
+
+
+def opencv_jpeg(path: Path, data: np.ndarray, flags: int, error: type[Exception],
+                what: str = "JPEG") -> np.ndarray:
+    """A JPEG decoded by OpenCV, refused when libjpeg's stderr warns of corrupt data. One such
+    decode at a time: fd 2 is one for the process, and another JPEG's warning in the same
+    window would be taken for this one's (TurboJPEG, load.py, reports per call instead)."""
+    with _jpeg_lock:
+        image, lines = imdecode(path, data, flags, error, what)
+    bad = next((line for line in lines if libjpeg_says_corrupt(line, data)), None)
+    if bad is not None:
+        raise error(f"{path}: corrupt JPEG data ({bad})")
     return image
 
 

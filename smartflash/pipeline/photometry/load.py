@@ -51,7 +51,7 @@ from smartflash.pipeline.decode_guard import (
     check_header,
     imdecode,
     jpeg_warning_is_corrupt,
-    libjpeg_says_corrupt,
+    opencv_jpeg,
     scan_damage_note,
 )
 from smartflash.pipeline.photometry.errors import SolveInputError
@@ -402,8 +402,4 @@ def _decode(path: Path, data: np.ndarray, flags: int) -> np.ndarray:
 def _opencv_jpeg(path: Path, data: np.ndarray, flags: int) -> np.ndarray:
     """A JPEG decoded by OpenCV (no TurboJPEG, or a file TurboJPEG gives no planes of), its
     libjpeg warnings captured from stderr and judged as TurboJPEG's are."""
-    image, lines = imdecode(path, data, flags, SolveInputError, "JPEG")
-    bad = next((line for line in lines if libjpeg_says_corrupt(line, data)), None)
-    if bad is not None:
-        raise SolveInputError(f"{path}: corrupt JPEG data ({bad})")
-    return image
+    return opencv_jpeg(path, data, flags, SolveInputError)

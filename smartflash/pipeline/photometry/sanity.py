@@ -5,8 +5,9 @@ point away from the camera, images of other LEDs than the session fired, frames 
 clipped or black give normals 5-99 deg wrong with exit 0 (issue 27). These checks stand
 between the inputs and the solve:
 
-- refused (SolveInputError, one line): two lights in the same direction (a copied row: each
-  image needs its own light), every light at or below the surface plane (z <= 0 in the
+- refused (SolveInputError, one line): two lights in the same direction (within
+  DUPLICATE_DEG: a copied row, each image needs its own light; 300 random dome lights come
+  within 0.5 deg of each other, so only a copy counts), every light at or below the surface plane (z <= 0 in the
   photometric frame: z is toward the camera, DESIGN.md; a flipped axis), images of LEDs the
   manifest's `capture.leds` or `capture.mode` does not fire, every frame clipped or too dark
   over the mask, images under MIN_SIDE pixels a side;
@@ -27,7 +28,7 @@ import numpy as np
 
 from smartflash.pipeline.photometry.errors import SolveInputError
 
-DUPLICATE_DEG = 0.5          # two lights closer than this are one light listed twice
+DUPLICATE_DEG = 0.001        # closer than this: one light listed twice (not a dense dome)
 MIN_SOLVED_SHARE = 0.01      # under this share of the mask solved, the solve failed
 FLAGGED_WARN = 0.5           # a frame with more of the mask clipped or dark is warned about
 FLAGGED_ALL = 0.99           # every frame at least this flagged: nothing to solve
