@@ -163,7 +163,8 @@ class LightCalibration:
 def _led_frames(folder: Path) -> list[Path]:
     indexed = {}
     for p in folder.iterdir():
-        if p.suffix.lower() in IMAGE_SUFFIXES and p.stem.isdigit():
+        # ASCII digits only: str.isdigit also takes "\u00b2", which int() refuses
+        if p.suffix.lower() in IMAGE_SUFFIXES and p.stem.isascii() and p.stem.isdigit():
             if int(p.stem) in indexed:
                 raise CalibrationError(f"{folder}: two images for LED {int(p.stem)}")
             indexed[int(p.stem)] = p
