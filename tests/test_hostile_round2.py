@@ -596,7 +596,7 @@ def test_opencv_decodes_keep_the_codecs_lines_out_of_stderr(tmp_path, capfd, mon
         load.decode_image(bad)
     assert load.decode_image(good).grey.shape == (64, 64)
     other = threading.Thread(target=lambda: os.write(2, b"a line of our own\n"))
-    from smartflash.pipeline.decode_guard import codec_messages
+    from smartflash.pipeline.image_read import codec_messages
     with codec_messages() as lines:
         other.start()
         other.join()

@@ -21,7 +21,7 @@ import numpy as np
 
 from smartflash.core.errors import RigError
 from smartflash.pipeline.calibration.images import read_linear, srgb_to_linear
-from smartflash.pipeline.decode_guard import read_image
+from smartflash.pipeline.image_read import read_image
 from smartflash.pipeline.photometry.load import SENSOR_ROWS
 
 DARK_LEVEL = 0.1        # an LED frame whose bright end stays below this is "nearly black"

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from smartflash.pipeline.calibration.errors import CalibrationError
-from smartflash.pipeline.decode_guard import read_image
+from smartflash.pipeline.image_read import read_image
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 

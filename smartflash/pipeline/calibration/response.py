@@ -44,7 +44,7 @@ import numpy as np
 
 from smartflash.core.documents import Arr, Num, Obj, Opt, Str, load_json, validate
 from smartflash.pipeline.calibration.errors import CalibrationError
-from smartflash.pipeline.decode_guard import read_image
+from smartflash.pipeline.image_read import read_image
 from smartflash.pipeline.photometry.load import SENSOR_ROWS
 
 METHOD = "robertson-2003"

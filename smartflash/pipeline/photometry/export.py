@@ -37,7 +37,7 @@ from smartflash.core.atomic import (
     temp_beside,
 )
 from smartflash.core.errors import PipelineError
-from smartflash.pipeline.decode_guard import read_image
+from smartflash.pipeline.image_read import read_image
 from smartflash.pipeline.photometry.load import LUMA_BGR
 from smartflash.pipeline.photometry.png import write_png_bands
 

@@ -49,11 +49,10 @@ from smartflash.core.imagefiles import IMAGE_SUFFIXES, JPEG_SUFFIXES, RAW_SUFFIX
 from smartflash.core.safe_read import read_regular
 from smartflash.pipeline.decode_guard import (
     check_header,
-    imdecode,
     jpeg_warning_is_corrupt,
-    opencv_jpeg,
     scan_damage_note,
 )
+from smartflash.pipeline.image_read import imdecode, opencv_jpeg
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.raw import (
     BAND_ROWS,

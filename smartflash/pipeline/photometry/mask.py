@@ -14,7 +14,8 @@ import cv2
 import numpy as np
 
 from smartflash.core.safe_read import read_regular
-from smartflash.pipeline.decode_guard import check_header, imdecode, is_jpeg
+from smartflash.pipeline.decode_guard import check_header, is_jpeg
+from smartflash.pipeline.image_read import imdecode
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.stack import Stack
 

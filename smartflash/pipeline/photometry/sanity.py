@@ -7,14 +7,15 @@ between the inputs and the solve:
 
 - refused (SolveInputError, one line): two lights in the same direction (within
   DUPLICATE_DEG: a copied row, each image needs its own light; 300 random dome lights come
-  within 0.5 deg of each other, so only a copy counts), every light at or below the surface plane (z <= 0 in the
-  photometric frame: z is toward the camera, DESIGN.md; a flipped axis), images of LEDs the
-  manifest's `capture.leds` or `capture.mode` does not fire, every frame clipped or too dark
-  over the mask, images under MIN_SIDE pixels a side;
+  within 0.5 deg of each other, so only a copy counts), every light at or below the surface
+  plane (z <= 0 in the photometric frame: z is toward the camera, DESIGN.md; a flipped
+  axis), images of LEDs the manifest's `capture.leds` or `capture.mode` does not fire, every
+  frame clipped or too dark over the mask, images under MIN_SIDE pixels a side;
 - warned (`warnings` in result.json, a list of {"code", "message"}, and one stderr line each;
   the field workflow's trust grade reads them): some lights below the surface, a frame mostly
-  clipped or dark, and a solve that solved under MIN_SOLVED_SHARE of the mask, which also
-  makes `smartflash solve` exit 1 (`too_few_solved`).
+  clipped or dark, a plain folder's JPEG whose data looks damaged (decode_guard.py's
+  grid_step_share; a session's checksums catch every change), and a solve that solved under
+  MIN_SOLVED_SHARE of the mask, which also makes `smartflash solve` exit 1 (`too_few_solved`).
 """
 
 from __future__ import annotations

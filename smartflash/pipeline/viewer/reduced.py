@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from smartflash.core.errors import PipelineError
-from smartflash.pipeline.decode_guard import read_image
+from smartflash.pipeline.image_read import read_image
 from smartflash.pipeline.photometry import export
 from smartflash.pipeline.photometry.load import LUMA_BGR
 from smartflash.pipeline.viewer import maps
