@@ -483,9 +483,12 @@ def test_hostile_readers_stay_under_200_mb(tmp_path):
 
 
 def test_case_count():
-    print(f"round-2 hostile cases: {len(CASES) + 6} (documents {len(DOCUMENTS)}, readers "
-          f"{len(READERS)}, sanity {len(SANITY)}, solved right 6)")
-    assert len(CASES) >= 35
+    """The suite's size, for the issue's report: the table cases and the tests beside them."""
+    others = [name for name in globals() if name.startswith("test_")
+              and name not in ("test_hostile_round2", "test_case_count")]
+    print(f"round-2 hostile cases: {len(CASES) + len(others)} (documents {len(DOCUMENTS)}, "
+          f"readers {len(READERS)}, sanity {len(SANITY)}, others {len(others)})")
+    assert len(CASES) >= 40 and len(others) >= 10
 
 
 def test_a_jpeg_with_a_block_aligned_shift_is_warned_about_in_a_plain_folder(tmp_path,
