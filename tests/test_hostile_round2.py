@@ -306,6 +306,11 @@ SANITY = {
             capture={"mode": "full"}, config={"leds": {"pins": list(range(20, 28))}},
             images=m["images"][:4])), _lights(f, LIGHTS[:4]))),
         "a 'full' capture on 8 LEDs fires LEDs [0, 1, 2, 3, 4, 5, 6, 7]"),
+    "solve: an incomplete full capture solves from the LEDs it has": Case(_solve(
+        _session, lambda f: (_edit(f, lambda m: m.update(
+            status="incomplete", capture={"mode": "full", "leds": list(range(8))},
+            config={"leds": {"pins": list(range(20, 28))}}, images=m["images"][:6])),
+            _lights(f, LIGHTS[:6]))), "", 0),
     "solve: under 1 % of the mask solved": Case(_solve(
         lambda t: write_folder(t / "cap", [np.where(np.arange(32)[None, :] % 4 == k % 4,
                                                     0.4, 0.0) * np.ones((32, 1))

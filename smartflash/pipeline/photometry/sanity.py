@@ -73,15 +73,21 @@ def check_lights(unit: np.ndarray, source: str) -> list[SanityWarning]:
 
 def check_session_leds(manifest: dict[str, Any] | None, leds: Sequence[int],
                        source: str) -> None:
-    """The LEDs of a session's images must be those its capture fired: `capture.leds`, or
+    """The LEDs of a session's images must be those its capture planned: `capture.leds`, or
     for the mode on a ring of `config.leds.pins`, all of them ("full", "fine") or 4 at 90
-    deg ("fast", rig/capture.mode_leds: 0, 2, 4, 6 of 8)."""
+    deg ("fast", rig/capture.mode_leds: 0, 2, 4, 6 of 8); of an incomplete session (a cycle
+    that stopped) some of them."""
     capture = (manifest or {}).get("capture")
     if not isinstance(capture, dict):
         return
     have = sorted(set(leds))
+    complete = (manifest or {}).get("status") != "incomplete"
+
+    def disagrees(planned: list[int]) -> bool:
+        return have != planned if complete else not set(have) <= set(planned)
+
     fired = capture.get("leds")
-    if isinstance(fired, list) and fired and sorted(set(fired)) != have:
+    if isinstance(fired, list) and fired and disagrees(sorted(set(fired))):
         raise SolveInputError(f"{source}: the images are of LEDs {have} but capture.leds "
                               f"says {sorted(set(fired))} were fired")
     mode = capture.get("mode")
@@ -93,7 +99,7 @@ def check_session_leds(manifest: dict[str, Any] | None, leds: Sequence[int],
         expected = sorted({round(k * count / 4) % count for k in range(4)})
     else:
         expected = list(range(count))
-    if have != expected:
+    if disagrees(expected):
         raise SolveInputError(f"{source}: a {mode!r} capture on {count} LEDs fires LEDs "
                               f"{expected}, but the images are of LEDs {have}")
 
