@@ -49,19 +49,22 @@ def _foreign(stick: Path, name: str, session: str | None, result: str | None) ->
 
 
 GOOD_SESSION = json.dumps({"created": "2026-01-01T00:00:00", "camera": {"model": "x"}})
+SIZE = {"width": 4, "height": 3}
 FOREIGN: dict[str, tuple[str | None, str | None, str]] = {
     "wrong-typed result.json": (GOOD_SESSION, json.dumps(
-        {"method": "ls", "mask_pixels": "lots", "solved_pixels": 1.5}), "mask_pixels is str"),
-    "result.json nested 100,000 deep": (GOOD_SESSION, DEEP, "nested too deep"),
-    "session.json nested 100,000 deep": (DEEP, None, "nested too deep"),
-    "session.json a list": ("[1, 2]", None, "not a JSON object"),
-    "result.json a number": (GOOD_SESSION, "3.5", "not a JSON object"),
-    "result.json not JSON": (GOOD_SESSION, "\x00\xff{", "not JSON"),
-    "near not an object": (GOOD_SESSION, json.dumps({"method": "near", "near": [1]}),
-                           "near is list"),
+        {"method": "ls", "mask_pixels": "lots", "solved_pixels": 1.5, **SIZE}), "mask_pixels"),
+    "result.json nested 100,000 deep": (GOOD_SESSION, DEEP, "nests more than 32 levels"),
+    "session.json nested 100,000 deep": (DEEP, None, "nests more than 32 levels"),
+    "session.json a list": ("[1, 2]", None, "must be an object"),
+    "result.json a number": (GOOD_SESSION, "3.5", "must be an object"),
+    "result.json not JSON": (GOOD_SESSION, "\x00\xff{", "not readable JSON"),
+    "result.json without its size": (GOOD_SESSION, json.dumps({"method": "ls"}),
+                                     "width is missing"),
+    "near not an object": (GOOD_SESSION, json.dumps({"method": "near", "near": [1], **SIZE}),
+                           "near"),
     "distance a string": (GOOD_SESSION, json.dumps({"method": "near",
-                                                    "near": {"distance_mm": "far"}}),
-                          "distance_mm is not a number"),
+                                                    "near": {"distance_mm": "far"}, **SIZE}),
+                          "distance_mm"),
 }
 
 
@@ -88,7 +91,7 @@ def test_a_readable_foreign_session_is_listed_not_named(tmp_path):
     stick = Mount(tmp_path / "stick", "vfat", "/dev/sda1")
     stick.mount_point.mkdir()
     _foreign(stick.mount_point, "theirs", GOOD_SESSION, json.dumps(
-        {"method": "robust", "mask_pixels": 100, "solved_pixels": 50}))
+        {"method": "robust", "mask_pixels": 100, "solved_pixels": 50, **SIZE}))
     report = Exporter().run(sessions, stick)
     assert report.foreign == {}
     page = (stick.mount_point / "smartflash" / "index.html").read_text()

@@ -50,7 +50,9 @@ from smartflash.core.safe_read import read_regular
 from smartflash.pipeline.decode_guard import (
     check_header,
     jpeg_warning_is_corrupt,
+    scan_damage_note,
 )
+from smartflash.pipeline.image_read import imdecode, opencv_jpeg
 from smartflash.pipeline.photometry.errors import SolveInputError
 from smartflash.pipeline.photometry.raw import (
     BAND_ROWS,
@@ -109,6 +111,7 @@ class Decoded:
     lut: np.ndarray = field(default_factory=lambda: SRGB_LUT16)
     saturated: np.ndarray | None = None
     how: str = ""  # how the codes are made linear (result.json's "linearisation")
+    note: str | None = None  # a doubt about the file (decode_guard.scan_damage_note)
 
     @property
     def linearisation(self) -> str:
@@ -143,6 +146,7 @@ class DecodeOptions:
 
     response: Any = None
     white_balance: tuple[float, float, float] | None = None
+    scan_check: bool = False  # look for damaged JPEG data libjpeg did not report (no checksums)
 
 
 DEFAULT_OPTIONS = DecodeOptions()
@@ -331,7 +335,10 @@ def decode_image(path: str | Path, scale: int = 1,
     try:
         if options.response is not None:
             return _decode_through_response(path, data, suffix, scale, options.response)
-        return _decode_bytes(path, data, suffix, scale)
+        decoded = _decode_bytes(path, data, suffix, scale)
+        if options.scan_check and scale == 1 and suffix in JPEG_SUFFIXES and decoded.is_srgb:
+            decoded.note = scan_damage_note(path, decoded.grey)
+        return decoded
     except cv2.error as err:  # OpenCV's own limits and codec failures
         raise SolveInputError(f"{path}: cannot be decoded ({err.err or err})") from None
 
@@ -345,9 +352,9 @@ def _decode_through_response(path: Path, data: np.ndarray, suffix: str, scale: i
     image is held. Files of more than 8 bits are linear already."""
     if suffix in JPEG_SUFFIXES:
         _check_jpeg_complete(path, data)
-        bgr = cv2.imdecode(data, _REDUCED_COLOUR[scale])
+        bgr = _opencv_jpeg(path, data, _REDUCED_COLOUR[scale])
     else:
-        bgr = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        bgr = _decode(path, data, cv2.IMREAD_UNCHANGED)
         if bgr is not None and bgr.size and bgr.dtype != np.uint8:
             return _from_full(path, _to_bgr(path, bgr), scale)
         bgr = None if bgr is None or bgr.size == 0 else shrink(_to_bgr(path, bgr), scale)
@@ -376,16 +383,22 @@ def _decode_bytes(path: Path, data: np.ndarray, suffix: str, scale: int) -> Deco
             return planar
         if scale > 1:
             # Entropy decoding costs the same at any scale: one colour decode, grey from it.
-            colour = cv2.imdecode(data, _REDUCED_COLOUR[scale])
-            if colour is None or colour.size == 0:
-                raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
+            colour = _opencv_jpeg(path, data, _REDUCED_COLOUR[scale])
             return _from_full(path, colour, 1)
-        grey = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE | SENSOR_ROWS)
-        colour = cv2.imdecode(data, _REDUCED_COLOUR[2])
-        if grey is None or colour is None or grey.size == 0:
-            raise SolveInputError(f"{path}: corrupt or unreadable JPEG")
+        grey = _opencv_jpeg(path, data, cv2.IMREAD_GRAYSCALE | SENSOR_ROWS)
+        colour = _opencv_jpeg(path, data, _REDUCED_COLOUR[2])
         return Decoded(path, grey, colour, is_srgb=True)
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    if image is None or image.size == 0:
-        raise SolveInputError(f"{path}: corrupt or unreadable image")
+    image = _decode(path, data, cv2.IMREAD_UNCHANGED)
     return _from_full(path, _to_bgr(path, image), scale)
+
+
+def _decode(path: Path, data: np.ndarray, flags: int) -> np.ndarray:
+    """OpenCV's decode, guarded (decode_guard.imdecode: planar TIFF, large PNG metadata,
+    the codecs' stderr in the one error line)."""
+    return imdecode(path, data, flags, SolveInputError)[0]
+
+
+def _opencv_jpeg(path: Path, data: np.ndarray, flags: int) -> np.ndarray:
+    """A JPEG decoded by OpenCV (no TurboJPEG, or a file TurboJPEG gives no planes of), its
+    libjpeg warnings captured from stderr and judged as TurboJPEG's are."""
+    return opencv_jpeg(path, data, flags, SolveInputError)
