@@ -123,7 +123,11 @@ def test_compact_results_hold_the_maps_in_a_fraction_of_the_bytes(tmp_path, meth
     z = info["offset"] + (code.astype(float) - 1) * info["step"]
     truth = np.load(full.files["depth"])
     assert np.all(code[~solved] == 0)
-    assert np.abs(z[solved] - truth[solved]).max() <= info["step"]
+    assert np.abs(z[solved] - truth[solved]).max() <= abs(info["step"])
+    # near is bright: the nearest solved point white, the farthest dark grey above the
+    # background's 0 (issue 31: a sphere looked like a hole)
+    assert code[solved][np.argmin(truth[solved])] == 65535
+    assert code[solved][np.argmax(truth[solved])] == export.DEPTH_FAR_CODE
     assert compact.meta["residual_median"] == pytest.approx(abs=1e-6, expected=
         float(np.median(residual[::4, ::4][solved[::4, ::4] & (residual[::4, ::4] > 0)])))
     size = lambda out: sum(p.stat().st_size for p in out.iterdir())  # noqa: E731

@@ -472,7 +472,10 @@ def write_results(prep: Prepared, solved: Solved, request: SolveRequest,
     sample = sample[sample > 0]
     extra: dict[str, Any] = {
         "full_maps": request.full_maps,
-        "residual_median": round(float(np.median(sample)), 6) if sample.size else None}
+        "residual_median": round(float(np.median(sample)), 6) if sample.size else None,
+        # albedo.png's white level: its code 255 is this linear albedo (formats/source.py)
+        "albedo_png_white": float(f"{solved.white:.6g}") if solved.white is not None
+        else float(f"{export.albedo_scale(solution.albedo[::4, ::4][prep.mask[::4, ::4]]):.6g}")}
     maker = solved.depth
     if (request.depth or request.mesh or maker.always) and (ok.any() or maker.always):
         normal = solution.normal

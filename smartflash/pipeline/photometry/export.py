@@ -9,7 +9,8 @@ mesh and the light-position file of RTI tools.
 - inliers.png (compact results): the number of samples each pixel's fit used (8-bit, 16-bit
   above 255 images).
 - depth.png (compact results): 16-bit, 0 = unsolved, else z = offset + (code - 1) x step, the
-  two numbers in result.json's "depth_png".
+  two numbers in result.json's "depth_png"; the step is negative, so the nearest point is
+  white and the farthest dark grey (code 4096), apart from the black background.
 - Compact PNGs are deflated (level 1, Sub filter: png.py); the full results store them, and
   keep the float maps as .npy beside them.
 - mesh.ply: binary little-endian PLY, one vertex (x, y, z, nx, ny, nz) per kept pixel and two
@@ -259,19 +260,26 @@ def read_residual_png(path: Path) -> np.ndarray:
     return out
 
 
+DEPTH_FAR_CODE = 4096  # depth.png: the farthest solved point's code (0 is the background)
+
+
 def write_depth_png(path: Path, depth: np.ndarray, solved: np.ndarray
                     ) -> tuple[Path, dict[str, float]]:
-    """depth.png (module docstring): the solved range in 65534 steps; returns the file and
-    {"offset": ..., "step": ...} for result.json."""
+    """depth.png (module docstring): the solved range from code 65535 (nearest, white) down
+    to DEPTH_FAR_CODE (farthest, dark grey), so a viewer shows near bright and the background
+    (0) apart from the far end; z = offset + (code - 1) x step with a negative step. Returns
+    the file and {"offset": ..., "step": ...} for result.json."""
     values = depth[solved]
     low = float(values.min()) if values.size else 0.0
     high = float(values.max()) if values.size else 0.0
-    step = (high - low) / 65534.0 if high > low else 1.0
+    step = -(high - low) / (65535.0 - DEPTH_FAR_CODE) if high > low else -1.0
+    offset = high - (DEPTH_FAR_CODE - 1) * step
     coded = np.zeros(depth.shape, np.uint16)
-    coded[solved] = np.round((values - low) / step).astype(np.uint16) + 1
+    coded[solved] = np.clip(np.round((values - offset) / step) + 1, DEPTH_FAR_CODE,
+                            65535).astype(np.uint16)
     written = atomic_write_with(path, lambda handle: write_png_bands(
         handle, depth.shape, np.uint16, lambda r0, r1: coded[r0:r1], 1))
-    return written, {"offset": low, "step": step}
+    return written, {"offset": offset, "step": step}
 
 
 def read_depth_png(path: Path, info: dict[str, float]) -> np.ndarray:
