@@ -1,0 +1,228 @@
+"""Every converted file opened by a reader we did not write (issue 31): OpenEXR and tifffile
+read the float maps back equal to the solve's, trimesh (and pymeshlab where installed) load
+the meshes with their texture and units, the Khronos glTF validator finds no error, and the
+RTI folder's .lp names JPEGs that are there."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from smartflash.cli import main
+from smartflash.pipeline.formats.convert import ConvertOptions, convert
+from smartflash.pipeline.formats.source import FormatsError
+from smartflash.pipeline.photometry.api import solve_folder
+
+NODE_MODULES = Path(__file__).parent / "node" / "node_modules"
+
+
+@pytest.fixture(scope="module")
+def distant(tmp_path_factory):
+    """The twin's relief plate under distant lights, solved with the full maps and depth,
+    converted with every format."""
+    root = tmp_path_factory.mktemp("distant")
+    scene = root / "relief"
+    assert main(["simulate", "render", "--scene", "relief", "--out", str(scene),
+                 "--size", "240x160", "--distant", "--room-lux", "300"]) == 0
+    solve_folder(scene, scene / "results", depth=True)
+    out = root / "out"
+    convert(scene / "results", out, ConvertOptions(triangles=4000))
+    return scene, out
+
+
+@pytest.fixture(scope="module")
+def near(tmp_path_factory):
+    root = tmp_path_factory.mktemp("near")
+    scene = root / "relief"
+    assert main(["simulate", "render", "--scene", "relief", "--out", str(scene),
+                 "--size", "240x160"]) == 0
+    solve_folder(scene, scene / "results", method="near", calibration=scene / "rig.json",
+                 full_maps=False)
+    out = root / "out"
+    convert(scene / "results", out, ConvertOptions(formats=("depth", "glb", "obj", "stl"),
+                                                  triangles=4000))
+    return scene, out
+
+
+def about(out: Path, name: str) -> dict:
+    return json.loads((out / "formats.json").read_text())["about"][name]
+
+
+def test_openexr_reads_the_normals_back_bit_for_bit(distant):
+    import OpenEXR
+
+    scene, out = distant
+    normal = np.load(scene / "results" / "normal.npy")
+    with OpenEXR.File(str(out / "normal.exr")) as exr:
+        back = exr.channels()["RGB"].pixels
+    assert back.dtype == np.float32 and np.array_equal(back, normal)
+
+
+def test_the_alpha_png_holds_normal_png_and_the_mask(distant):
+    scene, out = distant
+    rgba = cv2.imread(str(out / "normal_alpha.png"), cv2.IMREAD_UNCHANGED)
+    rgb = cv2.imread(str(scene / "results" / "normal.png"), cv2.IMREAD_UNCHANGED)
+    solved = np.load(scene / "results" / "inliers.npy") >= 3
+    assert rgba.dtype == np.uint16 and rgba.shape[2] == 4
+    assert np.array_equal(rgba[..., 3] == 65535, solved) and np.all(rgba[~solved, 3] == 0)
+    assert np.abs(rgba[..., :3][solved].astype(int) - rgb[solved]).max() <= 1
+
+
+def test_green_down_flips_only_green(distant, tmp_path):
+    scene, out = distant
+    convert(scene / "results", tmp_path, ConvertOptions(formats=("normal",), green_down=True))
+    up = cv2.imread(str(out / "normal_alpha.png"), cv2.IMREAD_UNCHANGED).astype(int)
+    down = cv2.imread(str(tmp_path / "normal_alpha.png"), cv2.IMREAD_UNCHANGED).astype(int)
+    solved = up[..., 3] > 0
+    assert np.array_equal(down[..., 1][solved], 65535 - up[..., 1][solved])  # G (BGRA)
+    assert np.array_equal(down[..., [0, 2, 3]], up[..., [0, 2, 3]])
+    assert "DirectX" in about(tmp_path, "normal_alpha.png")["convention"]
+
+
+def test_tifffile_and_openexr_read_the_depth_in_its_stated_units(distant):
+    import OpenEXR
+    import tifffile
+
+    scene, out = distant
+    depth = np.load(scene / "results" / "depth.npy")
+    solved = np.load(scene / "results" / "inliers.npy") >= 3
+    tif = tifffile.imread(out / "depth.tif")
+    with OpenEXR.File(str(out / "depth.exr")) as exr:
+        exr_depth = exr.channels()["Y"].pixels
+    for back in (tif, exr_depth):
+        assert back.dtype == np.float32
+        assert np.array_equal(back[solved], depth[solved]) and np.all(np.isnan(back[~solved]))
+    assert about(out, "depth.tif")["units"].startswith("pixel widths")
+
+
+def test_depth_png_shows_near_bright_and_the_background_apart(distant):
+    from PIL import Image
+
+    scene, out = distant
+    view = np.asarray(Image.open(out / "depth.png"))
+    depth = np.load(scene / "results" / "depth.npy")
+    solved = np.load(scene / "results" / "inliers.npy") >= 3
+    assert view.shape[2] == 2 and np.array_equal(view[..., 1] == 255, solved)
+    near_half = solved & (depth < np.median(depth[solved]))
+    assert view[..., 0][near_half].mean() > view[..., 0][solved & ~near_half].mean() + 20
+
+
+def test_the_linear_albedo_keeps_its_scale(distant):
+    import OpenEXR
+
+    scene, out = distant
+    albedo = np.load(scene / "results" / "albedo.npy")
+    solved = np.load(scene / "results" / "inliers.npy") >= 3
+    with OpenEXR.File(str(out / "albedo.exr")) as exr:
+        rgb = exr.channels()["RGB"].pixels
+    luminance = rgb @ np.array([0.299, 0.587, 0.114], np.float32)
+    assert np.abs(luminance[solved] - albedo[solved]).max() < 1e-3 * albedo[solved].max()
+    coded = cv2.imread(str(out / "albedo_linear.png"), cv2.IMREAD_UNCHANGED)[..., ::-1]
+    scale = about(out, "albedo_linear.png")["scale"]
+    assert coded.dtype == np.uint16
+    assert np.abs(coded[solved] / 65535 * scale - rgb[solved]).max() <= scale / 65535
+
+
+def test_trimesh_loads_the_glb_obj_and_stl_with_texture_and_units(distant):
+    import trimesh
+
+    scene, out = distant
+    glb = trimesh.load(out / "mesh.glb")
+    (mesh,) = glb.geometry.values()
+    assert mesh.visual.material.baseColorTexture.size == (240, 160)
+    obj = trimesh.load(out / "mesh.obj")
+    assert obj.visual.material.image.size == (240, 160) and len(obj.faces) <= 4100
+    # pixel widths written as mm, and mm / 1000 in the metres of glTF
+    assert np.allclose(mesh.extents * 1000, obj.extents, rtol=1e-4)
+    cols = np.nonzero((np.load(scene / "results" / "inliers.npy") >= 3).any(axis=0))[0]
+    assert obj.extents[0] == pytest.approx(cols.max() - cols.min(), abs=3)
+    stl = trimesh.load(out / "mesh.stl")
+    assert stl.is_watertight and stl.is_winding_consistent and stl.volume > 0
+    assert stl.extents[:2] == pytest.approx(obj.extents[:2], rel=1e-6)
+
+
+def test_the_near_result_meshes_are_in_mm(near):
+    import trimesh
+
+    scene, out = near
+    truth = np.load(scene / "gt_points.npy")
+    mask = cv2.imread(str(scene / "mask.png"), cv2.IMREAD_GRAYSCALE) > 0
+    width_mm = np.ptp(truth[..., 0][mask])
+    obj = trimesh.load(out / "mesh.obj")
+    assert obj.extents[0] == pytest.approx(width_mm, rel=0.03)
+    assert about(out, "depth.tif")["units"].startswith("mm")
+    (glb,) = trimesh.load(out / "mesh.glb").geometry.values()
+    assert glb.extents[0] == pytest.approx(width_mm / 1000, rel=0.03)
+
+
+def test_pymeshlab_loads_the_obj_and_the_stl(distant):
+    pymeshlab = pytest.importorskip("pymeshlab")
+    scene, out = distant
+    for name in ("mesh.obj", "mesh.stl"):
+        ms = pymeshlab.MeshSet()
+        ms.load_new_mesh(str(out / name))
+        assert ms.current_mesh().face_number() >= 3900
+    ms = pymeshlab.MeshSet()
+    ms.load_new_mesh(str(out / "mesh.obj"))
+    assert ms.current_mesh().has_wedge_tex_coord() or ms.current_mesh().has_vertex_tex_coord()
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
+def test_the_khronos_validator_finds_no_error_in_the_glb(distant):
+    if not (NODE_MODULES / "gltf-validator").is_dir():
+        pytest.skip("gltf-validator is not installed (.ci/run installs it into tests/node)")
+    scene, out = distant
+    script = ("const v = require('gltf-validator'); const fs = require('fs');"
+              "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[1])))"
+              ".then(r => console.log(JSON.stringify(r.issues)))"
+              ".catch(e => { console.error(e); process.exit(1); });")
+    done = subprocess.run(["node", "-e", script, str(out / "mesh.glb")], capture_output=True,
+                          text=True, timeout=60, cwd=NODE_MODULES.parent,
+                          env={"NODE_PATH": str(NODE_MODULES), "PATH": "/usr/bin:/bin"})
+    assert done.returncode == 0, done.stderr
+    issues = json.loads(done.stdout)
+    assert issues["numErrors"] == 0, issues["messages"]
+
+
+def test_the_rti_folder_names_its_jpegs_and_subtracts_the_ambient(distant):
+    scene, out = distant
+    lines = (out / "rti" / "lights.lp").read_text().splitlines()
+    assert int(lines[0]) == 8 and len(lines) == 9
+    meta = json.loads((scene / "results" / "result.json").read_text())
+    for line, direction in zip(lines[1:], meta["lights"], strict=True):
+        name, *xyz = line.split()
+        image = cv2.imread(str(out / "rti" / name))
+        assert image is not None and image.shape == (160, 240, 3)
+        assert np.allclose([float(v) for v in xyz], direction, atol=1e-6)
+    # the room light (300 lux) lights the unlit side of the plate's shadowed border; with
+    # the ambient frame subtracted the masked-out corner of an LED frame is dark
+    led = cv2.imread(str(out / "rti" / "led-00.jpg")).astype(float)
+    ambient = cv2.imread(str(scene / "ambient.jpg")).astype(float)
+    assert led[:10, :10].mean() < 0.5 * ambient[:10, :10].mean() or \
+        ambient[:10, :10].mean() < 3
+
+
+def test_a_file_it_did_not_write_is_not_replaced(distant, tmp_path):
+    scene, _ = distant
+    (tmp_path / "normal.exr").write_bytes(b"mine")
+    with pytest.raises(FormatsError, match="not written by smartflash convert"):
+        convert(scene / "results", tmp_path, ConvertOptions(formats=("normal",)))
+    assert (tmp_path / "normal.exr").read_bytes() == b"mine"
+    again = tmp_path / "again"
+    convert(scene / "results", again, ConvertOptions(formats=("normal",)))
+    convert(scene / "results", again, ConvertOptions(formats=("normal",)))  # its own: fine
+
+
+def test_the_command_line_lists_every_format_with_its_tool(capsys):
+    with pytest.raises(SystemExit):
+        main(["convert", "--help"])
+    text = capsys.readouterr().out
+    for word in ("normal.exr", "mesh.glb", "mesh.stl", "smartflash.ptm", "RTIViewer",
+                 "RTIBuilder", "Blender", "ImageJ", "PrusaSlicer", "--green-down"):
+        assert word in text
