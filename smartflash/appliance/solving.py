@@ -92,7 +92,8 @@ class SessionSolver:
     def __init__(self, method: str, preview_scale: int, rig: RigConfig,
                  calibration: Callable[[], Path | None],
                  viewer_long_side: int | None = None, near_method: str = "robust",
-                 full_maps: bool = False, ring: int | None = None) -> None:
+                 full_maps: bool = False, ring: int | None = None,
+                 stick_formats: bool = False) -> None:
         self.method = method
         self.ring = ring  # LEDs on the ring (None: as many as the session captured)
         self.preview_scale = preview_scale
@@ -101,6 +102,7 @@ class SessionSolver:
         self.viewer_long_side = viewer_long_side  # None: no viewer page
         self.near_method = near_method
         self.full_maps = full_maps
+        self.stick_formats = stick_formats  # results/formats/ (pipeline/formats) for the stick
 
     def solve(self, session_dir: Path, leds: int | Sequence[int], progress: Progress,
               cancel: threading.Event,
@@ -131,10 +133,24 @@ class SessionSolver:
         rows = [*quality_rows(full.out_dir, full.meta), label]
         if label == "near" and not gains_measured(calibration):
             rows.append("no gains")
+        if self.stick_formats and not cancel.is_set():
+            progress(1.0, "writing the stick's formats")
+            self._formats(full, session_dir, calibration if source != "nominal" else None)
         if self.viewer_long_side is not None and not cancel.is_set():
             progress(1.0, "writing the viewer")
             self._viewer(full, session_dir, calibration if source != "nominal" else None)
         return SolveSummary(full.out_dir, full.thumbnail, rows)
+
+    def _formats(self, full: SolveResult, session_dir: Path, calibration: Path | None) -> None:
+        """results/formats/: the light formats for the stick (a failure is logged: the
+        result itself stands)."""
+        from smartflash.core.errors import SmartFlashError
+        from smartflash.pipeline.formats.convert import stick_formats
+
+        try:
+            stick_formats(full.out_dir, session_dir, full.meta, full.viewer, calibration)
+        except (SmartFlashError, OSError) as err:
+            log.error("no stick formats for %s: %s", session_dir.name, err)
 
     def _viewer(self, full: SolveResult, session_dir: Path, calibration: Path | None) -> None:
         """results/viewer/ for the stick from the maps the solve reduced (a failure is

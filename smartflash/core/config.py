@@ -111,6 +111,7 @@ class SolveConfig:
     preview_scale: int
     viewer: bool
     viewer_long_side_px: int
+    stick_formats: bool
 
 
 @dataclass(frozen=True)
