@@ -89,7 +89,7 @@ def test_capture_solve_export_with_the_real_engine(tmp_path, capsys):
     assert len((session / "lights.txt").read_text().splitlines()) == 8
     # the stick's formats, made at solve time (issue 31), travel with the results
     formats = results / "formats"
-    assert {"normal.exr", "normal_alpha.png", "albedo_linear.png", "depth.exr", "depth.png",
+    assert {"normal_alpha.png", "albedo_linear.png", "depth.exr", "depth.png",
             "mesh.glb", "formats.json"} <= {p.name for p in formats.iterdir()}
     assert len(list((formats / "rti").glob("led-*.jpg"))) == 8
     assert (formats / "rti" / "smartflash.ptm").read_bytes().startswith(b"PTM_1.2\n")

@@ -200,12 +200,29 @@ def test_the_rti_folder_names_its_jpegs_and_subtracts_the_ambient(distant):
         image = cv2.imread(str(out / "rti" / name))
         assert image is not None and image.shape == (160, 240, 3)
         assert np.allclose([float(v) for v in xyz], direction, atol=1e-6)
-    # the room light (300 lux) lights the unlit side of the plate's shadowed border; with
-    # the ambient frame subtracted the masked-out corner of an LED frame is dark
-    led = cv2.imread(str(out / "rti" / "led-00.jpg")).astype(float)
-    ambient = cv2.imread(str(scene / "ambient.jpg")).astype(float)
-    assert led[:10, :10].mean() < 0.5 * ambient[:10, :10].mean() or \
-        ambient[:10, :10].mean() < 3
+
+
+def test_the_rti_images_are_the_leds_light_alone(tmp_path):
+    """The same relief in a lit room (500 lux) and in the dark: once each LED's image has the
+    ambient frame subtracted the two exports agree, while the frames themselves do not."""
+    from smartflash.pipeline.formats.ptm import srgb_decode
+
+    linear = {}
+    for lux in (0, 500):
+        scene = tmp_path / f"lux{lux}"
+        assert main(["simulate", "render", "--scene", "relief", "--out", str(scene),
+                     "--size", "240x160", "--distant", "--no-noise",
+                     "--room-lux", str(lux)]) == 0
+        solve_folder(scene, scene / "results")
+        out = tmp_path / f"out{lux}"
+        convert(scene / "results", out, ConvertOptions(formats=("rti",)))
+        white = about(out, "rti/led-00.jpg")["white_linear"]
+        frame = srgb_decode(cv2.imread(str(scene / "0.jpg")) / 255.0)
+        led = srgb_decode(cv2.imread(str(out / "rti" / "led-00.jpg")) / 255.0) * white
+        linear[lux] = frame, led
+    frame_gap = np.abs(linear[500][0] - linear[0][0]).mean() / linear[0][0].mean()
+    export_gap = np.abs(linear[500][1] - linear[0][1]).mean() / linear[0][1].mean()
+    assert frame_gap > 0.05 and export_gap < frame_gap / 4, (frame_gap, export_gap)
 
 
 def test_a_file_it_did_not_write_is_not_replaced(distant, tmp_path):

@@ -44,9 +44,10 @@ FORMATS: dict[str, tuple[str, str]] = {
     "ptm": ("rti/smartflash.ptm (PTM LRGB)", "RTIViewer"),
 }
 STICK = ("normal", "albedo", "depth", "glb", "rti", "ptm")
-STICK_LONG_SIDE = 2048
+STICK_LONG_SIDE = 1536  # the stick's maps and RTI images (18 MP: a quarter of the sides)
 STICK_PTM_LONG_SIDE = 1024
-STICK_TRIANGLES = 200_000
+STICK_TRIANGLES = 50_000
+STICK_MESH_LONG_SIDE = 384  # the stick's mesh: a 384 px grid decimated to 50 k triangles
 
 
 @dataclass
@@ -61,6 +62,8 @@ class ConvertOptions:
     rti_long_side: int | None = None  # the RTI images and the PTM; None: the result's size
     ptm_long_side: int | None = None
     light_frames: bool = False        # decode the JPEG of RAW+JPEG frames (quicker)
+    light: bool = False               # the stick's subset of each format (maps.py)
+    mesh_long_side: int | None = None  # the grid the mesh is decimated from
 
 
 def format_help() -> str:
@@ -116,16 +119,20 @@ def products(maps: Maps, results: Path | None, options: ConvertOptions,
     meta = maps.meta
     calibration = _calibration(meta, options.calibration)
     small = source.reduce(maps, options.long_side)
+    kinds = tuple(k for k in ("glb", "obj", "stl") if k in chosen)
+    shape = source.reduce(small, options.mesh_long_side)
+    if options.light and shape.depth is None and (kinds or "depth" in chosen):
+        shape = _integrated(shape)  # the device's uncalibrated solve makes no depth
     out: list[Product] = []
     if "normal" in chosen:
-        out += map_files.normal_products(small, options.green_down)
+        out += map_files.normal_products(small, options.green_down, options.light)
     if "albedo" in chosen:
-        out += map_files.albedo_products(small)
+        out += map_files.albedo_products(small, options.light)
     if "depth" in chosen:
-        out += map_files.depth_products(small)
-    kinds = tuple(k for k in ("glb", "obj", "stl") if k in chosen)
-    if kinds and small.depth is not None:
-        out += mesh_files.mesh_products(small, camera_for(meta, calibration),
+        out += map_files.depth_products(small if small.depth is not None else shape,
+                                        options.light)
+    if kinds and shape.depth is not None:
+        out += mesh_files.mesh_products(shape, camera_for(meta, calibration),
                                         options.pixel_mm, options.triangles, kinds)
     elif kinds:
         log.warning("no depth in this result: no mesh (solve with --depth)")
@@ -180,16 +187,19 @@ def convert(results: str | Path, out: str | Path, options: ConvertOptions | None
                                       "formats": list(options.formats)})
 
 
-def _stick_depth(maps: Maps) -> Maps:
-    """Depth at the reduced size where the solve made none (an uncalibrated distant-light
-    solve): the normals integrated there (integrate.py), in full-resolution pixel widths."""
-    if maps.depth is not None or not maps.solved.any():
+def _integrated(maps: Maps) -> Maps:
+    """`maps` with depth where the solve made none (an uncalibrated distant-light solve on
+    the device): its normals integrated at this size (integrate.py), in full-resolution
+    pixel widths."""
+    if not maps.solved.any():
         return maps
+    from dataclasses import replace
+
     from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
 
     p, q = normals_to_gradients(maps.normal, maps.solved)
-    maps.depth = integrate(p, q, maps.solved, overwrite=True) * np.float32(maps.scale)
-    return maps
+    z = integrate(p, q, maps.solved, overwrite=True) * np.float32(maps.scale)
+    return replace(maps, depth=z)
 
 
 def stick_formats(results: Path, session: Path, meta: dict[str, Any], reduced: Any,
@@ -200,11 +210,11 @@ def stick_formats(results: Path, session: Path, meta: dict[str, Any], reduced: A
     t0 = time.process_time()
     maps = source.from_reduced(reduced, meta) if reduced is not None \
         else source.reduce(source.read_results(results), long_side)
-    maps = _stick_depth(source.reduce(maps, long_side))
     options = ConvertOptions(formats=STICK, triangles=STICK_TRIANGLES,
                              calibration=calibration, session=session,
                              long_side=long_side, rti_long_side=long_side,
-                             ptm_long_side=STICK_PTM_LONG_SIDE, light_frames=True)
+                             ptm_long_side=STICK_PTM_LONG_SIDE, light_frames=True,
+                             light=True, mesh_long_side=STICK_MESH_LONG_SIDE)
     made = products(maps, None, options, cancel)
     written = write_products(results / "formats", made, {
         "results": "..", "formats": list(STICK), "long_side": long_side})

@@ -43,18 +43,24 @@ def _exr(channels: dict[str, np.ndarray]):
     return write
 
 
-def _png(image: np.ndarray) -> bytes:
-    """PNG bytes of an RGB(A) or grey image (OpenCV writes BGR: flipped here)."""
+def _png(image: np.ndarray, light: bool = False) -> bytes:
+    """PNG bytes of an RGB(A) or grey image (OpenCV writes BGR: flipped here). `light` (the
+    stick): Huffman coding only, which on 16-bit maps is 0.6 x the CPU of deflate level 1
+    and 10 % smaller (their low bits are noise to LZ77)."""
     if image.ndim == 3:
         image = image[..., [2, 1, 0, 3]] if image.shape[2] == 4 else image[..., ::-1]
-    ok, data = cv2.imencode(".png", np.ascontiguousarray(image),
-                            [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
+              cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY] if light \
+        else [cv2.IMWRITE_PNG_COMPRESSION, 3]
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(image), params)
     if not ok:
         raise RuntimeError("OpenCV could not encode a PNG")
     return data.tobytes()
 
 
-def normal_products(maps: Maps, green_down: bool = False) -> list[Product]:
+def normal_products(maps: Maps, green_down: bool = False, light: bool = False
+                    ) -> list[Product]:
+    """normal.exr and normal_alpha.png; `light` (the stick): the PNG only, quickly deflated."""
     normal = maps.normal
     coded = np.clip(np.round((normal + 1.0) * 32767.5), 0, 65535).astype(np.uint16)
     if green_down:
@@ -63,17 +69,21 @@ def normal_products(maps: Maps, green_down: bool = False) -> list[Product]:
     coded[~maps.solved] = 0
     rgba = np.dstack([coded, alpha])
     convention = "green down (DirectX)" if green_down else "green up (OpenGL)"
+    png = Product("normal_alpha.png", {
+        "what": "16-bit RGBA, RGB = (n + 1) / 2, alpha = solved", "convention": convention,
+        "for": "Substance, Blender, game engines, image editors"},
+        data=_png(rgba, light))
+    if light:
+        return [png]
     return [
         Product("normal.exr", {"what": "unit normals, float32 RGB = (x, y, z)",
                                "frame": "x right, y up, z toward the camera",
                                "unsolved": "0, 0, 0", "for": "Blender, Nuke, Krita, OpenCV"},
-                write=_exr({"RGB": normal})),
-        Product("normal_alpha.png", {
-            "what": "16-bit RGBA, RGB = (n + 1) / 2, alpha = solved", "convention": convention,
-            "for": "Substance, Blender, game engines, image editors"}, data=_png(rgba))]
+                write=_exr({"RGB": normal})), png]
 
 
-def albedo_products(maps: Maps) -> list[Product]:
+def albedo_products(maps: Maps, light: bool = False) -> list[Product]:
+    """albedo_linear.png and albedo.exr; `light` (the stick): the PNG only."""
     if maps.albedo is None:
         return []
     rgb = np.where(maps.solved[..., None], np.maximum(maps.albedo, 0), 0).astype(np.float32)
@@ -81,13 +91,15 @@ def albedo_products(maps: Maps) -> list[Product]:
     scale = top if top > 0 else 1.0
     coded = np.round(rgb / scale * 65535).astype(np.uint16)
     units = maps.albedo_note
-    return [
-        Product("albedo_linear.png", {"what": "16-bit linear RGB albedo (no sRGB curve)",
-                                      "value": "code / 65535 x scale", "scale": scale,
-                                      "units": units, "for": "image editors, Python"},
-                data=_png(coded)),
-        Product("albedo.exr", {"what": "float32 linear RGB albedo", "units": units,
-                               "for": "Blender, Nuke, Python"}, write=_exr({"RGB": rgb}))]
+    png = Product("albedo_linear.png", {"what": "16-bit linear RGB albedo (no sRGB curve)",
+                                        "value": "code / 65535 x scale", "scale": scale,
+                                        "units": units, "for": "image editors, Python"},
+                  data=_png(coded, light))
+    if light:
+        return [png]
+    return [png, Product("albedo.exr", {"what": "float32 linear RGB albedo", "units": units,
+                                        "for": "Blender, Nuke, Python"},
+                         write=_exr({"RGB": rgb}))]
 
 
 def depth_float(maps: Maps) -> np.ndarray:
@@ -121,21 +133,23 @@ def _tiff(depth: np.ndarray, description: str) -> bytes:
     return buffer.getvalue()
 
 
-def depth_products(maps: Maps) -> list[Product]:
+def depth_products(maps: Maps, light: bool = False) -> list[Product]:
+    """depth.exr, depth.tif and depth.png; `light` (the stick): no TIFF."""
     if maps.depth is None:
         return []
     z = depth_float(maps)
     about: dict[str, Any] = {"what": "camera z, float32, NaN outside the solved pixels",
                              "units": maps.depth_units, "pixel_footprint": maps.scale}
     view = depth_view(maps)
-    return [
+    made = [
         Product("depth.exr", {**about, "channel": "Y", "for": "Blender, Nuke, Python"},
                 write=_exr({"Y": z})),
         Product("depth.tif", {**about, "for": "ImageJ/Fiji, QGIS, Python (tifffile)"},
-                data=_tiff(z, f"depth, camera z in {maps.depth_units}")),
+                data=b"" if light else _tiff(z, f"depth, camera z in {maps.depth_units}")),
         Product("depth.png", {"what": "depth for looking at: near white, far dark grey, "
                                       "background transparent",
                               "for": "any image viewer"}, data=_grey_alpha_png(view))]
+    return [p for p in made if not (light and p.name == "depth.tif")]
 
 
 def _grey_alpha_png(view: np.ndarray) -> bytes:

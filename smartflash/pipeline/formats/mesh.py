@@ -142,15 +142,17 @@ def grid_surface(maps: Maps, camera: Any = None, pixel_mm: float | None = None,
 
 def decimate(surface: Surface, triangles: int) -> Surface:
     """`surface` reduced to about `triangles` triangles (fast-simplification's quadric
-    decimation); each kept vertex's image position is found again by projecting it (the
-    inverse of grid_surface's mapping)."""
+    decimation, its rim kept); each kept vertex's image position is found again by
+    projecting it (the inverse of grid_surface's mapping)."""
     if triangles <= 0 or len(surface.faces) <= triangles:
         return surface
     import fast_simplification
 
-    reduction = 1.0 - triangles / len(surface.faces)
+    # the rim stays where it is (preserve_border): without it a grid corner's lone triangle
+    # was collapsed away, 0.14-0.18 % of the diagonal off (bench_formats.py); with it 0.001 %
     points, faces = fast_simplification.simplify(surface.vertices.astype(np.float32),
-                                                 surface.faces.astype(np.int32), reduction)
+                                                 surface.faces.astype(np.int32),
+                                                 target_count=triangles, preserve_border=True)
     points = points.astype(np.float64)
     return Surface(points, faces.astype(np.int64), surface.to_pixel(points), surface.units,
                    surface.metric, surface.size, surface.offset, surface.to_pixel)

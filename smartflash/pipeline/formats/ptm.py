@@ -54,9 +54,24 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
+_SRGB8 = np.round(255 * srgb_encode(np.arange(65536) / 65535.0)).astype(np.uint8)
+
+
+def srgb8(linear: np.ndarray) -> np.ndarray:
+    """8-bit sRGB codes of linear values in [0, 1] (clipped), through a 16-bit table: a
+    fifth of the CPU of the curve's power."""
+    x = np.asarray(linear, np.float32) * np.float32(65535.0)
+    np.clip(x, 0.0, 65535.0, out=x)
+    x += np.float32(0.5)
+    return _SRGB8[x.astype(np.uint16)]
+
+
 def srgb_decode(codes: np.ndarray) -> np.ndarray:
     c = np.asarray(codes, np.float32)
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+_LINEAR8 = srgb_decode(np.arange(256) / 255.0)  # 8-bit sRGB code -> linear
 
 
 def overhead_prediction(frames: np.ndarray, lights: np.ndarray, normal: np.ndarray,
@@ -64,7 +79,7 @@ def overhead_prediction(frames: np.ndarray, lights: np.ndarray, normal: np.ndarr
     """sRGB codes (H, W, 3, 0-1) the Lambertian model predicts under the light straight
     above: albedo x n_z, its scale to the frames fitted by least squares over every frame's
     solved pixels (so neither the LEDs' brightness nor the exposure needs to be known)."""
-    lin = srgb_decode(frames.astype(np.float32) / 255.0)   # (K, H, W, 3)
+    lin = _LINEAR8[frames]                                  # (K, H, W, 3)
     y = lin @ LUMA_RGB
     ya = albedo @ LUMA_RGB
     shade = np.clip(np.einsum("hwc,kc->khw", normal, np.asarray(lights, np.float32)), 0, None)

@@ -108,11 +108,9 @@ def session_frames(session: Path, meta: dict[str, Any], size: tuple[int, int],
         if ambient is not None:
             image = np.maximum(image - ambient, 0.0)
         linear.append(image)
-    first = linear[0].max(axis=2)
-    white = 1.1 * max(float(np.percentile(im.max(axis=2)[::4, ::4], 99.9)) for im in linear)
-    white = white if white > 0 else float(first.max() or 1.0)
-    images = np.stack([np.round(255 * ptm_fit.srgb_encode(im / white)).astype(np.uint8)
-                       for im in linear])
+    white = 1.1 * max(float(np.percentile(im[::4, ::4].max(axis=2), 99.9)) for im in linear)
+    white = white if white > 0 else 1.0
+    images = np.stack([ptm_fit.srgb8(im * np.float32(1.0 / white)) for im in linear])
     return RtiFrames(images, lights, white)
 
 
