@@ -243,3 +243,23 @@ def test_the_command_line_lists_every_format_with_its_tool(capsys):
     for word in ("normal.exr", "mesh.glb", "mesh.stl", "smartflash.ptm", "RTIViewer",
                  "RTIBuilder", "Blender", "ImageJ", "PrusaSlicer", "--green-down"):
         assert word in text
+
+
+def test_from_a_stick_the_exported_calibration_is_found_by_its_sha256(near, tmp_path):
+    """On a stick the rig file result.json names lies on the device; the copy the export put
+    in smartflash/calibration/ is recognised by its sha256, so the meshes come out in mm."""
+    import trimesh
+
+    scene, out = near
+    stick = tmp_path / "smartflash"
+    shutil.copytree(scene, stick / "20260101-120000")
+    (stick / "calibration").mkdir()
+    shutil.copy(scene / "rig.json", stick / "calibration" / "latest.json")
+    result = stick / "20260101-120000" / "results" / "result.json"
+    meta = json.loads(result.read_text())
+    meta["calibration"]["file"] = "/var/lib/smartflash/data/calibration/latest.json"
+    result.write_text(json.dumps(meta))
+    main(["convert", str(result.parent), "--out", str(tmp_path / "x"), "--formats", "obj",
+          "--triangles", "4000"])
+    mine = trimesh.load(tmp_path / "x" / "mesh.obj")
+    assert mine.extents == pytest.approx(trimesh.load(out / "mesh.obj").extents, rel=1e-6)

@@ -101,7 +101,9 @@ def add_method_options(parser: argparse.ArgumentParser) -> None:
                       help="write the float maps (.npy) beside the PNGs (the default)")
     maps.add_argument("--compact", dest="full_maps", action="store_false",
                       help="only the compressed PNGs (the device's default)")
-    parser.add_argument("--depth", action="store_true", help="integrate normals into depth.npy")
+    parser.add_argument("--depth", action="store_true",
+                        help="integrate normals into depth.npy (camera z: mm with --method "
+                             "near, else full-resolution pixel widths)")
     parser.add_argument("--mesh", action="store_true", help="write mesh.ply (implies --depth)")
 
 

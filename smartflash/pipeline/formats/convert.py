@@ -71,12 +71,25 @@ def format_help() -> str:
                      for name, (files, tools) in FORMATS.items())
 
 
-def _calibration(meta: dict[str, Any], given: Path | None) -> Path | None:
+def _calibration(meta: dict[str, Any], given: Path | None, results: Path | None = None
+                 ) -> Path | None:
+    """The rig file: the one given, else the one result.json names if it is still there,
+    else on a stick's copy the exported calibration (smartflash/calibration/) whose sha256
+    result.json records."""
     if given is not None:
         return Path(given)
     record = meta.get("calibration")
-    if isinstance(record, dict) and record.get("file") and Path(record["file"]).is_file():
+    if not isinstance(record, dict) or not record.get("file"):
+        return None
+    if Path(record["file"]).is_file():
         return Path(record["file"])
+    if results is not None:
+        from smartflash.core.atomic import sha256_file
+
+        folder = results.resolve().parent.parent / "calibration"
+        for candidate in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+            if candidate.is_file() and sha256_file(candidate) == record.get("sha256"):
+                return candidate
     return None
 
 
@@ -117,7 +130,7 @@ def products(maps: Maps, results: Path | None, options: ConvertOptions,
         raise FormatsError(f"unknown format {sorted(unknown)[0]!r}; choose from "
                            f"{', '.join(FORMATS)}")
     meta = maps.meta
-    calibration = _calibration(meta, options.calibration)
+    calibration = _calibration(meta, options.calibration, results)
     small = source.reduce(maps, options.long_side)
     kinds = tuple(k for k in ("glb", "obj", "stl") if k in chosen)
     shape = source.reduce(small, options.mesh_long_side)
@@ -136,6 +149,7 @@ def products(maps: Maps, results: Path | None, options: ConvertOptions,
                                         options.pixel_mm, options.triangles, kinds)
     elif kinds:
         log.warning("no depth in this result: no mesh (solve with --depth)")
+
     if chosen & {"rti", "ptm"}:
         out += _rti(maps, results, options, calibration, cancel)
     return out

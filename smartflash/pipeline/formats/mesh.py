@@ -73,8 +73,9 @@ def _mapping(maps: Maps, camera: Any, pixel_mm: float | None
     photometric frame from pixels and depths of the maps, and back to image positions."""
     if maps.depth_mm:
         if camera is None:
-            raise FormatsError("the mesh of a near-light (mm) result needs its calibration: "
-                               "give --calibration RIG.json")
+            raise FormatsError("the mesh of a near-light (mm) result needs its rig file: "
+                               "give --calibration RIG.json, or leave the meshes out with "
+                               "--formats")
         cam = camera.scaled(maps.scale) if maps.scale != 1 else camera
         K, dist = np.asarray(cam.K, float), np.asarray(cam.dist, float)
 
