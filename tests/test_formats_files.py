@@ -161,16 +161,42 @@ def test_the_near_result_meshes_are_in_mm(near):
     assert glb.extents[0] == pytest.approx(width_mm / 1000, rel=0.03)
 
 
-def test_pymeshlab_loads_the_obj_and_the_stl(distant):
+def test_pymeshlab_loads_the_glb_obj_and_stl(distant):
     pymeshlab = pytest.importorskip("pymeshlab")
     scene, out = distant
-    for name in ("mesh.obj", "mesh.stl"):
+    diagonals = {}
+    for name in ("mesh.glb", "mesh.obj", "mesh.stl"):
         ms = pymeshlab.MeshSet()
         ms.load_new_mesh(str(out / name))
-        assert ms.current_mesh().face_number() >= 3900
+        mesh = ms.current_mesh()
+        assert mesh.face_number() >= 3900
+        if name != "mesh.stl":
+            assert mesh.has_wedge_tex_coord() and mesh.texture_number() == 1
+        diagonals[name] = mesh.bounding_box().diagonal()
+    assert diagonals["mesh.glb"] * 1000 == pytest.approx(diagonals["mesh.obj"], rel=1e-4)
+
+
+def test_decimation_keeps_the_shape(distant):
+    """The 4000-triangle mesh against the full grid it came from (about 30 k triangles):
+    pymeshlab's symmetric Hausdorff distance within 0.1 % of the bounding box's diagonal
+    (the issue's target for an 18 MP result at its default 300 k triangles)."""
+    pymeshlab = pytest.importorskip("pymeshlab")
+    from smartflash.pipeline.formats import mesh
+    from smartflash.pipeline.formats.source import read_results
+
+    scene, _ = distant
+    full = mesh.grid_surface(read_results(scene / "results"))
+    small = mesh.decimate(full, 4000)
+    assert len(small.faces) <= 4000 < len(full.faces) / 5
     ms = pymeshlab.MeshSet()
-    ms.load_new_mesh(str(out / "mesh.obj"))
-    assert ms.current_mesh().has_wedge_tex_coord() or ms.current_mesh().has_vertex_tex_coord()
+    ms.add_mesh(pymeshlab.Mesh(full.vertices, full.faces))
+    ms.add_mesh(pymeshlab.Mesh(small.vertices, small.faces))
+    a = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True,
+                                  samplenum=len(full.vertices))
+    b = ms.get_hausdorff_distance(sampledmesh=1, targetmesh=0, samplevert=True,
+                                  sampleface=True, samplenum=4 * len(small.vertices))
+    diagonal = np.linalg.norm(np.ptp(full.vertices, axis=0))
+    assert max(a["max"], b["max"]) < 0.001 * diagonal, (a["max"], b["max"], diagonal)
 
 
 @pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
