@@ -289,3 +289,20 @@ def test_from_a_stick_the_exported_calibration_is_found_by_its_sha256(near, tmp_
           "--triangles", "4000"])
     mine = trimesh.load(tmp_path / "x" / "mesh.obj")
     assert mine.extents == pytest.approx(trimesh.load(out / "mesh.obj").extents, rel=1e-6)
+
+
+def test_frames_of_one_led_are_averaged_in_linear_light(tmp_path):
+    """Two 16-bit (linear) frames of one LED: the RTI image's value is their mean, and an
+    ambient frame's mean comes off (rti._mean, the step session_frames takes per LED)."""
+    from smartflash.pipeline.formats import rti
+    from smartflash.pipeline.photometry.load import DEFAULT_OPTIONS
+
+    values = {"a.png": 0.2, "b.png": 0.4, "ambient.png": 0.05}
+    for name, value in values.items():
+        image = np.full((32, 48, 3), round(value * 65535), np.uint16)
+        image[..., 0] //= 2  # a blue tint (BGR): colour kept, not only the luma
+        cv2.imwrite(str(tmp_path / name), image)
+    mean = rti._mean([tmp_path / "a.png", tmp_path / "b.png"], 1, (48, 32), DEFAULT_OPTIONS)
+    ambient = rti._mean([tmp_path / "ambient.png"], 1, (48, 32), DEFAULT_OPTIONS)
+    rgb = (mean - ambient)[16, 24]
+    assert rgb == pytest.approx([0.25, 0.25, 0.125], abs=2e-4)  # RGB order
