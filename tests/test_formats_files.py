@@ -306,3 +306,13 @@ def test_frames_of_one_led_are_averaged_in_linear_light(tmp_path):
     ambient = rti._mean([tmp_path / "ambient.png"], 1, (48, 32), DEFAULT_OPTIONS)
     rgb = (mean - ambient)[16, 24]
     assert rgb == pytest.approx([0.25, 0.25, 0.125], abs=2e-4)  # RGB order
+
+
+def test_a_folder_that_is_no_result_is_one_line_and_exit_1(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main(["convert", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "result.json: not found" in err
+    assert not (tmp_path / "o").exists()
+    assert main(["convert", str(tmp_path / "empty"), "--out", str(tmp_path / "o"),
+                 "--triangles", "-1"]) == 2

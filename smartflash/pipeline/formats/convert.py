@@ -222,8 +222,13 @@ def stick_formats(results: Path, session: Path, meta: dict[str, Any], reduced: A
     """The light formats (STICK) into `results/formats/`, from the viewer's reduced maps
     (`reduced`; read from the files where the solve made none)."""
     t0 = time.process_time()
-    maps = source.from_reduced(reduced, meta) if reduced is not None \
-        else source.reduce(source.read_results(results), long_side)
+    try:
+        maps = source.from_reduced(reduced, meta) if reduced is not None else None
+    except (AttributeError, TypeError, ValueError):  # a viewer whose reduced maps changed
+        log.warning("the viewer's reduced maps are not as expected; reading the results")
+        maps = None
+    if maps is None:
+        maps = source.reduce(source.read_results(results), long_side)
     options = ConvertOptions(formats=STICK, triangles=STICK_TRIANGLES,
                              calibration=calibration, session=session,
                              long_side=long_side, rti_long_side=long_side,
