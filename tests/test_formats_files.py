@@ -316,3 +316,20 @@ def test_a_folder_that_is_no_result_is_one_line_and_exit_1(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
     assert main(["convert", str(tmp_path / "empty"), "--out", str(tmp_path / "o"),
                  "--triangles", "-1"]) == 2
+
+
+def test_a_result_without_depth_gets_it_integrated_for_the_meshes(distant, tmp_path):
+    """A solve without --depth (the device's uncalibrated default): convert integrates the
+    normals as `solve --depth` would, so the depth files and meshes still come out."""
+    import tifffile
+
+    scene, _ = distant
+    plain = tmp_path / "results"
+    solve_folder(scene, plain)
+    assert not (plain / "depth.npy").exists()
+    convert(plain, tmp_path / "out", ConvertOptions(formats=("depth", "stl"), triangles=2000,
+                                                   session=scene))
+    depth = tifffile.imread(tmp_path / "out" / "depth.tif")
+    truth = np.load(scene / "results" / "depth.npy")
+    solved = np.isfinite(depth)
+    assert np.allclose(depth[solved], truth[solved], atol=1e-3 * np.ptp(truth[solved]))

@@ -134,8 +134,8 @@ def products(maps: Maps, results: Path | None, options: ConvertOptions,
     small = source.reduce(maps, options.long_side)
     kinds = tuple(k for k in ("glb", "obj", "stl") if k in chosen)
     shape = source.reduce(small, options.mesh_long_side)
-    if options.light and shape.depth is None and (kinds or "depth" in chosen):
-        shape = _integrated(shape)  # the device's uncalibrated solve makes no depth
+    if shape.depth is None and (kinds or "depth" in chosen):
+        shape = _integrated(shape)  # a solve without --depth (the device's uncalibrated one)
     out: list[Product] = []
     if "normal" in chosen:
         out += map_files.normal_products(small, options.green_down, options.light)
@@ -202,9 +202,9 @@ def convert(results: str | Path, out: str | Path, options: ConvertOptions | None
 
 
 def _integrated(maps: Maps) -> Maps:
-    """`maps` with depth where the solve made none (an uncalibrated distant-light solve on
-    the device): its normals integrated at this size (integrate.py), in full-resolution
-    pixel widths."""
+    """`maps` with depth where the solve made none (a solve without --depth, the device's
+    uncalibrated one): its normals integrated at this size (integrate.py, as `solve
+    --depth` does), in full-resolution pixel widths."""
     if not maps.solved.any():
         return maps
     from dataclasses import replace
