@@ -333,3 +333,35 @@ def test_a_result_without_depth_gets_it_integrated_for_the_meshes(distant, tmp_p
     truth = np.load(scene / "results" / "depth.npy")
     solved = np.isfinite(depth)
     assert np.allclose(depth[solved], truth[solved], atol=1e-3 * np.ptp(truth[solved]))
+
+
+def test_the_twins_ptm_extrapolates_to_a_wider_ring(tmp_path):
+    """End to end on the twin: the PTM of the lens ring (lights 10 deg off the axis) relights
+    LEDs of a ring 150 mm wide (30 deg off), rendered separately; beyond the captured
+    elevation the PTM extrapolates (README), here within 6-7 % RMS of the frame's range,
+    each frame's brightness matched by one factor (the wider ring's LEDs are farther)."""
+    from ptm_reader import read_ptm, relight
+
+    from smartflash.pipeline.formats.ptm import srgb8, srgb_decode
+
+    for name, extra in (("ring", []), ("wide", ["--ring-radius", "150"])):
+        assert main(["simulate", "render", "--scene", "relief", "--out", str(tmp_path / name),
+                     "--size", "240x160", "--distant", "--no-noise", *extra]) == 0
+    solve_folder(tmp_path / "ring", tmp_path / "ring" / "results")
+    out = tmp_path / "out"
+    convert(tmp_path / "ring" / "results", out, ConvertOptions(formats=("ptm",)))
+    ptm = read_ptm(out / "rti" / "smartflash.ptm")
+    record = json.loads((out / "formats.json").read_text())["about"]["rti/smartflash.ptm"]
+    assert record["basis_rank"] == 5
+    lights = np.loadtxt(tmp_path / "wide" / "lights.txt")
+    mask = cv2.imread(str(tmp_path / "ring" / "mask.png"), cv2.IMREAD_GRAYSCALE) > 0
+    ambient = srgb_decode(cv2.imread(str(tmp_path / "wide" / "ambient.jpg"))[..., ::-1] / 255)
+    for k in (0, 3, 6):
+        frame = srgb_decode(cv2.imread(str(tmp_path / "wide" / f"{k}.jpg"))[..., ::-1] / 255)
+        frame = np.clip(frame - ambient, 0, None)
+        got = relight(ptm, lights[k])
+        linear = srgb_decode(np.clip(got, 0, 255) / 255)
+        match = np.sum(linear[mask] * frame[mask]) / np.sum(frame[mask] ** 2)
+        truth = srgb8(frame * match).astype(float)
+        rms = np.sqrt(np.mean((got[mask] - truth[mask]) ** 2))
+        assert rms < 0.08 * (truth[mask].max() - truth[mask].min()), (k, rms)
