@@ -135,20 +135,23 @@ class SessionSolver:
             rows.append("no gains")
         if self.stick_formats and not cancel.is_set():
             progress(1.0, "writing the stick's formats")
-            self._formats(full, session_dir, calibration if source != "nominal" else None)
+            self._formats(full, session_dir, calibration if source != "nominal" else None,
+                          cancel)
         if self.viewer_long_side is not None and not cancel.is_set():
             progress(1.0, "writing the viewer")
             self._viewer(full, session_dir, calibration if source != "nominal" else None)
         return SolveSummary(full.out_dir, full.thumbnail, rows)
 
-    def _formats(self, full: SolveResult, session_dir: Path, calibration: Path | None) -> None:
+    def _formats(self, full: SolveResult, session_dir: Path, calibration: Path | None,
+                 cancel: threading.Event) -> None:
         """results/formats/: the light formats for the stick (a failure is logged: the
-        result itself stands)."""
-        from smartflash.core.errors import SmartFlashError
+        result itself stands; a cancel between frames leaves none of them)."""
+        from smartflash.core.errors import SmartFlashError, check_cancel
         from smartflash.pipeline.formats.convert import stick_formats
 
         try:
-            stick_formats(full.out_dir, session_dir, full.meta, full.viewer, calibration)
+            stick_formats(full.out_dir, session_dir, full.meta, full.viewer, calibration,
+                          cancel=lambda: check_cancel(cancel, "stick formats"))
         except (SmartFlashError, OSError) as err:
             log.error("no stick formats for %s: %s", session_dir.name, err)
 
