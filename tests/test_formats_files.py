@@ -365,3 +365,36 @@ def test_the_twins_ptm_extrapolates_to_a_wider_ring(tmp_path):
         truth = srgb8(frame * match).astype(float)
         rms = np.sqrt(np.mean((got[mask] - truth[mask]) ** 2))
         assert rms < 0.08 * (truth[mask].max() - truth[mask].min()), (k, rms)
+
+
+@pytest.mark.parametrize("stop_at", [1, 2, 3, 4, 5])
+def test_a_run_killed_midway_leaves_files_the_next_run_replaces(distant, tmp_path,
+                                                                 monkeypatch, stop_at):
+    """Killed at a rename (a file's, or the manifest's before it), a second run still
+    replaces every file the first left: each is in formats.json before it is in place (a
+    kill may leave a hidden temporary file, as every atomic write does)."""
+    from smartflash.pipeline.formats import output
+
+    scene, _ = distant
+    options = ConvertOptions(formats=("normal", "depth"))
+    convert(scene / "results", tmp_path, options)
+    calls = {"n": 0}
+    real = output.os.replace
+
+    def dying(src, dst):
+        calls["n"] += 1
+        if calls["n"] == stop_at:
+            raise KeyboardInterrupt
+        return real(src, dst)
+
+    monkeypatch.setattr(output.os, "replace", dying)
+    flipped = ConvertOptions(formats=("normal", "depth"), green_down=True)  # other bytes
+    with pytest.raises(KeyboardInterrupt):
+        convert(scene / "results", tmp_path, flipped)
+    monkeypatch.setattr(output.os, "replace", real)
+    written = convert(scene / "results", tmp_path, flipped)
+    from smartflash.core.atomic import sha256_file
+
+    files = json.loads((tmp_path / "formats.json").read_text())["files"]
+    assert {name: sha256_file(tmp_path / name) for name in files} == files
+    assert set(files) == set(written) - {"formats.json"}

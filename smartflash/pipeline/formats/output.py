@@ -5,8 +5,8 @@ it is given (OpenEXR's and trimesh's writers take a path). `write_products` chec
 target first and refuses to replace a file this command did not write: `formats.json`, the
 folder's manifest, lists each file written here with its sha256, and only a listed file whose
 content still matches may be replaced (a file a person edited or put there is kept). Each file
-is written under a hidden name, fsynced and renamed into place (DESIGN.md, Writing); the
-manifest is written last. Names are FAT-safe ASCII (the stick).
+is written under a hidden name, fsynced, entered in the manifest and renamed into place
+(DESIGN.md, Writing). Names are FAT-safe ASCII (the stick).
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 from smartflash.core.atomic import (
-    atomic_write_bytes,
     atomic_write_json,
     fsync_folder,
     sha256_file,
@@ -81,20 +80,31 @@ def check_targets(out: Path, names: list[str]) -> dict[str, Any]:
         mode = os.lstat(target).st_mode
         if not stat.S_ISREG(mode):
             raise FormatsError(f"{target}: exists and is not a plain file; not replaced")
-        if known.get(name) != sha256_file(target):
+        allowed = {known.get(name), record.get("replacing", {}).get(name)} - {None}
+        if sha256_file(target) not in allowed:
             raise FormatsError(f"{target}: exists and was not written by smartflash convert "
                                "(or changed since); not replaced, choose another --out")
     return record
 
 
-def _write_at(target: Path, write: Callable[[Path], None]) -> None:
+def _staged(target: Path, product: Product) -> tuple[Path, str]:
+    """The product written and synced under a hidden name beside `target`; its sha256."""
     fd, temp = temp_beside(target)
-    os.close(fd)
     try:
-        write(temp)
-        with open(temp, "rb+") as handle:
-            os.fsync(handle.fileno())
-        os.replace(temp, target)
+        if product.data is not None:
+            with os.fdopen(fd, "wb") as handle:
+                handle.write(product.data)
+                handle.flush()
+                os.fsync(handle.fileno())
+        elif product.write is not None:
+            os.close(fd)
+            product.write(temp)
+            with open(temp, "rb+") as handle:
+                os.fsync(handle.fileno())
+        else:
+            os.close(fd)
+            raise ValueError(f"{product.name}: a product needs data or a writer")
+        return temp, sha256_file(temp)
     except BaseException:
         temp.unlink(missing_ok=True)
         raise
@@ -102,8 +112,10 @@ def _write_at(target: Path, write: Callable[[Path], None]) -> None:
 
 def write_products(out: str | os.PathLike[str], products: list[Product],
                    source: dict[str, Any]) -> dict[str, Path]:
-    """Write every product into `out` (the output rule above); then formats.json with each
-    file's sha256 and what it holds, and `source` (what was converted)."""
+    """Write every product into `out` (the output rule above) and formats.json with each
+    file's sha256, what it holds, and `source` (what was converted). The manifest names each
+    file before it is renamed into place (with the sha256 of the file it replaces), so a
+    crash at any point leaves only files a later run may replace."""
     out = Path(out)
     names = [p.name for p in products]
     if len(set(names)) != len(names):
@@ -113,21 +125,27 @@ def write_products(out: str | os.PathLike[str], products: list[Product],
     files = dict(record.get("files", {}))
     about = dict(record.get("about", {}))
     written: dict[str, Path] = {}
+
+    def manifest(replacing: dict[str, str]) -> Path:
+        return atomic_write_json(out / MANIFEST, {
+            "written_by": "smartflash convert", "source": source, "files": files,
+            "about": about, **({"replacing": replacing} if replacing else {})})
+
     for product in products:
         target = out / product.name
         target.parent.mkdir(parents=True, exist_ok=True)
-        if product.data is not None:
-            atomic_write_bytes(target, product.data)
-        elif product.write is not None:
-            _write_at(target, product.write)
-        else:
-            raise ValueError(f"{product.name}: a product needs data or a writer")
-        files[product.name] = sha256_file(target)
+        temp, digest = _staged(target, product)
+        previous = files.get(product.name)
+        files[product.name] = digest
         about[product.name] = product.about
+        try:
+            manifest({product.name: previous} if previous else {})
+            os.replace(temp, target)
+        except BaseException:
+            temp.unlink(missing_ok=True)
+            raise
         written[product.name] = target
     for folder in {t.parent for t in written.values()}:
         fsync_folder(folder)
-    written[MANIFEST] = atomic_write_json(out / MANIFEST, {
-        "written_by": "smartflash convert", "source": source, "files": files,
-        "about": about})
+    written[MANIFEST] = manifest({})
     return written
