@@ -73,7 +73,7 @@ def staging_folder(out: Path) -> Path:
     return Path(os.path.realpath(out)) / STAGING
 
 
-SUBFOLDERS = frozenset({"preview", "viewer"})   # a results folder's own sub-folders
+SUBFOLDERS = frozenset({"preview", "viewer", "formats"})  # a results folder's own sub-folders
 
 
 def final_folder(folder: Path) -> Path:
