@@ -69,7 +69,7 @@ def test_shutter_captures_solves_and_shows_the_result(rig):
     assert {r["role"] for r in manifest["images"]} == {"raw", "jpeg"}
     assert manifest["exposure"]["source"] == "config"
     result = json.loads((session / "results" / "result.json").read_text())
-    assert result["images"] == list(range(8))
+    assert result["leds"] == list(range(8))
     assert verify_session(session) == []
     assert (session / "results" / "result.json").is_file()
     assert ctl.last_page.lines[0].startswith("RESULT")

@@ -47,7 +47,10 @@ class QuickSolver:
                 raise Cancelled("solve cancelled")
             progress(step / 5, f"step {step}")
             time.sleep(self.delay_s)
-        atomic_write_json(results / "result.json", {"images": list(leds)})
+        normals = sphere_normals()
+        atomic_write_json(results / "result.json", {  # what a solve records, as the stick reads
+            "method": "fake", "leds": list(leds), "images": [f"{k}.jpg" for k in leds],
+            "height": normals.shape[0], "width": normals.shape[1]})
         return SolveSummary(results, sphere_normals(), ["fit 100%"])
 
 
