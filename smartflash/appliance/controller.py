@@ -16,13 +16,14 @@ import shutil
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from transitions import EventData
 
 from smartflash.appliance import pages
+from smartflash.appliance.capture_job import JobListener
 from smartflash.appliance.display import Display
 from smartflash.appliance.export import (
     Exporter,
@@ -36,7 +37,6 @@ from smartflash.appliance.locate import (
     LightLocator,
     calibration_name,
     gains_measured,
-    latest_path,
     new_response_session,
 )
 from smartflash.appliance.machine import build_machine
@@ -46,17 +46,14 @@ from smartflash.appliance.power import PowerMonitor, systemd_power_off
 from smartflash.appliance.solving import SessionSolver, SolveSummary
 from smartflash.appliance.states import BY_DONE_EVENT, BY_NAME, State
 from smartflash.appliance.worker import JobContext, Worker
+from smartflash.core.calibration_files import latest_calibration
 from smartflash.core.config import Config
 from smartflash.core.session import SessionStore
-from smartflash.pipeline.calibration.response import load_response, read_calibration
-from smartflash.rig.assembly import camera_settings, cycle_settings, run_cycle, wants_auto_exposure
-from smartflash.rig.autoexposure import auto_expose, exposure_for
 from smartflash.rig.battery import Gauge
-from smartflash.rig.bracket import capture_bracket
 from smartflash.rig.camera_api import Camera, CameraClaimedError, CameraError
-from smartflash.rig.capture import MODES, CycleSettings, run_capture_cycle
+from smartflash.rig.capture import MODES, CycleSettings
+from smartflash.rig.capture_service import CONNECTED, CameraState, CaptureService
 from smartflash.rig.leds import LedRing
-from smartflash.rig.light_check import LightMeasure
 from smartflash.rig.sync import XSync
 
 log = logging.getLogger(__name__)
@@ -113,6 +110,7 @@ class Controller:
         self.sync = sync
         self.data_root = Path(data_root) if data_root is not None else config.storage.root
         self.store = SessionStore(self.data_root)
+        self.capture_service = CaptureService(config, ring, camera, self.store, sync)
         self.solver = solver or SessionSolver(
             config.solve.method, config.solve.preview_scale, config.rig, self.calibration_file,
             config.solve.viewer_long_side_px if config.solve.viewer else None,
@@ -248,6 +246,8 @@ class Controller:
         elif name == "light":
             self.light = (data["rows"], data["short"])
             self.render()
+        elif name == "camera":
+            self.camera_changed(data["state"])
         elif name == "job_failed":
             self.worker.cancel()
             BY_NAME[self.state].failed(self, data["error"])
@@ -407,26 +407,15 @@ class Controller:
     def _connect_camera(self) -> CameraError | None:
         """Open (or reconnect) the camera and apply the settings; the error, if any."""
         self._last["camera"] = self._clock()
-        try:
-            if self.camera_open:
-                self.camera.reconnect()
-            else:
-                self.camera.open()
-            self.camera_open = True
-            for warning in self.camera.configure(camera_settings(self.config)):
-                log.warning("camera: %s", warning)
-            notices = getattr(self.camera, "notices", ())      # drive mode, focus
-            if notices:
-                self.toast("; ".join(notices))
-        except CameraClaimedError as err:
-            self.camera_status = "in use by app"
-            return err
-        except CameraError as err:
-            self.camera_status = "not connected"
-            log.info("camera: %s", err)
-            return err
-        self.camera_status = "connected"
-        return None
+        state = self.capture_service.connect(reopen=self.camera_open)
+        self.camera_changed(state)
+        return state.error
+
+    def camera_changed(self, state: CameraState) -> None:
+        """Take the camera's state (on the event thread: a job posts it as `camera`)."""
+        self.camera_open, self.camera_status = state.opened, state.status
+        if state.notices:
+            self.toast("; ".join(state.notices))
 
     # -- capture modes ---------------------------------------------------------------------
     def next_capture_mode(self) -> None:
@@ -434,37 +423,15 @@ class Controller:
         self.capture_mode = MODES[(MODES.index(self.capture_mode) + 1) % len(MODES)]
         log.info("capture mode: %s", self.capture_mode)
 
-    def auto_exposes(self) -> bool:
-        return wants_auto_exposure(self.config, self.capture_mode)
-
-    def expose_for_capture(self) -> dict[str, Any]:
-        """session.json's exposure: metered under LED 0 where the mode auto-exposes, the
-        calibration's (metered on its white card) where capture.auto_exposure says so."""
-        calibration = self.calibration_file()
-        response = load_response(calibration) if calibration is not None else None
-        metered = None
-        if self.config.capture.auto_exposure == "calibration":
-            metered = (None, None) if calibration is None else (
-                read_calibration(calibration).get("exposure"), calibration.name)
-        return exposure_for(self.ring, self.camera, self.config, self.capture_mode,
-                            self.auto_exposes(),
-                            lut=None if response is None else response.luma_lut,
-                            calibration=metered)
-
     def expose_for_card(self) -> dict[str, Any]:
-        """The gain step's exposure: metered on the white card under LED 0 where
-        capture.auto_exposure = "calibration" (the calibration keeps it for every capture),
-        else the configured one."""
-        if self.config.capture.auto_exposure == "calibration":
-            return auto_expose(self.ring, self.camera, self.config)
-        return exposure_for(self.ring, self.camera, self.config, "full", False)
+        """The gain step's exposure (rig.capture_service)."""
+        return self.capture_service.card_exposure()
 
     def bracket_card(self, name: str, ctx: JobContext, exposure: dict[str, Any]) -> Path | None:
         """The response bracket of the white card (rig.bracket) into its own folder of
         calibration `name`; None where calibration.response_bracket is off or the camera
         shoots RAW only (linear: no curve to measure)."""
-        if not self.config.calibration.response_bracket or \
-                self.config.camera.image_format == "raw":
+        if not self.capture_service.wants_bracket():
             return None
         session = new_response_session(self.data_root, name, {"camera": self.camera.summary(),
                                                               "exposure": exposure})
@@ -472,47 +439,30 @@ class Controller:
         def progress(k: int, n: int, what: str) -> None:
             ctx.progress(k / n, [f"bracket {k + 1}/{n}", "camera response", what])
 
-        capture_bracket(self.ring, self.camera, session, self.config,
-                        exposure.get("shutter_speed"), progress=progress)
-        return session.path
+        return self.capture_service.bracket(session, exposure.get("shutter_speed"), progress)
 
     def capture_into(self, session: Any, ctx: JobContext, label: str, *,
                      burst: bool = False, settings: CycleSettings | None = None,
                      note: str = "") -> Path:
-        """Run one capture cycle into `session`, progress rows prefixed by `label` (and
-        `note`, the exposure, beside the percentage); as one
-        burst paced by the X-sync pulses where `burst` is asked and `capture.trigger` allows
-        (calibration poses are always single frames; `settings` default: every LED, one frame
-        each, what calibration needs). A light warning of the cycle (where
-        `settings` asks for the light check) reaches the page as a `light` event."""
-        settings = settings or replace(cycle_settings(self.config, "full"), frames_per_led=1)
-        minimum = settings.min_led_to_room or 0.0
-
-        def progress(k: int, n: int, what: str) -> None:
-            ctx.progress(k / n, [f"{label}frame {min(k + 1, n)}/{n}", what, note])
-
-        def on_light(light: LightMeasure) -> None:
-            ctx.partial("light", rows=light.oled_rows(minimum), short=light.short(minimum))
-
-        if burst:
-            run_cycle(self.config, self.ring, self.camera, session, self.sync, progress,
-                      settings=settings, on_light=on_light)
-        else:
-            run_capture_cycle(self.ring, self.camera, session, settings,
-                              progress=progress, on_light=on_light)
-        return session.path
+        """Run one capture cycle into `session` (rig.capture_service), progress rows prefixed
+        by `label` (and `note`, the exposure, beside the percentage); a light warning of the
+        cycle (where `settings` asks for the light check) reaches the page as a `light`
+        event."""
+        return self.capture_service.capture_into(session, JobListener(ctx, label, note),
+                                                 settings=settings, burst=burst)
 
     def require_camera(self) -> None:
-        """Reconnect the camera if it is not connected; raise its error if that fails."""
-        if self.camera_status != "connected":
-            problem = self._connect_camera()
-            if problem is not None:
-                raise problem
+        """From a job: reconnect the camera if it is not connected, its state posted as the
+        `camera` event (taken on the event thread); raise its error if that fails."""
+        if self.camera_status != CONNECTED:
+            state = self.capture_service.connect(reopen=self.camera_open)
+            self.post("camera", state=state)
+            if state.error is not None:
+                raise state.error
 
     # -- the screen -----------------------------------------------------------------------
     def calibration_file(self) -> Path | None:
-        path = latest_path(self.data_root)
-        return path if path.is_file() else None
+        return latest_calibration(self.data_root)
 
     def forget_info(self) -> None:
         """Make the ready page re-read storage, calibration and stick on its next draw."""

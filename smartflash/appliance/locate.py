@@ -36,6 +36,7 @@ import numpy as np
 
 from smartflash import __version__
 from smartflash.core.atomic import atomic_write_bytes
+from smartflash.core.calibration_files import CALIBRATION, LATEST
 from smartflash.core.config import Config
 from smartflash.core.errors import check_cancel
 from smartflash.core.rigfile import load_rig, mu_from_viewing_angle, save_rig
@@ -43,9 +44,7 @@ from smartflash.core.session import FORMAT_VERSION, STATUS_INCOMPLETE, Session
 from smartflash.rig.capture import AMBIENT
 
 CALIBRATION_SESSIONS = "calibration-sessions"
-CALIBRATION = "calibration"
 INTRINSICS = "intrinsics.json"
-LATEST = "latest.json"
 GAINS = "gains"
 RESPONSE = "response"
 
@@ -138,10 +137,6 @@ def intrinsics_path(data_root: Path) -> Path:
 def calibration_saved(data_root: Path, name: str) -> bool:
     """Whether the LED positions of calibration `name` have been saved."""
     return (data_root / CALIBRATION / f"{name}.json").is_file()
-
-
-def latest_path(data_root: Path) -> Path:
-    return data_root / CALIBRATION / LATEST
 
 
 def gains_measured(calibration: Path) -> bool:

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from smartflash.appliance import pages
+from smartflash.appliance.capture_job import JobListener
 from smartflash.appliance.locate import (
     CALIBRATION,
     beam_info,
@@ -41,6 +42,7 @@ from smartflash.appliance.locate import (
 from smartflash.core.session import frames_of, read_manifest
 from smartflash.pipeline.calibration.errors import LedNotSeenError
 from smartflash.rig.assembly import cycle_settings
+from smartflash.rig.capture_service import CONNECTED, CaptureRequest
 
 if TYPE_CHECKING:
     from smartflash.appliance.controller import Controller
@@ -219,20 +221,14 @@ class Capturing(State):
         ctl.light = None
 
     def job(self, ctl: Controller) -> JobFn:
+        # the inputs, taken here on the event thread; the camera's state comes back as an event
+        request = CaptureRequest(ctl.capture_mode, ctl.calibration_file(),
+                                 connect=ctl.camera_status != CONNECTED, reopen=ctl.camera_open)
+        service, post = ctl.capture_service, ctl.post
+
         def capture(ctx: JobContext) -> Path:
-            settings = cycle_settings(ctl.config, ctl.capture_mode,
-                                      light_check=True)   # refuses first
-            ctl.require_camera()
-            mode = ctl.capture_mode
-            ctx.progress(0.0, [f"{mode}: metering" if ctl.auto_exposes() else mode])
-            exposure = ctl.expose_for_capture()
-            session = ctl.store.create(info={"config": ctl.config.to_dict(),
-                                             "camera": ctl.camera.summary(),
-                                             "cross_polarised":
-                                                 ctl.config.capture.cross_polarised,
-                                             "exposure": exposure})
-            return ctl.capture_into(session, ctx, f"{mode} ", burst=True, settings=settings,
-                                    note=exposure_note(exposure))
+            listener = JobListener(ctx, f"{request.mode} ", post=post, describe=exposure_note)
+            return service.capture(request, listener).path
 
         return capture
 

@@ -8,27 +8,26 @@ from pathlib import Path
 
 from gpiozero.pins import Factory
 
+from smartflash.core.calibration_files import latest_calibration
 from smartflash.core.config import ConfigError, load_config
 from smartflash.core.errors import RigError
 from smartflash.core.outpath import check_output_folder
 from smartflash.core.session import SessionError, SessionStore
 from smartflash.pipeline.calibration.errors import CalibrationError
 from smartflash.rig import safety
-from smartflash.rig.assembly import (
-    build_camera,
-    build_ring,
-    build_sync,
-    camera_settings,
-    cycle_settings,
-    run_cycle,
-    wants_auto_exposure,
-)
-from smartflash.rig.autoexposure import exposure_for
+from smartflash.rig.assembly import build_camera, build_ring, build_sync, cycle_settings
 from smartflash.rig.burst import BurstError
 from smartflash.rig.camera_api import Camera, CameraError
 from smartflash.rig.capture import MODES, CaptureError, frame_times
+from smartflash.rig.capture_service import (
+    CameraState,
+    CaptureListener,
+    CaptureRequest,
+    CaptureService,
+)
 from smartflash.rig.exposure_check import ExposureError
 from smartflash.rig.leds import LedRing
+from smartflash.rig.light_check import LightMeasure
 from smartflash.rig.sync import XSync
 
 log = logging.getLogger("smartflash.capture")
@@ -79,23 +78,19 @@ def _simulated_devices(config, scene: str, size: str, via_gphoto2: bool,
     return factory, camera
 
 
-def _calibrated(config, root: Path) -> tuple[dict | None, str | None] | None:
-    """Where capture.auto_exposure = "calibration": the exposure the data root's latest
-    calibration metered on its white card (None where it has none) and its name."""
-    if config.capture.auto_exposure != "calibration":
-        return None
-    from smartflash.appliance.locate import latest_path
-    from smartflash.pipeline.calibration.response import read_calibration
+class _LogListener(CaptureListener):
+    """The capture's events as log lines: camera notices, each frame, a light warning."""
 
-    latest = latest_path(root)
-    if not latest.is_file():
-        return None, None
-    return read_calibration(latest).get("exposure"), latest.name
+    def camera(self, state: CameraState) -> None:
+        for notice in state.notices:
+            log.info("camera: %s", notice)
 
+    def frame(self, done: int, total: int, label: str) -> None:
+        if done < total:
+            log.info("frame %d/%d: %s", done + 1, total, label)
 
-def _log_frame(done: int, total: int, label: str) -> None:
-    if done < total:
-        log.info("frame %d/%d: %s", done + 1, total, label)
+    def light(self, light: LightMeasure, minimum: float) -> None:
+        log.warning("light: %s", light.short(minimum))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -122,30 +117,24 @@ def run(args: argparse.Namespace) -> int:
     ring: LedRing | None = None
     sync: XSync | None = None     # the simulated camera here shoots single frames only
     try:
-        settings = cycle_settings(config, args.mode, light_check=True)  # refuses first
+        cycle_settings(config, args.mode, light_check=True)  # refused before any device moves
     except ExposureError as err:
         log.error("%s", err)
         return 2
     try:
         ring = build_ring(config, factory)
         safety.install(ring)
-        camera.open()
-        for warning in camera.configure(camera_settings(config)):
-            log.warning("camera: %s", warning)
         mode = args.mode or config.capture.mode
         if not args.simulate:
             sync = build_sync(config, factory)
         ring.arm()
-        exposure = exposure_for(ring, camera, config, mode, wants_auto_exposure(config, mode),
-                                calibration=_calibrated(config, root))
-        session = SessionStore(root).create(info={"config": config.to_dict(),
-                                                  "camera": camera.summary(),
-                                                  "exposure": exposure})
-        run_cycle(config, ring, camera, session, sync, progress=_log_frame, settings=settings)
+        service = CaptureService(config, ring, camera, SessionStore(root), sync)
+        session = service.capture(CaptureRequest(mode, latest_calibration(root)),
+                                  _LogListener())
         times = frame_times(session.manifest)
         log.info("%s mode, %d frames at %s: %.3f s per frame (camera %.3f s of it)", mode,
-                 times["frames"], exposure.get("shutter_speed"), times["per_frame_s"],
-                 times["camera_s"])
+                 times["frames"], session.manifest["exposure"].get("shutter_speed"),
+                 times["per_frame_s"], times["camera_s"])
     except (CameraError, CaptureError, BurstError, RigError, CalibrationError) as err:
         log.error("%s", err)
         return 1
