@@ -124,7 +124,7 @@ class RefusingShutter:
 
 def test_a_camera_that_refuses_the_speed_keeps_its_manual_exposure_and_says_so(rig):
     world, ctl = rig(config=_config("always"))
-    ctl.camera = RefusingShutter(ctl.camera)
+    ctl.camera = ctl.capture_service.camera = RefusingShutter(ctl.camera)   # the rig's camera
     pages = _spy_pages(ctl)
     exposure = _capture(ctl)["exposure"]
     assert exposure["source"] == "camera" and exposure["shutter_speed"] == "1/25"
