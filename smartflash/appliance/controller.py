@@ -406,13 +406,14 @@ class Controller:
     # -- camera ---------------------------------------------------------------------------
     def _connect_camera(self) -> CameraError | None:
         """Open (or reconnect) the camera and apply the settings; the error, if any."""
-        self._last["camera"] = self._clock()
         state = self.capture_service.connect(reopen=self.camera_open)
         self.camera_changed(state)
         return state.error
 
     def camera_changed(self, state: CameraState) -> None:
-        """Take the camera's state (on the event thread: a job posts it as `camera`)."""
+        """Take the camera's state (on the event thread: a job posts it as `camera`); the
+        idle retry waits CAMERA_RETRY_S from this attempt."""
+        self._last["camera"] = self._clock()
         self.camera_open, self.camera_status = state.opened, state.status
         if state.notices:
             self.toast("; ".join(state.notices))
