@@ -168,3 +168,27 @@ def data_uri(data: bytes, kind: str) -> str:
     """`data` as a data: URI (RFC 2397) of image/png or image/jpeg."""
     mime = "image/png" if kind == "png" else "image/jpeg"
     return f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
+
+
+DEPTH_GRID_SIDE = 1024   # the long side of the depth the page measures profiles on
+
+
+def depth_grid(depth: np.ndarray, share: np.ndarray, long_side: int = DEPTH_GRID_SIDE
+               ) -> tuple[np.ndarray, float, float]:
+    """A reduced depth (`reduce_coded`, valid where `share` > 0) as 16-bit codes in an 8-bit
+    BGR picture the page reads back losslessly from a PNG: red = high byte, green = low
+    byte, code 0 = unsolved, value = offset + (code - 1) x step. Reduced again by a whole
+    factor to at most `long_side` (means over the solved part of each footprint)."""
+    h, w = share.shape
+    size = viewer_size(w, h, long_side)
+    weight = cv2.resize(share, size, interpolation=cv2.INTER_AREA)
+    mean = cv2.resize(np.where(share > 0, depth * share, 0).astype(np.float32), size,
+                      interpolation=cv2.INTER_AREA)
+    keep = weight > 0.5
+    z = np.where(keep, mean / np.maximum(weight, 1e-6), 0.0)
+    low, high = (float(z[keep].min()), float(z[keep].max())) if keep.any() else (0.0, 0.0)
+    step = max(high - low, 1e-9) / 65534.0
+    codes = np.where(keep, 1 + np.round((z - low) / step), 0).astype(np.uint16)
+    picture = cv2.merge([np.zeros_like(codes, np.uint8), (codes & 255).astype(np.uint8),
+                         (codes >> 8).astype(np.uint8)])
+    return picture, low, step

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import cv2
 import numpy as np
@@ -35,6 +36,7 @@ from smartflash.pipeline.photometry.load import JPEG_SUFFIXES, RAW_SUFFIXES, SEN
 from smartflash.pipeline.photometry.quality import quality_figures
 from smartflash.pipeline.viewer import maps
 from smartflash.pipeline.viewer.reduced import Reduced, ViewerError, from_files
+from smartflash.pipeline.viewer.tiles import TILE_SIZE, write_tiles
 
 VIEWER_DIR = "viewer"
 DATA_FILE = "data.js"
@@ -42,6 +44,7 @@ THUMB_FILE = "thumb.jpg"
 STATIC_FILES = ("index.html", "viewer.js", "viewer.css")
 DEFAULT_LONG_SIDE = 2048
 THUMB_LONG_SIDE = 256      # the collection page
+BROWSER_PICTURES = (".jpg", ".jpeg", ".png")   # frames the strip may link to (never a RAW)
 THUMB_LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
 
 
@@ -57,13 +60,15 @@ class ViewerFiles:
 
 def write_viewer(results_dir: str | Path, session_dir: str | Path | None = None,
                  calibration: str | Path | None = None,
-                 long_side: int = DEFAULT_LONG_SIDE, reduced: Reduced | None = None
-                 ) -> ViewerFiles:
+                 long_side: int = DEFAULT_LONG_SIDE, reduced: Reduced | None = None,
+                 tile_size: int = TILE_SIZE) -> ViewerFiles:
     """Write `results_dir/viewer/` for the result in `results_dir` (result.json and the maps
     `smartflash solve` writes) of the capture in `session_dir` (default: the folder holding
     `results_dir`). `calibration` is the rig or calibration file the LEDs were taken from
     (default: the one a near-light solve names). `reduced`: the result as the solve
-    reduced it in memory (SolveResult.viewer); without it the result files are read."""
+    reduced it in memory (SolveResult.viewer); without it the result files are read. A
+    result larger than the page's pictures also gets its full-resolution tiles (tiles.py,
+    `tile_size` square), which the page loads as one zooms in."""
     t0 = time.perf_counter()
     results = Path(results_dir)
     meta = _read_json(results / "result.json", "solve the session first")
@@ -78,18 +83,22 @@ def write_viewer(results_dir: str | Path, session_dir: str | Path | None = None,
             raise ViewerError(f"{results / 'result.json'}: not the {small.full[0]}x"
                               f"{small.full[1]} result the maps were reduced from")
         pictures, thumb, legends = _pictures(small, meta, calibration)
-        data = {"version": 1, "session": _session_info(session, meta),
+        folder = results / VIEWER_DIR
+        folder.mkdir(parents=True, exist_ok=True)
+        tiles = write_tiles(results, folder, small.full, tile_size) \
+            if max(small.full) > max(small.size) else None
+        data = {"version": 2, "session": _session_info(session, meta),
                 "size": [int(v) for v in small.size],
                 "full_size": [meta.get("width"), meta.get("height")],
                 "maps": pictures, "legends": legends, "lights": meta.get("lights", []),
                 "leds": _leds(calibration, meta), "quality": quality(results, meta, legends),
-                "frames": frames.result()}
-    folder = results / VIEWER_DIR
-    folder.mkdir(parents=True, exist_ok=True)
+                "frames": frames.result(), "tiles": tiles.info if tiles else None,
+                "scale": measure_scale(meta, calibration, small.depth_sample),
+                "depth_grid": _depth_grid(small), "downloads": downloads(results)}
     script = ("window.SMARTFLASH_VIEWER = " + json.dumps(data, separators=(",", ":"))
               + ";\n").encode("utf-8")
     written = [atomic_write_bytes(folder / THUMB_FILE, thumb),
-               atomic_write_bytes(folder / DATA_FILE, script)]
+               atomic_write_bytes(folder / DATA_FILE, script), *(tiles.files if tiles else [])]
     static = resources.files("smartflash.pipeline.viewer").joinpath("static")
     for name in STATIC_FILES:
         written.append(atomic_write_bytes(folder / name, static.joinpath(name).read_bytes()))
@@ -242,7 +251,8 @@ def _frames(session: Path, meta: dict[str, Any], viewer: Path,
         picture = given.get(name) if name in given else \
             _frame_picture(shown) if shown.is_file() else None
         out.append({"name": name, "led": led, "light": light,
-                    "href": Path(_relative(path, viewer)).as_posix(),
+                    "href": Path(_relative(shown, viewer)).as_posix()
+                    if shown.suffix.lower() in BROWSER_PICTURES and shown.is_file() else None,
                     "uri": None if picture is None
                     else maps.data_uri(maps.encode(picture, "jpg", 80), "jpg")})
     return out
@@ -303,3 +313,67 @@ def _session_info(session: Path, meta: dict[str, Any]) -> dict[str, Any]:
             "mask": Path(str(meta.get("mask"))).name if meta.get("mask") else None,
             "lights_source": Path(str(meta.get("lights_source", ""))).name,
             "depth_units": meta.get("depth_units")}
+
+
+def _depth_grid(small: Reduced) -> dict[str, Any] | None:
+    """The depth the page measures profiles on (maps.depth_grid) as a lossless PNG."""
+    if small.depth is None:
+        return None
+    picture, offset, step = maps.depth_grid(small.depth, small.share)
+    return {"uri": maps.data_uri(maps.encode(picture, "png"), "png"),
+            "size": [picture.shape[1], picture.shape[0]], "offset": offset, "step": step}
+
+
+def measure_scale(meta: dict[str, Any], calibration, depth_sample: np.ndarray | None
+                  ) -> dict[str, Any]:
+    """How the page turns pixels into lengths. Calibrated (K from the rig file) with a
+    metric depth (a near-light solve: camera z in mm): "mm", the intrinsics at the result's
+    pixel grid, each point back-projected at its depth (x = (u - cx) z / fx); without the
+    depth, at the fitted distance. Otherwise "px": full-resolution pixel widths (the
+    distant-light depth is in those units too, so a length may still include it)."""
+    units = str(meta.get("depth_units") or "")
+    out: dict[str, Any] = {"units": "px", "depth_metric": False, "z_mm": None, "K": None,
+                           "depth_units": units, "source": None}
+    try:
+        rig = load_rig(calibration) if calibration else None
+    except RigFileError:
+        rig = None
+    near = meta.get("near") or {}
+    metric = units.startswith("mm")
+    z = float(np.median(depth_sample)) if metric and depth_sample is not None \
+        and depth_sample.size else near.get("distance_mm")
+    if rig is None or not z:
+        return out
+    width = float(meta.get("width") or 0)
+    image_size = rig.extra.get("image_size")
+    scale = float(meta.get("preview_scale") or 1)
+    factor = width / float(image_size[0]) if isinstance(image_size, list) and image_size \
+        and image_size[0] else 1.0 / scale
+    K = np.asarray(rig.K, float)
+    out.update(units="mm", depth_metric=metric, z_mm=float(z), source=Path(calibration).name,
+               K=[K[0, 0] * factor, K[1, 1] * factor, (K[0, 2] + 0.5) * factor - 0.5,
+                  (K[1, 2] + 0.5) * factor - 0.5])
+    return out
+
+
+# the full maps a user may download, known ones first with what they are
+DOWNLOADS = {"normal.png": "normals, 16-bit PNG, (n + 1) / 2, green up",
+             "normal.npy": "normals, float32 NumPy array", "albedo.png": "albedo, sRGB PNG",
+             "albedo.npy": "albedo, float32 NumPy array", "depth.npy": "depth, float32 NumPy",
+             "depth.png": "depth, 16-bit PNG (offset and step in result.json)",
+             "mesh.ply": "mesh, binary PLY", "lights.lp": "light directions (RTI .lp)",
+             "result.json": "how the result was made"}
+
+
+def downloads(results: Path) -> list[dict[str, Any]]:
+    """The result's own files (plain files beside the viewer folder, none hidden) as links
+    from the viewer: name, relative address, bytes and, for the known ones, what they hold."""
+    try:
+        names = sorted(p.name for p in results.iterdir()
+                       if p.is_file() and not p.is_symlink() and not p.name.startswith("."))
+    except OSError:
+        return []
+    order = list(DOWNLOADS)
+    names.sort(key=lambda n: (order.index(n) if n in order else len(order), n))
+    return [{"name": n, "href": "../" + quote(n), "bytes": (results / n).stat().st_size,
+             "what": DOWNLOADS.get(n, "")} for n in names]
