@@ -122,6 +122,26 @@ class ChromiumPage:
             chain = chain.move_by_offset(dx, dy)
         chain.release().perform()
 
+    def drag_points(self, points: list[tuple[float, float]]) -> None:
+        """Press at the first viewport point (CSS pixels), move through the others, release."""
+        from selenium.webdriver.common.action_chains import ActionChains
+
+        chain = ActionChains(self.driver)
+        pointer = chain.w3c_actions.pointer_action
+        pointer.move_to_location(round(points[0][0]), round(points[0][1]))
+        pointer.pointer_down()
+        for x, y in points[1:]:
+            pointer.move_to_location(round(x), round(y))
+        pointer.pointer_up()
+        chain.perform()
+
+    def wheel(self, css: str, delta_y: int) -> None:
+        """One mouse-wheel turn of `delta_y` over the element's centre."""
+        from selenium.webdriver.common.action_chains import ActionChains, ScrollOrigin
+
+        origin = ScrollOrigin.from_element(self.driver.find_element("css selector", css))
+        ActionChains(self.driver).scroll_from_origin(origin, 0, delta_y).perform()
+
     def save_screenshot(self, path: Path) -> None:
         self.driver.save_screenshot(str(path))
 
@@ -190,6 +210,13 @@ class FirefoxPage:
         for dx, dy in moves:
             x, y = x + dx, y + dy
             actions.append({"type": "pointerMove", "x": x, "y": y})
+        self.browser.pointer([*actions, {"type": "pointerUp", "button": 0}])
+
+    def drag_points(self, points: list[tuple[float, float]]) -> None:
+        """As ChromiumPage.drag_points."""
+        actions = [{"type": "pointerMove", "x": round(points[0][0]), "y": round(points[0][1])},
+                   {"type": "pointerDown", "button": 0}]
+        actions += [{"type": "pointerMove", "x": round(x), "y": round(y)} for x, y in points[1:]]
         self.browser.pointer([*actions, {"type": "pointerUp", "button": 0}])
 
     def save_screenshot(self, path: Path) -> None:

@@ -101,6 +101,7 @@
   function toImage(x, y) {
     return [state.centre[0] + (x - css.w / 2) / state.zoom, state.centre[1] + (y - css.h / 2) / state.zoom];
   }
+  state.css = function () { return [css.w, css.h]; };
   state.toClient = function (ix, iy) {   // for tests: where an image point is on the page
     var r = el("relight").getBoundingClientRect(), p = toCss(ix, iy);
     return [r.left + p[0], r.top + p[1]];
@@ -566,24 +567,25 @@
   }
 
   // --- the view: zoom and pan ----------------------------------------------------------------
+  function minZoom() { return Math.min(fitZoom(), 1 / dpr); }   // a small result reaches 1:1
   function setView(zoom, centre) {
-    var fit = fitZoom();
+    var fit = minZoom();
     state.zoom = clamp(zoom, fit, Math.max(fit, MAX_ZOOM / dpr));
     var hw = css.w / 2 / state.zoom, hh = css.h / 2 / state.zoom;
-    state.centre = [hw * 2 >= W ? W / 2 : clamp(centre[0], hw, W - hw),
-                    hh * 2 >= H ? H / 2 : clamp(centre[1], hh, H - hh)];
+    var c = [hw * 2 >= W ? W / 2 : clamp(centre[0], hw, W - hw),
+             hh * 2 >= H ? H / 2 : clamp(centre[1], hh, H - hh)];
+    if (Math.abs(state.zoom * dpr - 1) < 1e-9) {   // 1:1: pixel edges on device pixels
+      c = [Math.round(c[0] - css.w * dpr / 2) + css.w * dpr / 2, Math.round(c[1] - css.h * dpr / 2) + css.h * dpr / 2];
+    }
+    state.centre = c;
     geometryChanged();
   }
   function zoomAbout(factor, x, y) {   // keep the image point under (x, y) CSS px in place
     var before = toImage(x, y);
-    var zoom = clamp(state.zoom * factor, fitZoom(), Math.max(fitZoom(), MAX_ZOOM / dpr));
+    var zoom = clamp(state.zoom * factor, minZoom(), Math.max(minZoom(), MAX_ZOOM / dpr));
     setView(zoom, [before[0] - (x - css.w / 2) / zoom, before[1] - (y - css.h / 2) / zoom]);
   }
-  function oneToOne() {   // one image pixel per device pixel, pixel edges on device pixels
-    var z = 1 / dpr, c = state.centre;
-    var x = Math.round(c[0] - css.w * dpr / 2) + css.w * dpr / 2, y = Math.round(c[1] - css.h * dpr / 2) + css.h * dpr / 2;
-    setView(z, [x, y]);
-  }
+  function oneToOne() { setView(1 / dpr, state.centre); }   // one image pixel per device pixel
 
   function layout() {
     var canvas = el("relight"), stage = el("stage");
