@@ -11,7 +11,10 @@ step (timed around viewer.reduced.from_solution and Reduced.add_depth) and write
 and CPU (all threads: process time) are printed for each, write_viewer as the fastest of
 --repeats runs (the machine may be shared). Then the viewer's size by file, write_viewer
 from the result files (what `smartflash report` does after the fact) and `smartflash
-report`'s wall time in a fresh process. Usage:
+report`'s wall time in a fresh process. Last, the page in headless Chromium (Debian's
+chromium and chromedriver through Selenium, software WebGL as the tests use; skipped without
+them): the time from navigation to its first relit frame (target <= 2 s), and at 1:1 in the
+middle of the picture the time until the full-resolution tiles it needs are drawn. Usage:
     python bench/bench_viewer.py [--width 5184 --height 3456] [--keep DIR] [--repeats 3]
 """
 
@@ -31,6 +34,7 @@ from smartflash.pipeline.viewer.page import DEFAULT_LONG_SIDE, write_viewer
 
 TARGET_S = 1.5
 TARGET_MB = 15.0
+TARGET_FIRST_FRAME_S = 2.0
 
 
 class Clock:
@@ -84,6 +88,60 @@ def solve_with_viewer(folder: Path, out: Path, full_maps: bool, repeats: int
     return pictures.cpu, clock.wall, clock.cpu, solve_s, page
 
 
+def browser_figures(viewer: Path, repeats: int) -> float | None:
+    """First relit frame (s, fastest of `repeats` page loads) in headless Chromium, and the
+    1:1 tiles' time, printed; None without a browser."""
+    import shutil
+
+    try:
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service
+    except ImportError:
+        print("page in Chromium: skipped (selenium not installed)")
+        return None
+    binary, driver_path = shutil.which("chromium"), shutil.which("chromedriver")
+    if binary is None or driver_path is None:
+        print("page in Chromium: skipped (chromium or chromedriver not found)")
+        return None
+    options = webdriver.ChromeOptions()
+    options.binary_location = binary
+    for flag in ("--headless", "--no-sandbox", "--disable-dev-shm-usage",
+                 "--window-size=1400,1000", "--force-device-scale-factor=1",
+                 "--use-gl=swiftshader", "--enable-unsafe-swiftshader"):
+        options.add_argument(flag)
+    driver = webdriver.Chrome(options=options, service=Service(driver_path))
+
+    def until(script: str, timeout_s: float = 60.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            value = driver.execute_script(f"return {script};")
+            if value:
+                return value
+            time.sleep(0.02)
+        raise RuntimeError(f"page: timed out waiting for {script}")
+
+    firsts = []
+    try:
+        for _ in range(repeats):
+            driver.get("about:blank")
+            driver.get((viewer / "index.html").as_uri())
+            firsts.append(until("window.smartflashViewer && "
+                                "window.smartflashViewer.firstFrameMs") / 1000)
+        renderer = driver.execute_script("return window.smartflashViewer.renderer.name")
+        t = time.perf_counter()
+        driver.find_element("id", "zoom-one").click()
+        until("window.smartflashViewer.tilesShown > 0 && window.smartflashViewer.loading === 0")
+        tiles_s = time.perf_counter() - t
+        shown = driver.execute_script("return window.smartflashViewer.tilesShown")
+        errors = [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+    finally:
+        driver.quit()
+    print(f"page in headless Chromium ({renderer}): first relit frame {min(firsts):.2f} s "
+          f"(fastest of {repeats}: {', '.join(f'{v:.2f}' for v in firsts)}); at 1:1, "
+          f"{shown} tiles drawn {tiles_s:.2f} s after the click; console errors: {len(errors)}")
+    return min(firsts)
+
+
 def main() -> int:
     folder, repeats = bench_folder(__doc__, "bench-viewer-", 3, "7.JPG", render)
     worst = (0.0, 0.0)
@@ -105,15 +163,23 @@ def main() -> int:
               "   (smartflash report, after the fact)")
     assert written is not None
     for path in written.files:
-        print(f"  {path.name:12s} {path.stat().st_size / 1e6:7.2f} MB")
+        if path.parent.name != "tiles":
+            print(f"  {path.name:12s} {path.stat().st_size / 1e6:7.2f} MB")
     size_mb = written.bytes / 1e6
     measure_cases([("smartflash report (fresh process, compact)",
                     [sys.executable, "-m", "smartflash", "report", str(folder), "--results",
                      str(written.folder.parent)])], repeats)
     print(f"viewer added = {worst[0]:.2f} s wall, {worst[1]:.2f} s CPU at worst  (target <= "
           f"{TARGET_S} s added to the solve)")
-    print(f"viewer size  = {size_mb:.2f} MB  (target <= {TARGET_MB} MB)")
-    return 0 if worst[0] <= TARGET_S and size_mb <= TARGET_MB else 1
+    print(f"viewer size  = {size_mb:.2f} MB  (target <= {TARGET_MB} MB), of which "
+          f"{sum(p.stat().st_size for p in written.files if p.parent.name == 'tiles') / 1e6:.2f}"
+          f" MB in {sum(p.parent.name == 'tiles' for p in written.files)} full-resolution tiles")
+    first = browser_figures(written.folder, repeats)
+    if first is not None:
+        print(f"first frame  = {first:.2f} s  (target <= {TARGET_FIRST_FRAME_S} s, headless "
+              f"Chromium, software WebGL, load average {os.getloadavg()[0]:.1f})")
+    return 0 if worst[0] <= TARGET_S and size_mb <= TARGET_MB \
+        and (first is None or first <= TARGET_FIRST_FRAME_S) else 1
 
 
 if __name__ == "__main__":

@@ -419,7 +419,7 @@
     if (px[q + 3] < 128) { return null; }
     x = px[q] / 127.5 - 1; y = px[q + 1] / 127.5 - 1; z = px[q + 2] / 127.5 - 1;
     len = Math.sqrt(x * x + y * y + z * z) || 1;
-    return { n: [x / len, y / len, z / len], a: [o.ap[q], o.ap[q + 1], o.ap[q + 2]], full: false };
+    return { n: [x / len, y / len, z / len], a: [o.ap[q], o.ap[q + 1], o.ap[q + 2]], full: OW === W };
   }
 
   function boxBlur(src, dst, w, h, r, horizontal) {
@@ -535,6 +535,7 @@
       var mode = state.view === "relight" ? MODES[state.mode] : MODES[state.view];
       if (mode !== undefined) { state.renderer.shade(state, mode); }
       state.frames += 1;
+      if (state.frames === 1) { state.firstFrameMs = window.performance.now(); }
       showLight();
       writeHash();
     });
