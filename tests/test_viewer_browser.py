@@ -173,7 +173,7 @@ def test_relit_canvas_matches_normal_dot_light(session, display, mode):
             pictures.append(picture)
             measured = quadrants(picture.mean(axis=2))
             expected = predicted_quadrants(results, light)
-            # the full-resolution tiles are JPEG (normals quality 90): their ringing at the
+            # the full-resolution tiles are JPEG (normals quality 95): their ringing at the
             # sphere's limb moves a quadrant's mean by up to about a code
             np.testing.assert_allclose(measured, expected, atol=1.25,
                                        err_msg=f"light {light}: quadrants differ")
@@ -345,7 +345,7 @@ def test_one_to_one_shows_the_full_resolution_pixels(patterned, mode):
         magnified = magnified[top:top + region.shape[0], left:left + region.shape[1]]
         error = np.abs(region - truth)[solved].mean()
         coarse = np.abs(magnified - truth)[solved].mean()
-        assert error < 3.0, error           # JPEG quality 90, 4:4:4
+        assert error < 3.0, error           # JPEG quality 95, 4:4:4
         assert error < 0.25 * coarse, (error, coarse)
         assert page.errors() == []
     finally:

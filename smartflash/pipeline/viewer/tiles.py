@@ -28,7 +28,7 @@ from smartflash.pipeline.viewer.reduced import NORMAL_HALF, Stored, _albedo, _in
 
 TILE_DIR = "tiles"
 TILE_SIZE = 512
-QUALITIES = ((90, 88), (80, 80), (70, 72), (55, 60))   # (normals, albedo) JPEG quality
+QUALITIES = ((95, 88), (85, 80), (75, 72), (60, 60))   # (normals, albedo) JPEG quality
 NORMAL_QUALITY, ALBEDO_QUALITY = QUALITIES[0]
 BUDGET_BYTES = 11_000_000    # the tiles' share of the 15 MB session budget (with base64)
 UNSOLVED = 128
