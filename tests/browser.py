@@ -135,6 +135,27 @@ class ChromiumPage:
         pointer.pointer_up()
         chain.perform()
 
+    def pinch(self, centre: tuple[float, float], start: float, end: float, steps: int = 6
+              ) -> None:
+        """Two touch points on a horizontal line through `centre` (viewport CSS pixels),
+        `start` apart, moved apart to `end`, lifted."""
+        from selenium.webdriver.common.actions import interaction
+        from selenium.webdriver.common.actions.action_builder import ActionBuilder
+
+        builder = ActionBuilder(self.driver)
+        fingers = [builder.add_pointer_input(interaction.POINTER_TOUCH, f"finger{k}")
+                   for k in (1, 2)]
+        for k in range(steps + 1):
+            half = (start + (end - start) * k / steps) / 2
+            for finger, side in zip(fingers, (-1, 1), strict=True):
+                finger.create_pointer_move(x=round(centre[0] + side * half),
+                                           y=round(centre[1]), origin="viewport")
+                if k == 0:
+                    finger.create_pointer_down(button=0)
+        for finger in fingers:
+            finger.create_pointer_up(button=0)
+        builder.perform()
+
     def wheel(self, css: str, delta_y: int) -> None:
         """One mouse-wheel turn of `delta_y` over the element's centre."""
         from selenium.webdriver.common.action_chains import ActionChains, ScrollOrigin

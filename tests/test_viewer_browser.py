@@ -321,6 +321,12 @@ def test_one_to_one_shows_the_full_resolution_pixels(patterned, mode):
         fit = page.js("window.smartflashViewer.zoom")
         page.wheel("#relight", -300)
         page_until(page, f"window.smartflashViewer.zoom > {fit * 1.2}")
+        zoom = page.js("window.smartflashViewer.zoom")
+        middle = page.js("window.smartflashViewer.toClient(324, 216)")
+        page.pinch(middle, 60, 120)   # two fingers moved apart: about twice the zoom
+        pinched = page_until(page, f"window.smartflashViewer.zoom > {zoom * 1.5} && "
+                                   "window.smartflashViewer.zoom")
+        assert pinched < zoom * 2.5
         page.click("#zoom-one")
         page.click("button[data-view=normal]")
         settled(page)

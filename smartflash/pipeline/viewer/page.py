@@ -7,8 +7,10 @@ the light directions, the LED positions with their uncertainty from the calibrat
 quality figures and the session's metadata. A page opened from file:// may show sibling
 images but not read their pixels (each file is its own origin), and relighting needs the
 pixels: data URIs are same-origin. The pictures are reduced to `long_side` pixels (2048 by
-default) so a session's viewer stays within a few MB; the full-size maps remain the result's
-own files. The solve hands its maps over already reduced (reduced.py, `solve_folder(...,
+default), the overview the page opens on; a larger result also gets full-resolution JPEG
+tiles (tiles.py) that the page loads as one zooms in, so an 18 MP session stays within its
+15 MB. data.js also carries what measuring needs (the depth on a grid, the calibration's
+scale at the result's pixels) and links to the result's own full-size files. The solve hands its maps over already reduced (reduced.py, `solve_folder(...,
 viewer_side=...)`), so writing the viewer right after a solve decodes no result file.
 Strings from the session reach the page as JSON and are shown as text, never as markup.
 """
