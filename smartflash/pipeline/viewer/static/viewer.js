@@ -463,26 +463,49 @@
     return {
       name: "2d",
       addTile: function () {},
-      gather: function () {
+      gather: function () {   // the nearest full-resolution (or overview) pixel per screen pixel
         w = canvas.width; h = canvas.height;
         if (w * h !== count) {
           count = w * h;
           gx = new Float32Array(count); gy = new Float32Array(count); gz = new Float32Array(count);
           gs = new Uint8Array(count);
-          gr = new Float32Array(count); gg = new Float32Array(count); gb = new Float32Array(count);
+          gr = new Uint8Array(count); gg = new Uint8Array(count); gb = new Uint8Array(count);
           out = ctx.createImageData(w, h);
         }
-        var allow = useTiles();
-        state.tilesShown = shownTiles().length;
+        var shown = shownTiles(), size = TILES ? TILES.size : 1, cols = TILES ? TILES.cols : 1;
+        state.tilesShown = shown.length;
+        var grid = {};
+        shown.forEach(function (t) { grid[t.row * cols + t.col] = tilePixels(t); });
+        var o = overviewPixels(), onp = o.np, oap = o.ap;
+        var column = new Int32Array(w), ocolumn = new Int32Array(w), sx, p;
+        for (sx = 0; sx < w; sx++) {
+          var fx = state.centre[0] + ((sx + 0.5) / dpr - css.w / 2) / state.zoom;
+          column[sx] = fx < 0 || fx >= W ? -1 : Math.floor(fx);
+          ocolumn[sx] = Math.min(OW - 1, Math.floor(column[sx] * OW / W));
+        }
         for (var sy = 0; sy < h; sy++) {
-          var iy = state.centre[1] + ((sy + 0.5) / dpr - css.h / 2) / state.zoom;
-          for (var sx = 0; sx < w; sx++) {
-            var p = sy * w + sx;
-            var ix = state.centre[0] + ((sx + 0.5) / dpr - css.w / 2) / state.zoom;
-            var v = sample(ix, iy, allow);
-            if (!v) { gs[p] = 0; continue; }
-            gs[p] = 1; gx[p] = v.n[0]; gy[p] = v.n[1]; gz[p] = v.n[2];
-            gr[p] = v.a[0]; gg[p] = v.a[1]; gb[p] = v.a[2];
+          var fy = state.centre[1] + ((sy + 0.5) / dpr - css.h / 2) / state.zoom;
+          var iy = Math.floor(fy), row = sy * w;
+          if (fy < 0 || fy >= H) { gs.fill(0, row, row + w); continue; }
+          var orow = Math.min(OH - 1, Math.floor(iy * OH / H)) * OW, trow = Math.floor(iy / size) * cols;
+          for (sx = 0; sx < w; sx++) {
+            p = row + sx;
+            var ix = column[sx];
+            if (ix < 0) { gs[p] = 0; continue; }
+            var t = grid[trow + Math.floor(ix / size)], q, px, ap, x, y, z, len;
+            if (t) {
+              q = 4 * ((iy - t.y) * t.w + (ix - t.x)); px = t.np; ap = t.ap;
+              x = px[q] / 127.5 - 1; y = px[q + 1] / 127.5 - 1; z = px[q + 2] / 127.5 - 1;
+              len = Math.sqrt(x * x + y * y + z * z);
+              if (len < 0.5) { gs[p] = 0; continue; }
+            } else {
+              q = 4 * (orow + ocolumn[sx]); px = onp; ap = oap;
+              if (px[q + 3] < 128) { gs[p] = 0; continue; }
+              x = px[q] / 127.5 - 1; y = px[q + 1] / 127.5 - 1; z = px[q + 2] / 127.5 - 1;
+              len = Math.sqrt(x * x + y * y + z * z) || 1;
+            }
+            gs[p] = 1; gx[p] = x / len; gy[p] = y / len; gz[p] = z / len;
+            gr[p] = ap[q]; gg[p] = ap[q + 1]; gb[p] = ap[q + 2];
           }
         }
       },
