@@ -14,7 +14,7 @@ import json
 
 import numpy as np
 import pytest
-from browser import WEBGL_FLAGS, ChromiumPage, output_folder, page_until
+from browser import WEBGL_FLAGS, ChromiumPage, FirefoxPage, output_folder, page_until
 
 from smartflash.pipeline.photometry.api import solve_folder
 from smartflash.pipeline.viewer.page import write_viewer
@@ -52,12 +52,14 @@ def drag_line(page, rig: dict, ends) -> dict:
 
 
 @pytest.mark.slow
-def test_a_length_along_the_relief_groove_is_within_2_percent(relief):
+@pytest.mark.parametrize("browser", ["chromium", "firefox"])   # Firefox headless
+def test_a_length_along_the_relief_groove_is_within_2_percent(relief, browser):
     rig = json.loads((relief / "rig.json").read_text())
-    page = ChromiumPage(*WEBGL_FLAGS)
+    page = ChromiumPage(*WEBGL_FLAGS) if browser == "chromium" else FirefoxPage()
     try:
         page.open((relief / "results" / "viewer" / "index.html").as_uri())
-        page_until(page, "window.smartflashViewer.ready && window.smartflashViewer.loading === 0")
+        page_until(page, "window.smartflashViewer.ready && window.smartflashViewer.loading === 0"
+                         " && window.smartflashViewer.depthReady")
         scale = page.js("window.smartflashViewer.scaleBar")
         assert scale["units"] == "mm" and scale["css"] > 20
         assert "mm" in page.js("document.getElementById('scalebar-label').textContent")
@@ -68,7 +70,7 @@ def test_a_length_along_the_relief_groove_is_within_2_percent(relief):
         assert abs(measured["length"] - truth) <= 0.02 * truth, measured["length"]
         readout = page.js("document.getElementById('measure-readout').textContent")
         assert f"Length {measured['length']:.2f} mm" in readout
-        page.save_screenshot(output_folder("viewer") / "viewer-measure-groove.png")
+        page.save_screenshot(output_folder("viewer") / f"viewer-{browser}-measure-groove.png")
         # across the groove: the length, and the dip of the profile in the middle
         across = drag_line(page, rig, ACROSS_MM)
         assert abs(across["length"] - 8.0) <= 0.02 * 8.0, across["length"]
@@ -77,7 +79,7 @@ def test_a_length_along_the_relief_groove_is_within_2_percent(relief):
         middle = np.nanmin(heights[80:121])
         rim = np.nanmedian(np.r_[heights[:40], heights[-40:]])
         assert rim - middle > 0.15, (rim, middle)   # 0.6 mm deep, 1.2 mm wide
-        page.save_screenshot(output_folder("viewer") / "viewer-measure-profile.png")
+        page.save_screenshot(output_folder("viewer") / f"viewer-{browser}-measure-profile.png")
         # the values under the pointer: normal, albedo and the depth in mm
         x, y = page.js("window.smartflashViewer.toClient(324, 150)")
         page.drag_points([(x, y), (x + 1, y)])

@@ -1273,11 +1273,8 @@
     drawPad();
     interaction();
     setTool("light");
-    var pictures = [loadImage(D.maps.normal), loadImage(D.maps.albedo)];
-    if (D.depth_grid) { pictures.push(loadImage(D.depth_grid.uri)); }
-    Promise.all(pictures).then(function (images) {
+    Promise.all([loadImage(D.maps.normal), loadImage(D.maps.albedo)]).then(function (images) {
       overview = { normal: images[0], albedo: images[1] };
-      if (images[2]) { depthGrid = pixelsOf(images[2], D.depth_grid.size[0], D.depth_grid.size[1]); }
       var canvas = el("relight");
       var renderer = null;
       if (params.get("renderer") !== "2d") {
@@ -1296,6 +1293,11 @@
       layout();
       if (fromHash.zoom) { setView(fromHash.zoom / dpr, fromHash.centre || [W / 2, H / 2]); }
       showView(state.view);
+      // the depth for measuring, after the first picture (it is not needed to draw)
+      return D.depth_grid ? loadImage(D.depth_grid.uri).then(function (image) {
+        depthGrid = pixelsOf(image, D.depth_grid.size[0], D.depth_grid.size[1]);
+        state.depthReady = true;
+      }) : null;
     }).catch(fail);
   }
 
