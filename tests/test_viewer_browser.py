@@ -10,6 +10,7 @@ opens on the same picture.
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 
@@ -393,6 +394,13 @@ def test_a_link_reproduces_the_view_and_a_snapshot_downloads_it(session):
         snap = page_until(page, "window.smartflashViewer.snapshot")
         assert snap["bytes"] > 1000 and snap["name"].endswith("-relight-enhance.png")
         assert [snap["width"], snap["height"]] == page.js("window.smartflashViewer.css()")
+        uri = page.js("fetch(window.smartflashViewer.snapshot.url).then(r => r.blob()).then("
+                      "b => new Promise(done => { const f = new FileReader(); "
+                      "f.onload = () => done(f.result); f.readAsDataURL(b); }))")
+        png = cv2.imdecode(np.frombuffer(base64.b64decode(uri.split(",", 1)[1]), np.uint8),
+                           cv2.IMREAD_COLOR)[..., ::-1].astype(float)
+        top = png.shape[0] // 2   # above the scale bar drawn into it
+        assert np.abs(png[:top] - before[:top]).max() <= 1.0
         page.open("about:blank")
         page.open(link)
         settled(page)

@@ -982,26 +982,47 @@
     showLegend();
   }
 
+  /* The picture as the stage shows it, with the measuring line and the scale bar, as PNG. */
   function snapshot() {
     var canvas = el("relight"), name = ((D.session || {}).name || "result") + "-" + state.view +
       (state.view === "relight" ? "-" + state.mode : "") + ".png";
-    var source = canvas;
+    var shot = document.createElement("canvas");
+    shot.width = canvas.width;
+    shot.height = canvas.height;
+    var ctx = shot.getContext("2d");
+    ctx.fillStyle = "#000";
+    ctx.fillRect(0, 0, shot.width, shot.height);
     if (!el("map").hidden) {   // a map view: the picture as placed on the stage
-      source = document.createElement("canvas");
-      source.width = canvas.width;
-      source.height = canvas.height;
-      var ctx = source.getContext("2d"), a = toCss(0, 0);
-      ctx.fillStyle = "#000";
-      ctx.fillRect(0, 0, source.width, source.height);
+      var a = toCss(0, 0);
       ctx.imageSmoothingEnabled = state.zoom * W / OW <= 1;
       ctx.drawImage(el("map"), a[0] * dpr, a[1] * dpr, W * state.zoom * dpr, H * state.zoom * dpr);
+    } else {
+      ctx.drawImage(canvas, 0, 0);
     }
-    source.toBlob(function (blob) {
+    ctx.scale(dpr, dpr);
+    ctx.strokeStyle = "#f0b429";
+    ctx.fillStyle = "#f0b429";
+    ctx.lineWidth = 2;
+    ctx.font = "14px sans-serif";
+    if (state.measure) {
+      var p = toCss(state.measure.a[0], state.measure.a[1]), q = toCss(state.measure.b[0], state.measure.b[1]);
+      ctx.beginPath(); ctx.moveTo(p[0], p[1]); ctx.lineTo(q[0], q[1]); ctx.stroke();
+      ctx.fillText(fixed(state.measure.length, state.measure.length < 10 ? 2 : 1) + " " + unitName(),
+                   (p[0] + q[0]) / 2 + 8, (p[1] + q[1]) / 2 - 8);
+    }
+    var bar = state.scaleBar;
+    if (bar) {
+      ctx.strokeStyle = ctx.fillStyle = "#fff";
+      ctx.beginPath(); ctx.moveTo(12, css.h - 30); ctx.lineTo(12, css.h - 24); ctx.lineTo(12 + bar.css, css.h - 24);
+      ctx.lineTo(12 + bar.css, css.h - 30); ctx.stroke();
+      ctx.fillText(el("scalebar-label").textContent, 12, css.h - 8);
+    }
+    shot.toBlob(function (blob) {
       var link = el("snapshot-link");
       if (link.href) { URL.revokeObjectURL(link.href); }
       link.href = URL.createObjectURL(blob);
       link.download = name;
-      state.snapshot = { name: name, bytes: blob.size, width: source.width, height: source.height, url: link.href };
+      state.snapshot = { name: name, bytes: blob.size, width: shot.width, height: shot.height, url: link.href };
       link.click();
     }, "image/png");
   }
