@@ -84,7 +84,13 @@ def solve_with_viewer(folder: Path, out: Path, full_maps: bool, repeats: int
         solve_s = time.perf_counter() - t
     finally:
         api.from_solution, reduced.Reduced.add_depth, stack.frame_picture = original
-    page = fastest(lambda: write_viewer(out, folder, reduced=result.viewer), repeats)
+    kept = (result.viewer.full_normal, result.viewer.full_inliers)   # write_viewer drops them
+
+    def write() -> object:
+        result.viewer.full_normal, result.viewer.full_inliers = kept
+        return write_viewer(out, folder, reduced=result.viewer)
+
+    page = fastest(write, repeats)
     return pictures.cpu, clock.wall, clock.cpu, solve_s, page
 
 

@@ -63,6 +63,16 @@ def test_report_errors_are_one_line(rendered, tmp_path, capsys):
     assert main(["report", str(rendered), "--long-side", "10"]) == 2
 
 
+def _tiles(results) -> list[np.ndarray]:
+    """Every tile's two pictures, decoded, in name order."""
+    import re
+
+    out = []
+    for path in sorted((results / "viewer" / "tiles").glob("*.js")):
+        out += [_picture(uri) for uri in re.findall(r'"(data:[^"]+)"', path.read_text())]
+    return out
+
+
 def _picture(uri: str) -> np.ndarray:
     import base64
 
@@ -106,9 +116,15 @@ def test_maps_reduced_in_memory_make_the_viewer_the_files_make(rendered, tmp_pat
     result = solve_folder(rendered, out, viewer_side=300, **options)
     assert result.viewer is not None and result.viewer.size == (216, 144)
     write_viewer(out, rendered, long_side=300, reduced=result.viewer)
-    memory = viewer_data(out)
+    memory, memory_tiles = viewer_data(out), _tiles(out)
+    assert result.viewer.full_normal is None       # the full-size arrays are let go
     write_viewer(out, rendered, long_side=300)
     files = viewer_data(out)
+    # the full-resolution tiles from the solve's arrays and from the files: the same pixels
+    # but for the 16-bit PNG's rounding and the JPEG coding of it
+    assert memory["tiles"] == files["tiles"] and memory["tiles"]["count"] == 2
+    for mine, theirs in zip(memory_tiles, _tiles(out), strict=True):
+        assert np.abs(mine - theirs).mean() < (0.01 if options["full_maps"] else 0.5)
     a, b = _picture(memory["maps"]["normal"]), _picture(files["maps"]["normal"])
     assert np.array_equal(a[..., 3], b[..., 3])                       # same solved pixels
     assert np.abs(a - b).max() <= 1                                   # within one 8-bit code

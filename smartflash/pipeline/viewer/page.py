@@ -10,8 +10,10 @@ pixels: data URIs are same-origin. The pictures are reduced to `long_side` pixel
 default), the overview the page opens on; a larger result also gets full-resolution JPEG
 tiles (tiles.py) that the page loads as one zooms in, so an 18 MP session stays within its
 15 MB. data.js also carries what measuring needs (the depth on a grid, the calibration's
-scale at the result's pixels) and links to the result's own full-size files. The solve hands its maps over already reduced (reduced.py, `solve_folder(...,
-viewer_side=...)`), so writing the viewer right after a solve decodes no result file.
+scale at the result's pixels) and links to the result's own full-size files. The solve
+hands its maps over already reduced, with its full-size normals for the tiles (reduced.py,
+`solve_folder(..., viewer_side=...)`), so writing the viewer right after a solve decodes
+only albedo.png again (for the tiles).
 Strings from the session reach the page as JSON and are shown as text, never as markup.
 """
 
@@ -87,8 +89,10 @@ def write_viewer(results_dir: str | Path, session_dir: str | Path | None = None,
         pictures, thumb, legends = _pictures(small, meta, calibration)
         folder = results / VIEWER_DIR
         folder.mkdir(parents=True, exist_ok=True)
-        tiles = write_tiles(results, folder, small.full, tile_size) \
+        tiles = write_tiles(results, folder, small.full, tile_size, normal=small.full_normal,
+                            inliers=small.full_inliers) \
             if max(small.full) > max(small.size) else None
+        small.full_normal = small.full_inliers = None   # 200 MB at 18 MP: not kept
         data = {"version": 2, "session": _session_info(session, meta),
                 "size": [int(v) for v in small.size],
                 "full_size": [meta.get("width"), meta.get("height")],

@@ -52,6 +52,10 @@ class Reduced:
     depth: np.ndarray | None = None
     depth_sample: np.ndarray | None = None
     frames: dict[str, np.ndarray] = field(default_factory=dict)  # name -> frame picture
+    # the solve's full-size normals and sample counts, for the viewer's tiles (tiles.py)
+    # without decoding normal.png again; write_viewer lets go of them
+    full_normal: np.ndarray | None = None
+    full_inliers: np.ndarray | None = None
 
     def add_depth(self, z: np.ndarray, solved: np.ndarray) -> None:
         """Reduce the full-size depth `z` (valid where `solved`)."""
@@ -87,7 +91,8 @@ def from_solution(normal: np.ndarray, albedo: np.ndarray, colour: np.ndarray,
         result = Reduced(size, (w, h), share, small_normal.result(),
                          _albedo_picture(luminance, chroma), coverage,
                          int(inliers.max()) if inliers.size else 0,
-                         small_residual.result(), sample, frames=dict(frames or {}))
+                         small_residual.result(), sample, frames=dict(frames or {}),
+                         full_normal=normal, full_inliers=inliers)
     return result
 
 

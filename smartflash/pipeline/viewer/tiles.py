@@ -77,11 +77,16 @@ def _script(row: int, col: int, normal: bytes, albedo: bytes) -> bytes:
 
 
 def write_tiles(results: Path, folder: Path, full: tuple[int, int],
-                tile_size: int = TILE_SIZE, budget: int = BUDGET_BYTES) -> Tiles:
+                tile_size: int = TILE_SIZE, budget: int = BUDGET_BYTES,
+                normal: np.ndarray | None = None, inliers: np.ndarray | None = None) -> Tiles:
     """Write `folder/tiles/` for the result files in `results` (full size `full`, w x h):
-    one script per tile, JPEG qualities lowered until the total is within `budget`."""
+    one script per tile, JPEG qualities lowered until the total is within `budget`. `normal`
+    and `inliers`: the solve's full-size arrays still in memory (photometric unit normals,
+    zero where unsolved), else normal.npy/.png and inliers are read."""
     width, height = full
-    normal, inliers = _normals(results), _inliers(results)
+    given = normal is not None and inliers is not None
+    normal = Stored(normal) if given else _normals(results)
+    inliers = inliers if given else _inliers(results)
     albedo = _albedo(results / "albedo.png", full, full)
     solved = np.asarray(inliers) >= maps.MIN_SOLVED
     cols, rows = -(-width // tile_size), -(-height // tile_size)

@@ -613,7 +613,7 @@
 
   function layout() {
     var canvas = el("relight"), stage = el("stage");
-    var width = Math.max(200, stage.clientWidth);
+    var width = Math.max(200, stage.parentNode.clientWidth);
     var height = width * H / W, cap = Math.max(200, 0.78 * window.innerHeight);
     if (height > cap) { height = cap; width = height * W / H; }
     var first = css.w === 1;
@@ -624,7 +624,8 @@
     canvas.style.height = css.h + "px";
     canvas.width = Math.round(css.w * dpr);
     canvas.height = Math.round(css.h * dpr);
-    stage.style.height = css.h + "px";
+    stage.style.height = css.h + "px";   // the stage is the canvas's box: overlay, map, bar
+    stage.style.width = css.w + "px";
     setView(first ? fitZoom() : keep * fitZoom(), first ? [W / 2, H / 2] : state.centre);
   }
 
