@@ -1166,7 +1166,7 @@
       var label = svg(plot, "text", { x: cx + 6, y: cy - 6 });
       label.textContent = String(k);
     });
-    var axis = svg(plot, "text", { x: S2 - 6, y: S2 / 2 - 6, "text-anchor": "end" });
+    var axis = svg(plot, "text", { x: S2 - 6, y: S2 / 2 + 16, "text-anchor": "end" });
     axis.textContent = "x \u2192 " + unit;
     var up = svg(plot, "text", { x: S2 / 2 + 4, y: M / 2 + 8 });
     up.textContent = "y \u2191 " + unit;
