@@ -40,7 +40,8 @@ RESULT_SCHEMA = Obj({
     "full_maps": Opt(Bool()), "residual_median": Opt(Num()),
     "inputs": Obj(values=Str(max_len=128)), "options": Obj(),
     "near": Opt(Obj({"distance_mm": Opt(Num()), "converged": Opt(Bool())})),
-    "depth_png": Obj({"offset": Num(), "step": Num(0)}, required=("offset", "step")),
+    # depth.png: z = offset + (code - 1) * step; a negative step draws near bright
+    "depth_png": Obj({"offset": Num(), "step": Num()}, required=("offset", "step")),
     "warnings": Arr(WARNING, max_len=10_000),
 }, required=("method", "width", "height"))
 
