@@ -13,15 +13,12 @@ import pytest
 from smartflash.cli import main
 from smartflash.core.config import load_config
 from smartflash.pipeline.calibration.errors import CalibrationError
-from smartflash.pipeline.calibration.response import (
-    bracket_speeds,
-    fit_bracket_folder,
-    fit_response,
-)
+from smartflash.pipeline.calibration.response import fit_bracket_folder, fit_response
 from smartflash.pipeline.photometry.api import solve_folder
 from smartflash.pipeline.photometry.load import DecodeOptions, decode_image
 from smartflash.pipeline.photometry.raw import shrink
 from smartflash.rig.autoexposure import _pick
+from smartflash.rig.bracket_plan import bracket_speeds
 from smartflash.sim.calibration_scenes import render_response_bracket
 from smartflash.sim.camera import CANON_SHUTTER_SPEEDS
 from smartflash.sim.engine import tone_curve
@@ -66,16 +63,21 @@ def _true_inverse(profile: str) -> np.ndarray:
 
 
 def test_fitted_curve_follows_the_twins_standard_curve(curve):
-    """Robertson's fit within 3 % of the true inverse from code 20 to 250; the clip's
-    censored tail taken out of the top codes (uncorrected: +6.5 % at code 250, +26 % at 252)."""
+    """The smooth fit within 2 % (luma) and 2.5 % (channels) of the true inverse from code 20
+    to 250, the top codes included (a sample where any channel reached the top code left out
+    of every channel: blue came out 13 % high at 250 otherwise); the gain step's plan is 8
+    stops in third stops over the 1200D's list (25 frames); the uncertainty stored."""
     truth = _true_inverse("standard")
     ratio = curve.luma / curve.luma[128] / (truth / truth[128])
-    assert np.all(np.abs(ratio[20:251] - 1) < 0.03), ratio[20:251].round(3)
-    assert abs(ratio[252] - 1) < 0.05, ratio[245:255].round(3)
+    assert np.all(np.abs(ratio[20:251] - 1) < 0.02), ratio[20:251].round(3)
     channels = curve.channels / curve.channels[128] / (truth / truth[128])[:, None]
-    assert np.all(np.abs(channels[20:251] - 1) < 0.04), channels[20:251].round(3)
-    assert curve.frames == 17 and curve.stops == pytest.approx(8.1, abs=0.2)
+    assert np.all(np.abs(channels[20:251] - 1) < 0.025), channels[20:251].round(3)
+    assert np.all(np.isfinite(curve.channels)) and np.all(np.diff(curve.channels, axis=0) >= 0)
+    assert curve.frames == 25 and curve.stops == pytest.approx(8.0, abs=0.2)
     assert curve.top_code == 250       # 0.98 x the clip code 255, as the sRGB path's limit
+    green = curve.to_json()["uncertainty"]["green"]
+    assert green["widest_gap_stops"] == 0.0 and green["codes_seen"][1] == 249
+    assert 0 < green["max_pct"] < 1 and 0.02 < green["residual_stops"] < 0.2
 
 
 @pytest.fixture(scope="module")
@@ -170,7 +172,7 @@ def test_calibrate_response_command_stores_the_curve(bracket, tmp_path, capsys):
     assert main(["calibrate", "response", str(bracket), "--out", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["K"][0][0] == 1 and len(data["response"]["luma"]) == 256
-    assert data["response"]["method"] == "robertson-2003"
+    assert data["response"]["method"] == "debevec-malik-1997-all-pixels"
     assert main(["calibrate", "response", str(tmp_path), "--out", str(out)]) == 1
     assert "bracket.json: no bracket index" in capsys.readouterr().err
 
@@ -199,11 +201,14 @@ def test_calibrate_response_names_a_bracket_without_a_usable_range(tmp_path, cap
 
 
 def test_bracket_speeds_keep_to_the_cameras_list_and_the_led_cover():
+    """Third stops over the 1200D's list, each the APEX time behind its label."""
     speeds = bracket_speeds(CANON_SHUTTER_SPEEDS, 0.05, longest_s=0.25)
-    assert speeds[0] == ("1/15", pytest.approx(1 / 15))       # 1.4 x 0.05 s, nearest speed
-    assert all(choice in CANON_SHUTTER_SPEEDS for choice, _ in speeds)
-    assert len(speeds) == 17 and speeds[-1][1] == pytest.approx(1 / 4000, rel=0.3)
-    assert bracket_speeds(CANON_SHUTTER_SPEEDS, 1.0, longest_s=0.25)[0][0] == "1/4"
+    assert speeds[0].label == "1/15" and speeds[0].seconds == 2 ** -4   # 1.4 x 0.05 s
+    assert all(s.label in CANON_SHUTTER_SPEEDS for s in speeds)
+    assert len(speeds) == 25 and speeds[-1].seconds == 2 ** -12          # "1/4000"
+    steps = np.diff([s.apex for s in speeds])
+    assert np.allclose(steps, 1 / 3)
+    assert bracket_speeds(CANON_SHUTTER_SPEEDS, 1.0, longest_s=0.25)[0].label == "1/4"
 
 
 def test_auto_exposure_picks_the_longest_listed_speed_not_above_the_wanted_time():

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
@@ -36,7 +37,14 @@ import numpy as np
 
 from smartflash.core.atomic import atomic_write_bytes
 from smartflash.core.exposure import saturation_luminance
-from smartflash.sim.camera_model import CameraModel, Exposure, Sensor, encode_image, file_extension
+from smartflash.sim.camera_model import (
+    CameraModel,
+    Exposure,
+    Sensor,
+    ShutterTiming,
+    encode_image,
+    file_extension,
+)
 from smartflash.sim.simrig import SimRig
 
 DEFAULT_SIZE = (640, 426)
@@ -646,11 +654,22 @@ def _card_scene(spec: SessionSpec | None, size: tuple[int, int], seed: int,
 def render_response_bracket(out_dir: str | os.PathLike[str], profile: str = "standard",
                             size: tuple[int, int] = DEFAULT_SIZE, seed: int = 0,
                             spec: SessionSpec | None = None, led: int = 0,
-                            distance_mm: float = 320.0) -> Path:
+                            distance_mm: float = 320.0, step_stops: float | None = None,
+                            speeds: Sequence[str] | None = None, nominal: bool = False,
+                            timing: ShutterTiming | None = None,
+                            grade: float = 0.0) -> Path:
     """The gain step's white card lit by LED `led`, exposed at the bracket of shutter speeds
-    the appliance takes (response.bracket_speeds over the EOS 1200D's list) and developed as
-    the camera's JPEG under tone `profile`: DIR/bracket-NN.jpg and DIR/bracket.json."""
-    from smartflash.pipeline.calibration.response import bracket_speeds
+    the appliance takes (rig.bracket_plan over `speeds`, default the EOS 1200D's list, in
+    steps of `step_stops`) and developed as the camera's JPEG under tone `profile`:
+    DIR/bracket-NN.jpg and DIR/bracket.json.
+
+    Each frame lasts the APEX time behind its label plus the shutter's error (`timing`,
+    seeded); bracket.json records the label and, as the appliance does, its APEX time
+    (`nominal`: the label's face value instead, as a tool that parses labels would write).
+    `grade` > 0 lights the card over a wider range: its irradiance falls by `grade` stops
+    from one side of the frame to the other (a card lit from the side)."""
+    from smartflash.core.shutter import grid_of
+    from smartflash.rig.bracket_plan import BRACKET_STEP_STOPS, bracket_speeds
     from smartflash.sim.camera import CANON_SHUTTER_SPEEDS
     from smartflash.sim.camera_model import encode_samples
     from smartflash.sim.dng import RawFormat
@@ -660,20 +679,32 @@ def render_response_bracket(out_dir: str | os.PathLike[str], profile: str = "sta
     out.mkdir(parents=True, exist_ok=True)
     spec, scene, rng = _card_scene(spec, size, seed, distance_mm)
     luminance = scene.render(led)
+    if grade:
+        ramp = np.linspace(0.0, -grade, luminance.shape[1], dtype=np.float32)
+        factor = np.exp2(ramp).reshape(1, -1, *([1] * (luminance.ndim - 2)))
+        luminance = luminance * factor
     short = replace(spec.exposure, shutter_s=1e-4)
     level = float(np.median(spec.sensor.expose(luminance, short)))
+    timing = ShutterTiming() if timing is None else timing
+    shutter_rng = np.random.default_rng(seed + 7919)
     records = []
-    for k, (choice, seconds) in enumerate(bracket_speeds(CANON_SHUTTER_SPEEDS,
-                                                         1e-4 / level)):
+    speeds = CANON_SHUTTER_SPEEDS if speeds is None else speeds
+    plan = bracket_speeds(speeds, 1e-4 / level, grid=grid_of(speeds),
+                          step=BRACKET_STEP_STOPS if step_stops is None else step_stops)
+    for k, speed in enumerate(plan):
+        actual = timing.actual(speed.seconds, shutter_rng)
         (_, data), = develop_frame(luminance, spec.sensor,
-                                   replace(spec.exposure, shutter_s=seconds),
+                                   replace(spec.exposure, shutter_s=actual),
                                    rng if spec.noise else None, "jpeg", profile, RawFormat(),
                                    encode_samples)
         name = f"bracket-{k:02d}.jpg"
         atomic_write_bytes(out / name, data)
-        records.append({"file": name, "shutter_speed": choice, "shutter_s": seconds})
+        recorded = speed.nominal_s if nominal else speed.seconds
+        records.append({"file": name, "shutter_speed": speed.label, "shutter_s": recorded,
+                        "true_s": actual})
     atomic_write_bytes(out / "bracket.json", json.dumps(
-        {"led": led, "profile": profile, "frames": records}, indent=1).encode("ascii"))
+        {"led": led, "profile": profile, "shutter_grid": grid_of(speeds), "frames": records},
+        indent=1).encode("ascii"))
     return out
 
 

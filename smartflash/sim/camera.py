@@ -19,13 +19,20 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from smartflash.core.exposure import parse_seconds
+from smartflash.core.shutter import Shutter, grid_of
 from smartflash.rig.camera_api import CameraError, CameraSettings, CapturedFile
-from smartflash.sim.camera_model import CameraModel, Exposure, Sensor, encode_samples
+from smartflash.sim.camera_model import (
+    CameraModel,
+    Exposure,
+    Sensor,
+    ShutterTiming,
+    encode_samples,
+)
 from smartflash.sim.dng import RawFormat
 from smartflash.sim.engine import Development, files_of
 from smartflash.sim.library import make_scene
@@ -47,6 +54,7 @@ CANON_SHUTTER_SPEEDS = (
     "1/20", "1/25", "1/30", "1/40", "1/50", "1/60", "1/80", "1/100", "1/125", "1/160", "1/200",
     "1/250", "1/320", "1/400", "1/500", "1/640", "1/800", "1/1000", "1/1250", "1/1600",
     "1/2000", "1/2500", "1/3200", "1/4000")
+SHUTTER_GRID = grid_of(CANON_SHUTTER_SPEEDS)      # third stops: "1/6" is 2^(-8/3) s
 
 
 class SimulatedCamera:
@@ -85,6 +93,8 @@ class SimulatedCamera:
         self.capture_target = "sdram"
         self.last_weights: np.ndarray | None = None
         self._rng = np.random.default_rng(seed)
+        self.shutter_timing = ShutterTiming()
+        self._shutter_rng = np.random.default_rng(seed + 7919)
         self._cache: OrderedDict[tuple[float, ...], np.ndarray] = OrderedDict()
         self._cache_bytes = cache_bytes
         # name -> bytes once developed; before that the frame's LED weights and its names
@@ -122,7 +132,8 @@ class SimulatedCamera:
                 warnings.append(f"image format {fmt!r} not simulated; keeping "
                                 f"{self.image_format!r} (use 'jpeg', 'raw' or 'raw+jpeg')")
         if settings.shutter_speed:
-            seconds = parse_seconds(settings.shutter_speed)
+            speed = Shutter.from_label(settings.shutter_speed, SHUTTER_GRID)
+            seconds = None if speed is None else speed.seconds
             if seconds is None:
                 warnings.append(f"shutter speed {settings.shutter_speed!r} is not like '1/60' "
                                 f"or '2'; keeping {self.shutter_s:g} s")
@@ -267,6 +278,9 @@ class SimulatedCamera:
         exposure = self.exposure
         sensitivity = np.asarray(self.raw_format.sensitivity, np.float32)
         with self._lock:
+            # this exposure's own shutter time: the APEX time plus the curtains' error
+            exposure = replace(exposure, shutter_s=self.shutter_timing.actual(
+                exposure.shutter_s, self._shutter_rng))
             for top in range(0, height, ENCODE_BAND_ROWS):
                 band = linear[top:top + ENCODE_BAND_ROWS]
                 if channels == 3 and band.ndim == 2:

@@ -39,6 +39,7 @@ import numpy as np
 
 from smartflash.core.config import default_config_text
 from smartflash.core.exposure import ISO_SATURATION_LUX_S, Q_LENS, parse_seconds
+from smartflash.core.shutter import true_seconds
 
 CANON_1200D_SIZE = (5184, 3456)
 CANON_1200D_PIXEL_MM = 0.0043
@@ -203,13 +204,29 @@ class Exposure:
             value = camera.get(key) if isinstance(camera, dict) else getattr(camera, key, "")
             return str(value or shipped[key])
 
-        shutter = parse_seconds(get("shutter_speed")) or parse_seconds(shipped["shutter_speed"])
-        return cls(float(get("aperture")), float(get("iso")), float(shutter))
+        nominal = parse_seconds(get("shutter_speed")) or parse_seconds(shipped["shutter_speed"])
+        return cls(float(get("aperture")), float(get("iso")), true_seconds(float(nominal)))
 
     @classmethod
     def shipped(cls) -> Exposure:
         """The shipped config's exposure (what the twin renders at unless told otherwise)."""
         return cls.from_camera_config({})
+
+
+@dataclass(frozen=True)
+class ShutterTiming:
+    """A focal-plane shutter's timing error: the curtains' travel varies by about the same
+    time at every speed, `jitter_s` rms, so the error in stops grows at fast speeds: 30 us is
+    1/6 stop (12 %) at 1/4000 s, 0.04 stop at 1/1000 s and 0.002 stop at 1/30 s. The speed
+    itself is the APEX power of two behind the label (core/shutter.py)."""
+
+    jitter_s: float = 30e-6
+
+    def actual(self, seconds: float, rng: np.random.Generator | None) -> float:
+        """The time one exposure of nominal `seconds` really lasts (`seconds` without rng)."""
+        if rng is None or self.jitter_s <= 0:
+            return seconds
+        return float(max(seconds + rng.normal(0.0, self.jitter_s), 0.5 * seconds))
 
 
 @dataclass(frozen=True)

@@ -7,12 +7,11 @@ S-curve whose strength depends on the camera, the style and the firmware. The so
 assume sRGB for such a JPEG (issue: 0.4 deg -> 3.4 deg on a sphere); it needs RAW or a
 measured response curve.
 
-Profiles (`TONE_PROFILES`): "neutral" is the pure sRGB curve (IEC 61966-2-1), "mild" and
-"standard" add the S-curve c(v) = v - k sin(2 pi v) / (2 pi) on the sRGB-encoded value v
-(fixed black and white, monotonic for k < 1, slope 1 - k in the shadows and highlights and
-1 + k in the mid-tones, as a contrast-raising picture style; Canon publishes no curve, so this
-is a smooth stand-in of comparable strength, not a fit to a camera). The same curve acts on
-every channel, as a camera's JPEG engine does.
+Profiles (`TONE_PROFILES`, tone_profiles.py): real cameras' base curves measured from their
+JPEGs (darktable's presets), and the analytic ones: "neutral" is the pure sRGB curve
+(IEC 61966-2-1), "mild" and "standard" add the S-curve c(v) = v - k sin(2 pi v) / (2 pi) on
+the sRGB-encoded value v (fixed black and white, monotonic for k < 1, slope 1 - k in the
+shadows and highlights and 1 + k in the mid-tones: a smooth stand-in, not a fit to a camera).
 
 A colour JPEG is developed from the Bayer mosaic, as in a camera: demosaiced (OpenCV's
 edge-aware demosaic, not the bilinear one the solver's RAW reader uses), white-balanced,
@@ -27,27 +26,23 @@ import functools
 import cv2
 import numpy as np
 
-from smartflash.sim.camera_model import srgb_encode
 from smartflash.sim.dng import RawFormat, mosaic, write_dng
+from smartflash.sim.tone_profiles import TONE_PROFILES
+from smartflash.sim.tone_profiles import profile as tone_profile
 
-TONE_PROFILES = {"neutral": 0.0, "mild": 0.12, "standard": 0.3}
+__all__ = ["TONE_PROFILES", "Development", "develop_frame", "jpeg_lut", "tone_curve"]
 ENGINE_FORMATS = ("jpeg", "linear", "raw", "raw+jpeg")
 _LUT_SIZE = 1 << 16
 
 
 def tone_curve(linear: np.ndarray, profile: str) -> np.ndarray:
     """Encoded [0, 1] values of linear [0, 1] values under `profile`."""
-    strength = _strength(profile)
-    v = srgb_encode(linear).astype(np.float64)
-    return v - strength * np.sin(2 * np.pi * v) / (2 * np.pi)
+    return tone_profile(profile).encode(linear)
 
 
-def _strength(profile: str) -> float:
-    try:
-        return TONE_PROFILES[profile]
-    except KeyError:
-        raise ValueError(f"tone profile must be one of {', '.join(TONE_PROFILES)}, "
-                         f"got {profile!r}") from None
+def _strength(profile: str) -> None:
+    """ValueError unless `profile` is a known tone profile."""
+    tone_profile(profile)
 
 
 @functools.cache

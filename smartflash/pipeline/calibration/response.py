@@ -2,33 +2,26 @@
 
 A DSLR's JPEG is not sRGB: its picture style adds a contrast curve that differs by camera,
 style and firmware, and assuming sRGB bends every intensity (issue: 0.4 deg -> 3.4 deg on a
-sphere). Robertson, Borman & Stevenson ("Estimation-theoretic approach to dynamic range
-enhancement using multiple exposures", J. Electronic Imaging 12(2), 2003) recover the inverse
-curve g(code) = exposure, up to scale, from frames of a static scene taken at several exposure
-times, by alternating maximum-likelihood estimates of the pixels' irradiances and of g over
-every pixel: OpenCV's `CalibrateRobertson` (photo module) does the fit, per colour channel (the
-loader inverts each channel by its own curve, load.py); a luma curve, fitted the same way on
-the frames' luma Y', serves auto-exposure's metering. Debevec & Malik 1997
-(`CalibrateDebevec`) fits a few sampled pixels with a smoothness prior; on the twin's
-white-card bracket it bent the dark codes 12-25 % (code 8-15) where Robertson stays within 3 %
-(code 3-240), so Robertson is used. A uniform card covers a code range only as wide as its
-illumination varies, so the bracket must span the range itself: 8 stops in half stops. The
-frames are subsampled (every k-th pixel, no averaging across the board's ink edges) to about
-FIT_PIXELS pixels.
+sphere). The inverse curve g(code) = exposure is recovered, up to scale, from frames of a
+static scene (the gain step's white card) at several exposure times, per colour channel (the
+loader inverts each channel by its own curve, load.py) and on the frames' luma Y' (for
+auto-exposure's metering): response_fit.py fits ln g by Debevec & Malik's least squares with a
+smoothness prior over every sampled pixel, which makes the curve unique where the frames' code
+bands do not overlap (OpenCV's Robertson fit, used before, left a staircase periodic in log
+exposure there, 12-14 % off on real cameras' curves, and a NaN when code 128 was never seen).
+bracket_check.py refuses a bracket whose gaps the prior cannot bridge and reports the fit's
+uncertainty, stored with the curve. The frames are subsampled (every k-th pixel, no averaging
+across the board's ink edges) to about FIT_PIXELS pixels; each frame's time comes from the
+camera's label by the APEX rule (core/shutter.py, `bracket_times`).
 
-Near the clip Robertson's estimate is biased: a code's value is the mean exposure of the
-samples that read it, and there noise brings down samples whose exposure lies past the clip
-while their partners pushed up vanish into the clipped code (`_uncensored` takes them out:
-on the twin's "standard" bracket code 250 +6.5 % -> +1.9 %, 252 +26 % -> +3 %). Samples
-from `top_code` = 0.98 x the bracket's clip code (250 of 255, the sRGB path's rule) count
-as saturated. Measured on the twin's sphere (324x216, near-light solve, the fitted curve):
-the fixed top code of 240 the first version used dropped a valid sample in 19 % of the
-pixels (0.99 -> 0.89 deg with the same curve; the exact inverse 0.96 -> 0.81 deg, as pure
-sRGB JPEGs' 0.80 deg); the rest of the error is the sensor's noise and the 8-bit codes.
+Samples from `top_code` = 0.98 x the bracket's clip code (250 of 255, the sRGB path's rule)
+count as saturated and are left out of the fit, in every channel when one channel reaches it
+(as the loader flags a pixel; on the twin's "standard" bracket the blue codes 246-250 came out
+5-13 % high from samples whose green had clipped); code 0 (the black clip) too.
 
 The tables map code -> linear uint16 with code 254's exposure at full scale (only a scale:
-photometric stereo needs proportional values), codes the bracket never showed interpolated,
-forced non-decreasing.
+photometric stereo needs proportional values; the fit defines every code, the prior carrying
+it over codes the bracket never showed), forced non-decreasing.
 """
 
 from __future__ import annotations
@@ -44,15 +37,19 @@ import cv2
 import numpy as np
 
 from smartflash.core.safe_read import read_regular
+from smartflash.core.shutter import Shutter, grid_of
+from smartflash.pipeline.calibration.bracket_check import check_coverage, uncertainty_of
 from smartflash.pipeline.calibration.errors import CalibrationError
+from smartflash.pipeline.calibration.response_fit import fit_channel
 from smartflash.pipeline.photometry.load import SENSOR_ROWS
 
-METHOD = "robertson-2003"
+METHOD = "debevec-malik-1997-all-pixels"
 CLIP_SHARE = 0.98  # codes from 0.98 x the clip code count as saturated, as sRGB's from 250
 FIT_PIXELS = 250_000
 MIN_FRAMES = 5
 MIN_STOPS = 4.0
 DARK_CODE, BRIGHT_CODE = 40, 215  # the bracket must reach past both (median card code)
+LOW_CODE = 1       # code 0 is the black clip: a sample there says only "this dark or darker"
 _REF_CODE = 254
 _CHANNELS = ("blue", "green", "red")
 
@@ -66,6 +63,7 @@ class ResponseCurve:
     frames: int = 0
     stops: float = 0.0
     top_code: int = 250
+    uncertainty: dict | None = None   # bracket_check.uncertainty_of, per channel
 
     # Samples from `top_code` up count as saturated (the solver skips them): 0.98 of the code
     # the bracket's clipped pixels reach, the rule the sRGB path applies (250 of 255). Curves
@@ -83,6 +81,7 @@ class ResponseCurve:
     def to_json(self) -> dict:
         return {"method": METHOD, "frames": self.frames, "stops": round(self.stops, 3),
                 "top_code": self.top_code,
+                **({"uncertainty": self.uncertainty} if self.uncertainty else {}),
                 "luma": _rounded(self.luma),
                 **{name: _rounded(self.channels[:, c]) for c, name in enumerate(_CHANNELS)}}
 
@@ -94,7 +93,8 @@ class ResponseCurve:
             channels = np.stack([_curve(data[n]) for n in _CHANNELS], axis=1)  # type: ignore[index]
             return cls(channels, luma, int(data.get("frames", 0)),    # type: ignore[union-attr]
                        float(data.get("stops", 0.0)),                  # type: ignore[union-attr]
-                       int(data.get("top_code", 240)))                 # type: ignore[union-attr]
+                       int(data.get("top_code", 240)),                 # type: ignore[union-attr]
+                       data.get("uncertainty"))                        # type: ignore[union-attr]
         except (KeyError, TypeError, ValueError, AttributeError) as err:
             raise CalibrationError(f"{source}: 'response' must hold 256 non-decreasing "
                                    f"numbers for luma, blue, green and red ({err})") from None
@@ -116,19 +116,14 @@ def _table(curve: np.ndarray) -> np.ndarray:
     return np.round(np.clip(scaled, 0.0, 65535.0)).astype(np.uint16)
 
 
-def _normalised(g: np.ndarray) -> np.ndarray:
-    """The fitted exposure per code, unseen codes interpolated, non-decreasing, code 254 at
-    1."""
-    g = np.asarray(g, dtype=np.float64).copy()
-    seen = np.isfinite(g) & (g > 0)
-    if seen.sum() < 2:
-        raise ValueError("flat response")
-    codes = np.arange(256)
-    g[~seen] = np.interp(codes[~seen], codes[seen], g[seen])
-    g = np.maximum.accumulate(g)
-    if not g[_REF_CODE] > 0:
-        raise ValueError("flat response")
-    return g / g[_REF_CODE]
+def _normalised(x: np.ndarray) -> np.ndarray:
+    """The fitted log exposure per code as exposure, non-decreasing, code 254 at 1 (the
+    fit defines every code, so no code need have been sampled)."""
+    x = np.maximum.accumulate(np.asarray(x, dtype=np.float64))
+    g = np.exp(x - x[_REF_CODE])
+    if not np.all(np.isfinite(g)):
+        raise CalibrationError("response bracket: the fit did not converge")
+    return g
 
 
 def fit_response(frames: Sequence[np.ndarray], times_s: Sequence[float],
@@ -166,97 +161,56 @@ def fit_response(frames: Sequence[np.ndarray], times_s: Sequence[float],
                                           / FIT_PIXELS))))
     images = [np.ascontiguousarray(f[::step, ::step]) for f in images]
     clip = int(images[int(np.argmax(times))].max())
-    fit = cv2.createCalibrateRobertson(30, 0.01)
-    channels = fit.process(images, times.copy())[:, 0, :]
-    luma_frames = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in images]
-    luma = fit.process([cv2.cvtColor(f, cv2.COLOR_GRAY2BGR) for f in luma_frames],
-                       times.copy())[:, 0, 1]
+    top = int(math.ceil(CLIP_SHARE * clip))
     seconds = times.astype(np.float64)
-    channels = np.stack([_uncensored(channels[:, c], [f[..., c] for f in images], seconds, clip)
-                         for c in range(3)], axis=1)
-    luma = _uncensored(luma, luma_frames, seconds, clip)
-    try:
-        return ResponseCurve(np.stack([_normalised(channels[:, c]) for c in range(3)], axis=1),
-                             _normalised(luma), len(images), stops,
-                             int(math.ceil(CLIP_SHARE * clip)))
-    except ValueError:
-        raise CalibrationError("response bracket: the frames do not change with the exposure "
-                               "time (is the camera in an automatic mode?)") from None
+    # A sample where any channel reaches the top code is saturated in all of them, as the
+    # loader flags it: past one raw channel's clip the others' codes are not the curve's.
+    clipped = np.stack([f.max(axis=2).ravel() >= top for f in images])
+    samples = [np.where(clipped, 255, np.stack([f[..., c].ravel() for f in images]))
+               for c in range(3)]
+    luma = np.where(clipped, 255,
+                    np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY).ravel() for f in images]))
+    fits = [fit_channel(s, seconds, LOW_CODE, top) for s in samples]
+    luma_fit = fit_channel(luma, seconds, LOW_CODE, top)
+    for name, fit in zip(_CHANNELS, fits, strict=True):
+        check_coverage(fit, LOW_CODE, top, name)
+    return ResponseCurve(np.stack([_normalised(f.x) for f in fits], axis=1),
+                         _normalised(luma_fit.x), len(images), stops, top,
+                         uncertainty_of([*fits, luma_fit], LOW_CODE, top))
 
 
-def _robertson_weights() -> np.ndarray:
-    """OpenCV's Robertson weights (photo/src/calibrate.cpp): a Gaussian over the codes,
-    shifted to 0 at codes 0 and 255."""
-    e4 = math.exp(4.0)
-    v = np.arange(256) / (255 / 4.0) - 2.0
-    return e4 / (e4 - 1.0) * np.exp(-v * v) + 1.0 / (1.0 - e4)
-
-
-_WEIGHTS = _robertson_weights()
-
-
-def _clip_exposure(exposure: np.ndarray, clipped: np.ndarray) -> float:
-    """The exposure past which a sample is as likely clipped as not: where the clipped
-    samples below it number as many as the unclipped ones above it. Only the samples between
-    the least clipped and the most unclipped exposure can move that point: those are sorted."""
-    lo, hi = exposure[clipped].min(), exposure[~clipped].max()
-    if lo > hi:
-        return float(lo)
-    near = (exposure >= lo) & (exposure <= hi)
-    exposure, clipped = exposure[near], clipped[near]
-    order = np.argsort(exposure, kind="stable")
-    below = np.cumsum(clipped[order])
-    above = np.cumsum(~clipped[order][::-1])[::-1]
-    return float(exposure[order][int(np.argmax(below >= above))])
-
-
-def _uncensored(g: np.ndarray, frames: Sequence[np.ndarray], times: np.ndarray,
-                clip: int) -> np.ndarray:
-    """Robertson's curve `g` with each code's value taken without the clip's censored tail.
-
-    Robertson's g(z) is the mean modelled exposure of the samples that read z. Near the clip
-    that mean takes in samples whose exposure lies past the clip and which read below it only
-    by noise, while their partners that noise pushed up are lost in the clipped code: the top
-    codes come out too high (on the twin's bracket 6 % at code 250, 25-45 % at 252-254). Here
-    each code's mean is recomputed from the same samples less those whose modelled exposure
-    (Robertson's pixel irradiance x time, OpenCV's weights) lies past the clip exposure, and
-    g scaled by the ratio of the two means: codes the clip's noise does not reach keep their
-    value exactly."""
-    codes = np.stack([f.ravel() for f in frames]).astype(np.intp)
-    t = times[:, None]
-    weight = _WEIGHTS[codes]
-    radiance = (weight * g[codes] * t).sum(axis=0) / np.maximum((weight * t * t).sum(axis=0),
-                                                                 1e-30)
-    exposure = radiance[None, :] * t
-    clipped = codes >= clip
-    known = np.broadcast_to(radiance > 0, codes.shape)   # pixels clipped or black throughout
-    if not (clipped & known).any() or (known & ~clipped).sum() == 0:
-        return g
-    keep = exposure < _clip_exposure(exposure[known], clipped[known])
-    n_all = np.bincount(codes.ravel(), minlength=256)
-    n_kept = np.bincount(codes[keep], minlength=256)
-    sum_all = np.bincount(codes.ravel(), exposure.ravel(), minlength=256)
-    sum_kept = np.bincount(codes[keep], exposure[keep], minlength=256)
-    ratio = np.ones(256)
-    seen = (n_kept > 0) & (sum_all > 0)
-    ratio[seen] = (sum_kept[seen] / n_kept[seen]) / (sum_all[seen] / n_all[seen])
-    return np.asarray(g, dtype=np.float64) * ratio
+def bracket_times(records: Sequence[dict], grid: int | None = None) -> list[float]:
+    """Each frame's true exposure time: from the camera's label (`shutter_speed`) by the APEX
+    rule on the camera's dial (`grid` steps per stop, bracket.json's `shutter_grid`; without
+    it, the grid the bracket's own labels lie on), else a bare `shutter_s` taken as exact."""
+    if grid is None:
+        grid = grid_of(str(r["shutter_speed"]) for r in records if r.get("shutter_speed"))
+    times = []
+    for r in records:
+        speed = Shutter.from_label(str(r["shutter_speed"]), grid) \
+            if r.get("shutter_speed") else None
+        times.append(speed.seconds if speed is not None else float(r["shutter_s"]))
+    return times
 
 
 def read_bracket(folder: str | os.PathLike[str]) -> tuple[list[np.ndarray], list[float],
                                                            list[str]]:
     """The JPEG frames of a bracket folder and their exposure times, from its
-    `bracket.json` ({"frames": [{"file": ..., "shutter_s": ...}, ...]})."""
+    `bracket.json` ({"shutter_grid": 3, "frames": [{"file": ..., "shutter_speed": "1/30",
+    "shutter_s": ...}]}; the label wins over the seconds, bracket_times)."""
     folder = Path(folder)
     index = folder / "bracket.json"
     try:
-        records = json.loads(index.read_text(encoding="utf-8"))["frames"]
-        pairs = [(folder / str(r["file"]), float(r["shutter_s"])) for r in records]
+        data = json.loads(index.read_text(encoding="utf-8"))
+        records = data["frames"]
+        grid = data.get("shutter_grid")
+        pairs = list(zip([folder / str(r["file"]) for r in records],
+                         bracket_times(records, int(grid) if grid else None), strict=True))
     except FileNotFoundError:
         raise CalibrationError(f"{index}: no bracket index; write one listing each frame "
                                'and its exposure time: {"frames": [{"file": ..., '
                                '"shutter_s": ...}, ...]}') from None
-    except (OSError, ValueError, KeyError, TypeError) as err:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
         raise CalibrationError(f"{index}: not a bracket index ({err})") from None
     frames = []
     for path, _ in pairs:
@@ -293,31 +247,3 @@ def load_response(calibration: str | os.PathLike[str] | None) -> ResponseCurve |
     if data.get("response") is None:
         return None
     return ResponseCurve.from_json(data["response"], str(calibration))
-
-
-BRACKET_STOPS = 8.0
-BRACKET_STEP_STOPS = 0.5
-BRACKET_TOP = 1.4   # the longest frame's card level, x full scale: its highlights clip
-
-
-def bracket_speeds(choices: Sequence[str], full_scale_s: float, longest_s: float | None = None,
-                   stops: float = BRACKET_STOPS, step: float = BRACKET_STEP_STOPS
-                   ) -> list[tuple[str, float]]:
-    """The camera's speeds for a bracket (choice, seconds), longest first: from the time that
-    puts the card at BRACKET_TOP of full scale (`full_scale_s` x BRACKET_TOP, capped at
-    `longest_s`, what the LEDs cover) down `stops` stops in steps of about `step`."""
-    from smartflash.core.exposure import parse_seconds
-
-    timed = sorted({(t, c) for c in choices if (t := parse_seconds(c)) is not None})
-    if not timed:
-        raise CalibrationError("response bracket: the camera lists no shutter speeds")
-    top = full_scale_s * BRACKET_TOP
-    if longest_s is not None:
-        top = min(top, longest_s)
-    picked: list[tuple[str, float]] = []
-    for k in range(int(round(stops / step)) + 1):
-        wanted = top / 2 ** (k * step)
-        seconds, choice = min(timed, key=lambda tc: abs(math.log2(tc[0] / wanted)))
-        if not picked or picked[-1][0] != choice:
-            picked.append((choice, seconds))
-    return picked
