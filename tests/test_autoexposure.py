@@ -15,6 +15,7 @@ from test_appliance_helpers import fake_beams, fake_calibrate, pump
 
 from smartflash.core.config import load_config
 from smartflash.core.exposure import parse_seconds
+from smartflash.core.shutter import Shutter
 from smartflash.core.rigfile import load_rig
 from smartflash.core.session import SessionStore, read_manifest
 from smartflash.rig.assembly import build_ring
@@ -61,9 +62,9 @@ def test_always_meters_before_each_capture_and_shows_the_exposure(rig):
     exposure = manifest["exposure"]
     assert exposure["source"] == "auto" and exposure["shutter_speed"] in CANON_SHUTTER_SPEEDS
     assert 0.5 <= exposure["metering"]["expected_level"] <= 0.75
-    # the camera took the metered speed; the frames are exposed at it
+    # the camera took the metered speed; the frames are exposed at its APEX time
     assert world.camera.summary()["shutter_speed_s"] == pytest.approx(
-        parse_seconds(exposure["shutter_speed"]))
+        Shutter.from_label(exposure["shutter_speed"]).seconds)
     note = f"AE {exposure['shutter_speed']} s"
     progress = [lines for lines in pages if lines[0] == "CAPTURING" and "frame" in lines[1]]
     assert progress and all(lines[3].endswith(note) for lines in progress)
@@ -101,7 +102,7 @@ def test_once_per_calibration_meters_the_white_card_and_every_capture_uses_it(ri
         assert exposure["shutter_speed"] == card["shutter_speed"]
         assert "tries" in exposure["metering"]            # how the card was metered
         assert world.camera.summary()["shutter_speed_s"] == pytest.approx(
-            parse_seconds(card["shutter_speed"]))
+            Shutter.from_label(card["shutter_speed"]).seconds)
     progress = [lines for lines in pages if lines[0] == "CAPTURING" and "frame" in lines[1]]
     assert progress and progress[-1][3].endswith(f"cal {card['shutter_speed']} s")
 
@@ -130,7 +131,7 @@ def test_a_camera_that_refuses_the_speed_keeps_its_manual_exposure_and_says_so(r
     assert exposure["source"] == "camera" and exposure["shutter_speed"] == "1/25"
     assert "refused shutter speed" in exposure["note"] and "manual exposure" in exposure["note"]
     assert exposure["metering"]["tries"]                 # it did meter
-    assert world.camera.summary()["shutter_speed_s"] == pytest.approx(1 / 25)
+    assert world.camera.summary()["shutter_speed_s"] == pytest.approx(2 ** (-14 / 3))  # 1/25
     progress = [lines for lines in pages if lines[0] == "CAPTURING" and "frame" in lines[1]]
     assert progress and progress[-1][3].endswith("cam 1/25 s")
 
@@ -183,7 +184,7 @@ def test_the_response_bracket_keeps_the_led_invariants_and_sets_the_shutter_back
     cover = longest_exposure_s(config)
     for shutter_s, limit in limits[1:]:
         assert shutter_s <= cover and limit == pytest.approx(led_on_s(config, shutter_s))
-    assert camera.shutter_s == pytest.approx(1 / 25)
+    assert camera.shutter_s == pytest.approx(2 ** (-14 / 3))        # "1/25" by APEX
     manifest = read_manifest(session.path)
     assert manifest["status"] == "complete" and len(manifest["images"]) == 2 * len(index)
     assert [f["shutter_speed"] for f in manifest["bracket"]["frames"]] == [

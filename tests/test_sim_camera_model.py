@@ -97,9 +97,11 @@ def test_sensor_matches_the_platform_notes_example():
 
 def test_exposure_from_config_falls_back_to_the_shipped_settings():
     shipped = Exposure.shipped()
-    assert (shipped.aperture, shipped.iso, shipped.shutter_s) == (5.6, 100.0, pytest.approx(1 / 25))
+    # a label's time is the APEX power of two behind it: "1/25" 2^(-14/3) s, "1/125" 2^-7 s
+    assert (shipped.aperture, shipped.iso, shipped.shutter_s) == (5.6, 100.0,
+                                                                  pytest.approx(2 ** (-14 / 3)))
     mixed = Exposure.from_camera_config({"shutter_speed": "1/125", "iso": "", "aperture": "8"})
-    assert mixed == Exposure(8.0, 100.0, 1 / 125)
+    assert mixed == Exposure(8.0, 100.0, 2 ** -7)
     with pytest.raises(ValueError, match="f-number"):
         Exposure(0.0, 100.0, 0.01)
 

@@ -15,7 +15,8 @@ layout; calibration pose folders are skipped) and solves each as one task with t
 `smartflash solve`, on a local cluster of --workers processes (one thread each; default one
 per core, as far as memory holds WORKER_MEMORY each) or on the Dask cluster at --scheduler.
 Results go to each session's results/ or to OUT/<root name>/<path below the root>/results/;
-result.json records the inputs' sha256, the method, the options and the calibration's sha256.
+result.json records the inputs' sha256, the method, the options, the calibration's sha256 and
+its response curve's (for every method: the curve linearises 8-bit frames; without one, sRGB).
 --resume leaves alone the sessions whose result records exactly what this run would use and
 solves the rest (new, changed, failed before). A failed session is reported with its error
 and the batch goes on; the exit status is 1 when any session failed.

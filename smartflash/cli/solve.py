@@ -81,8 +81,10 @@ def add_method_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="ls", choices=METHODS,
                         help="solver (default ls)")
     parser.add_argument("--calibration", metavar="FILE",
-                        help="rig/calibration JSON with LED positions (for --method near; "
-                             "robust takes its camera for the view directions)")
+                        help="rig/calibration JSON: its measured response curve and white "
+                             "balance linearise 8-bit frames for every method (else sRGB); "
+                             "near takes its LED positions, robust its camera for the view "
+                             "directions")
     parser.add_argument("--distance", type=float, metavar="MM",
                         help="near: working distance to start from, in mm")
     parser.add_argument("--fixed-distance", action="store_true",

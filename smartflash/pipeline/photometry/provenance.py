@@ -4,7 +4,11 @@ told apart and a batch (`smartflash batch --resume`) skips the ones that are up 
     "inputs":      {name: sha256} of every file the solve reads (lit frames, ambient frames,
                    lights file, mask file); names relative to the input folder
     "options":     the solve's settings that change its output
-    "calibration": {"file", "sha256"} of the rig file the method used, or null
+    "calibration": {"file", "sha256"} of the calibration file the solve read (every method
+                   reads it: near its LED positions, robust its camera, all of them its
+                   response curve and white balance), or null
+    "response":    {"source", "sha256", "method"} of the measured response curve that
+                   linearises 8-bit frames (the calibration's "response"), or null (sRGB)
 
 The images of an appliance session are verified against the sha256 its manifest recorded at
 capture (dataset.read_folder, before anything is decoded); those digests are reused here.
@@ -12,6 +16,8 @@ capture (dataset.read_folder, before anything is decoded); those digests are reu
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -19,10 +25,11 @@ from typing import Any
 import numpy as np
 
 from smartflash.core.atomic import sha256_file
+from smartflash.pipeline.calibration.response import read_calibration
 from smartflash.pipeline.photometry.dataset import SolveInput
 from smartflash.pipeline.photometry.errors import SolveInputError
 
-KEYS = ("method", "inputs", "options", "calibration")
+KEYS = ("method", "inputs", "options", "calibration", "response")
 
 
 def _name(folder: Path, path: Path) -> str:
@@ -70,7 +77,7 @@ def options_record(request: Any) -> dict[str, Any]:
 
 
 def calibration_record(calibration: str | Path | None) -> dict[str, str] | None:
-    """The rig file a near-light solve used and its sha256."""
+    """The calibration file a solve read and its sha256."""
     if calibration is None:
         return None
     path = Path(calibration)
@@ -80,9 +87,24 @@ def calibration_record(calibration: str | Path | None) -> dict[str, str] | None:
         raise SolveInputError(f"{path}: not readable ({err.strerror or err})") from None
 
 
+def response_record(calibration: str | Path | None) -> dict[str, str] | None:
+    """The response curve a calibration file carries: its source, the sha256 of its JSON
+    (canonical: sorted keys, no spaces) and the fit's method; None without one."""
+    if calibration is None:
+        return None
+    data = read_calibration(calibration).get("response")
+    if data is None:
+        return None
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return {"source": str(calibration),
+            "sha256": hashlib.sha256(text.encode("utf-8")).hexdigest(),
+            "method": str(data.get("method", "")) if isinstance(data, dict) else ""}
+
+
 def provenance(inputs: SolveInput, request: Any) -> dict[str, Any]:
     """The record result.json keeps (module docstring) for `request` (api.SolveRequest) on
-    `inputs`: the lights file counts for the distant methods, the calibration for near."""
+    `inputs`: the lights file counts for the distant methods; the calibration and its
+    response curve for every method that was given one."""
     lights_file = None
     if request.method != "near":
         lights_file = (Path(request.lights) if isinstance(request.lights, str | Path)
@@ -90,15 +112,17 @@ def provenance(inputs: SolveInput, request: Any) -> dict[str, Any]:
     mask_file = Path(request.mask) if request.mask is not None else inputs.mask_file
     return {"method": request.method, "inputs": input_digests(inputs, lights_file, mask_file),
             "options": options_record(request),
-            "calibration": (calibration_record(request.calibration)
-                            if request.method == "near" else None)}
+            "calibration": calibration_record(request.calibration),
+            "response": response_record(request.calibration)}
 
 
 def same_provenance(result: dict[str, Any], current: dict[str, Any]) -> bool:
-    """True when a result.json records exactly `current`'s inputs, method, options and
-    calibration hash (the calibration file's name may differ)."""
+    """True when a result.json records exactly `current`'s inputs, method, options,
+    calibration hash and response hash (the files' names may differ)."""
+    def digest(value: object) -> object:
+        return value.get("sha256") if isinstance(value, dict) else value
+
     def key(record: dict[str, Any]) -> tuple:
-        calibration = record.get("calibration")
         return (record.get("method"), record.get("inputs"), record.get("options"),
-                calibration.get("sha256") if isinstance(calibration, dict) else calibration)
+                digest(record.get("calibration")), digest(record.get("response")))
     return all(k in result for k in KEYS) and key(result) == key(current)
