@@ -3,7 +3,8 @@
 For each measured tone curve of the twin's camera family (sim/tone_profiles.py: darktable's
 base curves fitted to real cameras' raw + JPEG pairs) a white-card bracket is rendered in four
 designs, fitted (`fit_bracket_folder`), and a coloured Lambertian sphere of the same camera
-(one JPEG per LED, shot noise, q95) is solved with the fitted curve (near-light solve):
+(the fine mode's 4 JPEGs per LED, shot noise, q95, exposed 0.7 x the shipped time so that its
+brightest codes stay near 235) is solved with the fitted curve (near-light solve):
 
 - "half/vignetted": half stops over the EOS 1200D's third-stop list, the card as the gain
   step sees it (the lens's vignetting, the beam's falloff, the board around it);
@@ -15,7 +16,7 @@ designs, fitted (`fit_bracket_folder`), and a coloured Lambertian sphere of the 
 Every frame lasts its APEX time plus a shutter error of 30 us rms (1/6 stop at 1/4000 s).
 Printed per cell: the sphere's mean error (deg; target <= 0.6) and the fit's largest error
 against the true inverse curve over codes 20-245 (%); per curve the same sphere solved with
-the exact inverse ("exact") and assuming sRGB ("sRGB").
+the exact inverse ("exact": the floor the twin's noise and 8-bit codes set).
 `python bench/bench_response_curves.py [--size 324x216] [--profiles a,b,...] [--keep DIR]`.
 """
 
@@ -26,6 +27,7 @@ import json
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -35,6 +37,7 @@ from smartflash.pipeline.calibration.errors import CalibrationError
 from smartflash.pipeline.calibration.response import ResponseCurve, fit_bracket_folder
 from smartflash.pipeline.photometry.api import solve_folder
 from smartflash.sim.calibration_scenes import render_response_bracket
+from smartflash.sim.camera_model import Exposure
 from smartflash.sim.engine import tone_curve
 from smartflash.sim.session import render_session
 
@@ -48,7 +51,9 @@ DESIGNS = {
     "half/graded": {"step_stops": 0.5, "grade": 1.5},
     "half/nominal": {"step_stops": 0.5, "speeds": HALF_STOP_SPEEDS, "nominal": True},
 }
-ALBEDO = (0.75, 0.45, 0.3)
+ALBEDO = (0.7, 0.55, 0.45)
+EXPOSURE_SCALE = 0.7     # the sphere's brightest codes near 235: a measured curve compresses
+FRAMES_PER_LED = 4       # its highlights (the shipped exposure puts them at 245-250)
 
 
 def true_inverse(profile: str) -> np.ndarray:
@@ -109,13 +114,15 @@ def main(argv: list[str] | None = None) -> int:
     size = tuple(int(v) for v in args.size.split("x"))
     root = Path(args.keep or tempfile.mkdtemp(prefix="bench-response-"))
     start = time.perf_counter()
-    print(f"{'curve':22s} {'exact':>6s} {'sRGB':>6s} " + " ".join(f"{d:>18s}" for d in DESIGNS))
+    print(f"{'curve':22s} {'exact':>6s} " + " ".join(f"{d:>18s}" for d in DESIGNS))
     failures = 0
     for profile in args.profiles.split(","):
+        shipped = Exposure.shipped()
+        exposure = replace(shipped, shutter_s=shipped.shutter_s * EXPOSURE_SCALE)
         sphere = render_session(root / f"sphere-{profile}", "sphere", size=size,
-                                profile=profile, scene_kwargs={"albedo": ALBEDO})
+                                profile=profile, scene_kwargs={"albedo": ALBEDO},
+                                exposure=exposure, frames_per_led=FRAMES_PER_LED)
         exact = sphere_error(sphere, exact_curve(profile), root / f"exact-{profile}")
-        srgb = sphere_error(sphere, None, root / f"srgb-{profile}")
         cells = []
         for design in DESIGNS:
             error, fit, note = cell(root, profile, design, sphere, size)
@@ -126,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 failures += error > 0.6
                 cells.append(f"{error:8.2f} deg {fit:4.1f} %")
-        print(f"{profile:22s} {exact:6.2f} {srgb:6.2f} " + " ".join(cells), flush=True)
+        print(f"{profile:22s} {exact:6.2f} " + " ".join(cells), flush=True)
     print(f"cells over 0.6 deg or refused: {failures}; {time.perf_counter() - start:.0f} s")
     return 0
 

@@ -242,7 +242,7 @@ def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
     for code in (64, 128, 192):
         assert lut[code] / 65535 == pytest.approx(truth[code] / truth[254], rel=0.06), code
     assert lut[64] / 65535 > 0.065
-    assert ctl.camera.summary()["shutter_speed_s"] == pytest.approx(1 / 25)  # set back
+    assert ctl.camera.summary()["shutter_speed_s"] == pytest.approx(2 ** (-14 / 3))  # 1/25
     # the OLED shows the result: each LED's aim offset, mu and gain, 4 a page
     assert ctl.last_page.lines[:3] == ["BEAMS 1/2 res 0.9%", "# aimX aimY   mu gain",
                                        "0 +1.5 -0.5  3.4 1.10"]

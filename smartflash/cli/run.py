@@ -24,6 +24,8 @@ from pathlib import Path
 from smartflash.appliance.locate import gains_measured
 from smartflash.core.atomic import atomic_write_json
 from smartflash.core.config import Config, ConfigError, load_config
+from smartflash.sim.tone_profiles import DEMO_PROFILE as PICTURE_STYLE
+from smartflash.sim.tone_profiles import TONE_PROFILES
 
 log = logging.getLogger("smartflash.run")
 
@@ -62,11 +64,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--poses", type=int, default=None,
                         help="mirror poses per light calibration (default: config "
                              "calibration.poses)")
-    parser.add_argument("--picture-style", choices=("neutral", "mild", "standard"),
-                        default="standard",
-                        help="with --simulate: the twin camera's JPEG picture style: its "
-                             "tone curve, sRGB plus an S-curve (default %(default)s, as a "
-                             "DSLR out of the box; neutral = pure sRGB)")
+    parser.add_argument("--picture-style", choices=TONE_PROFILES, default=PICTURE_STYLE,
+                        help="with --simulate: the twin camera's JPEG tone curve: a real "
+                             "camera's base curve measured from its JPEGs (default "
+                             "%(default)s), or sRGB plus an S-curve (mild, standard; neutral "
+                             "= pure sRGB)")
     parser.add_argument("--room-lux", type=float, default=20.0, metavar="LUX",
                         help="with --simulate: room light on the object in every frame, lux "
                              "(default 20: a dim room; an office is 300-500)")
@@ -185,6 +187,12 @@ def _quality(world, controller, out: Path) -> None:
     calibration = controller.calibration_file()
     quality["calibration"] = None if calibration is None else str(calibration)
     quality["gains_measured"] = calibration is not None and gains_measured(calibration)
+    truth = out / "rig-true.json"
+    if calibration is not None and truth.is_file():   # each LED's calibration vs the twin
+        from smartflash.sim.calibration_truth import led_errors
+
+        quality["led_calibration"] = led_errors(json.loads(Path(calibration).read_text()),
+                                                json.loads(truth.read_text()))
     atomic_write_json(out / "quality.json", quality)
     print(f"normal error:   mean {quality['mean_deg']:.2f} deg, median "
           f"{quality['median_deg']:.2f} deg over {quality['pixels']} object pixels "

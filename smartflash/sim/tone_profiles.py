@@ -65,6 +65,7 @@ BASE_CURVES: dict[str, tuple[tuple[float, float], ...]] = {
 S_CURVES = {"neutral": 0.0, "mild": 0.12, "standard": 0.3}
 MEASURED = tuple(BASE_CURVES)
 TONE_PROFILES = (*S_CURVES, *MEASURED)
+DEMO_PROFILE = "canon-eos-like"     # the twin is a Canon EOS 1200D: darktable's Canon curve
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,7 @@ from smartflash.sim.camera import SimulatedCamera, build_simulated_camera, mock_
 from smartflash.sim.camera_model import Exposure
 from smartflash.sim.render import ground_truth
 from smartflash.sim.simrig import SimRig
+from smartflash.sim.tone_profiles import DEMO_PROFILE
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +68,7 @@ LED_LOAD_W = 5.0
 DRAIN_STEP_S = 0.25
 VIEWS = 30          # board views a person holding it would cycle through (intrinsics step)
 PRESS_S = 0.08
-PICTURE_STYLE = "standard"
+PICTURE_STYLE = DEMO_PROFILE       # a measured tone curve (sim/tone_profiles.py)
 CARD_DISTANCE_MM = 320.0
 # The gain step's lighting: the LEDs light the paper at full drive, a dim room (as in the
 # twin's own gain sessions, calibration_scenes.render_gain_session).
@@ -276,9 +277,9 @@ class SimWorld:
         self.factory = factory or MockFactory()
         self._led_levels = mock_led_levels(self.factory, config.leds)
         self.rig = rig or SimRig.for_config(config, seed=seed)
-        # A DSLR out of the box shoots its "Standard" picture style, not pure sRGB: the
-        # JPEGs carry a contrast S-curve (engine.TONE_PROFILES) that only a measured
-        # response curve undoes.
+        # A DSLR out of the box shoots its picture style, not pure sRGB: the JPEGs carry
+        # the camera's tone curve (engine.TONE_PROFILES, measured on real cameras) that
+        # only a measured response curve undoes.
         camera_kwargs.setdefault("profile", PICTURE_STYLE)
         self.object_camera = build_simulated_camera(config, self.led_levels, scene=scene,
                                                     size=size, rig=self.rig, seed=seed,
