@@ -95,8 +95,9 @@ def test_the_ring_s_common_beam_is_the_weak_direction_and_is_reported(card):
     common = offsets.mean(axis=0)
     sigma = fit.extra["common_aim_sigma_deg"]
     assert 0.1 < sigma < 0.5 and np.hypot(*common) < 2.0 * sigma, (common, sigma)
-    # measured: common 0.30 deg (sigma 0.26), differences 0.07 deg at most
-    assert np.hypot(*(offsets - common).T).max() < 0.5 * sigma
+    # measured: common 0.30 deg (sigma 0.26), differences 0.15 deg at most (0.07 when the
+    # twin exposed "1/25" as 0.04 s, not its APEX 2^(-14/3) s: 1.6 % less light)
+    assert np.hypot(*(offsets - common).T).max() < 0.65 * sigma
     mu_error = fit.mu / mu - 1.0
     assert abs(mu_error.mean()) < 2.0 * fit.extra["mean_mu_sigma"]
     assert np.abs(mu_error - mu_error.mean()).max() < 0.5 * fit.extra["mean_mu_sigma"]

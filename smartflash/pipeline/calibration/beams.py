@@ -50,7 +50,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from smartflash.core.errors import CancelFlag, check_cancel
+from smartflash.core.errors import CancelFlag, PipelineError, check_cancel
+from smartflash.core.imagefiles import RAW_SUFFIXES
 from smartflash.core.rigfile import Rig
 from smartflash.pipeline.calibration.board import BoardSpec, board_image
 from smartflash.pipeline.calibration.detect import BoardDetector
@@ -58,6 +59,8 @@ from smartflash.pipeline.calibration.errors import CalibrationError
 from smartflash.pipeline.calibration.geometry import board_pose, pixel_rays
 from smartflash.pipeline.calibration.images import find_frame, read_grey8, read_linear
 from smartflash.pipeline.calibration.intrinsics import Intrinsics
+from smartflash.pipeline.photometry.load import DecodeOptions, decode_image
+from smartflash.pipeline.photometry.raw import as_shot_white_balance
 
 WHITE_MARGIN_MM = 0.8
 SATURATED = 0.98
@@ -191,6 +194,39 @@ def _block_means(image: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
     return blocks.mean(axis=(1, 3), dtype=np.float64).ravel(), blocks.max(axis=(1, 3)).ravel()
 
 
+def _raw_of(path: Path) -> Path | None:
+    """The RAW file beside a JPEG of the same stem (RAW+JPEG capture), if any."""
+    hits = [p for p in path.parent.iterdir()
+            if p.stem == path.stem and p.suffix.lower() in RAW_SUFFIXES and p.is_file()]
+    return hits[0] if len(hits) == 1 else None
+
+
+def _raw_white_balance(ambient_path: Path) -> tuple[float, float, float] | None:
+    """One white balance for all the card's RAW frames (the ambient frame's as-shot one),
+    None when the card has no RAW frames."""
+    raw = _raw_of(ambient_path)
+    return None if raw is None else as_shot_white_balance(raw)
+
+
+def _card_frame(path: Path, lut: np.ndarray | None,
+                raw_wb: tuple[float, float, float] | None) -> np.ndarray:
+    """A card frame's linear grey in [0, 1]: from its RAW where the capture kept one (as
+    DESIGN.md's rule for frames in two files: the RAW is linear by construction, no response
+    curve enters the beams), clipped photosites at 1 so the block test sees them; else the
+    8-bit frame through `lut`."""
+    raw = _raw_of(path) if raw_wb is not None else None
+    if raw is None:
+        return read_linear(path, lut)
+    try:
+        decoded = decode_image(raw, 1, DecodeOptions(white_balance=raw_wb))
+    except PipelineError as err:
+        raise CalibrationError(str(err)) from None
+    grey = decoded.grey.astype(np.float32) / np.float32(65535.0)
+    if decoded.saturated is not None:
+        grey[decoded.saturated > 0] = 1.0
+    return grey
+
+
 def _read_card(folder: Path, count: int, intrinsics: Intrinsics, board: BoardSpec,
                cancel: CancelFlag | None, lut: np.ndarray | None = None) -> _Card:
     """The card's samples: each the mean over a block of step x step pixels (about SAMPLES
@@ -201,7 +237,8 @@ def _read_card(folder: Path, count: int, intrinsics: Intrinsics, board: BoardSpe
     ambient_path = find_frame(folder, "ambient")
     pose = board_pose(BoardDetector(board).detect(read_grey8(ambient_path)), K, dist,
                       str(ambient_path))
-    ambient = read_linear(ambient_path, lut)
+    raw_wb = _raw_white_balance(ambient_path)
+    ambient = _card_frame(ambient_path, lut, raw_wb)
     h, w = ambient.shape
     step = max(1, int(np.sqrt(h * w / SAMPLES)))
     v, u = np.mgrid[0:h // step, 0:w // step] * step + (step - 1) / 2.0
@@ -218,7 +255,7 @@ def _read_card(folder: Path, count: int, intrinsics: Intrinsics, board: BoardSpe
     for led in range(count):
         check_cancel(cancel, "beam calibration")
         path = find_frame(folder, str(led))
-        frame = read_linear(path, lut)
+        frame = _card_frame(path, lut, raw_wb)
         if frame.shape != ambient.shape:
             raise CalibrationError(f"{path}: size differs from the ambient frame's")
         value, peak = _block_means(frame, step)
