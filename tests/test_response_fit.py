@@ -121,3 +121,28 @@ def test_bracket_json_labels_give_the_times_not_their_face_values(tmp_path):
     face = fit_response(frames, [r["shutter_s"] for r in records])
     assert _worst(good, "sony-rx100m2") < 0.03
     assert _worst(face, "sony-rx100m2") > _worst(good, "sony-rx100m2") + 0.005
+
+
+def test_two_cells_of_the_curve_table(tmp_path):
+    """bench_response_curves' table, two cells at a small size: the Canon curve, half stops
+    on the vignetted card and a half-stop camera with nominal labels; the sphere solved with
+    the fitted curve within 0.1 deg of the same sphere with the exact inverse (bench, 324 x
+    216, 4 frames: 0.63 and 0.67 against 0.61)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+    from bench_response_curves import DESIGNS, exact_curve, sphere_error
+
+    from smartflash.sim.session import render_session
+
+    size, profile = (216, 144), "canon-eos-like"
+    sphere = render_session(tmp_path / "sphere", "sphere", size=size, profile=profile,
+                            scene_kwargs={"albedo": (0.7, 0.55, 0.45)})
+    exact = sphere_error(sphere, exact_curve(profile), tmp_path / "exact")
+    for design in ("half/vignetted", "half/nominal"):
+        folder = render_response_bracket(tmp_path / design.replace("/", "-"), profile,
+                                         size=size, **DESIGNS[design])
+        fitted = sphere_error(sphere, fit_bracket_folder(folder),
+                              tmp_path / f"solve-{design.replace('/', '-')}")
+        assert fitted < exact + 0.1, (design, fitted, exact)
