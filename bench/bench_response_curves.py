@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     root = Path(args.keep or tempfile.mkdtemp(prefix="bench-response-"))
     start = time.perf_counter()
     print(f"{'curve':22s} {'exact':>6s} " + " ".join(f"{d:>18s}" for d in DESIGNS))
-    failures = 0
+    refused, over, excess = 0, 0, 0.0
     for profile in args.profiles.split(","):
         shipped = Exposure.shipped()
         exposure = replace(shipped, shutter_s=shipped.shutter_s * EXPOSURE_SCALE)
@@ -127,14 +127,16 @@ def main(argv: list[str] | None = None) -> int:
         for design in DESIGNS:
             error, fit, note = cell(root, profile, design, sphere, size)
             if error is None:
-                failures += 1
+                refused += 1
                 cells.append(f"{'refused':>18s}")
                 print(f"  {profile} {design}: {note}", file=sys.stderr)
             else:
-                failures += error > 0.6
+                over += error > 0.6
+                excess = max(excess, error - exact)
                 cells.append(f"{error:8.2f} deg {fit:4.1f} %")
         print(f"{profile:22s} {exact:6.2f} " + " ".join(cells), flush=True)
-    print(f"cells over 0.6 deg or refused: {failures}; {time.perf_counter() - start:.0f} s")
+    print(f"refused: {refused}; over 0.6 deg: {over}; largest excess over the exact inverse: "
+          f"{excess:.2f} deg; {time.perf_counter() - start:.0f} s")
     return 0
 
 

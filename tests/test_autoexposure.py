@@ -15,9 +15,9 @@ from test_appliance_helpers import fake_beams, fake_calibrate, pump
 
 from smartflash.core.config import load_config
 from smartflash.core.exposure import parse_seconds
-from smartflash.core.shutter import Shutter
 from smartflash.core.rigfile import load_rig
 from smartflash.core.session import SessionStore, read_manifest
+from smartflash.core.shutter import Shutter
 from smartflash.rig.assembly import build_ring
 from smartflash.rig.autoexposure import AutoExposureError, auto_expose
 from smartflash.rig.bracket import capture_bracket
