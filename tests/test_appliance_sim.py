@@ -19,6 +19,7 @@ from smartflash.sim.engine import tone_curve
 from smartflash.sim.library import make_scene
 from smartflash.sim.render import ground_truth
 from smartflash.sim.simrig import SimRig
+from smartflash.sim.tone_profiles import DEMO_PROFILE
 from smartflash.sim.world import ScriptError, demo_script, parse_script
 
 
@@ -122,15 +123,15 @@ def test_the_demo_calibrates_on_the_device_and_captures_raw_jpeg_with_response_a
     quality = json.loads((tmp_path / "quality.json").read_text())
     assert quality["method"] == "near" and quality["gains_measured"] is True
     assert quality["coverage"] > 0.95 and quality["mean_deg"] <= 1.0    # 0.39 measured
-    # the camera's response, fitted from the card's bracket: the twin's "standard" style
+    # the camera's response, fitted from the card's bracket: the twin's measured Canon curve
     response = latest["response"]
     assert response["frames"] >= 15 and response["stops"] == pytest.approx(8.0, abs=0.5)
-    levels = np.linspace(0.0, 1.0, 4097)
-    truth = np.interp(np.arange(256), tone_curve(levels, "standard") * 255, levels)
+    levels = np.linspace(0.0, 1.0, 65537)
+    truth = np.interp(np.arange(256), tone_curve(levels, DEMO_PROFILE) * 255, levels)
     codes = np.arange(20, 241)
     fitted = np.array(response["luma"])
     shape = fitted[codes] / fitted[200] / (truth[codes] / truth[200])
-    assert np.abs(shape - 1).max() < 0.03                                # 0.9 % measured
+    assert np.abs(shape - 1).max() < 0.03                                # 1.0 % measured
     # the fine mode: metered before the capture, 4 RAW+JPEG frames per LED, RAW solved
     (session,) = (tmp_path / "data" / "sessions").iterdir()
     manifest = read_manifest(session)
