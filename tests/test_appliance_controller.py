@@ -244,11 +244,14 @@ def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
     assert lut[64] / 65535 > 0.065
     assert ctl.camera.summary()["shutter_speed_s"] == pytest.approx(1 / 25)  # set back
     # the OLED shows the result: each LED's aim offset, mu and gain, 4 a page
-    assert ctl.last_page.lines[:3] == ["BEAMS 1/2 res 0.9%", "# aimX aimY   mu gain",
+    assert ctl.last_page.lines[:3] == ["LED BEAMS", "8 LEDs measured", "fit error 0.9%"]
+    ctl.post("mode_press")
+    pump(ctl)
+    assert ctl.last_page.lines[:3] == ["LED BEAMS 1/2", "# aim R/D   wide gain",
                                        "0 +1.5 -0.5  3.4 1.10"]
     ctl.post("mode_press")
     pump(ctl)
-    assert ctl.last_page.lines[0] == "BEAMS 2/2 res 0.9%"
+    assert ctl.last_page.lines[0] == "LED BEAMS 2/2"
     assert ctl.last_page.lines[5] == "7 -3.0 +0.1  3.8 1.00"
     for _ in range(3):                        # capture mode, controls, the ready page
         ctl.post("mode_press")
@@ -390,7 +393,7 @@ def test_an_led_seen_too_rarely_names_the_pose_to_retake_and_resumes_there(rig):
     assert ctl.last_page.lines[-1] == "Hold MODE: retake"
     ctl.post("mode_hold")
     pump(ctl)
-    assert ctl.state == "guiding" and ctl.last_page.lines[0] == "RETAKE pose 2/2"
+    assert ctl.state == "guiding" and ctl.last_page.lines[0] == "AGAIN pose 2/2"
     assert "Tilt so LED 3's spot" in ctl.last_page.lines
     world.tilt_mirror()
     ctl.post("shutter")

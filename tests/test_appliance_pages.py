@@ -47,7 +47,7 @@ def test_ready_page_shows_every_status_line():
     image = shown(pages.ready_page(info))
     assert title_matches(image, "READY")
     assert row_matches(image, 0, "Calib: 3 h old")
-    assert row_matches(image, 1, "Sessions: 4 (1 new)")
+    assert row_matches(image, 1, "To export: 1/4")
     assert row_matches(image, 2, "Free: 12.3 GB")
     assert row_matches(image, 3, "Camera: connected")
     assert row_matches(image, 4, "Stick: present")
@@ -87,14 +87,14 @@ def test_gain_guide_page_says_how_to_lay_the_card_and_how_to_skip():
 
 @pytest.mark.parametrize("fraction", [0.0, 0.1, 0.37, 0.5, 0.9, 1.0])
 def test_progress_bar_width_is_proportional(fraction):
-    page = pages.progress_page("EXPORTING", fraction, ["1.0/2.0 MB", "ETA 3 s"])
+    page = pages.progress_page("EXPORTING", fraction, ["1.0 of 2.0 MB", "about 3 s left"])
     image = shown(page)
     x0, y0, x1, y1 = pages.BAR
     inner_row = np.asarray(image)[(y0 + y1) // 2, x0 + 2:x1 - 1]
     inner = x1 - x0 - 3
     assert inner_row.sum() == round(inner * fraction)
-    assert row_matches(image, 0, "1.0/2.0 MB")
-    assert row_matches(image, 1, "ETA 3 s")
+    assert row_matches(image, 0, "1.0 of 2.0 MB")
+    assert row_matches(image, 1, "about 3 s left")
     assert f"{fraction * 100:.0f}%" in page.lines
     outline = np.asarray(image)[y0, x0:x1 + 1]
     assert outline.all()
@@ -117,7 +117,7 @@ def sphere_normals(h: int = 60, w: int = 90) -> np.ndarray:
 
 def test_result_page_has_a_dithered_thumbnail_and_figures():
     normal = sphere_normals()
-    page = pages.result_page("RESULT 024004", normal, ["fit 98%", "res 1.2%"])
+    page = pages.result_page("RESULT 02:40:04", normal, ["98% solved", "fit err 1.2%"])
     image = shown(page)
     x0, y0, x1, y1 = pages.THUMB
     thumb = np.asarray(image.crop((x0, y0, x1, y1)))
@@ -130,8 +130,8 @@ def test_result_page_has_a_dithered_thumbnail_and_figures():
     assert upper_left > lower_right
     # the background (n = 0) stays black: corners of the thumbnail box are unlit
     assert not thumb[:3, :3].any() and not thumb[-3:, -3:].any()
-    assert row_matches(image, 0, "fit 98%", x=x1 + 2)
-    assert row_matches(image, 1, "res 1.2%", x=x1 + 2)
+    assert row_matches(image, 0, "98% solved", x=x1 + 2)
+    assert row_matches(image, 1, "fit err 1.2%", x=x1 + 2)
     assert lit(image, (x1 + 2, pages.body_row_y(3), 128, 64)) == 0
 
 
@@ -152,9 +152,10 @@ def test_error_page_wraps_the_message_and_says_what_to_do():
     assert row_matches(image, 4, "Close it; hold MODE")
 
 
-def test_long_text_is_cut_with_a_mark():
+def test_long_text_wraps_and_is_never_cut():
     page = pages.text_page("T", ["x" * 40])
-    assert page.lines[1] == "x" * 20 + "~"
+    assert page.lines[1:] == ["x" * 21, "x" * 19]
+    assert not any(line.endswith("~") for line in page.lines)
 
 
 def test_toast_inverts_the_bottom_strip():
@@ -256,14 +257,18 @@ def test_beam_pages_list_every_led_aim_mu_and_gain_with_the_fit_residual(tmp_pat
             for k in range(8)]
     path = save_rig(tmp_path / "calib.json", Rig(np.eye(3), np.zeros(5), leds,
                                                  extra={"beams": {"flat_field": False}}))
-    first, second = pages.beam_pages(beam_info(path))
-    assert title_matches(shown(first), "BEAMS 1/2 res 1.1%")      # the worst LED's residual
-    assert row_matches(shown(first), 0, "# aimX aimY   mu gain")
+    summary, first, second = pages.beam_pages(beam_info(path))
+    assert title_matches(shown(summary), "LED BEAMS")
+    assert row_matches(shown(summary), 1, "fit error 1.1%")      # the worst LED's residual
+    assert row_matches(shown(summary), 2, "width 3.4-4.1")
+    assert row_matches(shown(summary), 3, "brightness 1.00-1.07")
+    assert title_matches(shown(first), "LED BEAMS 1/2")
+    assert row_matches(shown(first), 0, "# aim R/D   wide gain")
     assert row_matches(shown(first), 1, "0 +1.5 +0.0  3.4 1.00")
     assert row_matches(shown(second), 4, "7 -5.5 +1.8  4.1 1.07")
     assert all(len(line) <= pages.CHARS for line in first.lines + second.lines)
     # assumed beams (no white card) say so instead of showing numbers that were not measured
     rig = Rig(np.eye(3), np.zeros(5), leds, extra={"emission": {"assumed": True}})
     (assumed,) = pages.beam_pages(beam_info(save_rig(tmp_path / "nominal.json", rig)))
-    assert assumed.lines[0] == "BEAMS assumed" and "mu 3.4 (datasheet)." in assumed.lines
+    assert assumed.lines[0] == "BEAMS assumed" and "width 3.4 (datasheet)" in assumed.lines
     assert beam_info(tmp_path / "missing.json") is None

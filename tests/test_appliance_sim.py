@@ -189,8 +189,8 @@ def test_the_result_says_when_the_calibration_has_no_measured_gains(tmp_path):
         solver = SessionSolver("ls", 1, config.rig, lambda path=path: path)
         rows[path] = solver.solve(session, 8, lambda f, m: None, threading.Event(),
                                   lambda s: None).rows
-    assert "near" in rows[measured] and "no gains" not in rows[measured]
-    assert rows[unmeasured][-2:] == ["near", "no gains"]
+    assert "calibrated" in rows[measured] and "no LED gains" not in rows[measured]
+    assert rows[unmeasured][-2:] == ["calibrated", "no LED gains"]
 
 
 def test_scripts_are_checked_before_anything_runs(tmp_path):

@@ -40,7 +40,7 @@ from smartflash.appliance.locate import (
     new_response_session,
 )
 from smartflash.appliance.machine import build_machine
-from smartflash.appliance.messages import describe
+from smartflash.appliance.messages import busy_hint, describe, plain_progress
 from smartflash.appliance.notify import Notifier
 from smartflash.appliance.power import PowerMonitor, systemd_power_off
 from smartflash.appliance.solving import SessionSolver, SolveSummary
@@ -133,6 +133,7 @@ class Controller:
         self.camera_open = False
         self.stick: Mount | None = None
         self.error: tuple[str, str] | None = None
+        self.error_part = 0         # the part of a long error message the page shows
         self.failure: tuple[str, BaseException] | None = None     # state it happened in, error
         self.progress: tuple[float, list[str]] = (0.0, [])
         self.preview: SolveSummary | None = None
@@ -240,7 +241,7 @@ class Controller:
             log.debug("stale %s from a retired job", name)
             return
         if name == "progress":
-            self.progress = (data["fraction"], data["rows"])
+            self.progress = (data["fraction"], [plain_progress(r) for r in data["rows"]])
             self.render(throttle=True)
         elif name == "preview":
             self.preview = data["summary"]
@@ -286,7 +287,7 @@ class Controller:
     def busy(self, name: str) -> None:
         """A press the current state refuses: its hint on the OLED (or, where only the charge
         stands in the way, that the battery is low)."""
-        hint = BY_NAME[self.state].hint or f"Busy: {self.state}"
+        hint = BY_NAME[self.state].hint or busy_hint(self.state)
         if self.power.low() and any(go.trigger == name for go in BY_NAME[self.state].transitions):
             hint = LOW_BATTERY
         self.toast(hint)
@@ -393,7 +394,7 @@ class Controller:
         self._handling_error = True
         try:
             self.failure = (self.state, err)
-            self.error = describe(err)
+            self.error, self.error_part = describe(err), 0
             log.error("error: %s (%s)", self.error[0], err)
             self.fail()
         finally:

@@ -15,6 +15,7 @@ from typing import Any, Protocol
 
 from transitions import EventData, Machine
 
+from smartflash.appliance.messages import busy_hint
 from smartflash.appliance.states import ALL_STATES, BY_NAME, GLOBAL_EDGES, Go
 
 STATES = [state.name for state in ALL_STATES]
@@ -99,7 +100,7 @@ def states_table() -> str:
     for state in ALL_STATES:
         rows.append(f"| {state.name} | {state.doc} | {state.shows} "
                     f"| {'armed' if state.armed else 'off'} "
-                    f"| {state.hint or f'Busy: {state.name}'} |")
+                    f"| {state.hint or busy_hint(state.name)} |")
     return "\n".join(rows)
 
 

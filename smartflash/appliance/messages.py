@@ -8,6 +8,7 @@ raised from, since that is what the person can act on.
 from __future__ import annotations
 
 import errno
+import re
 
 from smartflash.core.errors import ACK, SmartFlashError
 
@@ -31,11 +32,67 @@ def describe(err: BaseException) -> tuple[str, str]:
         return DISK_FULL
     for candidate in (cause, err):
         if isinstance(candidate, SmartFlashError):
-            return candidate.page_text(), candidate.fix
-    return f"{type(err).__name__}: {_tail(err)}", ACK
+            if candidate.oled is not None:
+                return candidate.oled, candidate.fix
+            return candidate.prefix + problem(str(candidate)), candidate.fix
+    return f"{type(err).__name__}: {problem(str(err))}", ACK
 
 
-def _tail(err: BaseException) -> str:
-    """The part of a "<file>: <problem>" message that fits a 21-column screen (the whole
-    message goes to the log)."""
-    return str(err).rsplit(": ", 1)[-1]
+PATHLIKE = re.compile(r"[/\\]|\.[A-Za-z0-9]{2,4}$")
+
+
+def problem(message: str) -> str:
+    """The problem of a "<file>: <problem>[: what to do]" message, all of it (the page wraps
+    and pages it), with the pose or view its file names ("pose 3: ..."): the file's path
+    itself is for the log, not for a 128-pixel screen."""
+    parts = message.split(": ")
+    where = ""
+    while len(parts) > 1 and PATHLIKE.search(parts[0]):
+        found = re.search(r"(pose|view)-(\d+)", parts[0])
+        if found:
+            where = f"{found.group(1)} {int(found.group(2)) + 1}: "
+        parts.pop(0)
+    return where + ": ".join(parts)
+
+
+# What a job's progress message means to a person holding the camera (the pipeline's own
+# words, "decoded 7-0.jpg", "near solve rows 0-108", "near pass 17: distance 301.2 mm", name
+# its internals; the log keeps them). First matching pattern wins; None drops the message.
+PLAIN_PROGRESS: tuple[tuple[str, str | None], ...] = (
+    (r"^decoded ", "reading the photos"),
+    (r"^(loading|reading|read) ", "reading the photos"),
+    (r"^near pass \d+", "finding the distance"),
+    (r"^near solve rows", "computing the shape"),
+    (r"rows \d+-\d+$", "computing the shape"),
+    (r"^writing maps|^wrote maps", "saving the result"),
+    (r"^writing the viewer", "making the viewer"),
+    (r"^pose (\d+)/(\d+): finding spots", r"pose \1/\2: LED spots"),
+    (r"^one pose: directions only", "one pose: no distances"),
+    (r"^intersecting reflected rays", "placing the LEDs"),
+    (r"^joint refinement", "refining the LEDs"),
+    (r"^measuring LED beams", "measuring LED beams"),
+    (r"^camera response", "measuring JPEG curve"),
+    (r"^finding the board", "finding the board"),
+    (r"^rms ([\d.]+) px", r"lens fit error \1 px"),
+    (r"^done$", "done"),
+)
+BUSY: dict[str, str] = {
+    "starting": "Busy: starting up", "capturing": "Busy: taking photos",
+    "intrinsics_capture": "Busy: taking the view", "intrinsics_solving": "Busy: lens fit",
+    "calibrating": "Busy: taking the pose", "gain_capture": "Busy: taking the card",
+    "exporting": "Busy: copying to USB", "idle": "Not now",
+}
+
+
+def plain_progress(message: str) -> str:
+    """`message` (a job's progress text) in the words the OLED shows."""
+    for pattern, replacement in PLAIN_PROGRESS:
+        match = re.search(pattern, message)
+        if match:
+            return match.expand(replacement) if replacement else ""
+    return message
+
+
+def busy_hint(state: str) -> str:
+    """What a press the state `state` refuses shows (where the state has no hint)."""
+    return BUSY.get(state, "Busy: " + state.replace("_", " "))

@@ -1,8 +1,10 @@
 """OLED pages drawn into 128x64 one-bit PIL images (what luma's `device.display` takes).
 
-Every page is a title bar (inverted) and up to five text rows in the fixed 6x11 bitmap font
-that Pillow ships, so a line holds 21 characters and rendering needs no font files. A page
-also keeps its text lines, which the logs and tests read. Thumbnails are Floyd-Steinberg
+Every page is a title bar (inverted) and up to five text rows in the 6x11 bitmap font that
+Pillow ships (rendering needs no font files). All text is laid out by `layout` (wrapped by the
+font's glyph widths, abbreviated by rule, a "more" marker where rows run out: never a cut
+line). A page keeps its text lines, which the logs and tests read, and the box of every text
+it drew (`drawn`), which the tests check against the screen. Thumbnails are Floyd-Steinberg
 dithered by Pillow's `convert("1")` (Floyd and Steinberg, "An adaptive algorithm for spatial
 greyscale", 1976).
 """
@@ -12,32 +14,37 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from PIL import Image, ImageDraw, ImageFont
+from PIL import Image, ImageDraw
 
-WIDTH, HEIGHT = 128, 64
+from smartflash.appliance import layout
+from smartflash.appliance.layout import FONT, HEIGHT, WIDTH
+
 TITLE_H = 11
 ROW_H = 10
 BODY_Y = 13
-CHARS = 21
+ROWS = 5
+CHARS = 21                      # 6 px glyphs on 126 px: what a full row holds
 BAR = (4, 40, 123, 49)          # progress bar outline: x0, y0, x1, y1
-THUMB = (0, TITLE_H + 1, 64, HEIGHT)   # result thumbnail box: x0, y0, x1, y1
-FONT = ImageFont.load_default_imagefont()
+THUMB = (0, TITLE_H + 1, 48, HEIGHT)   # result thumbnail box: x0, y0, x1, y1
+TEXT_W = WIDTH - 2
 
 
 @dataclass
 class Page:
-    """A rendered page: the image for the display and the text it shows."""
+    """A rendered page: the image for the display, the text it shows, the box (x0, y0, x1,
+    y1) of every text drawn, whether a field lost words (`cut`, kept False by design) and
+    how many parts its text has (`parts` > 1: MODE shows the next)."""
 
     image: Image.Image
     lines: list[str] = field(default_factory=list)
+    drawn: list[tuple[int, int, int, int]] = field(default_factory=list)
+    cut: bool = False
+    parts: int = 1
+    toast_row: int = ROWS - 1     # the body row a busy hint may cover
 
     @property
     def text(self) -> str:
         return "\n".join(self.lines)
-
-
-def _fit(text: str, chars: int = CHARS) -> str:
-    return text if len(text) <= chars else text[:chars - 1] + "~"
 
 
 def body_row_y(row: int) -> int:
@@ -45,28 +52,38 @@ def body_row_y(row: int) -> int:
     return BODY_Y + row * ROW_H
 
 
-def _canvas(title: str) -> tuple[Image.Image, ImageDraw.ImageDraw, list[str]]:
+def _text(page: Page, draw: ImageDraw.ImageDraw, xy: tuple[int, int], text: str,
+          fill: int = 1) -> None:
+    draw.text(xy, text, font=FONT, fill=fill)
+    if text.strip():
+        page.drawn.append(tuple(int(v) for v in draw.textbbox(xy, text, font=FONT)))
+
+
+def _canvas(title: str) -> tuple[Page, ImageDraw.ImageDraw]:
     image = Image.new("1", (WIDTH, HEIGHT), 0)
     draw = ImageDraw.Draw(image)
     draw.rectangle((0, 0, WIDTH - 1, TITLE_H - 1), fill=1)
-    title = _fit(title)
-    draw.text((1, 0), title, font=FONT, fill=0)
-    return image, draw, [title]
+    title, cut = layout.fit_line(title, TEXT_W)
+    page = Page(image, [title], cut=cut)
+    _text(page, draw, (1, 0), title, fill=0)
+    return page, draw
 
 
-def _rows(draw: ImageDraw.ImageDraw, lines: list[str], rows: list[str], start: int = 0,
-          x: int = 1, chars: int = CHARS) -> None:
-    for i, text in enumerate(rows):
-        text = _fit(text, chars)
-        draw.text((x, body_row_y(start + i)), text, font=FONT, fill=1)
-        lines.append(text)
+def _rows(page: Page, draw: ImageDraw.ImageDraw, lines: list[str], start: int = 0,
+          x: int = 1) -> None:
+    for i, text in enumerate(lines):
+        _text(page, draw, (x, body_row_y(start + i)), text)
+        page.lines.append(text)
 
 
-def text_page(title: str, rows: list[str]) -> Page:
-    """A title and up to five rows of text (start-up, messages)."""
-    image, draw, lines = _canvas(title)
-    _rows(draw, lines, rows[:5])
-    return Page(image, lines)
+def text_page(title: str, rows: list[str], part: int = 0, room: int = ROWS) -> Page:
+    """A title and `rows` laid out on the five body rows (each a paragraph, "" a spacer);
+    text beyond them ends in the "more" marker, and `part` k shows the k-th screenful."""
+    screens = layout.parts(rows, room, TEXT_W)
+    page, draw = _canvas(title)
+    _rows(page, draw, screens[min(part, len(screens) - 1)])
+    page.parts = len(screens)
+    return page
 
 
 def format_bytes(n: float) -> str:
@@ -87,6 +104,16 @@ def format_age(seconds: float) -> str:
     return f"{seconds / 86400:.0f} d"
 
 
+def format_eta(seconds: float | None) -> str:
+    """A remaining time a person can plan by ("about 40 s left", "about 3 min left"); ""
+    where none is known yet or it is under a second (no "ETA 0 s")."""
+    if seconds is None or not np.isfinite(seconds) or seconds < 1.0:
+        return ""
+    if seconds < 90:
+        return f"about {seconds:.0f} s left"
+    return f"about {seconds / 60:.0f} min left"
+
+
 @dataclass
 class ReadyInfo:
     """What the ready page reports."""
@@ -100,9 +127,9 @@ class ReadyInfo:
     gains_measured: bool | None = None     # of the calibration; None: no calibration
 
 
-MODE_TEXT = {"fast": ["4 LEDs at 90 deg", "short cycle"],
-             "full": ["all LEDs", "one frame each"],
-             "fine": ["all LEDs, frames avg'd", "auto-exposure"]}
+MODE_TEXT = {"fast": ["4 LEDs at 90 deg,", "short cycle"],
+             "full": ["all LEDs,", "one frame each"],
+             "fine": ["all LEDs, several", "frames each, averaged"]}
 
 
 def mode_page(mode: str) -> Page:
@@ -112,14 +139,16 @@ def mode_page(mode: str) -> Page:
 
 
 def ready_page(info: ReadyInfo, mode: str | None = None) -> Page:
-    """Idle: calibration and its age, sessions stored, free space, camera, stick; the
-    capture mode in the title."""
+    """Idle: calibration and its age, sessions not yet on a stick, free space, camera,
+    stick; the capture mode in the title."""
     calib = ("none" if info.calibration_age_s is None
              else f"{format_age(info.calibration_age_s)} old" if info.gains_measured is not False
              else f"{format_age(info.calibration_age_s).replace(' ', '')} no gains")
     free = "?" if info.free_bytes is None else format_bytes(info.free_bytes)
+    stored = (f"To export: {info.unexported}/{info.sessions}" if info.unexported
+              else f"Sessions: {info.sessions}, exported" if info.sessions else "Sessions: none")
     rows = [f"Calib: {calib}",
-            f"Sessions: {info.sessions} ({info.unexported} new)",
+            stored,
             f"Free: {free}",
             f"Camera: {info.camera}",
             f"Stick: {'present' if info.stick else 'none'}"]
@@ -129,9 +158,12 @@ def ready_page(info: ReadyInfo, mode: str | None = None) -> Page:
 def progress_page(title: str, fraction: float, rows: list[str]) -> Page:
     """A title, up to two rows of detail and a bar filled to `fraction` (0-1); a third row,
     where given, goes right-aligned beside the percentage under the bar (a capture's
-    exposure)."""
-    image, draw, lines = _canvas(title)
-    _rows(draw, lines, rows[:2])
+    exposure). A busy hint covers the second detail row, never the bar or the percentage."""
+    page, draw = _canvas(title)
+    detail = layout.wrap([row for row in rows[:2] if row], 2, TEXT_W)
+    _rows(page, draw, detail.lines)
+    page.parts = 2 if detail.more else 1
+    page.toast_row = 1
     fraction = min(1.0, max(0.0, float(fraction)))
     x0, y0, x1, y1 = BAR
     draw.rectangle(BAR, outline=1, fill=0)
@@ -140,11 +172,16 @@ def progress_page(title: str, fraction: float, rows: list[str]) -> Page:
     if filled > 0:
         draw.rectangle((x0 + 2, y0 + 2, x0 + 1 + filled, y1 - 2), fill=1)
     percent = f"{fraction * 100:.0f}%"
+    line = percent
     if len(rows) > 2 and rows[2]:
-        percent += _fit(rows[2], CHARS - len(percent) - 1).rjust(CHARS - len(percent))
-    draw.text((1, y1 + 2), percent, font=FONT, fill=1)
-    lines.append(percent)
-    return Page(image, lines)
+        note, cut = layout.fit_line(rows[2], TEXT_W - layout.text_width(percent + " "))
+        page.cut = page.cut or cut
+        pad = (TEXT_W - layout.text_width(percent) - layout.text_width(note)) // \
+            layout.text_width(" ")
+        line = percent + " " * max(1, pad) + note
+    _text(page, draw, (1, y1 + 2), line)
+    page.lines.append(line)
+    return page
 
 
 def shade_normals(normal: np.ndarray) -> np.ndarray:
@@ -163,23 +200,31 @@ def thumbnail(normal: np.ndarray, box: tuple[int, int]) -> Image.Image:
 
 
 def result_page(title: str, normal: np.ndarray | None, rows: list[str]) -> Page:
-    """The dithered normal-map thumbnail on the left and the quality figures on the right."""
-    image, draw, lines = _canvas(title)
+    """The dithered normal-map thumbnail on the left and the result's rows on the right
+    (the trust grade first), laid out in the 13 columns beside it."""
+    page, draw = _canvas(title)
     x0, y0, x1, y1 = THUMB
     if normal is not None:
         thumb = thumbnail(normal, (x1 - x0, y1 - y0))
+        image = page.image
         image.paste(thumb, (x0 + (x1 - x0 - thumb.width) // 2, y0 + (y1 - y0 - thumb.height) // 2))
-    _rows(draw, lines, rows[:5], x=x1 + 2, chars=(WIDTH - x1 - 2) // 6)
-    return Page(image, lines)
+    width = WIDTH - x1 - 2
+    _rows(page, draw, layout.wrap([r for r in rows if r], ROWS, width, marker="more: viewer").lines,
+          x=x1 + 2)
+    return page
 
 
 def guide_page(pose: int, total: int, retake: int | None = None,
-               lens_option: bool = False) -> Page:
+               lens_option: bool = False, problem: list[str] | None = None) -> Page:
     """Calibration guide for pose `pose` (1-based) of `total`; `retake` names an LED that
     pose must show this time (a retake after the LED was seen too rarely); `lens_option`
-    offers the intrinsics step first."""
+    offers the intrinsics step first; `problem` (what was wrong with this pose's last try
+    and what to do, from locate.check_pose) replaces the instructions."""
+    if problem:
+        return text_page(f"AGAIN pose {pose}/{total}",
+                         [*problem, "then press SHUTTER.", "Hold MODE: abandon"])
     if retake is not None:
-        return text_page(f"RETAKE pose {pose}/{total}",
+        return text_page(f"AGAIN pose {pose}/{total}",
                          [f"Tilt so LED {retake}'s spot", "is inside the mirror,",
                           "then press SHUTTER.", "", "Hold MODE: abandon"])
     return text_page(f"CALIBRATE pose {pose}/{total}",
@@ -236,68 +281,91 @@ class BeamInfo:
 
 
 LEDS_PER_BEAM_PAGE = 4
+BEAM_HEADER = "# aim R/D   wide gain"     # aligned over the rows of beam_pages
 
 
 def _signed(value: float) -> str:
     return f"{value:+4.1f}" if abs(value) < 9.95 else f"{value:+4.0f}"
 
 
+def _span(values: list[float], fmt: str) -> str:
+    return f"{min(values):{fmt}}-{max(values):{fmt}}" if values else "?"
+
+
 def beam_pages(info: BeamInfo) -> list[Page]:
-    """Idle pages of the calibration's beams, four LEDs a page: "k aimX aimY mu gain"."""
+    """Idle pages of the calibration's beams: a summary (how well the beams fit the card,
+    their widths and brightness), then four LEDs a page: the aim off the nominal (deg right,
+    down), the beam's width (mu of cos^mu: larger is narrower) and brightness (gain)."""
     if not info.measured:
         mu = info.mu[0] if info.mu else float("nan")
-        return [text_page("BEAMS assumed", ["Not measured: each", "LED aimed as built,",
-                                            f"mu {mu:.1f} (datasheet).", "Calibrate with the",
-                                            "white card to fit."])]
+        return [text_page("BEAMS assumed", ["Not measured: LEDs", "aimed as built,",
+                                                f"width {mu:.1f} (datasheet)",
+                                                "Calibrate with the", "white card to fit."])]
     count = len(info.mu)
     parts = max(1, -(-count // LEDS_PER_BEAM_PAGE))
-    fit = "flat" if info.flat_field else (
-        "" if info.residual is None else f"res {info.residual * 100:.1f}%")
-    out = []
+    fit = "flat field fitted" if info.flat_field else (
+        "" if info.residual is None else f"fit error {info.residual * 100:.1f}%")
+    out = [text_page("LED BEAMS", [f"{count} LEDs measured", fit,
+                                   f"width {_span(info.mu, '.1f')}",
+                                   f"brightness {_span(info.gains, '.2f')}",
+                                   "MODE: each LED"])]
     for part in range(parts):
-        rows = ["# aimX aimY   mu gain"]
+        rows = [BEAM_HEADER]
         for k in range(part * LEDS_PER_BEAM_PAGE, min(count, (part + 1) * LEDS_PER_BEAM_PAGE)):
             dx, dy = info.aim_offset_deg[k]
             rows.append(f"{k} {_signed(dx)} {_signed(dy)} {info.mu[k]:4.1f} "
                         f"{info.gains[k]:4.2f}")
-        out.append(text_page(f"BEAMS {part + 1}/{parts} {fit}".rstrip(), rows))
+        out.append(text_page(f"LED BEAMS {part + 1}/{parts}", rows))
     return out
 
 
-def error_page(message: str, action: str) -> Page:
-    """A short message (wrapped on three rows) and what to do."""
-    words, rows, row = message.split(), [], ""
-    for word in words:
-        if row and len(row) + 1 + len(word) > CHARS:
-            rows.append(row)
-            row = word
-        else:
-            row = f"{row} {word}".strip()
-    rows.append(row)
-    rows = (rows[:3] + ["", "", ""])[:3]
-    return text_page("ERROR", [*rows, "", action])
+ACTION_ROWS = 2
+
+
+def error_page(message: str, action: str, part: int = 0) -> Page:
+    """The message wrapped on the top rows and what to do pinned on the bottom one or two; a
+    longer message ends in the "more" marker and MODE shows part 1, 2, ... (the action stays
+    on every part). An action longer than two rows (a desktop fix) follows the message."""
+    pinned = layout.wrap([action], ACTION_ROWS, TEXT_W)
+    paragraphs = [message]
+    if pinned.more:
+        paragraphs, pinned = [message, action], layout.Laid([])
+    screens = layout.parts(paragraphs, ROWS - len(pinned.lines), TEXT_W)
+    part = min(part, len(screens) - 1)
+    page, draw = _canvas("ERROR" if len(screens) == 1 else f"ERROR {part + 1}/{len(screens)}")
+    room = ROWS - len(pinned.lines)
+    _rows(page, draw, (screens[part] + [""] * room)[:room])
+    _rows(page, draw, pinned.lines, start=room)
+    page.parts = len(screens)
+    return page
 
 
 def with_toast(page: Page, text: str) -> Page:
-    """`page` with `text` in an inverted strip over its bottom row (busy feedback)."""
+    """`page` with `text` in an inverted strip over its `toast_row` (busy feedback): the
+    bottom row of a text page, the second detail row of a progress page (never its bar)."""
     image = page.image.copy()
     draw = ImageDraw.Draw(image)
-    top = HEIGHT - ROW_H - 1
-    draw.rectangle((0, top, WIDTH - 1, HEIGHT - 1), fill=1)
-    text = _fit(text)
-    draw.text((1, top), text, font=FONT, fill=0)
-    return Page(image, [*page.lines, text])
+    top = body_row_y(page.toast_row) - 1
+    draw.rectangle((0, top, WIDTH - 1, top + ROW_H + 1), fill=1)
+    text, cut = layout.fit_line(text, TEXT_W)
+    out = Page(image, [*page.lines, text], list(page.drawn), page.cut or cut, page.parts,
+               page.toast_row)
+    _text(out, draw, (1, top), text, fill=0)
+    return out
 
 
 def with_battery(page: Page, label: str) -> Page:
     """`page` with the battery's charge (`label`, e.g. "87%") at the right of its title bar;
-    the title is cut to leave room for it."""
+    the title gives up words (abbreviated first) to leave room for it."""
     image = page.image.copy()
     draw = ImageDraw.Draw(image)
     draw.rectangle((0, 0, WIDTH - 1, TITLE_H - 1), fill=1)
-    room = CHARS - len(label) - 1
-    title = _fit(page.lines[0] if page.lines else "", room)
-    draw.text((1, 0), title, font=FONT, fill=0)
-    width = int(draw.textlength(label, font=FONT))
-    draw.text((WIDTH - 1 - width, 0), label, font=FONT, fill=0)
-    return Page(image, [f"{title} {label}", *page.lines[1:]])
+    width = layout.text_width(label)
+    title, cut = layout.fit_line(page.lines[0] if page.lines else "",
+                                 TEXT_W - width - layout.text_width(" "))
+    out = Page(image, [f"{title} {label}", *page.lines[1:]],
+               [box for box in page.drawn if box[1] >= TITLE_H], page.cut or cut,
+               page.parts, page.toast_row)
+    _text(out, draw, (1, 0), title, fill=0)
+    _text(out, draw, (WIDTH - 1 - width, 0), label, fill=0)
+    return out

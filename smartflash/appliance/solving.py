@@ -77,12 +77,13 @@ class SolveSummary:
 
 
 def quality_rows(result_dir: Path, meta: dict) -> list[str]:
-    """"fit NN%" (solved / masked pixels) and "res N.N%" (median RMS residual / albedo)."""
+    """"NN% solved" (solved / masked pixels), "fit err N.N%" (median RMS residual / albedo:
+    how far the photos depart from the shape found) and the size solved."""
     figures = quality_figures(result_dir, meta)
-    rows = [f"fit {100.0 * (figures['coverage'] or 0.0):.0f}%"]
+    rows = [f"{100.0 * (figures['coverage'] or 0.0):.0f}% solved"]
     if figures["residual"] is not None:
-        rows.append(f"res {100.0 * figures['residual']:.1f}%")
-    rows.append(f"{meta.get('width', '?')}x{meta.get('height', '?')}")
+        rows.append(f"fit err {100.0 * figures['residual']:.1f}%")
+    rows.append(f"{meta.get('width', '?')}x{meta.get('height', '?')} px")
     return rows
 
 
@@ -116,21 +117,20 @@ class SessionSolver:
             options = {"method": "near", "calibration": calibration,
                        "distance": self.rig.working_distance_mm,
                        "near_method": self.near_method, "full_maps": self.full_maps}
-        label = "near" if options["method"] == "near" else (
-            "calib" if source != "nominal" else "nominal")
+        label = "calibrated" if source != "nominal" else "uncalibrated"
         results = session_dir / "results"
         if self.preview_scale > 1:
             preview = solve_folder(session_dir, results / "preview",
                                    preview_scale=self.preview_scale, cancel=cancel,
                                    progress=lambda f, m: progress(0.2 * f, m), **options)
             on_preview(SolveSummary(preview.out_dir, preview.thumbnail,
-                                    ["preview", *quality_rows(preview.out_dir, preview.meta)]))
+                                    quality_rows(preview.out_dir, preview.meta)))
         full = solve_folder(session_dir, results, cancel=cancel,
                             progress=lambda f, m: progress(0.2 + 0.8 * f, m),
                             viewer_side=self.viewer_long_side, **options)
         rows = [*quality_rows(full.out_dir, full.meta), label]
-        if label == "near" and not gains_measured(calibration):
-            rows.append("no gains")
+        if options["method"] == "near" and not gains_measured(calibration):
+            rows.append("no LED gains")
         if self.viewer_long_side is not None and not cancel.is_set():
             progress(1.0, "writing the viewer")
             self._viewer(full, session_dir, calibration if source != "nominal" else None)

@@ -180,7 +180,7 @@ class Idle(State):
             if k < len(beams):
                 return beams[k]
         if ctl.page == "result" and ctl.result is not None:
-            return pages.result_page(f"RESULT {(ctl.result_session or '')[-6:]}",
+            return pages.result_page(_result_title(ctl.result_session),
                                      ctl.result.normal, ctl.result.rows)
         if ctl.page == "export" and _skipped(ctl):
             return pages.text_page("EXPORT", ctl.last_export.summary()[:5])
@@ -191,6 +191,13 @@ class Idle(State):
         if ctl.page == "mode":
             return pages.mode_page(ctl.capture_mode)
         return pages.ready_page(ctl.ready_info(), ctl.capture_mode)
+
+
+def _result_title(session: str | None) -> str:
+    """"RESULT 12:40:04" for a session named by its capture time (..._HHMMSS)."""
+    tail = (session or "")[-6:]
+    return f"RESULT {tail[:2]}:{tail[2:4]}:{tail[4:]}" if tail.isdigit() else \
+        f"RESULT {tail}".rstrip()
 
 
 def _beam_pages(ctl: Controller) -> list[pages.Page]:
@@ -282,8 +289,9 @@ class Solving(State):
             return pages.progress_page("SOLVING", fraction,
                                        ctl.light[0] if ctl.light else
                                        [*rows[:1], "hold MODE: cancel"])
-        return pages.result_page(f"PREVIEW solving {fraction * 100:.0f}%",
-                                 ctl.preview.normal, ctl.preview.rows)
+        return pages.result_page("PREVIEW", ctl.preview.normal,
+                                 ["full size", f"{fraction * 100:.0f}% done",
+                                  *ctl.preview.rows[:-1]])
 
 
 def _views_complete(ctl: Controller) -> bool:
@@ -534,8 +542,8 @@ class Locating(State):
         return locate
 
     def finish(self, ctl: Controller, result: Path) -> None:
-        ctl.toast(f"Saved {Path(result).name}" if gains_measured(Path(result))
-                  else "Saved; gains not measured")
+        ctl.toast("Calibration saved" if gains_measured(Path(result))
+                  else "Saved, no LED gains")
         ctl.calibration = None
         ctl.page = "beams-0"          # the calibration's result: each LED's beam
 
@@ -566,9 +574,10 @@ class Exporting(State):
 
             def progress(done: int, total: int, label: str) -> None:
                 elapsed = time.monotonic() - started
-                eta = (total - done) * elapsed / done if done else 0.0
+                eta = (total - done) * elapsed / done if done and elapsed > 2.0 else None
                 ctx.progress(done / total if total else 1.0,
-                             [f"{done / 1e6:.1f}/{total / 1e6:.1f} MB", f"ETA {eta:.0f} s"])
+                             [f"{done / 1e6:.1f} of {total / 1e6:.1f} MB",
+                              pages.format_eta(eta)])
 
             return ctl.exporter.run(ctl.store.sessions(), mount,
                                     present=lambda: ctl.detector.present(mount),
@@ -663,9 +672,19 @@ class Error(State):
         else:
             ctl.calibration.resume = resume
 
+    def mode_press(self, ctl: Controller) -> None:
+        """A short MODE press shows the next part of a message longer than the page."""
+        message, action = ctl.error or ("", "")
+        parts = pages.error_page(message, action).parts
+        if parts > 1:
+            ctl.error_part = (ctl.error_part + 1) % parts
+            ctl.render()
+        else:
+            ctl.busy("mode_press")
+
     def page(self, ctl: Controller) -> pages.Page:
         message, action = ctl.error or ("Unknown error", "Hold MODE: continue")
-        return pages.error_page(message, action)
+        return pages.error_page(message, action, ctl.error_part)
 
 
 class PoweringOff(State):

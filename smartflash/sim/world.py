@@ -537,16 +537,18 @@ def demo_script(poses: int, gains: bool = True) -> str:
                       "wait:guiding" if k < poses - 1 else "wait:gain_guide"]
     calibrate += (["sleep:1", "place:card", "press:shutter", "wait:idle"] if gains
                   else ["sleep:1", "hold:mode", "wait:idle"])
-    calibrate += ["sleep:1.5", "press:mode", "sleep:1.5"]     # the BEAMS pages
-    # BEAMS 2/2 -> capture mode (SHUTTER: full -> fine) -> controls -> ready
+    # the BEAMS pages: the summary, LEDs 0-3, LEDs 4-7
+    calibrate += ["sleep:1.5", "press:mode", "sleep:1.5", "press:mode", "sleep:1.5"]
+    # LEDs 4-7 -> capture mode (SHUTTER: full -> fine) -> controls -> ready
     calibrate += ["press:mode", "sleep:1", "press:shutter", "sleep:1.5", "press:mode",
                   "press:mode"]
     fault = ["unplug:camera", "press:shutter", "wait:error", "sleep:1.5", "plug:camera",
              "hold:mode", "wait:idle"]
     return ",".join(["wait:idle", "press:mode", "press:mode", *calibrate, "place:object",
                      "press:shutter", "sleep:0.5", "press:shutter", "wait:idle",
-                     # result -> BEAMS 1/2 -> 2/2 -> capture mode -> controls -> ready
-                     *["press:mode"] * 5, *fault, "insert:stick", "wait:idle",
+                     # result -> BEAMS summary, 1/2, 2/2 -> capture mode -> controls
+                     # -> ready
+                     *["press:mode"] * 6, *fault, "insert:stick", "wait:idle",
                      "sleep:2"])
 
 
