@@ -117,7 +117,7 @@ class Controller:
             config.solve.method, config.solve.preview_scale, config.rig, self.calibration_file,
             config.solve.viewer_long_side_px if config.solve.viewer else None,
             near_method=config.solve.near_method, full_maps=config.solve.full_maps,
-            ring=len(config.leds.pins))
+            ring=len(config.leds.pins), max_age_days=config.calibration.max_age_days)
         self.locator = locator or LightLocator(self.data_root, config)
         self.exporter = exporter or Exporter(config.export.delete_after_export)
         self.notifier = notifier or Notifier()

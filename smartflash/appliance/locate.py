@@ -215,6 +215,7 @@ class LightLocator:
         target = folder / f"{name}.json"
         result.save(target)
         self._store_nominal_beams(target, exposure)
+        self._store_optics(target, pose_dirs)
         if gain_dir is not None:
             try:
                 lut = None
@@ -279,6 +280,18 @@ class LightLocator:
         if exposure is not None and exposure.get("source") == "auto":
             rig.extra["exposure"] = exposure
         save_rig(target, rig)
+
+    def _store_optics(self, target: Path, pose_dirs: Sequence[Path]) -> None:
+        """The lens's focal length and focus distance at calibration time (the first pose's
+        EXIF, else what the camera reported): a capture at another zoom or focus moves the
+        LEDs relative to the camera, and its trust grade says so."""
+        from smartflash.pipeline.photometry.trust import capture_optics
+
+        found = capture_optics(Path(pose_dirs[0])) if pose_dirs else {}
+        if found:
+            rig = load_rig(target)
+            rig.extra["optics"] = found
+            save_rig(target, rig)
 
     def _store_response(self, target: Path, bracket_dir: Path) -> np.ndarray:
         """Fit the camera's response from the bracket, store it in `target`; its luma table

@@ -29,6 +29,7 @@ from smartflash.core.config import RigConfig
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import load_rig, nominal_positions
 from smartflash.pipeline.photometry.quality import quality_figures
+from smartflash.pipeline.photometry.trust import DEFAULT_MAX_AGE_DAYS, attach_trust
 
 if TYPE_CHECKING:
     from smartflash.pipeline.photometry.api import SolveResult
@@ -93,7 +94,8 @@ class SessionSolver:
     def __init__(self, method: str, preview_scale: int, rig: RigConfig,
                  calibration: Callable[[], Path | None],
                  viewer_long_side: int | None = None, near_method: str = "robust",
-                 full_maps: bool = False, ring: int | None = None) -> None:
+                 full_maps: bool = False, ring: int | None = None,
+                 max_age_days: float = DEFAULT_MAX_AGE_DAYS) -> None:
         self.method = method
         self.ring = ring  # LEDs on the ring (None: as many as the session captured)
         self.preview_scale = preview_scale
@@ -102,6 +104,7 @@ class SessionSolver:
         self.viewer_long_side = viewer_long_side  # None: no viewer page
         self.near_method = near_method
         self.full_maps = full_maps
+        self.max_age_days = max_age_days
 
     def solve(self, session_dir: Path, leds: int | Sequence[int], progress: Progress,
               cancel: threading.Event,
@@ -117,7 +120,6 @@ class SessionSolver:
             options = {"method": "near", "calibration": calibration,
                        "distance": self.rig.working_distance_mm,
                        "near_method": self.near_method, "full_maps": self.full_maps}
-        label = "calibrated" if source != "nominal" else "uncalibrated"
         results = session_dir / "results"
         if self.preview_scale > 1:
             preview = solve_folder(session_dir, results / "preview",
@@ -128,7 +130,11 @@ class SessionSolver:
         full = solve_folder(session_dir, results, cancel=cancel,
                             progress=lambda f, m: progress(0.2 + 0.8 * f, m),
                             viewer_side=self.viewer_long_side, **options)
-        rows = [*quality_rows(full.out_dir, full.meta), label]
+        trust = attach_trust(full.out_dir, session_dir,
+                             calibration if source != "nominal" else None,
+                             nominal=source == "nominal", max_age_days=self.max_age_days)
+        rows = [*trust.rows(), *(row for row in quality_rows(full.out_dir, full.meta)[:2]
+                                 if row not in trust.reasons)]
         if options["method"] == "near" and not gains_measured(calibration):
             rows.append("no LED gains")
         if self.viewer_long_side is not None and not cancel.is_set():

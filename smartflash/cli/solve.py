@@ -43,7 +43,11 @@ METHOD_HELP = """methods:
           result.json.
 
 DIR is a session folder (session.json) or a folder of images named 0.jpg ... N-1.jpg (any
-case; JPEG, PNG, TIFF or RAW) with lights.txt, optional mask.png and ambient.jpg. --lights
+case; JPEG, PNG, TIFF or RAW) with lights.txt, optional mask.png and ambient.jpg. A session
+without lights.txt is solved as the appliance solves it: with the calibration beside it
+(ROOT/calibration/latest.json for ROOT/sessions/NAME, the stick's smartflash/calibration/)
+or --calibration by the near method, else with the nominal ring's directions, and its
+result.json's trust grade says "uncalibrated". lights.txt: docs/lights.md. --lights
 also takes an RTI .lp file (first line N, then "file x y z" per line; the names, relative to
 DIR, may contain spaces and pick the images and their order; an absolute name, as RTIBuilder
 writes, is found by its longest tail below DIR: jpeg-exports/IMG_1.jpg or IMG_1.jpg). Up to
@@ -78,8 +82,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def add_method_options(parser: argparse.ArgumentParser) -> None:
     """The options that choose how a folder is solved: shared by solve and batch."""
-    parser.add_argument("--method", default="ls", choices=METHODS,
-                        help="solver (default ls)")
+    parser.add_argument("--method", default=None, choices=METHODS,
+                        help="solver (default ls; near for a session with its calibration)")
     parser.add_argument("--calibration", metavar="FILE",
                         help="rig/calibration JSON with LED positions (for --method near; "
                              "robust takes its camera for the view directions)")
@@ -107,7 +111,8 @@ def add_method_options(parser: argparse.ArgumentParser) -> None:
 
 def method_kwargs(args: argparse.Namespace) -> dict:
     """solve_folder's keyword arguments for the options of add_method_options."""
-    return {"method": args.method, "calibration": args.calibration, "distance": args.distance,
+    return {"method": args.method or "ls", "calibration": args.calibration,
+            "distance": args.distance,
             "fit_distance": not args.fixed_distance, "auto_mask_mode": args.auto_mask,
             "depth": args.depth or args.mesh, "mesh": args.mesh,
             "full_maps": args.full_maps, "near_method": args.near_method,
@@ -115,22 +120,37 @@ def method_kwargs(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from smartflash.appliance.session_lights import session_lights
+    from smartflash.core.errors import SmartFlashError
     from smartflash.core.rigfile import RigFileError
     from smartflash.pipeline.photometry.api import solve_folder
     from smartflash.pipeline.photometry.errors import SolveInputError
+    from smartflash.pipeline.photometry.trust import attach_trust
     from smartflash.pipeline.viewer.page import DEFAULT_LONG_SIDE
 
     try:
-        result = solve_folder(args.dir, args.out, lights=args.lights, mask=args.mask,
-                              preview_scale=args.preview, **method_kwargs(args),
+        kwargs = method_kwargs(args)
+        found = None if args.lights else session_lights(args.dir, args.calibration)
+        lights = args.lights
+        if found is not None and found.calibration is not None and args.method in (None,
+                                                                                 "near"):
+            kwargs.update(method="near", calibration=str(found.calibration),
+                          distance=args.distance or found.working_distance_mm)
+        elif found is not None and found.calibration is None:
+            lights = found.directions
+        result = solve_folder(args.dir, args.out, lights=lights, mask=args.mask,
+                              preview_scale=args.preview, **kwargs,
                               viewer_side=DEFAULT_LONG_SIDE if args.viewer else None)
-    except (SolveInputError, RigFileError) as err:
+        trust = attach_trust(result.out_dir, args.dir, kwargs["calibration"],
+                             nominal=found is not None and found.calibration is None)
+    except (SolveInputError, RigFileError, SmartFlashError) as err:
         print(f"smartflash solve: error: {err}", file=sys.stderr)
         return 1
     except OSError as err:
         print(f"smartflash solve: error: {err.filename or args.dir}: {err.strerror or err}",
               file=sys.stderr)
         return 1
+    log.info("trust: %s (%s)", trust.grade, "; ".join(trust.reasons) or "no concerns")
     t = result.timings
     near = result.meta.get("near")
     if near:

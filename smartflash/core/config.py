@@ -141,6 +141,7 @@ class CalibrationConfig:
     led_radius_mm: float
     response_bracket: bool
     board: BoardConfig
+    max_age_days: float = 90.0
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,14 @@ import numpy as np
 
 from smartflash.core.exposure import parse_seconds
 from smartflash.rig.camera_api import CameraError, CameraSettings, CapturedFile
-from smartflash.sim.camera_model import CameraModel, Exposure, Sensor, encode_samples
+from smartflash.sim.camera_model import (
+    CANON_1200D_PIXEL_MM,
+    CANON_1200D_SIZE,
+    CameraModel,
+    Exposure,
+    Sensor,
+    encode_samples,
+)
 from smartflash.sim.dng import RawFormat
 from smartflash.sim.engine import Development, files_of
 from smartflash.sim.library import make_scene
@@ -74,6 +81,9 @@ class SimulatedCamera:
                              f"{latency_s}")
         self.scene, self.rig, self.led_levels = scene, rig, led_levels
         self.model = camera_model or CameraModel.canon_1200d().scaled(648, 432)
+        pose = getattr(scene, "pose", None)       # focused on the object
+        self.focus_distance_mm = (float(pose.t[2]) if pose is not None
+                                  else DEFAULT_WORKING_DISTANCE_MM)
         self.sensor = sensor or Sensor()
         self.renderer = Renderer(scene, rig, self.model, room_lux, light_model)
         self.image_format, self.exposure_s, self.latency_s = image_format, exposure_s, latency_s
@@ -196,7 +206,13 @@ class SimulatedCamera:
                 "scene": self.scene.name, "image_format": self.image_format,
                 "tone_profile": self.profile,
                 "shutter_speed_s": self.shutter_s, "iso": self.iso, "aperture": self.aperture,
-                "capture_target": self.capture_target}
+                "capture_target": self.capture_target,
+                # what a real body reports in EXIF (or gphoto2's focal/focus widgets): the
+                # lens's focal length and where it is focused, which the trust grade
+                # compares between the calibration and a capture
+                "focal_length_mm": round(self.model.fx * CANON_1200D_PIXEL_MM
+                                         * CANON_1200D_SIZE[0] / self.model.width, 2),
+                "focus_distance_m": round(self.focus_distance_mm / 1000.0, 3)}
 
     # -- exposure --------------------------------------------------------------------------
     def expose(self) -> bytes:

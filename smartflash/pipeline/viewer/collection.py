@@ -83,6 +83,10 @@ def _figures(result: dict[str, Any] | None) -> str:
     if result is None:
         return "not solved"
     parts = [str(result.get("method", "?"))]
+    trust = result.get("trust")
+    if isinstance(trust, dict) and trust.get("grade"):
+        parts.insert(0, f"trust {trust['grade']}" + ("" if trust.get("calibrated", True)
+                                                     else ", uncalibrated"))
     masked, solved = result.get("mask_pixels"), result.get("solved_pixels")
     if masked:
         parts.append(f"coverage {100.0 * (solved or 0) / masked:.1f}\u00a0%")

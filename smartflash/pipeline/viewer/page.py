@@ -15,6 +15,7 @@ Strings from the session reach the page as JSON and are shown as text, never as 
 
 from __future__ import annotations
 
+import html
 import json
 import math
 import os
@@ -83,7 +84,7 @@ def write_viewer(results_dir: str | Path, session_dir: str | Path | None = None,
                 "full_size": [meta.get("width"), meta.get("height")],
                 "maps": pictures, "legends": legends, "lights": meta.get("lights", []),
                 "leds": _leds(calibration, meta), "quality": quality(results, meta, legends),
-                "frames": frames.result()}
+                "frames": frames.result(), "trust": meta.get("trust")}
     folder = results / VIEWER_DIR
     folder.mkdir(parents=True, exist_ok=True)
     script = ("window.SMARTFLASH_VIEWER = " + json.dumps(data, separators=(",", ":"))
@@ -92,9 +93,34 @@ def write_viewer(results_dir: str | Path, session_dir: str | Path | None = None,
                atomic_write_bytes(folder / DATA_FILE, script)]
     static = resources.files("smartflash.pipeline.viewer").joinpath("static")
     for name in STATIC_FILES:
-        written.append(atomic_write_bytes(folder / name, static.joinpath(name).read_bytes()))
+        body = static.joinpath(name).read_bytes()
+        if name == "index.html":
+            body = body.replace(TRUST_SLOT, trust_banner(meta.get("trust")))
+        written.append(atomic_write_bytes(folder / name, body))
     size = sum(path.stat().st_size for path in written)
     return ViewerFiles(folder, written, size, time.perf_counter() - t0)
+
+
+TRUST_SLOT = b'<p id="trust" hidden></p>'
+TRUST_COLOURS = {"good": "#1f4d2b", "fair": "#5c4a12", "poor": "#6b1d1d"}
+
+
+def trust_banner(trust: dict[str, Any] | None) -> bytes:
+    """The banner over the viewer: the result's trust grade and its reasons
+    (pipeline/photometry/trust.py), filled in here so that it needs no script."""
+    if not isinstance(trust, dict) or trust.get("grade") not in TRUST_COLOURS:
+        return TRUST_SLOT
+    grade = str(trust["grade"])
+    reasons = [str(r) for r in trust.get("reasons") or []]
+    if not trust.get("calibrated") and "uncalibrated" not in reasons:
+        reasons.insert(0, "uncalibrated")
+    text = f"Trust: {grade}" + (f" \u2014 {', '.join(reasons)}" if reasons else "")
+    if "uncalibrated" in reasons:
+        text += ". Solved with the nominal LED positions: the shape is only approximate."
+    style = (f"background:{TRUST_COLOURS[grade]};color:#fff;padding:6px 10px;"
+             "border-radius:4px;margin:6px 0")
+    return (f'<p id="trust" class="trust trust-{grade}" data-grade="{grade}" '
+            f'style="{style}">{html.escape(text)}</p>').encode()
 
 
 def _read_json(path: Path, hint: str) -> dict[str, Any]:
