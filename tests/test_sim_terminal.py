@@ -122,6 +122,24 @@ def test_log_lines_scroll_below_the_display_and_never_over_it(size, mode):
     oled.close()
 
 
+def test_a_resized_terminal_is_laid_out_again_not_wrapped():
+    screen, feed = emulated(140, 50)
+    oled = TerminalOled(feed, columns=140, lines=50)
+    image = known_page()
+    oled.show(image)
+    assert oled.mode == "half"
+    # the window shrinks: a new screen of the new size, as the terminal reflows it
+    small, small_feed = emulated(80, 24)
+    oled.stream = small_feed
+    oled.resize(80, 24)
+    assert oled.mode == "braille" and oled.lines == 24
+    assert np.array_equal(read_back(display_rows(small, "braille"), "braille"), bits(image))
+    assert all(len(row.rstrip()) <= 66 for row in small.display)     # frame + 64 columns
+    oled.resize(140, 50)                       # and grows back
+    assert oled.mode == "half"
+    oled.close()
+
+
 def _spawn(out, columns: int = 140, lines: int = 50):
     leader, follower = pty.openpty()
     fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", lines, columns, 0, 0))

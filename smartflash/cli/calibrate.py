@@ -16,6 +16,8 @@ from smartflash.pipeline.calibration.board import spec_from_config
 from smartflash.pipeline.calibration.errors import CalibrationError
 from smartflash.pipeline.calibration.images import IMAGE_SUFFIXES, list_images
 
+PROG = "smartflash calibrate"   # the one error prefix, as argparse's own
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -102,7 +104,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         result = calibrate_intrinsics(_images(args.inputs), spec, camera=camera)
         result.save(args.out)
     except (ConfigError, CalibrationError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 1
     used = [v for v in result.views if v.rejected is None]
     print(f"{args.out}: {len(used)} views, rms {result.rms_px:.3f} px, "
@@ -160,7 +162,7 @@ def run_lights(args: argparse.Namespace) -> int:
             save_rig(args.out, rig)
         result.save_lights_txt(lights_txt, target)
     except (ConfigError, CalibrationError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 1
     print(f"{args.out}: {result.count} LEDs from {len(args.poses)} pose(s); {lights_txt}")
     if result.positions_mm is not None:
@@ -200,15 +202,15 @@ def run_response(args: argparse.Namespace) -> int:
     try:
         data = json.loads(out.read_text(encoding="utf-8")) if out.exists() else {}
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        print(f"error: {out}: not a readable calibration file ({err})", file=sys.stderr)
+        print(f"{PROG}: error: {out}: not a readable calibration file ({err})", file=sys.stderr)
         return 1
     if not isinstance(data, dict):
-        print(f"error: {out}: not a calibration file (a JSON object)", file=sys.stderr)
+        print(f"{PROG}: error: {out}: not a calibration file (a JSON object)", file=sys.stderr)
         return 1
     try:
         curve = fit_bracket_folder(args.bracket)
     except CalibrationError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 1
     data["response"] = curve.to_json()
     atomic_write_json(out, data)

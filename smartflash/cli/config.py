@@ -7,6 +7,8 @@ import sys
 
 from smartflash.core.config import ConfigError, default_config_text, load_config
 
+PROG = "smartflash config"   # the one error prefix, as argparse's own
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -29,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
         config = load_config(args.check or None)
         check_combinations(config)
     except (ConfigError, SmartFlashError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     print(f"{config.source}: OK")
     return 0

@@ -16,6 +16,8 @@ from smartflash.deploy.firmware import (
 )
 from smartflash.deploy.pins import PinError, is_on, read_pins
 
+PROG = "smartflash firmware"   # the one error prefix, as argparse's own
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -42,7 +44,7 @@ def audit(config: Config) -> int:
     try:
         states = read_pins([p for _, p in named])
     except PinError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 1
     bad = 0
     for label, pin in named:
@@ -66,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
             return audit(config)
         fragment = config_fragment(config, shutdown_pin=args.shutdown_pin)
     except (ConfigError, FirmwareError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     for warning in boot_warnings(config):
         print(f"warning: {warning}", file=sys.stderr)

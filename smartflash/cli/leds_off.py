@@ -8,6 +8,8 @@ import sys
 from smartflash.core.config import ConfigError, load_config
 from smartflash.deploy.pins import PinError, drive_leds_off
 
+PROG = "smartflash leds-off"   # the one error prefix, as argparse's own
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -25,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
         config = load_config(args.config)
         method, _held = drive_leds_off(config)
     except (ConfigError, PinError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 1
     pins = ",".join(map(str, config.leds.pins))
     print(f"LED pins BCM {pins} off ({method})")

@@ -43,13 +43,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
     parser.add_argument("--simulate", action="store_true", help="run on the simulated rig")
     parser.add_argument("--script", metavar="EVENTS",
-                        help="with --simulate: comma-separated actions, e.g. with --poses 2 "
-                             "'hold:mode,wait:guiding,tilt:mirror,press:shutter,wait:guiding,"
-                             "tilt:mirror,press:shutter,wait:gain_guide,place:card,"
-                             "press:shutter,wait:idle,place:object,press:shutter,wait:idle,"
-                             "insert:stick,wait:idle' (actions: press:"
-                             "shutter|mode, hold:mode, wait:STATE, insert:stick, remove:stick, "
-                             "tilt:mirror, place:card, place:object, unplug:camera, plug:camera, "
+                        help="with --simulate: comma-separated actions (spaces after the "
+                             "commas are allowed), e.g. with --poses 2 "
+                             "'hold:mode, wait:guiding, tilt:mirror, press:shutter, "
+                             "wait:guiding, tilt:mirror, press:shutter, wait:gain_guide, "
+                             "place:card, press:shutter, wait:idle, place:object, "
+                             "press:shutter, wait:idle, insert:stick, wait:idle' (actions: "
+                             "press:shutter|mode, hold:mode|shutter, wait:STATE, "
+                             "insert:stick, remove:stick, tilt:mirror|board, place:card, "
+                             "place:object, unplug:camera, plug:camera, battery:PERCENT, "
                              "sleep:S), or 'demo' for calibrate (mirror poses, then LED gains "
                              "from the white card), capture, solve and export; without it, "
                              "keys on the terminal press the buttons")
@@ -208,8 +210,11 @@ def _terminal_display(world, out: Path) -> Callable[[], None] | None:
     saved = list(root.handlers)
     root.handlers[:] = [below, to_file]
     world.oled.listeners.append(screen.show)
+    resized = signal.getsignal(signal.SIGWINCH)
+    signal.signal(signal.SIGWINCH, lambda *_: screen.resize())   # follow the window's size
 
     def restore() -> None:
+        signal.signal(signal.SIGWINCH, resized)
         world.oled.listeners.remove(screen.show)
         root.handlers[:] = saved
         to_file.close()

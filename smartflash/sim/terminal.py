@@ -8,7 +8,9 @@ raised dot per pixel, 2 x 4 pixels a cell) take 64 columns by 16 lines. The disp
 the top of the terminal in a frame; log lines scroll in the region below it (the VT100
 scrolling region, DECSTBM `ESC [ top ; bottom r`), so they never scroll the display away.
 Each frame is drawn with the cursor saved and restored (DECSC/DECRC) under one lock shared
-with the log handler, so the two never interleave.
+with the log handler, so the two never interleave. A resized terminal (SIGWINCH, `resize`)
+is cleared and laid out again for its new size, the display redrawn in the mode that fits,
+so a narrower window never wraps the drawing into garbage.
 """
 
 from __future__ import annotations
@@ -61,20 +63,32 @@ class TerminalOled:
     def __init__(self, stream: TextIO, size: tuple[int, int] = (128, 64),
                  mode: str | None = None, columns: int | None = None,
                  lines: int | None = None) -> None:
+        self.stream = stream
+        self.size = size
+        self._fixed_mode = mode
+        self._lock = threading.Lock()
+        self._last = Image.new("1", size)
+        self.resize(columns, lines)
+
+    def resize(self, columns: int | None = None, lines: int | None = None) -> None:
+        """Lay the screen out again for a terminal of `columns` x `lines` (default: its size
+        now): clear it, set the log's region below the display and redraw the last frame."""
         if columns is None or lines is None:
             found = shutil.get_terminal_size()
             columns, lines = columns or found.columns, lines or found.lines
-        self.stream = stream
-        self.mode = mode or fitting_mode(columns, lines, *size)
-        text_width = size[0] if self.mode == "half" else size[0] // 2
-        # display lines plus the frame
-        self.height = (size[1] // 2 if self.mode == "half" else size[1] // 4) + 2
-        self.lines = max(lines, self.height + 2)
-        self._top = "\u250c" + "\u2500" * text_width + "\u2510"
-        self._bottom = "\u2514" + "\u2500" * text_width + "\u2518"
-        self._lock = threading.Lock()
-        self._write(f"{ESC}[2J{ESC}[{self.height + 1};{self.lines}r{ESC}[{self.lines};1H")
-        self.show(Image.new("1", size))
+        size = self.size
+        with self._lock:
+            self.mode = self._fixed_mode or fitting_mode(columns, lines, *size)
+            text_width = size[0] if self.mode == "half" else size[0] // 2
+            # display lines plus the frame
+            self.height = (size[1] // 2 if self.mode == "half" else size[1] // 4) + 2
+            self.lines = max(lines, self.height + 2)
+            self.columns = columns
+            self._top = "\u250c" + "\u2500" * text_width + "\u2510"
+            self._bottom = "\u2514" + "\u2500" * text_width + "\u2518"
+            self._write(f"{ESC}[r{ESC}[2J{ESC}[{self.height + 1};{self.lines}r"
+                        f"{ESC}[{self.lines};1H")
+        self.show(self._last)
 
     def _write(self, text: str) -> None:
         self.stream.write(text)
@@ -82,6 +96,7 @@ class TerminalOled:
 
     def show(self, image: Image.Image) -> None:
         """Draw `image` in the display area, leaving the log's cursor where it was."""
+        self._last = image
         rows = [self._top, *("\u2502" + line + "\u2502" for line in frame_lines(image, self.mode)),
                 self._bottom]
         body = "".join(f"{ESC}[{k + 1};1H{row}" for k, row in enumerate(rows))
