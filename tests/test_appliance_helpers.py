@@ -122,7 +122,8 @@ def make_rig(tmp_path: Path, factory, *, poses: int | None = 2, solver=None, cal
     kwargs = {}
     if calibrate is not None or measure_beams is not None:
         kwargs["locator"] = LightLocator(world.data_root, config, calibrate=calibrate,
-                                         measure_beams=measure_beams)
+                                         measure_beams=measure_beams,
+                                         check_poses=calibrate is None)
     if exporter is not None:
         kwargs["exporter"] = exporter
     appliance = build_appliance(config, world.camera, pin_factory=factory, oled=world.oled,

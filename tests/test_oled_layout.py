@@ -48,7 +48,8 @@ def build(cls: type[SmartFlashError]) -> SmartFlashError:
         if param.kind is param.KEYWORD_ONLY or param.default is not param.empty:
             continue
         hint = str(param.annotation)
-        extra[param.name] = (12 if "int" in hint and "list" not in hint else
+        extra[param.name] = (["Board not found:", "move it closer"] if "list[str]" in hint
+                             else 12 if "int" in hint and "list" not in hint else
                              [0, 3, 11] if "list" in hint else object())
     return cls(message, **extra)
 

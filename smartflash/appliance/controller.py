@@ -94,6 +94,8 @@ class CalibrationRun:
     locate_next: bool = False
     views: list[Path] = field(default_factory=list)
     view_total: int = 0
+    problem: list[str] = field(default_factory=list)    # why the last try of a pose failed
+    normals: dict[int, Any] = field(default_factory=dict)   # kept poses' mirror normals
 
 
 class Controller:
@@ -476,7 +478,8 @@ class Controller:
 
     def capture_into(self, session: Any, ctx: JobContext, label: str, *,
                      burst: bool = False, settings: CycleSettings | None = None,
-                     note: str = "") -> Path:
+                     note: str = "", on_frame: Callable[[int, int], None] | None = None
+                     ) -> Path:
         """Run one capture cycle into `session`, progress rows prefixed by `label` (and
         `note`, the exposure, beside the percentage); as one
         burst paced by the X-sync pulses where `burst` is asked and `capture.trigger` allows
@@ -487,6 +490,8 @@ class Controller:
         minimum = settings.min_led_to_room or 0.0
 
         def progress(k: int, n: int, what: str) -> None:
+            if on_frame is not None:        # k frames taken: a check may stop the cycle
+                on_frame(k, n)
             ctx.progress(k / n, [f"{label}frame {min(k + 1, n)}/{n}", what, note])
 
         def on_light(light: LightMeasure) -> None:

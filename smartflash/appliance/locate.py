@@ -181,14 +181,17 @@ class LightLocator:
     stores it.
 
     `calibrate` and `measure_beams` default to the calibration pipeline's calibrate_lights
-    and calibrate_beams (tests hand in doubles with the same signatures).
+    and calibrate_beams (tests hand in doubles with the same signatures); `check_poses`
+    False leaves each pose unchecked as it is taken (for doubles that read no frames).
     """
 
     def __init__(self, data_root: Path, config: Config,
                  calibrate: Callable[..., Any] | None = None,
-                 measure_beams: Callable[..., Any] | None = None) -> None:
+                 measure_beams: Callable[..., Any] | None = None,
+                 check_poses: bool = True) -> None:
         self.data_root = data_root
         self.config = config
+        self.check_poses = check_poses
         self._calibrate = calibrate
         self._measure_beams = measure_beams
 
@@ -231,6 +234,24 @@ class LightLocator:
             check_cancel(cancel, "calibration")
         atomic_write_bytes(folder / LATEST, target.read_bytes())
         return target
+
+    def pose_checker(self, pose: int, earlier: list[Any]) -> Any:
+        """The checks of mirror pose `pose` (0-based) as its frames arrive
+        (appliance/pose_check.py); `earlier`: the mirror normals of the poses kept."""
+        from smartflash.appliance.pose_check import PoseChecker, Unchecked
+        from smartflash.pipeline.calibration.board import spec_from_config
+        from smartflash.pipeline.calibration.intrinsics import Intrinsics
+
+        if not self.check_poses:
+            return Unchecked()
+        path = intrinsics_path(self.data_root)
+        K = dist = None
+        if path.is_file():
+            intrinsics = Intrinsics.load(path)
+            K, dist = np.asarray(intrinsics.K, float), np.asarray(intrinsics.dist, float)
+        return PoseChecker(spec_from_config(self.config), K, dist, self.config.rig,
+                           len(self.config.leds.pins), earlier, pose,
+                           self.config.calibration.led_radius_mm)
 
     def check_view(self, folder: Path, view: int) -> int:
         """The board's corners found in a view's ambient frame; a CalibrationError (the page

@@ -21,6 +21,8 @@ last result) and the devices.
 
 from __future__ import annotations
 
+import logging
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -38,14 +40,17 @@ from smartflash.appliance.locate import (
     new_pose_session,
     new_view_session,
 )
+from smartflash.appliance.pose_check import PoseRefused, wait_for_frame
 from smartflash.core.session import frames_of, read_manifest
 from smartflash.pipeline.calibration.errors import LedNotSeenError
 from smartflash.rig.assembly import cycle_settings
+from smartflash.rig.capture import CaptureError
 
 if TYPE_CHECKING:
     from smartflash.appliance.controller import Controller
     from smartflash.appliance.worker import JobContext
 
+log = logging.getLogger(__name__)
 JobFn = Callable[["JobContext"], Any]
 IDLE_PAGES = ("ready", "result", "beams", "export", "mode", "controls")  # "beams-<k>" each
 
@@ -405,6 +410,8 @@ class Guiding(State):
 
     def page(self, ctl: Controller) -> pages.Page:
         run = ctl.calibration
+        if run is not None and run.problem:
+            return pages.guide_page(_next_pose(run) + 1, ctl.poses, problem=run.problem)
         if run is not None and run.retake:
             return pages.guide_page(run.retake[0] + 1, ctl.poses, retake=run.retake_led)
         pose = len(run.dirs) + 1 if run else 1
@@ -419,12 +426,15 @@ def _next_pose(run: Any) -> int:
 class Calibrating(State):
     name = "calibrating"
     doc = ("one mirror pose captured in a worker into "
-           "`<data_root>/calibration-sessions/<name>/pose-<k>/` (ambient.jpg, 0.jpg ... 7.jpg)")
-    shows = "progress bar"
+           "`<data_root>/calibration-sessions/<name>/pose-<k>/` (ambient.jpg, 0.jpg ... 7.jpg), "
+           "checked as it is taken (appliance/pose_check.py): the board and a new tilt on the "
+           "first frame, each LED's spot in the mirror as its frame arrives; a pose that "
+           "fails is not kept and the guide asks for it again, saying why")
+    shows = "progress bar; then \"pose k OK\" or, back in the guide, what was wrong"
     armed = True
     done = "pose_captured"
     transitions = (Go("pose_captured", "guiding", condition=lambda ctl: bool(
-                       ctl.calibration and ctl.calibration.retake)),
+                       ctl.calibration and (ctl.calibration.problem or ctl.calibration.retake))),
                    Go("pose_captured", "locating", condition=lambda ctl: bool(
                        ctl.calibration and ctl.calibration.locate_next)),
                    Go("pose_captured", "gain_guide", condition=_poses_complete),
@@ -432,27 +442,64 @@ class Calibrating(State):
 
     def enter(self, ctl: Controller) -> None:
         ctl.progress = (0.0, [f"pose {_next_pose(ctl.calibration) + 1}"])
+        ctl.calibration.problem = []
 
     def job(self, ctl: Controller) -> JobFn:
         run = ctl.calibration
         pose = _next_pose(run)
+        checker = ctl.locator.pose_checker(
+            pose, [normal for k, normal in run.normals.items() if k != pose])
 
-        def capture_pose(ctx: JobContext) -> Path:
+        def capture_pose(ctx: JobContext) -> tuple[Path, Any]:
             ctl.require_camera()
             session = new_pose_session(ctl.data_root, run.name, pose,
                                        {"camera": ctl.camera.summary()})
-            return ctl.capture_into(session, ctx, f"pose {pose + 1}/{run.poses} ")
+            stored = [time.monotonic()]
+
+            def check(k: int, n: int) -> None:     # k frames taken: check the last one
+                if k == 0:
+                    return
+                path = wait_for_frame(session.path, "ambient" if k == 1 else str(k - 2))
+                stored[0] = time.monotonic()
+                checker.ambient(path) if k == 1 else checker.led(k - 2, path)
+
+            try:
+                path = ctl.capture_into(session, ctx, f"pose {pose + 1}/{run.poses} ",
+                                        on_frame=check)
+            except CaptureError as err:
+                if not isinstance(err.__cause__, PoseRefused):
+                    raise
+                refused = err.__cause__
+            except PoseRefused as last:            # on the last frame: the cycle was over
+                session.mark_incomplete(str(last))
+                refused = last
+            else:
+                verdict = checker.done(stored[0])
+                log.info("pose %d OK: verdict %.2f s after its last frame", pose + 1,
+                         verdict.seconds_after_last_frame)
+                return path, verdict
+            log.info("pose %d refused %.2f s after its last frame", pose + 1,
+                     time.monotonic() - stored[0])
+            return session.path, refused
 
         return capture_pose
 
-    def finish(self, ctl: Controller, result: Path) -> None:
+    def finish(self, ctl: Controller, result: tuple[Path, Any]) -> None:
         run = ctl.calibration
         if run is None:
             return
+        path, verdict = result
+        pose = _next_pose(run)
+        if isinstance(verdict, PoseRefused):
+            log.warning("pose %d refused: %s", pose + 1, verdict)
+            run.problem = verdict.rows            # not kept: the guide asks for it again
+            return
+        run.normals[pose] = verdict.normal
         if run.retake:
-            run.dirs[run.retake.pop(0)] = result      # the retake replaces that pose
+            run.dirs[run.retake.pop(0)] = path      # the retake replaces that pose
         else:
-            run.dirs.append(result)
+            run.dirs.append(path)
+        ctl.toast(f"pose {pose + 1} OK")
 
     def page(self, ctl: Controller) -> pages.Page:
         return pages.progress_page("CALIBRATING", *ctl.progress)
@@ -636,10 +683,24 @@ def _resume_point(ctl: Controller) -> str | None:
     if state == "locating" and isinstance(err, LedNotSeenError):
         run.retake, run.retake_led, run.locate_next = list(err.retake), err.led, True
         return "guiding"
+    named = _named_pose(err, run) if state == "locating" else None
+    if named is not None:               # the fit names a pose: that one again, not pose 1
+        run.retake, run.retake_led, run.locate_next = [named], None, True
+        run.problem = [f"Pose {named + 1} failed", "in the fit: take it", "again"]
+        return "guiding"
     if state == "locating" and run.gain_dir is not None and calibration_saved(ctl.data_root,
                                                                               run.name):
         run.gain_dir = None             # the positions are saved: only the card again
         return "gain_guide"
+    return None
+
+
+def _named_pose(err: BaseException, run: Any) -> int | None:
+    """The kept pose (0-based) whose folder an error's message names, if any."""
+    message = str(err)
+    for k, folder in enumerate(run.dirs):
+        if f"{folder}{os.sep}" in message or f"{folder}:" in message:
+            return k
     return None
 
 

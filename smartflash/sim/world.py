@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -88,8 +89,9 @@ class MirrorRenderer:
     """The mirror board at one pose, for any LED drive (the same `render(weights)` as the
     twin's own renderer): room light plus the lit LEDs' contribution, linear in the drive."""
 
-    def __init__(self, scene: CalibrationScene) -> None:
+    def __init__(self, scene: CalibrationScene, hidden: set[int] | None = None) -> None:
         self.scene = scene
+        self.hidden = hidden if hidden is not None else set()   # LEDs covered (hide:led:N)
         self._cache: dict[int | None, np.ndarray] = {}
 
     def _image(self, led: int | None) -> np.ndarray:
@@ -101,7 +103,7 @@ class MirrorRenderer:
         base = self._image(None)
         out = base.copy()
         for led, weight in enumerate(weights):
-            if weight > 0:
+            if weight > 0 and led not in self.hidden:
                 out += np.float32(weight) * (self._image(led) - base)
         return out
 
@@ -303,6 +305,8 @@ class SimWorld:
         self.pose = -1
         self._views: list[Any] | None = None
         self.view = -1
+        self.hidden: set[int] = set()
+        self.board_camera: SimulatedCamera | None = None
         self.media.mkdir(exist_ok=True)
         self._unplugged_dir.mkdir(exist_ok=True)
         self._write_mountinfo(stick=False)
@@ -416,8 +420,26 @@ class SimWorld:
                                  self.object_camera.model,
                                  image_format=self.object_camera.image_format, seed=seed,
                                  color=False, **self._camera_kwargs)
-        camera.renderer = MirrorRenderer(scene)
+        camera.renderer = MirrorRenderer(scene, self.hidden)
+        self.board_camera = camera
         self.camera.view(camera)
+
+    def hide_led(self, led: int, hidden: bool = True) -> None:
+        """Cover LED `led` (a finger, the mirror's frame): its light reaches no mirror view
+        until `show:led:N` (the twin's script: hide:led:N)."""
+        (self.hidden.add if hidden else self.hidden.discard)(led)
+        if self.board_camera is not None:
+            self.board_camera._cache.clear()      # its renders were made with the old cover
+        log.info("world: LED %d %s", led, "hidden" if hidden else "shown again")
+
+    def move_board(self, where: str) -> None:
+        """Take the board out of the camera's view (`out`: the camera sees the room and the
+        object) or bring it back where it was (`in`)."""
+        if where == "out":
+            self.camera.view(self.object_camera)
+        elif self.board_camera is not None:
+            self.camera.view(self.board_camera)
+        log.info("world: board moved %s of view", where)
 
     def place_object(self) -> None:
         """Put the object back in front of the rig."""
@@ -495,7 +517,7 @@ ACTIONS = {
     "press": ("shutter", "mode"), "hold": ("mode", "shutter"), "wait": None,
     "insert": ("stick",), "remove": ("stick",), "tilt": ("mirror", "board"),
     "place": ("object", "card"), "sleep": None, "unplug": ("camera",), "plug": ("camera",),
-    "battery": None,
+    "battery": None, "hide": None, "show": None, "move": ("board:out", "board:in"),
 }
 
 
@@ -516,6 +538,8 @@ def parse_script(text: str) -> list[tuple[str, str]]:
         allowed = ACTIONS[verb]
         if allowed is not None and arg not in allowed:
             raise ScriptError(f"script: {item!r}: {verb} takes one of {', '.join(allowed)}")
+        if verb in ("hide", "show") and not re.fullmatch(r"led:\d+", arg):
+            raise ScriptError(f"script: {item!r}: {verb} takes led:N (an LED index)")
         if verb in ("sleep", "battery"):
             try:
                 float(arg)
@@ -600,3 +624,7 @@ def perform(world: SimWorld, controller: Any, verb: str, arg: str,
         time.sleep(float(arg))
     elif verb == "battery":
         world.set_charge(float(arg))
+    elif verb in ("hide", "show"):
+        world.hide_led(int(arg.split(":")[1]), verb == "hide")
+    elif verb == "move":
+        world.move_board(arg.split(":")[1])
