@@ -189,8 +189,9 @@ def test_the_result_says_when_the_calibration_has_no_measured_gains(tmp_path):
         solver = SessionSolver("ls", 1, config.rig, lambda path=path: path)
         rows[path] = solver.solve(session, 8, lambda f, m: None, threading.Event(),
                                   lambda s: None).rows
-    assert "calibrated" in rows[measured] and "no LED gains" not in rows[measured]
-    assert rows[unmeasured][-2:] == ["calibrated", "no LED gains"]
+    assert rows[measured][0].startswith("trust: ") and "no LED gains" not in rows[measured]
+    assert "uncalibrated" not in rows[measured] + rows[unmeasured]
+    assert rows[unmeasured][-1] == "no LED gains"
 
 
 def test_scripts_are_checked_before_anything_runs(tmp_path):

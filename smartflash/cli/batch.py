@@ -35,8 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("roots", nargs="+", metavar="ROOT", help="folder to search for sessions")
     add_method_options(parser)
-    parser.add_argument("--out", metavar="DIR", type=Path,
-                        help="results into a mirrored tree under DIR (default: each session's "
+    parser.add_argument("--out", metavar="TREE", type=Path,
+                        help="results into a mirrored tree under TREE (default: each session's "
                              "results/)")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, metavar="N",

@@ -40,7 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Capture an ambient frame and one frame per LED into a new session folder "
                     "under DATA_ROOT/sessions (or --out) and print that folder.")
     parser.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
-    parser.add_argument("--out", metavar="DIR", help="data root to write under "
+    parser.add_argument("--out", metavar="DATA_ROOT", help="data root to write under "
                         "(default: storage.data_root of the config)")
     parser.add_argument("--mode", choices=MODES,
                         help="capture mode (default capture.mode): fast = 4 LEDs at 90 deg, "

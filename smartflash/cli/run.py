@@ -55,7 +55,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "sleep:S), or 'demo' for calibrate (mirror poses, then LED gains "
                              "from the white card), capture, solve and export; without it, "
                              "keys on the terminal press the buttons")
-    parser.add_argument("--out", metavar="DIR", default="smartflash-sim",
+    parser.add_argument("--out", metavar="SIM_DIR", default="smartflash-sim",
                         help="with --simulate: folder for the data, the stick and the OLED "
                              "frames (default: %(default)s)")
     parser.add_argument("--size", default="648x432", metavar="WxH",

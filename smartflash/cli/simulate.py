@@ -97,7 +97,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog="scenes:\n" + scenes)
     render.add_argument("--scene", required=True, choices=[*SCENES, *CALIBRATION_SCENES],
                         metavar="NAME", help="scene to render (listed below)")
-    render.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    render.add_argument("--out", required=True, metavar="RENDER_DIR",
+                        help="folder for the renders and their ground truth")
     render.add_argument("--size", type=_size, default=(648, 432), metavar="WxH",
                         help="image size (the 1200D's 5184x3456 binned; default 648x432)")
     render.add_argument("--pose", type=_pose, metavar="RX,RY,RZ[,DX,DY,DZ]",

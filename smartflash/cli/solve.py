@@ -69,7 +69,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--mask", metavar="FILE",
                         help="mask image, non-zero = solve (with transparency: its alpha)")
     add_method_options(parser)
-    parser.add_argument("--out", metavar="OUTDIR", help="output folder (default DIR/results)")
+    parser.add_argument("--out", metavar="OUTDIR",
+                        help="results folder to write (default DIR/results)")
     parser.add_argument("--preview", action="store_const", const=4, dest="preview",
                         help="fast preview: decode and solve at 1/4 size")
     parser.add_argument("--preview-scale", type=int, choices=(2, 4, 8), dest="preview",
