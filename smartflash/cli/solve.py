@@ -84,7 +84,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def add_method_options(parser: argparse.ArgumentParser) -> None:
     """The options that choose how a folder is solved: shared by solve and batch."""
     parser.add_argument("--method", default=None, choices=METHODS,
-                        help="solver (default ls; near for a session with its calibration)")
+                        help="solver (default ls; solve takes near for a session with its "
+                             "calibration beside it)")
     parser.add_argument("--calibration", metavar="FILE",
                         help="rig/calibration JSON with LED positions (for --method near; "
                              "robust takes its camera for the view directions)")

@@ -2,8 +2,8 @@
 
 A result can look clean (every pixel solved, a small fit residual) and still be wrong by many
 degrees: with the nominal LED ring instead of a calibration the twin's sphere came out 17.7 deg
-mean error with a 0.4 % fit residual, against 0.43 deg with the calibration (`make demo`,
-bench/bench_trust.py). So the grade is the worst of two kinds of evidence:
+mean error with a 0.41 % fit residual, against 0.54 deg and 0.33 % with the calibration
+(bench/bench_trust.py). So the grade is the worst of two kinds of evidence:
 
 - what the result measures (result.json): the share of the mask solved (`coverage`), the
   median fit residual relative to the albedo, the spread of the light directions (the
@@ -35,9 +35,11 @@ GRADES = ("good", "fair", "poor")
 RESULT = "result.json"
 SESSION = "session.json"
 
-# Thresholds: (fair above, poor above). Coverage and the residual from the twin (calibrated
-# sphere: 100 % solved, 0.18 % residual; glossy objects with robust: 1-3 %) and the
-# independent sets quoted in the issues (DiLiGenT-like objects: 1-6 % residual).
+# Thresholds: (fair above, poor above), from the twin at 324x216 (bench/bench_trust.py):
+# calibrated, the sphere, glossy sphere, relief plate and blocks solve 100 % with a 0.33-0.38 %
+# median residual (0.5-5.9 deg mean error); with the nominal ring the residual is 0.41-0.44 %
+# on the spheres but 3.0-3.1 % on the relief and the blocks (17.7-30.7 deg). A real camera's
+# noise and a real surface's gloss add to the twin's residual, so the bands sit above it.
 COVERAGE = (0.95, 0.80)             # solved share below these
 RESIDUAL = (0.02, 0.05)             # median RMS residual / albedo above these
 CONDITION = (15.0, 40.0)            # lights-matrix condition number (the ring: 7.97)
