@@ -394,7 +394,8 @@ def _poses_complete(ctl: Controller) -> bool:
 class Guiding(State):
     name = "guiding"
     doc = "calibration guide; a MODE hold abandons the calibration"
-    shows = '"CALIBRATE pose k/K: tilt the mirror, press SHUTTER"'
+    shows = ('"CALIBRATE pose k/K: tilt the mirror, press SHUTTER"; after a refused pose '
+             '"AGAIN pose k/K" with what was wrong and what to do')
     hint = "SHUTTER: capture pose"
     transitions = (Go("shutter", "calibrating", condition=_charged), Go("mode_hold", "idle"),
                    Go("lens", "intrinsics_guide"))

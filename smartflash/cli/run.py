@@ -26,6 +26,7 @@ from smartflash.core.atomic import atomic_write_json
 from smartflash.core.config import Config, ConfigError, load_config
 
 log = logging.getLogger("smartflash.run")
+PROG = "smartflash run"      # the one error prefix, as argparse's own
 
 KEYS = {"s": ("press", "shutter"), "m": ("press", "mode"), "M": ("hold", "mode"),
         "i": ("insert", "stick"), "r": ("remove", "stick"), "t": ("tilt", "mirror"),
@@ -86,17 +87,17 @@ def run(args: argparse.Namespace) -> int:
         config = load_config(args.config)
         check_combinations(config)
     except (ConfigError, SmartFlashError) as err:
-        log.error("%s", err)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     if args.poses is None:
         args.poses = config.calibration.poses
     if args.poses < 1:
-        log.error("--poses must be at least 1")
+        print(f"{PROG}: error: --poses must be at least 1", file=sys.stderr)
         return 2
     if args.simulate:
         return _simulate(config, args)
     if args.script:
-        log.error("--script needs --simulate")
+        print(f"{PROG}: error: --script needs --simulate", file=sys.stderr)
         return 2
     return _hardware(config, args)
 
@@ -129,7 +130,7 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
         actions = parse_script(demo_script(args.poses) if script == "demo" else script) \
             if script else None
     except (ValueError, ScriptError) as err:
-        log.error("%s", err)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     out = Path(args.out)
     world = SimWorld(config, out, size=size, scene=args.scene, poses=args.poses,
