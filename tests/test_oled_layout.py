@@ -180,3 +180,31 @@ def test_eta_is_real_or_absent():
     assert pages.format_eta(None) == "" and pages.format_eta(0.4) == ""
     assert pages.format_eta(42) == "about 42 s left"
     assert pages.format_eta(600) == "about 10 min left"
+
+
+def test_mode_pages_through_a_long_error_and_the_hold_still_acknowledges(tmp_path,
+                                                                         mock_factory):
+    from test_appliance_helpers import make_rig, pump
+
+    from smartflash.pipeline.calibration.errors import CalibrationError
+
+    world, appliance = make_rig(tmp_path, mock_factory)
+    ctl = appliance.controller
+    try:
+        ctl.start()
+        pump(ctl)
+        ctl._fail(CalibrationError(f"{LONG_PATH}: {LONG_PROBLEM}"))
+        pump(ctl)
+        first = ctl.last_page
+        assert ctl.state == "error" and first.parts > 1
+        assert first.lines[0] == f"ERROR 1/{first.parts}" and layout.MORE in first.lines
+        ctl.post("mode_press")
+        pump(ctl)
+        assert ctl.state == "error" and ctl.last_page.lines[0] == f"ERROR 2/{first.parts}"
+        assert "pose12:" in squeeze(first.text)             # the pose its file names
+        ctl.post("mode_hold")
+        pump(ctl)
+        assert ctl.state == "idle"
+    finally:
+        ctl.shutdown()
+        appliance.close()

@@ -10,8 +10,9 @@ handled by rule, in this order:
    stays readable in full);
 2. where the lines do not fit the rows, shorten the words of `ABBREVIATIONS` (whole words,
    the same short form everywhere) and drop blank spacer rows;
-3. where they still do not fit, the last row says there is more (`MORE`): nothing is
-   dropped without that marker, and never is a line cut with a trailing "~".
+3. where they still do not fit, the words are kept whole (no abbreviation: the text goes on
+   in the next part) and the last row says there is more (`MORE`): nothing is dropped
+   without that marker, and never is a line cut with a trailing "~".
 
 A `Laid` keeps what was laid out and what was left for the next part, so a page that can
 page (the error page: MODE shows the rest) asks for part 1, 2, ... of the same text.
@@ -39,7 +40,7 @@ ABBREVIATIONS: dict[str, str] = {
     "position": "pos.", "positions": "pos.", "camera": "cam.", "Camera": "Cam.",
     "please": "", "the": "", "The": "", "and": "&", "with": "w/",
     "maximum": "max", "minimum": "min", "number": "no.", "frames": "frm",
-    "corners": "corn.", "session": "sess.", "sessions": "sess.", "because": "as",
+    "session": "sess.", "sessions": "sess.", "because": "as",
     "CALIBRATE": "CALIB", "CALIBRATING": "CALIB", "EXPORTING": "EXPORT",
     "CAPTURING": "CAPTURE", "LOCATING": "FINDING",
 }
@@ -122,24 +123,23 @@ def wrap(paragraphs: Sequence[str], rows: int, width: int = WIDTH - 2,
     """Lay `paragraphs` (one string each; "" a blank spacer row) out on `rows` rows of
     `width` px by the rules above."""
     lines = _wrap_all(paragraphs, width)
-    abbreviated = False
     if len(lines) > rows:
         lines = [line for line in lines if line]            # spacers go first
-    if len(lines) > rows:
-        lines = [line for line in _wrap_all([abbreviate(p) for p in paragraphs], width)
-                 if line]
-        abbreviated = True
     if len(lines) <= rows:
-        return Laid(lines, abbreviated=abbreviated)
+        return Laid(lines)
+    short = [line for line in _wrap_all([abbreviate(p) for p in paragraphs], width) if line]
+    if len(short) <= rows:                  # shortened only where that makes it fit
+        return Laid(short, abbreviated=True)
     keep = max(0, rows - 1)
-    return Laid(lines[:keep] + [marker], more=True, rest=lines[keep:],
-                abbreviated=abbreviated)
+    return Laid(lines[:keep] + [marker], more=True, rest=lines[keep:])
 
 
 def parts(paragraphs: Sequence[str], rows: int, width: int = WIDTH - 2,
           marker: str = MORE) -> list[list[str]]:
     """Every part of `paragraphs` on `rows` rows (the last without the marker): the error
     page shows part k after k MODE presses."""
+    if rows < 2:
+        raise ValueError("paging needs at least two rows (one of text, one for the marker)")
     laid = wrap(paragraphs, rows, width, marker)
     out = [laid.lines]
     while laid.more:
