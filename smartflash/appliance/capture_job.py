@@ -16,13 +16,14 @@ class JobListener(CaptureListener):
     """Progress rows prefixed by `label`, with `note` (the exposure; `describe` turns the
     chosen one into it) beside the percentage; a light warning as the `light` partial; the
     camera's state posted as the `camera` event through `post` (the controller's queue,
-    untagged: it holds whichever job is current)."""
+    untagged: it holds whichever job is current); `on_frame(done, total)` after each frame."""
 
     def __init__(self, ctx: JobContext, label: str = "", note: str = "", *,
                  post: Post | None = None,
-                 describe: Callable[[dict[str, Any]], str] | None = None) -> None:
+                 describe: Callable[[dict[str, Any]], str] | None = None,
+                 on_frame: Callable[[int, int], None] | None = None) -> None:
         self.ctx, self.label, self.note = ctx, label, note
-        self._post, self._describe = post, describe
+        self._post, self._describe, self._on_frame = post, describe, on_frame
 
     def camera(self, state: CameraState) -> None:
         if self._post is not None:
@@ -36,6 +37,8 @@ class JobListener(CaptureListener):
             self.note = self._describe(exposure)
 
     def frame(self, done: int, total: int, label: str) -> None:
+        if self._on_frame is not None:     # `done` frames taken: a check may stop the cycle
+            self._on_frame(done, total)
         self.ctx.progress(done / total,
                           [f"{self.label}frame {min(done + 1, total)}/{total}", label, self.note])
 

@@ -40,7 +40,7 @@ from smartflash.appliance.locate import (
     new_response_session,
 )
 from smartflash.appliance.machine import build_machine
-from smartflash.appliance.messages import describe
+from smartflash.appliance.messages import busy_hint, describe, plain_progress
 from smartflash.appliance.notify import Notifier
 from smartflash.appliance.power import PowerMonitor, systemd_power_off
 from smartflash.appliance.solving import SessionSolver, SolveSummary
@@ -91,6 +91,8 @@ class CalibrationRun:
     locate_next: bool = False
     views: list[Path] = field(default_factory=list)
     view_total: int = 0
+    problem: list[str] = field(default_factory=list)    # why the last try of a pose failed
+    normals: dict[int, Any] = field(default_factory=dict)   # kept poses' mirror normals
 
 
 class Controller:
@@ -115,7 +117,8 @@ class Controller:
             config.solve.method, config.solve.preview_scale, config.rig, self.calibration_file,
             config.solve.viewer_long_side_px if config.solve.viewer else None,
             near_method=config.solve.near_method, full_maps=config.solve.full_maps,
-            ring=len(config.leds.pins), stick_formats=config.solve.stick_formats)
+            ring=len(config.leds.pins), stick_formats=config.solve.stick_formats,
+            max_age_days=config.calibration.max_age_days)
         self.locator = locator or LightLocator(self.data_root, config)
         self.exporter = exporter or Exporter(config.export.delete_after_export)
         self.notifier = notifier or Notifier()
@@ -131,6 +134,7 @@ class Controller:
         self.camera_open = False
         self.stick: Mount | None = None
         self.error: tuple[str, str] | None = None
+        self.error_part = 0         # the part of a long error message the page shows
         self.failure: tuple[str, BaseException] | None = None     # state it happened in, error
         self.progress: tuple[float, list[str]] = (0.0, [])
         self.preview: SolveSummary | None = None
@@ -238,7 +242,7 @@ class Controller:
             log.debug("stale %s from a retired job", name)
             return
         if name == "progress":
-            self.progress = (data["fraction"], data["rows"])
+            self.progress = (data["fraction"], [plain_progress(r) for r in data["rows"]])
             self.render(throttle=True)
         elif name == "preview":
             self.preview = data["summary"]
@@ -286,7 +290,7 @@ class Controller:
     def busy(self, name: str) -> None:
         """A press the current state refuses: its hint on the OLED (or, where only the charge
         stands in the way, that the battery is low)."""
-        hint = BY_NAME[self.state].hint or f"Busy: {self.state}"
+        hint = BY_NAME[self.state].hint or busy_hint(self.state)
         if self.power.low() and any(go.trigger == name for go in BY_NAME[self.state].transitions):
             hint = LOW_BATTERY
         self.toast(hint)
@@ -393,7 +397,7 @@ class Controller:
         self._handling_error = True
         try:
             self.failure = (self.state, err)
-            self.error = describe(err)
+            self.error, self.error_part = describe(err), 0
             log.error("error: %s (%s)", self.error[0], err)
             self.fail()
         finally:
@@ -444,13 +448,16 @@ class Controller:
 
     def capture_into(self, session: Any, ctx: JobContext, label: str, *,
                      burst: bool = False, settings: CycleSettings | None = None,
-                     note: str = "") -> Path:
+                     note: str = "", on_frame: Callable[[int, int], None] | None = None
+                     ) -> Path:
         """Run one capture cycle into `session` (rig.capture_service), progress rows prefixed
-        by `label` (and `note`, the exposure, beside the percentage); a light warning of the
+        by `label` (and `note`, the exposure, beside the percentage); `on_frame(k, n)` hears
+        each frame taken (a pose check may stop the cycle there); a light warning of the
         cycle (where `settings` asks for the light check) reaches the page as a `light`
         event."""
-        return self.capture_service.capture_into(session, JobListener(ctx, label, note),
-                                                 settings=settings, burst=burst)
+        return self.capture_service.capture_into(
+            session, JobListener(ctx, label, note, on_frame=on_frame),
+            settings=settings, burst=burst)
 
     def require_camera(self) -> None:
         """From a job: reconnect the camera if it is not connected, its state posted as the

@@ -176,14 +176,17 @@ class LightLocator:
     stores it.
 
     `calibrate` and `measure_beams` default to the calibration pipeline's calibrate_lights
-    and calibrate_beams (tests hand in doubles with the same signatures).
+    and calibrate_beams (tests hand in doubles with the same signatures); `check_poses`
+    False leaves each pose unchecked as it is taken (for doubles that read no frames).
     """
 
     def __init__(self, data_root: Path, config: Config,
                  calibrate: Callable[..., Any] | None = None,
-                 measure_beams: Callable[..., Any] | None = None) -> None:
+                 measure_beams: Callable[..., Any] | None = None,
+                 check_poses: bool = True) -> None:
         self.data_root = data_root
         self.config = config
+        self.check_poses = check_poses
         self._calibrate = calibrate
         self._measure_beams = measure_beams
 
@@ -210,6 +213,7 @@ class LightLocator:
         target = folder / f"{name}.json"
         result.save(target)
         self._store_nominal_beams(target, exposure)
+        self._store_optics(target, pose_dirs)
         if gain_dir is not None:
             try:
                 lut = None
@@ -225,6 +229,24 @@ class LightLocator:
             check_cancel(cancel, "calibration")
         atomic_write_bytes(folder / LATEST, target.read_bytes())
         return target
+
+    def pose_checker(self, pose: int, earlier: list[Any]) -> Any:
+        """The checks of mirror pose `pose` (0-based) as its frames arrive
+        (appliance/pose_check.py); `earlier`: the mirror normals of the poses kept."""
+        from smartflash.appliance.pose_check import PoseChecker, Unchecked
+        from smartflash.pipeline.calibration.board import spec_from_config
+        from smartflash.pipeline.calibration.intrinsics import Intrinsics
+
+        if not self.check_poses:
+            return Unchecked()
+        path = intrinsics_path(self.data_root)
+        K = dist = None
+        if path.is_file():
+            intrinsics = Intrinsics.load(path)
+            K, dist = np.asarray(intrinsics.K, float), np.asarray(intrinsics.dist, float)
+        return PoseChecker(spec_from_config(self.config), K, dist, self.config.rig,
+                           len(self.config.leds.pins), earlier, pose,
+                           self.config.calibration.led_radius_mm)
 
     def check_view(self, folder: Path, view: int) -> int:
         """The board's corners found in a view's ambient frame; a CalibrationError (the page
@@ -274,6 +296,18 @@ class LightLocator:
         if exposure is not None and exposure.get("source") == "auto":
             rig.extra["exposure"] = exposure
         save_rig(target, rig)
+
+    def _store_optics(self, target: Path, pose_dirs: Sequence[Path]) -> None:
+        """The lens's focal length and focus distance at calibration time (the first pose's
+        EXIF, else what the camera reported): a capture at another zoom or focus moves the
+        LEDs relative to the camera, and its trust grade says so."""
+        from smartflash.pipeline.photometry.trust import capture_optics
+
+        found = capture_optics(Path(pose_dirs[0])) if pose_dirs else {}
+        if found:
+            rig = load_rig(target)
+            rig.extra["optics"] = found
+            save_rig(target, rig)
 
     def _store_response(self, target: Path, bracket_dir: Path) -> np.ndarray:
         """Fit the camera's response from the bracket, store it in `target`; its luma table

@@ -29,6 +29,7 @@ from smartflash.core.config import RigConfig
 from smartflash.core.frames import cv_to_photometric
 from smartflash.core.rigfile import load_rig, nominal_positions
 from smartflash.pipeline.photometry.quality import quality_figures
+from smartflash.pipeline.photometry.trust import DEFAULT_MAX_AGE_DAYS, attach_trust
 
 if TYPE_CHECKING:
     from smartflash.pipeline.photometry.api import SolveResult
@@ -77,12 +78,13 @@ class SolveSummary:
 
 
 def quality_rows(result_dir: Path, meta: dict) -> list[str]:
-    """"fit NN%" (solved / masked pixels) and "res N.N%" (median RMS residual / albedo)."""
+    """"NN% solved" (solved / masked pixels), "fit err N.N%" (median RMS residual / albedo:
+    how far the photos depart from the shape found) and the size solved."""
     figures = quality_figures(result_dir, meta)
-    rows = [f"fit {100.0 * (figures['coverage'] or 0.0):.0f}%"]
+    rows = [f"{100.0 * (figures['coverage'] or 0.0):.0f}% solved"]
     if figures["residual"] is not None:
-        rows.append(f"res {100.0 * figures['residual']:.1f}%")
-    rows.append(f"{meta.get('width', '?')}x{meta.get('height', '?')}")
+        rows.append(f"fit err {100.0 * figures['residual']:.1f}%")
+    rows.append(f"{meta.get('width', '?')}x{meta.get('height', '?')} px")
     return rows
 
 
@@ -93,7 +95,8 @@ class SessionSolver:
                  calibration: Callable[[], Path | None],
                  viewer_long_side: int | None = None, near_method: str = "robust",
                  full_maps: bool = False, ring: int | None = None,
-                 stick_formats: bool = False) -> None:
+                 stick_formats: bool = False,
+                 max_age_days: float = DEFAULT_MAX_AGE_DAYS) -> None:
         self.method = method
         self.ring = ring  # LEDs on the ring (None: as many as the session captured)
         self.preview_scale = preview_scale
@@ -103,6 +106,7 @@ class SessionSolver:
         self.near_method = near_method
         self.full_maps = full_maps
         self.stick_formats = stick_formats  # results/formats/ (pipeline/formats) for the stick
+        self.max_age_days = max_age_days
 
     def solve(self, session_dir: Path, leds: int | Sequence[int], progress: Progress,
               cancel: threading.Event,
@@ -118,21 +122,23 @@ class SessionSolver:
             options = {"method": "near", "calibration": calibration,
                        "distance": self.rig.working_distance_mm,
                        "near_method": self.near_method, "full_maps": self.full_maps}
-        label = "near" if options["method"] == "near" else (
-            "calib" if source != "nominal" else "nominal")
         results = session_dir / "results"
         if self.preview_scale > 1:
             preview = solve_folder(session_dir, results / "preview",
                                    preview_scale=self.preview_scale, cancel=cancel,
                                    progress=lambda f, m: progress(0.2 * f, m), **options)
             on_preview(SolveSummary(preview.out_dir, preview.thumbnail,
-                                    ["preview", *quality_rows(preview.out_dir, preview.meta)]))
+                                    quality_rows(preview.out_dir, preview.meta)))
         full = solve_folder(session_dir, results, cancel=cancel,
                             progress=lambda f, m: progress(0.2 + 0.8 * f, m),
                             viewer_side=self.viewer_long_side, **options)
-        rows = [*quality_rows(full.out_dir, full.meta), label]
-        if label == "near" and not gains_measured(calibration):
-            rows.append("no gains")
+        trust = attach_trust(full.out_dir, session_dir,
+                             calibration if source != "nominal" else None,
+                             nominal=source == "nominal", max_age_days=self.max_age_days)
+        rows = [*trust.rows(), *(row for row in quality_rows(full.out_dir, full.meta)[:2]
+                                 if row not in trust.reasons)]
+        if options["method"] == "near" and not gains_measured(calibration):
+            rows.append("no LED gains")
         if self.stick_formats and not cancel.is_set():
             progress(1.0, "writing the stick's formats")
             self._formats(full, session_dir, calibration if source != "nominal" else None,

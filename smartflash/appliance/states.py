@@ -21,6 +21,8 @@ last result) and the devices.
 
 from __future__ import annotations
 
+import logging
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -39,15 +41,18 @@ from smartflash.appliance.locate import (
     new_pose_session,
     new_view_session,
 )
+from smartflash.appliance.pose_check import PoseRefused, wait_for_frame
 from smartflash.core.session import frames_of, read_manifest
 from smartflash.pipeline.calibration.errors import LedNotSeenError
 from smartflash.rig.assembly import cycle_settings
+from smartflash.rig.capture import CaptureError
 from smartflash.rig.capture_service import CONNECTED, CaptureRequest
 
 if TYPE_CHECKING:
     from smartflash.appliance.controller import Controller
     from smartflash.appliance.worker import JobContext
 
+log = logging.getLogger(__name__)
 JobFn = Callable[["JobContext"], Any]
 IDLE_PAGES = ("ready", "result", "beams", "export", "mode", "controls")  # "beams-<k>" each
 
@@ -182,7 +187,7 @@ class Idle(State):
             if k < len(beams):
                 return beams[k]
         if ctl.page == "result" and ctl.result is not None:
-            return pages.result_page(f"RESULT {(ctl.result_session or '')[-6:]}",
+            return pages.result_page(_result_title(ctl.result_session),
                                      ctl.result.normal, ctl.result.rows)
         if ctl.page == "export" and _skipped(ctl):
             return pages.text_page("EXPORT", ctl.last_export.summary()[:5])
@@ -193,6 +198,13 @@ class Idle(State):
         if ctl.page == "mode":
             return pages.mode_page(ctl.capture_mode)
         return pages.ready_page(ctl.ready_info(), ctl.capture_mode)
+
+
+def _result_title(session: str | None) -> str:
+    """"RESULT 12:40:04" for a session named by its capture time (..._HHMMSS)."""
+    tail = (session or "")[-6:]
+    return f"RESULT {tail[:2]}:{tail[2:4]}:{tail[4:]}" if tail.isdigit() else \
+        f"RESULT {tail}".rstrip()
 
 
 def _beam_pages(ctl: Controller) -> list[pages.Page]:
@@ -278,8 +290,9 @@ class Solving(State):
             return pages.progress_page("SOLVING", fraction,
                                        ctl.light[0] if ctl.light else
                                        [*rows[:1], "hold MODE: cancel"])
-        return pages.result_page(f"PREVIEW solving {fraction * 100:.0f}%",
-                                 ctl.preview.normal, ctl.preview.rows)
+        return pages.result_page("PREVIEW", ctl.preview.normal,
+                                 ["full size", f"{fraction * 100:.0f}% done",
+                                  *ctl.preview.rows[:-1]])
 
 
 def _views_complete(ctl: Controller) -> bool:
@@ -377,7 +390,8 @@ def _poses_complete(ctl: Controller) -> bool:
 class Guiding(State):
     name = "guiding"
     doc = "calibration guide; a MODE hold abandons the calibration"
-    shows = '"CALIBRATE pose k/K: tilt the mirror, press SHUTTER"'
+    shows = ('"CALIBRATE pose k/K: tilt the mirror, press SHUTTER"; after a refused pose '
+             '"AGAIN pose k/K" with what was wrong and what to do')
     hint = "SHUTTER: capture pose"
     transitions = (Go("shutter", "calibrating", condition=_charged), Go("mode_hold", "idle"),
                    Go("lens", "intrinsics_guide"))
@@ -393,6 +407,8 @@ class Guiding(State):
 
     def page(self, ctl: Controller) -> pages.Page:
         run = ctl.calibration
+        if run is not None and run.problem:
+            return pages.guide_page(_next_pose(run) + 1, ctl.poses, problem=run.problem)
         if run is not None and run.retake:
             return pages.guide_page(run.retake[0] + 1, ctl.poses, retake=run.retake_led)
         pose = len(run.dirs) + 1 if run else 1
@@ -407,12 +423,15 @@ def _next_pose(run: Any) -> int:
 class Calibrating(State):
     name = "calibrating"
     doc = ("one mirror pose captured in a worker into "
-           "`<data_root>/calibration-sessions/<name>/pose-<k>/` (ambient.jpg, 0.jpg ... 7.jpg)")
-    shows = "progress bar"
+           "`<data_root>/calibration-sessions/<name>/pose-<k>/` (ambient.jpg, 0.jpg ... 7.jpg), "
+           "checked as it is taken (appliance/pose_check.py): the board and a new tilt on the "
+           "first frame, each LED's spot in the mirror as its frame arrives; a pose that "
+           "fails is not kept and the guide asks for it again, saying why")
+    shows = "progress bar; then \"pose k OK\" or, back in the guide, what was wrong"
     armed = True
     done = "pose_captured"
     transitions = (Go("pose_captured", "guiding", condition=lambda ctl: bool(
-                       ctl.calibration and ctl.calibration.retake)),
+                       ctl.calibration and (ctl.calibration.problem or ctl.calibration.retake))),
                    Go("pose_captured", "locating", condition=lambda ctl: bool(
                        ctl.calibration and ctl.calibration.locate_next)),
                    Go("pose_captured", "gain_guide", condition=_poses_complete),
@@ -420,27 +439,64 @@ class Calibrating(State):
 
     def enter(self, ctl: Controller) -> None:
         ctl.progress = (0.0, [f"pose {_next_pose(ctl.calibration) + 1}"])
+        ctl.calibration.problem = []
 
     def job(self, ctl: Controller) -> JobFn:
         run = ctl.calibration
         pose = _next_pose(run)
+        checker = ctl.locator.pose_checker(
+            pose, [normal for k, normal in run.normals.items() if k != pose])
 
-        def capture_pose(ctx: JobContext) -> Path:
+        def capture_pose(ctx: JobContext) -> tuple[Path, Any]:
             ctl.require_camera()
             session = new_pose_session(ctl.data_root, run.name, pose,
                                        {"camera": ctl.camera.summary()})
-            return ctl.capture_into(session, ctx, f"pose {pose + 1}/{run.poses} ")
+            stored = [time.monotonic()]
+
+            def check(k: int, n: int) -> None:     # k frames taken: check the last one
+                if k == 0:
+                    return
+                path = wait_for_frame(session.path, "ambient" if k == 1 else str(k - 2))
+                stored[0] = time.monotonic()
+                checker.ambient(path) if k == 1 else checker.led(k - 2, path)
+
+            try:
+                path = ctl.capture_into(session, ctx, f"pose {pose + 1}/{run.poses} ",
+                                        on_frame=check)
+            except CaptureError as err:
+                if not isinstance(err.__cause__, PoseRefused):
+                    raise
+                refused = err.__cause__
+            except PoseRefused as last:            # on the last frame: the cycle was over
+                session.mark_incomplete(str(last))
+                refused = last
+            else:
+                verdict = checker.done(stored[0])
+                log.info("pose %d OK: verdict %.2f s after its last frame", pose + 1,
+                         verdict.seconds_after_last_frame)
+                return path, verdict
+            log.info("pose %d refused %.2f s after its last frame", pose + 1,
+                     time.monotonic() - stored[0])
+            return session.path, refused
 
         return capture_pose
 
-    def finish(self, ctl: Controller, result: Path) -> None:
+    def finish(self, ctl: Controller, result: tuple[Path, Any]) -> None:
         run = ctl.calibration
         if run is None:
             return
+        path, verdict = result
+        pose = _next_pose(run)
+        if isinstance(verdict, PoseRefused):
+            log.warning("pose %d refused: %s", pose + 1, verdict)
+            run.problem = verdict.rows            # not kept: the guide asks for it again
+            return
+        run.normals[pose] = verdict.normal
         if run.retake:
-            run.dirs[run.retake.pop(0)] = result      # the retake replaces that pose
+            run.dirs[run.retake.pop(0)] = path      # the retake replaces that pose
         else:
-            run.dirs.append(result)
+            run.dirs.append(path)
+        ctl.toast(f"pose {pose + 1} OK")
 
     def page(self, ctl: Controller) -> pages.Page:
         return pages.progress_page("CALIBRATING", *ctl.progress)
@@ -530,8 +586,8 @@ class Locating(State):
         return locate
 
     def finish(self, ctl: Controller, result: Path) -> None:
-        ctl.toast(f"Saved {Path(result).name}" if gains_measured(Path(result))
-                  else "Saved; gains not measured")
+        ctl.toast("Calibration saved" if gains_measured(Path(result))
+                  else "Saved, no LED gains")
         ctl.calibration = None
         ctl.page = "beams-0"          # the calibration's result: each LED's beam
 
@@ -562,9 +618,10 @@ class Exporting(State):
 
             def progress(done: int, total: int, label: str) -> None:
                 elapsed = time.monotonic() - started
-                eta = (total - done) * elapsed / done if done else 0.0
+                eta = (total - done) * elapsed / done if done and elapsed > 2.0 else None
                 ctx.progress(done / total if total else 1.0,
-                             [f"{done / 1e6:.1f}/{total / 1e6:.1f} MB", f"ETA {eta:.0f} s"])
+                             [f"{done / 1e6:.1f} of {total / 1e6:.1f} MB",
+                              pages.format_eta(eta)])
 
             return ctl.exporter.run(ctl.store.sessions(), mount,
                                     present=lambda: ctl.detector.present(mount),
@@ -624,10 +681,24 @@ def _resume_point(ctl: Controller) -> str | None:
     if state == "locating" and isinstance(err, LedNotSeenError):
         run.retake, run.retake_led, run.locate_next = list(err.retake), err.led, True
         return "guiding"
+    named = _named_pose(err, run) if state == "locating" else None
+    if named is not None:               # the fit names a pose: that one again, not pose 1
+        run.retake, run.retake_led, run.locate_next = [named], None, True
+        run.problem = [f"Pose {named + 1} failed", "in the fit: take it", "again"]
+        return "guiding"
     if state == "locating" and run.gain_dir is not None and calibration_saved(ctl.data_root,
                                                                               run.name):
         run.gain_dir = None             # the positions are saved: only the card again
         return "gain_guide"
+    return None
+
+
+def _named_pose(err: BaseException, run: Any) -> int | None:
+    """The kept pose (0-based) whose folder an error's message names, if any."""
+    message = str(err)
+    for k, folder in enumerate(run.dirs):
+        if f"{folder}{os.sep}" in message or f"{folder}:" in message:
+            return k
     return None
 
 
@@ -660,9 +731,19 @@ class Error(State):
         else:
             ctl.calibration.resume = resume
 
+    def mode_press(self, ctl: Controller) -> None:
+        """A short MODE press shows the next part of a message longer than the page."""
+        message, action = ctl.error or ("", "")
+        parts = pages.error_page(message, action).parts
+        if parts > 1:
+            ctl.error_part = (ctl.error_part + 1) % parts
+            ctl.render()
+        else:
+            ctl.busy("mode_press")
+
     def page(self, ctl: Controller) -> pages.Page:
         message, action = ctl.error or ("Unknown error", "Hold MODE: continue")
-        return pages.error_page(message, action)
+        return pages.error_page(message, action, ctl.error_part)
 
 
 class PoweringOff(State):

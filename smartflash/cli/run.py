@@ -28,6 +28,7 @@ from smartflash.sim.tone_profiles import DEMO_PROFILE as PICTURE_STYLE
 from smartflash.sim.tone_profiles import TONE_PROFILES
 
 log = logging.getLogger("smartflash.run")
+PROG = "smartflash run"      # the one error prefix, as argparse's own
 
 KEYS = {"s": ("press", "shutter"), "m": ("press", "mode"), "M": ("hold", "mode"),
         "i": ("insert", "stick"), "r": ("remove", "stick"), "t": ("tilt", "mirror"),
@@ -45,17 +46,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--config", metavar="PATH", help="configuration file (TOML)")
     parser.add_argument("--simulate", action="store_true", help="run on the simulated rig")
     parser.add_argument("--script", metavar="EVENTS",
-                        help="with --simulate: comma-separated actions, e.g. with --poses 2 "
-                             "'hold:mode,wait:guiding,tilt:mirror,press:shutter,wait:guiding,"
-                             "tilt:mirror,press:shutter,wait:gain_guide,place:card,"
-                             "press:shutter,wait:idle,place:object,press:shutter,wait:idle,"
-                             "insert:stick,wait:idle' (actions: press:"
-                             "shutter|mode, hold:mode, wait:STATE, insert:stick, remove:stick, "
-                             "tilt:mirror, place:card, place:object, unplug:camera, plug:camera, "
+                        help="with --simulate: comma-separated actions (spaces after the "
+                             "commas are allowed), e.g. with --poses 2 "
+                             "'hold:mode, wait:guiding, tilt:mirror, press:shutter, "
+                             "wait:guiding, tilt:mirror, press:shutter, wait:gain_guide, "
+                             "place:card, press:shutter, wait:idle, place:object, "
+                             "press:shutter, wait:idle, insert:stick, wait:idle' (actions: "
+                             "press:shutter|mode, hold:mode|shutter, wait:STATE, "
+                             "insert:stick, remove:stick, tilt:mirror|board, place:card, "
+                             "place:object, unplug:camera, plug:camera, battery:PERCENT, "
                              "sleep:S), or 'demo' for calibrate (mirror poses, then LED gains "
                              "from the white card), capture, solve and export; without it, "
                              "keys on the terminal press the buttons")
-    parser.add_argument("--out", metavar="DIR", default="smartflash-sim",
+    parser.add_argument("--out", metavar="SIM_DIR", default="smartflash-sim",
                         help="with --simulate: folder for the data, the stick and the OLED "
                              "frames (default: %(default)s)")
     parser.add_argument("--size", default="648x432", metavar="WxH",
@@ -86,17 +89,17 @@ def run(args: argparse.Namespace) -> int:
         config = load_config(args.config)
         check_combinations(config)
     except (ConfigError, SmartFlashError) as err:
-        log.error("%s", err)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     if args.poses is None:
         args.poses = config.calibration.poses
     if args.poses < 1:
-        log.error("--poses must be at least 1")
+        print(f"{PROG}: error: --poses must be at least 1", file=sys.stderr)
         return 2
     if args.simulate:
         return _simulate(config, args)
     if args.script:
-        log.error("--script needs --simulate")
+        print(f"{PROG}: error: --script needs --simulate", file=sys.stderr)
         return 2
     return _hardware(config, args)
 
@@ -129,7 +132,7 @@ def _simulate(config: Config, args: argparse.Namespace) -> int:
         actions = parse_script(demo_script(args.poses) if script == "demo" else script) \
             if script else None
     except (ValueError, ScriptError) as err:
-        log.error("%s", err)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     out = Path(args.out)
     world = SimWorld(config, out, size=size, scene=args.scene, poses=args.poses,
@@ -217,8 +220,11 @@ def _terminal_display(world, out: Path) -> Callable[[], None] | None:
     saved = list(root.handlers)
     root.handlers[:] = [below, to_file]
     world.oled.listeners.append(screen.show)
+    resized = signal.getsignal(signal.SIGWINCH)
+    signal.signal(signal.SIGWINCH, lambda *_: screen.resize())   # follow the window's size
 
     def restore() -> None:
+        signal.signal(signal.SIGWINCH, resized)
         world.oled.listeners.remove(screen.show)
         root.handlers[:] = saved
         to_file.close()

@@ -167,6 +167,15 @@ def record_written(folder: Path, sizes: dict[str, list[int]]) -> None:
                                                     for k, v in sorted(sizes.items())}})
 
 
+def add_written(folder: Path, name: str) -> None:
+    """Keep that the command also wrote `name` at its present size (a file it rewrote after
+    publishing, as the trust grade rewrites result.json), where `folder` has a record."""
+    record = written_record(folder)
+    if record is not None:
+        record.setdefault(name, []).append(os.lstat(folder / name).st_size)
+        record_written(folder, record)
+
+
 def owned_files(folder: Path, names: Iterable[str],
                 adopt: Callable[[Path], bool] | None = None) -> dict[str, int]:
     """{name: size} of the entries of `folder` among `names` that the command wrote: regular
