@@ -33,6 +33,7 @@ from smartflash.core.session import frames_of, read_manifest, verify_session
 from smartflash.pipeline.calibration.board import spec_from_config
 from smartflash.pipeline.calibration.response import load_response
 from smartflash.sim.engine import tone_curve
+from smartflash.sim.world import PICTURE_STYLE
 
 PINS = [27, 17, 22, 23, 4, 14, 15, 18]
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "state-machine.md"
@@ -235,13 +236,13 @@ def test_calibration_guides_each_pose_and_the_gain_card_and_saves_latest(rig):
     lut = gain_call["lut"]
     stored = load_response(latest).luma_lut.astype(int)     # rounded to 6 digits in JSON
     assert lut is not None and np.abs(lut.astype(int) - stored).max() <= 1
-    # the twin's S-curve, not sRGB: its shadows need more light for a code (code 64: 0.072 of
-    # code 254's exposure, sRGB 0.051), mid-grey as sRGB's
-    truth = np.interp(np.arange(256), tone_curve(np.linspace(0, 1, 65536), "standard") * 255,
+    # the twin's measured Canon curve, not sRGB: its mid-tones need far less light for a code
+    # (code 128: 0.119 of code 254's exposure, sRGB 0.218)
+    truth = np.interp(np.arange(256), tone_curve(np.linspace(0, 1, 65536), PICTURE_STYLE) * 255,
                       np.linspace(0, 1, 65536))
     for code in (64, 128, 192):
         assert lut[code] / 65535 == pytest.approx(truth[code] / truth[254], rel=0.06), code
-    assert lut[64] / 65535 > 0.065
+    assert lut[128] / 65535 < 0.15
     assert ctl.camera.summary()["shutter_speed_s"] == pytest.approx(2 ** (-14 / 3))  # 1/25
     # the OLED shows the result: each LED's aim offset, mu and gain, 4 a page
     assert ctl.last_page.lines[:3] == ["LED BEAMS", "8 LEDs measured", "fit error 0.9%"]

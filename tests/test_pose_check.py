@@ -6,6 +6,7 @@ every other pose kept. An end-of-run failure goes back to the pose it names."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -42,7 +43,7 @@ def test_bad_poses_are_refused_at_once_and_the_rest_kept(tmp_path):
     folders = {p.name: read_manifest(p) for p in run.iterdir() if p.name.startswith("pose")}
     refused = {name: m["error"] for name, m in folders.items() if m["status"] != "complete"}
     assert sorted(refused) == ["pose-1", "pose-1-retake1", "pose-1-retake2"]
-    assert "tilted 0.0 deg from an earlier pose" in refused["pose-1"]
+    assert re.search(r"tilted 0\.\d deg from an earlier pose", refused["pose-1"])
     assert "LED 5" in refused["pose-1-retake1"]
     assert "board not found" in refused["pose-1-retake2"]
     # the board-less pose stopped after its first frame, the hidden LED's at its own frame
