@@ -10,7 +10,7 @@ log = logging.getLogger(__name__)
 
 # Spelt out here so that building the parser imports neither numpy nor OpenCV (a quick
 # `--preview` pays for every import); tests check they match the engine's own lists.
-METHODS = ("ls", "robust", "near")
+METHODS = ("ls", "robust", "near", "materials")
 AUTO_MASK_MODES = ("threshold", "largest", "none")
 
 METHOD_HELP = """methods:
@@ -41,6 +41,14 @@ METHOD_HELP = """methods:
           --fixed-distance, then solves full size; each pixel fitted as --near-method says
           (robust, default, or ls). Always writes depth (mm); iterations and residuals go to
           result.json.
+  materials  glossy and metal objects: a few reflectance lobes shared by the whole object
+          (dichromatic: diffuse plus a non-parametric lobe in the half angle) fitted on a
+          subsample from the robust normals, then every pixel's normal, diffuse albedo and
+          lobe weight under the material that explains it best; a pixel with fewer than 3
+          samples above the noise (a bare metal's pixel whose half vectors miss its lobe)
+          is unsolved. Writes materials.png (0 unsolved, 1 no lobe, 2 + i material i) and
+          result.json's "materials". Distant lights only. See
+          pipeline/photometry/materials.py.
 
 DIR is a session folder (session.json) or a folder of images named 0.jpg ... N-1.jpg (any
 case; JPEG, PNG, TIFF or RAW) with lights.txt, optional mask.png and ambient.jpg. --lights

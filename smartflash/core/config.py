@@ -225,7 +225,7 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "capture.trigger": ("auto", "single", "burst"),
     "capture.mode": ("fast", "full", "fine"),
     "capture.auto_exposure": ("off", "fine", "always", "calibration"),
-    "solve.method": ("ls", "robust"),
+    "solve.method": ("ls", "robust", "materials"),
     "solve.near_method": ("ls", "robust"),
     "solve.preview_scale": (1, 2, 4, 8),
     "battery.chip": ("none", "max17048", "ina219"),

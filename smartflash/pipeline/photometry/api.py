@@ -45,6 +45,8 @@ from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradi
 from smartflash.pipeline.photometry.lights import condition_number, read_lights, validate_lights
 from smartflash.pipeline.photometry.load import DecodeOptions
 from smartflash.pipeline.photometry.mask import auto_mask, decode_mask, fit_mask
+from smartflash.pipeline.photometry.material_family import METHOD as MATERIALS_METHOD
+from smartflash.pipeline.photometry.material_family import materials_solve, materials_white
 from smartflash.pipeline.photometry.near import (
     Camera,
     LedModel,
@@ -440,7 +442,11 @@ def _near_solve(prep: Prepared, request: SolveRequest, progress: Progress | None
 
 NEAR = Family(check=_near_check, solve=_near_solve)
 
-FAMILIES: dict[str, Family] = {**dict.fromkeys(METHODS, DISTANT), "near": NEAR}
+MATERIALS = Family(check=_distant_check, solve=materials_solve,
+                   alongside_mask=materials_white)  # shared lobes: material_family.py
+
+FAMILIES: dict[str, Family] = {**dict.fromkeys(METHODS, DISTANT), "near": NEAR,
+                               MATERIALS_METHOD: MATERIALS}
 ALL_METHODS = tuple(FAMILIES)
 
 

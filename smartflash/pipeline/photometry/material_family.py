@@ -1,0 +1,86 @@
+"""`--method materials` as a solve family (api.py's FAMILIES): distant lights, the shared
+lobes fitted on a subsample, every pixel solved under them (material_solve.py).
+
+Besides the usual maps it writes materials.png (8-bit, one index per pixel: 0 outside the
+mask or unsolved, 1 Lambertian, no lobe, 2 + i the i-th material of result.json's
+"materials" list) and records per material its lobe (mixture weights, half width), its
+mean colour and its share of the solved pixels.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from smartflash.core.atomic import atomic_write_with
+from smartflash.core.errors import CancelFlag
+from smartflash.pipeline.photometry import export
+from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
+from smartflash.pipeline.photometry.material_solve import sample_materials, solve_materials
+from smartflash.pipeline.photometry.png import write_png_bands
+from smartflash.pipeline.photometry.solve import grid_albedo
+
+METHOD = "materials"
+
+
+def materials_white(inputs, stack, lights, request) -> Any:
+    """albedo.png's white level from the robust grid fit, and the robust options measured
+    from the images (noise, model tolerance, lobe exponent), run while the mask is made."""
+    from smartflash.pipeline.photometry import api
+    robust = api.robust_for(inputs, request, stack, lights.unit)
+    return grid_albedo(stack, lights.unit, "robust", robust), robust
+
+
+def materials_solve(prep, request, progress, cancel: CancelFlag | None):
+    """The family's solve step: materials on a subsample, then every pixel (api.Solved)."""
+    from smartflash.pipeline.photometry import api
+    stack = api._take_stack(prep)
+    lights = prep.lights
+    grid, robust = prep.extra
+    white = export.albedo_scale(grid[prep.mask[::4, ::4]])
+    mats, _ = sample_materials(stack, lights.unit, prep.mask, robust)
+    solution, index = solve_materials(stack, lights.unit, prep.mask, robust, mats,
+                                      progress=progress, cancel=cancel, release=True)
+    colour = stack.colour
+    del stack
+    files = {"materials_png": write_material_map(prep.out / "materials.png", index)}
+    scale = request.scale
+
+    def make(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
+        p, q = normals_to_gradients(normal, solved)
+        z = integrate(p, q, solved, overwrite=True)
+        z *= np.float32(scale)
+        return z
+
+    def mesh(path, normal, z, solved):
+        return api._write_mesh(path, normal, -z, solved, scale)
+
+    depth = api.DepthMaker(make, mesh, "pixel (full-resolution pixel widths), z forward, "
+                           "mean zero")
+    maps = api._write_maps(prep.out, solution, colour, prep.mask, prep.inputs.images,
+                           lights.unit, request.full_maps)
+    meta = {**api.noise_record(robust), "materials": material_record(mats, index)}
+    return api.Solved(solution, lights, colour, {**maps, **files}, depth, meta, white=white)
+
+
+def material_record(mats, index: np.ndarray) -> dict[str, Any]:
+    """result.json's "materials": the map file, its coding and each material's entry, with
+    its share of the full-size solve's solved pixels."""
+    solved = max(int((index >= 0).sum()), 1)
+    entries = []
+    for i, mat in enumerate(mats):
+        entry = mat.record()
+        entry["share"] = round(float((index == i + 1).sum()) / solved, 4)
+        entries.append(entry)
+    return {"map": "materials.png", "coding": "0 unsolved or outside, 1 Lambertian (no lobe), "
+            "2 + i materials[i]", "lambertian_share": round(float((index == 0).sum())
+                                                           / solved, 4),
+            "list": entries}
+
+
+def write_material_map(path, index: np.ndarray):
+    """materials.png: index + 1 per pixel (0 where -1), 8-bit grey, written atomically."""
+    coded = (index.astype(np.int16) + 1).clip(0, 255).astype(np.uint8)
+    return atomic_write_with(path, lambda handle: write_png_bands(
+        handle, coded.shape, coded.dtype, lambda r0, r1: coded[r0:r1], 6))
