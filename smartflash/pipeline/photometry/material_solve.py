@@ -59,6 +59,7 @@ class BandSamples:
     lower: np.ndarray | None
     n0: np.ndarray
     rho0: np.ndarray
+    kept: np.ndarray  # the robust fit's inliers
 
 
 def prepare_samples(lum: np.ndarray, codes: np.ndarray, solver: PatternSolver,
@@ -69,7 +70,7 @@ def prepare_samples(lum: np.ndarray, codes: np.ndarray, solver: PatternSolver,
     usable samples and clip levels for the materials fit (module docstring)."""
     n = solver.n
     loader_valid = _valid_mask(codes, n)
-    g, _, _, _ = fit_samples(lum, codes, "robust", solver, robust, shadow_fraction, layout,
+    g, _, used, _ = fit_samples(lum, codes, "robust", solver, robust, shadow_fraction, layout,
                                 views)
     intensities = lum.astype(np.float32)
     intensities *= np.float32(1.0 / FULL_SCALE)
@@ -78,9 +79,10 @@ def prepare_samples(lum: np.ndarray, codes: np.ndarray, solver: PatternSolver,
     flat = np.abs(rho) < 1e-12
     n0[:, flat] = np.array([[0.0], [0.0], [1.0]], np.float32)
     usable = loader_valid
+    kept = _valid_mask(used, n) & loader_valid
     clipped = ~loader_valid & (intensities > CLIP_LEVEL)
     lower = np.where(clipped, intensities, 0.0).astype(np.float32) if clipped.any() else None
-    return BandSamples(intensities, usable, lower, n0.astype(np.float32), rho)
+    return BandSamples(intensities, usable, lower, n0.astype(np.float32), rho, kept)
 
 
 def noise_floor(robust: RobustOptions) -> float:
@@ -172,7 +174,8 @@ def solve_materials(stack: Stack, lights: np.ndarray, mask: np.ndarray,
         s = prepare_samples(lum, codes, solver, robust, shadow_fraction,
                             (r1 - r0, width, sel), views)
         geo = Geometry.build(lights, s.intensities.shape[1], views)
-        res = fit_pixels(s.intensities, s.usable, s.lower, geo, materials, s.n0, s.rho0, floor)
+        res = fit_pixels(s.intensities, s.usable, s.lower, geo, materials, s.n0, s.rho0, floor,
+                         kept=s.kept)
         store_pixels(solution, index_map, r0, r1, sel, res)
 
     each_masked_band(stack, mask, fit, "materials", progress, cancel, release, workers,

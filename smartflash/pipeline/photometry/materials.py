@@ -51,6 +51,8 @@ W_CAP = 100.0  # the most a lobe's peak may exceed the pixel's brightest sample
 MIN_LOBE_SAMPLES = 5  # a 4-parameter fit needs more samples than 4 to be tested
 TRUNCATE = 3.0  # residuals beyond this many scales are outliers (cast shadows, spikes)
 RELATIVE = 0.03  # of a sample's level: its residual scale's model part
+KEEP = 4  # robust inliers of a pixel whose robust fit is kept when it explains them
+GATE = 2.0  # Lambertian cost (squared scales) above which a lobe is tried
 SWITCH = 0.25  # a lobe must leave at most this share of the Lambertian fit's cost
 
 
@@ -287,13 +289,17 @@ def starts(intensities: np.ndarray, usable: np.ndarray, geo: Geometry,
 def fit_pixels(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | None,
                geo: Geometry, materials: list[Material], n0: np.ndarray, rho0: np.ndarray,
                floor: float, iterations: int = ITERATIONS, switch: float = SWITCH,
-               extra: np.ndarray | None = None) -> PixelFit:
+               extra: np.ndarray | None = None, kept: np.ndarray | None = None
+               ) -> PixelFit:
     """Every pixel under every material from every start (starts), the lowest cost kept,
     against the Lambertian fit (n0, albedo rho0: the robust solver's); a lobe is taken where
     the pixel has MIN_LOBE_SAMPLES usable or clipped samples and the lobe leaves at most
     SWITCH of the Lambertian cost (material index 0: no lobe, i + 1: materials[i]). Pixels
     with fewer than MIN_INFORMATIVE informative samples (usable, unclipped, predicted above
-    `floor`) are unsolved (normal 0, material -1). `extra` (3, M): one more start."""
+    `floor`) are unsolved (normal 0, material -1). `extra` (3, M): one more start. `kept`
+    (N, M): the robust fit's inliers; a pixel whose robust fit keeps KEEP of them and
+    explains them within their scales keeps it (a glaze's highlight trimmed, the diffuse
+    samples left are the better evidence than any lobe model's)."""
     m = intensities.shape[1]
     sig = sample_scale(intensities, lower, floor)
     cw = None if lower is None else (lower > 0).astype(np.float32)
@@ -302,37 +308,29 @@ def fit_pixels(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | 
     cl = np.einsum("kim,im->km", geo.l, n0)
     a1 = geo.mag * np.maximum(cl, 0.0)
     lam_cost = _cost(intensities, base, rho0 * a1, lower, cw, sig)
-    best = PixelFit(n0, rho0.astype(np.float32), np.zeros(m, np.float32), lam_cost,
-                    np.zeros(m, np.uint8), np.zeros(m, np.int16), base)
-    lobe: PixelFit | None = None
-    for index, mat in enumerate(materials):
-        tries = starts(intensities, usable, geo, n0)
-        if extra is not None:
-            tries.append(_unit(extra + EPS * n0))
-        for start in tries:
-            n, d, w, cost, wts = refine(intensities, usable, lower, geo, mat, start, sig,
-                                        iterations)
-            if lobe is None:
-                lobe = PixelFit(n, d, w, cost, best.informative, np.full(m, index + 1,
-                                                                         np.int16), wts)
-                continue
-            take = cost < lobe.cost
-            lobe.normal = np.where(take, n, lobe.normal)
-            lobe.d = np.where(take, d, lobe.d)
-            lobe.w = np.where(take, w, lobe.w)
-            lobe.cost = np.where(take, cost, lobe.cost)
-            lobe.material = np.where(take, index + 1, lobe.material).astype(np.int16)
-            lobe.weights = np.where(take, wts, lobe.weights)
-    if lobe is not None:
-        enough = usable.sum(axis=0) + (0 if cw is None else cw.sum(axis=0)) \
-            >= MIN_LOBE_SAMPLES
-        take = enough & (lobe.cost <= switch * lam_cost) & (lobe.w > 0)
-        best.normal = np.where(take, lobe.normal, best.normal)
-        best.d = np.where(take, lobe.d, best.d)
-        best.w = np.where(take, lobe.w, best.w)
-        best.cost = np.where(take, lobe.cost, best.cost)
-        best.material = np.where(take, lobe.material, 0).astype(np.int16)
-        best.weights = np.where(take, lobe.weights, best.weights)
+    best = PixelFit(n0.copy(), rho0.astype(np.float32), np.zeros(m, np.float32),
+                    lam_cost.copy(), np.zeros(m, np.uint8), np.zeros(m, np.int16), base.copy())
+    enough = usable.sum(axis=0) + (0 if cw is None else cw.sum(axis=0)) >= MIN_LOBE_SAMPLES
+    # Only where Lambert's law leaves more than the samples' scales can a lobe pay: a matte
+    # pixel keeps its robust fit, at no cost.
+    trusted = np.zeros(m, bool)
+    if kept is not None:
+        kept_cost = _cost(intensities, base * kept, rho0 * a1, None, None, sig)
+        trusted = (kept.sum(axis=0) >= KEEP) & (kept_cost <= GATE)
+    todo = np.flatnonzero(enough & (lam_cost > GATE) & ~trusted)
+    if materials and todo.size:
+        sub = (intensities[:, todo], usable[:, todo], None if lower is None
+               else lower[:, todo], geo.take(todo))
+        lobe = _best_lobe(*sub, materials, n0[:, todo], sig[:, todo], iterations,
+                          None if extra is None else extra[:, todo])
+        take = (lobe.cost <= switch * lam_cost[todo]) & (lobe.w > 0)
+        pick = todo[take]
+        best.normal[:, pick] = lobe.normal[:, take]
+        best.d[pick] = lobe.d[take]
+        best.w[pick] = lobe.w[take]
+        best.cost[pick] = lobe.cost[take]
+        best.material[pick] = lobe.material[take]
+        best.weights[:, pick] = lobe.weights[:, take]
     pred = best.d * np.maximum(np.einsum("kim,im->km", geo.l, best.normal), 0.0) * geo.mag
     for index, mat in enumerate(materials):
         pick = best.material == index + 1
@@ -347,6 +345,33 @@ def fit_pixels(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | 
     best.normal = best.normal * ~unsolved
     best.material = np.where(unsolved, -1, best.material).astype(np.int16)
     return best
+
+
+def _best_lobe(intensities, usable, lower, geo, materials, n0, sig, iterations, extra
+               ) -> PixelFit:
+    """The lowest-cost lobe fit of each pixel over materials and starts."""
+    m = intensities.shape[1]
+    lobe: PixelFit | None = None
+    for index, mat in enumerate(materials):
+        tries = starts(intensities, usable, geo, n0)
+        if extra is not None:
+            tries.append(_unit(extra + EPS * n0))
+        for start in tries:
+            n, d, w, cost, wts = refine(intensities, usable, lower, geo, mat, start, sig,
+                                        iterations)
+            if lobe is None:
+                lobe = PixelFit(n, d, w, cost, np.zeros(m, np.uint8),
+                                np.full(m, index + 1, np.int16), wts)
+                continue
+            take = cost < lobe.cost
+            lobe.normal = np.where(take, n, lobe.normal)
+            lobe.d = np.where(take, d, lobe.d)
+            lobe.w = np.where(take, w, lobe.w)
+            lobe.cost = np.where(take, cost, lobe.cost)
+            lobe.material = np.where(take, index + 1, lobe.material).astype(np.int16)
+            lobe.weights = np.where(take, wts, lobe.weights)
+    assert lobe is not None
+    return lobe
 
 
 def fit_lobe(intensities: np.ndarray, usable: np.ndarray, geo: Geometry, normal: np.ndarray,
