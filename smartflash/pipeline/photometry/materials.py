@@ -98,18 +98,41 @@ class Material:
 
 @dataclass
 class Geometry:
-    """Per-pixel unit light directions l (N, 3, M), light magnitudes |s_k| (N, M) and half
-    vectors h (N, 3, M)."""
+    """Unit light directions l, light magnitudes |s_k| and half vectors h: per pixel (N, 3,
+    M), (N, M), (N, 3, M), or, for distant lights seen orthographically, shared by all
+    pixels (N, 3), (N, 1), (N, 3), where a product with the normals is one matrix product."""
 
     l: np.ndarray  # noqa: E741 (the literature's name)
     mag: np.ndarray
     h: np.ndarray
+
+    @property
+    def shared(self) -> bool:
+        return self.l.ndim == 2
+
+    def dot(self, field: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(N, M) products of the directions `field` (self.l or self.h) with v (3, M)."""
+        return field @ v if field.ndim == 2 else np.einsum("kim,im->km", field, v)
+
+    def weighted_sum(self, field: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """(3, M): sum over k of weights (N, M) x field_k."""
+        return field.T @ weights if field.ndim == 2 else np.einsum("km,kim->im", weights, field)
+
+    def pick(self, field: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """(3, M): field_k(m) for each pixel m's light k[m]."""
+        return field[k].T if field.ndim == 2 else field[k, :, np.arange(k.size)].T
 
     @classmethod
     def build(cls, lights: np.ndarray, m: int, views: np.ndarray | None = None) -> Geometry:
         """From distant unit `lights` (N, 3) or per-pixel light vectors (N, 3, M), and view
         directions (3, M) (None: (0, 0, 1), an orthographic camera)."""
         s = np.asarray(lights, np.float32)
+        if s.ndim == 2 and views is None:
+            mag = np.linalg.norm(s, axis=1, keepdims=True)
+            unit = s / np.maximum(mag, EPS)
+            h = unit + np.array([0, 0, 1], np.float32)
+            h /= np.maximum(np.linalg.norm(h, axis=1, keepdims=True), EPS)
+            return cls(unit.astype(np.float32), mag.astype(np.float32), h.astype(np.float32))
         if s.ndim == 2:
             s = np.broadcast_to(s[:, :, None], (*s.shape, m))
         mag = np.sqrt(np.einsum("kim,kim->km", s, s))
@@ -121,6 +144,8 @@ class Geometry:
         return cls(unit.astype(np.float32), mag.astype(np.float32), h.astype(np.float32))
 
     def take(self, which: np.ndarray) -> Geometry:
+        if self.shared:
+            return self
         return Geometry(self.l[:, :, which], self.mag[:, which], self.h[:, :, which])
 
 
@@ -140,8 +165,8 @@ class PixelFit:
 
 
 def _terms(n: np.ndarray, geo: Geometry, mat: Material):
-    cl = np.einsum("kim,im->km", geo.l, n)
-    ch = np.einsum("kim,im->km", geo.h, n)
+    cl = geo.dot(geo.l, n)
+    ch = geo.dot(geo.h, n)
     lit = (cl > 0).astype(np.float32)
     b, db = mat.values(ch)
     a1 = geo.mag * np.maximum(cl, 0.0)
@@ -211,6 +236,37 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.sqrt(np.einsum("im,im->m", v, v)), EPS)
 
 
+def solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x (K, M) with a[m] x[:, m] = b[m] for symmetric positive definite a (M, K, K), by a
+    Cholesky factorisation written out over the pixels (numpy's batched solve pays a LAPACK
+    call per 4 x 4 system: several times slower)."""
+    k = a.shape[1]
+    low = [[None] * k for _ in range(k)]
+    for j in range(k):
+        acc = a[:, j, j].astype(np.float64)
+        for p in range(j):
+            acc = acc - low[j][p] ** 2
+        low[j][j] = np.sqrt(np.maximum(acc, 1e-30))
+        for i in range(j + 1, k):
+            acc = a[:, i, j].astype(np.float64)
+            for p in range(j):
+                acc = acc - low[i][p] * low[j][p]
+            low[i][j] = acc / low[j][j]
+    y = []
+    for i in range(k):
+        acc = b[:, i].astype(np.float64)
+        for p in range(i):
+            acc = acc - low[i][p] * y[p]
+        y.append(acc / low[i][i])
+    x = [None] * k
+    for i in reversed(range(k)):
+        acc = y[i]
+        for p in range(i + 1, k):
+            acc = acc - low[p][i] * x[p]
+        x[i] = acc / low[i][i]
+    return np.stack(x).astype(np.float32)
+
+
 def refine(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | None,
            geo: Geometry, mat: Material, n0: np.ndarray, sig: np.ndarray,
            iterations: int = ITERATIONS) -> tuple[np.ndarray, ...]:
@@ -230,6 +286,9 @@ def refine(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | None
     if lower is not None:
         cap = np.maximum(cap, np.float32(W_CAP) * lower.max(axis=0))
     w = np.minimum(w, cap)
+    cl, lit, a1, a2, db = _terms(n, geo, mat)
+    cost = _cost(intensities, base, d * a1 + w * a2, lower, cw, sig)
+    pairs = [(i, j) for i in range(4) for j in range(i, 4)]
     for it in range(iterations):
         pred = d * a1 + w * a2
         if it >= 2:  # the truncated loss's weights: a cast shadow, an unmodelled spike
@@ -237,28 +296,28 @@ def refine(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | None
             limit = TRUNCATE * TRUNCATE
             wts = base * inv2 * np.where(e2 > limit, limit / np.maximum(e2, EPS),
                                          1.0).astype(np.float32)
-        cost = _cost(intensities, base, pred, lower, cw, sig)
-        cl, lit, a1, a2, db = _terms(n, geo, mat)
-        # d pred / d n (N, 3, M), then projected on the tangent plane
-        grad = (d * geo.mag * lit)[:, None, :] * geo.l + (w * geo.mag * db * lit)[:, None, :] \
-            * geo.h
+        # d pred / d n projected on the tangent plane (t1, t2), then d and w
         t1, t2 = _tangent(n)
-        ja = np.einsum("kim,im->km", grad, t1)
-        jb = np.einsum("kim,im->km", grad, t2)
-        jac = np.stack([ja, jb, a1, a2])  # (4, N, M)
+        gl = d * geo.mag * lit
+        gh = w * geo.mag * db * lit
+        jac = (gl * geo.dot(geo.l, t1) + gh * geo.dot(geo.h, t1),
+               gl * geo.dot(geo.l, t2) + gh * geo.dot(geo.h, t2), a1, a2)
         e = intensities - pred
         ww = wts
         if lower is not None:
             short = (lower - pred > 0) & (cw > 0)
             ww = wts + cw * short * inv2
             e = np.where(short, lower - pred, e)
-        jtj = np.einsum("akm,km,bkm->mab", jac, ww, jac)
-        jte = np.einsum("akm,km,km->ma", jac, ww, e)
+        weighted = [ww * j for j in jac]
+        jtj = np.empty((n.shape[1], 4, 4), np.float32)
+        for i, j in pairs:
+            jtj[:, i, j] = jtj[:, j, i] = np.einsum("km,km->m", weighted[i], jac[j])
+        jte = np.stack([np.einsum("km,km->m", wj, e) for wj in weighted], axis=1)
         diag = np.einsum("maa->ma", jtj)
         jtj[:, range(4), range(4)] += lam[:, None] * diag + 1e-9
-        step = np.linalg.solve(jtj, jte[..., None])[..., 0].T  # (4, M)
+        step = solve_spd(jtj, jte)  # (4, M)
         n_new = _unit(n + step[0] * t1 + step[1] * t2)
-        _, _, a1n, a2n, _ = _terms(n_new, geo, mat)
+        cl_n, lit_n, a1n, a2n, db_n = _terms(n_new, geo, mat)
         d_new = np.maximum(d + step[2], 0.0)
         w_new = np.clip(w + step[3], 0.0, cap)
         cost_new = _cost(intensities, base, d_new * a1n + w_new * a2n, lower, cw, sig)
@@ -266,10 +325,10 @@ def refine(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | None
         n = np.where(better, n_new, n)
         d = np.where(better, d_new, d)
         w = np.where(better, w_new, w)
+        cost = np.where(better, cost_new, cost)
+        lit, a1, a2, db = (np.where(better, new, old) for new, old in
+                           ((lit_n, lit), (a1n, a1), (a2n, a2), (db_n, db)))
         lam = np.where(better, lam * 0.3, lam * 10.0).clip(1e-6, 1e6).astype(np.float32)
-        _, _, a1, a2, _ = _terms(n, geo, mat)
-    pred = d * a1 + w * a2
-    cost = _cost(intensities, base, pred, lower, cw, sig)
     return n, d, w, cost, wts
 
 
@@ -280,9 +339,9 @@ def starts(intensities: np.ndarray, usable: np.ndarray, geo: Geometry,
     brightest half vectors), and the brightest sample's half vector."""
     lit = np.where(usable, intensities, 0.0)
     excess = np.maximum(lit - lit.min(axis=0), 0.0) ** 2
-    centroid = _unit(np.einsum("km,kim->im", excess, geo.h) + EPS * n0)
+    centroid = _unit(geo.weighted_sum(geo.h, excess) + EPS * n0)
     top = np.argmax(lit, axis=0)
-    brightest = geo.h[top, :, np.arange(top.size)].T
+    brightest = geo.pick(geo.h, top)
     return [n0, centroid, np.ascontiguousarray(brightest)]
 
 
@@ -305,7 +364,7 @@ def fit_pixels(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | 
     cw = None if lower is None else (lower > 0).astype(np.float32)
     base = usable.astype(np.float32)
     n0 = _unit(n0.astype(np.float32))
-    cl = np.einsum("kim,im->km", geo.l, n0)
+    cl = geo.dot(geo.l, n0)
     a1 = geo.mag * np.maximum(cl, 0.0)
     lam_cost = _cost(intensities, base, rho0 * a1, lower, cw, sig)
     best = PixelFit(n0.copy(), rho0.astype(np.float32), np.zeros(m, np.float32),
@@ -331,7 +390,7 @@ def fit_pixels(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | 
         best.cost[pick] = lobe.cost[take]
         best.material[pick] = lobe.material[take]
         best.weights[:, pick] = lobe.weights[:, take]
-    pred = best.d * np.maximum(np.einsum("kim,im->km", geo.l, best.normal), 0.0) * geo.mag
+    pred = best.d * np.maximum(geo.dot(geo.l, best.normal), 0.0) * geo.mag
     for index, mat in enumerate(materials):
         pick = best.material == index + 1
         if pick.any():
@@ -380,8 +439,8 @@ def fit_lobe(intensities: np.ndarray, usable: np.ndarray, geo: Geometry, normal:
     the pixels' samples, given their normals, d and w: one non-negative least squares over
     every sample of every pixel (its 8 x 8 normal equations' Cholesky factor stands in for
     the tall system)."""
-    cl = np.einsum("kim,im->km", geo.l, normal)
-    ch = np.clip(np.einsum("kim,im->km", geo.h, normal), MIN_COS, 1.0)
+    cl = geo.dot(geo.l, normal)
+    ch = np.clip(geo.dot(geo.h, normal), MIN_COS, 1.0)
     u = (1.0 - ch * ch) / (ch * ch)
     lit = cl > 0
     rest = intensities - d * geo.mag * np.maximum(cl, 0.0)
@@ -468,8 +527,8 @@ def _best_widths(intensities, usable, geo, fit: PixelFit) -> np.ndarray:
         return np.zeros(0)
     n = fit.normal[:, spec]
     g = geo.take(spec)
-    cl = np.einsum("kim,im->km", g.l, n)
-    ch = np.clip(np.einsum("kim,im->km", g.h, n), MIN_COS, 1.0)
+    cl = g.dot(g.l, n)
+    ch = np.clip(g.dot(g.h, n), MIN_COS, 1.0)
     u = (1.0 - ch * ch) / (ch * ch)
     rest = intensities[:, spec] - fit.d[spec] * g.mag * np.maximum(cl, 0.0)
     use = (usable[:, spec] & (cl > 0)).astype(np.float32)
