@@ -53,7 +53,7 @@ TRUNCATE = 3.0  # residuals beyond this many scales are outliers (cast shadows, 
 RELATIVE = 0.03  # of a sample's level: its residual scale's model part
 KEEP = 4  # robust inliers of a pixel whose robust fit is kept when it explains them
 GATE = 2.0  # Lambertian cost (squared scales) above which a lobe is tried
-SWITCH = 0.25  # a lobe must leave at most this share of the Lambertian fit's cost
+SWITCH = 0.1  # a lobe must leave at most this share of the Lambertian fit's cost
 
 
 @dataclass
@@ -357,8 +357,9 @@ def fit_pixels(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | 
     with fewer than MIN_INFORMATIVE informative samples (usable, unclipped, predicted above
     `floor`) are unsolved (normal 0, material -1). `extra` (3, M): one more start. `kept`
     (N, M): the robust fit's inliers; a pixel whose robust fit keeps KEEP of them and
-    explains them within their scales keeps it (a glaze's highlight trimmed, the diffuse
-    samples left are the better evidence than any lobe model's)."""
+    explains them within GATE x (inliers - 3)^2 squared scales keeps it (the more inliers,
+    the more of a lobe's tail they may carry without tilting the fit): a glaze's highlight
+    trimmed, the diffuse samples left are better evidence than any lobe model."""
     m = intensities.shape[1]
     sig = sample_scale(intensities, lower, floor)
     cw = None if lower is None else (lower > 0).astype(np.float32)
@@ -375,7 +376,8 @@ def fit_pixels(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | 
     trusted = np.zeros(m, bool)
     if kept is not None:
         kept_cost = _cost(intensities, base * kept, rho0 * a1, None, None, sig)
-        trusted = (kept.sum(axis=0) >= KEEP) & (kept_cost <= GATE)
+        spare = kept.sum(axis=0).astype(np.float32) - 3.0  # the robust fit's redundancy
+        trusted = (spare >= KEEP - 3) & (kept_cost <= GATE * spare * spare)
     todo = np.flatnonzero(enough & (lam_cost > GATE) & ~trusted)
     if materials and todo.size:
         sub = (intensities[:, todo], usable[:, todo], None if lower is None
