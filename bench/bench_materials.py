@@ -7,6 +7,9 @@ view axis, distant lights, orthographic view, 16-bit linear PNG:
 - glazed (Cook-Torrance) and Ward dielectrics with coloured diffuse parts, sphere and plate;
 - a matte sphere (no lobe: materials must stay within 0.1 deg of ls);
 - stripes of gold and of a fifth of its lobe;
+- the appliance's near geometry (bench_near's LED ring and pinhole camera, a relief at
+  300 mm): half gold, half a coloured glaze, solved with --method near (robust and
+  materials; the baselines assume distant lights and are not run there);
 - a blob with dimples (the bunny-like object's concavities) made of three materials: a
   coloured glaze with a sharp lobe, a rough Ward dielectric and gold. Idealisations: no cast
   shadows and no interreflection are rendered in the dimples.
@@ -100,6 +103,95 @@ def render_blob(folder: Path, off_axis: float, size: int) -> None:
     np.save(folder / "gt_normal.npy", normal.astype(np.float32))
 
 
+def render_near(folder: Path, size: int, seed: int = 5) -> None:
+    """The appliance's near geometry (bench_near's ring: 8 LEDs on a 45 mm ring 45 mm in
+    front of the lens, gains +-10 %, cos^1 emission; a relief of bumps at 300 mm, a pinhole
+    camera), small: left half gold (Cook-Torrance/Beckmann 0.15, weak diffuse), right half a
+    coloured glaze (Beckmann 0.15, F0 0.04), each pixel lit and seen along its own vectors.
+    Writes 16-bit linear PNGs, rig.json and the true normals."""
+    import json
+
+    from bench_near import DISTANCE_MM, FOCAL_PX_PER_WIDTH, OFFSET_MM
+    from bench_near import ring as near_ring
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    width, height = size * 3 // 2, size
+    f = FOCAL_PX_PER_WIDTH * width
+    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]])
+    pos, axes, gains = near_ring()
+    bumps = [(rng.uniform(-60, 60), rng.uniform(-40, 40), rng.uniform(6, 15),
+              rng.uniform(-4, 4)) for _ in range(20)]
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    mx, my = (u - K[0, 2]) / f, (v - K[1, 2]) / f
+    z = np.full(mx.shape, DISTANCE_MM)
+    for _ in range(6):
+        x, y = z * mx, z * my
+        h = hx = hy = 0.0
+        for cx, cy, s_, a in bumps:
+            e = a * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * s_ * s_))
+            h, hx, hy = h + e, hx - e * (x - cx) / (s_ * s_), hy - e * (y - cy) / (s_ * s_)
+        z = DISTANCE_MM - h
+    pts = np.stack([z * mx, z * my, z], -1)
+    n_cv = -np.stack([hx, hy, np.ones_like(hx)], -1)
+    n_cv /= np.linalg.norm(n_cv, axis=-1, keepdims=True)
+    view = -pts / np.linalg.norm(pts, axis=-1, keepdims=True)
+    metal = u < width / 2
+    albedo = np.dstack([0.7 + 0.1 * np.sin(u / 9), 0.45 + 0 * u, 0.3 + 0 * u])
+    albedo[metal] *= brdfs.METAL_DIFFUSE
+    f0 = np.where(metal[..., None], brdfs.GOLD_F0, 0.04)
+    weight = np.where(metal, 1.0, 0.5)[..., None]
+    # the metal exposed at bench_glossy_brdfs' METAL_EXPOSURE / 0.8, as there
+    exposure = np.where(metal, brdfs.METAL_EXPOSURE / 0.8, 1.0)[..., None]
+    level = 0.5 / (gains.mean() / (DISTANCE_MM - OFFSET_MM) ** 2)
+    m = 0.15
+    for k in range(8):
+        d = pos[k] - pts
+        r2 = np.sum(d * d, -1)
+        lv = d / np.sqrt(r2)[..., None]
+        emit = np.clip(-(lv @ axes[k]), 0, None)
+        irradiance = emit * gains[k] / r2 * level
+        half = lv + view
+        half /= np.linalg.norm(half, axis=-1, keepdims=True)
+        nl = np.clip(np.sum(n_cv * lv, -1), 1e-4, None)
+        nv = np.clip(np.sum(n_cv * view, -1), 1e-4, None)
+        nh = np.clip(np.sum(n_cv * half, -1), 1e-6, 1)
+        vh = np.clip(np.sum(view * half, -1), 1e-6, 1)
+        tan2 = (1 - nh ** 2) / nh ** 2
+        beck = np.exp(-tan2 / m ** 2) / (np.pi * m ** 2 * nh ** 4)
+        geom = np.minimum(1, np.minimum(2 * nh * nv / vh, 2 * nh * nl / vh))
+        fres = f0 + (1 - f0) * ((1 - vh) ** 5)[..., None]
+        spec = (beck * geom / (4 * nv * nl))[..., None] * fres * weight
+        lit = (np.sum(n_cv * lv, -1) > 0)[..., None]
+        radiance = (albedo + np.pi * spec) * (nl * irradiance)[..., None] * lit * exposure
+        rgb = np.round(np.clip(radiance, 0, 1) * 65535).astype(np.uint16)
+        cv2.imwrite(str(folder / f"{k}.png"), rgb[..., ::-1])
+    np.save(folder / "gt_normal.npy", (n_cv * [1, -1, -1]).astype(np.float32))
+    centre = np.array([0.0, 0.0, DISTANCE_MM])
+    dirs = (pos - centre) / np.linalg.norm(pos - centre, axis=1, keepdims=True) * [1, -1, -1]
+    np.savetxt(folder / "lights.txt", dirs, fmt="%.8f")
+    rig = {"K": K.tolist(), "dist": [0, 0, 0, 0, 0], "working_distance_mm": DISTANCE_MM,
+           "leds": [{"position_mm": p.tolist(), "gain": float(g), "axis": a.tolist(), "mu": 1.0}
+                    for p, a, g in zip(pos, axes, gains, strict=True)]}
+    (folder / "rig.json").write_text(json.dumps(rig, indent=1))
+
+
+def near_row(root: Path, size: int) -> None:
+    """ls (distant, from the scene centre), near robust and near materials on render_near."""
+    folder = root / "near-gold-glaze"
+    render_near(folder, size)
+    gt = np.load(folder / "gt_normal.npy")
+    row = {"ls": error(np.load(solve_folder(folder, folder / "out-ls").files["normal"]), gt)}
+    for name in ("robust", "materials"):
+        t0 = time.process_time()
+        result = solve_folder(folder, folder / f"out-near-{name}", method="near",
+                              calibration=folder / "rig.json", near_method=name)
+        seconds = time.process_time() - t0
+        row[name] = error(np.load(result.files["normal"]), gt)
+    print(f"{'near-gold-glaze':18s} {row['ls']:9.2f} {row['robust']:9.2f} "
+          f"{row['materials']:9.2f} " + " ".join(f"{'-':>9s}" for _ in range(4))
+          + f"  {seconds:6.1f}  (near: robust and materials are --method near)", flush=True)
+
+
 def render(folder: Path, scene: tuple, size: int) -> None:
     name, shape, model, rough, weight, off_axis, stripes = scene
     if shape == "blob":
@@ -183,6 +275,8 @@ def main() -> int:
             row["suv-ls"] = error(est, gt)
         print(f"{scene[0]:18s} " + " ".join(f"{row[c]:9.2f}" if c in row else f"{'-':>9s}"
                                             for c in cols) + f"  {seconds:6.1f}", flush=True)
+    if not args.only or args.only in "near-gold-glaze":
+        near_row(root, args.size)
     return 0
 
 

@@ -47,8 +47,9 @@ METHOD_HELP = """methods:
           lobe weight under the material that explains it best; a pixel with fewer than 3
           samples above the noise (a bare metal's pixel whose half vectors miss its lobe)
           is unsolved. Writes materials.png (0 unsolved, 1 no lobe, 2 + i material i) and
-          result.json's "materials". Distant lights only. See
-          pipeline/photometry/materials.py.
+          result.json's "materials". See
+          pipeline/photometry/materials.py. --near-method materials: the same under the
+          near lights, each pixel's own light vectors and view direction.
 
 DIR is a session folder (session.json) or a folder of images named 0.jpg ... N-1.jpg (any
 case; JPEG, PNG, TIFF or RAW) with lights.txt, optional mask.png and ambient.jpg. --lights
@@ -99,7 +100,8 @@ def add_method_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--auto-mask", default="threshold", choices=AUTO_MASK_MODES,
                         help="mask when none is given: threshold the brightest image, keep the "
                              "largest component too, or none (every pixel); default threshold")
-    parser.add_argument("--near-method", default="robust", choices=("robust", "ls"),
+    parser.add_argument("--near-method", default="robust",
+                        choices=("robust", "ls", "materials"),
                         help="near: per-pixel fit (default robust)")
     parser.add_argument("--cross-polarised", action="store_const", const=True, default=None,
                         help="robust: the images were taken through crossed polarisers, no "

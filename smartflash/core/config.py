@@ -226,7 +226,7 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "capture.mode": ("fast", "full", "fine"),
     "capture.auto_exposure": ("off", "fine", "always", "calibration"),
     "solve.method": ("ls", "robust", "materials"),
-    "solve.near_method": ("ls", "robust"),
+    "solve.near_method": ("ls", "robust", "materials"),
     "solve.preview_scale": (1, 2, 4, 8),
     "battery.chip": ("none", "max17048", "ina219"),
 }

@@ -46,7 +46,11 @@ from smartflash.pipeline.photometry.lights import condition_number, read_lights,
 from smartflash.pipeline.photometry.load import DecodeOptions
 from smartflash.pipeline.photometry.mask import auto_mask, decode_mask, fit_mask
 from smartflash.pipeline.photometry.material_family import METHOD as MATERIALS_METHOD
-from smartflash.pipeline.photometry.material_family import materials_solve, materials_white
+from smartflash.pipeline.photometry.material_family import (
+    materials_solve,
+    materials_white,
+    near_outputs,
+)
 from smartflash.pipeline.photometry.near import (
     Camera,
     LedModel,
@@ -407,8 +411,8 @@ def _near_solve(prep: Prepared, request: SolveRequest, progress: Progress | None
                 cancel: CancelFlag | None) -> Solved:
     stack = _take_stack(prep)
     leds, camera, start, lights = _near_setup(prep.inputs, request, stack.shape)
-    robust = robust_for(prep.inputs, request, stack) if request.near_method == "robust" \
-        else request.robust
+    robust = robust_for(prep.inputs, request, stack) \
+        if request.near_method in ("robust", MATERIALS_METHOD) else request.robust
     result = solve_near(stack, camera, leds, prep.mask, start, request.near_method,
                         robust, progress=progress, cancel=cancel,
                         fit_scale=request.fit_distance)
@@ -425,8 +429,9 @@ def _near_solve(prep: Prepared, request: SolveRequest, progress: Progress | None
             "history": history}
     log_depth = [result.log_depth]
     solution = result.solution
-    if request.near_method == "robust":
+    if request.near_method in ("robust", MATERIALS_METHOD):
         robust = result.robust
+    materials = (result.materials, result.material_map)
     del result  # it holds the maps: let them go once written
 
     def make(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
@@ -437,7 +442,9 @@ def _near_solve(prep: Prepared, request: SolveRequest, progress: Progress | None
         return _write_perspective_mesh(path, normal, z, solved, camera)
 
     depth = DepthMaker(make, mesh, "mm, camera z (perspective)", always=True)
-    return Solved(solution, lights, colour, {}, depth, {"near": info, **noise_record(robust)})
+    solved = Solved(solution, lights, colour, {}, depth, {"near": info, **noise_record(robust)})
+    near_outputs(prep, request, solved, *materials)  # --near-method materials' map
+    return solved
 
 
 NEAR = Family(check=_near_check, solve=_near_solve)
@@ -560,7 +567,7 @@ def solve_folder(input_dir: str | Path, out_dir: str | Path | None = None, metho
     family = FAMILIES.get(method)
     if family is None:
         raise ValueError(f"unknown method {method!r}; choose from {', '.join(ALL_METHODS)}")
-    if near_method not in METHODS:
+    if near_method not in (*METHODS, MATERIALS_METHOD):
         raise ValueError(f"unknown near-light estimator {near_method!r}; choose from "
                          f"{', '.join(METHODS)}")
     request = SolveRequest(method, lights, mask, auto_mask_mode, preview_scale or 1, depth,

@@ -64,6 +64,19 @@ def materials_solve(prep, request, progress, cancel: CancelFlag | None):
     return api.Solved(solution, lights, colour, {**maps, **files}, depth, meta, white=white)
 
 
+def near_outputs(prep, request, solved, mats, index: np.ndarray | None) -> None:
+    """For `--near-method materials` (near.solve_near's NearResult carries the materials and
+    the index map): write the maps, materials.png and result.json's "materials" into
+    `solved` (api.Solved); nothing for the other near methods."""
+    if index is None:
+        return
+    from smartflash.pipeline.photometry import api
+    solved.files = api._write_maps(prep.out, solved.solution, solved.colour, prep.mask,
+                                   prep.inputs.images, solved.lights.unit, request.full_maps)
+    solved.files["materials_png"] = write_material_map(prep.out / "materials.png", index)
+    solved.meta["materials"] = material_record(mats, index)
+
+
 def material_record(mats, index: np.ndarray) -> dict[str, Any]:
     """result.json's "materials": the map file, its coding and each material's entry, with
     its share of the full-size solve's solved pixels."""

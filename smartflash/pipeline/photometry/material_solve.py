@@ -68,12 +68,19 @@ def prepare_samples(lum: np.ndarray, codes: np.ndarray, solver: PatternSolver,
                     views: np.ndarray | None) -> BandSamples:
     """The robust fit of pixels with samples `lum` (N, M codes) and loader `codes`, and the
     usable samples and clip levels for the materials fit (module docstring)."""
-    n = solver.n
-    loader_valid = _valid_mask(codes, n)
     g, _, used, _ = fit_samples(lum, codes, "robust", solver, robust, shadow_fraction, layout,
                                 views)
     intensities = lum.astype(np.float32)
     intensities *= np.float32(1.0 / FULL_SCALE)
+    return samples_from(intensities, codes, g, used)
+
+
+def samples_from(intensities: np.ndarray, codes: np.ndarray, g: np.ndarray,
+                 used: np.ndarray) -> BandSamples:
+    """BandSamples of pixels with samples `intensities` (N, M, [0, 1]), loader `codes`, and
+    their robust fit g (3, M) with the codes of the samples it kept, `used`."""
+    n = intensities.shape[0]
+    loader_valid = _valid_mask(codes, n)
     rho = np.sqrt(np.einsum("im,im->m", g, g))
     n0 = g / np.maximum(rho, 1e-12)
     flat = np.abs(rho) < 1e-12

@@ -439,7 +439,7 @@ def fit_lobe(intensities: np.ndarray, usable: np.ndarray, geo: Geometry, normal:
              d: np.ndarray, w: np.ndarray, wts: np.ndarray) -> np.ndarray:
     """The mixture weights (over TAUS) that best explain what the diffuse term leaves of
     the pixels' samples, given their normals, d and w: one non-negative least squares over
-    every sample of every pixel (its 8 x 8 normal equations' Cholesky factor stands in for
+    every sample of every pixel (a square root of its 8 x 8 normal equations stands in for
     the tall system)."""
     cl = geo.dot(geo.l, normal)
     ch = np.clip(geo.dot(geo.h, normal), MIN_COS, 1.0)
@@ -452,9 +452,11 @@ def fit_lobe(intensities: np.ndarray, usable: np.ndarray, geo: Geometry, normal:
     rhs = np.einsum("jkm,km,km->j", basis, use, rest).astype(np.float64)
     if not np.isfinite(gram).all() or np.trace(gram) <= 0:
         return np.eye(len(TAUS))[len(TAUS) // 2]
-    gram += np.eye(len(TAUS)) * 1e-9 * np.trace(gram)
-    chol = np.linalg.cholesky(gram)
-    a, _ = nnls(chol.T, np.linalg.solve(chol, rhs))
+    # the tall system's equivalent: gram = A^T A, rhs = A^T b with A = sqrt(vals) vecs^T
+    vals, vecs = np.linalg.eigh(gram)
+    keep = vals > 1e-12 * vals.max()
+    root = np.sqrt(vals[keep])
+    a, _ = nnls(root[:, None] * vecs[:, keep].T, (vecs[:, keep].T @ rhs) / root)
     total = a.sum()
     return a / total if total > 0 else np.eye(len(TAUS))[len(TAUS) // 2]
 

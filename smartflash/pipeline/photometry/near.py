@@ -151,6 +151,8 @@ class NearResult:
     scale_factor: int = 1
     distance_mm: float = 0.0
     robust: RobustOptions = DEFAULT_ROBUST
+    materials: tuple = ()  # method "materials": the fitted materials (material_near.py)
+    material_map: np.ndarray | None = None  # and each pixel's index (-1: none)
 
 
 def light_vectors(points: np.ndarray, leds: LedModel, d0: float) -> np.ndarray:
@@ -452,7 +454,8 @@ def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
     passes; with `fit_scale` the distance itself is the one whose settled solution has the
     smallest photometric residual (golden-section search on log distance within
     +-`search_half_width`, each trial warm-started from the previous shape). `method` "ls" or
-    "robust" picks the per-pixel fit."""
+    "robust" picks the per-pixel fit; "materials" settles the depth robustly and fits the
+    full-size pixels under shared lobes (material_near.py)."""
     if not distance_mm > 0:
         raise SolveInputError(f"working distance must be positive, got {distance_mm}")
     h, w = stack.shape
@@ -463,6 +466,7 @@ def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
     if not mask_c.any():
         raise SolveInputError("near: the mask is empty at the reduced size")
     d0 = float(distance_mm)
+    final, method = method, "robust" if method == "materials" else method
     if method == "robust":
         robust = measured(stack, robust)  # at full resolution: what the final pass sees
     c = _Coarse(coarse, cam_c, mask_c, leds, method, robust, d0, shadow_fraction, cancel)
@@ -504,6 +508,13 @@ def solve_near(stack: Stack, camera: Camera, leds: LedModel, mask: np.ndarray,
     if method == "robust":
         robust = _with_tolerance(stack, camera, leds, full_depth, d0, robust, shadow_fraction)
         robust = _with_lobe(stack, camera, leds, full_depth, d0, robust, shadow_fraction)
+    if final == "materials":  # shared lobes under these lights (material_near.py)
+        from smartflash.pipeline.photometry.material_near import near_materials
+        solution, index, mats = near_materials(stack, camera, leds, full_depth, mask, robust,
+                                               d0, shadow_fraction, stage, cancel, True)
+        np.log(full_depth, out=full_depth)
+        return NearResult(solution, full_depth, history, factor, float(np.exp(best)), robust,
+                          tuple(mats), index)
     solution = _pass(stack, camera, leds, full_depth, mask, method, robust, d0,
                      shadow_fraction, cancel, stage, release=True)
     np.log(full_depth, out=full_depth)
