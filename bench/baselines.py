@@ -13,7 +13,7 @@ lights L (N, 3), and return unit normals (3, P) (zeros where unsolved):
   the inexact augmented Lagrange multiplier method (Lin, Chen & Ma 2010, algorithm 5) with
   lambda = 1 / sqrt(max(N, P)); the unusable samples (shadows, clipped) are the missing
   entries of the completion (their error term is left free), then least squares on the
-  recovered rank-3 matrix.
+  recovered matrix's best rank-3 approximation (the Lambertian rank).
 """
 
 from __future__ import annotations
@@ -90,5 +90,7 @@ def rpca(intensities: np.ndarray, usable: np.ndarray, lights: np.ndarray,
         mu = min(mu * rho, 1e10)
         if np.linalg.norm(z) < tol * np.linalg.norm(d):
             break
+    u, s, vt = np.linalg.svd(a, full_matrices=False)  # Lambertian: rank 3
+    a = (u[:, :3] * s[:3]) @ vt[:3]
     g = np.linalg.lstsq(lights, a, rcond=None)[0]
     return _unit(g) * (usable.sum(axis=0) >= 3)

@@ -241,12 +241,48 @@ def suv_ls(folder: Path, mask: np.ndarray, lights: np.ndarray) -> np.ndarray:
     return baselines._unit(g) * (usable.sum(axis=0) >= 3)
 
 
+def sanity(size: int = 48, count: int = 40, seed: int = 1) -> None:
+    """The baselines on the papers' synthetic setting (Wu et al. 2010 sec. 5.1, Ikehata et
+    al. 2012 sec. 5.1: a Lambertian sphere, `count` lights in the upper hemisphere, a share
+    of the samples replaced by large sparse errors, uniform in [0, 1]): where the papers
+    report near-exact normals for RPCA, SBL and L1 up to about 30 % corruption, and ls
+    degrading. Their exact figures are for their own objects (the Bunny, Caesar) and cannot
+    be checked here; this checks the behaviour they report. Attached shadows are left out of
+    the scene: as missing entries they bias this RPCA's completion (the whole sphere under
+    lights 60 deg off the axis: 0.8 deg with no corruption, 2.2 deg at 10 %), which the
+    glossy rows below show too."""
+    rng = np.random.default_rng(seed)
+    normal, inside, _ = brdfs.surface("sphere", size)
+    n = normal[inside].T
+    n = n[:, n[2] > 0.8]  # the cap no light leaves in attached shadow (see below)
+    lights = rng.normal(size=(count, 3))
+    lights[:, 2] = np.abs(lights[:, 2]) + 2.0
+    lights /= np.linalg.norm(lights, axis=1, keepdims=True)
+    clean = np.clip(lights @ n, 0, None) * 0.8
+    for share in (0.1, 0.3):
+        corrupt = rng.random(clean.shape) < share
+        data = np.where(corrupt, rng.random(clean.shape), clean)
+        usable = clean > 0  # attached shadows known, as the papers' shadow masks
+        row = {}
+        for name, fit in (("ls", None), ("rpca", baselines.rpca), ("sbl", baselines.sbl),
+                          ("l1", baselines.l1)):
+            if fit is None:
+                g = baselines._unit(baselines.weighted_ls(data, usable.astype(float), lights))
+            else:
+                g = fit(data, usable, lights)
+            row[name] = float(np.degrees(np.arccos(np.clip(np.sum(g * n, 0), -1, 1))).mean())
+        print(f"sanity: Lambertian sphere, {count} lights, {share:.0%} sparse corruption: "
+              + ", ".join(f"{k} {v:.3f}" for k, v in row.items()) + " deg", flush=True)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--only", default="")
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench-materials-"))
+    if not args.only:
+        sanity()
     cols = ("ls", "robust", "materials", "rpca", "sbl", "l1", "suv-ls")
     print(f"{'scene':18s} " + " ".join(f"{c:>9s}" for c in cols) + "  materials_s")
     for scene in SCENES:
