@@ -18,7 +18,8 @@ dielectrics' diffuse albedo coloured and varying, no noise, no cast shadows. Eac
 rendered with one specular weight ("uniform") and with stripes of two materials ("stripes":
 the weight and a fifth of it), as a glazed pot with a matte band or a varnished picture is
 (the metal: stripes of it and of a fifth of its specular weight). Prints the mean normal
-error of `ls` and `robust` over the object, and robust / ls. Usage:
+error of `ls` and `robust` over the object, robust / ls, and the error of `materials`
+(shared lobes, pipeline/photometry/materials.py). Usage:
     python bench/bench_glossy_brdfs.py [--size 256] [--materials 1 2]
 """
 
@@ -127,7 +128,7 @@ def main() -> int:
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench-brdfs-"))
     print(f"{'scene':7s} {'model':14s} {'rough':>5s} {'gloss':>7s} {'off-axis':>8s} "
-          f"{'ls':>7s} {'robust':>7s} {'ratio':>6s}")
+          f"{'ls':>7s} {'robust':>7s} {'ratio':>6s} {'materials':>9s}")
     for materials in args.materials:
         for shape in ("sphere", "plate"):
             for model, rough, weight in MODELS:
@@ -136,9 +137,11 @@ def main() -> int:
                     render(folder, shape, model, rough, weight, off_axis, args.size,
                            materials)
                     ls, robust = error(folder, "ls"), error(folder, "robust")
+                    shared = error(folder, "materials")
                     print(f"{shape:7s} {model:14s} {rough:5.2f} "
                           f"{'uniform' if materials == 1 else 'stripes':>7s} {off_axis:6d} deg "
-                          f"{ls:7.2f} {robust:7.2f} {robust / ls:6.2f}", flush=True)
+                          f"{ls:7.2f} {robust:7.2f} {robust / ls:6.2f} {shared:9.2f}",
+                          flush=True)
     return 0
 
 

@@ -9,6 +9,8 @@ mean colour and its share of the solved pixels.
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,7 +21,7 @@ from smartflash.pipeline.photometry import export
 from smartflash.pipeline.photometry.integrate import integrate, normals_to_gradients
 from smartflash.pipeline.photometry.material_solve import sample_materials, solve_materials
 from smartflash.pipeline.photometry.png import write_png_bands
-from smartflash.pipeline.photometry.solve import grid_albedo
+from smartflash.pipeline.photometry.solve import empty_solution, grid_albedo
 
 METHOD = "materials"
 
@@ -40,11 +42,32 @@ def materials_solve(prep, request, progress, cancel: CancelFlag | None):
     grid, robust = prep.extra
     white = export.albedo_scale(grid[prep.mask[::4, ::4]])
     mats, _ = sample_materials(stack, lights.unit, prep.mask, robust)
-    solution, index = solve_materials(stack, lights.unit, prep.mask, robust, mats,
-                                      progress=progress, cancel=cancel, release=True)
+    mapped: dict[str, export.MappedNpy] = {}
+
+    def in_file(name: str, shape: tuple[int, ...], dtype: type) -> np.ndarray:
+        # the float maps are filled in their files' pages, as the distant solve's are
+        mapped[name] = export.MappedNpy(prep.out / f"{name}.npy", shape, dtype)
+        return mapped[name].array
+
+    solution = empty_solution(stack.shape, stack.count,
+                              in_file if request.full_maps else None)
+    try:
+        solution, index = solve_materials(stack, lights.unit, prep.mask, robust, mats,
+                                          progress=progress, cancel=cancel, release=True,
+                                          out=solution)
+    except BaseException:
+        for item in mapped.values():  # their files go; the staging folder goes with them
+            os.close(item.fd)
+            item.staged.discard()
+        raise
     colour = stack.colour
     del stack
-    files = {"materials_png": write_material_map(prep.out / "materials.png", index)}
+    jobs = api._map_jobs(prep.out, solution, colour, prep.mask, prep.inputs.images,
+                         lights.unit, request.full_maps, None, white, mapped or None)
+    written = {name: job() for name, job in jobs.items()}
+    files = {name: item if isinstance(item, Path) else item.commit(sync_folder=False)
+             for name, item in written.items()}
+    files["materials_png"] = write_material_map(prep.out / "materials.png", index)
     scale = request.scale
 
     def make(normal: np.ndarray, solved: np.ndarray) -> np.ndarray:
@@ -58,10 +81,8 @@ def materials_solve(prep, request, progress, cancel: CancelFlag | None):
 
     depth = api.DepthMaker(make, mesh, "pixel (full-resolution pixel widths), z forward, "
                            "mean zero")
-    maps = api._write_maps(prep.out, solution, colour, prep.mask, prep.inputs.images,
-                           lights.unit, request.full_maps)
     meta = {**api.noise_record(robust), "materials": material_record(mats, index)}
-    return api.Solved(solution, lights, colour, {**maps, **files}, depth, meta, white=white)
+    return api.Solved(solution, lights, colour, files, depth, meta, white=white)
 
 
 def near_outputs(prep, request, solved, mats, index: np.ndarray | None) -> None:
