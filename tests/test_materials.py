@@ -89,3 +89,25 @@ def test_bare_metal_pixel_outside_every_lobe_is_unsolved() -> None:
                      floor=1e-3)
     assert (fit.informative < MIN_INFORMATIVE).all() and (fit.material == -1).all()
     assert not fit.normal.any()
+
+
+def test_near_materials_writes_its_map_and_helps_the_metal(tmp_path: Path) -> None:
+    """The appliance's near ring over a half-gold, half-glaze relief (bench_materials'
+    render_near, its own Cook-Torrance): --near-method materials fits under each pixel's own
+    light vectors; on the gold half its solved normals are closer than robust's."""
+    import bench_materials
+    bench_materials.render_near(tmp_path, 64)
+    gt = np.load(tmp_path / "gt_normal.npy")
+    metal = np.arange(gt.shape[1])[None, :].repeat(gt.shape[0], 0) < gt.shape[1] / 2
+    errors = {}
+    for name in ("robust", "materials"):
+        result = solve_folder(tmp_path, tmp_path / name, method="near",
+                              calibration=tmp_path / "rig.json", near_method=name,
+                              fit_distance=False)
+        n = np.load(result.files["normal"])
+        e = np.degrees(np.arccos(np.clip(np.sum(n * gt, -1), -1, 1)))
+        errors[name] = float(e[metal & np.any(n != 0, axis=2)].mean())
+    assert errors["materials"] < errors["robust"] - 5.0
+    meta = json.loads((tmp_path / "materials" / "result.json").read_text())
+    assert meta["materials"]["list"] and "near" in meta
+    assert (tmp_path / "materials" / "materials.png").exists()
