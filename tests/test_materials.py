@@ -23,7 +23,7 @@ from smartflash.pipeline.photometry.materials import (
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 import bench_glossy_brdfs as brdfs  # noqa: E402
 
-SIZE = 48
+SIZE = 64
 
 
 def mean_error(folder: Path, normal: np.ndarray) -> float:

@@ -51,9 +51,10 @@ W_CAP = 100.0  # the most a lobe's peak may exceed the pixel's brightest sample
 MIN_LOBE_SAMPLES = 5  # a 4-parameter fit needs more samples than 4 to be tested
 TRUNCATE = 3.0  # residuals beyond this many scales are outliers (cast shadows, spikes)
 RELATIVE = 0.03  # of a sample's level: its residual scale's model part
-LOCAL = 5  # robust inliers of a pixel whose lobe fit starts from the robust normal only
+LOCAL = 5  # robust inliers of a diffuse-dominated pixel whose normal a lobe may not turn far
 KEEP = 4  # robust inliers of a pixel whose robust fit is kept when it explains them
 GATE = 2.0  # Lambertian cost (squared scales) above which a lobe is tried
+HELD = 0.25  # of robust's albedo that a diffuse-dominated pixel's lobe fit keeps
 LOCAL_DEG = 1.5  # where robust kept LOCAL inliers, the most a lobe may turn its normal
 SWITCH = 0.1  # a lobe must leave at most this share of the Lambertian fit's cost
 
@@ -387,10 +388,14 @@ def fit_pixels(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | 
         sub = (intensities[:, todo], usable[:, todo], None if lower is None
                else lower[:, todo], geo.take(todo))
         lobe = _best_lobe(*sub, materials, n0[:, todo], sig[:, todo], iterations,
-                          None if extra is None else extra[:, todo], local[todo])
+                          None if extra is None else extra[:, todo])
         near = np.einsum("im,im->m", lobe.normal, n0[:, todo]) >= np.cos(
             np.radians(LOCAL_DEG))
-        take = (lobe.cost <= switch * lam_cost[todo]) & (lobe.w > 0) & (near | ~local[todo])
+        # a diffuse-dominated pixel (its lobe fit keeps HELD of robust's albedo) that robust
+        # fitted on LOCAL inliers keeps its normal within LOCAL_DEG: there a broad lobe trades
+        # with the diffuse term; on a metal robust's albedo is the lobe's and nothing holds
+        held = local[todo] & (lobe.d >= HELD * rho0[todo])
+        take = (lobe.cost <= switch * lam_cost[todo]) & (lobe.w > 0) & (near | ~held)
         pick = todo[take]
         best.normal[:, pick] = lobe.normal[:, take]
         best.d[pick] = lobe.d[take]
@@ -414,23 +419,18 @@ def fit_pixels(intensities: np.ndarray, usable: np.ndarray, lower: np.ndarray | 
     return best
 
 
-def _best_lobe(intensities, usable, lower, geo, materials, n0, sig, iterations, extra,
-               local) -> PixelFit:
-    """The lowest-cost lobe fit of each pixel over materials and starts; `local` pixels
-    only from n0 (a lobe shaped a little off fits a far normal as well as the right one)."""
+def _best_lobe(intensities, usable, lower, geo, materials, n0, sig, iterations, extra
+               ) -> PixelFit:
+    """The lowest-cost lobe fit of each pixel over materials and starts."""
     m = intensities.shape[1]
     lobe: PixelFit | None = None
     for index, mat in enumerate(materials):
         tries = starts(intensities, usable, geo, n0)
         if extra is not None:
             tries.append(_unit(extra + EPS * n0))
-        for number, start in enumerate(tries):
-            if number > 0 and local.all():
-                break
+        for start in tries:
             n, d, w, cost, wts = refine(intensities, usable, lower, geo, mat, start, sig,
                                         iterations)
-            if number > 0:
-                cost = np.where(local, np.inf, cost)
             if lobe is None:
                 lobe = PixelFit(n, d, w, cost, np.zeros(m, np.uint8),
                                 np.full(m, index + 1, np.int16), wts)
