@@ -16,23 +16,33 @@ Model per pixel and light k (dichromatic, Shafer 1985):
 s_k the light vector (unit for distant lights; near.py's per-pixel vector, with its fall-off,
 for near ones), h_k the half vector of the light and the pixel's view direction, d the diffuse
 albedo, w the pixel's weight of its material m and B_m the material's lobe, a non-negative
-mixture of fixed exponential lobes exp(-(1 - c) / tau_j) in c = n . h (half-widths 2-40 deg),
-normalised to B_m(1) = 1. The microfacet models' radiance D G F / (4 n.v) carries no n.l
-factor, so none multiplies the lobe; what the mixture cannot shape (shadowing, Fresnel over
-the ring) is the same for all lights of a ring and goes into w.
+mixture of fixed lobes exp(-tan^2(theta_h) / tau_j) (half-widths 2-40 deg), normalised to
+B_m(1) = 1. A positive mixture of exponentials in u = tan^2 covers Beckmann's and Ward's
+exponential tails and GGX's and Blinn-Phong's heavier ones (both completely monotone in u); in
+1 - cos or in theta^2 it could not follow a Beckmann tail. The microfacet models' radiance
+D G F / (4 n.v) carries no n.l factor, so none multiplies the lobe; what the mixture cannot
+shape (shadowing, Fresnel over the ring) is the same for all lights of a ring and goes into w.
 
 Given the lobes, a pixel's (n, d, w) is a 4-parameter Levenberg-Marquardt fit over its
 usable samples, from several starts (the robust solver's normal, the intensity-weighted mean
-of the half vectors, the brightest light's half vector), the best kept. Clipped samples are
-lower bounds (a one-sided penalty where the model predicts less than the clip). Samples
-reading far under the model (cast shadows) lose their weight by a Cauchy reweighting.
+of the half vectors, the brightest light's half vector, and the previous round's normal), the
+best kept. Each residual is scaled by twice the noise floor plus RELATIVE of its level and the
+loss is truncated at TRUNCATE scales (cast shadows, spikes). Clipped samples are lower bounds
+(a one-sided penalty where the model predicts less than the clip).
 Given the normals, each lobe's mixture is a non-negative least-squares fit over its pixels.
 `fit_materials` alternates the two on a subsample of pixels; `fit_pixels` then solves every
 pixel under the fitted materials, each pixel taking the material that explains it best.
 
-A sample is informative where it is usable, unclipped and the fit predicts it above the noise
-floor; a pixel with fewer than MIN_INFORMATIVE (a bare metal's pixel whose half vectors all
-miss its lobe) is unsolved, never guessed.
+The robust fit stays where it is the better evidence (fit_pixels): where Lambert's law over
+the usable samples leaves less than GATE squared scales, where the robust fit keeps KEEP or
+more inliers and explains them within GATE x (inliers - 3)^2, or where the lobe does not cut
+the Lambertian cost to SWITCH of it; and a diffuse-dominated pixel that robust fitted on LOCAL
+inliers may not have its normal turned by more than LOCAL_DEG (a broad lobe trades with the
+diffuse term there: a glaze's rough plate went from 0.31 to 0.53 deg without it).
+
+A sample is informative where it is usable, unclipped, explained within TRUNCATE scales and
+predicted above the noise floor; a pixel with fewer than MIN_INFORMATIVE (a bare metal's
+pixel whose half vectors all miss its lobe) is unsolved, never guessed.
 """
 
 from __future__ import annotations
