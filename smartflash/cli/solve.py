@@ -10,7 +10,7 @@ log = logging.getLogger(__name__)
 
 # Spelt out here so that building the parser imports neither numpy nor OpenCV (a quick
 # `--preview` pays for every import); tests check they match the engine's own lists.
-METHODS = ("ls", "robust", "near")
+METHODS = ("ls", "robust", "near", "materials")
 AUTO_MASK_MODES = ("threshold", "largest", "none")
 
 METHOD_HELP = """methods:
@@ -41,6 +41,15 @@ METHOD_HELP = """methods:
           --fixed-distance, then solves full size; each pixel fitted as --near-method says
           (robust, default, or ls). Always writes depth (mm); iterations and residuals go to
           result.json.
+  materials  glossy and metal objects: a few reflectance lobes shared by the whole object
+          (dichromatic: diffuse plus a non-parametric lobe in the half angle) fitted on a
+          subsample from the robust normals, then every pixel's normal, diffuse albedo and
+          lobe weight under the material that explains it best; a pixel with fewer than 3
+          samples above the noise (a bare metal's pixel whose half vectors miss its lobe)
+          is unsolved. Writes materials.png (0 unsolved, 1 no lobe, 2 + i material i) and
+          result.json's "materials". See
+          pipeline/photometry/materials.py. --near-method materials: the same under the
+          near lights, each pixel's own light vectors and view direction.
 
 DIR is a session folder (session.json) or a folder of images named 0.jpg ... N-1.jpg (any
 case; JPEG, PNG, TIFF or RAW) with lights.txt, optional mask.png and ambient.jpg. A session
@@ -99,7 +108,8 @@ def add_method_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--auto-mask", default="threshold", choices=AUTO_MASK_MODES,
                         help="mask when none is given: threshold the brightest image, keep the "
                              "largest component too, or none (every pixel); default threshold")
-    parser.add_argument("--near-method", default="robust", choices=("robust", "ls"),
+    parser.add_argument("--near-method", default="robust",
+                        choices=("robust", "ls", "materials"),
                         help="near: per-pixel fit (default robust)")
     parser.add_argument("--cross-polarised", action="store_const", const=True, default=None,
                         help="robust: the images were taken through crossed polarisers, no "
