@@ -251,16 +251,16 @@ def stop_reason(err: BaseException) -> str:
 
 
 def measure_light(session: Session, minimum: float) -> LightMeasure | None:
-    """Compare the session's first LED frame with its first ambient frame (their JPEG or
-    16-bit image; a RAW-only frame is left to the solver) and record the result as the
-    manifest's `light` (saved with the manifest's next write). None when there is nothing
-    to measure."""
+    """Compare the session's first LED frame with its first ambient frame (their RAW where
+    kept, linear whatever the camera's tone curve, else their JPEG or 16-bit image) and
+    record the result as the manifest's `light` (saved with the manifest's next write). None
+    when there is nothing to measure."""
     frames = frames_of(session.manifest)
     ambient = next((f for f in frames if f.led is None), None)
     lit = next((f for f in frames if f.led is not None), None)
-    files = [None if f is None else f.file(("jpeg", "image")) for f in (ambient, lit)]
+    files = [None if f is None else f.file(("raw", "jpeg", "image")) for f in (ambient, lit)]
     if None in files or not all(PurePosixPath(n).suffix.lower() in MEASURABLE for n in files):
-        log.info("light check skipped: no JPEG or PNG frame to measure")
+        log.info("light check skipped: no RAW, JPEG or PNG frame to measure")
         return None
     try:
         light = measure_files(*(session.path / n for n in files))

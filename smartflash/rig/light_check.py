@@ -19,15 +19,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from smartflash.core.errors import RigError
+from smartflash.core.errors import RigError, SmartFlashError
+from smartflash.core.imagefiles import RAW_SUFFIXES
 from smartflash.pipeline.calibration.images import read_linear, srgb_to_linear
 from smartflash.pipeline.image_read import read_image
 from smartflash.pipeline.photometry.load import SENSOR_ROWS
+from smartflash.pipeline.photometry.raw import FULL_SCALE as RAW_FULL_SCALE
+from smartflash.pipeline.photometry.raw import decode_raw
 
 DARK_LEVEL = 0.1        # an LED frame whose bright end stays below this is "nearly black"
 LIT_SHARE = 0.25        # pixels lit to at least this share of the LED frame's bright end
 REDUCE = 4              # measured on a quarter-size decode: a full 18 MP frame is not needed
-MEASURABLE = (".jpg", ".jpeg", ".png", ".tif", ".tiff")   # RAW files are left to the solver
+# RAW first: linear in the light whatever the camera's tone curve (a JPEG is read through
+# inverse sRGB, which a camera's own curve can put a factor of 3 off the LED-to-room ratio)
+MEASURABLE = (*sorted(RAW_SUFFIXES), ".jpg", ".jpeg", ".png", ".tif", ".tiff")
 
 
 class LightCheckError(RigError, ValueError):
@@ -67,7 +72,14 @@ class LightMeasure:
 
 
 def _read(path: Path) -> np.ndarray:
-    """Linear grey at 1/REDUCE size (JPEG decoded reduced, others subsampled)."""
+    """Linear grey at 1/REDUCE size (RAW decoded linearly, JPEG decoded reduced, others
+    subsampled)."""
+    if path.suffix.lower() in RAW_SUFFIXES:
+        try:
+            grey = decode_raw(path, REDUCE, (1.0, 1.0, 1.0)).grey
+        except SmartFlashError as err:
+            raise LightCheckError(str(err)) from None
+        return grey.astype(np.float32) / np.float32(RAW_FULL_SCALE)
     if path.suffix.lower() in (".jpg", ".jpeg"):
         codes = read_image(path, cv2.IMREAD_REDUCED_GRAYSCALE_4 | SENSOR_ROWS,
                            LightCheckError, "JPEG")
@@ -90,5 +102,6 @@ def measure(ambient: np.ndarray, lit: np.ndarray) -> LightMeasure:
 
 
 def measure_files(ambient: str | os.PathLike[str], lit: str | os.PathLike[str]) -> LightMeasure:
-    """LightMeasure of two image files (JPEG through the inverse sRGB curve, 16-bit linear)."""
+    """LightMeasure of two image files (RAW linear, JPEG through the inverse sRGB curve,
+    16-bit linear)."""
     return measure(_read(Path(ambient)), _read(Path(lit)))
