@@ -51,7 +51,9 @@ def test_every_error_class_is_in_the_family_of_its_layer():
                 continue
             if cls is Cancelled or module.__name__ == "smartflash.core.errors":
                 continue
-            if cls.__name__ == "StreamAborted":  # internal signal between solver and writers
+            # internal signals that never leave their module: between solver and writers, and
+            # inside the document validator (it raises the caller's error class)
+            if cls.__name__ in ("StreamAborted", "_Invalid"):
                 continue
             assert issubclass(cls, SmartFlashError), cls
             if layer is not None:  # the layers of DESIGN.md (batch is a tool above them)
@@ -65,12 +67,13 @@ def test_the_error_page_picks_text_by_type_not_name():
     class CalibrationError(RuntimeError):  # same name, not the family: no special text
         pass
 
-    assert describe(CalibrationError("x: boom")) == ("CalibrationError: boom",
-                                                     "Hold MODE: continue")
+    assert describe(CalibrationError("a/x.jpg: boom")) == ("CalibrationError: boom",
+                                                           "Hold MODE: continue")
     from smartflash.pipeline.calibration import errors
 
     text, fix = describe(errors.CalibrationError("pose-1/1.jpg: LED 1: no spot"))
-    assert text == "Calibration failed: no spot" and fix == "Hold MODE; try again"
+    # the whole problem, with the pose its file names (the page wraps it, never cuts it)
+    assert text == "Calibration failed: pose 2: LED 1: no spot" and fix == "Hold MODE; try again"
     assert describe(SolveInputError("a/2.jpg: corrupt JPEG data"))[0] == \
         "Solve failed: corrupt JPEG data"
 
@@ -102,7 +105,8 @@ def test_a_wrapper_shows_the_error_it_came_from():
     (ExportError("/media/x: bad"), "Export: bad", "Hold MODE: continue"),
     (LedWatchdogError("LED 3 on 2.1 s"), "LED watchdog tripped: LEDs forced off.",
      "Hold MODE: continue"),
-    (ConfigError("c.toml: leds.max_on_s: must be > 0"), "must be > 0", "Hold MODE: continue"),
+    (ConfigError("c.toml: leds.max_on_s: must be > 0"), "leds.max_on_s: must be > 0",
+     "Hold MODE: continue"),
 ])
 def test_page_texts(err, text, fix):
     assert describe(err) == (text, fix)

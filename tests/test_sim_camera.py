@@ -16,7 +16,12 @@ from smartflash.rig.camera_api import CameraError, CameraSettings, CapturedFile
 from smartflash.rig.capture import CycleSettings, run_capture_cycle
 from smartflash.rig.leds import LedRing
 from smartflash.sim.camera import SimulatedCamera, build_simulated_camera
-from smartflash.sim.camera_model import CameraModel, Exposure, Sensor, decode_image
+from smartflash.sim.camera_model import (
+    CameraModel,
+    Sensor,
+    ShutterTiming,
+    decode_image,
+)
 from smartflash.sim.dng import RawFormat
 from smartflash.sim.library import sphere
 from smartflash.sim.render import Renderer
@@ -43,10 +48,12 @@ def test_frame_is_the_lit_led_with_sensor_noise():
     levels[3] = 1.0
     sensor = Sensor(full_well_e=20000.0, read_noise_e=4.0)
     cam = make_camera(levels, image_format="linear", sensor=sensor, room_lux=0.0)
+    cam.shutter_timing = ShutterTiming(jitter_s=0.0)   # the exact APEX time, no curtain error
     frame = grab(cam)
     assert frame.shape == (64, 96, 3)
     assert cam.last_weights.tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
-    exposure = Exposure.shipped()             # f/5.6, ISO 100, 1/25 s
+    exposure = cam.exposure                   # f/5.6, ISO 100, "1/25": 2^(-14/3) s
+    assert exposure.shutter_s == pytest.approx(2 ** (-14 / 3))
     expected = sensor.expose(Renderer(sphere(), SimRig.ring(), MODEL).render(np.eye(8)[3]),
                              exposure)                                   # vignetted
     mask = expected > 0.05

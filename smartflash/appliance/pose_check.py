@@ -26,7 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from smartflash.core.errors import PipelineError
+from smartflash.core.errors import ApplianceError
 from smartflash.core.rigfile import nominal_positions
 
 log = logging.getLogger(__name__)
@@ -38,7 +38,7 @@ CLIPPED = 0.98
 MIN_SNR = 8.0
 
 
-class PoseRefused(PipelineError):
+class PoseRefused(ApplianceError):
     """A pose that fails its check: `rows` for the guide page (what, then what to do)."""
 
     def __init__(self, message: str, rows: list[str]) -> None:
@@ -62,7 +62,7 @@ def _reduced(path: Path, scale: int) -> np.ndarray:
              4: cv2.IMREAD_REDUCED_GRAYSCALE_4}[scale] | cv2.IMREAD_IGNORE_ORIENTATION
     grey = cv2.imread(str(path), flags)
     if grey is None:
-        raise PipelineError(f"{path}: not a readable image")
+        raise ApplianceError(f"{path}: not a readable image")
     return grey
 
 
@@ -212,5 +212,5 @@ def wait_for_frame(folder: Path, stem: str, timeout_s: float = 10.0) -> Path:
         if found:
             return found[0]
         if time.monotonic() > deadline:
-            raise PipelineError(f"{folder}: frame {stem} was not stored in {timeout_s:g} s")
+            raise ApplianceError(f"{folder}: frame {stem} was not stored in {timeout_s:g} s")
         time.sleep(0.01)

@@ -19,6 +19,7 @@ from typing import Any
 from urllib.parse import quote
 
 from smartflash.core.documents import OBJECT, Schema, load_json
+from smartflash.core.errors import PipelineError
 from smartflash.pipeline.photometry.result_doc import RESULT_SCHEMA
 from smartflash.pipeline.viewer.page import THUMB_FILE, VIEWER_DIR
 
@@ -40,8 +41,10 @@ class Entry:
     back: str | None = None
 
 
-class Unreadable(ValueError):
+class Unreadable(PipelineError, ValueError):
     """A session's document that cannot be shown: the message says why."""
+
+    fix = "Copy that session again, or move it off the stick"
 
 
 def _json(path: Path, schema: Schema = OBJECT) -> dict[str, Any] | None:
