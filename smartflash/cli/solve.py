@@ -166,13 +166,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"smartflash solve: error: {err.filename or args.dir}: {err.strerror or err}",
               file=sys.stderr)
         return 1
-    log.info("trust: %s (%s)", trust.grade, "; ".join(trust.reasons) or "no concerns")
     from smartflash.pipeline.photometry.sanity import too_few_solved
 
     failed = too_few_solved(result.meta)
     if failed is not None:  # the results are written (and say so), but this is no result
         print(f"smartflash solve: error: {result.out_dir}: {failed}", file=sys.stderr)
         return 1
+    log.info("trust: %s (%s)", trust.grade, "; ".join(trust.reasons) or "no concerns")
     for warning in result.meta.get("warnings", []):
         print(f"smartflash solve: warning: {warning['message']}", file=sys.stderr)
     t = result.timings

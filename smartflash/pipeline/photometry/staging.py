@@ -53,7 +53,8 @@ RESULT_JSON = "result.json"
 # Every file name a solve writes (api.py, export.py); only these are ever replaced or removed.
 RESULT_FILES = frozenset({"normal.npy", "normal.png", "albedo.npy", "albedo.png",
                           "residual.npy", "inliers.npy", "residual.png", "inliers.png",
-                          "lights.lp", "depth.npy", "depth.png", "mesh.ply", RESULT_JSON})
+                          "lights.lp", "depth.npy", "depth.png", "mesh.ply", "materials.png",
+                          RESULT_JSON})
 STAGING = ".smartflash.staging"
 PREVIOUS = ".smartflash.previous"   # the old result, moved aside while the new one goes in
 CREATED = ".created"       # in the staging folder: the solve made the output folder
