@@ -612,3 +612,21 @@ def test_opencv_decodes_keep_the_codecs_lines_out_of_stderr(tmp_path, capfd, mon
     assert lines == ["libpng warning: iCCP: known incorrect sRGB profile"]
     err = capfd.readouterr().err
     assert err == "a line of our own\n", err
+
+
+def test_a_truncated_raw_is_one_line_with_libraws_own_words(tmp_path, capfd):
+    """LibRaw prints "<file>: Unexpected end of file" on stderr and raises its own IOError: the
+    solve says it in one line naming the file, LibRaw's words inside it."""
+    from smartflash.sim.dng import RawFormat, write_dng
+
+    folder = _plain(tmp_path)
+    rng = np.random.default_rng(0)
+    for k in range(8):
+        (folder / f"{k}.JPG").unlink()
+        data = write_dng((rng.random((32, 32)) * 3000 + 200).astype(np.uint16), RawFormat())
+        (folder / f"{k}.dng").write_bytes(data[:len(data) // 2] if k == 3 else data)
+    assert main(["solve", str(folder), "--out", str(tmp_path / "out")]) == 1
+    out, err = capfd.readouterr()
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, lines
+    assert "3.dng" in lines[0] and "Unexpected end of file" in lines[0], lines

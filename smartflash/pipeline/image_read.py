@@ -46,7 +46,14 @@ _CODEC_LINE = re.compile(r"^(\[ ?(WARN|ERROR|INFO|DEBUG)|libpng|libtiff|TIFF|Cor
                          r"Premature end|Warning:|Invalid |Unsupported |Bogus |Not a JPEG|"
                          r"Huffman|Inconsistent|Unknown |JPEG|Application transferred|"
                          r"Improper|Quantization|Wrong JPEG|Empty JPEG|Suspension|Corrupt )")
+# LibRaw's own complaints ("<file>: Unexpected end of file", "<file>: data corrupted at N"),
+# which name a file LibRaw was never told (it reads bytes): found anywhere in the line.
+_LIBRAW_LINE = re.compile(r"Unexpected end of file|data corrupted at|[Cc]orrupt data")
 _redirect_lock = threading.Lock()
+
+
+def _is_codec_line(line: str) -> bool:
+    return bool(_CODEC_LINE.match(line) or _LIBRAW_LINE.search(line))
 _redirect: dict[str, Any] = {"depth": 0}
 
 
@@ -71,7 +78,7 @@ def codec_messages() -> Iterator[list[str]]:
             end = os.lseek(sink.fileno(), 0, os.SEEK_END)
             text = os.pread(sink.fileno(), end - start, start).decode("utf-8", "replace")
             lines.extend(line.strip() for line in text.splitlines()
-                         if _CODEC_LINE.match(line.strip()))
+                         if _is_codec_line(line.strip()))
             _redirect["depth"] -= 1
             if _redirect["depth"] == 0:
                 _release(_redirect.pop("saved"), _redirect.pop("sink"))
@@ -84,7 +91,7 @@ def _release(saved: int, sink: Any) -> None:
     size = os.lseek(sink.fileno(), 0, os.SEEK_END)
     text = os.pread(sink.fileno(), size, 0).decode("utf-8", "replace") if size else ""
     others = [line for line in text.splitlines(keepends=True)
-              if line.strip() and not _CODEC_LINE.match(line.strip())]
+              if line.strip() and not _is_codec_line(line.strip())]
     if others:
         os.write(saved, "".join(others).encode("utf-8"))
     os.close(saved)

@@ -34,6 +34,7 @@ outputs, not a full-size RGB image (LibRaw's postprocess would hold two).
 from __future__ import annotations
 
 import io
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +43,7 @@ import numpy as np
 
 from smartflash.core.safe_read import read_regular
 from smartflash.pipeline.decode_guard import check_pixels
+from smartflash.pipeline.image_read import codec_messages
 from smartflash.pipeline.photometry.errors import SolveInputError
 
 RAW_CLIP = 0.98
@@ -87,6 +89,33 @@ def _open(path: Path):
     return raw
 
 
+# LibRaw's stderr names no file: one unpack at a time, so its line is this file's (the
+# unpack is a small part of a RAW decode; the demosaic and the reductions stay parallel).
+_UNPACK_ONE_AT_A_TIME = threading.Lock()
+
+
+def _unpacked(raw, path: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, float]:
+    """The CFA letters and indices, the visible Bayer data, black levels and white level;
+    SolveInputError in one line where LibRaw fails or complains on stderr (a truncated or
+    corrupt file: its own line joins the message instead of a second stderr line)."""
+    failure: BaseException | None = None
+    with _UNPACK_ONE_AT_A_TIME, codec_messages() as lines:
+        try:
+            letters, indices = _pattern(raw, path)
+            bayer = raw.raw_image_visible
+            black = np.asarray(raw.black_level_per_channel, dtype=np.float64)
+            white = float(raw.white_level)
+        except SolveInputError:
+            raise
+        except Exception as err:  # LibRaw's unpack errors surface here
+            failure = err
+    if failure is not None or lines:
+        said = "; ".join(line.split(": ", 1)[-1] for line in lines) or str(failure)
+        raise SolveInputError(f"{path}: RAW data unreadable ({said}); copy it from the camera "
+                              "again, or solve the frame's JPEG")
+    return letters, indices, bayer, black, white
+
+
 def _pattern(raw, path: Path) -> tuple[str, np.ndarray]:
     """The 2x2 CFA as letters ("RGGB") and the colour index of each of its four sites."""
     desc = raw.color_desc.decode("ascii", "replace")
@@ -120,13 +149,7 @@ def decode_raw(path: str | Path, scale: int, white_balance: tuple[float, float, 
         raise ValueError(f"white balance must be three positive numbers, got {white_balance}")
     wb = wb / wb.max()                       # every multiplier <= 1: headroom, never clipping
     with _open(path) as raw:
-        letters, indices = _pattern(raw, path)
-        try:
-            bayer = raw.raw_image_visible
-        except Exception as err:  # LibRaw's unpack errors surface here
-            raise SolveInputError(f"{path}: RAW data unreadable ({err})") from None
-        black = np.asarray(raw.black_level_per_channel, dtype=np.float64)
-        white = float(raw.white_level)
+        letters, indices, bayer, black, white = _unpacked(raw, path)
         h, w = (bayer.shape[0] // 2) * 2, (bayer.shape[1] // 2) * 2
         if h < 2 or w < 2:
             raise SolveInputError(f"{path}: RAW image is empty")
