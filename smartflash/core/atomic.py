@@ -161,9 +161,14 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, mode: int = 0o
     return atomic_write_with(path, lambda handle: handle.write(data), mode)
 
 
+def json_bytes(obj: Any) -> bytes:
+    """`obj` as the indented UTF-8 JSON atomic_write_json writes."""
+    return (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode("utf-8")
+
+
 def atomic_write_json(path: str | os.PathLike[str], obj: Any, sync_folder: bool = True) -> Path:
     """Write `obj` as indented UTF-8 JSON to `path` atomically."""
-    data = (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode("utf-8")
+    data = json_bytes(obj)
     return atomic_write_with(path, lambda handle: handle.write(data), sync_folder=sync_folder)
 
 

@@ -167,12 +167,14 @@ def record_written(folder: Path, sizes: dict[str, list[int]]) -> None:
                                                     for k, v in sorted(sizes.items())}})
 
 
-def add_written(folder: Path, name: str) -> None:
-    """Keep that the command also wrote `name` at its present size (a file it rewrote after
-    publishing, as the trust grade rewrites result.json), where `folder` has a record."""
+def add_written(folder: Path, name: str, size: int) -> None:
+    """Keep that the command also writes `name` with `size` bytes (a file it rewrites after
+    publishing, as the trust grade rewrites result.json), where `folder` has a record. Call
+    it before the write: a crash between the two then leaves a record that allows both the
+    old and the new file, never a file of ours that the record disowns."""
     record = written_record(folder)
     if record is not None:
-        record.setdefault(name, []).append(os.lstat(folder / name).st_size)
+        record.setdefault(name, []).append(size)
         record_written(folder, record)
 
 

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from smartflash.core import outpath
-from smartflash.core.atomic import atomic_write_json
+from smartflash.core.atomic import atomic_write_bytes, json_bytes
 from smartflash.core.documents import load_json
 
 GRADES = ("good", "fair", "poor")
@@ -215,6 +215,7 @@ def attach_trust(result_dir: str | Path, session_dir: str | Path | None,
                          max_age_days=max_age_days)
     if meta:
         meta["trust"] = trust.to_json()
-        atomic_write_json(result_dir / RESULT, meta)
-        outpath.add_written(result_dir, RESULT)  # still the solve's own file (output rule)
+        data = json_bytes(meta)
+        outpath.add_written(result_dir, RESULT, len(data))  # still the solve's own file
+        atomic_write_bytes(result_dir / RESULT, data)
     return trust
