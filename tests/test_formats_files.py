@@ -6,6 +6,7 @@ RTI folder's .lp names JPEGs that are there."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -316,6 +317,27 @@ def test_a_folder_that_is_no_result_is_one_line_and_exit_1(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
     assert main(["convert", str(tmp_path / "empty"), "--out", str(tmp_path / "o"),
                  "--triangles", "-1"]) == 2
+
+
+@pytest.mark.parametrize("hostile", ["deep result.json", "wrong-typed result.json",
+                                     "formats.json a FIFO"])
+def test_a_hostile_results_folder_is_one_line_and_exit_1(tmp_path, capsys, hostile):
+    """convert reads a stick's copies too: its documents through the bounded reader."""
+    results, out = tmp_path / "r", tmp_path / "o"
+    results.mkdir()
+    meta = {"method": "ls", "width": 4, "height": 4, "images": ["0.jpg"]}
+    if hostile == "deep result.json":
+        (results / "result.json").write_text("[" * 100_000 + "]" * 100_000)
+    elif hostile == "wrong-typed result.json":
+        (results / "result.json").write_text(json.dumps({**meta, "width": "wide"}))
+    else:
+        (results / "result.json").write_text(json.dumps(meta))
+        out.mkdir()
+        os.mkfifo(out / "formats.json")
+    assert main(["convert", str(results), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "Traceback" not in err, err
+    assert ("formats.json" if hostile.startswith("formats") else "result.json") in err, err
 
 
 def test_a_result_without_depth_gets_it_integrated_for_the_meshes(distant, tmp_path):

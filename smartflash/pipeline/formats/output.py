@@ -11,7 +11,6 @@ is written under a hidden name, fsynced, entered in the manifest and renamed int
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import stat
@@ -26,6 +25,7 @@ from smartflash.core.atomic import (
     sha256_file,
     temp_beside,
 )
+from smartflash.core.documents import load_json
 from smartflash.core.outpath import check_output_folder
 from smartflash.pipeline.formats.source import FormatsError
 
@@ -45,11 +45,11 @@ class Product:
 
 def _manifest(out: Path) -> dict[str, Any]:
     path = out / MANIFEST
-    if not path.exists():
+    if not os.path.lexists(path):
         return {}
-    try:
-        record = json.loads(path.read_text("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+    try:   # bounded (core/documents.py): a FIFO or a deep document is no manifest of ours
+        record = load_json(path, FormatsError, what="formats manifest")
+    except FormatsError:
         raise FormatsError(f"{path}: exists but is not this command's manifest; choose "
                            "another --out") from None
     if not isinstance(record, dict) or not isinstance(record.get("files"), dict):
@@ -62,10 +62,10 @@ def check_targets(out: Path, names: list[str]) -> dict[str, Any]:
     """Refuse before any work where a target exists that this command did not write (not
     in formats.json, or changed since), or is a link, a folder or a special file."""
     check_output_folder(out, FormatsError)
-    record = _manifest(out) if out.is_dir() else {}
-    known = record.get("files", {})
     if (out / MANIFEST).is_symlink():
         raise FormatsError(f"{out / MANIFEST}: is a link; choose another --out")
+    record = _manifest(out) if out.is_dir() else {}
+    known = record.get("files", {})
     for name in names:
         if not SAFE_NAME.match(name):
             raise FormatsError(f"{out / name}: not a FAT-safe ASCII name")

@@ -9,7 +9,7 @@ side. Everything the writers need to state units comes with it (`Maps.depth_mm`,
 
 from __future__ import annotations
 
-import json
+import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -18,8 +18,10 @@ import cv2
 import numpy as np
 
 from smartflash.core.errors import PipelineError
+from smartflash.pipeline.image_read import read_image
 from smartflash.pipeline.photometry import export
 from smartflash.pipeline.photometry.load import FULL_SCALE, LUMA_BGR, SRGB_LUT16
+from smartflash.pipeline.photometry.result_doc import read_result
 
 MIN_SOLVED = 3  # inliers a pixel needs to count as solved (export.encode_normal_band)
 
@@ -68,22 +70,19 @@ def depth_units(meta: dict[str, Any]) -> str:
 
 
 def read_meta(results: Path) -> dict[str, Any]:
+    """result.json, bounded and checked (photometry/result_doc.py): a stick's copy may be
+    anyone's."""
     path = results / "result.json"
-    try:
-        meta = json.loads(path.read_text("utf-8"))
-    except FileNotFoundError:
-        raise FormatsError(f"{path}: not found; is {results} a results folder?") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise FormatsError(f"{path}: unreadable ({err})") from None
-    if not isinstance(meta, dict) or "width" not in meta or "height" not in meta:
-        raise FormatsError(f"{path}: not a result.json (no width and height)")
-    return meta
+    if not os.path.lexists(path):
+        raise FormatsError(f"{path}: not found; is {results} a results folder?")
+    return read_result(path, FormatsError)
 
 
 def _png(path: Path, dtypes: tuple[type, ...]) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None or image.dtype not in dtypes:
-        raise FormatsError(f"{path}: missing or not a readable PNG of this result")
+    """A result PNG through the guarded reader (image_read.read_image)."""
+    image = read_image(path, cv2.IMREAD_UNCHANGED, FormatsError, "map")
+    if image.dtype not in dtypes:
+        raise FormatsError(f"{path}: not a readable PNG of this result")
     return image
 
 
