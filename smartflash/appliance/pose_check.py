@@ -28,6 +28,9 @@ import numpy as np
 
 from smartflash.core.errors import ApplianceError
 from smartflash.core.rigfile import nominal_positions
+from smartflash.core.safe_read import read_regular
+from smartflash.pipeline.decode_guard import header_size
+from smartflash.pipeline.image_read import read_image
 
 log = logging.getLogger(__name__)
 
@@ -60,10 +63,7 @@ def _reduced(path: Path, scale: int) -> np.ndarray:
     """The frame as linear-ish grey (0-1) at 1/scale (JPEG decoded reduced)."""
     flags = {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
              4: cv2.IMREAD_REDUCED_GRAYSCALE_4}[scale] | cv2.IMREAD_IGNORE_ORIENTATION
-    grey = cv2.imread(str(path), flags)
-    if grey is None:
-        raise ApplianceError(f"{path}: not a readable image")
-    return grey
+    return read_image(path, flags, ApplianceError, "pose frame")
 
 
 def _side(xy: np.ndarray, polygon: np.ndarray) -> str:
@@ -102,8 +102,8 @@ class PoseChecker:
         """The pose's first frame: the board, its corners, the window, the tilt."""
         from smartflash.pipeline.calibration.geometry import board_pose
 
-        with_size = cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_8)
-        long_side = 8 * max(with_size.shape) if with_size is not None else 0
+        size = header_size(read_regular(path, ApplianceError, "pose frame"))  # no decode
+        long_side = max(size) if size is not None else 0
         self.scale = 4 if long_side > 4 * PREVIEW_LONG_SIDE else (
             2 if long_side > PREVIEW_LONG_SIDE else 1)
         grey = _reduced(path, self.scale)
