@@ -198,11 +198,12 @@ def _oracle(kind: str, real: Path | None, ours: dict[str, bytes],
         return False, set()
     if layout["prior"] == "legacy":
         # solved before records were kept: a folder of a solve's files only, every regular
-        # file under a result name taken as the solve's (nothing else tells them apart)
+        # file under a result name taken as the solve's (nothing else tells them apart);
+        # beside anything else (a person's notes.txt), none of them is
         visible = {p.name for p in real.iterdir() if not p.name.startswith(".")}
-        if visible <= RESULT_FILES | {"preview", "viewer"}:
-            ours = {p.name: b"" for p in real.iterdir()
-                    if p.name in RESULT_FILES and stat.S_ISREG(os.lstat(p).st_mode)}
+        ours = {p.name: b"" for p in real.iterdir()
+                if p.name in RESULT_FILES and stat.S_ISREG(os.lstat(p).st_mode)} \
+            if visible <= RESULT_FILES | {"preview", "viewer", "formats"} else {}
     for name in RESULT_FILES:
         if os.path.lexists(real / name) and name not in ours:
             return True, set(ours)
