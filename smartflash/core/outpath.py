@@ -23,12 +23,13 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import json
 import os
 import stat
 import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
+
+from smartflash.core.documents import load_json
 
 NAME_MAX = 255                       # bytes in one name on Linux file systems (and FAT's 255)
 WRITTEN = ".smartflash-written.json"  # the record of what a command wrote into a folder
@@ -124,25 +125,14 @@ def lexically_inside(path: str | os.PathLike[str], root: str | os.PathLike[str])
 # -- what a command wrote into a folder ------------------------------------------------------
 
 def small_json(path: Path, limit: int = _RECORD_LIMIT) -> object:
-    """The JSON document in the regular file `path` (at most `limit` bytes), None when it is
-    missing, not a regular file, too big or not JSON (deep nesting included)."""
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
-    except OSError:
+    """The JSON document in the regular file `path` (at most `limit` bytes, read by the
+    bounded reader of core/documents.py; a symlink is never followed), None when it is
+    missing, a link, not a regular file, too big, too deep or not JSON."""
+    if os.path.islink(path):
         return None
     try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            return None
-        data = os.read(fd, limit + 1)
-    except OSError:
-        return None
-    finally:
-        os.close(fd)
-    if len(data) > limit:
-        return None
-    try:
-        return json.loads(data)
-    except (RecursionError, ValueError, TypeError):
+        return load_json(path, ValueError, max_bytes=limit)
+    except (ValueError, OSError):
         return None
 
 
